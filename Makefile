@@ -1,0 +1,25 @@
+# rail_localization: set up, test, demo and benchmark on a fresh clone.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+
+.PHONY: setup test lint demo bench clean
+
+setup:
+	@bash scripts/bootstrap_venv.sh
+
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
+
+test: lint
+	$(PY) -m pytest
+
+demo: setup
+	$(PY) -m rail_localization.demo
+
+bench: setup
+	$(PY) -m bench.run
+
+clean:
+	rm -rf build install log demo_output bench_results.json .pytest_cache .mypy_cache .ruff_cache
