@@ -21,11 +21,24 @@ if [ ! -x "$VENV/bin/python" ]; then
   fi
 fi
 
-"$VENV/bin/python" -m pip install --quiet --upgrade pip setuptools wheel
+# Some images' pip warns about absent local index folders: keep the log readable.
+pip_quiet() {
+  local log
+  log=$(mktemp)
+  if ! "$VENV/bin/python" -m pip install --quiet "$@" >"$log" 2>&1; then
+    grep -v "is ignored: it is neither a file nor a directory" "$log" >&2 || true
+    rm -f "$log"
+    return 1
+  fi
+  grep -v "is ignored: it is neither a file nor a directory" "$log" || true
+  rm -f "$log"
+}
+
+pip_quiet --upgrade pip setuptools wheel
 if ! "$VENV/bin/python" -c "import rclpy" 2>/dev/null; then
   echo "setup: installing ROS 2 Jazzy from PyPI wheels"
-  "$VENV/bin/python" -m pip install --quiet "ros-jazzy-rclpy[fastrtps]" ros-jazzy-common-interfaces
+  pip_quiet "ros-jazzy-rclpy[fastrtps]" ros-jazzy-common-interfaces
 fi
-"$VENV/bin/python" -m pip install --quiet -e ".[test]"
+pip_quiet -e ".[test]"
 touch "$STAMP"
 echo "setup: .venv ready"

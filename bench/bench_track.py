@@ -1,0 +1,109 @@
+"""Issue 3 benchmark: the railroad model against the paper's way (bench/reference.py).
+
+``run(quick=False)`` returns metric -> value; targets: scalar position+tangent >= 20x the
+reference at equal accuracy, batch projection >= 500 000 points/s, a 100 000-point line loads
+in < 2 s.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.reference import PaperRail
+from rail_localization.geodesy import enu_basis, lla_to_ecef
+from rail_localization.track import RailSpline, load_track, write_track
+
+
+def _line(n: int, spacing: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A gently curving, graded line of n points per rail (ECEF), left and right rails."""
+    s = np.arange(n) * spacing
+    R = 1500.0
+    th = s / R
+    left = np.column_stack([R * np.sin(th), R * (1 - np.cos(th)) + 20 * np.sin(s / 700.0),
+                            0.01 * s])
+    d = np.gradient(left, axis=0)
+    nrm = np.column_stack([-d[:, 1], d[:, 0], np.zeros(n)])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    right = left - 1.5 * nrm
+    o = lla_to_ecef(41.15, -8.61, 100.0)
+    B = enu_basis(o)
+    return o + left @ B, o + right @ B
+
+
+def _per_call(fn, args, repeat: int) -> float:
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for a in args[:repeat]:
+            fn(a)
+        best = min(best, (time.perf_counter() - t0) / repeat)
+    return best
+
+
+def run(*, quick: bool = False) -> dict[str, float]:
+    rng = np.random.default_rng(0)
+    out: dict[str, float] = {}
+    left, _ = _line(400, 5.0)
+    rail = RailSpline(left)
+    ref = PaperRail(left)
+    # scalar position + tangent while moving forward (as the live localizer does)
+    n_calls = 200 if quick else 2000
+    s = np.sort(rng.uniform(10.0, rail.length - 10.0, n_calls))
+    ours = [rail.position_tangent(float(v))[0] for v in s]
+    theirs = [ref.position_tangent(float(v))[0] for v in s]
+    diff = np.linalg.norm(np.subtract(ours, theirs), axis=1)
+    out["scalar_max_difference_m"] = float(np.max(diff))
+    ref.lam_v = ref.s_v = 0.0
+    t_ref = _per_call(lambda v: ref.position_tangent(float(v)), s, min(n_calls, 300))
+    t_ours = _per_call(lambda v: rail.position_tangent(float(v)), s, n_calls)
+    out["scalar_position_tangent_us"] = t_ours * 1e6
+    out["reference_position_tangent_us"] = t_ref * 1e6
+    out["scalar_speedup"] = t_ref / t_ours
+    out["scalar_speedup_met"] = float(out["scalar_speedup"] >= 20 and
+                                      out["scalar_max_difference_m"] < 1e-6)
+    # single-point projection vs the paper's quintic
+    q = rail.position(s[:50]) + rng.normal(scale=1.0, size=(50, 3))
+    t_ref_p = _per_call(ref.project, q, 50)
+    t_our_p = _per_call(lambda p: rail.closest(p), q, 50)
+    out["projection_single_us"] = t_our_p * 1e6
+    out["reference_projection_single_us"] = t_ref_p * 1e6
+    out["projection_max_difference_m"] = float(max(abs(rail.project(p) - ref.project(p))
+                                                    for p in q[:20]))
+    # batch projection throughput, short line vs long line
+    n_pts = 100_000 if quick else 1_000_000
+    for n_line, key in ((10, "short"), (100_000, "long")):
+        lft, _ = _line(n_line, 1.0 if n_line > 10 else 10.0)
+        r = RailSpline(lft)
+        sq = rng.uniform(0.0, r.length, n_pts)
+        pts = r.position(sq) + rng.normal(scale=1.0, size=(n_pts, 3))
+        r.project(pts[:1000])
+        t0 = time.perf_counter()
+        r.project(pts)
+        out[f"projection_points_per_s_{key}_line"] = n_pts / (time.perf_counter() - t0)
+    out["projection_points_per_s"] = out["projection_points_per_s_long_line"]
+    out["projection_long_over_short"] = (out["projection_points_per_s_long_line"]
+                                         / out["projection_points_per_s_short_line"])
+    out["projection_points_per_s_met"] = float(out["projection_points_per_s"] >= 500_000)
+    # load time of a 100 000-point line (file written by write_track)
+    n_load = 20_000 if quick else 100_000
+    lft, rgt = _line(n_load, 1.0)
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "line.yaml"
+        write_track(f, left=lft, right=rgt)
+        t0 = time.perf_counter()
+        load_track(f)
+        out["load_s"] = time.perf_counter() - t0
+    out["load_points"] = float(n_load)
+    out["load_met"] = float(out["load_s"] < 2.0 * n_load / 100_000)
+    return out
+
+
+if __name__ == "__main__":
+    res = run(quick="--quick" in sys.argv)
+    for k, v in res.items():
+        print(f"{k:42s} {v:14.6g}")

@@ -1,0 +1,239 @@
+"""Score trajectories against ground truth: Fig. 6/7 errors, the model floor, summary.json.
+
+A trajectory is stamps (N,) s, ECEF positions (N, 3) m and quaternions (N, 4) xyzw
+(``base_link`` → ``earth``). The truth is interpolated at the estimate's stamps (linear in
+position, slerp in rotation); position errors are estimate − truth per ECEF axis and
+Euclidean; orientation errors are the roll, pitch, yaw (REP 103, degrees) of
+``R_truthᵀ R_est`` and its total rotation angle.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation, Slerp
+
+from rail_localization.errors import RailLocalizationError
+
+if TYPE_CHECKING:
+    from rail_localization.track import TrackModel
+
+FloatArray = NDArray[np.float64]
+
+
+class EvaluationError(RailLocalizationError):
+    """Trajectories that cannot be compared (bad shapes, no common time span)."""
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Stamped poses: stamps (N,) s, positions (N, 3) ECEF m, quaternions (N, 4) xyzw."""
+
+    stamps: FloatArray
+    positions: FloatArray
+    quaternions: FloatArray
+
+    @classmethod
+    def from_arrays(
+        cls, stamps: ArrayLike, positions: ArrayLike, quaternions: ArrayLike, *, name: str = ""
+    ) -> Trajectory:
+        """Validated trajectory; raises EvaluationError naming ``name`` on bad shapes."""
+        t = np.asarray(stamps, dtype=float).reshape(-1)
+        p = np.asarray(positions, dtype=float)
+        q = np.asarray(quaternions, dtype=float)
+        what = f"trajectory {name!r}" if name else "trajectory"
+        if p.shape != (len(t), 3) or q.shape != (len(t), 4):
+            raise EvaluationError(
+                f"{what}: expected positions ({len(t)}, 3) and quaternions ({len(t)}, 4), "
+                f"got {p.shape} and {q.shape}"
+            )
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+            raise EvaluationError(f"{what}: non-finite values")
+        norm = np.linalg.norm(q, axis=1)
+        if len(t) and np.min(norm) < 1e-9:
+            raise EvaluationError(f"{what}: zero quaternion")
+        return cls(t, p, q / norm[:, None] if len(t) else q)
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+
+@dataclass(frozen=True)
+class TrajectoryErrors:
+    """Errors of an estimate against the truth at the estimate's stamps (in the truth's span)."""
+
+    stamps: FloatArray  # (N,) s
+    position: FloatArray  # (N, 3) estimate − truth, ECEF m
+    euclidean: FloatArray  # (N,) m
+    rpy_deg: FloatArray  # (N, 3) roll, pitch, yaw of R_truthᵀ R_est, deg
+    angle_deg: FloatArray  # (N,) total rotation angle of R_truthᵀ R_est, deg
+    dropped: int = 0  # estimate samples outside the truth's time span
+
+    def stats(self) -> dict[str, float]:
+        """RMS / max / mean figures (m, deg); ``position_rms_m`` etc. as in summary.json."""
+        if len(self.stamps) == 0:
+            raise EvaluationError("no samples to score")
+
+        def rms(a: FloatArray) -> float:
+            return float(np.sqrt(np.mean(np.square(a))))
+
+        out: dict[str, float] = {
+            "position_rms_m": rms(self.euclidean),
+            "position_max_m": float(np.max(self.euclidean)),
+            "orientation_max_deg": float(np.max(self.angle_deg)),
+            "orientation_rms_deg": rms(self.angle_deg),
+            "position_mean_m": float(np.mean(self.euclidean)),
+            "position_final_m": float(self.euclidean[-1]),
+        }
+        for i, axis in enumerate("xyz"):
+            out[f"{axis}_rms_m"] = rms(self.position[:, i])
+            out[f"{axis}_max_m"] = float(np.max(np.abs(self.position[:, i])))
+        for i, angle in enumerate(("roll", "pitch", "yaw")):
+            out[f"{angle}_rms_deg"] = rms(self.rpy_deg[:, i])
+            out[f"{angle}_max_deg"] = float(np.max(np.abs(self.rpy_deg[:, i])))
+        out["samples"] = float(len(self.stamps))
+        out["dropped_samples"] = float(self.dropped)
+        return out
+
+
+def _check_truth(truth: Trajectory) -> None:
+    if len(truth) < 2:
+        raise EvaluationError(f"ground truth needs >= 2 samples, got {len(truth)}")
+    if np.any(np.diff(truth.stamps) <= 0.0):
+        raise EvaluationError("ground truth stamps must be strictly increasing")
+
+
+def interpolate(truth: Trajectory, stamps: ArrayLike) -> Trajectory:
+    """``truth`` at ``stamps`` (within its time span): linear positions, slerp rotations."""
+    _check_truth(truth)
+    t = np.asarray(stamps, dtype=float).reshape(-1)
+    t0 = truth.stamps[0]
+    if np.any((t < t0) | (t > truth.stamps[-1])):
+        raise EvaluationError("stamps outside the ground truth's time span")
+    rel = truth.stamps - t0  # relative times keep slerp fractions exact at UNIX epochs
+    p = np.column_stack([np.interp(t - t0, rel, truth.positions[:, i]) for i in range(3)])
+    q = Slerp(rel, Rotation.from_quat(truth.quaternions))(t - t0).as_quat()
+    return Trajectory(t, p, q.reshape(-1, 4))
+
+
+def align(estimate: Trajectory, truth: Trajectory) -> tuple[Trajectory, Trajectory, int]:
+    """(estimate within the truth's span, truth at its stamps, number of samples dropped)."""
+    _check_truth(truth)
+    inside = (estimate.stamps >= truth.stamps[0]) & (estimate.stamps <= truth.stamps[-1])
+    if not np.any(inside):
+        raise EvaluationError(
+            "the estimate and the ground truth share no time span "
+            f"(estimate {_span(estimate.stamps)}, truth {_span(truth.stamps)})"
+        )
+    est = Trajectory(
+        estimate.stamps[inside], estimate.positions[inside], estimate.quaternions[inside]
+    )
+    return est, interpolate(truth, est.stamps), int(np.count_nonzero(~inside))
+
+
+def _span(t: FloatArray) -> str:
+    return "empty" if len(t) == 0 else f"[{t[0]:.3f}, {t[-1]:.3f}] s"
+
+
+def rotation_errors(q_truth: ArrayLike, q_est: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Roll, pitch, yaw (N, 3) and total angle (N,) in degrees of ``R_truthᵀ R_est``."""
+    d = Rotation.from_quat(np.atleast_2d(q_truth)).inv() * Rotation.from_quat(np.atleast_2d(q_est))
+    ypr = d.as_euler("ZYX")  # intrinsic z-y'-x'' = REP 103 yaw, pitch, roll
+    return np.degrees(ypr[:, ::-1]), np.degrees(d.magnitude())
+
+
+def trajectory_errors(estimate: Trajectory, truth: Trajectory) -> TrajectoryErrors:
+    """Errors of ``estimate`` against ``truth`` interpolated at the estimate's stamps."""
+    est, ref, dropped = align(estimate, truth)
+    dp = est.positions - ref.positions
+    rpy, ang = rotation_errors(ref.quaternions, est.quaternions)
+    return TrajectoryErrors(est.stamps, dp, np.linalg.norm(dp, axis=1), rpy, ang, dropped)
+
+
+def model_floor(
+    track: TrackModel,
+    truth: Trajectory,
+    *,
+    wheelbase: float = 1.0,
+    base_link_offset: Sequence[float] = (0.0, 0.0, 0.0),
+) -> TrajectoryErrors:
+    """Errors a perfect along-track estimate would still have on ``track`` (the surveyed model).
+
+    The true front-left contacts (``base_link`` minus its offset) are projected onto the
+    model for the best possible ``s``; the model's poses there are scored against the truth.
+    """
+    from rail_localization.pose import poses_at
+
+    _check_truth(truth)
+    off = np.asarray(base_link_offset, dtype=float).reshape(3)
+    front = truth.positions - Rotation.from_quat(truth.quaternions).apply(off)
+    s = np.atleast_1d(np.asarray(track.project(front), dtype=float))
+    try:
+        p, q = poses_at(track, s, wheelbase=wheelbase, base_link_offset=tuple(off), clamp=True)
+    except TypeError:  # a poses_at without the clamp option
+        p, q = poses_at(track, s, wheelbase=wheelbase, base_link_offset=tuple(off))
+    return trajectory_errors(Trajectory(truth.stamps, p, q), truth)
+
+
+def summary_dict(
+    methods: Mapping[str, TrajectoryErrors | Mapping[str, float]],
+    model_floor: TrajectoryErrors | float | None,
+) -> dict[str, Any]:
+    """The contract's summary.json: ``{"methods": {name: stats}, "model_floor_rms_m": m}``.
+
+    ``model_floor`` None gives ``null`` (no model to compare with).
+    """
+    out: dict[str, Any] = {"methods": {}}
+    for name, e in methods.items():
+        st = dict(e.stats()) if isinstance(e, TrajectoryErrors) else dict(e)
+        for key in ("position_rms_m", "position_max_m", "orientation_max_deg"):
+            if key not in st:
+                raise EvaluationError(f"method {name!r}: statistics lack {key}")
+        out["methods"][str(name)] = {k: _finite(v, f"{name}.{k}") for k, v in st.items()}
+    if isinstance(model_floor, TrajectoryErrors):
+        floor: float | None = model_floor.stats()["position_rms_m"]
+    else:
+        floor = None if model_floor is None else float(model_floor)
+    out["model_floor_rms_m"] = None if floor is None else _finite(floor, "model_floor_rms_m")
+    return out
+
+
+def _finite(v: Any, what: str) -> float:
+    x = float(v)
+    if not math.isfinite(x):
+        raise EvaluationError(f"{what} is not finite ({x})")
+    return x
+
+
+def write_summary(
+    path: str | Path,
+    methods: Mapping[str, TrajectoryErrors | Mapping[str, float]],
+    model_floor: TrajectoryErrors | float | None,
+) -> Path:
+    """Write ``summary_dict(...)`` as JSON to ``path`` (parents created)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(summary_dict(methods, model_floor), indent=2) + "\n")
+    return p
+
+
+def format_table(summary: Mapping[str, Any]) -> str:
+    """A plain-text accuracy table of a summary dict (one row per method)."""
+    head = f"{'method':<16} {'pos RMS m':>10} {'pos max m':>10} {'orient max deg':>15}"
+    rows = [head, "-" * len(head)]
+    for name, st in summary["methods"].items():
+        rows.append(
+            f"{name:<16} {st['position_rms_m']:>10.3f} {st['position_max_m']:>10.3f} "
+            f"{st['orientation_max_deg']:>15.2f}"
+        )
+    floor = summary.get("model_floor_rms_m")
+    if floor is not None:
+        rows.append(f"{'model floor':<16} {floor:>10.3f}")
+    return "\n".join(rows)

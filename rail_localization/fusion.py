@@ -1,0 +1,186 @@
+"""Online Kalman filter on the along-track state ``[s, c]``.
+
+``s`` is the track distance of the front-left wheel (m), ``c`` the encoder scale: the true
+increment is ``c × d`` for a measured increment ``d`` (m). Prediction integrates ``c × d``
+with :func:`~rail_localization.odometry.dead_reckon_step`; fixes are scalar observations of
+``s`` with Mahalanobis (χ²(1)) gating. :func:`transition` and :func:`process_noise` are the
+model, shared with the offline RTS smoother.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.stats import chi2
+
+from rail_localization.odometry import dead_reckon_step
+
+
+class NoiseParams(Protocol):
+    """Process-noise parameters (any object with these attributes, e.g. PipelineConfig)."""
+
+    @property
+    def random_walk(self) -> float:
+        """Along-track random walk, m/√m."""
+        ...
+
+    @property
+    def scale_random_walk(self) -> float:
+        """Encoder-scale random walk, 1/√m."""
+        ...
+
+
+class FilterParams(NoiseParams, Protocol):
+    """All filter parameters (PipelineConfig satisfies it)."""
+
+    @property
+    def scale_sigma(self) -> float:
+        """1σ prior of the encoder scale error (relative)."""
+        ...
+
+    @property
+    def gate_probability(self) -> float:
+        """χ²(1) gate probability of fixes."""
+        ...
+
+
+@dataclass(frozen=True)
+class FixOutcome:
+    """Result of offering a fix to the filter.
+
+    ``innovation`` = s_obs − s_predicted (m), ``nis`` = innovation² / its variance; both NaN
+    when the fix never reached the gate (e.g. no landmark matched). ``reason`` explains a
+    rejection ("accepted" otherwise).
+    """
+
+    accepted: bool
+    innovation: float
+    nis: float
+    reason: str
+    s_obs: float = math.nan
+    variance: float = math.nan
+
+    @classmethod
+    def rejected(cls, reason: str) -> FixOutcome:
+        """A fix rejected before gating."""
+        return cls(False, math.nan, math.nan, reason)
+
+
+def transition(d: ArrayLike) -> NDArray[np.float64]:
+    """State transition ``F = [[1, d], [0, 1]]`` for measured increment(s) d (m); (..., 2, 2)."""
+    d = np.asarray(d, dtype=float)
+    F = np.zeros((*d.shape, 2, 2))
+    F[..., 0, 0] = 1.0
+    F[..., 0, 1] = d
+    F[..., 1, 1] = 1.0
+    return F
+
+
+def process_noise(d: ArrayLike, params: NoiseParams) -> NDArray[np.float64]:
+    """``Q = diag(random_walk²·|d|, scale_random_walk²·|d|)`` for increment(s) d; (..., 2, 2)."""
+    a = np.abs(np.asarray(d, dtype=float))
+    Q = np.zeros((*a.shape, 2, 2))
+    Q[..., 0, 0] = params.random_walk**2 * a
+    Q[..., 1, 1] = params.scale_random_walk**2 * a
+    return Q
+
+
+def gate_threshold(probability: float) -> float:
+    """NIS threshold of a scalar fix: χ²(1) quantile at ``probability``."""
+    return float(chi2.ppf(probability, 1))
+
+
+class AlongTrackFilter:
+    """Kalman filter on ``[s, c]``, ``s`` clamped to ``[s_min, length]`` (m).
+
+    ``predict(d)`` applies :func:`transition` / :func:`process_noise` (scalar arithmetic for
+    speed: identical numbers); ``update(s_obs, var)`` gates and applies one fix.
+    """
+
+    def __init__(self, params: FilterParams, *, length: float, s_min: float = 0.0) -> None:
+        self.length = float(length)
+        self.s_min = float(s_min)
+        self.q_s = params.random_walk**2
+        self.q_c = params.scale_random_walk**2
+        self.scale_sigma = float(params.scale_sigma)
+        self.gate = gate_threshold(params.gate_probability)
+        self.initialised = False
+        self.s = 0.0
+        self.c = 1.0
+        self._pss = 0.0
+        self._psc = 0.0
+        self._pcc = self.scale_sigma**2
+        self.at_end = False
+        self.distance_since_fix = 0.0
+
+    @property
+    def P(self) -> NDArray[np.float64]:  # noqa: N802  (Kalman notation)
+        """State covariance (2, 2): m², m, 1."""
+        return np.array([[self._pss, self._psc], [self._psc, self._pcc]])
+
+    @property
+    def s_variance(self) -> float:
+        """Variance of s, m²."""
+        return self._pss
+
+    def initialise(self, s: float, sigma: float, *, keep_scale: bool = False) -> float:
+        """Set ``s`` (clamped) with 1σ ``sigma`` (m); scale reset to 1 unless ``keep_scale``."""
+        self.s, self.at_end = dead_reckon_step(float(s), 0.0, self.length, s_min=self.s_min)
+        self._pss = float(sigma) ** 2
+        self._psc = 0.0
+        if not keep_scale or not self.initialised:
+            self.c = 1.0
+            self._pcc = self.scale_sigma**2
+        self.initialised = True
+        self.distance_since_fix = 0.0
+        return self.s
+
+    def predict(self, d: float) -> float:
+        """Integrate one measured increment d (m); returns the new s."""
+        c = self.c
+        self.s, self.at_end = dead_reckon_step(self.s, c * d, self.length, s_min=self.s_min)
+        a = abs(d)
+        pcc = self._pcc
+        psc = self._psc
+        self._pss += 2.0 * d * psc + d * d * pcc + self.q_s * a
+        self._psc = psc + d * pcc
+        self._pcc = pcc + self.q_c * a
+        self.distance_since_fix += abs(c * d)
+        return self.s
+
+    def check(self, s_obs: float, variance: float) -> FixOutcome:
+        """Gate a fix without applying it."""
+        y = float(s_obs) - self.s
+        S = self._pss + float(variance)
+        nis = y * y / S if S > 0.0 else math.inf
+        if not math.isfinite(nis) or nis > self.gate:
+            reason = f"gated: NIS {nis:.3g} > {self.gate:.3g} (innovation {y:+.3f} m)"
+            return FixOutcome(False, y, nis, reason, float(s_obs), float(variance))
+        return FixOutcome(True, y, nis, "accepted", float(s_obs), float(variance))
+
+    def update(self, s_obs: float, variance: float, *, apply: bool = True) -> FixOutcome:
+        """Gate and (if accepted and ``apply``) apply a fix of s with ``variance`` (m²)."""
+        if not variance >= 0.0 or not math.isfinite(s_obs):
+            return FixOutcome.rejected(f"invalid fix (s={s_obs}, variance={variance})")
+        out = self.check(s_obs, variance)
+        if not out.accepted or not apply:
+            return out
+        S = self._pss + variance
+        k_s = self._pss / S
+        k_c = self._psc / S
+        y = out.innovation
+        self.s, self.at_end = dead_reckon_step(self.s + k_s * y, 0.0, self.length, s_min=self.s_min)
+        self.c += k_c * y
+        pss, psc, pcc = self._pss, self._psc, self._pcc
+        self._pss = max(pss - pss * pss / S, 0.0)
+        self._psc = psc - pss * psc / S
+        self._pcc = max(pcc - psc * psc / S, 0.0)
+        # keep P PSD against rounding: |psc| <= sqrt(pss pcc)
+        lim = math.sqrt(self._pss * self._pcc)
+        self._psc = min(max(self._psc, -lim), lim)
+        self.distance_since_fix = 0.0
+        return out

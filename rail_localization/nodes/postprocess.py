@@ -1,0 +1,238 @@
+"""The offline `postprocess` node: replay bags through the pipeline, smooth, write results.
+
+Parameters are read the ROS way (an rclpy node named ``postprocess`` declares the same
+parameter table as the live node, from ``--ros-args --params-file <line>.yaml``); ROS is then
+shut down and the bags are processed without it, several at once in spawned processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import sys
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, NoReturn
+
+NODE_NAME = "postprocess"
+
+DESCRIPTION = """\
+postprocess: replay rosbag2 bags (sqlite3 or MCAP) through the rail_localization pipeline
+and the offline smoothers; write DIR/<bag name>/ per bag:
+  postprocessed/     MCAP rosbag2: /dead_reckoning/odom, /smoothed/odom, /rts/odom,
+                     /filtered/odom, /calibrated/odom (with --calibration-bag) as
+                     nav_msgs/Odometry, and /smoothed/path (nav_msgs/Path)
+  trajectory.csv     method,stamp,s,x,y,z,qx,qy,qz,qw,s_sigma (one row per method and stamp)
+  summary.json, *.png   when the bag holds /ground_truth/odom
+Inputs are only read. Parameters as for `localizer` (track_file, wheel_radius, ...)."""
+
+EPILOG = """\
+example:
+  postprocess run1 run2 --output results --calibration-bag cal \\
+      --ros-args --params-file config/demo_line.yaml
+exit status: 0 all bags done, 1 some bag failed, 2 bad arguments or parameters."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command-line parser (plain arguments before ``--ros-args``)."""
+    p = _Parser(
+        prog=NODE_NAME,
+        usage="postprocess BAG [BAG ...] --output DIR [--calibration-bag BAG] [--overwrite] "
+        "[--jobs N] [--no-progress] --ros-args --params-file LINE.yaml [-p name:=value ...]",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("bags", nargs="+", metavar="BAG", help="input rosbag2 (directory or file)")
+    p.add_argument("--output", required=True, metavar="DIR", help="output directory")
+    p.add_argument(
+        "--calibration-bag",
+        metavar="BAG",
+        help="short bag with two global observations: its encoder scale is applied to every "
+        "input bag as /calibrated/odom",
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace an existing DIR/<bag name>")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=0,
+        metavar="N",
+        help="bags processed in parallel (default: min(bags, CPUs))",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def _line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def read_settings(ros_args: Sequence[str]) -> Any:
+    """NodeSettings from ``--ros-args ...`` via a short-lived rclpy node; ROS shut down after."""
+    import rclpy
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    from rail_localization.params import declare_parameters
+
+    context = rclpy.Context()
+    try:
+        rclpy.init(args=[NODE_NAME, *ros_args], context=context)
+        node = rclpy.create_node(NODE_NAME, context=context)
+        try:
+            return declare_parameters(node)
+        finally:
+            node.destroy_node()
+    except rclpy_implementation.RCLError as exc:
+        raise ValueError(_line(exc)) from None
+    finally:
+        context.try_shutdown()
+
+
+def _worker(
+    bag: str,
+    output: str,
+    settings: Any,
+    calibration_scale: float | None,
+    overwrite: bool,
+    progress: bool,
+    position: int,
+) -> tuple[bool, str, Any]:
+    """One bag in a (spawned) process: (ok, one-line message or '', report)."""
+    from rail_localization.replay import process_bag
+
+    try:
+        report = process_bag(
+            bag,
+            output,
+            settings,
+            calibration_scale=calibration_scale,
+            overwrite=overwrite,
+            progress=progress,
+            position=position,
+        )
+    except Exception as exc:  # every failure of a bag is one line; the others go on
+        text = _line(exc)
+        return False, text if str(bag) in text else f"{bag}: {text}", None
+    return True, "", report
+
+
+def _describe(report: Any) -> str:
+    text = (
+        f"{report.bag}: {report.increments} poses, {report.fixes_accepted} fixes used "
+        f"-> {report.output}"
+    )
+    if report.summary:
+        rms = {k: v["position_rms_m"] for k, v in report.summary["methods"].items()}
+        text += " (position RMS " + ", ".join(f"{k} {v:.3f} m" for k, v in rms.items()) + ")"
+    return text
+
+
+def run(argv: Sequence[str]) -> int:
+    """Parse, read parameters, process every bag; the exit code."""
+    raw = list(argv)
+    ros_args: list[str] = []
+    if "--ros-args" in raw:
+        i = raw.index("--ros-args")
+        raw, ros_args = raw[:i], raw[i:]
+    args = parser().parse_args(raw)  # --help exits here, before ROS starts
+    if args.jobs < 0:
+        parser().error(f"--jobs must be >= 0, got {args.jobs}")
+    if not ros_args:
+        parser().error("parameters are required: --ros-args --params-file LINE.yaml")
+
+    from rail_localization import replay
+    from rail_localization.params import check_initial_track_distance
+    from rail_localization.track import load_track
+
+    try:
+        settings = read_settings(ros_args)
+        track = load_track(settings.track_path)
+        check_initial_track_distance(settings.initial_track_distance, track.length)
+    except (ValueError, OSError) as exc:
+        print(f"{NODE_NAME}: error: {_line(exc)}", file=sys.stderr)
+        return 2
+    progress = not args.no_progress and sys.stderr.isatty()
+    scale = None
+    if args.calibration_bag:
+        try:
+            scale = replay.calibration_from_bag(args.calibration_bag, track, settings)
+        except (ValueError, OSError) as exc:
+            print(f"{NODE_NAME}: error: calibration: {_line(exc)}", file=sys.stderr)
+            return 2
+        print(f"calibration: encoder scale {scale:.6f} from {args.calibration_bag}")
+    failed = 0
+    todo: list[tuple[int, str]] = []
+    seen: dict[str, str] = {}
+    for k, bag in enumerate(args.bags):
+        out = replay.output_dir(args.output, bag)
+        try:
+            if str(out) in seen:
+                raise replay.ReplayError(
+                    f"{bag}: same output {out} as {seen[str(out)]} (bags need distinct names)"
+                )
+            seen[str(out)] = bag
+            replay.check_output(bag, out, overwrite=args.overwrite)
+        except (ValueError, OSError) as exc:
+            print(f"{NODE_NAME}: error: {_line(exc)}", file=sys.stderr)
+            failed += 1
+            continue
+        todo.append((k, bag))
+    jobs = args.jobs or min(len(todo), os.cpu_count() or 1)
+    results: list[tuple[bool, str, Any]] = []
+    if jobs <= 1 or len(todo) <= 1:
+        for pos, (_, bag) in enumerate(todo):
+            results.append(
+                _worker(bag, args.output, settings, scale, args.overwrite, progress, pos)
+            )
+            _report(results[-1])
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            futures = [
+                pool.submit(
+                    _worker,
+                    bag,
+                    args.output,
+                    settings,
+                    scale,
+                    args.overwrite,
+                    progress,
+                    pos,
+                )
+                for pos, (_, bag) in enumerate(todo)
+            ]
+            for fut in futures:
+                try:
+                    results.append(fut.result())
+                except Exception as exc:  # a worker that died (killed, out of memory)
+                    results.append((False, f"worker failed: {_line(exc)}", None))
+                _report(results[-1])
+    failed += sum(1 for ok, _, _ in results if not ok)
+    return 1 if failed else 0
+
+
+def _report(result: tuple[bool, str, Any]) -> None:
+    ok, message, report = result
+    if ok:
+        print(_describe(report), flush=True)
+    else:
+        print(f"{NODE_NAME}: error: {message}", file=sys.stderr, flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script `postprocess`."""
+    try:
+        return run(sys.argv[1:] if argv is None else argv)
+    except KeyboardInterrupt:
+        print(f"{NODE_NAME}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

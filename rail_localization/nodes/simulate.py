@@ -1,0 +1,383 @@
+"""`simulate`: write a synthetic trolley run as a rosbag2, with its track file and params.
+
+No ROS runtime is needed (bags are written with rosbags). Topics (contract names):
+``/joint_states``, ``/front_left/ticks``, ``/front_right/ticks``, ``/landmarks``, ``/fix``,
+``/ground_truth/odom``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+import yaml
+
+from rail_localization import bag_io
+from rail_localization.alignment import DEFAULT_ORIGIN
+from rail_localization.errors import RailLocalizationError
+from rail_localization.simulation import DEMO_SEED, SimulatedRun, SimulationConfig, simulate
+
+LEFT_JOINT = "front_left_wheel_joint"
+RIGHT_JOINT = "front_right_wheel_joint"
+ENCODER_INPUTS = ("joint_state", "ticks", "both")
+TRACK_NAME = "demo_line_track.yaml"
+PARAMS_NAME = "demo_line.yaml"
+
+
+# ---------------------------------------------------------------- files
+
+
+def write_track_file(run: SimulatedRun, path: str | Path) -> Path:
+    """Write the run's survey as a contract track file (ECEF, EPSG:4978)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    sv = run.survey
+    try:
+        from rail_localization.track import Landmark, write_track
+    except ImportError:
+        _write_track_yaml(p, sv.left, sv.right, sv.landmark_ids, sv.landmarks)
+        return p
+    landmarks = [
+        Landmark(id=i, position=np.asarray(x))
+        for i, x in zip(sv.landmark_ids, sv.landmarks, strict=True)
+    ]
+    write_track(
+        p, left=sv.left, right=sv.right, landmarks=landmarks, crs="EPSG:4978", survey_sigma=sv.sigma
+    )
+    return p
+
+
+def _write_track_yaml(
+    path: Path, left: np.ndarray, right: np.ndarray, ids: Sequence[str], landmarks: np.ndarray
+) -> None:
+    """Contract-format track YAML (used only while track.write_track is unavailable)."""
+
+    def rows(a: np.ndarray) -> list[list[float]]:
+        return [[round(float(v), 4) for v in r] for r in a]
+
+    doc: dict[str, Any] = {"crs": "EPSG:4978", "left_rail": rows(left), "right_rail": rows(right)}
+    if len(ids):
+        doc["landmarks"] = [
+            {"id": i, "position": r} for i, r in zip(ids, rows(landmarks), strict=True)
+        ]
+    path.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
+
+
+def initial_track_distance(run: SimulatedRun, track_path: str | Path) -> float:
+    """Track distance (m) of the true start on the model read back from ``track_path``."""
+    start = run.truth.positions[0]
+    try:
+        from rail_localization.track import load_track
+
+        return float(load_track(track_path).project(start))
+    except (ImportError, NotImplementedError, AttributeError):
+        # track.py not available yet: the left-rail polyline of the survey (mm-close here).
+        left = run.survey.left
+        seg = np.diff(left, axis=0)
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
+        lam = np.clip(
+            np.einsum("ij,ij->i", start - left[:-1], seg) / np.einsum("ij,ij->i", seg, seg), 0, 1
+        )
+        d = np.linalg.norm(left[:-1] + lam[:, None] * seg - start, axis=1)
+        i = int(np.argmin(d))
+        return float(cum[i] + lam[i] * np.linalg.norm(seg[i]))
+
+
+def write_params_file(
+    path: str | Path,
+    *,
+    track_file: str,
+    initial_track_distance: float,
+    config: SimulationConfig,
+    encoder_input: str = "joint_state",
+    note: str = "",
+) -> Path:
+    """Per-line params YAML in the contract's form (``/**: ros__parameters:``)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    params = {
+        "track_file": str(track_file),
+        "wheel_radius": float(config.wheel_radius),
+        "ticks_per_revolution": int(config.ticks_per_revolution),
+        "encoder_input": "ticks" if encoder_input == "ticks" else "joint_state",
+        "left_wheel_joint": LEFT_JOINT,
+        "right_wheel_joint": RIGHT_JOINT,
+        "wheelbase": float(config.wheelbase),
+        "initial_track_distance": round(float(initial_track_distance), 6),
+        "frame_id": "earth",
+        "child_frame_id": "base_link",
+    }
+    head = (
+        "# rail_localization per-line parameters, written by `simulate` "
+        f"(seed {config.seed}).\n"
+        "# initial_track_distance: the simulated start on this track model (m).\n"
+        + "".join(f"# {line}\n" for line in note.splitlines())
+    )
+    p.write_text(head + yaml.safe_dump({"/**": {"ros__parameters": params}}, sort_keys=False))
+    return p
+
+
+# ---------------------------------------------------------------- bag
+
+
+def write_bag(
+    run: SimulatedRun,
+    output: str | Path,
+    *,
+    storage: str = "mcap",
+    encoder_input: str = "both",
+    overwrite: bool = False,
+) -> dict[str, int]:
+    """Write the run's messages, in time order, to a rosbag2 at ``output``; counts per topic."""
+    if encoder_input not in ENCODER_INPUTS:
+        raise bag_io.BagError(
+            f"encoder_input must be one of {ENCODER_INPUTS}, got {encoder_input!r}"
+        )
+    t_ns = run.stamps_ns
+    truth, enc, det, fx = run.truth, run.encoders, run.detections, run.fixes
+
+    def ns_of(stamps: np.ndarray) -> np.ndarray:
+        # Exact sample stamps: detections and fixes happen at sample instants.
+        k = np.rint((stamps - truth.stamps[0]) * run.config.rate).astype(np.int64)
+        return np.asarray(t_ns[np.clip(k, 0, len(t_ns) - 1)], dtype=np.int64)
+
+    streams: list[tuple[str, str, np.ndarray]] = []
+    if encoder_input in ("joint_state", "both"):
+        streams.append(("/joint_states", bag_io.JOINT_STATE, t_ns))
+    if encoder_input in ("ticks", "both"):
+        streams.append(("/front_left/ticks", bag_io.INT32, t_ns))
+        streams.append(("/front_right/ticks", bag_io.INT32, t_ns))
+    streams.append(("/landmarks", bag_io.POINT_STAMPED, ns_of(det.stamps)))
+    streams.append(("/fix", bag_io.NAVSAT_FIX, ns_of(fx.stamps)))
+    streams.append(("/ground_truth/odom", bag_io.ODOMETRY, t_ns))
+
+    times = np.concatenate([s[2] for s in streams])
+    prio = np.concatenate([np.full(len(s[2]), i) for i, s in enumerate(streams)])
+    index = np.concatenate([np.arange(len(s[2])) for s in streams])
+    order = np.lexsort((index, prio, times))
+    cov = np.asarray(fx.covariance)
+
+    def message(topic: str, i: int, ns: int) -> Any:
+        stamp = bag_io.time_from_ns(ns)
+        if topic == "/joint_states":
+            return bag_io.joint_state_msg(
+                stamp=stamp,
+                names=(LEFT_JOINT, RIGHT_JOINT),
+                positions=(enc.left_angle[i], enc.right_angle[i]),
+            )
+        if topic == "/front_left/ticks":
+            return bag_io.int32_msg(int(enc.left_ticks[i]))
+        if topic == "/front_right/ticks":
+            return bag_io.int32_msg(int(enc.right_ticks[i]))
+        if topic == "/landmarks":
+            return bag_io.point_stamped_msg(stamp=stamp, frame_id="base_link", point=det.points[i])
+        if topic == "/fix":
+            lat, lon, h = fx.lla[i]
+            return bag_io.navsat_msg(
+                stamp=stamp, latitude=lat, longitude=lon, altitude=h, covariance=cov,
+                frame_id="base_link",
+            )  # fmt: skip
+        return bag_io.odometry_msg(
+            stamp=stamp,
+            frame_id="earth",
+            child_frame_id="base_link",
+            position=truth.positions[i],
+            quaternion=truth.quaternions[i],
+            linear_velocity=truth.linear_velocity[i],
+            angular_velocity=truth.angular_velocity[i],
+        )
+
+    counts = {name: len(ts) for name, _, ts in streams}
+    names = [s[0] for s in streams]
+    with bag_io.BagWriter(output, storage=storage, overwrite=overwrite) as w:
+        for name, msgtype, _ in streams:
+            w.add_topic(name, msgtype)
+        for j in order:
+            ns = int(times[j])
+            topic = names[int(prio[j])]
+            w.write(topic, ns, message(topic, int(index[j]), ns))
+    return counts
+
+
+# ---------------------------------------------------------------- CLI
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    d = SimulationConfig()
+    p = _Parser(
+        prog="simulate",
+        description=(
+            "Simulate a rail trolley run (default: the paper's, about 220 m forward, stop, back) "
+            "on an analytic line near Porto and write it as a rosbag2 with ground truth, plus "
+            "the surveyed track file and, optionally, a per-line params file."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--output", metavar="BAG_DIR", help="rosbag2 directory to write (required)")
+    p.add_argument(
+        "--track-output", metavar="FILE",
+        help="track file to write (default: <BAG_DIR>_track.yaml next to the bag)",
+    )  # fmt: skip
+    p.add_argument("--params-output", metavar="FILE", help="per-line params YAML to write")
+    p.add_argument("--seed", type=int, default=d.seed, help="random seed (same seed, same run)")
+    p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage")
+    p.add_argument(
+        "--encoder-input", choices=ENCODER_INPUTS, default="both",
+        help="encoder topics: /joint_states, /front_*/ticks, or both",
+    )  # fmt: skip
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    g = p.add_argument_group("line and survey")
+    g.add_argument("--length", type=float, default=d.line_length, metavar="M", help="line length")
+    g.add_argument(
+        "--gauge", type=float, default=d.gauge, metavar="M", help="rail-to-rail distance"
+    )
+    g.add_argument(
+        "--origin", type=float, nargs=3, default=list(DEFAULT_ORIGIN), metavar=("LAT", "LON", "H"),
+        help="geodetic origin of the line (deg, deg, m ellipsoidal)",
+    )  # fmt: skip
+    g.add_argument("--azimuth", type=float, default=d.azimuth_deg, metavar="DEG",
+                   help="initial heading, clockwise from north")  # fmt: skip
+    g.add_argument("--survey-spacing", type=float, default=d.survey_spacing, metavar="M",
+                   help="distance between surveyed rail points")  # fmt: skip
+    g.add_argument("--survey-noise", type=float, default=d.survey_sigma, metavar="M",
+                   help="1σ survey noise per axis")  # fmt: skip
+    g.add_argument("--landmarks", type=int, default=d.landmarks, metavar="N",
+                   help="reflective targets beside the track")  # fmt: skip
+    g.add_argument("--landmark-noise", type=float, default=d.landmark_sigma, metavar="M",
+                   help="1σ noise of the surveyed target coordinates per axis")  # fmt: skip
+    r = p.add_argument_group("run and sensors")
+    r.add_argument("--start-distance", type=float, default=d.start_distance, metavar="M",
+                   help="true left-rail distance of the start")  # fmt: skip
+    r.add_argument("--forward-distance", type=float, default=d.forward_distance, metavar="M",
+                   help="distance driven forward before returning")  # fmt: skip
+    r.add_argument("--speed", type=float, default=d.speed, metavar="M/S", help="cruise speed")
+    r.add_argument("--stop", type=float, default=d.stop_duration, metavar="S",
+                   help="stop at the far end")  # fmt: skip
+    r.add_argument("--rate", type=float, default=d.rate, metavar="HZ", help="encoder rate")
+    r.add_argument("--wheel-radius", type=float, default=d.wheel_radius, metavar="M",
+                   help="nominal wheel radius")  # fmt: skip
+    r.add_argument("--ticks-per-revolution", type=int, default=d.ticks_per_revolution, metavar="N")
+    r.add_argument("--wheelbase", type=float, default=d.wheelbase, metavar="M",
+                   help="front-left to rear-left wheel")  # fmt: skip
+    r.add_argument("--radius-error", type=float, default=d.radius_error, metavar="REL",
+                   help="true radius = nominal × (1 + REL)")  # fmt: skip
+    r.add_argument("--slip", type=int, default=d.slip_episodes, metavar="N",
+                   help="random slip episodes (0: none)")  # fmt: skip
+    r.add_argument("--slip-max", type=float, default=d.slip_max, metavar="REL",
+                   help="largest relative slip in an episode")  # fmt: skip
+    r.add_argument("--range-noise", type=float, default=d.range_sigma, metavar="M",
+                   help="1σ LIDAR range noise of target detections")  # fmt: skip
+    r.add_argument("--fixes", type=int, default=d.fixes, metavar="N",
+                   help="GNSS fixes at the start, 1 Hz (0: none)")  # fmt: skip
+    r.add_argument("--tick-offset", type=int, default=d.tick_offset, metavar="N",
+                   help="tick counter value at zero angle (exercise 32-bit wrap)")  # fmt: skip
+    p.add_argument(
+        "--regenerate-config", metavar="DIR", nargs="?", const="config", default=None,
+        help=f"write the bundled {TRACK_NAME} and {PARAMS_NAME} (seed {DEMO_SEED}) into DIR "
+        "and exit",
+    )  # fmt: skip
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    return p
+
+
+def config_from_args(a: argparse.Namespace) -> SimulationConfig:
+    """The SimulationConfig the parsed command line asks for."""
+    return SimulationConfig(
+        seed=a.seed, line_length=a.length, gauge=a.gauge, origin=tuple(a.origin),
+        azimuth_deg=a.azimuth, survey_spacing=a.survey_spacing, survey_sigma=a.survey_noise,
+        landmarks=a.landmarks, landmark_sigma=a.landmark_noise,
+        start_distance=a.start_distance, forward_distance=a.forward_distance, speed=a.speed,
+        stop_duration=a.stop, rate=a.rate, wheel_radius=a.wheel_radius,
+        ticks_per_revolution=a.ticks_per_revolution, wheelbase=a.wheelbase,
+        radius_error=a.radius_error, slip_episodes=a.slip, slip_max=a.slip_max,
+        range_sigma=a.range_noise, fixes=a.fixes, tick_offset=a.tick_offset,
+    )  # fmt: skip
+
+
+def regenerate_config(directory: str | Path) -> tuple[Path, Path]:
+    """Write the bundled default line (seed DEMO_SEED): demo_line_track.yaml, demo_line.yaml."""
+    d = Path(directory)
+    run = simulate(SimulationConfig(seed=DEMO_SEED))
+    track = write_track_file(run, d / TRACK_NAME)
+    s0 = initial_track_distance(run, track)
+    params = write_params_file(
+        d / PARAMS_NAME,
+        track_file=TRACK_NAME,
+        initial_track_distance=s0,
+        config=run.config,
+        note="regenerate: python -m rail_localization.nodes.simulate --regenerate-config config",
+    )
+    return track, params
+
+
+def _refuse_existing(path: Path, overwrite: bool) -> None:
+    if path.exists() and not overwrite:
+        raise bag_io.BagError(f"{path} exists already (use --overwrite to replace it)")
+
+
+def run_cli(argv: Sequence[str]) -> int:
+    """Parse ``argv`` and simulate; raises the package's errors (main turns them into exit 2)."""
+    args = _parser().parse_args(list(argv))
+    if args.regenerate_config is not None:
+        track, params = regenerate_config(args.regenerate_config)
+        if not args.quiet:
+            print(f"wrote {track} and {params}")
+        return 0
+    if not args.output:
+        _parser().error("the following arguments are required: --output")
+    out = Path(args.output)
+    track_path = (
+        Path(args.track_output) if args.track_output else out.parent / f"{out.name}_track.yaml"
+    )
+    params_path = Path(args.params_output) if args.params_output else None
+    for p in (out, track_path, *([params_path] if params_path else [])):
+        _refuse_existing(p, args.overwrite)
+    config = config_from_args(args)
+    run = simulate(config)
+    counts = write_bag(
+        run, out, storage=args.storage, encoder_input=args.encoder_input, overwrite=args.overwrite
+    )
+    write_track_file(run, track_path)
+    s0 = initial_track_distance(run, track_path)
+    if params_path is not None:
+        write_params_file(
+            params_path,
+            track_file=str(track_path.resolve()),
+            initial_track_distance=s0,
+            config=config,
+            encoder_input=args.encoder_input,
+        )
+    if not args.quiet:
+        n = sum(counts.values())
+        print(
+            f"wrote {out} ({n} messages, {run.info['duration_s']:.0f} s, seed {config.seed}), "
+            f"track {track_path}" + (f", params {params_path}" if params_path else "")
+            + f"; start at s = {s0:.3f} m on the model"
+        )  # fmt: skip
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script entry point."""
+    raw = list(sys.argv[1:] if argv is None else argv)
+    if "--ros-args" in raw:  # tolerate `ros2 run ... --ros-args ...`: nothing to read there
+        raw = raw[: raw.index("--ros-args")]
+    try:
+        return run_cli(raw)
+    except (RailLocalizationError, ValueError, OSError, yaml.YAMLError) as exc:
+        msg = " ".join(str(exc).split())
+        print(f"simulate: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

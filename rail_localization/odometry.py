@@ -1,0 +1,240 @@
+"""Wheel encoders to along-track distance, and dead reckoning in the railroad domain.
+
+Wheel angles (rad, cumulative, positive rolling forward) or cumulative raw tick counters
+(wrapping at 32 bits) become signed distance increments per wheel (m); resets and
+physically impossible jumps are rejected. Two front wheels are combined into one
+left-rail increment, with slip detection. :func:`dead_reckon` is the single
+implementation of dead reckoning (clamped cumulative sum) used online and offline.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+TICKS_MODULUS = 1 << 32
+_HALF_MODULUS = 1 << 31
+
+
+class StepStatus(enum.Enum):
+    """Outcome of one encoder sample."""
+
+    OK = "ok"  # a valid increment
+    FIRST = "first"  # first sample: baseline only
+    GLITCH = "glitch"  # jump larger than physically possible: rejected, re-baselined
+    RESET = "reset"  # counter went to zero from far away: rejected, re-baselined
+    STALE = "stale"  # stamp went backwards: ignored, baseline kept
+    INVALID = "invalid"  # non-finite value or stamp: ignored, baseline kept
+
+
+def unwrap_int32(delta: int) -> int:
+    """Signed 32-bit difference of two raw counter values (``cur - prev``, any ints)."""
+    d = int(delta) & 0xFFFFFFFF
+    return d - TICKS_MODULUS if d >= _HALF_MODULUS else d
+
+
+def unwrap_ticks(counters: ArrayLike) -> NDArray[np.int64]:
+    """Cumulative int64 tick counts from a sequence of wrapping 32-bit counters (first = 0)."""
+    c = np.asarray(counters, dtype=np.int64).ravel()
+    if c.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    d = np.diff(c) & 0xFFFFFFFF
+    d = np.where(d >= _HALF_MODULUS, d - TICKS_MODULUS, d)
+    return np.concatenate([[0], np.cumsum(d)]).astype(np.int64)
+
+
+def ticks_to_distance(
+    ticks: ArrayLike, *, radius: float, ticks_per_revolution: int
+) -> float | NDArray[np.float64]:
+    """Distance (m) rolled by a wheel of ``radius`` (m) for ``ticks`` counts (float or array)."""
+    out = np.asarray(ticks, dtype=float) * (2.0 * math.pi * radius / ticks_per_revolution)
+    return float(out) if out.ndim == 0 else out
+
+
+class WheelDecoder:
+    """One wheel: cumulative angle (rad) or raw 32-bit counter to distance increments (m).
+
+    ``ticks_per_revolution=None`` decodes angles (distance = Δangle × radius); an int decodes
+    wrapping counters (distance = Δticks / ticks_per_revolution × 2π × radius). A jump larger
+    than ``max_speed × Δt + margin`` is a glitch (or a reset when the raw value is 0): it is
+    not integrated and becomes the new baseline. If the sample after a glitch is consistent
+    with the last good one instead, the glitch was a spike: that sample's increment is the
+    motion since the good sample, scaled to its own interval (counted as one glitch).
+    """
+
+    def __init__(
+        self,
+        *,
+        radius: float,
+        max_speed: float,
+        margin: float,
+        ticks_per_revolution: int | None = None,
+        pending_timeout: float = 1.0,
+    ) -> None:
+        self.radius = float(radius)
+        self.ticks_per_revolution = ticks_per_revolution
+        self.max_speed = float(max_speed)
+        self.margin = float(margin)
+        self.pending_timeout = float(pending_timeout)
+        self._scale = (
+            self.radius
+            if ticks_per_revolution is None
+            else 2.0 * math.pi * self.radius / ticks_per_revolution
+        )
+        self.raw: float | int | None = None
+        self.stamp = 0.0
+        self._pending: tuple[float | int, float] | None = None
+
+    @property
+    def resolution(self) -> float:
+        """Distance of one count (ticks mode) or of one ``ticks_per_revolution``-th turn, m."""
+        return self._scale if self.ticks_per_revolution is not None else 0.0
+
+    def reset(self) -> None:
+        """Forget the baseline: the next sample is a FIRST."""
+        self.raw = None
+        self._pending = None
+
+    def _distance(self, prev: float | int, cur: float | int) -> float:
+        if self.ticks_per_revolution is None:
+            return (float(cur) - float(prev)) * self._scale
+        return unwrap_int32(int(cur) - int(prev)) * self._scale
+
+    def update(self, stamp: float, raw: float | int) -> tuple[float, float, StepStatus]:
+        """Feed one sample; returns (distance increment m, time it covers s, status)."""
+        if not (math.isfinite(raw) and math.isfinite(stamp)):
+            return 0.0, 0.0, StepStatus.INVALID
+        if self.raw is None:
+            self.raw, self.stamp = raw, stamp
+            return 0.0, 0.0, StepStatus.FIRST
+        dt = stamp - self.stamp
+        if dt < 0.0:
+            return 0.0, 0.0, StepStatus.STALE
+        d = self._distance(self.raw, raw)
+        if abs(d) <= self.max_speed * dt + self.margin:
+            self.raw, self.stamp, self._pending = raw, stamp, None
+            return d, dt, StepStatus.OK
+        pending = self._pending
+        if pending is not None:
+            p_raw, p_stamp = pending
+            dt2 = stamp - p_stamp
+            d2 = self._distance(p_raw, raw)
+            if dt2 <= self.pending_timeout and abs(d2) <= self.max_speed * dt2 + self.margin:
+                # the glitch was a spike: keep only this interval's share (the glitched interval
+                # stays unintegrated, as the glitch itself was)
+                self.raw, self.stamp, self._pending = raw, stamp, None
+                return (d2 * dt / dt2 if dt2 > 0.0 else 0.0), dt, StepStatus.OK
+        if raw == 0:
+            self._pending = None
+            status = StepStatus.RESET
+        else:
+            if pending is None or stamp - pending[1] > self.pending_timeout:
+                self._pending = (self.raw, self.stamp)
+            status = StepStatus.GLITCH
+        self.raw, self.stamp = raw, stamp
+        return 0.0, dt, status
+
+
+class TwoWheelCombiner:
+    """Combine left and (already left-rail-mapped) right increments, detecting slip.
+
+    Within ``slip_threshold × Δt + quantisation`` (m) the two are averaged; beyond, the
+    increment closer to the recent speed (mean over the last ``history`` steps) times Δt is
+    taken and the step is flagged as slip.
+    """
+
+    def __init__(self, *, slip_threshold: float, quantisation: float, history: int = 10) -> None:
+        self.slip_threshold = float(slip_threshold)
+        self.quantisation = float(quantisation)
+        self._hist: deque[tuple[float, float]] = deque(maxlen=max(1, int(history)))
+        self._sum_d = 0.0
+        self._sum_t = 0.0
+
+    @property
+    def recent_speed(self) -> float:
+        """Mean signed speed over the short history, m/s (0 without history)."""
+        return self._sum_d / self._sum_t if self._sum_t > 0.0 else 0.0
+
+    def clear(self) -> None:
+        """Drop the speed history."""
+        self._hist.clear()
+        self._sum_d = self._sum_t = 0.0
+
+    def combine(
+        self,
+        d_left: float | None,
+        d_right: float | None,
+        dt: float,
+    ) -> tuple[float, bool]:
+        """One step: increments in m (``None`` = that wheel unusable), Δt in s -> (m, slip)."""
+        slip = False
+        if d_left is None:
+            d = 0.0 if d_right is None else d_right
+        elif d_right is None:
+            d = d_left
+        elif abs(d_left - d_right) <= self.slip_threshold * dt + self.quantisation:
+            d = 0.5 * (d_left + d_right)
+        else:
+            expected = self.recent_speed * dt
+            d = d_left if abs(d_left - expected) <= abs(d_right - expected) else d_right
+            slip = True
+        hist = self._hist
+        if len(hist) == hist.maxlen:
+            od, ot = hist[0]
+            self._sum_d -= od
+            self._sum_t -= ot
+        hist.append((d, dt))
+        self._sum_d += d
+        self._sum_t += dt
+        return d, slip
+
+
+def dead_reckon_step(
+    s: float, increment: float, length: float, *, s_min: float = 0.0
+) -> tuple[float, bool]:
+    """One dead-reckoning step: ``s + increment`` clamped to [s_min, length] (m), and at_end."""
+    v = s + increment
+    if v <= s_min:
+        return s_min, True
+    if v >= length:
+        return length, True
+    return v, False
+
+
+def dead_reckon(
+    s0: float, increments: ArrayLike, length: float, *, s_min: float = 0.0
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Dead reckoning along the track: s after each increment (m), clamped to [s_min, length].
+
+    ``s_k = clip(s_{k-1} + d_k)`` with ``s_{-1} = clip(s0)``, summed in the same order as
+    :func:`dead_reckon_step` (identical results). Returns (s (N,), at_end (N,)) where at_end
+    marks samples lying on either end of the model.
+    """
+    d = np.asarray(increments, dtype=float).ravel()
+    n = d.size
+    out = np.empty(n)
+    base = min(max(float(s0), s_min), length)
+    start = 0
+    for _ in range(64):  # vectorised between clamps; a Python loop if clamped very often
+        if start >= n:
+            break
+        cs = np.add.accumulate(np.concatenate([[base], d[start:]]))[1:]
+        bad = (cs < s_min) | (cs > length)
+        if not bad.any():
+            out[start:] = cs
+            start = n
+            break
+        k = int(np.argmax(bad))
+        out[start : start + k] = cs[:k]
+        base = min(max(float(cs[k]), s_min), length)
+        out[start + k] = base
+        start += k + 1
+    for i in range(start, n):
+        base, _ = dead_reckon_step(base, float(d[i]), length, s_min=s_min)
+        out[i] = base
+    at_end = (out <= s_min) | (out >= length)
+    return out, at_end

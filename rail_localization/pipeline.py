@@ -1,0 +1,614 @@
+"""The localization pipeline both nodes drive: encoders → s → 6-DoF pose, fixes → filter.
+
+Plain Python/numpy (no ROS). Feed it encoder samples (``on_joint_state`` or ``on_ticks``),
+fixes (``on_landmark_body``, ``on_landmark_earth``, ``on_navsat``) and (re)initialisations;
+it returns a :class:`PoseEstimate` per encoder update once initialised. Stamps are float
+seconds; positions ECEF (``earth``) m; the trolley faces increasing s.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rail_localization.errors import RailLocalizationError
+from rail_localization.fusion import AlongTrackFilter, FixOutcome
+from rail_localization.geodesy import enu_basis, lla_to_ecef
+from rail_localization.odometry import StepStatus, TwoWheelCombiner, WheelDecoder
+from rail_localization.pose import CovarianceBuilder, PoseSolver, quaternion_from_rows
+
+if TYPE_CHECKING:
+    from rail_localization.track import TrackModel
+
+_RIGHT_TIMEOUT = 0.5  # s: a right-wheel counter older than this is not extrapolated
+_HISTORY = 512  # encoder updates kept to place delayed fixes
+_CLOCK_MISMATCH = 1.0  # s: a fix stamped this much before the history is taken as "now"
+
+
+@dataclass(frozen=True, kw_only=True)
+class PipelineConfig:
+    """All pipeline parameters (SI units)."""
+
+    wheel_radius: float = 0.1  # m, front-left
+    right_wheel_radius: float | None = None  # m; None = wheel_radius
+    ticks_per_revolution: int = 16000
+    wheelbase: float = 1.0  # m, front-left to rear-left
+    base_link_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, body frame
+    max_speed: float = 15.0  # m/s; faster increments are glitches
+    slip_threshold: float = 0.01  # m/s disagreement of the two wheels
+    scale_sigma: float = 0.01  # 1σ prior of the encoder scale error (relative)
+    scale_random_walk: float = 1e-5  # 1/√m
+    random_walk: float = 1e-3  # m/√m along-track random walk
+    landmark_sigma: float = 0.02  # m, 1σ of a landmark fix along track
+    gnss_sigma: float = 0.05  # m, used when a NavSatFix has no covariance
+    gate_probability: float = 0.999  # χ²(1) gate of fixes
+    landmark_match_radius: float = 2.0  # m, detection ↔ surveyed target
+    cross_track_sigma: float = 0.005  # m, model cross-track 1σ
+    orientation_sigma: float = 0.002  # rad, model orientation 1σ
+    fuse: bool = True  # False = pure dead reckoning after initialisation
+    glitch_margin: float = 0.01  # m, added to max_speed × Δt before a jump is a glitch
+    initial_sigma: float = 0.1  # m, 1σ of an explicit initial s or an initialpose
+    slip_history: int = 10  # encoder updates averaged for the "recent speed" of slip checks
+
+    def __post_init__(self) -> None:
+        positive = (
+            "wheel_radius", "ticks_per_revolution", "max_speed", "landmark_sigma",
+            "gnss_sigma", "landmark_match_radius", "initial_sigma", "slip_history",
+        )
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise RailLocalizationError(f"PipelineConfig.{name} must be > 0")
+        nonneg = (
+            "wheelbase", "slip_threshold", "scale_sigma", "scale_random_walk", "random_walk",
+            "cross_track_sigma", "orientation_sigma", "glitch_margin",
+        )
+        for name in nonneg:
+            if not getattr(self, name) >= 0:
+                raise RailLocalizationError(f"PipelineConfig.{name} must be >= 0")
+        if self.right_wheel_radius is not None and not self.right_wheel_radius > 0:
+            raise RailLocalizationError("PipelineConfig.right_wheel_radius must be > 0")
+        if not 0.0 < self.gate_probability < 1.0:
+            raise RailLocalizationError("PipelineConfig.gate_probability must be in (0, 1)")
+        if len(self.base_link_offset) != 3:
+            raise RailLocalizationError("PipelineConfig.base_link_offset must have 3 values")
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """One output pose: base_link in ``earth`` at the encoder stamp."""
+
+    stamp: float  # s
+    s: float  # m, track distance of the front-left wheel
+    position: NDArray[np.float64]  # (3,) ECEF m of base_link
+    quaternion: NDArray[np.float64]  # (4,) xyzw, base_link -> earth
+    covariance: NDArray[np.float64]  # (6, 6) x, y, z, roll, pitch, yaw; position in earth
+    speed: float  # m/s along body x (negative reversing)
+    s_sigma: float  # m, 1σ of s
+    at_end: bool  # s clamped at an end of the model
+    slip: bool  # the two wheels disagreed on this update
+
+
+@dataclass
+class FixRecord:
+    """A fix as offered to the filter (for the offline smoothers).
+
+    ``index``: increments integrated before it; ``s_obs``: observed s referred to that
+    moment (m); ``accepted``: passed the innovation gate (applied online unless fuse=False).
+    """
+
+    stamp: float
+    index: int
+    s_obs: float
+    variance: float  # m²
+    source: str  # "landmark" | "earth" | "gnss" | "initialpose"
+    accepted: bool
+    landmark_id: str | None = None
+
+
+@dataclass
+class Recording:
+    """What the offline smoothers need: s0, every integrated increment, every fix.
+
+    While recording, ``stamps`` and ``increments`` are lists; :meth:`freeze` returns a copy
+    with float arrays. ``increments`` are the combined measured along-track increments (m,
+    signed, before the scale estimate), one per pose output, stamped with the encoder stamp.
+    """
+
+    s0: float
+    init_stamp: float
+    stamps: NDArray[np.float64] | list[float] = field(default_factory=list)
+    increments: NDArray[np.float64] | list[float] = field(default_factory=list)
+    fixes: list[FixRecord] = field(default_factory=list)
+    s0_variance: float = 0.0  # m²
+    s_min: float = 0.0  # m, lowest s of a pose (rear wheel on the model)
+    length: float = math.inf  # m, model length
+
+    def freeze(self) -> Recording:
+        """Copy with ``stamps``/``increments`` as float arrays (N,)."""
+        return replace(
+            self,
+            stamps=np.asarray(self.stamps, dtype=float),
+            increments=np.asarray(self.increments, dtype=float),
+            fixes=list(self.fixes),
+        )
+
+
+@dataclass
+class PipelineDiagnostics:
+    """Counters and state for /diagnostics."""
+
+    messages: int = 0
+    rejected_messages: dict[str, int] = field(default_factory=dict)
+    glitches: int = 0
+    resets: int = 0
+    slip_events: int = 0  # episodes (consecutive slip updates count once)
+    slip_updates: int = 0
+    fixes_accepted: int = 0
+    fixes_rejected: int = 0
+    fix_rejections: dict[str, int] = field(default_factory=dict)
+    end_of_model_events: int = 0
+    initialised: bool = False
+    distance_since_fix: float = 0.0  # m
+    last_innovation: float = math.nan  # m
+    last_nis: float = math.nan
+    last_fix_reason: str = ""
+
+    def reject_message(self, reason: str) -> None:
+        """Count a rejected input message."""
+        self.rejected_messages[reason] = self.rejected_messages.get(reason, 0) + 1
+
+
+def _key(reason: str) -> str:
+    return reason.split(":", 1)[0].split(" (", 1)[0]
+
+
+class Pipeline:
+    """Encoders → s → pose, with online fusion of fixes. One instance per trolley run."""
+
+    def __init__(self, track: TrackModel, config: PipelineConfig, *, record: bool = False) -> None:
+        self.track = track
+        self.config = config
+        self.record = record
+        self.solver = PoseSolver(
+            track, wheelbase=config.wheelbase, base_link_offset=config.base_link_offset
+        )
+        self.filter = AlongTrackFilter(config, length=self.solver.length, s_min=self.solver.s_min)
+        self._cov = CovarianceBuilder(
+            cross_track_sigma=config.cross_track_sigma,
+            orientation_sigma=config.orientation_sigma,
+            base_link_offset=config.base_link_offset,
+        )
+        rl = config.wheel_radius
+        rr = config.right_wheel_radius if config.right_wheel_radius is not None else rl
+        tpr = config.ticks_per_revolution
+        margin = config.glitch_margin
+
+        def dec(r: float, ticks: int | None) -> WheelDecoder:
+            return WheelDecoder(
+                radius=r, max_speed=config.max_speed, margin=margin, ticks_per_revolution=ticks
+            )
+
+        self._angle = (dec(rl, None), dec(rr, None))
+        self._ticks = (dec(rl, tpr), dec(rr, tpr))
+        quant = 2.0 * math.pi * (rl + rr) / tpr  # one count on each wheel
+        self.combiner = TwoWheelCombiner(
+            slip_threshold=config.slip_threshold, quantisation=quant, history=config.slip_history
+        )
+        self.diagnostics = PipelineDiagnostics()
+        self.recording: Recording | None = None
+        self._gate_landmarks = np.array([lm.position for lm in track.landmarks], dtype=float)
+        self._landmark_s = np.asarray(track.landmark_s, dtype=float).ravel()
+        self._landmark_ids = [lm.id for lm in track.landmarks]
+        # right wheel: cumulative left-rail-mapped distance, for stamps between left samples
+        self._right_t: deque[float] = deque(maxlen=2)
+        self._right_d: deque[float] = deque(maxlen=2)
+        self._right_total = 0.0
+        self._right_used: float | None = None
+        self._right_broken = False
+        self._last_stamp = 0.0
+        self._speed = 0.0
+        self._odo = 0.0  # cumulative integrated distance (m), unaffected by fixes
+        self._hist_t: deque[float] = deque(maxlen=_HISTORY)
+        self._hist_odo: deque[float] = deque(maxlen=_HISTORY)
+        self._was_at_end = False
+        self._was_slip = False
+
+    # ------------------------------------------------------------------ state
+    @property
+    def initialised(self) -> bool:
+        """True once s is known (until then no pose is produced)."""
+        return self.filter.initialised
+
+    @property
+    def s(self) -> float:
+        """Current track distance estimate, m (meaningless before initialisation)."""
+        return self.filter.s
+
+    @property
+    def s_min(self) -> float:
+        """Lowest s with a pose (rear wheel on the model), m."""
+        return self.solver.s_min
+
+    # ------------------------------------------------------------ encoders
+    def on_joint_state(
+        self, stamp: float, left_angle: float, right_angle: float
+    ) -> PoseEstimate | None:
+        """Both front wheel angles (rad, cumulative, + forward) at one stamp (s)."""
+        self.diagnostics.messages += 1
+        left, right = self._angle
+        if not (math.isfinite(left_angle) and math.isfinite(right_angle)):
+            self.diagnostics.reject_message("non-finite encoder value")
+            return None
+        if stamp < left.stamp and left.raw is not None:
+            self.diagnostics.reject_message("stamp went backwards")
+            return None
+        self._right_sample(stamp, *right.update(stamp, right_angle))
+        return self._left_sample(stamp, *left.update(stamp, left_angle))
+
+    def on_ticks(self, stamp: float, wheel: str, ticks: int) -> PoseEstimate | None:
+        """A cumulative 32-bit counter of ``wheel`` ("left" | "right"); a pose on each left."""
+        self.diagnostics.messages += 1
+        if wheel == "right":
+            self._right_sample(stamp, *self._ticks[1].update(stamp, int(ticks)))
+            return None
+        if wheel != "left":
+            self.diagnostics.reject_message("unknown wheel")
+            return None
+        return self._left_sample(stamp, *self._ticks[0].update(stamp, int(ticks)))
+
+    def _count_status(self, status: StepStatus) -> None:
+        if status is StepStatus.GLITCH:
+            self.diagnostics.glitches += 1
+        elif status is StepStatus.RESET:
+            self.diagnostics.resets += 1
+        elif status is StepStatus.STALE:
+            self.diagnostics.reject_message("stamp went backwards")
+        elif status is StepStatus.INVALID:
+            self.diagnostics.reject_message("non-finite encoder value")
+
+    def _right_sample(self, stamp: float, d: float, dt: float, status: StepStatus) -> None:
+        if status is StepStatus.OK:
+            self._right_total += d / self.solver.right_rate(self.filter.s)
+        elif status is StepStatus.STALE or status is StepStatus.INVALID:
+            self._count_status(status)
+            return
+        elif status is not StepStatus.FIRST:
+            self._count_status(status)
+            self._right_broken = True
+        self._right_t.append(stamp)
+        self._right_d.append(self._right_total)
+
+    def _right_at(self, stamp: float) -> float | None:
+        """Right cumulative distance at ``stamp`` (interpolated / briefly extrapolated)."""
+        ts, ds = self._right_t, self._right_d
+        if not ts:
+            return None
+        t2, d2 = ts[-1], ds[-1]
+        if len(ts) == 1 or stamp == t2:
+            return d2 if stamp - t2 <= _RIGHT_TIMEOUT else None
+        t1, d1 = ts[0], ds[0]
+        if t2 <= t1:
+            return d2
+        if stamp > t2:
+            if stamp - t2 > _RIGHT_TIMEOUT:
+                return None
+            return d2 + (d2 - d1) / (t2 - t1) * (stamp - t2)
+        if stamp <= t1:
+            return d1
+        return d1 + (d2 - d1) * (stamp - t1) / (t2 - t1)
+
+    def _left_sample(
+        self, stamp: float, d_left: float, dt: float, status: StepStatus
+    ) -> PoseEstimate | None:
+        diag = self.diagnostics
+        if status is StepStatus.STALE or status is StepStatus.INVALID:
+            self._count_status(status)
+            return None
+        left_ok = status is StepStatus.OK or status is StepStatus.FIRST
+        if not left_ok:
+            self._count_status(status)
+        # right increment over the same interval (telescoping: totals stay consistent)
+        r_now = self._right_at(stamp)
+        d_right: float | None = None
+        if r_now is not None:
+            if self._right_used is not None and not self._right_broken:
+                d_right = r_now - self._right_used
+            self._right_used = r_now
+            self._right_broken = False
+        if not self.filter.initialised:
+            self._last_stamp = stamp
+            return None
+        if status is StepStatus.FIRST:
+            d_left, dt = 0.0, 0.0
+            d_right = None
+        elif dt <= 0.0:
+            dt = stamp - self._last_stamp if stamp > self._last_stamp else 0.0
+        d, slip = self.combiner.combine(d_left if left_ok else None, d_right, dt)
+        if slip:
+            diag.slip_updates += 1
+            if not self._was_slip:
+                diag.slip_events += 1
+        self._was_slip = slip
+        self._last_stamp = stamp
+        return self._advance(stamp, d, dt, slip)
+
+    def _advance(self, stamp: float, d: float, dt: float, slip: bool) -> PoseEstimate:
+        f = self.filter
+        c = f.c
+        s = f.predict(d)
+        self._odo += c * d
+        if dt > 0.0:
+            self._speed = c * d / dt
+        at_end = f.at_end
+        if at_end and not self._was_at_end:
+            self.diagnostics.end_of_model_events += 1
+        self._was_at_end = at_end
+        self._hist_t.append(stamp)
+        self._hist_odo.append(self._odo)
+        rec = self.recording
+        if rec is not None:
+            rec.stamps.append(stamp)  # type: ignore[union-attr]
+            rec.increments.append(d)  # type: ignore[union-attr]
+        return self._estimate(stamp, s, slip)
+
+    def _estimate(self, stamp: float, s: float, slip: bool) -> PoseEstimate:
+        f = self.filter
+        p = self.solver.solve(s)
+        var = f.s_variance
+        self.diagnostics.distance_since_fix = f.distance_since_fix
+        return PoseEstimate(
+            stamp, s, np.array(p[:3]), np.array(quaternion_from_rows(*p[3:12])),
+            self._cov.build(p, var), self._speed, math.sqrt(var), f.at_end, slip,
+        )
+
+    def pose(self, stamp: float | None = None) -> PoseEstimate | None:
+        """The pose at the current s (None before initialisation)."""
+        if not self.filter.initialised:
+            return None
+        return self._estimate(self._last_stamp if stamp is None else stamp, self.filter.s, False)
+
+    # --------------------------------------------------------- initialisation
+    def initialise(
+        self,
+        *,
+        s: float | None = None,
+        position: ArrayLike | None = None,
+        navsat: Sequence[float] | None = None,
+        pose: tuple[ArrayLike, ArrayLike] | None = None,
+        sigma: float | None = None,
+        stamp: float | None = None,
+    ) -> float:
+        """(Re)initialise from exactly one of: track distance ``s`` (m), an ECEF base_link
+        ``position`` (m), ``navsat`` = (lat deg, lon deg, ellipsoidal height m), or ``pose`` =
+        (ECEF position, quaternion xyzw). ``sigma``: 1σ of s (m). Returns the s used."""
+        given = [x is not None for x in (s, position, navsat, pose)]
+        if sum(given) != 1:
+            raise RailLocalizationError("initialise needs exactly one of s, position, navsat, pose")
+        cfg = self.config
+        if s is not None:
+            s0, sig, source = float(s), cfg.initial_sigma, "initialpose"
+        elif position is not None:
+            s0, _ = self._project_base_link(np.asarray(position, dtype=float))
+            sig, source = cfg.landmark_sigma, "earth"
+        elif navsat is not None:
+            lat, lon, h = (float(v) for v in navsat)
+            s0, _ = self._project_base_link(lla_to_ecef(lat, lon, h))
+            sig, source = cfg.gnss_sigma, "gnss"
+        else:
+            assert pose is not None
+            s0, _ = self._project_base_link(np.asarray(pose[0], dtype=float))
+            sig, source = cfg.initial_sigma, "initialpose"
+        return self._initialise(s0, cfg_sigma(sigma, sig), stamp, source)
+
+    def _initialise(self, s: float, sigma: float, stamp: float | None, source: str) -> float:
+        t = self._last_stamp if stamp is None else float(stamp)
+        f = self.filter
+        was = f.initialised
+        s0 = f.initialise(s, sigma, keep_scale=True)
+        self._hist_t.clear()
+        self._hist_odo.clear()
+        self._was_at_end = f.at_end
+        if f.at_end:
+            self.diagnostics.end_of_model_events += 1
+        self.diagnostics.initialised = True
+        if self.record:
+            if not was or self.recording is None:
+                self.recording = Recording(
+                    s0=s0, init_stamp=t, s0_variance=sigma**2, s_min=self.solver.s_min,
+                    length=self.solver.length,
+                )
+            else:
+                self.recording.fixes.append(
+                    FixRecord(t, len(self.recording.increments), s0, sigma**2, "initialpose",
+                              True)
+                )
+        return s0
+
+    def on_initial_pose(
+        self,
+        stamp: float,
+        position_ecef: ArrayLike,
+        quaternion: ArrayLike,
+        covariance: ArrayLike | None = None,
+    ) -> float:
+        """(Re)initialise from a pose in earth; ``covariance`` 6×6 (position block used)."""
+        p = np.asarray(position_ecef, dtype=float).reshape(3)
+        s0, _ = self._project_base_link(p)
+        var = self._along_variance(covariance, s0, enu=False)
+        sig = math.sqrt(var) if var is not None else self.config.initial_sigma
+        return self._initialise(s0, sig, stamp, "initialpose")
+
+    # ------------------------------------------------------------------ fixes
+    def _project_base_link(self, p: NDArray[np.float64]) -> tuple[float, float]:
+        """(s, distance to the left rail m) of an observed base_link position p (ECEF)."""
+        left = self.track.left
+        proj = left.closest(p)
+        s = float(np.ravel(proj.s)[0])
+        dist = float(np.ravel(proj.distance)[0])
+        if self.solver.has_offset:  # base_link is off the rail: fixed point of the offset
+            for _ in range(6):  # contracts by ~curvature × |offset| per pass
+                _, R, _ = self.solver.pose(self.solver.clamp(s))
+                proj = left.closest(p - R @ self.solver.offset)
+                s_new = float(np.ravel(proj.s)[0])
+                dist = float(np.ravel(proj.distance)[0])
+                done = abs(s_new - s) < 1e-9
+                s = s_new
+                if done:
+                    break
+        return s, dist
+
+    def _along_variance(
+        self, covariance: ArrayLike | None, s: float, *, enu: bool,
+        point: NDArray[np.float64] | None = None,
+    ) -> float | None:
+        """Variance along the tangent at s (m²) from a 3×3 covariance or a 6×6 one's position
+        block (ECEF, or ENU at ``point`` when ``enu``); None when unknown (absent, zero)."""
+        if covariance is None:
+            return None
+        C = np.asarray(covariance, dtype=float)
+        if C.size == 36:
+            C = C.reshape(6, 6)[:3, :3]
+        elif C.size == 9:
+            C = C.reshape(3, 3)
+        else:
+            return None
+        if not np.all(np.isfinite(C)) or not np.any(C != 0.0):
+            return None
+        t = np.asarray(self.track.left.tangent(self.solver.clamp(s)), dtype=float).reshape(3)
+        if enu:
+            assert point is not None
+            t = enu_basis(point) @ t
+        v = float(t @ C @ t)
+        return v if v > 0.0 else None
+
+    def _s_then(self, stamp: float) -> float:
+        """Estimated s at an earlier ``stamp`` (odometry back from now)."""
+        ts = self._hist_t
+        if not ts or stamp <= 0.0 or stamp >= ts[-1] or stamp < ts[0] - _CLOCK_MISMATCH:
+            return self.filter.s  # current, future, unknown or another clock's stamp: now
+        odo = self._hist_odo
+        i = bisect.bisect_right(ts, stamp)
+        if i == 0:
+            o = odo[0]
+        else:
+            t0, t1 = ts[i - 1], ts[i]
+            w = (stamp - t0) / (t1 - t0) if t1 > t0 else 1.0
+            o = odo[i - 1] + w * (odo[i] - odo[i - 1])
+        return self.solver.clamp(self.filter.s - (self._odo - o))
+
+    def _reject(self, reason: str) -> FixOutcome:
+        d = self.diagnostics
+        d.fixes_rejected += 1
+        k = _key(reason)
+        d.fix_rejections[k] = d.fix_rejections.get(k, 0) + 1
+        d.last_fix_reason = reason
+        return FixOutcome.rejected(reason)
+
+    def _fix(
+        self, stamp: float, s_obs: float, variance: float, source: str,
+        landmark_id: str | None = None,
+    ) -> FixOutcome:
+        f = self.filter
+        out = f.update(s_obs, variance, apply=self.config.fuse)
+        if self.recording is not None:
+            self.recording.fixes.append(
+                FixRecord(stamp, len(self.recording.increments), s_obs, variance, source,
+                          out.accepted, landmark_id)
+            )
+        d = self.diagnostics
+        d.last_innovation, d.last_nis = out.innovation, out.nis
+        d.distance_since_fix = f.distance_since_fix
+        if out.accepted and not self.config.fuse:
+            out = replace(out, accepted=False, reason="fusion disabled (fix passed the gate)")
+        if out.accepted:
+            d.fixes_accepted += 1
+            d.last_fix_reason = out.reason
+        else:
+            d.fixes_rejected += 1
+            k = _key(out.reason)
+            d.fix_rejections[k] = d.fix_rejections.get(k, 0) + 1
+            d.last_fix_reason = out.reason
+        return out
+
+    def on_landmark_body(self, stamp: float, point_body: ArrayLike) -> FixOutcome:
+        """A detected target at ``point_body`` (m, base_link frame) at ``stamp`` (s)."""
+        if not self.filter.initialised:
+            return self._reject("not initialised")
+        if self._landmark_s.size == 0:
+            return self._reject("no surveyed landmarks in the track model")
+        s_then = self._s_then(stamp)
+        pos, R, _ = self.solver.pose(s_then)
+        w = pos + R @ np.asarray(point_body, dtype=float).reshape(3)
+        dist = np.linalg.norm(self._gate_landmarks - w, axis=1)
+        j = int(np.argmin(dist))
+        if dist[j] > self.config.landmark_match_radius:
+            return self._reject(
+                f"no landmark near: nearest {self._landmark_ids[j]} at {dist[j]:.2f} m"
+            )
+        s_w = float(np.ravel(self.track.left.closest(w).s)[0])
+        s_obs = s_then + (float(self._landmark_s[j]) - s_w) + (self.filter.s - s_then)
+        return self._fix(stamp, s_obs, self.config.landmark_sigma**2, "landmark",
+                         self._landmark_ids[j])
+
+    def on_landmark_earth(
+        self, stamp: float, position_ecef: ArrayLike, covariance: ArrayLike | None = None
+    ) -> FixOutcome:
+        """An observed base_link position in earth (m); ``covariance`` 3×3 ECEF m² or None."""
+        p = np.asarray(position_ecef, dtype=float).reshape(3)
+        s_p, dist = self._project_base_link(p)
+        if dist > self.config.landmark_match_radius:
+            return self._reject(f"far from track: {dist:.2f} m from the left rail")
+        var = self._along_variance(covariance, s_p, enu=False)
+        var = self.config.landmark_sigma**2 if var is None else var
+        if not self.filter.initialised:
+            self._initialise(s_p, math.sqrt(var), stamp, "earth")
+            return FixOutcome(True, 0.0, 0.0, "initialised", s_p, var)
+        s_obs = s_p + (self.filter.s - self._s_then(stamp))
+        return self._fix(stamp, s_obs, var, "earth")
+
+    def on_navsat(
+        self,
+        stamp: float,
+        lat_deg: float,
+        lon_deg: float,
+        height_m: float,
+        covariance: ArrayLike | None = None,
+        valid: bool = True,
+    ) -> FixOutcome:
+        """A GNSS fix (WGS84 deg, ellipsoidal m); ``covariance`` 3×3 ENU m² (None: unknown)."""
+        if not valid:
+            return self._reject("invalid GNSS status")
+        vals = (lat_deg, lon_deg, height_m)
+        if not all(math.isfinite(v) for v in vals):
+            return self._reject("invalid GNSS fix: non-finite coordinates")
+        p = lla_to_ecef(*vals)
+        s_p, dist = self._project_base_link(p)
+        var = self._along_variance(covariance, s_p, enu=True, point=p)
+        sigma_h = math.sqrt(var) if var is not None else self.config.gnss_sigma
+        if covariance is not None and np.size(covariance) == 9:
+            c = np.asarray(covariance, dtype=float).reshape(3, 3)
+            sigma_h = math.sqrt(max(float(c[0, 0]), float(c[1, 1]), sigma_h**2))
+        if dist > self.config.landmark_match_radius + 3.0 * sigma_h:
+            return self._reject(f"far from track: {dist:.2f} m from the left rail")
+        var = self.config.gnss_sigma**2 if var is None else var
+        if not self.filter.initialised:
+            self._initialise(s_p, math.sqrt(var), stamp, "gnss")
+            return FixOutcome(True, 0.0, 0.0, "initialised", s_p, var)
+        s_obs = s_p + (self.filter.s - self._s_then(stamp))
+        return self._fix(stamp, s_obs, var, "gnss")
+
+
+def cfg_sigma(sigma: float | None, default: float) -> float:
+    """``sigma`` if given (validated ≥ 0), else ``default``."""
+    if sigma is None:
+        return default
+    if not sigma >= 0.0:
+        raise RailLocalizationError(f"sigma must be >= 0, got {sigma}")
+    return float(sigma)

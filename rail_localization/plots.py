@@ -1,0 +1,159 @@
+"""PNG figures of trajectory errors (the paper's Fig. 6 and 7) and of the run on the track.
+
+Uses matplotlib's object API with the Agg canvas: no display, no global backend change.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from rail_localization.evaluation import Trajectory, TrajectoryErrors
+from rail_localization.geodesy import enu_basis
+
+if TYPE_CHECKING:
+    from rail_localization.track import TrackModel
+
+
+def _time_origin(errors: Mapping[str, TrajectoryErrors], t0: float | None) -> float:
+    if t0 is not None:
+        return t0
+    starts = [e.stamps[0] for e in errors.values() if len(e.stamps)]
+    return float(min(starts)) if starts else 0.0
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    FigureCanvasAgg(fig)
+    fig.savefig(p, dpi=110)
+    return p
+
+
+def plot_position_errors(
+    errors: Mapping[str, TrajectoryErrors],
+    path: str | Path,
+    *,
+    t0: float | None = None,
+    title: str = "Position errors",
+) -> Path:
+    """Fig. 6: x, y, z (ECEF) and Euclidean position errors (m) over time, one line per method."""
+    fig = Figure(figsize=(9, 9), layout="constrained")
+    axes = fig.subplots(4, 1, sharex=True)
+    origin = _time_origin(errors, t0)
+    labels = ("x error [m]", "y error [m]", "z error [m]", "Euclidean [m]")
+    for name, e in errors.items():
+        t = e.stamps - origin
+        for i in range(3):
+            axes[i].plot(t, e.position[:, i], lw=1, label=name)
+        axes[3].plot(t, e.euclidean, lw=1, label=name)
+    for ax, lab in zip(axes, labels, strict=True):
+        ax.set_ylabel(lab)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize="small")
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_orientation_errors(
+    errors: Mapping[str, TrajectoryErrors],
+    path: str | Path,
+    *,
+    t0: float | None = None,
+    title: str = "Orientation errors",
+) -> Path:
+    """Fig. 7: roll, pitch, yaw errors (deg) of R_truthᵀ R_est over time, one line per method."""
+    fig = Figure(figsize=(9, 7), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    origin = _time_origin(errors, t0)
+    for name, e in errors.items():
+        for i in range(3):
+            axes[i].plot(e.stamps - origin, e.rpy_deg[:, i], lw=1, label=name)
+    for ax, lab in zip(axes, ("roll [deg]", "pitch [deg]", "yaw [deg]"), strict=True):
+        ax.set_ylabel(lab)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize="small")
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_trajectory(
+    path: str | Path,
+    *,
+    truth: Trajectory | None = None,
+    estimates: Mapping[str, Trajectory] | None = None,
+    track: TrackModel | None = None,
+    title: str = "Trajectory on the track (local ENU)",
+) -> Path:
+    """Plan view (east, north, m) in a local ENU plane at the first point: rails, targets, runs."""
+    estimates = dict(estimates or {})
+    ref: np.ndarray | None = None
+    if truth is not None and len(truth):
+        ref = truth.positions[0]
+    elif track is not None:
+        ref = np.asarray(track.position(0.0), dtype=float)
+    else:
+        ref = next((t.positions[0] for t in estimates.values() if len(t)), None)
+    if ref is None:
+        raise ValueError("plot_trajectory: nothing to plot")
+    basis = enu_basis(ref)
+
+    def enu(p: np.ndarray) -> np.ndarray:
+        return (np.atleast_2d(p) - ref) @ basis.T
+
+    fig = Figure(figsize=(8, 8), layout="constrained")
+    ax = fig.subplots()
+    if track is not None:
+        s = np.linspace(0.0, track.length, 600)
+        left = enu(np.asarray(track.position(s)))
+        right = enu(np.asarray(track.right.position(np.linspace(0.0, track.right.length, 600))))
+        ax.plot(left[:, 0], left[:, 1], color="0.5", lw=1, label="left rail (model)")
+        ax.plot(right[:, 0], right[:, 1], color="0.7", lw=1, label="right rail (model)")
+        if track.landmarks:
+            lm = enu(np.array([m.position for m in track.landmarks]))
+            ax.scatter(lm[:, 0], lm[:, 1], marker="*", s=80, color="tab:red", label="targets")
+            for m, xy in zip(track.landmarks, lm, strict=True):
+                ax.annotate(m.id, xy[:2], textcoords="offset points", xytext=(4, 4), fontsize=8)
+    if truth is not None and len(truth):
+        t = enu(truth.positions)
+        ax.plot(t[:, 0], t[:, 1], color="k", lw=2, alpha=0.4, label="ground truth")
+    for name, tr in estimates.items():
+        if len(tr):
+            e = enu(tr.positions)
+            ax.plot(e[:, 0], e[:, 1], lw=1, label=name)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def write_plots(
+    directory: str | Path,
+    errors: Mapping[str, TrajectoryErrors],
+    *,
+    truth: Trajectory | None = None,
+    estimates: Mapping[str, Trajectory] | None = None,
+    track: TrackModel | None = None,
+) -> list[Path]:
+    """Write position_errors.png, orientation_errors.png and (with truth/track) trajectory.png."""
+    d = Path(directory)
+    t0 = None if truth is None or not len(truth) else float(truth.stamps[0])
+    out = [
+        plot_position_errors(errors, d / "position_errors.png", t0=t0),
+        plot_orientation_errors(errors, d / "orientation_errors.png", t0=t0),
+    ]
+    if truth is not None or track is not None or estimates:
+        out.append(
+            plot_trajectory(d / "trajectory.png", truth=truth, estimates=estimates, track=track)
+        )
+    return out

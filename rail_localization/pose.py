@@ -1,0 +1,408 @@
+"""6-DoF pose of the trolley from its track distance (paper §3.3), and its covariance.
+
+Three wheel contact points define the body frame (REP 103): front-left ``F_l`` at ``s`` on
+the left rail; front-right ``F_r`` = closest right-rail point to ``F_l``; rear-left ``R_l`` =
+left-rail point ``wheelbase`` m (Euclidean) behind ``F_l``. Body x = unit(R_l→F_l),
+z = unit(x × (F_r→F_l)), y = z × x. base_link = ``F_l + R · base_link_offset``. Positions
+are ECEF (``earth``), quaternions xyzw rotate base_link into ``earth``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import CubicSpline
+from scipy.spatial.transform import Rotation
+
+from rail_localization.errors import RailLocalizationError, TrackRangeError
+
+if TYPE_CHECKING:
+    from rail_localization.track import RailSpline, TrackModel
+
+Vec = NDArray[np.float64]
+
+_NEWTON_TOL = 1e-10  # m
+_NEWTON_MAX = 12
+
+
+def rear_s_min(track: TrackModel, wheelbase: float) -> float:
+    """Smallest front-left ``s`` (m) whose rear-left wheel is still on the model."""
+    if wheelbase <= 0.0:
+        return 0.0
+    return float(track.left.at_chord(0.0, wheelbase, 1))
+
+
+def quaternion_from_matrix(R: ArrayLike) -> tuple[float, float, float, float]:
+    """Unit quaternion (x, y, z, w), w ≥ 0, of a 3×3 rotation matrix (Shepperd's method)."""
+    m = np.asarray(R, dtype=float).reshape(9).tolist()
+    return quaternion_from_rows(*m)
+
+
+def body_axes(front_left: ArrayLike, front_right: ArrayLike, rear_left: ArrayLike) -> Vec:
+    """Rotation matrix(es) body→earth with columns x, y, z from the three wheel points.
+
+    Inputs (3,) or (N, 3), ECEF m; output (3, 3) or (N, 3, 3).
+    """
+    fl = np.asarray(front_left, dtype=float)
+    x = fl - np.asarray(rear_left, dtype=float)
+    x = x / np.linalg.norm(x, axis=-1, keepdims=True)
+    z = np.cross(x, fl - np.asarray(front_right, dtype=float))
+    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=-1)
+
+
+def _check_range(s: NDArray[np.float64], lo: float, hi: float, clamp: bool) -> Vec:
+    if clamp:
+        return np.clip(s, lo, hi)
+    bad = (s < lo - 1e-9) | (s > hi + 1e-9) | ~np.isfinite(s)
+    if bad.any():
+        raise TrackRangeError(
+            f"track distance {s[bad][0]!r} m outside [{lo:.6g}, {hi:.6g}] where the pose is "
+            "defined (rear wheel on the model)"
+        )
+    return np.clip(s, lo, hi)
+
+
+def _rear_wheels(track: TrackModel, s: Vec, front: Vec, wheelbase: float) -> Vec:
+    """Rear-left points: vectorised Newton on |P(σ) − F| = wheelbase behind each s (at_chord
+    for any that does not converge)."""
+    left = track.left
+    sig = np.clip(s - wheelbase, 0.0, None)
+    for _ in range(_NEWTON_MAX):
+        v = np.asarray(left.position(sig), dtype=float) - front
+        T = np.asarray(left.tangent(sig), dtype=float)
+        dist = np.linalg.norm(v, axis=1)
+        gp = np.einsum("ij,ij->i", v, T) / np.maximum(dist, 1e-300)
+        good = gp < -1e-3
+        step = np.where(good, -(dist - wheelbase) / np.where(good, gp, -1.0), 0.0)
+        sig = np.clip(sig + step, 0.0, s)
+        if np.max(np.abs(step)) < _NEWTON_TOL:
+            break
+    P = np.asarray(left.position(sig), dtype=float).reshape(-1, 3)
+    bad = np.abs(np.linalg.norm(P - front, axis=1) - wheelbase) > 1e-8
+    for i in np.flatnonzero(bad):
+        P[i] = left.position(left.at_chord(float(s[i]), wheelbase, -1))
+    return P
+
+
+def poses_at(
+    track: TrackModel,
+    s: ArrayLike,
+    *,
+    wheelbase: float,
+    base_link_offset: Sequence[float] = (0.0, 0.0, 0.0),
+    clamp: bool = False,
+) -> tuple[Vec, Vec]:
+    """Poses at track distances ``s`` (N,) m -> (positions (N, 3) ECEF, quaternions (N, 4) xyzw).
+
+    ``s`` must lie in ``[rear_s_min, length]`` (TrackRangeError otherwise) unless ``clamp``.
+    """
+    s_arr = np.atleast_1d(np.asarray(s, dtype=float)).ravel()
+    if s_arr.size == 0:
+        return np.zeros((0, 3)), np.zeros((0, 4))
+    s_min = rear_s_min(track, wheelbase)
+    s_arr = _check_range(s_arr, s_min, track.length, clamp)
+    front = np.asarray(track.left.position(s_arr), dtype=float).reshape(-1, 3)
+    right = np.asarray(track.right.closest(front).point, dtype=float).reshape(-1, 3)
+    rear = _rear_wheels(track, s_arr, front, wheelbase)
+    R = body_axes(front, right, rear)
+    pos = front + R @ np.asarray(base_link_offset, dtype=float)
+    return pos, Rotation.from_matrix(R).as_quat()
+
+
+def pose_at(
+    track: TrackModel,
+    s: float,
+    *,
+    wheelbase: float,
+    base_link_offset: Sequence[float] = (0.0, 0.0, 0.0),
+) -> tuple[Vec, Vec]:
+    """Pose at one track distance ``s`` (m) -> (position (3,) ECEF, quaternion (4,) xyzw)."""
+    p, q = poses_at(track, [s], wheelbase=wheelbase, base_link_offset=base_link_offset)
+    return p[0], q[0]
+
+
+def _skew(r: Vec) -> Vec:
+    """Cross-product matrix(es) of r (..., 3) -> (..., 3, 3)."""
+    out = np.zeros((*r.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -r[..., 2], r[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = r[..., 2], -r[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -r[..., 1], r[..., 0]
+    return out
+
+
+def pose_covariance(
+    tangent: ArrayLike,
+    s_variance: ArrayLike,
+    *,
+    cross_track_sigma: float,
+    orientation_sigma: float,
+    offset_world: ArrayLike | None = None,
+) -> Vec:
+    """6×6 pose covariance(s), REP 103 order (x, y, z, roll, pitch, yaw), position in earth.
+
+    Position: ``σ_s²·t tᵀ + cross_track_sigma²·(I − t tᵀ)`` for the unit tangent ``t``;
+    rotation block ``orientation_sigma²·I``; with ``offset_world`` (R · base_link_offset, m)
+    the orientation error's lever arm is added to the position (and the cross terms). Built as
+    ``J D Jᵀ`` with ``D ≥ 0`` (negative variances clipped to 0), so it is symmetric PSD by
+    construction. ``tangent`` (3,) or (N, 3), ``s_variance`` m² scalar or (N,).
+    """
+    t = np.asarray(tangent, dtype=float)
+    var = np.maximum(np.asarray(s_variance, dtype=float), 0.0)
+    ct2 = cross_track_sigma**2
+    o2 = orientation_sigma**2
+    tt = t[..., :, None] * t[..., None, :]
+    pos = ct2 * np.eye(3) + (var[..., None, None] - ct2) * tt
+    cov = np.zeros((*t.shape[:-1], 6, 6))
+    cov[..., 3:, 3:] = o2 * np.eye(3)
+    if offset_world is not None:
+        A = -_skew(np.asarray(offset_world, dtype=float))  # δp = δθ × r = −[r]× δθ
+        cross = o2 * A
+        pos = pos + o2 * (A @ np.swapaxes(A, -1, -2))
+        cov[..., :3, 3:] = cross
+        cov[..., 3:, :3] = np.swapaxes(cross, -1, -2)
+    cov[..., :3, :3] = 0.5 * (pos + np.swapaxes(pos, -1, -2))
+    return cov
+
+
+class _LamRail:
+    """Scalar λ-domain evaluation of a rail's spline (pure Python Horner: ~1 µs a call).
+
+    Rebuilt with CubicSpline from the rail's public knots (λ) and control points, i.e. the
+    same not-a-knot interpolation as the model, and checked against ``rail.position``.
+    """
+
+    def __init__(self, rail: RailSpline, origin: Vec) -> None:
+        knots = np.asarray(rail.knots, dtype=float)
+        pts = np.asarray(rail.position(np.asarray(rail.s_knots, dtype=float)), dtype=float)
+        sp = CubicSpline(knots, pts - origin, axis=0, bc_type="not-a-knot")
+        n = len(knots) - 1
+        self._C = [tuple(row) for row in sp.c.transpose(1, 0, 2).reshape(n, 12).tolist()]
+        self._k = knots.tolist()
+        self._n = n
+        self.end = float(knots[-1])
+        mid = 0.5 * (knots[1:] + knots[:-1])
+        ref = np.asarray(rail.position(np.asarray(rail.s_of_lam(mid), dtype=float)), dtype=float)
+        self.max_error = float(np.max(np.abs(sp(mid) - (ref - origin))))
+
+    def eval(self, lam: float) -> tuple[float, ...]:
+        """(P, dP/dλ, d²P/dλ²) at λ, P relative to the solver origin."""
+        i = bisect.bisect_right(self._k, lam) - 1
+        if i < 0:
+            i = 0
+        elif i >= self._n:
+            i = self._n - 1
+        t = lam - self._k[i]
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._C[i]
+        return (
+            ((a0 * t + b0) * t + c0) * t + d0,
+            ((a1 * t + b1) * t + c1) * t + d1,
+            ((a2 * t + b2) * t + c2) * t + d2,
+            (3.0 * a0 * t + 2.0 * b0) * t + c0,
+            (3.0 * a1 * t + 2.0 * b1) * t + c1,
+            (3.0 * a2 * t + 2.0 * b2) * t + c2,
+            6.0 * a0 * t + 2.0 * b0,
+            6.0 * a1 * t + 2.0 * b1,
+            6.0 * a2 * t + 2.0 * b2,
+        )
+
+
+class PoseSolver:
+    """Fast scalar pose for the live pipeline: the same geometry as :func:`poses_at`.
+
+    The front-left point comes from the model's scalar ``position_tangent(s)``; the
+    front-right (closest right-rail point) and rear-left (chord = wheelbase) points from Newton
+    iterations in the rails' λ domain, started from tables on a ``table_step`` m grid, to
+    ~1e-12 m. Pure-Python arithmetic: no per-call numpy/scipy overhead.
+    """
+
+    def __init__(
+        self,
+        track: TrackModel,
+        *,
+        wheelbase: float,
+        base_link_offset: Sequence[float] = (0.0, 0.0, 0.0),
+        table_step: float = 1.0,
+    ) -> None:
+        if not wheelbase > 0.0:
+            raise RailLocalizationError(f"wheelbase must be > 0 m, got {wheelbase!r}")
+        self.track = track
+        self.wheelbase = float(wheelbase)
+        off = np.asarray(base_link_offset, dtype=float).reshape(3)
+        self.offset = off
+        self._off = tuple(off.tolist())
+        self.has_offset = bool(np.any(off != 0.0))
+        self.length = float(track.length)
+        self.s_min = rear_s_min(track, self.wheelbase)
+        origin = np.asarray(track.left.position(0.0), dtype=float)
+        self._origin = tuple(origin.tolist())
+        self._left = _LamRail(track.left, origin)
+        self._right = _LamRail(track.right, origin)
+        n = max(2, math.ceil(self.length / table_step) + 1)
+        grid = np.linspace(0.0, self.length, n)
+        self._grid = grid.tolist()
+        self._h = float(grid[1] - grid[0])
+        self._lam_left = np.asarray(track.left.lam_of_s(grid), dtype=float).tolist()
+        proj = track.right.closest(np.asarray(track.left.position(grid), dtype=float))
+        self._lam_right = np.asarray(proj.lam, dtype=float).tolist()
+        self._rate = np.asarray(track.right_rate(grid), dtype=float).tolist()
+        self._pt = track.left.position_tangent
+        self._last_s: float | None = None
+        self._last: tuple[float, ...] = ()
+
+    @property
+    def model_mismatch(self) -> float:
+        """Largest difference (m) of the λ-domain evaluators from the model at mid-segments."""
+        return max(self._left.max_error, self._right.max_error)
+
+    def _interp(self, table: list[float], s: float) -> float:
+        i = int(s / self._h)
+        if i < 0:
+            i = 0
+        elif i >= len(table) - 1:
+            i = len(table) - 2
+        w = (s - self._grid[i]) / self._h
+        return table[i] + w * (table[i + 1] - table[i])
+
+    def right_rate(self, s: float) -> float:
+        """d right_s / d s_left at ``s`` (table): right-rail increment = rate × left one."""
+        return self._interp(self._rate, min(max(s, 0.0), self.length))
+
+    def clamp(self, s: float) -> float:
+        """``s`` clamped to ``[s_min, length]`` (m), where the pose is defined."""
+        return min(max(s, self.s_min), self.length)
+
+    def solve(self, s: float) -> tuple[float, ...]:
+        """Pose at ``s`` in ``[s_min, length]`` as floats: base_link position (3, ECEF m),
+        rotation body→earth row-major (9), left-rail unit tangent (3)."""
+        if s == self._last_s:
+            return self._last
+        F, T = self._pt(s)
+        ox, oy, oz = self._origin
+        fx, fy, fz = F.tolist()
+        fx, fy, fz = fx - ox, fy - oy, fz - oz
+        # front-right: Newton on g(λ) = (P − F)·P' = 0 on the right rail
+        rr = self._right
+        lam = self._interp(self._lam_right, s)
+        for _ in range(_NEWTON_MAX):
+            px, py, pz, dx, dy, dz, ex, ey, ez = rr.eval(lam)
+            rx, ry, rz = px - fx, py - fy, pz - fz
+            g = rx * dx + ry * dy + rz * dz
+            n1 = dx * dx + dy * dy + dz * dz
+            gp = n1 + rx * ex + ry * ey + rz * ez
+            step = -g / (gp if gp > 0.1 * n1 else n1)
+            new = min(max(lam + step, 0.0), rr.end)
+            step = new - lam
+            if abs(step) < 1e-5:  # quadratic convergence: a linear step finishes it
+                px, py, pz = px + step * dx, py + step * dy, pz + step * dz
+                break
+            lam = new
+        rx_, ry_, rz_ = px, py, pz
+        # rear-left: Newton on |P(λ) − F| = wheelbase behind F on the left rail
+        ll = self._left
+        L = self.wheelbase
+        lam = self._interp(self._lam_left, s - L)
+        for _ in range(_NEWTON_MAX):
+            px, py, pz, dx, dy, dz, _, _, _ = ll.eval(lam)
+            vx, vy, vz = px - fx, py - fy, pz - fz
+            dist = math.sqrt(vx * vx + vy * vy + vz * vz)
+            gp = (vx * dx + vy * dy + vz * dz) / dist if dist > 0.0 else 0.0
+            if gp >= -1e-3:  # not a point behind F: let the model's own search decide
+                lam = float(self.track.left.lam_of_s(self.track.left.at_chord(s, L, -1)))
+                px, py, pz = ll.eval(lam)[:3]
+                break
+            step = -(dist - L) / gp
+            new = min(max(lam + step, 0.0), ll.end)
+            step = new - lam
+            if abs(step) < 1e-5:
+                px, py, pz = px + step * dx, py + step * dy, pz + step * dz
+                break
+            lam = new
+        # body axes: x = unit(R_l→F_l), z = unit(x × (F_r→F_l)), y = z × x
+        xx, xy, xz = fx - px, fy - py, fz - pz
+        n = math.sqrt(xx * xx + xy * xy + xz * xz)
+        xx, xy, xz = xx / n, xy / n, xz / n
+        ux, uy, uz = fx - rx_, fy - ry_, fz - rz_
+        zx, zy, zz = xy * uz - xz * uy, xz * ux - xx * uz, xx * uy - xy * ux
+        n = math.sqrt(zx * zx + zy * zy + zz * zz)
+        zx, zy, zz = zx / n, zy / n, zz / n
+        yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+        bx, by, bz = fx + ox, fy + oy, fz + oz
+        if self.has_offset:
+            a, b, c = self._off
+            bx += xx * a + yx * b + zx * c
+            by += xy * a + yy * b + zy * c
+            bz += xz * a + yz * b + zz * c
+        tx, ty, tz = T.tolist()
+        self._last_s = s
+        self._last = (bx, by, bz, xx, yx, zx, xy, yy, zy, xz, yz, zz, tx, ty, tz)
+        return self._last
+
+    def pose(self, s: float) -> tuple[Vec, Vec, Vec]:
+        """(base_link position (3,), rotation body→earth (3, 3), tangent (3,)) at s as arrays."""
+        v = self.solve(s)
+        return np.array(v[:3]), np.array(v[3:12]).reshape(3, 3), np.array(v[12:])
+
+
+def quaternion_from_rows(
+    m00: float, m01: float, m02: float, m10: float, m11: float, m12: float,
+    m20: float, m21: float, m22: float,
+) -> tuple[float, float, float, float]:
+    """Unit quaternion (x, y, z, w), w ≥ 0, of a rotation matrix given row by row."""
+    tr = m00 + m11 + m22
+    if tr >= m00 and tr >= m11 and tr >= m22:
+        w4 = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        x, y, z, w = (m21 - m12) / w4, (m02 - m20) / w4, (m10 - m01) / w4, 0.25 * w4
+    elif m00 >= m11 and m00 >= m22:
+        x4 = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
+        x, y, z, w = 0.25 * x4, (m01 + m10) / x4, (m02 + m20) / x4, (m21 - m12) / x4
+    elif m11 >= m22:
+        y4 = 2.0 * math.sqrt(max(1.0 - m00 + m11 - m22, 0.0))
+        x, y, z, w = (m01 + m10) / y4, 0.25 * y4, (m12 + m21) / y4, (m02 - m20) / y4
+    else:
+        z4 = 2.0 * math.sqrt(max(1.0 - m00 - m11 + m22, 0.0))
+        x, y, z, w = (m02 + m20) / z4, (m12 + m21) / z4, 0.25 * z4, (m10 - m01) / z4
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if w < 0.0:
+        n = -n
+    return x / n, y / n, z / n, w / n
+
+
+class CovarianceBuilder:
+    """Fast :func:`pose_covariance` for one configuration (hot path of the pipeline)."""
+
+    def __init__(
+        self, *, cross_track_sigma: float, orientation_sigma: float,
+        base_link_offset: Sequence[float] = (0.0, 0.0, 0.0),
+    ) -> None:
+        self.ct2 = cross_track_sigma**2
+        self.o2 = orientation_sigma**2
+        self.offset = np.asarray(base_link_offset, dtype=float).reshape(3)
+        self.has_offset = bool(np.any(self.offset != 0.0))
+        self._template = np.zeros((6, 6))
+        self._template[3:, 3:] = self.o2 * np.eye(3)
+
+    def build(self, pose: tuple[float, ...], s_variance: float) -> Vec:
+        """6×6 covariance of a :meth:`PoseSolver.solve` result with var(s) in m²."""
+        if self.has_offset:
+            R = np.array(pose[3:12]).reshape(3, 3)
+            return pose_covariance(
+                np.array(pose[12:15]), s_variance, cross_track_sigma=math.sqrt(self.ct2),
+                orientation_sigma=math.sqrt(self.o2), offset_world=R @ self.offset,
+            )
+        tx, ty, tz = pose[12], pose[13], pose[14]
+        ct2 = self.ct2
+        k = (s_variance if s_variance > 0.0 else 0.0) - ct2
+        cov = self._template.copy()
+        cov[:3, :3] = (
+            (ct2 + k * tx * tx, k * tx * ty, k * tx * tz),
+            (k * tx * ty, ct2 + k * ty * ty, k * ty * tz),
+            (k * tx * tz, k * ty * tz, ct2 + k * tz * tz),
+        )
+        return cov

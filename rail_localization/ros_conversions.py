@@ -1,0 +1,169 @@
+"""PoseEstimate and diagnostics to rclpy messages; float-second stamps ⇄ builtin_interfaces/Time.
+
+Frames: the pose is in ``frame_id`` (``earth``, ECEF EPSG:4978), the twist in
+``child_frame_id`` (``base_link``, REP 103 body axes). Covariances are 6×6 row-major in
+REP 103 order (x, y, z, roll, pitch, yaw).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from numpy.typing import ArrayLike, NDArray
+from std_msgs.msg import Float64
+
+LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
+          "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
+
+# Smallest variance put on the diagonal so that a covariance stays positive definite.
+_VAR_FLOOR = 1e-12
+
+
+def to_time(t: float) -> Time:
+    """Float seconds to a builtin_interfaces/Time (exact to the nanosecond)."""
+    sec, nsec = divmod(round(float(t) * 1e9), 1_000_000_000)
+    return Time(sec=int(sec), nanosec=int(nsec))
+
+
+def from_time(stamp: Any) -> float:
+    """A builtin_interfaces/Time (or a message with ``header.stamp``) to float seconds."""
+    if hasattr(stamp, "header"):
+        stamp = stamp.header.stamp
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def is_zero(stamp: Any) -> bool:
+    """True for the unset stamp 0 s 0 ns."""
+    return stamp.sec == 0 and stamp.nanosec == 0
+
+
+def stamp_or_now(msg_stamp: Any, clock: Any) -> float:
+    """The message stamp in float seconds, or the clock's now when the stamp is zero."""
+    if is_zero(msg_stamp):
+        return clock.now().nanoseconds * 1e-9
+    return from_time(msg_stamp)
+
+
+def twist_covariance(
+    speed: float,
+    angular: ArrayLike,
+    *,
+    speed_sigma: float,
+    orientation_sigma: float,
+) -> NDArray[np.float64]:
+    """6×6 twist covariance in base_link for a rail vehicle.
+
+    ``speed_sigma`` (m/s) is the 1σ of the forward speed; the lateral and vertical
+    velocities are zero by the rail constraint, up to the model's orientation error
+    (``orientation_sigma``, rad) turning forward speed sideways; the angular rate (rad/s)
+    follows the geometry, so its relative error is that of the speed.
+    """
+    w = np.asarray(angular, dtype=float).reshape(3)
+    v = abs(float(speed))
+    rel = speed_sigma / v if v > 1e-9 else 1.0
+    var = np.empty(6)
+    var[0] = speed_sigma**2
+    var[1:3] = (v * orientation_sigma) ** 2
+    var[3:6] = (np.abs(w) * min(rel, 1.0)) ** 2
+    return np.diag(np.maximum(var, _VAR_FLOOR))
+
+
+def odometry_msg(
+    est: Any,
+    *,
+    frame_id: str,
+    child_frame_id: str,
+    angular: ArrayLike = (0.0, 0.0, 0.0),
+    twist_cov: NDArray[np.float64] | None = None,
+) -> Odometry:
+    """nav_msgs/Odometry of a PoseEstimate: pose in ``frame_id``, twist in ``child_frame_id``.
+
+    ``angular`` is the body angular velocity (rad/s); ``twist_cov`` the 6×6 twist covariance
+    (default: the speed and rates given a 1σ of 1 % plus a 1 mm/s floor).
+    """
+    msg = Odometry()
+    msg.header.stamp = to_time(est.stamp)
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    _fill_pose(msg.pose.pose, est)
+    msg.pose.covariance = np.ascontiguousarray(est.covariance, dtype=float).reshape(36)
+    w = np.asarray(angular, dtype=float).reshape(3)
+    msg.twist.twist.linear.x = float(est.speed)
+    msg.twist.twist.angular.x, msg.twist.twist.angular.y, msg.twist.twist.angular.z = (
+        float(w[0]), float(w[1]), float(w[2]))
+    if twist_cov is None:
+        twist_cov = twist_covariance(est.speed, w, speed_sigma=0.01 * abs(est.speed) + 1e-3,
+                                     orientation_sigma=0.0)
+    msg.twist.covariance = np.ascontiguousarray(twist_cov, dtype=float).reshape(36)
+    return msg
+
+
+def _fill_pose(pose: Any, est: Any) -> None:
+    p = est.position
+    q = est.quaternion
+    pose.position.x, pose.position.y, pose.position.z = float(p[0]), float(p[1]), float(p[2])
+    o = pose.orientation
+    o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+
+
+def pose_stamped_msg(est: Any, *, frame_id: str) -> PoseStamped:
+    """geometry_msgs/PoseStamped of a PoseEstimate (pose of base_link in ``frame_id``)."""
+    msg = PoseStamped()
+    msg.header.stamp = to_time(est.stamp)
+    msg.header.frame_id = frame_id
+    _fill_pose(msg.pose, est)
+    return msg
+
+
+def float64_msg(value: float) -> Float64:
+    """std_msgs/Float64 of a value (the track distance s, m)."""
+    return Float64(data=float(value))
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else f"{value:.9g}"
+    if isinstance(value, (np.floating, np.integer)):
+        return _text(value.item())
+    return str(value)
+
+
+def diagnostics_msg(
+    *,
+    stamp: float,
+    name: str,
+    level: str,
+    message: str,
+    values: Mapping[str, Any] | Sequence[tuple[str, Any]],
+    hardware_id: str = "",
+) -> DiagnosticArray:
+    """diagnostic_msgs/DiagnosticArray with one DiagnosticStatus.
+
+    ``level`` is ``OK``, ``WARN``, ``ERROR`` or ``STALE``; ``values`` the key-value pairs
+    (numbers printed in full precision, bools as true/false).
+    """
+    items = values.items() if isinstance(values, Mapping) else values
+    status = DiagnosticStatus(
+        level=LEVELS[level],
+        name=name,
+        message=message,
+        hardware_id=hardware_id,
+        values=[KeyValue(key=str(k), value=_text(v)) for k, v in items],
+    )
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = to_time(stamp)
+    return msg
+
+
+def diagnostics_values(msg: DiagnosticArray) -> dict[str, str]:
+    """The key-value pairs of the first status of a DiagnosticArray (for tests and tools)."""
+    return {kv.key: kv.value for kv in msg.status[0].values} if msg.status else {}

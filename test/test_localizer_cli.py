@@ -1,0 +1,185 @@
+"""`localizer` as a user runs it: the console script with a params file, driven over DDS."""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rcl_interfaces.srv import GetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from test_localizer_node import RIGHT_RATE, WHEEL_RADIUS, write_helix_track
+
+EXE = Path(sys.executable).parent / "localizer"
+START_TIMEOUT = 30.0  # s: a cold start imports numpy, scipy, pyproj and rclpy on a busy machine
+
+
+def _params_file(path: Path, track: Path, **extra: Any) -> Path:
+    lines = ["/**:", "  ros__parameters:", f"    track_file: {track}",
+             f"    wheel_radius: {WHEEL_RADIUS}", "    ticks_per_revolution: 16000",
+             "    encoder_input: joint_state", "    left_wheel_joint: front_left_wheel_joint",
+             "    right_wheel_joint: front_right_wheel_joint", "    wheelbase: 1.0",
+             "    frame_id: earth", "    child_frame_id: base_link"]
+    lines += [f"    {k}: {v}" for k, v in extra.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("cli")
+    track = write_helix_track(d / "helix_track.yaml")
+    return {"dir": d, "track": track,
+            "params": _params_file(d / "line.yaml", track, initial_track_distance=10.0,
+                                   diagnostics_period=0.25)}
+
+
+def _start(*args: str, cwd: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen([str(EXE), *args], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def test_help_without_ros(tmp_path: Path) -> None:
+    out = subprocess.run([str(EXE), "--help"], capture_output=True, text=True, timeout=60,
+                         cwd=tmp_path)
+    assert out.returncode == 0
+    assert "usage: localizer" in out.stdout and "--params-file" in out.stdout
+    assert "track_file" in out.stdout
+    bad = subprocess.run([str(EXE), "--frobnicate"], capture_output=True, text=True, timeout=60,
+                         cwd=tmp_path)
+    assert bad.returncode == 2 and "--frobnicate" in bad.stderr
+
+
+def test_bad_parameters_one_line_error(files: dict[str, Path]) -> None:
+    d = files["dir"]
+    broken = d / "broken_track.yaml"
+    broken.write_text("crs: EPSG:4978\nleft_rail: [[0, 0, 0]]\nright_rail: []\n")
+    cases = {
+        "missing track": (["-p", "track_file:=no_such_line.yaml"], "track_file"),
+        "bad radius": (["-p", "wheel_radius:=-0.1"], "wheel_radius = -0.1"),
+        "zero radius": (["-p", "wheel_radius:=0.0"], "wheel_radius = 0.0"),
+        "encoder input": (["-p", "encoder_input:=quadrature"], "encoder_input = 'quadrature'"),
+        "beyond track": (["-p", "initial_track_distance:=1e6"], "initial_track_distance"),
+        "broken track": (["-p", f"track_file:={broken}"], "broken_track.yaml"),
+    }
+    procs = {name: _start("--ros-args", "--params-file", str(files["params"]), *extra, cwd=d)
+             for name, (extra, _) in cases.items()}
+    for name, proc in procs.items():
+        _, err = proc.communicate(timeout=60)
+        lines = err.strip().splitlines()
+        assert proc.returncode not in (0, None), name
+        assert "Traceback" not in err, f"{name}: {err}"
+        assert len(lines) == 1, f"{name}: {err}"
+        assert lines[0].startswith("localizer: error: "), f"{name}: {err}"
+        assert cases[name][1] in lines[0], f"{name}: {err}"
+
+
+class Driver:
+    def __init__(self) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("cli_test_driver", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.odom: list[Odometry] = []
+        self.diag: list[DiagnosticArray] = []
+
+    def spin_until(self, cond: Any, what: str, timeout: float) -> None:
+        end = time.monotonic() + timeout
+        while not cond():
+            assert time.monotonic() < end, f"timed out waiting for {what}"
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def driver() -> Iterator[Driver]:
+    d = Driver()
+    yield d
+    d.close()
+
+
+def _stop(proc: subprocess.Popen[str], sig: int) -> float:
+    """Send ``sig``; return the seconds until the process exited."""
+    start = time.monotonic()
+    proc.send_signal(sig)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise
+    return time.monotonic() - start
+
+
+def test_runs_answers_publishes_and_stops_on_signals(files: dict[str, Path], driver: Driver):
+    d = files["dir"]
+    main = _start("--ros-args", "--params-file", str(files["params"]), cwd=d)
+    second = _start("--ros-args", "--params-file", str(files["params"]), "-r", "__ns:=/second",
+                    cwd=d)
+    try:
+        node = driver.node
+        pub = node.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
+        node.create_subscription(Odometry, "odom", driver.odom.append, 10)
+        node.create_subscription(DiagnosticArray, "/diagnostics", driver.diag.append, 10)
+        client = node.create_client(GetParameters, "/localizer/get_parameters")
+        driver.spin_until(lambda: pub.get_subscription_count() > 0
+                          and node.count_publishers("odom") > 0
+                          and node.count_publishers("/second/odom") > 0, "discovery",
+                          START_TIMEOUT)
+        assert main.poll() is None and second.poll() is None
+        # it answers: parameters over the parameter service
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(GetParameters.Request(names=["wheel_radius", "track_file"]))
+        driver.spin_until(future.done, "get_parameters", 10.0)
+        values = future.result().values
+        assert values[0].double_value == WHEEL_RADIUS
+        assert values[1].string_value == str(files["track"])
+        # it publishes: odom for the encoder messages, stamped with their stamps
+        k = 0
+        deadline = time.monotonic() + 10.0
+        while len(driver.odom) < 5:
+            assert time.monotonic() < deadline, "no odom from the localizer"
+            msg = JointState(name=["front_left_wheel_joint", "front_right_wheel_joint"],
+                             position=[0.05 * k, 0.05 * k * RIGHT_RATE])
+            msg.header.stamp = Time(sec=500 + k // 100, nanosec=(k % 100) * 10_000_000)
+            pub.publish(msg)
+            k += 1
+            end = time.monotonic() + 0.01
+            while time.monotonic() < end:
+                driver.executor.spin_once(timeout_sec=0.005)
+        odom = driver.odom[-1]
+        assert odom.header.frame_id == "earth" and odom.child_frame_id == "base_link"
+        assert odom.header.stamp.sec == 500 and odom.header.stamp.nanosec % 10_000_000 == 0
+        assert all(math.isfinite(c) for c in odom.pose.covariance)
+        driver.spin_until(lambda: any(m.status[0].hardware_id == "localizer"
+                                      for m in driver.diag), "/diagnostics", 5.0)
+        # it stops: SIGINT and SIGTERM, exit 0 within 2 s
+        assert _stop(main, signal.SIGINT) < 2.0
+        assert main.returncode == 0, main.stderr.read() if main.stderr else ""
+        assert _stop(second, signal.SIGTERM) < 2.0
+        assert second.returncode == 0, second.stderr.read() if second.stderr else ""
+    finally:
+        for proc in (main, second):
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            for stream in (proc.stdout, proc.stderr):
+                if stream:
+                    stream.close()

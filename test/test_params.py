@@ -1,0 +1,237 @@
+"""The parameter table: pure validation, track-file resolution, declaration on a real node."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import pytest
+
+from rail_localization import params as P  # noqa: N812
+from rail_localization.params import ParameterError
+
+CONTRACT = (
+    "track_file", "wheel_radius", "ticks_per_revolution", "encoder_input", "left_wheel_joint",
+    "right_wheel_joint", "wheelbase", "initial_track_distance", "frame_id", "child_frame_id",
+)
+
+
+def test_table_covers_contract_and_pipeline_config() -> None:
+    from rail_localization.pipeline import PipelineConfig
+
+    names = {p.name for p in P.PARAMETERS}
+    assert len(names) == len(P.PARAMETERS)
+    assert set(CONTRACT) <= names
+    assert {f.name for f in dataclasses.fields(PipelineConfig)} <= names
+    assert "diagnostics_period" in names
+    for spec in P.PARAMETERS:
+        assert spec.description, spec.name
+        if spec.has_default:
+            assert P.validate_value(spec, spec.default) == spec.default, spec.name
+    assert not P.SPECS["initial_track_distance"].has_default
+    assert P.SPECS["track_file"].required
+
+
+def test_defaults_equal_pipeline_config_defaults() -> None:
+    from rail_localization.pipeline import PipelineConfig
+
+    default = PipelineConfig()
+    for f in dataclasses.fields(PipelineConfig):
+        spec = P.SPECS[f.name]
+        value = getattr(default, f.name)
+        if f.name == "right_wheel_radius":
+            assert value is None and spec.default == 0.0
+        else:
+            assert tuple(value) == spec.default if spec.type is tuple else value == spec.default
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [
+        ("wheel_radius", 0.0), ("wheel_radius", -0.1), ("wheel_radius", math.nan),
+        ("wheel_radius", math.inf), ("wheel_radius", "0.1"), ("wheel_radius", True),
+        ("right_wheel_radius", -1.0), ("ticks_per_revolution", 0),
+        ("ticks_per_revolution", 1.5), ("encoder_input", "quadrature"), ("encoder_input", 3),
+        ("left_wheel_joint", ""), ("wheelbase", 0.0), ("initial_track_distance", -1.0),
+        ("frame_id", "  "), ("base_link_offset", [0.0, 0.0]),
+        ("base_link_offset", [0.0, math.nan, 0.0]), ("base_link_offset", "0 0 0"),
+        ("gate_probability", 1.0), ("gate_probability", 0.0), ("landmark_sigma", 0.0),
+        ("fuse", 1), ("diagnostics_period", 0.0), ("max_speed", -3.0),
+    ],
+)
+def test_bad_values_give_one_line_naming_parameter_and_value(name: str, value: object) -> None:
+    with pytest.raises(ParameterError) as info:
+        P.validate_value(P.SPECS[name], value)
+    text = str(info.value)
+    assert "\n" not in text
+    assert text.startswith(f"parameter {name} = {value!r}: expected ")
+
+
+def test_good_values_are_normalised() -> None:
+    assert P.validate_value(P.SPECS["wheelbase"], 2) == 2.0
+    assert isinstance(P.validate_value(P.SPECS["wheelbase"], 2), float)
+    assert P.validate_value(P.SPECS["base_link_offset"], [0, 0.5, 1]) == (0.0, 0.5, 1.0)
+    assert P.validate_value(P.SPECS["encoder_input"], "ticks") == "ticks"
+    assert P.validate_value(P.SPECS["initial_track_distance"], None) is None
+    assert P.validate_value(P.SPECS["wheel_radius"], None) == 0.1
+    with pytest.raises(ParameterError, match="parameter track_file is required"):
+        P.validate_value(P.SPECS["track_file"], None)
+
+
+def _track(tmp_path: Path, name: str = "line.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text("crs: EPSG:4978\n")
+    return path
+
+
+def test_resolve_absolute_and_relative_to_cwd(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    path = _track(tmp_path)
+    assert P.resolve_track_file(str(path)) == path.resolve()
+    monkeypatch.chdir(tmp_path)
+    assert P.resolve_track_file("line.yaml") == path.resolve()
+    assert P.resolve_track_file("line.yaml").is_absolute()
+
+
+def test_resolve_in_installed_share_via_ament_index(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    prefix = tmp_path / "install"
+    marker = prefix / "share" / "ament_index" / "resource_index" / "packages"
+    marker.mkdir(parents=True)
+    (marker / "rail_localization").write_text("")
+    config = prefix / "share" / "rail_localization" / "config"
+    config.mkdir(parents=True)
+    installed = _track(config, "installed_line.yaml")
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert P.resolve_track_file("installed_line.yaml") == installed.resolve()
+    # the working directory wins over the share directory
+    local = _track(elsewhere, "installed_line.yaml")
+    assert P.resolve_track_file("installed_line.yaml") == local.resolve()
+
+
+def test_missing_track_file_lists_where_it_looked(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ParameterError) as info:
+        P.resolve_track_file("nowhere.yaml")
+    text = str(info.value)
+    assert "\n" not in text and "track_file" in text and "'nowhere.yaml'" in text
+    assert str(tmp_path / "nowhere.yaml") in text
+    assert "share/rail_localization/config/nowhere.yaml" in text
+    with pytest.raises(ParameterError, match="no such file"):
+        P.resolve_track_file(str(tmp_path / "absent.yaml"))
+
+
+def test_settings_from_values(tmp_path: Path) -> None:
+    path = _track(tmp_path)
+    s = P.settings_from_values({"track_file": str(path), "wheel_radius": 0.2,
+                                "base_link_offset": [0.1, 0.0, 0.3], "fuse": False})
+    assert s.track_path == path.resolve()
+    assert s.pipeline.wheel_radius == 0.2
+    assert s.pipeline.right_wheel_radius is None
+    assert tuple(s.pipeline.base_link_offset) == (0.1, 0.0, 0.3)
+    assert s.pipeline.fuse is False
+    assert s.initial_track_distance is None
+    assert (s.encoder_input, s.frame_id, s.child_frame_id) == ("joint_state", "earth", "base_link")
+    assert s.diagnostics_period == 1.0
+    s2 = P.settings_from_values({"track_file": str(path), "right_wheel_radius": 0.11,
+                                 "initial_track_distance": 3})
+    assert s2.pipeline.right_wheel_radius == 0.11 and s2.initial_track_distance == 3.0
+    with pytest.raises(ParameterError, match="unknown parameter wheel_radus"):
+        P.settings_from_values({"track_file": str(path), "wheel_radus": 0.1})
+    with pytest.raises(ParameterError, match="track_file is required"):
+        P.settings_from_values({})
+
+
+def test_initial_track_distance_within_model() -> None:
+    P.check_initial_track_distance(None, 10.0)
+    P.check_initial_track_distance(10.0, 10.0)
+    with pytest.raises(ParameterError, match=r"initial_track_distance = 10\.5"):
+        P.check_initial_track_distance(10.5, 10.0)
+
+
+# ---------------------------------------------------------------- on a real rclpy node
+
+
+@pytest.fixture(scope="module")
+def context():
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def _node(context, overrides: dict[str, object]):
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    return rclpy.create_node(
+        "param_test", context=context,
+        parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()],
+    )
+
+
+def test_declare_on_node(context, tmp_path: Path) -> None:
+    from rcl_interfaces.msg import ParameterType
+    from rclpy.parameter import Parameter
+
+    path = _track(tmp_path)
+    node = _node(context, {"track_file": str(path), "wheelbase": 2, "base_link_offset": [0, 0, 1],
+                           "encoder_input": "ticks"})
+    try:
+        s = P.declare_parameters(node)
+        assert s.pipeline.wheelbase == 2.0 and tuple(s.pipeline.base_link_offset) == (0, 0, 1.0)
+        assert s.encoder_input == "ticks" and s.initial_track_distance is None
+        assert node.get_parameter("wheelbase").type_ == Parameter.Type.DOUBLE
+        d = node.describe_parameter("wheel_radius")
+        assert d.read_only and d.type == ParameterType.PARAMETER_DOUBLE
+        assert d.floating_point_range[0].to_value == 10.0 and "m" in d.description
+        assert node.describe_parameter("ticks_per_revolution").integer_range[0].from_value == 1
+        d = node.describe_parameter("initial_track_distance")
+        assert d.type == ParameterType.PARAMETER_DOUBLE
+        assert not node.describe_parameter("diagnostics_period").read_only
+        assert node.describe_parameter("base_link_offset").type == (
+            ParameterType.PARAMETER_DOUBLE_ARRAY)
+        res = node.set_parameters([Parameter("wheel_radius", value=0.3)])
+        assert not res[0].successful
+        res = node.set_parameters([Parameter("diagnostics_period", value=0.5)])
+        assert res[0].successful
+        res = node.set_parameters([Parameter("diagnostics_period", value=-1.0)])
+        assert not res[0].successful
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        ({"wheel_radius": -0.1}, "parameter wheel_radius = -0.1: expected"),
+        ({"wheel_radius": 0.0}, "parameter wheel_radius = 0.0: expected"),
+        ({"wheel_radius": "big"}, "parameter wheel_radius = 'big': expected"),
+        ({"ticks_per_revolution": 2.5}, "parameter ticks_per_revolution = 2.5: expected"),
+        ({"encoder_input": "quadrature"}, "parameter encoder_input = 'quadrature': expected"),
+        ({"initial_track_distance": -5.0}, "parameter initial_track_distance = -5.0: expected"),
+        ({"base_link_offset": [0.0, 1.0]}, "parameter base_link_offset = [0.0, 1.0]: expected"),
+        ({"track_file": "no_such_track.yaml"}, "parameter track_file = 'no_such_track.yaml'"),
+        ({"track_file": None}, "parameter track_file is required"),
+    ],
+)
+def test_declare_rejects_bad_values(context, tmp_path: Path, overrides, expected) -> None:
+    values = {"track_file": str(_track(tmp_path))}
+    values.update(overrides)
+    values = {k: v for k, v in values.items() if v is not None}
+    node = _node(context, values)
+    try:
+        with pytest.raises(ParameterError) as info:
+            P.declare_parameters(node)
+        assert str(info.value).startswith(expected)
+        assert "\n" not in str(info.value)
+    finally:
+        node.destroy_node()

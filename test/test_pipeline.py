@@ -1,0 +1,345 @@
+"""The whole pipeline: encoders → s → pose, fixes, initialisation, ends, recording."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from analytic import Curve
+from scipy.spatial.transform import Rotation
+from test_pose import CURVES, FRAME, GAUGE, WHEELBASE, angle_between, assert_psd, truth
+
+from rail_localization.geodesy import ecef_to_lla
+from rail_localization.odometry import dead_reckon
+from rail_localization.pipeline import Pipeline, PipelineConfig, Recording
+from rail_localization.track import Landmark, TrackModel, track_from_points
+
+R_WHEEL = 0.1
+TPR = 16000
+TICK = 2 * math.pi * R_WHEEL / TPR
+
+
+def build(curve: Curve, landmark_every: float | None = None) -> TrackModel:
+    s, left = curve.samples(1.0)
+    right = curve.offset(s, -GAUGE)
+    lms = []
+    if landmark_every:
+        for k, sl in enumerate(np.arange(landmark_every, curve.length - 5.0, landmark_every)):
+            side = 3.0 if k % 2 else -2.0 - GAUGE  # beside the track, alternating sides
+            p = curve.offset(sl, side, 1.5)[0]
+            lms.append(Landmark(f"T{k}", FRAME.to_ecef(p)))
+    return track_from_points(FRAME.to_ecef(left), FRAME.to_ecef(right), landmarks=lms)
+
+
+def right_length(curve: Curve):
+    """Right-rail arc length as a function of left-rail s (fine chord sum of the analytic rail)."""
+    s = np.linspace(0.0, curve.length, int(curve.length / 0.005) + 1)
+    p = curve.offset(s, -GAUGE)
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    return lambda x: np.interp(x, s, cum)
+
+
+def out_and_back(s0: float, out: float, period: float, dt: float):
+    t = np.arange(0.0, 2 * period + dt / 2, dt)
+    return t, s0 + 0.5 * out * (1 - np.cos(np.pi * t / period))
+
+
+@pytest.fixture(scope="module")
+def helix():
+    curve = CURVES["helix"]
+    return curve, build(curve, landmark_every=40.0), right_length(curve)
+
+
+@pytest.mark.parametrize("name", ["circle", "helix"])
+def test_drive_out_and_back_matches_truth(name):
+    curve = CURVES[name]
+    track = build(curve)
+    rlen = right_length(curve)
+    t, s_true = out_and_back(20.0, 220.0, 60.0, 0.02)  # paper-like: 220 m out and back
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL, wheelbase=WHEELBASE))
+    assert pl.on_joint_state(0.0, 0.0, 0.0) is None  # not initialised yet
+    assert pl.initialise(s=20.0, sigma=0.0) == 20.0
+    worst_s = worst_p = worst_a = 0.0
+    sig = []
+    r0 = float(rlen(20.0))
+    for k in range(1, len(t)):
+        est = pl.on_joint_state(t[k], (s_true[k] - 20.0) / R_WHEEL,
+                                (float(rlen(s_true[k])) - r0) / R_WHEEL)
+        assert est is not None and not est.slip and not est.at_end
+        sig.append(est.s_sigma)
+        worst_s = max(worst_s, abs(est.s - s_true[k]))
+        if k % 25 == 0:
+            p, R = truth(curve, float(s_true[k]))
+            worst_p = max(worst_p, float(np.linalg.norm(est.position - p)))
+            worst_a = max(worst_a, angle_between(Rotation.from_quat(est.quaternion).as_matrix(), R))
+            assert_psd(est.covariance)
+            assert est.covariance[0, 0] > 0
+    assert worst_s < 1e-5
+    assert worst_p < 2e-5
+    assert math.degrees(worst_a) < 0.01
+    # no fixes: uncertainty grows all the way out; on the way back the scale-error part shrinks
+    # with the net displacement (a scale error cancels out and back) but the random walk does not
+    half = len(sig) // 2
+    assert np.all(np.diff(sig[:half]) > 0)
+    assert sig[-1] ** 2 >= pl.config.random_walk**2 * 440.0 * 0.999
+    assert pl.diagnostics.slip_events == 0 and pl.diagnostics.glitches == 0
+    # speed: positive out, negative back
+    assert est.speed < 0 or abs(est.speed) < 0.1
+
+
+def to_int32(n: int) -> int:
+    return ((n + 2**31) % 2**32) - 2**31
+
+
+def test_ticks_wrap_glitch_reset_and_right_lag(helix):
+    _curve, track, rlen = helix
+    dt = 0.01
+    t = np.arange(0.0, 20.0, dt)
+    s_true = 30.0 + 0.25 * t**2  # accelerating to 10 m/s: 100 m
+    left_n = np.round((s_true - 30.0) / TICK).astype(np.int64) + (2**31 - 300_000)
+    right_n = np.round((rlen(s_true) - rlen(30.0)) / TICK).astype(np.int64) - 2**31 + 1000
+    left_raw = [to_int32(int(n)) for n in left_n]  # wraps +→- (forward through 2^31)
+    right_raw = [to_int32(int(n)) for n in right_n]
+    left_raw[700] = left_raw[700] + 7_000_000  # a spike glitch on the left
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL, ticks_per_revolution=TPR))
+    pl.initialise(s=30.0, sigma=0.01)
+    reset_at = 1200
+    offset = 0
+    for k in range(len(t)):
+        if k >= reset_at:  # the left counter restarts from 0
+            offset = int(left_n[reset_at])
+        lr = to_int32(int(left_n[k]) - offset) if k >= reset_at else left_raw[k]
+        # right arrives after the left on even steps, before it on odd steps
+        if k % 2:
+            pl.on_ticks(t[k], "right", right_raw[k])
+            est = pl.on_ticks(t[k], "left", lr)
+        else:
+            est = pl.on_ticks(t[k], "left", lr)
+            pl.on_ticks(t[k], "right", right_raw[k])
+        assert est is not None
+    d = pl.diagnostics
+    assert d.glitches == 1 and d.resets == 1
+    assert d.slip_events == 0
+    assert abs(est.s - s_true[-1]) < 0.01  # 100 m through a wrap, a glitch and a reset
+    assert pl.on_ticks(30.0, "middle", 5) is None
+    assert d.rejected_messages["unknown wheel"] == 1
+
+
+@pytest.mark.parametrize("slipping", ["left", "right"])
+def test_one_wheel_slipping(helix, slipping):
+    _curve, track, rlen = helix
+    dt = 0.01
+    t = np.arange(0.0, 30.0, dt)
+    s_true = 10.0 + 3.0 * t + 0.05 * t**2
+    ld = np.diff(s_true, prepend=s_true[0])
+    rd = np.diff(rlen(s_true), prepend=float(rlen(s_true[0])))
+    slip = (t > 8) & (t < 14)
+    if slipping == "left":
+        ld = np.where(slip, ld * 1.25, ld)  # spinning
+    else:
+        rd = np.where(slip, rd * 0.8, rd)  # sliding
+    la, ra = np.cumsum(ld) / R_WHEEL, np.cumsum(rd) / R_WHEEL
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL))
+    pl.initialise(s=10.0, sigma=0.01)
+    flags = [pl.on_joint_state(t[k], la[k], ra[k]).slip for k in range(len(t))]
+    assert np.array(flags)[slip].mean() > 0.95 and not np.array(flags)[~slip].any()
+    assert pl.diagnostics.slip_events == 1
+    assert abs(pl.s - s_true[-1]) < 1e-4  # the other wheel (exact here) carried the distance
+
+
+def fuse_run(helix, *, fuse: bool, extra_fix=None):
+    """2 m/s over 420 m with a 0.4 % radius error; landmarks every 40 m seen from the body."""
+    curve, track, rlen = helix
+    dt = 0.02
+    t = np.arange(0.0, 210.0, dt)
+    s_true = 30.0 + 2.0 * t
+    true_r = R_WHEEL * 1.004  # the real wheels are larger than configured
+    la = (s_true - 30.0) / true_r
+    ra = (rlen(s_true) - rlen(30.0)) / true_r
+    cfg = PipelineConfig(wheel_radius=R_WHEEL, fuse=fuse)
+    pl = Pipeline(track, cfg, record=True)
+    pl.initialise(s=30.0, sigma=0.02, stamp=0.0)
+    lm_pos = np.array([lm.position for lm in track.landmarks])
+    # each landmark is detected once, when the trolley passes 0.5 m before it (no fixes in
+    # the last ~70 m)
+    detect = {int(np.searchsorted(s_true, s_lm - 0.5)): j
+              for j, s_lm in enumerate(track.landmark_s) if s_lm < 390.0}
+    sig, outcomes = [], []
+    last_fix_s = None
+    for k in range(len(t)):
+        est = pl.on_joint_state(t[k], la[k], ra[k])
+        sig.append(est.s_sigma)
+        if k % 10 == 0:
+            assert_psd(est.covariance)
+        if k in detect:
+            j = detect[k]
+            p, R = truth(curve, float(s_true[k]))
+            outcomes.append(pl.on_landmark_body(t[k], R.T @ (lm_pos[j] - p)))
+            last_fix_s = s_true[k]
+        if extra_fix is not None and k == extra_fix[0]:
+            outcomes.append(extra_fix[1](pl, s_true[k], t[k]))
+    return pl, s_true, np.array(sig), outcomes, last_fix_s
+
+
+def test_fusion_estimates_scale_and_beats_dead_reckoning(helix):
+    pl, s_true, sig, outcomes, _last_fix_s = fuse_run(helix, fuse=True)
+    assert len(outcomes) >= 8 and all(o.accepted for o in outcomes), outcomes
+    assert pl.filter.c == pytest.approx(1.004, abs=5e-4)
+    err = abs(pl.s - s_true[-1])
+    dr, s_true2, _, out_dr, _ = fuse_run(helix, fuse=False)
+    err_dr = abs(dr.s - s_true2[-1])
+    assert err_dr == pytest.approx(0.004 / 1.004 * 420.0, rel=0.01)
+    assert err < 0.05 * err_dr and err < 3 * pl.filter.s_variance**0.5 + 0.01
+    assert not any(o.accepted for o in out_dr)  # fuse=False: offered, never applied
+    assert "fusion disabled" in out_dr[0].reason
+    # s_sigma: shrinks at each fix, grows between them
+    drops = np.flatnonzero(np.diff(sig) < 0)
+    assert len(drops) == len(outcomes)
+    assert np.all(np.diff(sig)[np.diff(sig) >= 0] >= 0)
+    d = pl.diagnostics
+    assert d.fixes_accepted == len(outcomes) and d.fixes_rejected == 0
+    # the recording holds what the offline methods need, and replays to the online DR
+    rec = dr.recording.freeze()
+    assert isinstance(rec, Recording) and rec.s0 == 30.0
+    assert rec.stamps.shape == rec.increments.shape == (len(s_true),)
+    assert [f.source for f in rec.fixes] == ["landmark"] * len(out_dr)
+    assert all(f.accepted and f.landmark_id for f in rec.fixes)
+    assert rec.fixes[0].index > 0 and np.all(np.diff([f.index for f in rec.fixes]) > 0)
+    s_rep, _ = dead_reckon(rec.s0, rec.increments, rec.length, s_min=rec.s_min)
+    assert s_rep[-1] == pytest.approx(dr.s, abs=1e-9)
+    # a fix's s_obs matches the truth at its index (landmark geometry is right)
+    f0 = rec.fixes[0]
+    assert f0.s_obs == pytest.approx(s_true[f0.index - 1], abs=0.01)
+
+
+def test_fix_10m_off_is_rejected(helix):
+    _curve, track, _ = helix
+
+    def bad_fix(pl, s, stamp):
+        return pl.on_landmark_earth(stamp, track.position(s + 10.0))
+
+    pl, s_true, _, outcomes, _ = fuse_run(helix, fuse=True, extra_fix=(5000, bad_fix))
+    bad = [o for o in outcomes if not o.accepted]
+    assert len(bad) == 1 and bad[0].innovation == pytest.approx(10.0, abs=0.1)
+    assert "gated" in bad[0].reason
+    assert pl.diagnostics.fixes_rejected == 1 and pl.diagnostics.fix_rejections["gated"] == 1
+    assert abs(pl.s - s_true[-1]) < 0.2  # the bad fix was not applied
+    assert [f.accepted for f in pl.recording.fixes].count(False) == 1
+
+
+def test_delayed_and_unmatched_landmarks(helix):
+    curve, track, rlen = helix
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL))
+    assert not pl.on_landmark_body(0.0, [1.0, 2.0, 0.0]).accepted  # not initialised
+    pl.initialise(s=35.0, sigma=0.05)
+    t = np.arange(0.0, 6.0, 0.01)
+    s_true = 35.0 + 5.0 * t
+    for k in range(len(t)):
+        pl.on_joint_state(t[k], (s_true[k] - 35.0) / R_WHEEL,
+                          (rlen(s_true[k]) - rlen(35.0)) / R_WHEEL)
+    # a detection of T0 (s = 40 m) made at t = 0.9 s (s = 39.5 m), delivered now
+    lm = track.landmarks[0]
+    p, R = truth(curve, 39.5)
+    out = pl.on_landmark_body(0.9, R.T @ (lm.position - p))
+    assert out.accepted and abs(out.innovation) < 1e-3  # referred to its own stamp
+    far = pl.on_landmark_body(t[-1], [0.0, 30.0, 0.0])
+    assert not far.accepted and far.reason.startswith("no landmark near")
+    off_track = pl.on_landmark_earth(t[-1], track.position(60.0) + 50.0)
+    assert not off_track.accepted and "far from track" in off_track.reason
+    d = pl.diagnostics
+    assert d.fix_rejections == {"not initialised": 1, "no landmark near": 1, "far from track": 1}
+
+
+def test_navsat_init_update_and_invalid(helix):
+    curve, track, _rlen = helix
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL), record=True)
+    assert pl.on_joint_state(0.0, 0.0, 0.0) is None
+    assert not pl.on_navsat(0.0, 41.0, -8.0, 0.0, valid=False).accepted
+    assert not pl.initialised
+    lat, lon, h = ecef_to_lla(track.position(100.0))
+    out = pl.on_navsat(0.1, lat, lon, h, covariance=np.diag([0.04, 0.04, 0.09]).ravel())
+    assert out.accepted and pl.initialised and pl.s == pytest.approx(100.0, abs=1e-6)
+    assert pl.recording.s0 == pytest.approx(100.0, abs=1e-6)
+    est = pl.on_joint_state(0.2, 0.0, 0.0)
+    # ENU σ (0.2, 0.2, 0.3) m along the tangent of a graded track
+    sin2 = curve.rise**2 / (curve.radius**2 + curve.rise**2)
+    assert est.s_sigma == pytest.approx(math.sqrt(0.04 * (1 - sin2) + 0.09 * sin2), rel=1e-6)
+    assert est.s == pytest.approx(100.0, abs=1e-6)
+    lat, lon, h = ecef_to_lla(track.position(100.3))
+    upd = pl.on_navsat(0.3, lat, lon, h)  # no covariance: gnss_sigma
+    assert upd.accepted and upd.variance == pytest.approx(0.05**2)
+    assert pl.s == pytest.approx(100.0 + 0.3 * 0.2**2 / (0.2**2 + 0.05**2), abs=1e-3)
+    # re-initialisation from a pose
+    s_new = pl.on_initial_pose(0.4, track.position(150.0), [0, 0, 0, 1])
+    assert s_new == pytest.approx(150.0, abs=1e-6) and pl.s == s_new
+    assert pl.recording.fixes[-1].source == "initialpose"
+
+
+def test_end_of_model_clamps_and_flags(helix):
+    curve, track, _rlen = helix
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL))
+    pl.initialise(s=track.length - 2.0, sigma=0.01)
+    c = curve
+    rate = math.hypot(c.radius + GAUGE, c.rise) / math.hypot(c.radius, c.rise)  # right/left
+    ests = [pl.on_joint_state(0.1 * k, 0.5 * k / R_WHEEL, rate * 0.5 * k / R_WHEEL)
+            for k in range(10)]
+    assert ests[3].at_end is False and ests[5].at_end and ests[-1].at_end
+    assert ests[-1].s == track.length
+    assert np.all(np.isfinite(ests[-1].position))
+    # reverse: leaves the end at once (no extrapolated overshoot to unwind)
+    back = pl.on_joint_state(1.0, 4.0 / R_WHEEL, rate * 4.0 / R_WHEEL)
+    assert back.s == pytest.approx(track.length - 0.5) and not back.at_end
+    assert pl.diagnostics.end_of_model_events == 1
+    # start of the model: the rear wheel must stay on it, so s stops at s_min ≈ wheelbase
+    pl.initialise(s=0.0, sigma=0.01)
+    assert pl.s == pl.s_min == pytest.approx(WHEELBASE, abs=1e-4)
+    e = pl.pose()
+    assert e is not None and e.at_end
+    assert pl.diagnostics.end_of_model_events == 2
+
+
+def test_config_validation():
+    with pytest.raises(ValueError):
+        PipelineConfig(wheel_radius=0.0)
+    with pytest.raises(ValueError):
+        PipelineConfig(gate_probability=1.0)
+    with pytest.raises(ValueError):
+        PipelineConfig(base_link_offset=(0.0, 0.0))  # type: ignore[arg-type]
+
+
+def test_base_link_offset_init_and_body_landmark(helix):
+    curve, track, rlen = helix
+    off = (0.6, 0.4, 1.2)
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL, base_link_offset=off))
+    p80, R80 = truth(curve, 80.0, off)
+    assert pl.initialise(position=p80) == pytest.approx(80.0, abs=1e-6)
+    est = pl.on_joint_state(0.0, 0.0, 0.0)
+    np.testing.assert_allclose(est.position, p80, atol=1e-6)
+    # a landmark seen from base_link (not from the wheel) gives s back exactly
+    lm = track.landmarks[1]  # T1 at s = 80 m, 3 m left, 1.5 m up
+    out = pl.on_landmark_body(0.0, R80.T @ (lm.position - p80))
+    assert out.accepted and abs(out.innovation) < 1e-6
+    assert_psd(est.covariance)
+    # initialise from a pose and from a (lat, lon, h) tuple
+    assert pl.initialise(pose=(truth(curve, 120.0, off)[0], [0, 0, 0, 1])) == pytest.approx(
+        120.0, abs=1e-6)
+    lat, lon, h = ecef_to_lla(truth(curve, 150.0, off)[0])
+    assert pl.initialise(navsat=(lat, lon, h), sigma=0.5) == pytest.approx(150.0, abs=1e-5)
+    assert pl.filter.s_variance == pytest.approx(0.25)
+    with pytest.raises(ValueError):
+        pl.initialise(s=1.0, position=p80)
+
+
+def test_non_finite_and_stale_encoder_messages(helix):
+    _, track, _ = helix
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL))
+    pl.initialise(s=50.0, sigma=0.01)
+    rate = float(track.right_rate(50.0))
+    assert pl.on_joint_state(0.0, 0.0, 0.0) is not None
+    assert pl.on_joint_state(0.1, math.nan, 1.0) is None
+    assert pl.on_joint_state(0.05, 0.5, 0.5) is None  # stamp went backwards
+    est = pl.on_joint_state(0.2, 2.0, 2.0 * rate)  # 0.2 m since the last good sample
+    assert est.s == pytest.approx(50.2, abs=1e-6) and not est.slip
+    assert pl.diagnostics.rejected_messages == {"non-finite encoder value": 1,
+                                                "stamp went backwards": 1}

@@ -1,0 +1,193 @@
+"""6-DoF pose against analytic rails (circle, helix, clothoid), quaternions, covariance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from analytic import Circle, Clothoid, Curve, Frame, Helix
+from scipy.optimize import brentq
+from scipy.spatial.transform import Rotation
+
+from rail_localization.errors import TrackRangeError
+from rail_localization.pose import (
+    CovarianceBuilder,
+    PoseSolver,
+    body_axes,
+    pose_at,
+    pose_covariance,
+    poses_at,
+    quaternion_from_matrix,
+    rear_s_min,
+)
+from rail_localization.track import TrackModel, track_from_points
+
+GAUGE = 1.435 + 0.07  # m between the rails' running lines
+WHEELBASE = 1.0
+FRAME = Frame()
+CURVES = {
+    "circle": Circle(radius=150.0, length=400.0),
+    "helix": Helix(radius=120.0, rise=4.0, length=500.0),
+    "clothoid": Clothoid(a=150.0, length=300.0),
+}
+
+
+def make_track(curve: Curve, spacing: float = 1.0) -> TrackModel:
+    """Dense survey of both rails of an analytic curve (left rail = the curve)."""
+    s, left = curve.samples(spacing)
+    right = curve.offset(s, -GAUGE)
+    return track_from_points(FRAME.to_ecef(left), FRAME.to_ecef(right))
+
+
+def truth(curve: Curve, s: float, offset=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic base_link position (ECEF) and rotation body→ECEF at true arc length s.
+
+    Front-right = the horizontal offset point at the same s (the closest right-rail point for
+    these curves); rear-left by root-finding the chord length on the analytic curve.
+    """
+    fl = curve.position(s)
+    fr = curve.offset(s, -GAUGE)[0]
+    chord = lambda u: np.linalg.norm(curve.position(u) - fl) - WHEELBASE  # noqa: E731
+    rl = curve.position(brentq(chord, s - 1.2 * WHEELBASE, s - WHEELBASE + 1e-12, xtol=1e-14))
+    x = (fl - rl) / np.linalg.norm(fl - rl)
+    z = np.cross(x, fl - fr)
+    z /= np.linalg.norm(z)
+    R_local = np.column_stack([x, np.cross(z, x), z])
+    R = FRAME.basis.T @ R_local  # local ENU → ECEF
+    return FRAME.to_ecef(fl) + R @ np.asarray(offset), R
+
+
+def angle_between(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    return float(Rotation.from_matrix(Ra.T @ Rb).magnitude())
+
+
+@pytest.fixture(scope="module", params=list(CURVES))
+def curve_track(request):
+    curve = CURVES[request.param]
+    return request.param, curve, make_track(curve)
+
+
+def test_circle_closed_form_truth():
+    # independent check of the truth helper: on a flat circle the body x is the chord direction,
+    # yaw = θ − φ/2 with φ = 2 asin(L / 2R), z = local up.
+    c = CURVES["circle"]
+    for s in (10.0, 123.4, 399.0):
+        _, R = truth(c, s)
+        th, phi = s / c.radius, 2 * math.asin(WHEELBASE / (2 * c.radius))
+        yaw = th - phi / 2
+        R_enu = Rotation.from_euler("z", yaw).as_matrix()
+        assert angle_between(R, FRAME.basis.T @ R_enu) < 1e-9
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (0.4, -0.7, 0.3)])
+def test_poses_match_analytic_truth_forward_and_back(curve_track, offset):
+    name, curve, track = curve_track
+    s_min = rear_s_min(track, WHEELBASE)
+    # the model's arc length agrees with the analytic one
+    assert track.length == pytest.approx(curve.length, abs=1e-6)
+    fwd = np.linspace(s_min, track.length, 157)
+    s = np.concatenate([fwd, fwd[::-1]])  # out and back
+    pos, quat = poses_at(track, s, wheelbase=WHEELBASE, base_link_offset=offset)
+    solver = PoseSolver(track, wheelbase=WHEELBASE, base_link_offset=offset)
+    assert solver.model_mismatch < 1e-7
+    worst_pos = worst_ang = worst_fast = 0.0
+    for k, sk in enumerate(s):
+        p_true, R_true = truth(curve, float(sk), offset)
+        worst_pos = max(worst_pos, float(np.linalg.norm(pos[k] - p_true)))
+        worst_ang = max(worst_ang, angle_between(Rotation.from_quat(quat[k]).as_matrix(), R_true))
+        p_fast, R_fast, _ = solver.pose(float(sk))
+        worst_fast = max(worst_fast, float(np.linalg.norm(p_fast - p_true)),
+                         angle_between(R_fast, R_true))
+    assert worst_pos < 1e-6, name
+    assert math.degrees(worst_ang) < 0.01, name
+    assert math.degrees(worst_ang) < 1e-4, name  # in fact far better on a 1 m survey
+    assert worst_fast < 1e-6, name
+
+
+def test_pose_at_is_poses_at_and_range_is_checked(curve_track):
+    _, _, track = curve_track
+    s_min = rear_s_min(track, WHEELBASE)
+    assert s_min == pytest.approx(WHEELBASE, abs=1e-4)
+    p, q = pose_at(track, 50.0, wheelbase=WHEELBASE)
+    P, Q = poses_at(track, [50.0], wheelbase=WHEELBASE)
+    np.testing.assert_array_equal(p, P[0])
+    np.testing.assert_array_equal(q, Q[0])
+    with pytest.raises(TrackRangeError):
+        poses_at(track, [0.5 * s_min], wheelbase=WHEELBASE)
+    with pytest.raises(TrackRangeError):
+        pose_at(track, track.length + 1.0, wheelbase=WHEELBASE)
+    Pc, _ = poses_at(track, [0.0, track.length + 5.0], wheelbase=WHEELBASE, clamp=True)
+    P2, _ = poses_at(track, [s_min, track.length], wheelbase=WHEELBASE)
+    np.testing.assert_allclose(Pc, P2)
+
+
+def test_quaternion_from_matrix_matches_scipy():
+    rng = np.random.default_rng(42)
+    rots = Rotation.random(500, random_state=rng)
+    extra = Rotation.from_rotvec([[math.pi, 0, 0], [0, math.pi, 0], [0, 0, math.pi],
+                                  [math.pi / math.sqrt(2), math.pi / math.sqrt(2), 0],
+                                  [0, 0, 0], [0, 0, 1e-9]])
+    for R in np.concatenate([rots.as_matrix(), extra.as_matrix()]):
+        q = np.array(quaternion_from_matrix(R))
+        ref = Rotation.from_matrix(R).as_quat()
+        assert q[3] >= 0.0
+        assert min(np.abs(q - ref).max(), np.abs(q + ref).max()) < 1e-12
+        np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), R, atol=1e-12)
+
+
+def test_body_axes_is_rep103():
+    # wheels on a flat track heading east: x east, y north (left), z up
+    R = body_axes([1.0, 0.0, 0.0], [1.0, -1.5, 0.0], [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(R, np.eye(3), atol=1e-15)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+
+
+def assert_psd(C: np.ndarray) -> None:
+    np.testing.assert_array_equal(C, C.T)
+    w = np.linalg.eigvalsh(C)
+    assert w.min() >= -1e-12 * max(w.max(), 1e-30)
+
+
+def test_pose_covariance_structure_and_psd():
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        t = rng.normal(size=3)
+        t /= np.linalg.norm(t)
+        var = float(rng.uniform(0, 4))
+        C = pose_covariance(t, var, cross_track_sigma=0.005, orientation_sigma=0.002)
+        assert_psd(C)
+        assert t @ C[:3, :3] @ t == pytest.approx(var, rel=1e-12, abs=1e-15)
+        n = np.cross(t, rng.normal(size=3))
+        n /= np.linalg.norm(n)
+        assert n @ C[:3, :3] @ n == pytest.approx(0.005**2, rel=1e-9)
+        np.testing.assert_allclose(C[3:, 3:], 0.002**2 * np.eye(3))
+        r = rng.normal(size=3)
+        Co = pose_covariance(t, var, cross_track_sigma=0.005, orientation_sigma=0.002,
+                             offset_world=r)
+        assert_psd(Co)
+        # lever arm: a small rotation δθ moves the offset point by δθ × r
+        J = np.hstack([np.eye(3), -np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]],
+                                              [-r[1], r[0], 0]])])
+        np.testing.assert_allclose(Co[:3, :3], J @ C @ J.T, atol=1e-15)
+    # negative variance (rounding upstream) is clipped, batch shapes work
+    assert_psd(pose_covariance([1, 0, 0], -1e-9, cross_track_sigma=0.01, orientation_sigma=0.0))
+    Cb = pose_covariance(np.eye(3), np.array([1.0, 2.0, 3.0]), cross_track_sigma=0.01,
+                         orientation_sigma=0.001)
+    assert Cb.shape == (3, 6, 6) and Cb[2, 2, 2] == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (0.3, 0.2, -0.5)])
+def test_covariance_builder_matches_pose_covariance(offset):
+    track = make_track(CURVES["helix"], spacing=2.0)
+    solver = PoseSolver(track, wheelbase=WHEELBASE, base_link_offset=offset)
+    b = CovarianceBuilder(cross_track_sigma=0.005, orientation_sigma=0.002,
+                          base_link_offset=offset)
+    for s in (20.0, 250.0):
+        sol = solver.solve(s)
+        _, R, T = solver.pose(s)
+        C = b.build(sol, 0.3)
+        ref = pose_covariance(T, 0.3, cross_track_sigma=0.005, orientation_sigma=0.002,
+                              offset_world=R @ np.asarray(offset))
+        np.testing.assert_allclose(C, ref, atol=1e-18)
+        assert_psd(C)
