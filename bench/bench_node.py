@@ -59,7 +59,8 @@ def _inputs(d: Path) -> Path:
 
 
 def _publish(rate: float, duration: float) -> None:
-    """Publish JointState at ``rate`` Hz: WARMUP s, then ``duration`` s; print window and count."""
+    """After "go" on stdin, publish JointState at ``rate`` Hz: WARMUP s, then ``duration`` s;
+    print the window's start (wall-clock ns) and its message count."""
     import rclpy
     from builtin_interfaces.msg import Time
     from rclpy.qos import qos_profile_sensor_data
@@ -71,7 +72,7 @@ def _publish(rate: float, duration: float) -> None:
     end = time.monotonic() + 60.0
     while pub.get_subscription_count() == 0 and time.monotonic() < end:
         time.sleep(0.01)
-    time.sleep(0.2)  # let the subscriber side match too
+    sys.stdin.readline()  # the receiver says go once it is matched
     speed = 1.0  # m/s
     period = 1.0 / rate
     n_warm, n = int(WARMUP * rate), int(duration * rate)
@@ -137,7 +138,7 @@ def _measure(cmd: list[str], rate: float, duration: float) -> dict[str, float]:
     # started together: the publisher waits for the node's subscription (saves a cold start)
     publisher = subprocess.Popen(
         [sys.executable, __file__, "--publish", str(rate), str(duration)],
-        stdout=subprocess.PIPE, text=True)
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node("bench_odom_receiver", context=ctx)
@@ -158,6 +159,11 @@ def _measure(cmd: list[str], rate: float, duration: float) -> dict[str, float]:
                 raise RuntimeError(f"{cmd[0]} did not come up: {proc.stderr.read()}")
             executor.spin_once(timeout_sec=0.05)
         rss_proc = psutil.Process(proc.pid)
+        go = time.monotonic() + 0.3  # the odom subscription matches in both directions
+        while time.monotonic() < go:
+            executor.spin_once(timeout_sec=0.01)
+        publisher.stdin.write("go\n")
+        publisher.stdin.flush()
         rss_start = math.nan
         while publisher.poll() is None:
             executor.spin_once(timeout_sec=0.01)

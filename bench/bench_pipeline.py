@@ -37,7 +37,7 @@ def line_points() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     n = np.concatenate([[0.0], np.cumsum(0.5 * (np.sin(heading[1:]) + np.sin(heading[:-1])) * ds)])
     local = np.column_stack([e * cz, n * cz, grade * cz * s])
     right = local + GAUGE * np.column_stack([np.sin(heading), -np.cos(heading), 0 * s])
-    pick = slice(None, None, int(round(SPACING / ds)))
+    pick = slice(None, None, round(SPACING / ds))
     origin = lla_to_ecef(41.15, -8.61, 120.0)
     basis = enu_basis(origin)
     return origin + local[pick] @ basis, origin + right[pick] @ basis

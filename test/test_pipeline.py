@@ -75,8 +75,8 @@ def test_drive_out_and_back_matches_truth(name):
             worst_a = max(worst_a, angle_between(Rotation.from_quat(est.quaternion).as_matrix(), R))
             assert_psd(est.covariance)
             assert est.covariance[0, 0] > 0
-    assert worst_s < 1e-5
-    assert worst_p < 2e-5
+    assert worst_s < 1e-6
+    assert worst_p < 1e-6
     assert math.degrees(worst_a) < 0.01
     # no fixes: uncertainty grows all the way out; on the way back the scale-error part shrinks
     # with the net displacement (a scale error cancels out and back) but the random walk does not
@@ -309,7 +309,7 @@ def test_config_validation():
 
 
 def test_base_link_offset_init_and_body_landmark(helix):
-    curve, track, rlen = helix
+    curve, track, _rlen = helix
     off = (0.6, 0.4, 1.2)
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL, base_link_offset=off))
     p80, R80 = truth(curve, 80.0, off)
@@ -338,8 +338,9 @@ def test_non_finite_and_stale_encoder_messages(helix):
     rate = float(track.right_rate(50.0))
     assert pl.on_joint_state(0.0, 0.0, 0.0) is not None
     assert pl.on_joint_state(0.1, math.nan, 1.0) is None
-    assert pl.on_joint_state(0.05, 0.5, 0.5) is None  # stamp went backwards
-    est = pl.on_joint_state(0.2, 2.0, 2.0 * rate)  # 0.2 m since the last good sample
+    assert pl.on_joint_state(0.2, 1.0, 1.0 * rate).s == pytest.approx(50.1, abs=1e-6)
+    assert pl.on_joint_state(0.15, 0.5, 0.5) is None  # stamp went backwards
+    est = pl.on_joint_state(0.3, 2.0, 2.0 * rate)
     assert est.s == pytest.approx(50.2, abs=1e-6) and not est.slip
     assert pl.diagnostics.rejected_messages == {"non-finite encoder value": 1,
                                                 "stamp went backwards": 1}

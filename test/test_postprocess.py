@@ -25,8 +25,9 @@ CONFIG = SimulationConfig(
     seed=7,
     line_length=120.0,
     forward_distance=60.0,
-    survey_sigma=0.002,  # a good survey: the model floor stays well below the DR error
-    radius_error=0.01,
+    survey_sigma=0.002,  # a dense, good survey: the model floor stays far below the DR error
+    survey_spacing=10.0,
+    radius_error=0.02,
     stop_duration=4.0,
 )
 METHOD_TOPICS = {
@@ -95,7 +96,9 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     os.truncate(mcap, mcap.stat().st_size // 2)
     with bag_io.BagWriter(d / "noenc") as w:
         w.add_topic("/landmarks", bag_io.POINT_STAMPED)
-        w.write("/landmarks", 1, bag_io.point_stamped_msg(stamp=1e-9, frame_id="b", point=[1, 2, 3]))
+        w.write(
+            "/landmarks", 1, bag_io.point_stamped_msg(stamp=1e-9, frame_id="b", point=[1, 2, 3])
+        )
     with bag_io.BagWriter(d / "wrongtype") as w:
         w.add_topic("/joint_states", bag_io.INT32)
         w.write("/joint_states", 1, bag_io.int32_msg(3))
@@ -195,7 +198,7 @@ def test_output_bag_types_frames_and_stamps(processed, data):
     counts = {len(msgs[t]) for t in METHOD_TOPICS}
     assert len(counts) == 1 and counts.pop() > 0.9 * len(encoder_ns)
     for topic in METHOD_TOPICS:
-        for t_ns, m in msgs[topic][:: 500]:
+        for t_ns, m in msgs[topic][::500]:
             assert m.header.frame_id == "earth" and m.child_frame_id == "base_link"
             assert bag_io.time_ns(m) == t_ns and t_ns in encoder_ns
     rts_cov = np.array([m.pose.covariance for _, m in msgs["/rts/odom"]]).reshape(-1, 6, 6)
@@ -203,7 +206,7 @@ def test_output_bag_types_frames_and_stamps(processed, data):
     assert np.all(rts_cov[:, 0, 0] > 0)
     dr_cov = np.array([m.pose.covariance for _, m in msgs["/dead_reckoning/odom"][:10]])
     assert not np.any(dr_cov)
-    (_, path), = msgs["/smoothed/path"]
+    ((_, path),) = msgs["/smoothed/path"]
     assert path.header.frame_id == "earth" and len(path.poses) > 100
     assert all(p.header.frame_id == "earth" for p in path.poses)
 
@@ -227,10 +230,10 @@ def test_csv_matches_the_bag(processed):
             got = [float(r[k]) for k in ("qx", "qy", "qz", "qw")]
             assert got == pytest.approx([q.x, q.y, q.z, q.w], abs=1e-8)
             if method == "rts":
-                assert float(r["s_sigma"]) ** 2 == pytest.approx(
-                    np.linalg.eigvalsh(np.reshape(m.pose.covariance, (6, 6))[:3, :3]).max(),
-                    rel=1e-3,
-                )
+                # position block = σ_s² t tᵀ + σ_ct² (I − t tᵀ): trace = σ_s² + 2 σ_ct²
+                trace = np.trace(np.reshape(m.pose.covariance, (6, 6))[:3, :3])
+                ct = params.SPECS["cross_track_sigma"].default
+                assert float(r["s_sigma"]) ** 2 == pytest.approx(trace - 2 * ct**2, rel=1e-3)
             else:
                 assert r["s_sigma"] == "nan"
 
@@ -289,7 +292,7 @@ def test_replay_errors_name_the_problem(data):
         replay.replay_bag(d / "run", track, ticks)
     uninit = dataclasses.replace(settings, initial_track_distance=None)
     with pytest.raises(replay.ReplayError, match="never initialised"):
-        replay.replay_bag(d / "noenc_js", track, uninit) if False else _no_init(d, track, uninit)
+        _no_init(d, track, uninit)
 
 
 def _no_init(d: Path, track, settings) -> None:

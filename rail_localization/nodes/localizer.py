@@ -42,7 +42,8 @@ from rail_localization.track import load_track
 USAGE = """\
 localizer: live rail localization on a georeferenced track model (ROS 2 node `localizer`).
 
-usage: localizer [-h] [--executor {events,single}] --ros-args --params-file LINE.yaml [-p name:=value ...]
+usage: localizer [-h] [--executor {events,single}]
+                 --ros-args --params-file LINE.yaml [-p name:=value ...]
 
 Subscribes joint_states (or front_left/ticks, front_right/ticks), landmarks, fix, initialpose;
 publishes odom, pose, track_distance and /diagnostics. Parameters (see README): track_file

@@ -1,0 +1,157 @@
+"""Issue 7 benchmark: `postprocess` end-to-end rate against rosbags' own read rate.
+
+A one-hour simulated run at 100 Hz (~360 000 encoder messages plus as many ground-truth
+messages; quick: ~2 minutes of run) is written as an MCAP bag. Baseline: rosbags'
+``AnyReader`` reading and deserialising every message of that bag. Measured: the whole
+per-bag job of `postprocess` (replay through the pipeline, smoothers, poses, output bag,
+CSV, summary and plots), in messages of the input bag per second. Target: ratio >= 0.6.
+Also: on the default simulated run (the paper's 220 m out and back), the position RMS of
+the paper's smoothing and of the RTS smoother (and whether RTS beats it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rail_localization import bag_io, evaluation, params, replay
+from rail_localization.nodes import simulate as sim_cli
+from rail_localization.simulation import SimulationConfig, simulate
+from rail_localization.track import load_track
+
+TARGET_RATIO = 0.6
+
+
+def _prepare(d: Path, config: SimulationConfig, name: str) -> tuple[Path, object, object]:
+    run = simulate(config)
+    track_path = sim_cli.write_track_file(run, d / f"{name}_track.yaml")
+    s0 = sim_cli.initial_track_distance(run, track_path)
+    sim_cli.write_bag(run, d / name, encoder_input="joint_state")
+    settings = params.settings_from_values(
+        {
+            "track_file": str(track_path),
+            "wheel_radius": config.wheel_radius,
+            "ticks_per_revolution": config.ticks_per_revolution,
+            "encoder_input": "joint_state",
+            "left_wheel_joint": sim_cli.LEFT_JOINT,
+            "right_wheel_joint": sim_cli.RIGHT_JOINT,
+            "wheelbase": config.wheelbase,
+            "initial_track_distance": s0,
+        }
+    )
+    return d / name, settings, load_track(track_path)
+
+
+def _read_rate(bag: Path) -> tuple[float, int]:
+    t0 = time.perf_counter()
+    n = 0
+    with replay.open_bag(bag) as reader:
+        deserialize = reader.deserialize
+        for conn, _, raw in reader.messages():
+            deserialize(raw, conn.msgtype)
+            n += 1
+    return n / (time.perf_counter() - t0), n
+
+
+def _accuracy(d: Path, quick: bool) -> dict[str, float]:
+    config = SimulationConfig()  # the paper-like default run
+    if quick:
+        config = dataclasses.replace(config, forward_distance=40.0, stop_duration=2.0)
+    bag, settings, track = _prepare(d, config, "default")
+    res = replay.replay_bag(bag, track, settings)
+    methods = replay.compute_methods(res, track, settings.pipeline)  # type: ignore[attr-defined]
+    assert res.truth is not None
+    ref = evaluation.Trajectory.from_arrays(*res.truth)
+    rms = {}
+    for name in ("dead_reckoning", "smoothed", "rts", "filtered"):
+        m = methods[name]
+        est = evaluation.Trajectory.from_arrays(m.stamps, m.positions, m.quaternions)
+        rms[name] = evaluation.trajectory_errors(est, ref).stats()["position_rms_m"]
+    floor = evaluation.model_floor(track, ref).stats()["position_rms_m"]  # type: ignore[arg-type]
+    return {
+        "postprocess_default_dead_reckoning_rms_m": rms["dead_reckoning"],
+        "postprocess_default_smoothed_rms_m": rms["smoothed"],
+        "postprocess_default_rts_rms_m": rms["rts"],
+        "postprocess_default_filtered_rms_m": rms["filtered"],
+        "postprocess_default_model_floor_rms_m": floor,
+        "postprocess_rts_beats_smoothed": 1.0 if rms["rts"] < rms["smoothed"] else 0.0,
+    }
+
+
+def run(*, quick: bool = False) -> dict[str, float]:
+    """Metric name -> value (rates in messages/s, times in s, errors in m)."""
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="bench_postprocess_") as tmp:
+        d = Path(tmp)
+        length = 200.0 if quick else 1900.0
+        config = SimulationConfig(
+            seed=11,
+            line_length=length,
+            forward_distance=length - 60.0,
+            speed=1.0,
+            stop_duration=10.0,
+            landmarks=max(5, int(length / 50)),
+            slip_episodes=4 if quick else 40,
+        )
+        if quick:
+            config = dataclasses.replace(config, forward_distance=50.0, line_length=120.0)
+        bag, settings, track = _prepare(d, config, "hour")
+        read_rate, n_msgs = _read_rate(bag)
+        encoder_msgs = bag_io.bag_topics(bag)  # warm the metadata path, as postprocess does
+        del encoder_msgs
+        t0 = time.perf_counter()
+        res = replay.replay_bag(bag, track, settings)
+        t1 = time.perf_counter()
+        methods = replay.compute_methods(res, track, settings.pipeline)  # type: ignore[attr-defined]
+        t2 = time.perf_counter()
+        replay.write_outputs(d / "out" / "hour", res, methods, track, settings)
+        t3 = time.perf_counter()
+        total = t3 - t0
+        # the pipeline's share of the replay: replay minus the reader's own time for the bag
+        read_time = n_msgs / read_rate
+        pipeline_time = max((t1 - t0) - read_time, 0.0)
+        rate = n_msgs / total
+        out.update(
+            {
+                "postprocess_bag_messages": float(n_msgs),
+                "postprocess_encoder_messages": float(res.encoder_messages),
+                "bag_read_msgs_per_s": read_rate,
+                "postprocess_msgs_per_s": rate,
+                "postprocess_read_ratio": rate / read_rate,
+                "postprocess_read_ratio_met": 1.0 if rate / read_rate >= TARGET_RATIO else 0.0,
+                "postprocess_time_s": total,
+                "postprocess_replay_s": t1 - t0,
+                "postprocess_pipeline_us_per_encoder_msg": 1e6
+                * pipeline_time
+                / max(res.encoder_messages, 1),
+                "postprocess_methods_s": t2 - t1,
+                "postprocess_write_s": t3 - t2,
+                "postprocess_smoothers_per_increment_us": 1e6
+                * _smoother_time(res, track, settings)
+                / max(len(np.asarray(res.recording.increments)), 1),
+            }
+        )
+        out.update(_accuracy(d, quick))
+    return out
+
+
+def _smoother_time(res: replay.ReplayResult, track: object, settings: object) -> float:
+    from rail_localization import smoothing
+
+    t0 = time.perf_counter()
+    rec = res.recording
+    smoothing.dead_reckoning(rec, track)  # type: ignore[arg-type]
+    smoothing.paper_smoothing(rec, track)  # type: ignore[arg-type]
+    smoothing.rts_smoother(rec, track, settings.pipeline)  # type: ignore[arg-type, attr-defined]
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    print(json.dumps(run(quick="--quick" in sys.argv), indent=2))
