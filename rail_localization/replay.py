@@ -166,11 +166,11 @@ class _Feeder:
         if len(msg.position) != len(names):
             self.dropped["joint_state_mismatched_lengths"] += 1
             return
-        idx = self.joint_index.get(names, ())
-        if idx == ():
+        if names not in self.joint_index:
             lj, rj = self.s.left_wheel_joint, self.s.right_wheel_joint
-            idx = (names.index(lj), names.index(rj)) if lj in names and rj in names else None
-            self.joint_index[names] = idx
+            found = lj in names and rj in names
+            self.joint_index[names] = (names.index(lj), names.index(rj)) if found else None
+        idx = self.joint_index[names]
         if idx is None:
             self.dropped["joint_state_missing_joint"] += 1
             return
@@ -307,7 +307,7 @@ def replay_bag(
         deserialize = reader.deserialize
         try:
             for conn, t_ns, raw in reader.messages(connections=conns):
-                msg = deserialize(raw, conn.msgtype)
+                msg: Any = deserialize(raw, conn.msgtype)
                 messages += 1
                 if bar is not None and messages % 2000 == 0:
                     bar.update(2000)
@@ -580,7 +580,7 @@ def _raw_write(w: bag_io.BagWriter) -> Callable[[str, int, bytes], None]:
     """Write already-serialised CDR bytes through a BagWriter."""
     fn = getattr(w, "write_raw", None)
     if fn is not None:
-        return fn  # type: ignore[no-any-return]
+        return fn  # type: ignore[no-any-return,unused-ignore]
     writer, conns = w._writer, w._connections  # until BagWriter.write_raw exists
     assert writer is not None
 
