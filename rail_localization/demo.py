@@ -58,12 +58,14 @@ def _say(msg: str) -> None:
 def simulate(work: Path) -> tuple[Path, Path, Path]:
     """The demo run, the calibration run and the params file of the bundled line."""
     bag = work / "paper_run"
-    _run([_bin("simulate"), "--output", str(bag), "--track-output", str(work / "paper_run_track.yaml"),
+    _run([_bin("simulate"), "--output", str(bag),
+          "--track-output", str(work / "paper_run_track.yaml"),
           "--seed", str(SEED), "--encoder-input", "joint_state", "--quiet"], "simulate")
     calibration = work / "calibration_run"
     _run([_bin("simulate"), "--output", str(calibration),
           "--track-output", str(work / "calibration_run_track.yaml"),
-          "--seed", str(CALIBRATION_SEED), "--forward-distance", "40", "--encoder-input",
+          "--seed", str(SEED), "--run-seed", str(CALIBRATION_SEED), "--forward-distance", "40",
+          "--landmark-span", "20", "240", "--encoder-input",
           "joint_state", "--quiet"], "simulate (calibration run)")
     params = CONFIG_DIR / "demo_line.yaml"
     return bag, calibration, params
@@ -192,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
                                                     t["quaternions"], name=key)
             estimates[key] = est
             errors[key] = evaluation.trajectory_errors(est, truth)
-        floor = evaluation.model_floor(track, truth, wheelbase=1.0, base_link_offset=(0.0, 0.0, 0.0))
+        floor = evaluation.model_floor(track, truth, wheelbase=1.0,
+                                       base_link_offset=(0.0, 0.0, 0.0))
         summary = evaluation.summary_dict(errors, floor)
         summary["bag"] = str(bag.name)
         summary["live_messages_received"] = len(live["stamps"])

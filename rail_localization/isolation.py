@@ -5,6 +5,7 @@ No ROS import: this runs before rclpy is loaded (test conftest, demo, bench).
 
 from __future__ import annotations
 
+import atexit
 import fcntl
 import os
 import tempfile
@@ -37,6 +38,7 @@ def claim_ros_domain(*, first: int = 1, last: int = 100) -> int:
             handle.close()
             continue
         _held.append(handle)
+        atexit.register(handle.close)
         os.environ["ROS_DOMAIN_ID"] = str(domain)
         return domain
     raise RuntimeError(f"no free ROS domain id in {first}..{last}")

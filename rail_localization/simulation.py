@@ -53,10 +53,14 @@ class SimulationConfig:
     survey_spacing: float = 30.0  # along the left rail
     survey_sigma: float = 0.02  # per ECEF axis, 1σ
     landmarks: int = 5
+    # track distances (m) between which the targets are spread; None: the forward run's span,
+    # so each is seen once per pass. A calibration run on the same survey keeps the main run's.
+    landmark_span: tuple[float, float] | None = None
     landmark_sigma: float = 0.005  # surveyed target coordinates, per ECEF axis, 1σ
     landmark_offset: float = 2.5  # horizontal distance of a target beyond the nearer rail
     landmark_height: float = 1.0  # above the rails
     # run
+    run_seed: int | None = None  # None: from ``seed``; else the run's own noise, same survey
     start_distance: float = 20.0  # true left-rail arc length of the start
     forward_distance: float = 220.0
     speed: float = 1.0  # cruise, m/s
@@ -115,6 +119,12 @@ class SimulationConfig:
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and abs(v) < 0.5):
                 raise SimulationError(f"{name} must be within (-0.5, 0.5), got {v}")
+        if self.landmark_span is not None and not (
+            0.0 <= self.landmark_span[0] < self.landmark_span[1] <= self.line_length
+        ):
+            raise SimulationError(
+                f"landmark_span must be 0 <= from < to <= line_length, got {self.landmark_span}"
+            )
         lo, hi = self.slip_duration
         if not (0.0 < lo <= hi):
             raise SimulationError(f"slip_duration must be 0 < min <= max, got {self.slip_duration}")
@@ -352,7 +362,8 @@ def _survey(a: Alignment, c: SimulationConfig, rng: np.random.Generator) -> Surv
     left = left_true + rng.normal(0.0, c.survey_sigma, left_true.shape)
     right = right_true + rng.normal(0.0, c.survey_sigma, right_true.shape)
     n = c.landmarks
-    lm_s = c.start_distance + c.forward_distance * (np.arange(n) + 0.5) / max(n, 1)
+    lo, hi = c.landmark_span or (c.start_distance, c.start_distance + c.forward_distance)
+    lm_s = lo + (hi - lo) * (np.arange(n) + 0.5) / max(n, 1)
     u_lm = a.u_of_s_left(lm_s)
     centre = a.centerline_enu(u_lm)
     theta = a.heading(u_lm)
@@ -493,6 +504,8 @@ def simulate(
     )
     # Independent streams: changing the run's options does not change the survey.
     seeds = np.random.SeedSequence(c.seed).spawn(4)
+    if c.run_seed is not None:  # the same survey, another run
+        seeds[1:] = np.random.SeedSequence(c.run_seed).spawn(3)
     rng_survey, rng_enc, rng_det, rng_fix = (np.random.default_rng(s) for s in seeds)
     last = math.floor(a.left_length / c.survey_spacing + 1e-9) * c.survey_spacing
     s_end = c.start_distance + c.forward_distance

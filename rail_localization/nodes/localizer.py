@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState, NavSatFix, NavSatStatus
@@ -42,8 +42,7 @@ from rail_localization.track import load_track
 USAGE = """\
 localizer: live rail localization on a georeferenced track model (ROS 2 node `localizer`).
 
-usage: localizer [-h] [--executor {events,single}]
-                 --ros-args --params-file LINE.yaml [-p name:=value ...]
+usage: localizer [-h] --ros-args --params-file LINE.yaml [-p name:=value ...]
 
 Subscribes joint_states (or front_left/ticks, front_right/ticks), landmarks, fix, initialpose;
 publishes odom, pose, track_distance and /diagnostics. Parameters (see README): track_file
@@ -398,28 +397,13 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="localizer", usage=argparse.SUPPRESS, description=USAGE,
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument(
-        "--executor", choices=("events", "single"), default="events",
-        help="events: rclpy.experimental.EventsExecutor (default, keeps up with 1 kHz "
-             "encoders); single: rclpy's SingleThreadedExecutor")
     return parser.parse_args(plain)
-
-
-def _executor(kind: str) -> Any:
-    if kind == "events":
-        try:
-            from rclpy.experimental import EventsExecutor
-
-            return EventsExecutor()
-        except ImportError:  # an rclpy without it: fall back
-            pass
-    return SingleThreadedExecutor()
 
 
 def main(args: Sequence[str] | None = None) -> int:
     """Console script `localizer`: run the node until SIGINT/SIGTERM; returns the exit code."""
     argv = list(sys.argv[1:] if args is None else args)
-    options = _parse_args(argv)  # --help exits here, before ROS starts
+    _parse_args(argv)  # --help exits here, before ROS starts
     rcl_error: type[Exception]
     try:
         from rclpy.impl.implementation_singleton import rclpy_implementation
@@ -433,9 +417,7 @@ def main(args: Sequence[str] | None = None) -> int:
     try:
         rclpy.init(args=["localizer", *argv])
         node = LocalizerNode()
-        executor = _executor(options.executor)
-        executor.add_node(node)
-        executor.spin()
+        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, OSError, rcl_error) as exc:  # configuration: one line, no traceback

@@ -252,9 +252,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="1σ survey noise per axis")  # fmt: skip
     g.add_argument("--landmarks", type=int, default=d.landmarks, metavar="N",
                    help="reflective targets beside the track")  # fmt: skip
+    g.add_argument("--landmark-span", type=float, nargs=2, default=None, metavar=("FROM", "TO"),
+                   help="track distances between which the targets stand (default: the "
+                   "forward run's span; give the main run's for a calibration run)")  # fmt: skip
     g.add_argument("--landmark-noise", type=float, default=d.landmark_sigma, metavar="M",
                    help="1σ noise of the surveyed target coordinates per axis")  # fmt: skip
     r = p.add_argument_group("run and sensors")
+    r.add_argument("--run-seed", type=int, default=None, metavar="N",
+                   help="seed of the run's noise alone (default: from --seed); the survey "
+                   "stays that of --seed")  # fmt: skip
     r.add_argument("--start-distance", type=float, default=d.start_distance, metavar="M",
                    help="true left-rail distance of the start")  # fmt: skip
     r.add_argument("--forward-distance", type=float, default=d.forward_distance, metavar="M",
@@ -295,7 +301,9 @@ def config_from_args(a: argparse.Namespace) -> SimulationConfig:
         seed=a.seed, line_length=a.length, gauge=a.gauge, origin=tuple(a.origin),
         azimuth_deg=a.azimuth, survey_spacing=a.survey_spacing, survey_sigma=a.survey_noise,
         landmarks=a.landmarks, landmark_sigma=a.landmark_noise,
-        start_distance=a.start_distance, forward_distance=a.forward_distance, speed=a.speed,
+        landmark_span=None if a.landmark_span is None else tuple(a.landmark_span),
+        run_seed=a.run_seed, start_distance=a.start_distance,
+        forward_distance=a.forward_distance, speed=a.speed,
         stop_duration=a.stop, rate=a.rate, wheel_radius=a.wheel_radius,
         ticks_per_revolution=a.ticks_per_revolution, wheelbase=a.wheelbase,
         radius_error=a.radius_error, slip_episodes=a.slip, slip_max=a.slip_max,
