@@ -363,7 +363,7 @@ def _declare_one(node: Any, spec: ParamSpec) -> Any:
     raw = _override(node, spec.name)
     if spec.type in (float, tuple) and raw is not None:
         # `wheelbase: 1` or `[0, 0, 1]` in a params file: accept integers where doubles go.
-        coerced = None
+        coerced: float | list[float] | None = None
         if spec.type is float and isinstance(raw, int) and not isinstance(raw, bool):
             coerced = float(raw)
         elif spec.type is tuple and not isinstance(raw, (str, bytes)) and hasattr(raw, "__len__"):

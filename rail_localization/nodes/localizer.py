@@ -56,6 +56,7 @@ diagnostics_period.
 NODE_NAME = "localizer"
 DIAGNOSTIC_NAME = "rail_localization: localizer"
 ENCODER_DEPTH = 100  # sensor-data QoS (best effort) with room for bursts at 1 kHz
+DRAIN_MAX = 50  # queued JointStates handled per executor wake
 LOG_PERIOD = 1.0  # s, at most one log line per rejection reason per period
 
 
@@ -140,7 +141,8 @@ class LocalizerNode(Node):
             durability=qos_profile_sensor_data.durability,
         )
         if s.encoder_input == "joint_state":
-            self.create_subscription(JointState, "joint_states", self._on_joint_state, sensor)
+            self._js_sub = self.create_subscription(
+                JointState, "joint_states", self._on_joint_states, sensor)
         else:
             # right first: when both counters are waiting, the executor takes them in this
             # order, and the core combines a left sample best once the right one is in
@@ -213,6 +215,21 @@ class LocalizerNode(Node):
 
     # ------------------------------------------------------------ encoders
 
+    def _on_joint_states(self, msg: Any) -> None:
+        """Handle one JointState, then the ones already queued behind it: one executor wake
+        per burst instead of one per message keeps up with 1 kHz encoders."""
+        self._on_joint_state(msg)
+        sub = self._js_sub
+        for _ in range(DRAIN_MAX):
+            try:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            except Exception:  # an rclpy without this internal API: the executor takes them
+                return
+            if taken is None:
+                return
+            self._on_joint_state(taken[0])
+
     def _on_joint_state(self, msg: Any) -> None:
         self.counts["encoder_messages"] += 1
         names = tuple(msg.name)
@@ -220,12 +237,13 @@ class LocalizerNode(Node):
             self._reject("joint_state_mismatched_lengths",
                          f"{len(names)} names but {len(msg.position)} positions")
             return
-        idx = self._joint_index.get(names, ())
-        if idx == ():
+        if names in self._joint_index:
+            idx = self._joint_index[names]
+        else:
             s = self.settings
             idx = ((names.index(s.left_wheel_joint), names.index(s.right_wheel_joint))
                    if s.left_wheel_joint in names and s.right_wheel_joint in names else None)
-            if len(self._joint_index) < 64:
+            if len(self._joint_index) < 64:  # a few name layouts, cached
                 self._joint_index[names] = idx
         if idx is None:
             self._reject("joint_state_missing_joint",
