@@ -50,7 +50,8 @@ def run(*, quick: bool = False) -> dict[str, float]:
         bag, cal = d / "run", d / "calibration"
         track_smooth = d / "run_track.yaml"
         params = d / "line.yaml"
-        forward = ["--forward-distance", "60"] if quick else []
+        # The targets stand where the full run puts them, also in quick mode.
+        forward = ["--forward-distance", "60", "--landmark-span", "20", "240"] if quick else []
         _check([_bin("simulate"), "--output", str(bag), "--track-output", str(track_smooth),
                 "--params-output", str(params), "--seed", str(SEED),
                 "--encoder-input", "joint_state", "--quiet", *forward])

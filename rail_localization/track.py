@@ -336,6 +336,13 @@ class RailSpline:
         seg, tb = self._seg_t_batch(np.asarray(s, dtype=float).ravel())
         return self.knots[seg] + tb
 
+    def eval_lam(self, lam: ArrayLike, nu: int = 0) -> FloatArray:
+        """ECEF point (``nu=0``, m) or ν-th λ-derivative of the spline at λ (m, clamped to
+        [0, λ_end]): (N,) → (N, 3). Vectorised; no arc-length inversion."""
+        a = np.clip(np.asarray(lam, dtype=float), 0.0, self.lam_end)
+        v = np.asarray(self._spline(a, nu), dtype=float)
+        return v + self.origin if nu == 0 else v
+
     def s_of_lam(self, lam: ArrayLike) -> Any:
         """Arc length s (m) at spline parameter λ (m); float → float, array → (N,)."""
         a = np.asarray(lam, dtype=float)
