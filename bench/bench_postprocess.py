@@ -5,28 +5,33 @@ messages; quick: ~2 minutes of run) is written as an MCAP bag. Baseline: rosbags
 ``AnyReader`` reading and deserialising every message of that bag. Measured: the whole
 per-bag job of `postprocess` (replay through the pipeline, smoothers, poses, output bag,
 CSV, summary and plots), in messages of the input bag per second. Target: ratio >= 0.6.
-Also: on the default simulated run (the paper's 220 m out and back), the position RMS of
-the paper's smoothing and of the RTS smoother (and whether RTS beats it).
+Stages (measured again one after the other, for the breakdown): reading the raw messages,
+the replay through the pipeline (decoding, per-message Pipeline without poses), the methods
+(smoothers and batch poses), the writing (bag, CSV, summary and plots; the evaluation in a
+child process). Also: on the default simulated run (the paper's 220 m out and back), the
+position RMS of the paper's smoothing and of the RTS smoother (and whether RTS beats it).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from rail_localization import bag_io, evaluation, params, replay
+from rail_localization import evaluation, params, replay
 from rail_localization.nodes import simulate as sim_cli
 from rail_localization.simulation import SimulationConfig, simulate
-from rail_localization.track import load_track
+from rail_localization.track import TrackModel, load_track
 
 TARGET_RATIO = 0.6
 
 
-def _prepare(d: Path, config: SimulationConfig, name: str) -> tuple[Path, object, object]:
+def _prepare(d: Path, config: SimulationConfig, name: str) -> tuple[Path, Any, TrackModel]:
     run = simulate(config)
     track_path = sim_cli.write_track_file(run, d / f"{name}_track.yaml")
     s0 = sim_cli.initial_track_distance(run, track_path)
@@ -63,7 +68,7 @@ def _accuracy(d: Path, quick: bool) -> dict[str, float]:
         config = dataclasses.replace(config, forward_distance=40.0, stop_duration=2.0)
     bag, settings, track = _prepare(d, config, "default")
     res = replay.replay_bag(bag, track, settings)
-    methods = replay.compute_methods(res, track, settings.pipeline)  # type: ignore[attr-defined]
+    methods = replay.compute_methods(res, track, settings.pipeline)
     assert res.truth is not None
     ref = evaluation.Trajectory.from_arrays(*res.truth)
     rms = {}
@@ -71,7 +76,7 @@ def _accuracy(d: Path, quick: bool) -> dict[str, float]:
         m = methods[name]
         est = evaluation.Trajectory.from_arrays(m.stamps, m.positions, m.quaternions)
         rms[name] = evaluation.trajectory_errors(est, ref).stats()["position_rms_m"]
-    floor = evaluation.model_floor(track, ref).stats()["position_rms_m"]  # type: ignore[arg-type]
+    floor = evaluation.model_floor(track, ref).stats()["position_rms_m"]
     return {
         "postprocess_default_dead_reckoning_rms_m": rms["dead_reckoning"],
         "postprocess_default_smoothed_rms_m": rms["smoothed"],
@@ -101,52 +106,57 @@ def run(*, quick: bool = False) -> dict[str, float]:
             config = dataclasses.replace(config, forward_distance=50.0, line_length=120.0)
         bag, settings, track = _prepare(d, config, "hour")
         read_rate, n_msgs = _read_rate(bag)
-        encoder_msgs = bag_io.bag_topics(bag)  # warm the metadata path, as postprocess does
-        del encoder_msgs
         t0 = time.perf_counter()
-        res = replay.replay_bag(bag, track, settings)
+        report = replay.process_bag(bag, d / "e2e", settings, track=track)
+        total = time.perf_counter() - t0
+        # the stages one after the other (the end-to-end run overlaps some of them)
+        t0 = time.perf_counter()
+        raw = replay.read_raw(bag, settings.encoder_input)
         t1 = time.perf_counter()
-        methods = replay.compute_methods(res, track, settings.pipeline)  # type: ignore[attr-defined]
+        res = replay.replay_bag(bag, track, settings, raw=raw)
+        del raw
         t2 = time.perf_counter()
-        replay.write_outputs(d / "out" / "hour", res, methods, track, settings)
+        methods = replay.compute_methods(res, track, settings.pipeline)
         t3 = time.perf_counter()
-        total = t3 - t0
-        # the pipeline's share of the replay: replay minus the reader's own time for the bag
-        read_time = n_msgs / read_rate
-        pipeline_time = max((t1 - t0) - read_time, 0.0)
+        if not quick:  # (quick: the end-to-end run above wrote the same outputs)
+            replay.write_outputs(d / "out" / "hour", res, methods, track, settings)
+        t4 = time.perf_counter()
         rate = n_msgs / total
         out.update(
             {
                 "postprocess_bag_messages": float(n_msgs),
-                "postprocess_encoder_messages": float(res.encoder_messages),
+                "postprocess_encoder_messages": float(report.encoder_messages),
                 "bag_read_msgs_per_s": read_rate,
+                "bag_read_s": n_msgs / read_rate,
                 "postprocess_msgs_per_s": rate,
                 "postprocess_read_ratio": rate / read_rate,
                 "postprocess_read_ratio_met": 1.0 if rate / read_rate >= TARGET_RATIO else 0.0,
                 "postprocess_time_s": total,
-                "postprocess_replay_s": t1 - t0,
+                "postprocess_stage_read_raw_s": t1 - t0,
+                "postprocess_stage_replay_s": t2 - t1,
                 "postprocess_pipeline_us_per_encoder_msg": 1e6
-                * pipeline_time
+                * (t2 - t1)
                 / max(res.encoder_messages, 1),
-                "postprocess_methods_s": t2 - t1,
-                "postprocess_write_s": t3 - t2,
+                "postprocess_stage_methods_s": t3 - t2,
+                "postprocess_stage_write_s": t4 - t3 if not quick else math.nan,
                 "postprocess_smoothers_per_increment_us": 1e6
                 * _smoother_time(res, track, settings)
                 / max(len(np.asarray(res.recording.increments)), 1),
             }
         )
+        del res, methods
         out.update(_accuracy(d, quick))
     return out
 
 
-def _smoother_time(res: replay.ReplayResult, track: object, settings: object) -> float:
+def _smoother_time(res: replay.ReplayResult, track: TrackModel, settings: Any) -> float:
     from rail_localization import smoothing
 
     t0 = time.perf_counter()
     rec = res.recording
-    smoothing.dead_reckoning(rec, track)  # type: ignore[arg-type]
-    smoothing.paper_smoothing(rec, track)  # type: ignore[arg-type]
-    smoothing.rts_smoother(rec, track, settings.pipeline)  # type: ignore[arg-type, attr-defined]
+    smoothing.dead_reckoning(rec, track)
+    smoothing.paper_smoothing(rec, track)
+    smoothing.rts_smoother(rec, track, settings.pipeline)
     return time.perf_counter() - t0
 
 

@@ -141,6 +141,21 @@ class Recording:
 
 
 @dataclass
+class StateTrace:
+    """Per encoder update of a ``Pipeline(poses=False)``: what the pose would have carried.
+
+    Lists while running (one entry per integrated increment, as ``Recording.increments``):
+    s (m), variance of s (m²), speed (m/s along body x), at_end, slip.
+    """
+
+    s: list[float] = field(default_factory=list)
+    variance: list[float] = field(default_factory=list)
+    speed: list[float] = field(default_factory=list)
+    at_end: list[bool] = field(default_factory=list)
+    slip: list[bool] = field(default_factory=list)
+
+
+@dataclass
 class PipelineDiagnostics:
     """Counters and state for /diagnostics."""
 
@@ -172,10 +187,18 @@ def _key(reason: str) -> str:
 class Pipeline:
     """Encoders → s → pose, with online fusion of fixes. One instance per trolley run."""
 
-    def __init__(self, track: TrackModel, config: PipelineConfig, *, record: bool = False) -> None:
+    def __init__(
+        self, track: TrackModel, config: PipelineConfig, *, record: bool = False,
+        poses: bool = True,
+    ) -> None:
+        """``record``: keep a :class:`Recording` for the offline smoothers. ``poses=False``
+        (offline replay): encoder updates return None and append their state to ``trace``
+        instead of building a 6-DoF pose (s, its variance, fixes and the recording are the
+        same; poses then come in batch from ``pose.poses_at``)."""
         self.track = track
         self.config = config
         self.record = record
+        self.trace: StateTrace | None = None if poses else StateTrace()
         self.solver = PoseSolver(
             track, wheelbase=config.wheelbase, base_link_offset=config.base_link_offset
         )
@@ -339,7 +362,7 @@ class Pipeline:
         self._last_stamp = stamp
         return self._advance(stamp, d, dt, slip)
 
-    def _advance(self, stamp: float, d: float, dt: float, slip: bool) -> PoseEstimate:
+    def _advance(self, stamp: float, d: float, dt: float, slip: bool) -> PoseEstimate | None:
         f = self.filter
         c = f.c
         s = f.predict(d)
@@ -356,6 +379,15 @@ class Pipeline:
         if rec is not None:
             rec.stamps.append(stamp)  # type: ignore[union-attr]
             rec.increments.append(d)  # type: ignore[union-attr]
+        tr = self.trace
+        if tr is not None:
+            self.diagnostics.distance_since_fix = f.distance_since_fix
+            tr.s.append(s)
+            tr.variance.append(f.s_variance)
+            tr.speed.append(self._speed)
+            tr.at_end.append(at_end)
+            tr.slip.append(slip)
+            return None
         return self._estimate(stamp, s, slip)
 
     def _estimate(self, stamp: float, s: float, slip: bool) -> PoseEstimate:

@@ -12,12 +12,12 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
-from scipy.spatial.transform import Rotation
 
 from rail_localization.errors import RailLocalizationError, TrackRangeError
 
@@ -69,28 +69,6 @@ def _check_range(s: NDArray[np.float64], lo: float, hi: float, clamp: bool) -> V
     return np.clip(s, lo, hi)
 
 
-def _rear_wheels(track: TrackModel, s: Vec, front: Vec, wheelbase: float) -> Vec:
-    """Rear-left points: vectorised Newton on |P(σ) − F| = wheelbase behind each s (at_chord
-    for any that does not converge)."""
-    left = track.left
-    sig = np.clip(s - wheelbase, 0.0, None)
-    for _ in range(_NEWTON_MAX):
-        v = np.asarray(left.position(sig), dtype=float) - front
-        T = np.asarray(left.tangent(sig), dtype=float)
-        dist = np.linalg.norm(v, axis=1)
-        gp = np.einsum("ij,ij->i", v, T) / np.maximum(dist, 1e-300)
-        good = gp < -1e-3
-        step = np.where(good, -(dist - wheelbase) / np.where(good, gp, -1.0), 0.0)
-        sig = np.clip(sig + step, 0.0, s)
-        if np.max(np.abs(step)) < _NEWTON_TOL:
-            break
-    P = np.asarray(left.position(sig), dtype=float).reshape(-1, 3)
-    bad = np.abs(np.linalg.norm(P - front, axis=1) - wheelbase) > 1e-8
-    for i in np.flatnonzero(bad):
-        P[i] = left.position(left.at_chord(float(s[i]), wheelbase, -1))
-    return P
-
-
 def poses_at(
     track: TrackModel,
     s: ArrayLike,
@@ -102,18 +80,14 @@ def poses_at(
     """Poses at track distances ``s`` (N,) m -> (positions (N, 3) ECEF, quaternions (N, 4) xyzw).
 
     ``s`` must lie in ``[rear_s_min, length]`` (TrackRangeError otherwise) unless ``clamp``.
+    Vectorised (:meth:`PoseSolver.solve_batch`): the scalar path's geometry and iterations.
     """
     s_arr = np.atleast_1d(np.asarray(s, dtype=float)).ravel()
     if s_arr.size == 0:
         return np.zeros((0, 3)), np.zeros((0, 4))
-    s_min = rear_s_min(track, wheelbase)
-    s_arr = _check_range(s_arr, s_min, track.length, clamp)
-    front = np.asarray(track.left.position(s_arr), dtype=float).reshape(-1, 3)
-    right = np.asarray(track.right.closest(front).point, dtype=float).reshape(-1, 3)
-    rear = _rear_wheels(track, s_arr, front, wheelbase)
-    R = body_axes(front, right, rear)
-    pos = front + R @ np.asarray(base_link_offset, dtype=float)
-    return pos, Rotation.from_matrix(R).as_quat()
+    solver = PoseSolver(track, wheelbase=wheelbase, base_link_offset=base_link_offset)
+    batch = solver.solve_batch(s_arr, clamp=clamp)
+    return batch.positions, batch.quaternions
 
 
 def pose_at(
@@ -157,6 +131,19 @@ def pose_covariance(
     var = np.maximum(np.asarray(s_variance, dtype=float), 0.0)
     ct2 = cross_track_sigma**2
     o2 = orientation_sigma**2
+    if offset_world is None and t.ndim == 2:  # batch fast path, the same numbers
+        cov = np.zeros((len(t), 6, 6))
+        k = np.broadcast_to(var - ct2, (len(t),))
+        for i in range(3):
+            for j in range(i, 3):
+                v = k * (t[:, i] * t[:, j])
+                if i == j:
+                    v = ct2 + v
+                cov[:, i, j] = v
+                cov[:, j, i] = v
+        for i in range(3, 6):
+            cov[:, i, i] = o2
+        return cov
     tt = t[..., :, None] * t[..., None, :]
     pos = ct2 * np.eye(3) + (var[..., None, None] - ct2) * tt
     cov = np.zeros((*t.shape[:-1], 6, 6))
@@ -190,6 +177,9 @@ class _LamRail:
         mid = 0.5 * (knots[1:] + knots[:-1])
         ref = np.asarray(rail.position(np.asarray(rail.s_of_lam(mid), dtype=float)), dtype=float)
         self.max_error = float(np.max(np.abs(sp(mid) - (ref - origin))))
+        self._k_arr = knots
+        C = np.array(self._C).reshape(n, 4, 3)  # coefficient a, b, c, d × axis
+        self._Ck = [np.ascontiguousarray(C[:, j, ax]) for ax in range(3) for j in range(4)]
 
     def eval(self, lam: float) -> tuple[float, ...]:
         """(P, dP/dλ, d²P/dλ²) at λ, P relative to the solver origin."""
@@ -211,6 +201,18 @@ class _LamRail:
             6.0 * a1 * t + 2.0 * b1,
             6.0 * a2 * t + 2.0 * b2,
         )
+
+    def eval_batch(self, lam: Vec) -> tuple[Vec, Vec, Vec]:
+        """Vectorised :meth:`eval` (same Horner arithmetic): P, dP/dλ, d²P/dλ², each (3, N)."""
+        i = np.clip(np.searchsorted(self._k_arr, lam, side="right") - 1, 0, self._n - 1)
+        t = lam - self._k_arr[i]
+        out = np.empty((3, 3, len(t)))
+        for ax in range(3):
+            a, b, c, d = (np.take(self._Ck[4 * ax + j], i) for j in range(4))
+            out[0, ax] = ((a * t + b) * t + c) * t + d
+            out[1, ax] = (3.0 * a * t + 2.0 * b) * t + c
+            out[2, ax] = 6.0 * a * t + 2.0 * b
+        return out[0], out[1], out[2]
 
 
 class PoseSolver:
@@ -255,6 +257,8 @@ class PoseSolver:
         self._pt = track.left.position_tangent
         self._last_s: float | None = None
         self._last: tuple[float, ...] = ()
+        self._batch: tuple[CubicSpline, Vec, Vec] | None = None
+        self._grid_arr = grid
 
     @property
     def model_mismatch(self) -> float:
@@ -344,10 +348,192 @@ class PoseSolver:
         self._last = (bx, by, bz, xx, yx, zx, xy, yy, zy, xz, yz, zz, tx, ty, tz)
         return self._last
 
+    def _interp_batch(self, table: Vec, s: Vec) -> Vec:
+        """Vectorised :meth:`_interp` (same arithmetic, same linear extrapolation)."""
+        i = np.clip((s / self._h).astype(np.int64), 0, len(table) - 2)
+        w = (s - self._grid_arr[i]) / self._h
+        return np.asarray(table[i] + w * (table[i + 1] - table[i]), dtype=float)
+
+    def _tables(self) -> tuple[CubicSpline, Vec, Vec]:
+        """Batch start tables (built on first use): λ_left(s) spline, λ tables of right/rear."""
+        if self._batch is None:
+            grid = np.asarray(self._grid, dtype=float)
+            self._grid_arr = grid
+            self._batch = (
+                CubicSpline(grid, np.asarray(self._lam_left, dtype=float)),
+                np.asarray(self._lam_right, dtype=float),
+                np.asarray(self._lam_left, dtype=float),
+            )
+        return self._batch
+
+    def _front_lam(self, s: Vec) -> Vec:
+        """λ of the left rail at arc lengths ``s`` (m): table start, Newton on s(λ) = s."""
+        left = self.track.left
+        lam_of_s, _, _ = self._tables()
+        lam = np.clip(np.asarray(lam_of_s(s), dtype=float), 0.0, left.lam_end)
+        act = np.arange(len(s))
+        for _ in range(_NEWTON_MAX):
+            la = lam[act]
+            speed = np.linalg.norm(left.eval_lam(la, 1), axis=1)
+            new = np.clip(la - (np.asarray(left.s_of_lam(la)) - s[act]) / speed, 0.0, left.lam_end)
+            lam[act] = new
+            # quadratic convergence: after a step < 1e-6 the error is ~κ·1e-12
+            act = act[np.abs(new - la) >= 1e-6]
+            if act.size == 0:
+                break
+        return lam
+
+    def solve_batch(self, s: ArrayLike, *, clamp: bool = False) -> BatchPoses:
+        """Vectorised :meth:`solve` at track distances ``s`` (N,) m (same geometry, the same
+        Newton iterations; a sample that would leave the fast path is solved by :meth:`solve`).
+
+        ``s`` outside ``[s_min, length]``: TrackRangeError, or clamped with ``clamp``."""
+        s_arr = _check_range(
+            np.atleast_1d(np.asarray(s, dtype=float)).ravel(), self.s_min, self.length, clamp
+        )
+        n = len(s_arr)
+        if n == 0:
+            z = np.zeros((0, 3))
+            return BatchPoses(z, np.zeros((0, 4)), np.zeros((0, 3, 3)), z)
+        left = self.track.left
+        _, lam_right, lam_left = self._tables()
+        origin = np.asarray(self._origin, dtype=float)[:, None]
+        lam_f = self._front_lam(s_arr)
+        F = left.eval_lam(lam_f).T - origin  # as the scalar path: ECEF point minus the origin
+        D = left.eval_lam(lam_f, 1).T
+        T = D / np.sqrt(_dot(D, D))
+        slow = np.zeros(n, dtype=bool)
+        # front-right: Newton on g(λ) = (P − F)·P' = 0 on the right rail
+        rr = self._right
+        Fr = np.empty((3, n))
+        lam = self._interp_batch(lam_right, s_arr)
+        act = np.arange(n)
+        for _ in range(_NEWTON_MAX):
+            la = lam[act]
+            P, dP, ddP = rr.eval_batch(la)
+            r = P - F[:, act]
+            n1 = _dot(dP, dP)
+            gp = n1 + _dot(r, ddP)
+            new = np.clip(la + -_dot(r, dP) / np.where(gp > 0.1 * n1, gp, n1), 0.0, rr.end)
+            step = new - la
+            done = np.abs(step) < 1e-5  # quadratic convergence: a linear step finishes it
+            Fr[:, act[done]] = P[:, done] + step[done] * dP[:, done]
+            lam[act] = new
+            act = act[~done]
+            if act.size == 0:
+                break
+        slow[act] = True
+        # rear-left: Newton on |P(λ) − F| = wheelbase behind F on the left rail
+        ll = self._left
+        L = self.wheelbase
+        Rl = np.empty((3, n))
+        lam = self._interp_batch(lam_left, s_arr - L)
+        act = np.flatnonzero(~slow)
+        for _ in range(_NEWTON_MAX):
+            la = lam[act]
+            P, dP, _ = ll.eval_batch(la)
+            v = P - F[:, act]
+            dist = np.sqrt(_dot(v, v))
+            gp = _dot(v, dP) / np.where(dist > 0.0, dist, 1.0)
+            bad = (gp >= -1e-3) | (dist <= 0.0)  # not a point behind F: the scalar path decides
+            slow[act[bad]] = True
+            new = np.clip(la + -(dist - L) / np.where(bad, -1.0, gp), 0.0, ll.end)
+            step = new - la
+            done = (np.abs(step) < 1e-5) & ~bad
+            Rl[:, act[done]] = P[:, done] + step[done] * dP[:, done]
+            lam[act] = new
+            act = act[~done & ~bad]
+            if act.size == 0:
+                break
+        slow[act] = True
+        # body axes: x = unit(R_l→F_l), z = unit(x × (F_r→F_l)), y = z × x
+        x = F - Rl
+        x = x / np.sqrt(_dot(x, x))
+        u = F - Fr
+        z = _cross(x, u)
+        z = z / np.sqrt(_dot(z, z))
+        y = _cross(z, x)
+        pos = F + origin
+        if self.has_offset:
+            a, b, c = self._off
+            pos = pos + (x * a + y * b + z * c)
+        R = np.empty((n, 3, 3))
+        for j, axis in enumerate((x, y, z)):
+            R[:, :, j] = axis.T
+        q = _quaternions(x[0], y[0], z[0], x[1], y[1], z[1], x[2], y[2], z[2])
+        pos = pos.T.copy()
+        T = T.T.copy()
+        for i in np.flatnonzero(slow):  # rare: the scalar path (with its at_chord fallback)
+            v = self.solve(float(s_arr[i]))
+            pos[i] = v[:3]
+            R[i] = np.reshape(v[3:12], (3, 3))
+            T[i] = v[12:15]
+            q[i] = quaternion_from_rows(*v[3:12])
+        return BatchPoses(pos, q, R, T)
+
     def pose(self, s: float) -> tuple[Vec, Vec, Vec]:
         """(base_link position (3,), rotation body→earth (3, 3), tangent (3,)) at s as arrays."""
         v = self.solve(s)
         return np.array(v[:3]), np.array(v[3:12]).reshape(3, 3), np.array(v[12:])
+
+
+@dataclass(frozen=True)
+class BatchPoses:
+    """Poses at N track distances: base_link in ``earth``."""
+
+    positions: Vec  # (N, 3) ECEF m
+    quaternions: Vec  # (N, 4) xyzw, w >= 0
+    rotations: Vec  # (N, 3, 3) body -> earth, columns x, y, z
+    tangents: Vec  # (N, 3) unit left-rail tangent at the front-left wheel
+
+
+def _dot(a: Vec, b: Vec) -> Vec:
+    """Column-wise dot product of (3, N) arrays, x + y + z in order (as the scalar path)."""
+    return np.asarray(a[0] * b[0] + a[1] * b[1] + a[2] * b[2], dtype=float)
+
+
+def _cross(a: Vec, b: Vec) -> Vec:
+    """Column-wise cross product of (3, N) arrays (the scalar path's arithmetic)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def quaternions_from_matrices(R: ArrayLike) -> Vec:
+    """Vectorised :func:`quaternion_from_rows`: (N, 3, 3) rotations -> (N, 4) xyzw, w >= 0."""
+    return _quaternions(*np.asarray(R, dtype=float).reshape(-1, 9).T)
+
+
+def _quaternions(
+    m00: Vec, m01: Vec, m02: Vec, m10: Vec, m11: Vec, m12: Vec, m20: Vec, m21: Vec, m22: Vec
+) -> Vec:
+    """(N, 4) xyzw quaternions, w >= 0, of rotation matrices given element-wise (N,) each."""
+    tr = m00 + m11 + m22
+    b0 = (tr >= m00) & (tr >= m11) & (tr >= m22)
+    b1 = ~b0 & (m00 >= m11) & (m00 >= m22)
+    b2 = ~b0 & ~b1 & (m11 >= m22)
+    q = np.empty((4, len(tr)))
+    branches = (  # Shepperd: divide by the largest of 4w, 4x, 4y, 4z
+        (b0, lambda: 1.0 + tr, lambda k: ((m21 - m12) / k, (m02 - m20) / k, (m10 - m01) / k,
+                                          0.25 * k)),
+        (b1, lambda: 1.0 + m00 - m11 - m22, lambda k: (0.25 * k, (m01 + m10) / k,
+                                                       (m02 + m20) / k, (m21 - m12) / k)),
+        (b2, lambda: 1.0 - m00 + m11 - m22, lambda k: ((m01 + m10) / k, 0.25 * k,
+                                                       (m12 + m21) / k, (m02 - m20) / k)),
+        (~(b0 | b1 | b2), lambda: 1.0 - m00 - m11 + m22,
+         lambda k: ((m02 + m20) / k, (m12 + m21) / k, 0.25 * k, (m10 - m01) / k)),
+    )  # fmt: skip
+    for sel, arg, comps in branches:
+        if sel.all():
+            q[:] = comps(2.0 * np.sqrt(np.maximum(arg(), 0.0)))
+        elif sel.any():
+            with np.errstate(divide="ignore", invalid="ignore"):
+                vals = comps(2.0 * np.sqrt(np.maximum(arg(), 0.0)))
+            for j in range(4):
+                q[j, sel] = vals[j][sel]
+    qx, qy, qz, qw = q
+    nrm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    return np.ascontiguousarray((q / np.where(qw < 0.0, -nrm, nrm)).T)
 
 
 def quaternion_from_rows(

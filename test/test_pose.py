@@ -19,6 +19,7 @@ from rail_localization.pose import (
     pose_covariance,
     poses_at,
     quaternion_from_matrix,
+    quaternions_from_matrices,
     rear_s_min,
 )
 from rail_localization.track import TrackModel, track_from_points
@@ -191,3 +192,44 @@ def test_covariance_builder_matches_pose_covariance(offset):
                               offset_world=R @ np.asarray(offset))
         np.testing.assert_allclose(C, ref, atol=1e-18)
         assert_psd(C)
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (0.4, -0.7, 0.3)])
+def test_batch_poses_equal_the_scalar_path(curve_track, offset):
+    # the vectorised path (poses_at / solve_batch) against PoseSolver.solve, sample by sample
+    name, _, track = curve_track
+    solver = PoseSolver(track, wheelbase=WHEELBASE, base_link_offset=offset)
+    rng = np.random.default_rng(17)
+    s = np.concatenate([[solver.s_min, track.length], rng.uniform(solver.s_min, track.length, 400)])
+    s = np.concatenate([s, s[::-1]])
+    batch = solver.solve_batch(s)
+    pos, quat = poses_at(track, s, wheelbase=WHEELBASE, base_link_offset=offset)
+    np.testing.assert_array_equal(pos, batch.positions)
+    np.testing.assert_array_equal(quat, batch.quaternions)
+    worst_p = worst_a = worst_t = 0.0
+    for k, sk in enumerate(s):
+        p, R, T = solver.pose(float(sk))
+        worst_p = max(worst_p, float(np.linalg.norm(batch.positions[k] - p)))
+        R_q = Rotation.from_quat(batch.quaternions[k]).as_matrix()
+        worst_a = max(worst_a, angle_between(R_q, R), angle_between(batch.rotations[k], R))
+        worst_t = max(worst_t, float(np.linalg.norm(batch.tangents[k] - T)))
+        assert batch.quaternions[k][3] >= 0.0
+    assert worst_p <= 1e-9, name
+    assert math.degrees(worst_a) <= 1e-7, name
+    assert worst_t <= 1e-9, name
+    # clamping and the range check as poses_at
+    with pytest.raises(TrackRangeError):
+        solver.solve_batch([track.length + 1.0])
+    Pc = solver.solve_batch([0.0, track.length + 5.0], clamp=True).positions
+    np.testing.assert_array_equal(Pc, solver.solve_batch([solver.s_min, track.length]).positions)
+    assert solver.solve_batch([]).positions.shape == (0, 3)
+
+
+def test_quaternions_from_matrices_is_the_scalar_formula():
+    rng = np.random.default_rng(3)
+    extra = Rotation.from_rotvec([[math.pi, 0, 0], [0, math.pi, 0], [0, 0, math.pi], [0, 0, 0]])
+    R = np.concatenate([Rotation.random(300, random_state=rng).as_matrix(), extra.as_matrix()])
+    q = quaternions_from_matrices(R)
+    ref = np.array([quaternion_from_matrix(r) for r in R])
+    np.testing.assert_allclose(q, ref, atol=1e-15)
+    assert np.all(q[:, 3] >= 0.0)

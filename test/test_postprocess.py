@@ -87,6 +87,7 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     )
     sim_cli.write_bag(run, d / "run", encoder_input="joint_state")
     sim_cli.write_bag(run, d / "run_sqlite", storage="sqlite3", encoder_input="joint_state")
+    sim_cli.write_bag(run, d / "run_ticks", encoder_input="ticks")
     # calibration: another drive on the same line (other speed and slips), first 30 m only
     cal = simulate(dataclasses.replace(CONFIG, speed=0.7, slip_episodes=2))
     sim_cli.write_bag(_head(cal, 52.0), d / "cal", encoder_input="joint_state")
@@ -186,7 +187,7 @@ def _read(bag: Path) -> dict[str, list[tuple[int, object]]]:
 
 
 def test_output_bag_types_frames_and_stamps(processed, data):
-    bag = processed["out"] / "run" / replay.BAG_NAME
+    bag = processed["out"] / "run"
     types = bag_io.bag_topics(bag)
     assert {t for t in types if t.endswith("/odom")} == METHOD_TOPICS
     assert all(types[t] == bag_io.ODOMETRY for t in METHOD_TOPICS)
@@ -216,7 +217,7 @@ def test_csv_matches_the_bag(processed):
     with (d / "trajectory.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert list(rows[0]) == replay.CSV_HEADER.split(",")
-    msgs = _read(d / replay.BAG_NAME)
+    msgs = _read(d)
     for method in ("smoothed", "rts", "calibrated"):
         mine = [r for r in rows if r["method"] == method]
         odom = msgs[f"/{method}/odom"]
@@ -251,7 +252,7 @@ def test_existing_output_kept_unless_overwrite(processed, data):
     )
     assert proc.returncode == 0, proc.stderr
     assert not (target / "calibrated").exists()
-    assert "/calibrated/odom" not in bag_io.bag_topics(target / replay.BAG_NAME)
+    assert "/calibrated/odom" not in bag_io.bag_topics(target)
     # an output that would replace the input itself is refused even with --overwrite
     proc = _postprocess("run", "--output", ".", "--overwrite", cwd=d, params=data["params"])
     assert proc.returncode == 1 and "input bag" in proc.stderr
@@ -335,3 +336,243 @@ def test_path_decimation_keeps_ends_and_spacing():
     travel = np.concatenate([[0], np.cumsum(np.abs(np.diff(s)))])[keep]
     assert np.all(np.diff(travel)[:-1] >= 0.5 - 1e-9)
     assert 25 <= len(keep) <= 33
+
+
+def test_output_directory_is_the_rosbag2(processed):
+    d = processed["out"] / "run_sqlite"  # an sqlite3 input gives an MCAP output
+    names = sorted(p.name for p in d.iterdir())
+    assert names == sorted(["metadata.yaml", "run_sqlite.mcap", "trajectory.csv", "summary.json",
+                            "position_errors.png", "orientation_errors.png", "trajectory.png"])
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([d], default_typestore=bag_io.TYPESTORE) as reader:
+        assert {c.topic for c in reader.connections} == METHOD_TOPICS | {"/smoothed/path"}
+
+
+# ---------------------------------------------------------------- the fast paths
+
+
+def _reference_replay(bag: Path, track, settings):
+    """The per-message path: rosbags-deserialised messages, Pipeline(poses=True), the live
+    node's checks (as postprocess did before its batch path)."""
+    from rail_localization.pipeline import Pipeline
+
+    pl = Pipeline(track, settings.pipeline, record=True)
+    if settings.initial_track_distance is not None:
+        pl.initialise(s=settings.initial_track_distance)
+    feed = replay._Feeder(pl, settings)
+    est, ns_out, last = [], [], {}
+    for topic, _, t_ns, msg in bag_io.read_bag(bag):
+        if topic == "/joint_states":
+            lj, rj = settings.left_wheel_joint, settings.right_wheel_joint
+            i, j = list(msg.name).index(lj), list(msg.name).index(rj)
+            st = msg.header.stamp
+            stamp = bag_io.from_time(st) if (st.sec or st.nanosec) else t_ns * 1e-9
+            ns = bag_io.time_ns(msg) if (st.sec or st.nanosec) else t_ns
+            if last.get(topic, -np.inf) >= stamp:
+                continue
+            last[topic] = stamp
+            e = pl.on_joint_state(stamp, float(msg.position[i]), float(msg.position[j]))
+        elif topic.endswith("/ticks"):
+            stamp, ns = t_ns * 1e-9, t_ns
+            wheel = "left" if "left" in topic else "right"
+            if last.get(topic, -np.inf) >= stamp:
+                continue
+            last[topic] = stamp
+            e = pl.on_ticks(stamp, wheel, int(msg.data))
+        else:
+            handler = {"/landmarks": feed.landmark, "/fix": feed.navsat,
+                       "/initialpose": feed.initial_pose}.get(topic)
+            if handler is not None:
+                handler(msg, t_ns)
+            continue
+        if e is not None:
+            est.append(e)
+            ns_out.append(ns)
+    return pl, est, np.array(ns_out)
+
+
+@pytest.mark.parametrize("name,encoder_input", [("run", "joint_state"), ("run_ticks", "ticks")])
+def test_batch_replay_equals_the_per_message_pipeline(data, name, encoder_input):
+    settings = dataclasses.replace(_settings(data), encoder_input=encoder_input)
+    track = load_track(data["track"])
+    bag = data["dir"] / name
+    ref, est, ns = _reference_replay(bag, track, settings)
+    res = replay.replay_bag(bag, track, settings)
+    rec, ref_rec = res.recording, ref.recording.freeze()
+    assert len(est) > 1000 and len(rec.fixes) >= 5
+    np.testing.assert_array_equal(rec.stamps, ref_rec.stamps)
+    np.testing.assert_array_equal(rec.increments, ref_rec.increments)
+    assert rec.fixes == ref_rec.fixes
+    assert (rec.s0, rec.init_stamp, rec.s0_variance, rec.s_min, rec.length) == (
+        ref_rec.s0, ref_rec.init_stamp, ref_rec.s0_variance, ref_rec.s_min, ref_rec.length)
+    np.testing.assert_array_equal(res.filtered_s, [e.s for e in est])
+    np.testing.assert_array_equal(res.filtered_sigma, [e.s_sigma for e in est])
+    np.testing.assert_array_equal(res.filtered_speed, [e.speed for e in est])
+    np.testing.assert_array_equal(res.stamps_ns, ns)
+    assert repr(res.pipeline.diagnostics) == repr(ref.diagnostics)
+    # batch poses of the filter's s = the per-message poses
+    methods = replay.compute_methods(res, track, settings.pipeline)
+    f = methods["filtered"]
+    assert np.max(np.abs(f.positions - np.array([e.position for e in est]))) <= 1e-9
+    from scipy.spatial.transform import Rotation
+
+    q_ref = Rotation.from_quat([e.quaternion for e in est])
+    angle = (q_ref.inv() * Rotation.from_quat(f.quaternions)).magnitude()
+    assert np.degrees(angle).max() <= 1e-7
+    np.testing.assert_allclose(f.covariances, [e.covariance for e in est], rtol=0, atol=1e-15)
+
+
+def _odd_joint_states(settings) -> list[bytes]:
+    """Messages off the fast path: other layouts, names, counts, byte order."""
+    lj, rj = settings.left_wheel_joint, settings.right_wheel_joint
+    msgs = [
+        bag_io.joint_state_msg(stamp=5.0, names=[rj, lj], positions=[1.0, 2.0]),
+        bag_io.joint_state_msg(stamp=6.0, names=[lj, "x", rj], positions=[3.0, 4.0, 5.0],
+                               velocities=[1.0, 1.0, 1.0]),
+        bag_io.joint_state_msg(stamp=7.0, names=[lj, "y"], positions=[3.0, 4.0]),
+        bag_io.joint_state_msg(stamp=8.0, names=[lj, rj], positions=[np.nan, 4.0],
+                               frame_id="other"),
+    ]
+    out = [bytes(bag_io.TYPESTORE.serialize_cdr(m, bag_io.JOINT_STATE)) for m in msgs]
+    bad = bag_io.joint_state_msg(stamp=9.0, names=[lj, rj], positions=[1.0, 2.0])
+    bad.position = np.array([1.0])  # mismatched lengths
+    out.append(bytes(bag_io.TYPESTORE.serialize_cdr(bad, bag_io.JOINT_STATE)))
+    big = bag_io.joint_state_msg(stamp=10.0, names=[lj, rj], positions=[6.0, 7.0])
+    out.append(bytes(bag_io.TYPESTORE.serialize_cdr(big, bag_io.JOINT_STATE,
+                                                     little_endian=False)))
+    return out
+
+
+def test_fast_decoding_equals_rosbags_and_falls_back(data):
+    settings = _settings(data)
+    lj, rj = settings.left_wheel_joint, settings.right_wheel_joint
+    raw = replay.read_raw(data["dir"] / "run_ticks", "ticks")
+    for topic, decode in (("/front_left/ticks", replay.decode_int32),
+                          ("/front_right/ticks", replay.decode_int32)):
+        raws = raw.raws[raw.topic(topic)]
+        ref = [int(bag_io.TYPESTORE.deserialize_cdr(r, bag_io.INT32).data) for r in raws]
+        np.testing.assert_array_equal(decode(raws), ref)
+    big = bytes(bag_io.TYPESTORE.serialize_cdr(bag_io.int32_msg(-5), bag_io.INT32,
+                                               little_endian=False))
+    np.testing.assert_array_equal(replay.decode_int32([big, *raws[:3]]), [-5, *ref[:3]])
+    raw = replay.read_raw(data["dir"] / "run", "joint_state")
+    for variant in ("plain", "odd"):
+        raws = list(raw.raws[raw.topic("/joint_states")])
+        if variant == "odd":
+            raws = raws[:50] + _odd_joint_states(settings) + raws[50:100]
+        js = replay.decode_joint_states(raws, lj, rj)
+        for i, r in enumerate(raws):
+            m = bag_io.TYPESTORE.deserialize_cdr(r, bag_io.JOINT_STATE)
+            assert (js.sec[i], js.nsec[i]) == (m.header.stamp.sec, m.header.stamp.nanosec)
+            names = list(m.name)
+            if len(m.position) != len(names):
+                assert js.reason[i] == "joint_state_mismatched_lengths"
+            elif lj not in names or rj not in names:
+                assert js.reason[i] == "joint_state_missing_joint"
+            else:
+                assert js.reason[i] == ""
+                got = (js.left[i], js.right[i])
+                want = (m.position[names.index(lj)], m.position[names.index(rj)])
+                np.testing.assert_array_equal(got, want)
+    truth_raws = raw.raws[raw.topic(replay.GROUND_TRUTH)]
+    extra = bag_io.odometry_msg(stamp=3.5, frame_id="map", child_frame_id="b",
+                                position=[1, 2, 3], quaternion=[0, 0, 0, 1])
+    odd = bytes(bag_io.TYPESTORE.serialize_cdr(extra, bag_io.ODOMETRY))
+    for raws in (truth_raws, [*truth_raws[:20], odd]):
+        ns, pos, quat = replay.decode_odometry(raws)
+        for i, r in enumerate(raws):
+            m = bag_io.TYPESTORE.deserialize_cdr(r, bag_io.ODOMETRY)
+            _, p, q = bag_io.odometry_pose(m)
+            assert ns[i] == bag_io.time_ns(m)
+            np.testing.assert_array_equal(pos[i], p)
+            np.testing.assert_array_equal(quat[i], q)
+
+
+def test_write_raw_columns_and_path_bytes_read_back(tmp_path):
+    rng = np.random.default_rng(4)
+    enc = replay.OdometryEncoder("earth", "base_link")
+    n = 4000  # several chunks
+    t = (1_700_000_000 * 10**9 + np.cumsum(rng.integers(1, 10**7, n))).astype(np.int64)
+    values = [rng.normal(size=(n, 85)) for _ in range(2)]
+    st = t[::400]
+    p, q = rng.normal(size=(len(st), 3)), rng.normal(size=(len(st), 4))
+    path = replay.path_bytes("earth", st, p, q, stamp_ns=int(t[-1]))
+    ref_path = bag_io.TYPESTORE.serialize_cdr(
+        replay._path_msg("earth", st, p, q, int(t[-1])), bag_io.PATH)
+    assert path == bytes(ref_path)
+    for storage, comp in (("mcap", "zstd"), ("mcap", None), ("sqlite3", None)):
+        out = tmp_path / f"{storage}_{comp}"
+        with bag_io.BagWriter(out, storage=storage, compression=comp) as w:
+            w.add_topic("/first", bag_io.ODOMETRY)
+            w.write("/first", int(t[0]) - 1, bag_io.odometry_msg(
+                stamp=0.0, frame_id="earth", child_frame_id="base_link", position=[1, 2, 3],
+                quaternion=[0, 0, 0, 1]))  # fmt: skip
+            w.add_topic("/a", bag_io.ODOMETRY)
+            w.add_topic("/b", bag_io.ODOMETRY)
+            w.add_topic("/path", bag_io.PATH)
+            w.write_raw_columns(["/a", "/b"], t, [enc.encode(t, v) for v in values])
+            w.write_raw("/path", int(t[-1]), path)
+        msgs = _read(out)
+        assert len(msgs["/first"]) == 1 and len(msgs["/path"]) == 1
+        for topic, v in (("/a", values[0]), ("/b", values[1])):
+            assert [ti for ti, _ in msgs[topic]] == t.tolist()
+            for k in (0, 1234, n - 1):
+                m = msgs[topic][k][1]
+                assert bag_io.time_ns(m) == t[k]
+                np.testing.assert_array_equal(m.pose.covariance, v[k, 7:43])
+                assert m.twist.twist.linear.x == v[k, 43]
+        # a time window goes through the chunk indexes
+        from rosbags.highlevel import AnyReader
+
+        with AnyReader([out], default_typestore=bag_io.TYPESTORE) as reader:
+            conns = [c for c in reader.connections if c.topic == "/b"]
+            got = [ti for _, ti, _ in reader.messages(connections=conns, start=int(t[1000]),
+                                                       stop=int(t[3000]))]  # fmt: skip
+        assert got == t[1000:3000].tolist()
+        meta = (out / "metadata.yaml").read_text()
+        assert f"message_count: {2 * n + 2}" in meta
+
+
+def test_csv_numbers_are_python_fixed_point():
+    rng = np.random.default_rng(8)
+    special = [0.0, -0.0, 1e-12, -1e-12, 0.5, -3.25, np.nan, np.inf]
+    cases = [  # the CSV's columns: ECEF (4 decimals), s (6), quaternion and sigma (9)
+        (rng.normal(scale=5e6, size=600), 4),
+        (rng.uniform(-10.0, 5e4, size=600), 6),
+        (rng.normal(size=600), 9),
+        (rng.normal(size=100), 0),
+    ]
+    for v, d in cases:
+        v = np.concatenate([v, special])
+        got = ["".join(chr(c) for c in row if c) for row in replay._fixed(v, d)]
+        same = 0
+        for x, g in zip(v, got, strict=True):
+            want = "nan" if not np.isfinite(x) else f"{x:.{d}f}"
+            if want.startswith("-") and float(want) == 0.0:
+                want = want[1:]  # no negative zero in the CSV
+            same += g == want
+            if g != want:  # only a (near) tie after scaling by 10^d may round the other way
+                scaled = abs(x) * 10**d
+                assert len(g) == len(want) and abs(float(g) - float(want)) <= 1.01 * 10**-d
+                assert abs(scaled % 1 - 0.5) <= 4e-16 * scaled + 1e-12, (x, d, g, want)
+        assert same >= 0.99 * len(v)
+    stamps = np.array([0, 1, 1_700_000_000_123_456_789], dtype=np.int64)
+    got = ["".join(chr(c) for c in row if c) for row in replay._stamp_chars(stamps)]
+    assert got == ["0.000000000", "0.000000001", "1700000000.123456789"]
+
+
+def test_method_errors_are_evaluation_trajectory_errors(data):
+    from rail_localization import evaluation
+
+    settings = _settings(data)
+    track = load_track(data["track"])
+    res = replay.replay_bag(data["dir"] / "run", track, settings)
+    methods = replay.compute_methods(res, track, settings.pipeline)
+    ref = evaluation.Trajectory.from_arrays(*res.truth)
+    mine = replay.method_errors(methods, ref)
+    for name, m in methods.items():
+        est = evaluation.Trajectory.from_arrays(m.stamps, m.positions, m.quaternions)
+        want = evaluation.trajectory_errors(est, ref)
+        for f in dataclasses.fields(want):
+            np.testing.assert_array_equal(getattr(mine[name], f.name), getattr(want, f.name))

@@ -19,10 +19,10 @@ NODE_NAME = "postprocess"
 
 DESCRIPTION = """\
 postprocess: replay rosbag2 bags (sqlite3 or MCAP) through the rail_localization pipeline
-and the offline smoothers; write DIR/<bag name>/ per bag:
-  postprocessed/     MCAP rosbag2: /dead_reckoning/odom, /smoothed/odom, /rts/odom,
-                     /filtered/odom, /calibrated/odom (with --calibration-bag) as
-                     nav_msgs/Odometry, and /smoothed/path (nav_msgs/Path)
+and the offline smoothers; per bag, DIR/<bag name>/ is itself a rosbag2 (MCAP, zstd chunks:
+metadata.yaml + <bag name>.mcap) with /dead_reckoning/odom, /smoothed/odom, /rts/odom,
+/filtered/odom, /calibrated/odom (with --calibration-bag) as nav_msgs/Odometry and
+/smoothed/path (nav_msgs/Path); beside its files in the same directory:
   trajectory.csv     method,stamp,s,x,y,z,qx,qy,qz,qw,s_sigma (one row per method and stamp)
   summary.json, *.png   when the bag holds /ground_truth/odom
 Inputs are only read. Parameters as for `localizer` (track_file, wheel_radius, ...)."""
