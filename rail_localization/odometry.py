@@ -61,7 +61,8 @@ class WheelDecoder:
     ``ticks_per_revolution=None`` decodes angles (distance = Δangle × radius); an int decodes
     wrapping counters (distance = Δticks / ticks_per_revolution × 2π × radius). A jump larger
     than ``max_speed × Δt + margin`` is a glitch (or a reset when the raw value is 0): it is
-    not integrated and becomes the new baseline. If the sample after a glitch is consistent
+    not integrated and becomes the new baseline (Δt is at least the running mean interval, as
+    receive-time stamps come in bursts). If the sample after a glitch is consistent
     with the last good one instead, the glitch was a spike: that sample's increment is the
     motion since the good sample, scaled to its own interval (counted as one glitch).
     """
@@ -87,6 +88,7 @@ class WheelDecoder:
         )
         self.raw: float | int | None = None
         self.stamp = 0.0
+        self._period = 0.0  # s, running mean of the sample interval (0 = unknown)
         self._pending: tuple[float | int, float] | None = None
 
     @property
@@ -115,8 +117,10 @@ class WheelDecoder:
         if dt < 0.0:
             return 0.0, 0.0, StepStatus.STALE
         d = self._distance(self.raw, raw)
-        if abs(d) <= self.max_speed * dt + self.margin:
+        # receive-time stamps come in bursts (Δt ≈ 0): allow at least one typical interval
+        if abs(d) <= self.max_speed * max(dt, self._period) + self.margin:
             self.raw, self.stamp, self._pending = raw, stamp, None
+            self._period += 0.1 * (min(dt, self.pending_timeout) - self._period)
             return d, dt, StepStatus.OK
         pending = self._pending
         if pending is not None:
@@ -142,9 +146,9 @@ class WheelDecoder:
 class TwoWheelCombiner:
     """Combine left and (already left-rail-mapped) right increments, detecting slip.
 
-    Within ``slip_threshold × Δt + quantisation`` (m) the two are averaged; beyond, the
-    increment closer to the recent speed (mean over the last ``history`` steps) times Δt is
-    taken and the step is flagged as slip.
+    Within ``slip_threshold × Δt + quantisation`` (m; ``quantisation`` = one count on each
+    wheel) the two are averaged; beyond, the increment closer to the recent speed (mean over
+    the last ``history`` steps) times Δt is taken and the step is flagged as slip.
     """
 
     def __init__(self, *, slip_threshold: float, quantisation: float, history: int = 10) -> None:
@@ -153,6 +157,7 @@ class TwoWheelCombiner:
         self._hist: deque[tuple[float, float]] = deque(maxlen=max(1, int(history)))
         self._sum_d = 0.0
         self._sum_t = 0.0
+        self._choice: str | None = None  # wheel taken while slipping
 
     @property
     def recent_speed(self) -> float:
@@ -163,25 +168,50 @@ class TwoWheelCombiner:
         """Drop the speed history."""
         self._hist.clear()
         self._sum_d = self._sum_t = 0.0
+        self._choice = None
 
     def combine(
         self,
         d_left: float | None,
         d_right: float | None,
         dt: float,
+        *,
+        check: tuple[float, float, float, int] | bool = True,
     ) -> tuple[float, bool]:
-        """One step: increments in m (``None`` = that wheel unusable), Δt in s -> (m, slip)."""
+        """One step: increments in m (``None`` = that wheel unusable), Δt in s -> (m, slip).
+
+        ``check``: what the slip test compares. True: ``d_left`` and ``d_right`` themselves
+        (both cover the same interval; on slip the one closer to the recent speed × Δt is
+        taken); a tuple ``(a_left, a_right, a_dt, steps)``: the two wheels' motion over one
+        common interval of ``a_dt`` s spanning ``steps`` left samples (when the increments'
+        intervals differ, e.g. counters received at different times; on slip the one closer
+        to the recent mean step × ``steps``); False: no new comparison, the previous decision
+        holds. When agreeing the output is the mean; on slip the chosen wheel's.
+        """
         slip = False
         if d_left is None:
             d = 0.0 if d_right is None else d_right
+            self._choice = None
         elif d_right is None:
             d = d_left
-        elif abs(d_left - d_right) <= self.slip_threshold * dt + self.quantisation:
-            d = 0.5 * (d_left + d_right)
+            self._choice = None
         else:
-            expected = self.recent_speed * dt
-            d = d_left if abs(d_left - expected) <= abs(d_right - expected) else d_right
-            slip = True
+            if check is not False:
+                if check is True:
+                    a_l, a_r, a_dt, expected = d_left, d_right, dt, self.recent_speed * dt
+                else:
+                    a_l, a_r, a_dt, steps = check
+                    n = len(self._hist)
+                    expected = self._sum_d / n * steps if n else 0.0
+                if abs(a_l - a_r) <= self.slip_threshold * a_dt + self.quantisation:
+                    self._choice = None
+                else:
+                    self._choice = "left" if abs(a_l - expected) <= abs(a_r - expected) else "right"
+            slip = self._choice is not None
+            if self._choice is None:
+                d = 0.5 * (d_left + d_right)
+            else:
+                d = d_left if self._choice == "left" else d_right
         hist = self._hist
         if len(hist) == hist.maxlen:
             od, ot = hist[0]

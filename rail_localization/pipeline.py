@@ -27,7 +27,8 @@ from rail_localization.pose import CovarianceBuilder, PoseSolver, quaternion_fro
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
 
-_RIGHT_TIMEOUT = 0.5  # s: a right-wheel counter older than this is not extrapolated
+_RIGHT_TIMEOUT = 0.5  # s: a right-wheel counter older than this is not used (left alone)
+_LEFT_HISTORY = 64  # left samples kept to compare the wheels at the right's stamp
 _HISTORY = 512  # encoder updates kept to place delayed fixes
 _CLOCK_MISMATCH = 1.0  # s: a fix stamped this much before the history is taken as "now"
 
@@ -229,12 +230,18 @@ class Pipeline:
         self._gate_landmarks = np.array([lm.position for lm in track.landmarks], dtype=float)
         self._landmark_s = np.asarray(track.landmark_s, dtype=float).ravel()
         self._landmark_ids = [lm.id for lm in track.landmarks]
-        # right wheel: cumulative left-rail-mapped distance, for stamps between left samples
-        self._right_t: deque[float] = deque(maxlen=2)
-        self._right_d: deque[float] = deque(maxlen=2)
+        # right wheel: latest cumulative left-rail-mapped distance and its stamp; left wheel:
+        # cumulative distance history, to compare both at the right's stamp (slip test)
         self._right_total = 0.0
+        self._right_t: float | None = None
         self._right_used: float | None = None
         self._right_broken = False
+        self._left_total = 0.0
+        self._left_hist: deque[tuple[float, float, int]] = deque(maxlen=_LEFT_HISTORY)
+        self._left_count = 0  # left samples seen
+        # last paired comparison: (left total, right total, right stamp, left sample number)
+        self._slip_ref: tuple[float, float, float, int] | None = None
+        self._fill_offset: float | None = None  # left - right to restore after a left gap
         self._last_stamp = 0.0
         self._speed = 0.0
         self._odo = 0.0  # cumulative integrated distance (m), unaffected by fixes
@@ -305,27 +312,62 @@ class Pipeline:
         elif status is not StepStatus.FIRST:
             self._count_status(status)
             self._right_broken = True
-        self._right_t.append(stamp)
-        self._right_d.append(self._right_total)
+        self._right_t = stamp
 
-    def _right_at(self, stamp: float) -> float | None:
-        """Right cumulative distance at ``stamp`` (interpolated / briefly extrapolated)."""
-        ts, ds = self._right_t, self._right_d
-        if not ts:
-            return None
-        t2, d2 = ts[-1], ds[-1]
-        if len(ts) == 1 or stamp == t2:
-            return d2 if stamp - t2 <= _RIGHT_TIMEOUT else None
-        t1, d1 = ts[0], ds[0]
-        if t2 <= t1:
-            return d2
-        if stamp > t2:
-            if stamp - t2 > _RIGHT_TIMEOUT:
-                return None
-            return d2 + (d2 - d1) / (t2 - t1) * (stamp - t2)
-        if stamp <= t1:
-            return d1
-        return d1 + (d2 - d1) * (stamp - t1) / (t2 - t1)
+    def _left_at(self, stamp: float) -> tuple[float, int] | None:
+        """(Left cumulative distance m, sample number) of the left sample nearest in time to
+        ``stamp``: both counters are sampled together, so that is the right sample's partner
+        (None when ``stamp`` is before the history)."""
+        hist = self._left_hist
+        t1, l1, k1 = hist[-1]
+        if stamp >= t1:
+            return l1, k1
+        for i in range(len(hist) - 2, -1, -1):
+            t0, l0, k0 = hist[i]
+            if t0 <= stamp:
+                return (l0, k0) if stamp - t0 < t1 - stamp else (l1, k1)
+            t1, l1, k1 = t0, l0, k0
+        return None
+
+    def _right_increment(
+        self, stamp: float
+    ) -> tuple[float | None, tuple[float, float, float, int] | bool, float]:
+        """Right increment since the previous left output (the latest received total, never
+        extrapolated: telescoping keeps the totals exact whatever the arrival order), the slip
+        check (both wheels' motion between the right's last two stamps), and the fill of a
+        left gap (m: the right's motion over it, once a right sample covers it)."""
+        tr = self._right_t
+        if tr is None or stamp - tr > _RIGHT_TIMEOUT:
+            self._right_used = self._slip_ref = self._fill_offset = None
+            return None, False, 0.0
+        total = self._right_total
+        d_right = None
+        if self._right_used is not None and not self._right_broken:
+            d_right = total - self._right_used
+        else:
+            self._slip_ref = self._fill_offset = None
+        self._right_used = total
+        self._right_broken = False
+        paired = self._left_at(tr)
+        if paired is None:
+            self._slip_ref = None
+            return d_right, False, 0.0
+        l_at, k_at = paired
+        fill = 0.0
+        if self._fill_offset is not None:  # keep left - right across the left's gap
+            fill = self._fill_offset - (l_at - total)
+            self._fill_offset = None
+            self._left_total += fill
+            self._left_hist = deque(((t, v + fill, k) for t, v, k in self._left_hist),
+                                    maxlen=_LEFT_HISTORY)
+            l_at += fill
+        ref = self._slip_ref
+        if ref is not None and tr <= ref[2]:
+            return d_right, False, fill  # no new right sample: nothing new to compare
+        self._slip_ref = (l_at, total, tr, k_at)
+        if ref is None:
+            return d_right, False, fill
+        return d_right, (l_at - ref[0], total - ref[1], tr - ref[2], k_at - ref[3]), fill
 
     def _left_sample(
         self, stamp: float, d_left: float, dt: float, status: StepStatus
@@ -335,16 +377,20 @@ class Pipeline:
             self._count_status(status)
             return None
         left_ok = status is StepStatus.OK or status is StepStatus.FIRST
-        if not left_ok:
-            self._count_status(status)
-        # right increment over the same interval (telescoping: totals stay consistent)
-        r_now = self._right_at(stamp)
-        d_right: float | None = None
-        if r_now is not None:
-            if self._right_used is not None and not self._right_broken:
-                d_right = r_now - self._right_used
-            self._right_used = r_now
-            self._right_broken = False
+        gap = False
+        if status is StepStatus.OK:
+            self._left_total += d_left
+        else:
+            if not left_ok:
+                self._count_status(status)
+                ref = self._slip_ref
+                gap = ref is not None and self.filter.initialised
+                self._fill_offset = ref[0] - ref[1] if gap and ref is not None else None
+            self._left_hist.clear()  # the left total no longer follows the wheel across this
+            self._slip_ref = None
+        self._left_count += 1
+        self._left_hist.append((stamp, self._left_total, self._left_count))
+        d_right, check, fill = self._right_increment(stamp)
         if not self.filter.initialised:
             self._last_stamp = stamp
             return None
@@ -353,7 +399,13 @@ class Pipeline:
             d_right = None
         elif dt <= 0.0:
             dt = stamp - self._last_stamp if stamp > self._last_stamp else 0.0
-        d, slip = self.combiner.combine(d_left if left_ok else None, d_right, dt)
+        if gap and d_right is not None:  # the lost left motion is filled from the right
+            d_l: float | None = fill  # 0 until a right sample covers the gap
+        elif not left_ok:
+            d_l = None
+        else:
+            d_l = d_left + fill
+        d, slip = self.combiner.combine(d_l, d_right, dt, check=check)
         if slip:
             diag.slip_updates += 1
             if not self._was_slip:

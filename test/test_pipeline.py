@@ -126,6 +126,83 @@ def test_ticks_wrap_glitch_reset_and_right_lag(helix):
     assert d.rejected_messages["unknown wheel"] == 1
 
 
+TPR_4096 = 4096
+TICK_4096 = 2 * math.pi * R_WHEEL / TPR_4096
+RATE = 250.0  # Hz
+
+
+def ticks_run(rlen, *, order: str, seed: int = 0, slipping: str | None = None):
+    """250 Hz counters (4096 ticks/rev, truncated like a real encoder) of a 0 → 4 m/s → stop
+    drive, received in ``order``: "left_first"/"right_first" (µs apart, receive stamps) or
+    "jitter" (random order per sample, bursty common latency up to 2 periods). Returns the
+    events (receive stamp, wheel, raw), true final s, and the slip interval (receive s)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 12.0, 1.0 / RATE)
+    v = 4.0 * np.clip(np.minimum(t / 2.0, (9.0 - t) / 2.0), 0.0, 1.0)  # stop from 9 s
+    s_true = 30.0 + np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+    left_d, right_d = s_true - 30.0, rlen(s_true) - rlen(30.0)
+    slip = (t > 3.0) & (t < 5.0)
+    if slipping == "left":  # spinning 25 % fast
+        left_d = left_d + 0.25 * np.cumsum(np.where(slip, np.diff(left_d, prepend=0.0), 0.0))
+    elif slipping == "right":  # sliding 20 % slow
+        right_d = right_d - 0.2 * np.cumsum(np.where(slip, np.diff(right_d, prepend=0.0), 0.0))
+    left_n = np.floor(left_d / TICK_4096).astype(np.int64) + 12345
+    right_n = np.floor(right_d / TICK_4096).astype(np.int64) - 777
+    if order == "jitter":
+        recv = np.maximum.accumulate(t + rng.uniform(0.0, 2.0 / RATE, t.size))
+        latency = recv + 1e-5 * np.arange(t.size) - t  # a burst is still in order
+        right_first = rng.random(t.size) < 0.5
+    else:
+        latency = np.full(t.size, 1e-3)
+        right_first = np.full(t.size, order == "right_first")
+    events = []
+    for k in range(t.size):
+        recv = t[k] + latency[k]
+        first, second = ("right", "left") if right_first[k] else ("left", "right")
+        raw = {"left": int(left_n[k]), "right": int(right_n[k])}
+        events.append((recv + 2e-6, first, raw[first]))
+        events.append((recv + 4e-6, second, raw[second]))
+    return events, float(s_true[-1]), (3.0, 5.0 + 2.0 / RATE)
+
+
+def feed_ticks(track, events):
+    cfg = PipelineConfig(wheel_radius=R_WHEEL, ticks_per_revolution=TPR_4096)
+    pl = Pipeline(track, cfg)
+    pl.initialise(s=30.0, sigma=0.01)
+    out = [(st, est) for st, w, raw in events
+           if (est := pl.on_ticks(st, w, raw)) is not None]
+    return pl, out
+
+
+@pytest.mark.parametrize("order", ["left_first", "right_first", "jitter"])
+def test_ticks_any_arrival_order_gives_the_distance_without_false_slip(helix, order):
+    """Receive-time stamps µs apart or bursty: the right counter is never extrapolated, so
+    the distance is exact within a count and one count of disagreement at 4096 ticks/rev and
+    250 Hz (0.15 mm per 4 ms) is not slip."""
+    _curve, track, rlen = helix
+    events, s_end, _ = ticks_run(rlen, order=order, seed=5)
+    pl, out = feed_ticks(track, events)
+    assert len(out) == len(events) // 2  # a pose on every left message
+    assert not any(est.slip for _, est in out)
+    assert pl.diagnostics.slip_events == 0 and pl.diagnostics.slip_updates == 0
+    assert abs(out[-1][1].s - s_end) < 2 * TICK_4096  # 24 m, stopped at the end
+
+
+@pytest.mark.parametrize("order", ["left_first", "jitter"])
+@pytest.mark.parametrize("slipping", ["left", "right"])
+def test_ticks_real_slip_is_flagged_and_the_other_wheel_carries(helix, order, slipping):
+    _curve, track, rlen = helix
+    events, s_end, (a, b) = ticks_run(rlen, order=order, seed=8, slipping=slipping)
+    pl, out = feed_ticks(track, events)
+    st = np.array([s for s, _ in out])
+    flags = np.array([est.slip for _, est in out])
+    inside = (st > a + 0.05) & (st < b - 0.05)
+    assert flags[inside].mean() > 0.9
+    assert not flags[(st < a) | (st > b + 0.05)].any()
+    assert pl.diagnostics.slip_events <= 3
+    assert abs(out[-1][1].s - s_end) < 3e-3  # the slip itself is 0.2–0.25 × 8 m
+
+
 @pytest.mark.parametrize("slipping", ["left", "right"])
 def test_one_wheel_slipping(helix, slipping):
     _curve, track, rlen = helix
