@@ -22,7 +22,12 @@ from rail_localization.errors import RailLocalizationError
 from rail_localization.fusion import AlongTrackFilter, FixOutcome
 from rail_localization.geodesy import enu_basis, lla_to_ecef
 from rail_localization.odometry import StepStatus, TwoWheelCombiner, WheelDecoder
-from rail_localization.pose import CovarianceBuilder, PoseSolver, quaternion_from_rows
+from rail_localization.pose import (
+    CovarianceBuilder,
+    PoseSolver,
+    model_sigmas,
+    quaternion_from_rows,
+)
 
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
@@ -204,9 +209,14 @@ class Pipeline:
             track, wheelbase=config.wheelbase, base_link_offset=config.base_link_offset
         )
         self.filter = AlongTrackFilter(config, length=self.solver.length, s_min=self.solver.s_min)
-        self._cov = CovarianceBuilder(
-            cross_track_sigma=config.cross_track_sigma,
+        # the configured model σ, raised to what the track's survey_sigma allows (if given)
+        self.model_sigmas = model_sigmas(
+            track, cross_track_sigma=config.cross_track_sigma,
             orientation_sigma=config.orientation_sigma,
+        )
+        self._cov = CovarianceBuilder(
+            cross_track_sigma=self.model_sigmas.cross_track,
+            orientation_sigma=self.model_sigmas.orientation,
             base_link_offset=config.base_link_offset,
         )
         rl = config.wheel_radius

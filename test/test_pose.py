@@ -13,8 +13,10 @@ from scipy.spatial.transform import Rotation
 from rail_localization.errors import TrackRangeError
 from rail_localization.pose import (
     CovarianceBuilder,
+    ModelSigmas,
     PoseSolver,
     body_axes,
+    model_sigmas,
     pose_at,
     pose_covariance,
     poses_at,
@@ -192,6 +194,96 @@ def test_covariance_builder_matches_pose_covariance(offset):
                               offset_world=R @ np.asarray(offset))
         np.testing.assert_allclose(C, ref, atol=1e-18)
         assert_psd(C)
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (0.3, 0.2, -0.5)])
+def test_per_axis_orientation_sigma_is_rotated_into_earth(offset):
+    # body-axis σ (roll, pitch, yaw) -> earth-axis block R diag(σ²) Rᵀ; scalar path = batch
+    track = make_track(CURVES["helix"], spacing=2.0)
+    solver = PoseSolver(track, wheelbase=WHEELBASE, base_link_offset=offset)
+    sig = (0.02, 0.001, 0.003)
+    b = CovarianceBuilder(cross_track_sigma=0.02, orientation_sigma=sig, base_link_offset=offset)
+    s = np.array([20.0, 133.3, 250.0])
+    batch = solver.solve_batch(s)
+    off_w = batch.rotations @ np.asarray(offset) if any(offset) else None
+    Cb = pose_covariance(batch.tangents, 0.3, cross_track_sigma=0.02, orientation_sigma=sig,
+                         rotation=batch.rotations, offset_world=off_w)
+    for i, si in enumerate(s):
+        sol = solver.solve(float(si))
+        _, R, _ = solver.pose(float(si))
+        C = b.build(sol, 0.3)
+        assert_psd(C)
+        np.testing.assert_allclose(C, Cb[i], rtol=1e-13, atol=1e-18)
+        # variance of a rotation δθ_body about body axis k is σ_k²
+        Rb = R.T @ C[3:, 3:] @ R
+        np.testing.assert_allclose(Rb, np.diag(np.square(sig)), rtol=0, atol=1e-15)
+    # three equal σ are exactly the scalar σ
+    one = pose_covariance(batch.tangents, 0.3, cross_track_sigma=0.005, orientation_sigma=0.002)
+    three = pose_covariance(batch.tangents, 0.3, cross_track_sigma=0.005,
+                            orientation_sigma=(0.002,) * 3)
+    np.testing.assert_array_equal(one, three)
+
+
+def _covered(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Per sample: every earth-axis component of err (N, 3) within 3σ of cov (N, 3, 3)."""
+    sd = np.sqrt(np.einsum("nii->ni", cov))
+    return np.all(np.abs(err) <= 3.0 * sd, axis=1)
+
+
+def test_covariance_covers_the_model_error_of_a_simulated_survey():
+    from rail_localization.pipeline import Pipeline, PipelineConfig
+    from rail_localization.simulation import SimulationConfig, simulate
+
+    run = simulate(SimulationConfig())  # seeded; survey every 30 m per rail, 2 cm per axis
+    track = track_from_points(run.survey.left, run.survey.right, survey_sigma=0.02)
+    config = PipelineConfig()
+    derived = model_sigmas(track, cross_track_sigma=config.cross_track_sigma,
+                           orientation_sigma=config.orientation_sigma)
+    a = math.sqrt(2.0) * 0.02
+    assert derived.cross_track == 0.02
+    assert derived.orientation[0] == pytest.approx(a / 1.5, rel=0.02)  # simulated gauge 1.5 m
+    assert derived.orientation[1:] == (0.002, 0.002)  # √2·σ / 30 m ≈ 0.94 mrad < configured
+    spacing = np.mean(np.diff(track.left.s_knots))
+    assert 29.0 < spacing < 31.0
+    low = model_sigmas(track, cross_track_sigma=0.001, orientation_sigma=1e-4)
+    assert low.cross_track == 0.02 and low.orientation[0] == derived.orientation[0]
+    assert low.orientation[1] == low.orientation[2] == pytest.approx(a / spacing, rel=1e-12)
+    assert Pipeline(track, config).model_sigmas == derived
+    # the best s: the true positions projected on the model (evaluation.model_floor)
+    s = np.asarray(track.project(run.truth.positions), dtype=float)
+    solver = PoseSolver(track, wheelbase=config.wheelbase)
+    est = solver.solve_batch(s, clamp=True)
+    pos_err = est.positions - run.truth.positions
+    R_true = Rotation.from_quat(run.truth.quaternions)
+    rot_err = (Rotation.from_matrix(est.rotations) * R_true.inv()).as_rotvec()  # earth axes
+    # sanity: the brief's numbers (cm-level position, roll ~ 0.5°)
+    assert 0.01 < np.sqrt(np.mean(np.sum(pos_err**2, axis=1))) < 0.05
+    assert 0.1 < np.degrees(np.sqrt(np.mean(rot_err**2) * 3)) < 2.0
+
+    def coverage(sig: ModelSigmas) -> tuple[float, float]:
+        cov = pose_covariance(est.tangents, 0.0, cross_track_sigma=sig.cross_track,
+                              orientation_sigma=sig.orientation, rotation=est.rotations)
+        return (float(np.mean(_covered(pos_err, cov[:, :3, :3]))),
+                float(np.mean(_covered(rot_err, cov[:, 3:, 3:]))))
+
+    pos_ok, rot_ok = coverage(derived)
+    assert pos_ok >= 0.95 and rot_ok >= 0.95, (pos_ok, rot_ok)
+    old = ModelSigmas(config.cross_track_sigma, (config.orientation_sigma,) * 3)
+    old_pos, old_rot = coverage(old)
+    assert old_pos < 0.95 and old_rot < 0.95, (old_pos, old_rot)
+
+
+def test_without_survey_sigma_the_configured_sigmas_are_used():
+    track = make_track(CURVES["clothoid"], spacing=2.0)
+    assert track.survey_sigma is None
+    assert model_sigmas(track, cross_track_sigma=0.005, orientation_sigma=0.002) == ModelSigmas(
+        0.005, (0.002, 0.002, 0.002))
+    # and a survey_sigma too small to matter keeps them as well
+    noisy = track_from_points(
+        track.left.position(track.left.s_knots), track.right.position(track.right.s_knots),
+        survey_sigma=1e-4)
+    assert model_sigmas(noisy, cross_track_sigma=0.005, orientation_sigma=0.002) == ModelSigmas(
+        0.005, (0.002, 0.002, 0.002))
 
 
 @pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (0.4, -0.7, 0.3)])
