@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import math
 import os
 import pickle
 import shutil
@@ -31,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 from rosbags.highlevel import AnyReader
 
-from rail_localization import bag_io, smoothing
+from rail_localization import bag_io, inputs, smoothing
 from rail_localization.errors import RailLocalizationError
 from rail_localization.pipeline import Pipeline, PipelineConfig, Recording
 from rail_localization.pose import PoseSolver, pose_covariance
@@ -187,14 +186,28 @@ def _doubles(rows: NDArray[np.uint8], off: int, count: int) -> FloatArray:
 
 @dataclass
 class JointStates:
-    """Decoded ``sensor_msgs/JointState`` stream (N,): stamps, the two wheel angles (rad),
-    and a drop reason per message ('' = usable)."""
+    """Decoded ``sensor_msgs/JointState`` stream (N,): stamps, the two wheel angles (rad;
+    NaN where a message has none), the name and position counts and whether both wheel
+    joints are named."""
 
     sec: IntArray
     nsec: IntArray
     left: FloatArray
     right: FloatArray
-    reason: list[str]
+    n_names: IntArray
+    n_positions: IntArray
+    found: NDArray[np.bool_]
+
+    @property
+    def reason_codes(self) -> NDArray[np.int8]:
+        """The live node's drop reason per message (`inputs.joint_state_reasons`; 0 = usable)."""
+        return inputs.joint_state_reasons(
+            self.n_names, self.n_positions, self.found, self.left, self.right)
+
+    @property
+    def reason(self) -> NDArray[np.str_]:
+        """The drop reason names per message ('' = usable)."""
+        return inputs.names(self.reason_codes)
 
 
 def decode_joint_states(
@@ -206,17 +219,20 @@ def decode_joint_states(
     n = len(raws)
     sec = np.zeros(n, dtype=np.int64)
     nsec = np.zeros(n, dtype=np.int64)
-    left = np.zeros(n)
-    right = np.zeros(n)
-    reason = [""] * n
+    left = np.full(n, np.nan)
+    right = np.full(n, np.nan)
+    n_names = np.zeros(n, dtype=np.int64)
+    n_positions = np.zeros(n, dtype=np.int64)
+    found = np.zeros(n, dtype=bool)
     done = np.zeros(n, dtype=bool)
     if n:
         first = raws[0]
         msg = _deserialize(first, bag_io.JOINT_STATE)
         names = tuple(msg.name)
-        if first[:4] == _LE and left_joint in names and right_joint in names:
+        ij0 = inputs.joint_indices(names, left_joint, right_joint)
+        if first[:4] == _LE and ij0 is not None:
             off, count = _joint_state_layout(first)
-            il, ir = names.index(left_joint), names.index(right_joint)
+            il, ir = ij0
             pos = np.frombuffer(first, dtype="<f8", count=count, offset=off) if (
                 off + 8 * count <= len(first)
             ) else None
@@ -230,24 +246,20 @@ def decode_joint_states(
                 vals = _doubles(rows, off, count)
                 sec[idx], nsec[idx] = _stamps(rows)
                 left[idx], right[idx] = vals[:, il], vals[:, ir]
-                done[idx] = True
+                n_names[idx] = n_positions[idx] = count
+                found[idx] = done[idx] = True
     index: dict[tuple[str, ...], tuple[int, int] | None] = {}
     for i in np.flatnonzero(~done):
         m = _deserialize(raws[int(i)], bag_io.JOINT_STATE)
         sec[i], nsec[i] = int(m.header.stamp.sec), int(m.header.stamp.nanosec)
         names = tuple(m.name)
-        if len(m.position) != len(names):
-            reason[i] = "joint_state_mismatched_lengths"
-            continue
         if names not in index:
-            found = left_joint in names and right_joint in names
-            index[names] = (names.index(left_joint), names.index(right_joint)) if found else None
+            index[names] = inputs.joint_indices(names, left_joint, right_joint)
         ij = index[names]
-        if ij is None:
-            reason[i] = "joint_state_missing_joint"
-            continue
-        left[i], right[i] = float(m.position[ij[0]]), float(m.position[ij[1]])
-    return JointStates(sec, nsec, left, right, reason)
+        n_names[i], n_positions[i], found[i] = len(names), len(m.position), ij is not None
+        if ij is not None and len(m.position) == len(names):
+            left[i], right[i] = float(m.position[ij[0]]), float(m.position[ij[1]])
+    return JointStates(sec, nsec, left, right, n_names, n_positions, found)
 
 
 def decode_int32(raws: Sequence[bytes]) -> IntArray:
@@ -316,29 +328,26 @@ class _Feeder:
 
     def landmark(self, msg: Any, t_ns: int) -> None:
         pt = np.array([msg.point.x, msg.point.y, msg.point.z], dtype=float)
-        if not np.all(np.isfinite(pt)):
-            self.dropped["non_finite"] += 1
+        reason = inputs.first(inputs.landmark_reasons(pt))
+        if reason is not None:
+            self.dropped[reason] += 1
             return
         stamp = self._stamp(msg, t_ns)
-        if msg.header.frame_id == self.s.frame_id:
+        if inputs.landmark_in_earth(msg.header.frame_id, self.s.frame_id):
             self._call("landmark_rejected", self.p.on_landmark_earth, stamp, pt)
         else:
             self._call("landmark_rejected", self.p.on_landmark_body, stamp, pt)
 
     def navsat(self, msg: Any, t_ns: int) -> None:
-        if msg.status.status <= -1:  # STATUS_NO_FIX
-            self.dropped["navsat_no_fix"] += 1
-            return
         vals = (msg.latitude, msg.longitude, msg.altitude)
-        if not all(math.isfinite(v) for v in vals):
-            self.dropped["non_finite"] += 1
+        cov9 = np.asarray(msg.position_covariance, dtype=float)
+        reason = inputs.first(inputs.navsat_reasons(
+            msg.status.status, *vals, msg.position_covariance_type, cov9))
+        if reason is not None:
+            self.dropped[reason] += 1
             return
-        cov = None
-        if msg.position_covariance_type != 0:  # COVARIANCE_TYPE_UNKNOWN
-            cov = np.asarray(msg.position_covariance, dtype=float).reshape(3, 3)
-            if not np.all(np.isfinite(cov)):
-                self.dropped["non_finite"] += 1
-                return
+        unknown = msg.position_covariance_type == inputs.COVARIANCE_TYPE_UNKNOWN
+        cov = None if unknown else cov9.reshape(3, 3)
         self._call(
             "fix_rejected",
             self.p.on_navsat,
@@ -349,22 +358,17 @@ class _Feeder:
         )
 
     def initial_pose(self, msg: Any, t_ns: int) -> None:
-        if msg.header.frame_id and msg.header.frame_id != self.s.frame_id:
-            self.dropped["initialpose_wrong_frame"] += 1
-            return
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
         pos = np.array([p.x, p.y, p.z], dtype=float)
         quat = np.array([q.x, q.y, q.z, q.w], dtype=float)
-        cov = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
-        if not (
-            np.all(np.isfinite(pos)) and np.all(np.isfinite(quat)) and np.all(np.isfinite(cov))
-        ):
-            self.dropped["non_finite"] += 1
+        cov = np.asarray(msg.pose.covariance, dtype=float)
+        reason = inputs.first(inputs.initial_pose_reasons(
+            msg.header.frame_id, self.s.frame_id, pos, quat, cov))
+        if reason is not None:
+            self.dropped[reason] += 1
             return
+        cov = cov.reshape(6, 6)
         qn = float(np.linalg.norm(quat))
-        if qn < 1e-6:
-            self.dropped["initialpose_bad_quaternion"] += 1
-            return
         self._call(
             "initialpose_rejected",
             self.p.on_initial_pose,
@@ -469,14 +473,6 @@ def _count(counter: Counter[str], reason: str, mask: NDArray[np.bool_]) -> None:
         counter[reason] += n
 
 
-def _accept_increasing(stamp: FloatArray, ok: NDArray[np.bool_]) -> NDArray[np.bool_]:
-    """Of the ``ok`` samples, those whose stamp exceeds every earlier ok stamp (the live
-    node's per-topic "stamp went backwards" check)."""
-    s = np.where(ok, stamp, -np.inf)
-    prev = np.concatenate([[-np.inf], np.maximum.accumulate(s)[:-1]])
-    return ok & (stamp > prev)
-
-
 def replay_bag(
     path: str | Path,
     track: TrackModel,
@@ -564,15 +560,12 @@ def _encoder_calls(
         js = decode_joint_states(raw.raws[k], settings.left_wheel_joint, settings.right_wheel_joint)
         n = len(js.sec)
         t_ns = np.asarray(raw.times[k], dtype=np.int64)
-        reason = np.asarray(js.reason, dtype=object)
-        drop.update(Counter(r for r in js.reason if r))
-        ok = reason == ""
-        finite = np.isfinite(js.left) & np.isfinite(js.right)
-        _count(drop, "non_finite", ok & ~finite)
-        ok &= finite
+        reason = js.reason_codes
+        drop.update(inputs.count(reason))
+        ok = reason == inputs.USABLE
         stamp, ns = _float_stamps(js.sec, js.nsec, t_ns)
-        acc = _accept_increasing(stamp, ok)
-        _count(drop, "stamp_backwards", ok & ~acc)
+        acc, _ = inputs.stamp_order(stamp, ok)
+        _count(drop, inputs.STAMP_BACKWARDS, ok & ~acc)
         idx = np.flatnonzero(acc)
         pos = np.flatnonzero(raw.order_code == k)[idx]
         args = list(zip(stamp[idx].tolist(), js.left[idx].tolist(), js.right[idx].tolist(),
@@ -588,8 +581,8 @@ def _encoder_calls(
         total += len(ticks)
         t_ns = np.asarray(raw.times[k], dtype=np.int64)
         stamp = t_ns.astype(float) * 1e-9  # Int32 carries no stamp: the receive time, as live
-        acc = _accept_increasing(stamp, np.ones(len(stamp), dtype=bool))
-        _count(drop, "stamp_backwards", ~acc)
+        acc, _ = inputs.stamp_order(stamp)
+        _count(drop, inputs.STAMP_BACKWARDS, ~acc)
         idx = np.flatnonzero(acc)
         orders.append(np.flatnonzero(raw.order_code == k)[idx])
         arglists.append([(t, wheel, d) for t, d in zip(stamp[idx].tolist(),

@@ -369,14 +369,14 @@ def _reference_replay(bag: Path, track, settings):
             st = msg.header.stamp
             stamp = bag_io.from_time(st) if (st.sec or st.nanosec) else t_ns * 1e-9
             ns = bag_io.time_ns(msg) if (st.sec or st.nanosec) else t_ns
-            if last.get(topic, -np.inf) >= stamp:
+            if stamp < last.get(topic, -np.inf):  # equal stamps pass, as live
                 continue
             last[topic] = stamp
             e = pl.on_joint_state(stamp, float(msg.position[i]), float(msg.position[j]))
         elif topic.endswith("/ticks"):
             stamp, ns = t_ns * 1e-9, t_ns
             wheel = "left" if "left" in topic else "right"
-            if last.get(topic, -np.inf) >= stamp:
+            if stamp < last.get(topic, -np.inf):  # equal stamps pass, as live
                 continue
             last[topic] = stamp
             e = pl.on_ticks(stamp, wheel, int(msg.data))
@@ -471,10 +471,10 @@ def test_fast_decoding_equals_rosbags_and_falls_back(data):
             elif lj not in names or rj not in names:
                 assert js.reason[i] == "joint_state_missing_joint"
             else:
-                assert js.reason[i] == ""
                 got = (js.left[i], js.right[i])
                 want = (m.position[names.index(lj)], m.position[names.index(rj)])
                 np.testing.assert_array_equal(got, want)
+                assert js.reason[i] == ("" if np.all(np.isfinite(want)) else "non_finite")
     truth_raws = raw.raws[raw.topic(replay.GROUND_TRUTH)]
     extra = bag_io.odometry_msg(stamp=3.5, frame_id="map", child_frame_id="b",
                                 position=[1, 2, 3], quaternion=[0, 0, 0, 1])

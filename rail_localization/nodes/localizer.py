@@ -26,9 +26,10 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
-from sensor_msgs.msg import JointState, NavSatFix, NavSatStatus
+from sensor_msgs.msg import JointState, NavSatFix
 from std_msgs.msg import Float64, Int32
 
+from rail_localization import inputs
 from rail_localization import ros_conversions as rc
 from rail_localization.params import (
     SPECS,
@@ -58,10 +59,6 @@ DIAGNOSTIC_NAME = "rail_localization: localizer"
 ENCODER_DEPTH = 100  # sensor-data QoS (best effort) with room for bursts at 1 kHz
 DRAIN_MAX = 50  # queued JointStates handled per executor wake
 LOG_PERIOD = 1.0  # s, at most one log line per rejection reason per period
-
-
-def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
 
 
 def body_rate(q0: Sequence[float], q1: Sequence[float], dt: float) -> np.ndarray:
@@ -122,7 +119,7 @@ class LocalizerNode(Node):
         self.dropped: Counter[str] = Counter()
         self.counts: Counter[str] = Counter()
         self._last_log: dict[str, float] = {}
-        self._last_encoder_stamp: dict[str, float] = {}
+        self._last_encoder_stamp: dict[str, float] = {}  # per topic, for inputs.stamp_order
         self._prev: Any = None  # last published estimate, for the body rates
         self._period_counts = (0, 0, 0)  # encoder messages, rejected, published: last report
         self._joint_index: dict[tuple[str, ...], tuple[int, int] | None] = {}
@@ -181,12 +178,12 @@ class LocalizerNode(Node):
         return rc.stamp_or_now(stamp_msg, self.get_clock())
 
     def _check_order(self, key: str, stamp: float) -> bool:
-        last = self._last_encoder_stamp.get(key)
-        if last is not None and stamp < last:
-            self._reject("stamp_backwards", f"{key} stamp {stamp:.9f} s < last {last:.9f} s")
-            return False
-        self._last_encoder_stamp[key] = stamp
-        return True
+        last = self._last_encoder_stamp.get(key, -math.inf)
+        accepted, self._last_encoder_stamp[key] = inputs.stamp_order(stamp, last=last)
+        if not accepted:
+            self._reject(inputs.STAMP_BACKWARDS,
+                         f"{key} stamp {stamp:.9f} s < last {last:.9f} s")
+        return bool(accepted)
 
     def _call(self, reason: str, fn: Any, *args: Any, **kw: Any) -> Any:
         """Call the pipeline; a ValueError (bad input) or any other error drops the message."""
@@ -232,27 +229,26 @@ class LocalizerNode(Node):
 
     def _on_joint_state(self, msg: Any) -> None:
         self.counts["encoder_messages"] += 1
-        names = tuple(msg.name)
-        if len(msg.position) != len(names):
-            self._reject("joint_state_mismatched_lengths",
-                         f"{len(names)} names but {len(msg.position)} positions")
-            return
+        names, positions = tuple(msg.name), msg.position
         if names in self._joint_index:
             idx = self._joint_index[names]
         else:
             s = self.settings
-            idx = ((names.index(s.left_wheel_joint), names.index(s.right_wheel_joint))
-                   if s.left_wheel_joint in names and s.right_wheel_joint in names else None)
+            idx = inputs.joint_indices(names, s.left_wheel_joint, s.right_wheel_joint)
             if len(self._joint_index) < 64:  # a few name layouts, cached
                 self._joint_index[names] = idx
-        if idx is None:
-            self._reject("joint_state_missing_joint",
-                         f"names {list(names)} lack {self.settings.left_wheel_joint!r} or "
-                         f"{self.settings.right_wheel_joint!r}")
-            return
-        left, right = float(msg.position[idx[0]]), float(msg.position[idx[1]])
-        if not _finite(left, right):
-            self._reject("non_finite", f"wheel angles {left}, {right}")
+        ok = idx is not None and len(positions) == len(names)
+        left = float(positions[idx[0]]) if ok and idx is not None else math.nan
+        right = float(positions[idx[1]]) if ok and idx is not None else math.nan
+        reason = inputs.first(inputs.joint_state_reasons(
+            len(names), len(positions), idx is not None, left, right))
+        if reason is not None:
+            detail = {
+                inputs.MISMATCHED_LENGTHS: f"{len(names)} names but {len(positions)} positions",
+                inputs.MISSING_JOINT: f"names {list(names)} lack "
+                f"{self.settings.left_wheel_joint!r} or {self.settings.right_wheel_joint!r}",
+            }.get(reason, f"wheel angles {left}, {right}")
+            self._reject(reason, detail)
             return
         stamp = self._stamp(msg.header.stamp)
         if not self._check_order("joint_states", stamp):
@@ -298,12 +294,13 @@ class LocalizerNode(Node):
     def _on_landmark(self, msg: Any) -> None:
         self.counts["landmark_messages"] += 1
         p = msg.point
-        if not _finite(p.x, p.y, p.z):
-            self._reject("non_finite", f"landmark point {p.x}, {p.y}, {p.z}")
+        point = np.array([p.x, p.y, p.z])
+        reason = inputs.first(inputs.landmark_reasons(point))
+        if reason is not None:
+            self._reject(reason, f"landmark point {p.x}, {p.y}, {p.z}")
             return
         stamp = self._stamp(msg.header.stamp)
-        point = np.array([p.x, p.y, p.z])
-        if msg.header.frame_id == self.settings.frame_id:
+        if inputs.landmark_in_earth(msg.header.frame_id, self.settings.frame_id):
             out = self._call("landmark_rejected", self.pipeline.on_landmark_earth,
                              stamp, point)
         else:
@@ -313,21 +310,16 @@ class LocalizerNode(Node):
 
     def _on_fix(self, msg: Any) -> None:
         self.counts["fix_messages"] += 1
-        if msg.status.status < NavSatStatus.STATUS_FIX:  # NO_FIX, or UNKNOWN (the default)
-            unknown = msg.status.status != NavSatStatus.STATUS_NO_FIX
-            self._reject("navsat_status_unknown" if unknown else "navsat_no_fix",
-                         f"NavSatFix status {msg.status.status} (no fix)")
+        cov9 = np.asarray(msg.position_covariance, dtype=float)
+        reason = inputs.first(inputs.navsat_reasons(
+            msg.status.status, msg.latitude, msg.longitude, msg.altitude,
+            msg.position_covariance_type, cov9))
+        if reason is not None:
+            self._reject(reason, f"NavSatFix status {msg.status.status}, {msg.latitude}, "
+                         f"{msg.longitude}, {msg.altitude}")
             return
-        if not _finite(msg.latitude, msg.longitude, msg.altitude):
-            self._reject("non_finite",
-                         f"NavSatFix {msg.latitude}, {msg.longitude}, {msg.altitude}")
-            return
-        cov = None
-        if msg.position_covariance_type != NavSatFix.COVARIANCE_TYPE_UNKNOWN:
-            cov = np.asarray(msg.position_covariance, dtype=float).reshape(3, 3)
-            if not np.all(np.isfinite(cov)):
-                self._reject("non_finite", "NavSatFix covariance")
-                return
+        cov = (None if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN
+               else cov9.reshape(3, 3))
         stamp = self._stamp(msg.header.stamp)
         was = self.pipeline.initialised
         out = self._call("fix_rejected", self.pipeline.on_navsat, stamp, msg.latitude,
@@ -338,23 +330,20 @@ class LocalizerNode(Node):
 
     def _on_initial_pose(self, msg: Any) -> None:
         self.counts["initialpose_messages"] += 1
-        if msg.header.frame_id and msg.header.frame_id != self.settings.frame_id:
-            self._reject("initialpose_wrong_frame",
-                         f"frame {msg.header.frame_id!r}, expected {self.settings.frame_id!r}")
-            return
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
-        cov = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
-        qv = (q.x, q.y, q.z, q.w)
-        if not _finite(p.x, p.y, p.z, *qv) or not np.all(np.isfinite(cov)):
-            self._reject("non_finite", "initialpose")
+        pos = np.array([p.x, p.y, p.z], dtype=float)
+        qv = np.array([q.x, q.y, q.z, q.w], dtype=float)
+        cov = np.asarray(msg.pose.covariance, dtype=float)
+        reason = inputs.first(inputs.initial_pose_reasons(
+            msg.header.frame_id, self.settings.frame_id, pos, qv, cov))
+        if reason is not None:
+            self._reject(reason, f"initialpose in frame {msg.header.frame_id!r} (expected "
+                         f"{self.settings.frame_id!r}), position {pos}, quaternion {qv}")
             return
-        qn = math.sqrt(sum(v * v for v in qv))
-        if qn < 1e-6:
-            self._reject("initialpose_bad_quaternion", f"quaternion {qv} has zero norm")
-            return
+        cov = cov.reshape(6, 6)
         stamp = self._stamp(msg.header.stamp)
         s = self._call("initialpose_rejected", self.pipeline.on_initial_pose, stamp,
-                       np.array([p.x, p.y, p.z]), np.array(qv) / qn,
+                       pos, qv / float(np.linalg.norm(qv)),
                        covariance=cov if np.any(cov) else None)
         if s is not None:
             self._prev = None

@@ -1,0 +1,173 @@
+"""The input-message checks of the live node and of the bag replay: one implementation.
+
+Each rule takes the fields of one message (scalars) or of many (arrays with a leading
+message axis) and returns, per message, the code of the reason to drop it: ``0`` = usable,
+else ``REASONS[code]`` is its name (an int8 array; 0-d for one message). `first` gives one
+message's name or None, `names` the names ("" = usable), `count` the counts per name. Codes,
+not strings, so that a bag of 10⁵–10⁶ messages is checked in milliseconds. The names are
+the counters the localizer reports in ``/diagnostics`` (``dropped.<name>``) and replay in
+``ReplayResult.dropped``. ROS-free: message constants are mirrored here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Reasons = NDArray[np.int8]
+BoolArray = NDArray[np.bool_]
+
+USABLE = 0
+
+MISMATCHED_LENGTHS = "joint_state_mismatched_lengths"
+MISSING_JOINT = "joint_state_missing_joint"
+NON_FINITE = "non_finite"
+STAMP_BACKWARDS = "stamp_backwards"
+NAVSAT_NO_FIX = "navsat_no_fix"
+NAVSAT_STATUS_UNKNOWN = "navsat_status_unknown"
+INITIALPOSE_WRONG_FRAME = "initialpose_wrong_frame"
+INITIALPOSE_BAD_QUATERNION = "initialpose_bad_quaternion"
+REASONS = ("", MISMATCHED_LENGTHS, MISSING_JOINT, NON_FINITE, STAMP_BACKWARDS, NAVSAT_NO_FIX,
+           NAVSAT_STATUS_UNKNOWN, INITIALPOSE_WRONG_FRAME, INITIALPOSE_BAD_QUATERNION)
+"""Reason names by code (0 = usable)."""
+CODE = {name: np.int8(i) for i, name in enumerate(REASONS)}
+_NAMES = np.array(REASONS)
+
+# sensor_msgs/NavSatStatus and NavSatFix constants
+STATUS_UNKNOWN = -2
+STATUS_NO_FIX = -1
+STATUS_FIX = 0
+COVARIANCE_TYPE_UNKNOWN = 0
+MIN_QUATERNION_NORM = 1e-6
+
+
+def _pick(conditions: Sequence[ArrayLike], names: Sequence[str]) -> Reasons:
+    """Per message the code of the first true condition's name, 0 where none is true."""
+    conds = [np.asarray(c, dtype=bool) for c in conditions]
+    codes = [CODE[n] for n in names]
+    if all(c.ndim == 0 for c in conds):  # one message: skip np.select's overhead
+        return np.array(next((k for c, k in zip(conds, codes, strict=True) if c), USABLE),
+                        dtype=np.int8)
+    return np.select(np.broadcast_arrays(*conds), codes, default=USABLE).astype(np.int8)
+
+
+def first(reasons: ArrayLike) -> str | None:
+    """The reason name of a single message (a 0-d or size-1 result), None when usable."""
+    return REASONS[int(np.asarray(reasons).reshape(()))] or None
+
+
+def names(reasons: ArrayLike) -> NDArray[np.str_]:
+    """Reason names per message, ``""`` where usable."""
+    return _NAMES[np.asarray(reasons, dtype=np.intp)]
+
+
+def count(reasons: ArrayLike) -> Counter[str]:
+    """How many messages each reason drops (usable messages are not counted)."""
+    n = np.bincount(np.asarray(reasons, dtype=np.intp).ravel(), minlength=len(REASONS))
+    return Counter({REASONS[k]: int(v) for k, v in enumerate(n) if k and v})
+
+
+def _all_finite(values: ArrayLike, width: int) -> BoolArray:
+    """Per message: are all ``width`` values of the last axis finite (NaN/inf -> False)."""
+    v = np.asarray(values, dtype=float)
+    return np.all(np.isfinite(v.reshape(*v.shape[:-1], width)), axis=-1)
+
+
+def joint_indices(names: Sequence[str], left: str, right: str) -> tuple[int, int] | None:
+    """Positions of the ``left`` and ``right`` joints in a JointState's ``name``, or None."""
+    if left in names and right in names:
+        return list(names).index(left), list(names).index(right)
+    return None
+
+
+def joint_state_reasons(
+    n_names: ArrayLike, n_positions: ArrayLike, found: ArrayLike, left: ArrayLike,
+    right: ArrayLike,
+) -> Reasons:
+    """JointState checks, in order: as many positions as names, both wheel joints named
+    (``found``, from `joint_indices`), finite wheel angles ``left``/``right`` (rad)."""
+    return _pick(
+        [
+            np.asarray(n_names) != np.asarray(n_positions),
+            ~np.asarray(found, dtype=bool),
+            ~(np.isfinite(left) & np.isfinite(right)),
+        ],
+        [MISMATCHED_LENGTHS, MISSING_JOINT, NON_FINITE],
+    )
+
+
+def stamp_order(
+    stamps: ArrayLike, ok: ArrayLike = True, *, last: float = -math.inf
+) -> tuple[BoolArray, float]:
+    """Per-topic order check of encoder stamps (s) in arrival order.
+
+    A message (among the ``ok`` ones) is accepted unless its stamp is earlier than the latest
+    accepted one (``last`` before the first message); equal stamps pass. Returns the accepted
+    mask (same shape as ``stamps``) and the new ``last``. Rejected: `STAMP_BACKWARDS`.
+    """
+    t = np.asarray(stamps, dtype=float)
+    good = np.broadcast_to(np.asarray(ok, dtype=bool), t.shape)
+    if t.ndim == 0:
+        accept = bool(good) and not float(t) < last
+        return np.array(accept), max(last, float(t)) if accept else last
+    s = np.where(good, t, -np.inf).ravel()
+    prev = np.maximum.accumulate(np.concatenate([[last], s]))[:-1].reshape(t.shape)
+    accepted = good & ~(t < prev)
+    return accepted, float(max(last, np.max(s, initial=-np.inf)))
+
+
+def navsat_reasons(
+    status: ArrayLike, latitude: ArrayLike, longitude: ArrayLike, altitude: ArrayLike,
+    covariance_type: ArrayLike = COVARIANCE_TYPE_UNKNOWN, covariance: ArrayLike | None = None,
+) -> Reasons:
+    """NavSatFix checks, in order: a fix (status >= STATUS_FIX; STATUS_NO_FIX and anything
+    below, e.g. STATUS_UNKNOWN, the message default, are told apart), finite lat/lon (deg) and
+    altitude (m), and a finite ``covariance`` (9 values per message, m²) unless its type is
+    COVARIANCE_TYPE_UNKNOWN."""
+    st = np.asarray(status)
+    finite = np.isfinite(latitude) & np.isfinite(longitude) & np.isfinite(altitude)
+    if covariance is not None:
+        known = np.asarray(covariance_type) != COVARIANCE_TYPE_UNKNOWN
+        finite = finite & (~known | _all_finite(covariance, 9))
+    return _pick(
+        [st == STATUS_NO_FIX, st < STATUS_FIX, ~finite],
+        [NAVSAT_NO_FIX, NAVSAT_STATUS_UNKNOWN, NON_FINITE],
+    )
+
+
+def frame_is(frame_id: ArrayLike, frame: str) -> BoolArray:
+    """Per message: is ``frame_id`` exactly ``frame``."""
+    return np.asarray(np.asarray(frame_id) == frame, dtype=bool)
+
+
+def initial_pose_reasons(
+    frame_id: ArrayLike, frame: str, position: ArrayLike, quaternion: ArrayLike,
+    covariance: ArrayLike,
+) -> Reasons:
+    """PoseWithCovarianceStamped checks, in order: header frame empty or ``frame`` (the
+    node's ``frame_id``, earth), finite position (m, (…, 3)), quaternion ((…, 4) xyzw) and
+    covariance ((…, 36)), and a quaternion norm of at least `MIN_QUATERNION_NORM`."""
+    q = np.asarray(quaternion, dtype=float)
+    wrong = ~(frame_is(frame_id, "") | frame_is(frame_id, frame))
+    finite = _all_finite(position, 3) & _all_finite(q, 4) & _all_finite(covariance, 36)
+    with np.errstate(invalid="ignore", over="ignore"):
+        small = ~(np.linalg.norm(q, axis=-1) >= MIN_QUATERNION_NORM)
+    return _pick(
+        [wrong, ~finite, small],
+        [INITIALPOSE_WRONG_FRAME, NON_FINITE, INITIALPOSE_BAD_QUATERNION],
+    )
+
+
+def landmark_reasons(point: ArrayLike) -> Reasons:
+    """PointStamped landmark check: a finite point (m, (…, 3))."""
+    return _pick([~_all_finite(point, 3)], [NON_FINITE])
+
+
+def landmark_in_earth(frame_id: ArrayLike, frame: str) -> BoolArray:
+    """Routing of a landmark: True = an ECEF position (header frame is ``frame``, the node's
+    ``frame_id``), False = a detection in ``base_link`` (any other frame; no tf2 here)."""
+    return frame_is(frame_id, frame)
