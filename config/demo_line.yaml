@@ -10,6 +10,6 @@
     left_wheel_joint: front_left_wheel_joint
     right_wheel_joint: front_right_wheel_joint
     wheelbase: 1.0
-    initial_track_distance: 20.080664
+    initial_track_distance: 20.071178
     frame_id: earth
     child_frame_id: base_link

@@ -33,7 +33,7 @@ from rosbags.highlevel import AnyReader
 from rail_localization import bag_io, inputs, smoothing
 from rail_localization.errors import RailLocalizationError
 from rail_localization.pipeline import Pipeline, PipelineConfig, Recording
-from rail_localization.pose import PoseSolver, pose_covariance
+from rail_localization.pose import PoseSolver, model_sigmas, pose_covariance
 from rail_localization.track import TrackModel, load_track
 
 FloatArray = NDArray[np.float64]
@@ -759,6 +759,9 @@ def _method_poses(
 ) -> dict[str, tuple[FloatArray, FloatArray, FloatArray | None]]:
     """Per method (s, 1σ or None): positions, quaternions and (with σ) pose covariances."""
     off = np.asarray(solver.offset, dtype=float)
+    # The model's sigmas as the live pipeline uses them (derived from survey_sigma if given).
+    ms = model_sigmas(solver.track, cross_track_sigma=config.cross_track_sigma,
+                      orientation_sigma=config.orientation_sigma)
     out: dict[str, tuple[FloatArray, FloatArray, FloatArray | None]] = {}
     for name, (s, sigma) in items.items():
         poses = solver.solve_batch(s, clamp=True)
@@ -767,8 +770,9 @@ def _method_poses(
             cov = pose_covariance(
                 poses.tangents,
                 sigma**2,
-                cross_track_sigma=config.cross_track_sigma,
-                orientation_sigma=config.orientation_sigma,
+                cross_track_sigma=ms.cross_track,
+                orientation_sigma=ms.orientation,
+                rotation=poses.rotations,
                 offset_world=poses.rotations @ off if solver.has_offset else None,
             )
         out[name] = (poses.positions, poses.quaternions, cov)

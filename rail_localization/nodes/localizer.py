@@ -277,7 +277,7 @@ class LocalizerNode(Node):
             self._resolution / dt if dt > 0 else 0.0)
         twist_cov = rc.twist_covariance(
             est.speed, angular, speed_sigma=speed_sigma,
-            orientation_sigma=self.config.orientation_sigma)
+            orientation_sigma=max(self.pipeline.model_sigmas.orientation[1:]))  # pitch, yaw
         self.pub_odom.publish(rc.odometry_msg(
             est, frame_id=s.frame_id, child_frame_id=s.child_frame_id, angular=angular,
             twist_cov=twist_cov))
