@@ -14,9 +14,12 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+FloatVec = NDArray[np.float64]
 
 Reasons = NDArray[np.int8]
 BoolArray = NDArray[np.bool_]
@@ -142,6 +145,20 @@ def navsat_reasons(
 def frame_is(frame_id: ArrayLike, frame: str) -> BoolArray:
     """Per message: is ``frame_id`` exactly ``frame``."""
     return np.asarray(np.asarray(frame_id) == frame, dtype=bool)
+
+
+def pose_with_covariance_arrays(msg: Any) -> tuple[FloatVec, FloatVec, FloatVec]:
+    """(position (3,), quaternion xyzw (4,), covariance (36,)) of a PoseWithCovarianceStamped.
+
+    Duck-typed: works on rclpy and rosbags messages alike (same field names).
+    """
+    pose = msg.pose
+    p, q = pose.pose.position, pose.pose.orientation
+    return (
+        np.array([p.x, p.y, p.z], dtype=float),
+        np.array([q.x, q.y, q.z, q.w], dtype=float),
+        np.asarray(pose.covariance, dtype=float),
+    )
 
 
 def initial_pose_reasons(

@@ -358,10 +358,7 @@ class _Feeder:
         )
 
     def initial_pose(self, msg: Any, t_ns: int) -> None:
-        p, q = msg.pose.pose.position, msg.pose.pose.orientation
-        pos = np.array([p.x, p.y, p.z], dtype=float)
-        quat = np.array([q.x, q.y, q.z, q.w], dtype=float)
-        cov = np.asarray(msg.pose.covariance, dtype=float)
+        pos, quat, cov = inputs.pose_with_covariance_arrays(msg)
         reason = inputs.first(inputs.initial_pose_reasons(
             msg.header.frame_id, self.s.frame_id, pos, quat, cov))
         if reason is not None:

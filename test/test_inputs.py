@@ -375,3 +375,30 @@ def test_fixes_live_equal_replay(node, line, kind):
     if kind == "landmark":  # earth vs body routing
         assert [c[0] for c in live_calls] == ["on_landmark_earth", "on_landmark_body",
                                               "on_landmark_body"]
+
+
+def test_pose_with_covariance_arrays_reads_rclpy_and_rosbags_messages_alike() -> None:
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from rail_localization.bag_io import TYPESTORE
+
+    cov = [float(i) for i in range(36)]
+    live = PoseWithCovarianceStamped()
+    live.pose.pose.position.x, live.pose.pose.position.y, live.pose.pose.position.z = 1.0, 2.0, 3.0
+    live.pose.pose.orientation.z, live.pose.pose.orientation.w = 0.6, 0.8
+    live.pose.covariance = cov
+    T = TYPESTORE.types
+    bag = T["geometry_msgs/msg/PoseWithCovarianceStamped"](
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="earth"),
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](
+            pose=T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.6, w=0.8)),
+            covariance=np.array(cov)),
+    )
+    for msg in (live, bag):
+        pos, quat, c = inputs.pose_with_covariance_arrays(msg)
+        np.testing.assert_array_equal(pos, [1.0, 2.0, 3.0])
+        np.testing.assert_array_equal(quat, [0.0, 0.0, 0.6, 0.8])
+        np.testing.assert_array_equal(c, cov)

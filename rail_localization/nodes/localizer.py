@@ -330,10 +330,7 @@ class LocalizerNode(Node):
 
     def _on_initial_pose(self, msg: Any) -> None:
         self.counts["initialpose_messages"] += 1
-        p, q = msg.pose.pose.position, msg.pose.pose.orientation
-        pos = np.array([p.x, p.y, p.z], dtype=float)
-        qv = np.array([q.x, q.y, q.z, q.w], dtype=float)
-        cov = np.asarray(msg.pose.covariance, dtype=float)
+        pos, qv, cov = inputs.pose_with_covariance_arrays(msg)
         reason = inputs.first(inputs.initial_pose_reasons(
             msg.header.frame_id, self.settings.frame_id, pos, qv, cov))
         if reason is not None:
