@@ -210,7 +210,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
     exe = Path(sys.executable).parent / "localizer"
     with tempfile.TemporaryDirectory() as tmp:
         params = _inputs(Path(tmp))
-        base = _measure([sys.executable, __file__, "--relay"], rate, min(duration, 2.0))
+        base = _measure([sys.executable, __file__, "--relay"], rate, duration)
         node = _measure([str(exe), "--ros-args", "--params-file", str(params)], rate, duration)
     out = {f"node_{k}": v for k, v in node.items()}
     out.update({f"node_baseline_relay_{k}": base[k] for k in ("processed_ratio",

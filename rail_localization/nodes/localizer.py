@@ -281,8 +281,11 @@ class LocalizerNode(Node):
         self.pub_odom.publish(rc.odometry_msg(
             est, frame_id=s.frame_id, child_frame_id=s.child_frame_id, angular=angular,
             twist_cov=twist_cov))
-        self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id))
-        self.pub_s.publish(rc.float64_msg(est.s))
+        # Building a message costs tens of µs at 1 kHz: the derived topics only when heard.
+        if self.pub_pose.get_subscription_count():
+            self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id))
+        if self.pub_s.get_subscription_count():
+            self.pub_s.publish(rc.float64_msg(est.s))
         self.counts["published"] += 1
         if est.at_end:
             self.counts["end_of_model"] += 1
