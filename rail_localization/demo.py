@@ -197,8 +197,6 @@ def main(argv: list[str] | None = None) -> int:
         floor = evaluation.model_floor(track, truth, wheelbase=1.0,
                                        base_link_offset=(0.0, 0.0, 0.0))
         summary = evaluation.summary_dict(errors, floor)
-        summary["bag"] = str(bag.name)
-        summary["live_messages_received"] = len(live["stamps"])
 
         final = work / "final"
         final.mkdir()
