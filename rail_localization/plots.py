@@ -5,7 +5,7 @@ Uses matplotlib's object API with the Agg canvas: no display, no global backend 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -35,6 +35,32 @@ def _save(fig: Figure, path: str | Path) -> Path:
     return p
 
 
+def _error_panels(
+    errors: Mapping[str, TrajectoryErrors],
+    path: str | Path,
+    *,
+    series: Callable[[TrajectoryErrors], list[np.ndarray]],
+    labels: tuple[str, ...],
+    t0: float | None,
+    title: str,
+) -> Path:
+    """One panel per label, one line per method: ``series(e)[i]`` over time in panel i."""
+    fig = Figure(figsize=(9, 1.75 * len(labels) + 2), layout="constrained")
+    axes = fig.subplots(len(labels), 1, sharex=True)
+    origin = _time_origin(errors, t0)
+    for name, e in errors.items():
+        t = e.stamps - origin
+        for ax, y in zip(axes, series(e), strict=True):
+            ax.plot(t, y, lw=1, label=name)
+    for ax, lab in zip(axes, labels, strict=True):
+        ax.set_ylabel(lab)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize="small")
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
 def plot_position_errors(
     errors: Mapping[str, TrajectoryErrors],
     path: str | Path,
@@ -43,22 +69,11 @@ def plot_position_errors(
     title: str = "Position errors",
 ) -> Path:
     """Fig. 6: x, y, z (ECEF) and Euclidean position errors (m) over time, one line per method."""
-    fig = Figure(figsize=(9, 9), layout="constrained")
-    axes = fig.subplots(4, 1, sharex=True)
-    origin = _time_origin(errors, t0)
-    labels = ("x error [m]", "y error [m]", "z error [m]", "Euclidean [m]")
-    for name, e in errors.items():
-        t = e.stamps - origin
-        for i in range(3):
-            axes[i].plot(t, e.position[:, i], lw=1, label=name)
-        axes[3].plot(t, e.euclidean, lw=1, label=name)
-    for ax, lab in zip(axes, labels, strict=True):
-        ax.set_ylabel(lab)
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="best", fontsize="small")
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(title)
-    return _save(fig, path)
+    return _error_panels(
+        errors, path, t0=t0, title=title,
+        series=lambda e: [e.position[:, 0], e.position[:, 1], e.position[:, 2], e.euclidean],
+        labels=("x error [m]", "y error [m]", "z error [m]", "Euclidean [m]"),
+    )  # fmt: skip
 
 
 def plot_orientation_errors(
@@ -69,19 +84,11 @@ def plot_orientation_errors(
     title: str = "Orientation errors",
 ) -> Path:
     """Fig. 7: roll, pitch, yaw errors (deg) of R_truthᵀ R_est over time, one line per method."""
-    fig = Figure(figsize=(9, 7), layout="constrained")
-    axes = fig.subplots(3, 1, sharex=True)
-    origin = _time_origin(errors, t0)
-    for name, e in errors.items():
-        for i in range(3):
-            axes[i].plot(e.stamps - origin, e.rpy_deg[:, i], lw=1, label=name)
-    for ax, lab in zip(axes, ("roll [deg]", "pitch [deg]", "yaw [deg]"), strict=True):
-        ax.set_ylabel(lab)
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="best", fontsize="small")
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(title)
-    return _save(fig, path)
+    return _error_panels(
+        errors, path, t0=t0, title=title,
+        series=lambda e: [e.rpy_deg[:, 0], e.rpy_deg[:, 1], e.rpy_deg[:, 2]],
+        labels=("roll [deg]", "pitch [deg]", "yaw [deg]"),
+    )  # fmt: skip
 
 
 def plot_trajectory(
