@@ -9,7 +9,6 @@ are ECEF (``earth``), quaternions xyzw rotate base_link into ``earth``.
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -22,7 +21,7 @@ from scipy.interpolate import CubicSpline
 from rail_localization.errors import RailLocalizationError, TrackRangeError
 
 if TYPE_CHECKING:
-    from rail_localization.track import RailSpline, TrackModel
+    from rail_localization.track import TrackModel
 
 Vec = NDArray[np.float64]
 
@@ -235,63 +234,6 @@ def pose_covariance(
     return cov
 
 
-class _LamRail:
-    """Scalar λ-domain evaluation of a rail's spline (pure Python Horner: ~1 µs a call).
-
-    Rebuilt with CubicSpline from the rail's public knots (λ) and control points, i.e. the
-    same not-a-knot interpolation as the model, and checked against ``rail.position``.
-    """
-
-    def __init__(self, rail: RailSpline, origin: Vec) -> None:
-        knots = np.asarray(rail.knots, dtype=float)
-        pts = np.asarray(rail.position(np.asarray(rail.s_knots, dtype=float)), dtype=float)
-        sp = CubicSpline(knots, pts - origin, axis=0, bc_type="not-a-knot")
-        n = len(knots) - 1
-        self._C = [tuple(row) for row in sp.c.transpose(1, 0, 2).reshape(n, 12).tolist()]
-        self._k = knots.tolist()
-        self._n = n
-        self.end = float(knots[-1])
-        mid = 0.5 * (knots[1:] + knots[:-1])
-        ref = np.asarray(rail.position(np.asarray(rail.s_of_lam(mid), dtype=float)), dtype=float)
-        self.max_error = float(np.max(np.abs(sp(mid) - (ref - origin))))
-        self._k_arr = knots
-        C = np.array(self._C).reshape(n, 4, 3)  # coefficient a, b, c, d × axis
-        self._Ck = [np.ascontiguousarray(C[:, j, ax]) for ax in range(3) for j in range(4)]
-
-    def eval(self, lam: float) -> tuple[float, ...]:
-        """(P, dP/dλ, d²P/dλ²) at λ, P relative to the solver origin."""
-        i = bisect.bisect_right(self._k, lam) - 1
-        if i < 0:
-            i = 0
-        elif i >= self._n:
-            i = self._n - 1
-        t = lam - self._k[i]
-        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._C[i]
-        return (
-            ((a0 * t + b0) * t + c0) * t + d0,
-            ((a1 * t + b1) * t + c1) * t + d1,
-            ((a2 * t + b2) * t + c2) * t + d2,
-            (3.0 * a0 * t + 2.0 * b0) * t + c0,
-            (3.0 * a1 * t + 2.0 * b1) * t + c1,
-            (3.0 * a2 * t + 2.0 * b2) * t + c2,
-            6.0 * a0 * t + 2.0 * b0,
-            6.0 * a1 * t + 2.0 * b1,
-            6.0 * a2 * t + 2.0 * b2,
-        )
-
-    def eval_batch(self, lam: Vec) -> tuple[Vec, Vec, Vec]:
-        """Vectorised :meth:`eval` (same Horner arithmetic): P, dP/dλ, d²P/dλ², each (3, N)."""
-        i = np.clip(np.searchsorted(self._k_arr, lam, side="right") - 1, 0, self._n - 1)
-        t = lam - self._k_arr[i]
-        out = np.empty((3, 3, len(t)))
-        for ax in range(3):
-            a, b, c, d = (np.take(self._Ck[4 * ax + j], i) for j in range(4))
-            out[0, ax] = ((a * t + b) * t + c) * t + d
-            out[1, ax] = (3.0 * a * t + 2.0 * b) * t + c
-            out[2, ax] = 6.0 * a * t + 2.0 * b
-        return out[0], out[1], out[2]
-
-
 class PoseSolver:
     """Fast scalar pose for the live pipeline: the same geometry as :func:`poses_at`.
 
@@ -319,10 +261,12 @@ class PoseSolver:
         self.has_offset = bool(np.any(off != 0.0))
         self.length = float(track.length)
         self.s_min = rear_s_min(track, self.wheelbase)
-        origin = np.asarray(track.left.position(0.0), dtype=float)
-        self._origin = tuple(origin.tolist())
-        self._left = _LamRail(track.left, origin)
-        self._right = _LamRail(track.right, origin)
+        # Both rails of a TrackModel evaluate relative to the left rail's origin.
+        if not np.array_equal(track.left.origin, track.right.origin):
+            raise RailLocalizationError("the rails of the track model have different origins")
+        self._origin = tuple(track.left.origin.tolist())
+        self._left = track.left
+        self._right = track.right
         n = max(2, math.ceil(self.length / table_step) + 1)
         grid = np.linspace(0.0, self.length, n)
         self._grid = grid.tolist()
@@ -336,11 +280,6 @@ class PoseSolver:
         self._last: tuple[float, ...] = ()
         self._batch: tuple[CubicSpline, Vec, Vec] | None = None
         self._grid_arr = grid
-
-    @property
-    def model_mismatch(self) -> float:
-        """Largest difference (m) of the λ-domain evaluators from the model at mid-segments."""
-        return max(self._left.max_error, self._right.max_error)
 
     def _interp(self, table: list[float], s: float) -> float:
         i = int(s / self._h)
@@ -372,13 +311,13 @@ class PoseSolver:
         rr = self._right
         lam = self._interp(self._lam_right, s)
         for _ in range(_NEWTON_MAX):
-            px, py, pz, dx, dy, dz, ex, ey, ez = rr.eval(lam)
+            px, py, pz, dx, dy, dz, ex, ey, ez = rr.eval_local(lam)
             rx, ry, rz = px - fx, py - fy, pz - fz
             g = rx * dx + ry * dy + rz * dz
             n1 = dx * dx + dy * dy + dz * dz
             gp = n1 + rx * ex + ry * ey + rz * ez
             step = -g / (gp if gp > 0.1 * n1 else n1)
-            new = min(max(lam + step, 0.0), rr.end)
+            new = min(max(lam + step, 0.0), rr.lam_end)
             step = new - lam
             if abs(step) < 1e-5:  # quadratic convergence: a linear step finishes it
                 px, py, pz = px + step * dx, py + step * dy, pz + step * dz
@@ -390,16 +329,16 @@ class PoseSolver:
         L = self.wheelbase
         lam = self._interp(self._lam_left, s - L)
         for _ in range(_NEWTON_MAX):
-            px, py, pz, dx, dy, dz, _, _, _ = ll.eval(lam)
+            px, py, pz, dx, dy, dz, _, _, _ = ll.eval_local(lam)
             vx, vy, vz = px - fx, py - fy, pz - fz
             dist = math.sqrt(vx * vx + vy * vy + vz * vz)
             gp = (vx * dx + vy * dy + vz * dz) / dist if dist > 0.0 else 0.0
             if gp >= -1e-3:  # not a point behind F: let the model's own search decide
                 lam = float(self.track.left.lam_of_s(self.track.left.at_chord(s, L, -1)))
-                px, py, pz = ll.eval(lam)[:3]
+                px, py, pz = ll.eval_local(lam)[:3]
                 break
             step = -(dist - L) / gp
-            new = min(max(lam + step, 0.0), ll.end)
+            new = min(max(lam + step, 0.0), ll.lam_end)
             step = new - lam
             if abs(step) < 1e-5:
                 px, py, pz = px + step * dx, py + step * dy, pz + step * dz
@@ -487,11 +426,11 @@ class PoseSolver:
         act = np.arange(n)
         for _ in range(_NEWTON_MAX):
             la = lam[act]
-            P, dP, ddP = rr.eval_batch(la)
+            P, dP, ddP = rr.eval_local_batch(la)
             r = P - F[:, act]
             n1 = _dot(dP, dP)
             gp = n1 + _dot(r, ddP)
-            new = np.clip(la + -_dot(r, dP) / np.where(gp > 0.1 * n1, gp, n1), 0.0, rr.end)
+            new = np.clip(la + -_dot(r, dP) / np.where(gp > 0.1 * n1, gp, n1), 0.0, rr.lam_end)
             step = new - la
             done = np.abs(step) < 1e-5  # quadratic convergence: a linear step finishes it
             Fr[:, act[done]] = P[:, done] + step[done] * dP[:, done]
@@ -508,13 +447,13 @@ class PoseSolver:
         act = np.flatnonzero(~slow)
         for _ in range(_NEWTON_MAX):
             la = lam[act]
-            P, dP, _ = ll.eval_batch(la)
+            P, dP, _ = ll.eval_local_batch(la)
             v = P - F[:, act]
             dist = np.sqrt(_dot(v, v))
             gp = _dot(v, dP) / np.where(dist > 0.0, dist, 1.0)
             bad = (gp >= -1e-3) | (dist <= 0.0)  # not a point behind F: the scalar path decides
             slow[act[bad]] = True
-            new = np.clip(la + -(dist - L) / np.where(bad, -1.0, gp), 0.0, ll.end)
+            new = np.clip(la + -(dist - L) / np.where(bad, -1.0, gp), 0.0, ll.lam_end)
             step = new - la
             done = (np.abs(step) < 1e-5) & ~bad
             Rl[:, act[done]] = P[:, done] + step[done] * dP[:, done]

@@ -118,6 +118,7 @@ class RailSpline:
         C = np.ascontiguousarray(self._spline.c.transpose(1, 0, 2))  # (n_seg, 4, 3): a b c d
         self._C = C
         self._C12 = C.reshape(n_seg, 12)
+        self._rows: list[tuple[float, ...]] = [tuple(r) for r in self._C12.tolist()]
         a, b, c = C[:, 0], C[:, 1], C[:, 2]
 
         def dot(u: FloatArray, v: FloatArray) -> FloatArray:
@@ -282,7 +283,7 @@ class RailSpline:
 
     def _point_deriv(self, i: int, t: float) -> tuple[float, float, float, float, float, float]:
         """Local-frame position and dP/dλ at (segment, t), scalar Horner."""
-        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._C12[i].tolist()
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._rows[i]
         return (
             ((a0 * t + b0) * t + c0) * t + d0,
             ((a1 * t + b1) * t + c1) * t + d1,
@@ -337,6 +338,36 @@ class RailSpline:
             return self._knots_l[i] + t
         seg, tb = self._seg_t_batch(np.asarray(s, dtype=float).ravel())
         return self.knots[seg] + tb
+
+    def eval_local(self, lam: float) -> tuple[float, ...]:
+        """Scalar fast path at λ (no range check): P − origin, dP/dλ, d²P/dλ² as 9 floats
+        (x, y, z of each), by Horner on the spline's own coefficients (~1 µs)."""
+        i, t = self._locate_lam(lam)
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._rows[i]
+        return (
+            ((a0 * t + b0) * t + c0) * t + d0,
+            ((a1 * t + b1) * t + c1) * t + d1,
+            ((a2 * t + b2) * t + c2) * t + d2,
+            (3.0 * a0 * t + 2.0 * b0) * t + c0,
+            (3.0 * a1 * t + 2.0 * b1) * t + c1,
+            (3.0 * a2 * t + 2.0 * b2) * t + c2,
+            6.0 * a0 * t + 2.0 * b0,
+            6.0 * a1 * t + 2.0 * b1,
+            6.0 * a2 * t + 2.0 * b2,
+        )
+
+    def eval_local_batch(self, lam: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Vectorised :meth:`eval_local` (same arithmetic): P − origin, dP/dλ, d²P/dλ², (3, N)."""
+        i = np.clip(np.searchsorted(self.knots, lam, side="right") - 1, 0, self.n_segments - 1)
+        t = lam - self.knots[i]
+        out = np.empty((3, 3, len(t)))
+        C = self._C
+        for ax in range(3):
+            a, b, c, d = (np.take(C[:, j, ax], i) for j in range(4))
+            out[0, ax] = ((a * t + b) * t + c) * t + d
+            out[1, ax] = (3.0 * a * t + 2.0 * b) * t + c
+            out[2, ax] = 6.0 * a * t + 2.0 * b
+        return out[0], out[1], out[2]
 
     def eval_lam(self, lam: ArrayLike, nu: int = 0) -> FloatArray:
         """ECEF point (``nu=0``, m) or ν-th λ-derivative of the spline at λ (m, clamped to

@@ -93,7 +93,6 @@ def test_poses_match_analytic_truth_forward_and_back(curve_track, offset):
     s = np.concatenate([fwd, fwd[::-1]])  # out and back
     pos, quat = poses_at(track, s, wheelbase=WHEELBASE, base_link_offset=offset)
     solver = PoseSolver(track, wheelbase=WHEELBASE, base_link_offset=offset)
-    assert solver.model_mismatch < 1e-7
     worst_pos = worst_ang = worst_fast = 0.0
     for k, sk in enumerate(s):
         p_true, R_true = truth(curve, float(sk), offset)

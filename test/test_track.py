@@ -256,3 +256,17 @@ def test_helix_geometry_is_independent_of_location_on_earth():
         s = np.linspace(0, rs.length, 500)
         err = np.linalg.norm(rs.position(s) - frame.to_ecef(curve.position(s)), axis=1)
         assert err.max() < 1e-6
+
+
+def test_eval_local_is_the_model_spline_with_its_derivatives() -> None:
+    """The scalar λ-domain fast path (used by the pose solver) against the model's spline."""
+    rail = RailSpline(FRAME.to_ecef(Circle(radius=400.0, length=300.0).samples(30.0)[1]))
+    rng = np.random.default_rng(7)
+    lam = np.concatenate([rail.knots, rng.uniform(0.0, rail.lam_end, 50)])
+    P, D, DD = rail.eval_local_batch(lam)
+    for nu, batch in enumerate((P, D, DD)):
+        ref = rail.eval_lam(lam, nu) - (rail.origin if nu == 0 else 0.0)
+        np.testing.assert_allclose(batch.T, ref, atol=1e-9, rtol=1e-12)
+    for k, la in enumerate(lam):
+        scalar = np.array(rail.eval_local(float(la))).reshape(3, 3)  # P, dP, d²P rows
+        np.testing.assert_array_equal(scalar, np.stack([P[:, k], D[:, k], DD[:, k]]))
