@@ -83,6 +83,7 @@ def test_bad_parameters_one_line_error(files: dict[str, Path]) -> None:
         assert "Traceback" not in err, f"{name}: {err}"
         assert len(lines) == 1, f"{name}: {err}"
         assert lines[0].startswith("localizer: error: "), f"{name}: {err}"
+        assert lines[0][len("localizer: error: "):][:1] not in "\"'", f"{name}: quoted: {err}"
         assert cases[name][1] in lines[0], f"{name}: {err}"
 
 

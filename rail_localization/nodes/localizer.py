@@ -428,8 +428,8 @@ def main(args: Sequence[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, OSError, rcl_error) as exc:  # configuration: one line, no traceback
-        print(f"localizer: error: {str(exc).splitlines()[0] if str(exc) else exc!r}",
-              file=sys.stderr)
+        text = str(exc).splitlines()[0] if str(exc) else repr(exc)
+        print(f"localizer: error: {text}", file=sys.stderr)
         code = 1
     finally:
         if node is not None:
