@@ -343,14 +343,9 @@ class RailSpline:
         """Scalar fast path at λ (no range check): P − origin, dP/dλ, d²P/dλ² as 9 floats
         (x, y, z of each), by Horner on the spline's own coefficients (~1 µs)."""
         i, t = self._locate_lam(lam)
-        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._rows[i]
+        a0, a1, a2, b0, b1, b2 = self._rows[i][:6]
         return (
-            ((a0 * t + b0) * t + c0) * t + d0,
-            ((a1 * t + b1) * t + c1) * t + d1,
-            ((a2 * t + b2) * t + c2) * t + d2,
-            (3.0 * a0 * t + 2.0 * b0) * t + c0,
-            (3.0 * a1 * t + 2.0 * b1) * t + c1,
-            (3.0 * a2 * t + 2.0 * b2) * t + c2,
+            *self._point_deriv(i, t),
             6.0 * a0 * t + 2.0 * b0,
             6.0 * a1 * t + 2.0 * b1,
             6.0 * a2 * t + 2.0 * b2,
