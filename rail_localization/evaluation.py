@@ -175,10 +175,7 @@ def model_floor(
     off = np.asarray(base_link_offset, dtype=float).reshape(3)
     front = truth.positions - Rotation.from_quat(truth.quaternions).apply(off)
     s = np.atleast_1d(np.asarray(track.project(front), dtype=float))
-    try:
-        p, q = poses_at(track, s, wheelbase=wheelbase, base_link_offset=tuple(off), clamp=True)
-    except TypeError:  # a poses_at without the clamp option
-        p, q = poses_at(track, s, wheelbase=wheelbase, base_link_offset=tuple(off))
+    p, q = poses_at(track, s, wheelbase=wheelbase, base_link_offset=tuple(off), clamp=True)
     return trajectory_errors(Trajectory(truth.stamps, p, q), truth)
 
 

@@ -20,6 +20,7 @@ from rail_localization import bag_io
 from rail_localization.alignment import DEFAULT_ORIGIN
 from rail_localization.errors import RailLocalizationError
 from rail_localization.simulation import DEMO_SEED, SimulatedRun, SimulationConfig, simulate
+from rail_localization.track import Landmark, load_track, write_track
 
 LEFT_JOINT = "front_left_wheel_joint"
 RIGHT_JOINT = "front_right_wheel_joint"
@@ -36,11 +37,6 @@ def write_track_file(run: SimulatedRun, path: str | Path) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     sv = run.survey
-    try:
-        from rail_localization.track import Landmark, write_track
-    except ImportError:
-        _write_track_yaml(p, sv.left, sv.right, sv.landmark_ids, sv.landmarks)
-        return p
     landmarks = [
         Landmark(id=i, position=np.asarray(x))
         for i, x in zip(sv.landmark_ids, sv.landmarks, strict=True)
@@ -51,40 +47,9 @@ def write_track_file(run: SimulatedRun, path: str | Path) -> Path:
     return p
 
 
-def _write_track_yaml(
-    path: Path, left: np.ndarray, right: np.ndarray, ids: Sequence[str], landmarks: np.ndarray
-) -> None:
-    """Contract-format track YAML (used only while track.write_track is unavailable)."""
-
-    def rows(a: np.ndarray) -> list[list[float]]:
-        return [[round(float(v), 4) for v in r] for r in a]
-
-    doc: dict[str, Any] = {"crs": "EPSG:4978", "left_rail": rows(left), "right_rail": rows(right)}
-    if len(ids):
-        doc["landmarks"] = [
-            {"id": i, "position": r} for i, r in zip(ids, rows(landmarks), strict=True)
-        ]
-    path.write_text(yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
-
-
 def initial_track_distance(run: SimulatedRun, track_path: str | Path) -> float:
     """Track distance (m) of the true start on the model read back from ``track_path``."""
-    start = run.truth.positions[0]
-    try:
-        from rail_localization.track import load_track
-
-        return float(load_track(track_path).project(start))
-    except (ImportError, NotImplementedError, AttributeError):
-        # track.py not available yet: the left-rail polyline of the survey (mm-close here).
-        left = run.survey.left
-        seg = np.diff(left, axis=0)
-        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
-        lam = np.clip(
-            np.einsum("ij,ij->i", start - left[:-1], seg) / np.einsum("ij,ij->i", seg, seg), 0, 1
-        )
-        d = np.linalg.norm(left[:-1] + lam[:, None] * seg - start, axis=1)
-        i = int(np.argmin(d))
-        return float(cum[i] + lam[i] * np.linalg.norm(seg[i]))
+    return float(load_track(track_path).project(run.truth.positions[0]))
 
 
 def write_params_file(
