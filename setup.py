@@ -48,6 +48,7 @@ setup(
             "localizer = rail_localization.nodes.localizer:main",
             "postprocess = rail_localization.nodes.postprocess:main",
             "simulate = rail_localization.nodes.simulate:main",
+            "track-info = rail_localization.nodes.track_info:main",
         ],
     },
 )
