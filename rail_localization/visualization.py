@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, Union
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -48,8 +48,8 @@ class TrackLike(Protocol):
     landmarks: Any
 
 
-Rail = Union[RailCurve, ArrayLike, None]
-Tracks = Union[TrackLike, Mapping[str, TrackLike], Sequence[tuple[str, Rail, Rail]]]
+Rail = RailCurve | ArrayLike | None
+Tracks = TrackLike | Mapping[str, TrackLike] | Sequence[tuple[str, Rail, Rail]]
 
 
 @dataclass(frozen=True)
@@ -135,13 +135,13 @@ def _track_items(tracks: Tracks) -> list[tuple[str, Rail, Rail, Iterable[Any]]]:
         t: Any = tracks
         return [("track", t.left, t.right, getattr(t, "landmarks", ()))]
     if isinstance(tracks, Mapping):
-        return [
-            (str(k), v.left, v.right, getattr(v, "landmarks", ())) for k, v in tracks.items()
-        ]
+        return [(str(k), v.left, v.right, getattr(v, "landmarks", ())) for k, v in tracks.items()]
     out: list[tuple[str, Rail, Rail, Iterable[Any]]] = []
     for i, item in enumerate(tracks):
         if len(item) != 3:
-            raise ValueError(f"tracks[{i}]: expected (track_id, left, right), got {len(item)} items")
+            raise ValueError(
+                f"tracks[{i}]: expected (track_id, left, right), got {len(item)} items"
+            )
         tid, left, right = item
         out.append((str(tid), left, right, ()))
     return out

@@ -40,9 +40,12 @@ def test_enu_matches_pyproj_topocentric(datum: tuple[float, float, float]) -> No
     rng = np.random.default_rng(7)
     # points by geodetic coordinates, up to ~10 km away and ±500 m in height
     lla = np.column_stack(
-        [lat + rng.uniform(-0.09, 0.09, 400), lon + rng.uniform(-0.09, 0.09, 400),
-         h + rng.uniform(-500.0, 500.0, 400)]
-    )  # fmt: skip
+        [
+            lat + rng.uniform(-0.09, 0.09, 400),
+            lon + rng.uniform(-0.09, 0.09, 400),
+            h + rng.uniform(-500.0, 500.0, 400),
+        ]
+    )
     ecef = lla_to_ecef(lla[:, 0], lla[:, 1], lla[:, 2])
     e, n, u = topo.transform(ecef[:, 0], ecef[:, 1], ecef[:, 2])
     ref = np.column_stack([e, n, u])
@@ -79,7 +82,9 @@ def test_quaternions_and_transform_are_consistent() -> None:
     in_map = Rotation.from_quat(q_map).apply(v)
     assert np.allclose(in_map, in_earth @ frame.rotation.T, atol=1e-12)
     back = frame.quaternion_to_earth(q_map)
-    assert np.allclose(Rotation.from_quat(back).as_matrix(), Rotation.from_quat(q_earth).as_matrix())
+    assert np.allclose(
+        Rotation.from_quat(back).as_matrix(), Rotation.from_quat(q_earth).as_matrix()
+    )
     assert frame.quaternion_to_map(q_earth[0]).shape == (4,)
     # earth → map tf: p_earth = t + R(q) p_map
     t, q = frame.earth_to_map_transform()

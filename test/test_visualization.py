@@ -79,8 +79,11 @@ def test_network_of_tracks_and_landmarks(track: TrackModel) -> None:
     second = TrackModel(track.right, track.left, landmarks=track.landmarks)
     polys = rail_polylines({"main": track, "branch": second}, frame)
     assert [(p.track_id, p.rail) for p in polys] == [
-        ("main", "left"), ("main", "right"), ("branch", "left"), ("branch", "right")
-    ]  # fmt: skip
+        ("main", "left"),
+        ("main", "right"),
+        ("branch", "left"),
+        ("branch", "right"),
+    ]
     lms = landmark_points({"main": track, "branch": second}, frame)
     assert [m.id for m in lms] == [m.id for m in track.landmarks]  # shared ids listed once
     for got, lm in zip(lms, track.landmarks, strict=True):
