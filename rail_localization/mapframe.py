@@ -78,6 +78,9 @@ class MapFrame:
         self.origin: FloatArray = np.asarray(lla_to_ecef(lat, lon, h), dtype=float)
         self.rotation: FloatArray = _enu_rows(lat, lon)
         self._rot = Rotation.from_matrix(self.rotation)  # earth → map axes
+        self._r = tuple(float(v) for v in self.rotation.ravel())
+        self._o = tuple(float(v) for v in self.origin)
+        self._q = tuple(float(v) for v in self._rot.as_quat())  # xyzw, earth → map
 
     def __repr__(self) -> str:
         lat, lon, h = self.datum
@@ -98,7 +101,30 @@ class MapFrame:
         """ECEF points (m) to [lat deg, lon deg, ellipsoidal h m], same shape (for NavSatFix)."""
         return ecef_to_lla(points_earth)
 
+    def point_to_map(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        """Fast scalar path of :meth:`to_map` (plain floats, ~1 µs): one ECEF point (m)."""
+        r, o = self._r, self._o
+        dx, dy, dz = x - o[0], y - o[1], z - o[2]
+        return (
+            r[0] * dx + r[1] * dy + r[2] * dz,
+            r[3] * dx + r[4] * dy + r[5] * dz,
+            r[6] * dx + r[7] * dy + r[8] * dz,
+        )
+
     # ---------------------------------------------------------------- orientation
+    def quat_to_map(
+        self, x: float, y: float, z: float, w: float
+    ) -> tuple[float, float, float, float]:
+        """Fast scalar path of :meth:`quaternion_to_map`: q_map = q_earth→map ⊗ q (xyzw)."""
+        ax, ay, az, aw = self._q
+        qx = aw * x + ax * w + ay * z - az * y
+        qy = aw * y - ax * z + ay * w + az * x
+        qz = aw * z + ax * y - ay * x + az * w
+        qw = aw * w - ax * x - ay * y - az * z
+        if qw < 0.0:
+            return -qx, -qy, -qz, -qw
+        return qx, qy, qz, qw
+
     def quaternion_to_map(self, q_earth: ArrayLike) -> FloatArray:
         """Quaternions xyzw ``base_link → earth`` to ``base_link → map``; (4,) or (N, 4)."""
         q = np.asarray(q_earth, dtype=float)

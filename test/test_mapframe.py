@@ -81,6 +81,11 @@ def test_quaternions_and_transform_are_consistent() -> None:
     in_earth = Rotation.from_quat(q_earth).apply(v)
     in_map = Rotation.from_quat(q_map).apply(v)
     assert np.allclose(in_map, in_earth @ frame.rotation.T, atol=1e-12)
+    for qe, qm in zip(q_earth[:5], q_map[:5], strict=True):  # the scalar fast path agrees
+        assert np.allclose(frame.quat_to_map(*qe), qm, atol=1e-15)
+    pts = rng.normal(scale=1e4, size=(5, 3)) + frame.origin
+    for pe, pm in zip(pts, frame.to_map(pts), strict=True):
+        assert np.allclose(frame.point_to_map(*pe), pm, atol=1e-9)
     back = frame.quaternion_to_earth(q_map)
     assert np.allclose(
         Rotation.from_quat(back).as_matrix(), Rotation.from_quat(q_earth).as_matrix()
