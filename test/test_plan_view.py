@@ -84,6 +84,18 @@ def test_plan_view_of_a_simulated_run(tmp_path: Path, run: SimulatedRun, track: 
     # without errors: no colour bar, a single-colour line
     plain = plan_view(frame, tracks=track, positions=est)
     assert not _has_colour(plain, colormaps["viridis"](1.0)[:3])
+    # the zoom panel: wider figure, still a plausible PNG
+    zoomed = plan_view(
+        frame,
+        tracks=track,
+        positions=est,
+        errors=err,
+        truth=truth,
+        zoom=1.0,
+        others={"dead reckoning": truth + 0.2},
+    )
+    assert _size(zoomed) == (1300, 600)
+    assert _has_colour(zoomed, colormaps["viridis"](1.0)[:3])
     with pytest.raises(ValueError, match="positions but"):
         plan_view(frame, positions=est, errors=err[:-1])
 
