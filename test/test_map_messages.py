@@ -223,3 +223,43 @@ def test_builders_alone() -> None:
     assert np.allclose(R[:, 0], [0, 1, 0]) and np.allclose(R[:, 2], [1, 0, 0])
     empty = rails_marker_array([])
     assert isinstance(empty, MarkerArray) and empty.markers == []
+
+
+def _leaves(node: Any) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    return _leaves(node["first"]) + _leaves(node["second"])
+
+
+def test_foxglove_layout_names_topics_the_writer_writes(
+    tmp_path: Path, run: SimulatedRun, track: TrackModel
+) -> None:
+    import json
+
+    layout = json.loads((Path(__file__).parents[1] / "config" / "foxglove_layout.json").read_text())
+    panels = layout["configById"]
+    assert sorted(_leaves(layout["layout"])) == sorted(panels)
+    frame = MapFrame(default_datum(track))
+    st = run.stamps_ns.astype(np.int64)
+    path = tmp_path / "fox"
+    with bag_io.BagWriter(path) as w:
+        write_map_topics(
+            w,
+            frame,
+            _methods(run),
+            tracks=track,
+            errors={m: (st, np.zeros(len(st))) for m in ("smoothed", "dead_reckoning")},
+        )
+    topics = bag_io.bag_topics(path)
+    three_d = panels["3D!railmap3d"]
+    assert three_d["followTf"] == "map"
+    assert set(three_d["topics"]) <= set(topics)
+    assert topics["/rails"] == "visualization_msgs/msg/MarkerArray"
+    geo = panels["map!railmapgeo"]
+    assert topics[geo["followTopic"]] == "sensor_msgs/msg/NavSatFix"
+    navsat = {t for t, ty in topics.items() if ty == "sensor_msgs/msg/NavSatFix"}
+    assert navsat - set(geo["disabledTopics"]) == {"/smoothed/navsat"}
+    for key in ("Plot!raildistance", "Plot!railerror"):
+        for p in panels[key]["paths"]:
+            topic, field = p["value"].rsplit(".", 1)
+            assert topics[topic] == "std_msgs/msg/Float64" and field == "data"
