@@ -10,7 +10,7 @@ panel). ``write_map_topics`` writes all of them into an open rosbags ``Writer`` 
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -56,6 +56,7 @@ LANDMARK_DIAMETER = 0.3  # m
 TEXT_HEIGHT = 0.4  # m
 NAVSAT_PERIOD = 0.5  # s between NavSatFix / track-distance samples of a method
 PATH_SPACING = 0.1  # m of travel between poses of the map-frame Path
+CHUNK = 20_000  # odometry rows encoded at a time
 
 
 class MapTrajectory(Protocol):
@@ -241,7 +242,28 @@ def map_odometry_bytes(
     from rail_localization.replay import OdometryEncoder  # lazy: replay may import this module
 
     enc = OdometryEncoder(map_frame_id, child_frame_id)
-    return enc.encode(np.asarray(m.stamps_ns, dtype=np.int64), map_odometry_values(frame, m))
+    return enc.encode_trajectory(_MapRows(frame, m))  # type: ignore[arg-type]
+
+
+class _MapRows:
+    """A trajectory's rows in ``map``, with the fields ``OdometryEncoder.encode_trajectory``
+    reads (``s`` only gives the row count there)."""
+
+    def __init__(self, frame: MapFrame, m: MapTrajectory) -> None:
+        p = np.asarray(m.positions, dtype=float).reshape(-1, 3)
+        n = len(p)
+        self.stamps_ns = np.asarray(m.stamps_ns, dtype=np.int64)
+        self.s = np.zeros(n)
+        self.positions = frame.to_map(p)
+        self.quaternions = frame.quaternion_to_map(
+            np.asarray(m.quaternions, dtype=float).reshape(n, 4)
+        )
+        self.covariances = (
+            None
+            if m.covariances is None
+            else frame.covariance_to_map(np.asarray(m.covariances, dtype=float).reshape(n, 6, 6))
+        )
+        self.speed = np.zeros(n) if m.speed is None else np.asarray(m.speed, dtype=float)
 
 
 def decimate_travel(positions: ArrayLike, spacing: float) -> NDArray[np.intp]:
@@ -324,7 +346,95 @@ def navsat_fix_msgs(
     return st, msgs
 
 
+class FixedLayout:
+    """CDR bytes of many messages of one fixed-size layout, built with numpy.
+
+    A probe message (``build(marks)`` with k distinct marker doubles that must land
+    contiguously in the CDR) is serialised by rosbags; its bytes are the template and the
+    marks' position the offset of the doubles. ``encode`` writes header stamps (bytes 4:12,
+    when ``stamped``) and the doubles: byte-identical to ``TYPESTORE.serialize_cdr``.
+    """
+
+    _SEC, _NSEC = 123_456_789, 987_654_321
+
+    def __init__(
+        self, msgtype: str, build: Callable[[FloatArray], Any], k: int, *, stamped: bool = True
+    ) -> None:
+        marks = 1.0 + np.arange(k, dtype=np.float64) / 128.0
+        probe = build(marks)
+        if stamped:
+            probe.header.stamp = bag_io.Time(sec=self._SEC, nanosec=self._NSEC)
+        raw = bytes(TYPESTORE.serialize_cdr(probe, msgtype))
+        off = raw.find(marks.astype("<f8").tobytes())
+        stamp = np.array([self._SEC], "<i4").tobytes() + np.array([self._NSEC], "<u4").tobytes()
+        if off < 0 or (stamped and raw[4:12] != stamp):
+            raise ValueError(f"{msgtype}: CDR layout not as expected")
+        self.template = np.frombuffer(raw, dtype=np.uint8).copy()
+        self.offset, self.k, self.stamped = off, k, stamped
+
+    def encode(self, stamps_ns: ArrayLike, values: ArrayLike) -> NDArray[np.uint8]:
+        """(N, L) message bytes for stamps (N,) ns and values (N, k) in message order."""
+        v = np.ascontiguousarray(np.asarray(values, dtype="<f8").reshape(-1, self.k))
+        n = len(v)
+        buf = np.empty((n, len(self.template)), dtype=np.uint8)
+        buf[:] = self.template
+        if self.stamped:
+            sec, nsec = np.divmod(np.asarray(stamps_ns, dtype=np.int64).reshape(n), 1_000_000_000)
+            buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+            buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
+        buf[:, self.offset : self.offset + 8 * self.k] = v.view(np.uint8).reshape(n, 8 * self.k)
+        return buf
+
+
+def float64_layout() -> FixedLayout:
+    """std_msgs/Float64 (no header: receive time is its only stamp)."""
+    return FixedLayout(FLOAT64, lambda v: Float64(data=float(v[0])), 1, stamped=False)
+
+
+def navsat_layout(*, frame_id: str = "base_link", known_covariance: bool = True) -> FixedLayout:
+    """sensor_msgs/NavSatFix as ``navsat_fix_msgs`` builds it; values (N, 12): lat, lon, h,
+    then the 3×3 ENU covariance row-major."""
+
+    def build(v: FloatArray) -> Any:
+        msg = bag_io.navsat_msg(
+            stamp=0.0,
+            latitude=v[0],
+            longitude=v[1],
+            altitude=v[2],
+            covariance=v[3:12].reshape(3, 3),
+            frame_id=frame_id,
+            status=0,
+            service=0,
+        )
+        msg.position_covariance_type = 3 if known_covariance else 0
+        return msg
+
+    return FixedLayout(bag_io.NAVSAT_FIX, build, 12)
+
+
+def navsat_values(frame: MapFrame, m: MapTrajectory, keep: NDArray[np.intp]) -> FloatArray:
+    """(K, 12) NavSatFix doubles at samples ``keep``: lat, lon (deg), h (m), ENU covariance."""
+    lla = np.atleast_2d(frame.to_lla(np.asarray(m.positions, dtype=float)[keep]))
+    v = np.zeros((len(keep), 12))
+    v[:, :3] = lla
+    if m.covariances is not None:
+        c = np.asarray(m.covariances, dtype=float).reshape(-1, 6, 6)[keep, :3, :3]
+        v[:, 3:] = frame.position_covariance_to_map(c).reshape(-1, 9)
+    return v
+
+
 # ---------------------------------------------------------------- writing
+
+
+class _Slice:
+    """Rows [a, b) of a MapTrajectory (the fields ``map_odometry_values`` reads)."""
+
+    def __init__(self, m: MapTrajectory, a: int, b: int) -> None:
+        self.stamps_ns = np.asarray(m.stamps_ns)[a:b]
+        self.positions = np.asarray(m.positions)[a:b]
+        self.quaternions = np.asarray(m.quaternions)[a:b]
+        self.covariances = None if m.covariances is None else np.asarray(m.covariances)[a:b]
+        self.speed = None if m.speed is None else np.asarray(m.speed)[a:b]
 
 
 class _Sink:
@@ -408,44 +518,42 @@ def write_map_topics(
         sink.msg(RAILS_TOPIC, MARKER_ARRAY, t0, rails)
         counts[RAILS_TOPIC] = 1
 
+    f64 = float64_layout()
     for name, m in methods.items():
         st = np.asarray(m.stamps_ns, dtype=np.int64)
         if len(st) == 0:
             continue
         topic = f"/map/{name}/odom"
         sink.add(topic, bag_io.ODOMETRY)
-        blob = map_odometry_bytes(
-            frame, m, map_frame_id=map_frame_id, child_frame_id=child_frame_id
-        )
-        sink.columns(topic, st, blob)
+        for a in range(0, len(st), CHUNK):  # bounded memory: ~15 MB of messages at a time
+            part = _Slice(m, a, a + CHUNK)
+            blob = map_odometry_bytes(
+                frame, part, map_frame_id=map_frame_id, child_frame_id=child_frame_id
+            )
+            sink.columns(topic, st[a : a + CHUNK], blob)
         counts[topic] = len(st)
 
-        nav_t, fixes = navsat_fix_msgs(frame, m, period=navsat_period, frame_id=child_frame_id)
+        keep = decimate_time(st, navsat_period)
         topic = f"/{name}/navsat"
         sink.add(topic, bag_io.NAVSAT_FIX)
-        for t, msg in zip(nav_t.tolist(), fixes, strict=True):
-            sink.msg(topic, bag_io.NAVSAT_FIX, t, msg)
-        counts[topic] = len(fixes)
+        lay = navsat_layout(frame_id=child_frame_id, known_covariance=m.covariances is not None)
+        sink.columns(topic, st[keep], lay.encode(st[keep], navsat_values(frame, m, keep)))
+        counts[topic] = len(keep)
 
         s = getattr(m, "s", None)
         if s is not None:
-            keep = decimate_time(st, navsat_period)
-            counts.update(
-                _write_float64(
-                    sink, f"/{name}/track_distance", st[keep], np.asarray(s, dtype=float)[keep]
-                )
-            )
+            topic = f"/{name}/track_distance"
+            sink.add(topic, FLOAT64)
+            sink.columns(topic, st[keep], f64.encode(st[keep], np.asarray(s, dtype=float)[keep]))
+            counts[topic] = len(keep)
         if errors is not None and name in errors:
-            et, ev = (np.asarray(a) for a in errors[name])
-            keep = decimate_time(et, navsat_period)
-            counts.update(
-                _write_float64(
-                    sink,
-                    f"/{name}/position_error",
-                    et.astype(np.int64)[keep],
-                    ev.astype(float)[keep],
-                )
-            )
+            et = np.asarray(errors[name][0], dtype=np.int64).reshape(-1)
+            ev = np.asarray(errors[name][1], dtype=float).reshape(-1)
+            ek = decimate_time(et, navsat_period)
+            topic = f"/{name}/position_error"
+            sink.add(topic, FLOAT64)
+            sink.columns(topic, et[ek], f64.encode(et[ek], ev[ek]))
+            counts[topic] = len(ek)
 
     if path_method is not None and path_method in methods:
         m = methods[path_method]
@@ -456,10 +564,3 @@ def write_map_topics(
             sink.msg(topic, bag_io.PATH, int(np.asarray(m.stamps_ns)[-1]), path)
             counts[topic] = 1
     return counts
-
-
-def _write_float64(sink: _Sink, topic: str, t_ns: IntArray, values: FloatArray) -> dict[str, int]:
-    sink.add(topic, FLOAT64)
-    for t, v in zip(t_ns.tolist(), values.tolist(), strict=True):
-        sink.msg(topic, FLOAT64, t, Float64(data=float(v)))
-    return {topic: len(t_ns)}

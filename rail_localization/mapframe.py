@@ -128,15 +128,14 @@ class MapFrame:
     def quaternion_to_map(self, q_earth: ArrayLike) -> FloatArray:
         """Quaternions xyzw ``base_link → earth`` to ``base_link → map``; (4,) or (N, 4)."""
         q = np.asarray(q_earth, dtype=float)
-        out = (self._rot * Rotation.from_quat(np.atleast_2d(q))).as_quat()
-        out = _canonical(out)
+        out = _canonical(_qmul(np.asarray(self._q), np.atleast_2d(q)))
         return out[0] if q.ndim == 1 else out
 
     def quaternion_to_earth(self, q_map: ArrayLike) -> FloatArray:
         """Quaternions xyzw ``base_link → map`` to ``base_link → earth``; (4,) or (N, 4)."""
         q = np.asarray(q_map, dtype=float)
-        out = (self._rot.inv() * Rotation.from_quat(np.atleast_2d(q))).as_quat()
-        out = _canonical(out)
+        ax, ay, az, aw = self._q
+        out = _canonical(_qmul(np.array([-ax, -ay, -az, aw]), np.atleast_2d(q)))
         return out[0] if q.ndim == 1 else out
 
     def earth_to_map_transform(self) -> tuple[FloatArray, FloatArray]:
@@ -159,7 +158,7 @@ class MapFrame:
         B = np.zeros((6, 6))
         B[:3, :3] = self.rotation
         B[3:, 3:] = self.rotation
-        out = B @ m @ B.T
+        out = B @ m @ B.T  # batched: faster than flat GEMMs here (no BLAS threads)
         return out.reshape(c.shape) if flat else out
 
     def position_covariance_to_map(self, cov: ArrayLike) -> FloatArray:
@@ -176,6 +175,21 @@ class MapFrame:
         covariances) to ``map``; twist in ``base_link`` is unchanged by the frame change."""
         cov = None if covariances is None else self.covariance_to_map(covariances)
         return self.to_map(positions), self.quaternion_to_map(quaternions), cov
+
+
+def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton product a ⊗ b of xyzw quaternions, a (4,), b (N, 4) (plain numpy: scipy's
+    Rotation product costs ~3 µs per quaternion)."""
+    ax, ay, az, aw = (float(v) for v in a)
+    x, y, z, w = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    return np.column_stack(
+        [
+            aw * x + ax * w + ay * z - az * y,
+            aw * y - ax * z + ay * w + az * x,
+            aw * z + ax * y - ay * x + az * w,
+            aw * w - ax * x - ay * y - az * z,
+        ]
+    )
 
 
 def _canonical(q: FloatArray) -> FloatArray:

@@ -263,3 +263,30 @@ def test_foxglove_layout_names_topics_the_writer_writes(
         for p in panels[key]["paths"]:
             topic, field = p["value"].rsplit(".", 1)
             assert topics[topic] == "std_msgs/msg/Float64" and field == "data"
+
+
+def test_fixed_layouts_are_byte_identical_to_rosbags(run: SimulatedRun, track: TrackModel) -> None:
+    from rail_localization.map_messages import (
+        FLOAT64,
+        Float64,
+        decimate_time,
+        float64_layout,
+        navsat_fix_msgs,
+        navsat_layout,
+        navsat_values,
+    )
+
+    frame = MapFrame(default_datum(track))
+    for m in _methods(run).values():
+        st, msgs = navsat_fix_msgs(frame, m, frame_id="gnss_est")
+        keep = decimate_time(m.stamps_ns, 0.5)
+        assert np.array_equal(st, np.asarray(m.stamps_ns)[keep])
+        lay = navsat_layout(frame_id="gnss_est", known_covariance=m.covariances is not None)
+        blob = lay.encode(st, navsat_values(frame, m, keep))
+        for row, msg in zip(blob, msgs, strict=True):
+            assert row.tobytes() == bytes(bag_io.TYPESTORE.serialize_cdr(msg, bag_io.NAVSAT_FIX))
+    vals = np.array([0.0, -1.5, 1e300, np.pi])
+    f = float64_layout().encode(np.zeros(4, np.int64), vals)
+    for row, v in zip(f, vals, strict=True):
+        ref = bytes(bag_io.TYPESTORE.serialize_cdr(Float64(data=float(v)), FLOAT64))
+        assert row.tobytes() == ref

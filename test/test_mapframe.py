@@ -116,6 +116,10 @@ def test_covariance_rotation() -> None:
     assert np.allclose(d @ out[:, :3, :3] @ d, de @ cov[:, :3, :3] @ de)
     assert np.allclose(np.linalg.eigvalsh(out), np.linalg.eigvalsh(cov))  # a rotation
     assert np.allclose(frame.covariance_to_map(cov.reshape(4, 36)), out.reshape(4, 36))
+    # the batched path is B C Bᵀ also for a non-symmetric C (no transposition slips)
+    B = np.kron(np.eye(2), frame.rotation)
+    assert np.allclose(frame.covariance_to_map(A), B @ A @ B.T, atol=1e-12)
+    assert np.allclose(frame.covariance_to_map(A[0]), B @ A[0] @ B.T, atol=1e-12)
     # the pose covariance built for a track tangent along east has its along-track variance on x
     east_earth = frame.rotation[0]
     c = np.zeros((6, 6))
