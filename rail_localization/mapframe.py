@@ -81,6 +81,8 @@ class MapFrame:
         self._r = tuple(float(v) for v in self.rotation.ravel())
         self._o = tuple(float(v) for v in self.origin)
         self._q = tuple(float(v) for v in self._rot.as_quat())  # xyzw, earth → map
+        # diag(R, R): rotates 6×6 pose covariances (x, y, z, roll, pitch, yaw) to map axes
+        self.pose_rotation: FloatArray = np.asarray(np.kron(np.eye(2), self.rotation), dtype=float)
 
     def __repr__(self) -> str:
         lat, lon, h = self.datum
@@ -155,9 +157,7 @@ class MapFrame:
         m = c.reshape(*c.shape[:-1], 6, 6) if flat else c
         if m.shape[-2:] != (6, 6):
             raise ValueError(f"covariance must be (..., 6, 6) or (..., 36), got {c.shape}")
-        B = np.zeros((6, 6))
-        B[:3, :3] = self.rotation
-        B[3:, 3:] = self.rotation
+        B = self.pose_rotation
         out = B @ m @ B.T  # batched: faster than flat GEMMs here (no BLAS threads)
         return out.reshape(c.shape) if flat else out
 

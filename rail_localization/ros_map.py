@@ -134,10 +134,14 @@ def transform_stamped(
     return tf
 
 
-def odometry_to_map(frame: MapFrame, msg: Odometry, *, map_frame_id: str = "map") -> Odometry:
-    """A copy of an ``earth`` nav_msgs/Odometry in ``map``: same stamp and child frame,
-    pose and 6×6 pose covariance rotated; twist (in ``child_frame_id``) unchanged."""
-    out = Odometry()
+def odometry_to_map(
+    frame: MapFrame, msg: Odometry, *, map_frame_id: str = "map", out: Odometry | None = None
+) -> Odometry:
+    """``msg`` (nav_msgs/Odometry in ``earth``) in ``map``: same stamp and child frame, pose
+    and 6×6 pose covariance rotated, twist (in ``child_frame_id``) unchanged. Written into
+    ``out`` when given (the live node reuses one message: building one costs ~20 µs)."""
+    if out is None:
+        out = Odometry()
     out.header.stamp = msg.header.stamp
     out.header.frame_id = map_frame_id
     out.child_frame_id = msg.child_frame_id
@@ -145,8 +149,8 @@ def odometry_to_map(frame: MapFrame, msg: Odometry, *, map_frame_id: str = "map"
     pp, pq = out.pose.pose.position, out.pose.pose.orientation
     pp.x, pp.y, pp.z = frame.point_to_map(p.x, p.y, p.z)
     pq.x, pq.y, pq.z, pq.w = frame.quat_to_map(q.x, q.y, q.z, q.w)
-    cov = frame.covariance_to_map(msg.pose.covariance.reshape(6, 6))
-    out.pose.covariance = cov.reshape(36)
+    B = frame.pose_rotation
+    out.pose.covariance = (B @ msg.pose.covariance.reshape(6, 6) @ B.T).reshape(36)
     out.twist = msg.twist
     return out
 
@@ -178,6 +182,7 @@ class MapPublishers:
         self.polylines = rail_polylines(tracks, frame) if tracks is not None else []
         self.landmarks = landmark_points(tracks, frame, landmarks=landmarks)
         self.odom_pub = node.create_publisher(Odometry, odom_topic, 10)
+        self._out: Odometry | None = None
         self.rails_pub = node.create_publisher(MarkerArray, rails_topic, LATCHED_QOS)
         self.tf_cls = tf_message_class()
         self.tf_available = self.tf_cls is not None
@@ -209,5 +214,6 @@ class MapPublishers:
         """Publish ``msg`` (in ``earth``) on ``map/odom`` if anyone subscribes; True if sent."""
         if self.odom_pub.get_subscription_count() == 0:
             return False
-        self.odom_pub.publish(odometry_to_map(self.frame, msg, map_frame_id=self.map_frame_id))
+        self._out = odometry_to_map(self.frame, msg, map_frame_id=self.map_frame_id, out=self._out)
+        self.odom_pub.publish(self._out)
         return True

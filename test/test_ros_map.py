@@ -131,6 +131,9 @@ def test_odometry_to_map(track: TrackModel) -> None:
     assert np.allclose([oq.x, oq.y, oq.z, oq.w], frame.quaternion_to_map(q), atol=1e-12)
     assert np.allclose(out.pose.covariance.reshape(6, 6), frame.covariance_to_map(A @ A.T))
     assert out.twist.twist.linear.x == 1.25
+    reused = Odometry()
+    assert ros_map.odometry_to_map(frame, msg, out=reused) is reused
+    assert reused == out
 
 
 @pytest.fixture(scope="module")
