@@ -48,6 +48,7 @@ setup(
             "localizer = rail_localization.nodes.localizer:main",
             "postprocess = rail_localization.nodes.postprocess:main",
             "simulate = rail_localization.nodes.simulate:main",
+            "gnss-import = rail_localization.nodes.gnss_import:main",
         ],
     },
 )

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from rail_localization.isolation import claim_ros_domain
 
-PARTS = ("track", "pipeline", "simulation", "node", "postprocess", "accuracy")
+PARTS = ("track", "pipeline", "simulation", "node", "postprocess", "accuracy", "network")
 
 
 def _format(value: float) -> str:

@@ -1,0 +1,44 @@
+"""Track networks: tracks joined by connections, GeoJSON/YAML files, nearest-track
+projection, and the GNSS-only track-path estimator (``match_gnss``)."""
+
+from rail_localization.network.evaluation import PathScore, score_path, wrong_track_fraction
+from rail_localization.network.geojson import load_geojson_network, network_from_geojson
+from rail_localization.network.matching import (
+    MatchConfig,
+    NetworkTrajectory,
+    distance_to_track,
+    match_gnss,
+    track_path_json,
+)
+from rail_localization.network.model import (
+    Connection,
+    NetworkError,
+    NetworkTrack,
+    PlaneFrame,
+    TrackNetwork,
+)
+from rail_localization.network.projection import NetworkProjection, NetworkProjector
+from rail_localization.network.yaml_format import is_network_file, load_network, network_from_yaml
+
+__all__ = [
+    "Connection",
+    "MatchConfig",
+    "NetworkError",
+    "NetworkProjection",
+    "NetworkProjector",
+    "NetworkTrack",
+    "NetworkTrajectory",
+    "PathScore",
+    "PlaneFrame",
+    "TrackNetwork",
+    "distance_to_track",
+    "is_network_file",
+    "load_geojson_network",
+    "load_network",
+    "match_gnss",
+    "network_from_geojson",
+    "network_from_yaml",
+    "score_path",
+    "track_path_json",
+    "wrong_track_fraction",
+]
