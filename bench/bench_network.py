@@ -24,7 +24,10 @@ from rail_localization.network import distance_to_track, load_network, match_gns
 from rail_localization.network.matching import Lattice, MatchConfig
 
 _REPO = Path(__file__).resolve().parent.parent
-DATA = Path(os.environ.get("RAIL_SHARED_DATA", _REPO.parent / "shared" / "data")) / "belgium_airport_gnss"
+DATA = (
+    Path(os.environ.get("RAIL_SHARED_DATA", _REPO.parent / "shared" / "data"))
+    / "belgium_airport_gnss"
+)
 UNCERTAIN = {"log_29304_L36-B_to_L36N-B.csv"}
 
 
@@ -68,8 +71,9 @@ def run(*, quick: bool = False) -> dict[str, float]:
     for name in logs:
         log = read_gnss_csv(DATA / "logs" / name)
         t0 = time.perf_counter()
-        res = match_gnss(net, log.stamp_ns, log.latitude, log.longitude, log.sigma_h,
-                         log.status, lattice=lattice)
+        res = match_gnss(
+            net, log.stamp_ns, log.latitude, log.longitude, log.sigma_h, log.status, lattice=lattice
+        )
         el = time.perf_counter() - t0
         sm = res["smoothed"]
         seq = sm.sequence()
@@ -84,19 +88,26 @@ def run(*, quick: bool = False) -> dict[str, float]:
         out[f"log_{key}_sequence_equal"] = float(eq)
         out[f"log_{key}_rtk_within_2m"] = share
         out[f"log_{key}_rtk_within_2m_of_any_track"] = share_any
-        out[f"log_{key}_filtered_sequence_equal"] = float(res["filtered"].sequence() == expected[name])
+        out[f"log_{key}_filtered_sequence_equal"] = float(
+            res["filtered"].sequence() == expected[name]
+        )
         out[f"log_{key}_match_s"] = el
         n_equal += eq or name in UNCERTAIN
         shares.append(share)
         rows.append((name, expected[name], seq, eq, share, share_any))
     out["logs_sequence_met"] = float(n_equal == len(logs))
     out["logs_rtk_within_2m_met"] = float(min(shares) >= 0.95)
-    print("\n| log | expected | found (smoothed) | equal | RTK within 2 m of chosen track |"
-          " of any track |", file=sys.stderr)
+    print(
+        "\n| log | expected | found (smoothed) | equal | RTK within 2 m of chosen track |"
+        " of any track |",
+        file=sys.stderr,
+    )
     print("|---|---|---|---|---|---|", file=sys.stderr)
     for name, e, f, eq, sh, sa in rows:
-        print(f"| {name} | {' '.join(e)} | {' '.join(f)} | {eq} | {sh:.1%} | {sa:.1%} |",
-              file=sys.stderr)
+        print(
+            f"| {name} | {' '.join(e)} | {' '.join(f)} | {eq} | {sh:.1%} | {sa:.1%} |",
+            file=sys.stderr,
+        )
     return out
 
 

@@ -26,6 +26,8 @@ FRAME_ID = "gnss"
 FIX_TOPIC = "/fix"
 NAVSATFIX = "sensor_msgs/msg/NavSatFix"
 VERTICAL_VARIANCE = 1e6  # m², altitude unknown
+COVARIANCE_TYPE_APPROXIMATED = 1  # sensor_msgs/NavSatFix constant
+SERVICE_GPS = 1  # sensor_msgs/NavSatStatus constant
 # position_type → (NavSatStatus.status, σ_h in m); anything else: PROPAGATED's row
 SIGMA_H: dict[str, tuple[int, float]] = {
     **{k: (2, 0.5) for k in ("NARROW_INT", "NARROW_INT3", "L1_INT", "WIDE_INT")},
@@ -78,7 +80,7 @@ def read_gnss_csv(path: str | Path) -> GnssLog:
     """Read a GNSS CSV log; GnssCsvError names file, row (1 = the header line) and column."""
     src = str(path)
     try:
-        f = Path(path).open(newline="", encoding="utf-8")
+        f = Path(path).open(newline="", encoding="utf-8")  # noqa: SIM115 (closed below)
     except FileNotFoundError as exc:
         raise GnssCsvError(f"{src}: file not found (expected a GNSS CSV log)") from exc
     except OSError as exc:
@@ -172,14 +174,14 @@ def write_fix_bag(log: GnssLog, output: str | Path, *, overwrite: bool = False) 
             var = float(log.sigma_h[i]) ** 2
             msg = NavSatFix(
                 header=Header(stamp=time_from_ns(t), frame_id=FRAME_ID),
-                status=NavSatStatus(status=int(log.status[i]), service=NavSatStatus.SERVICE_GPS),
+                status=NavSatStatus(status=int(log.status[i]), service=SERVICE_GPS),
                 latitude=float(log.latitude[i]),
                 longitude=float(log.longitude[i]),
                 altitude=0.0,
                 position_covariance=np.array(
                     [var, 0, 0, 0, var, 0, 0, 0, VERTICAL_VARIANCE], dtype=np.float64
                 ),
-                position_covariance_type=NavSatFix.COVARIANCE_TYPE_APPROXIMATED,
+                position_covariance_type=COVARIANCE_TYPE_APPROXIMATED,
             )
             bag.write(FIX_TOPIC, t, msg)
     return len(log)

@@ -63,15 +63,22 @@ def test_bag_round_trip(tmp_path: Path) -> None:
         assert m.status.status == log.status[i]
 
 
-@pytest.mark.parametrize("rows, header, match", [
-    (ROWS, "id,position_type,latitude,longitude,timestamp\n", r"row 1: missing column\(s\) solution_status"),
-    ([ROWS[0].replace("50.88", "abc")], HEADER, r"row 2, column latitude: expected degrees"),
-    ([ROWS[0].replace("4.46", "200.0")], HEADER, r"row 2, column longitude"),
-    ([ROWS[0].replace("2022-01-14T09:12:49", "yesterday")], HEADER, r"row 2, column timestamp"),
-    ([ROWS[1], ROWS[0]], HEADER, r"row 3, column timestamp: .* not after"),
-    ([ROWS[0].replace("NARROW_INT3", "")], HEADER, r"row 2, column position_type: empty"),
-    ([], HEADER, "no data rows"),
-])
+@pytest.mark.parametrize(
+    "rows, header, match",
+    [
+        (
+            ROWS,
+            "id,position_type,latitude,longitude,timestamp\n",
+            r"row 1: missing column\(s\) solution_status",
+        ),
+        ([ROWS[0].replace("50.88", "abc")], HEADER, r"row 2, column latitude: expected degrees"),
+        ([ROWS[0].replace("4.46", "200.0")], HEADER, r"row 2, column longitude"),
+        ([ROWS[0].replace("2022-01-14T09:12:49", "yesterday")], HEADER, r"row 2, column timestamp"),
+        ([ROWS[1], ROWS[0]], HEADER, r"row 3, column timestamp: .* not after"),
+        ([ROWS[0].replace("NARROW_INT3", "")], HEADER, r"row 2, column position_type: empty"),
+        ([], HEADER, "no data rows"),
+    ],
+)
 def test_bad_csv_one_line_errors(tmp_path: Path, rows: list[str], header: str, match: str) -> None:
     p = _csv(tmp_path, rows, header)
     with pytest.raises(GnssCsvError, match=match) as info:
@@ -82,7 +89,14 @@ def test_bad_csv_one_line_errors(tmp_path: Path, rows: list[str], header: str, m
 def test_cli_writes_and_never_overwrites(tmp_path: Path) -> None:
     p = _csv(tmp_path, ROWS)
     out = tmp_path / "bag"
-    cmd = [sys.executable, "-m", "rail_localization.nodes.gnss_import", str(p), "--output", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "rail_localization.nodes.gnss_import",
+        str(p),
+        "--output",
+        str(out),
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     before = sorted((f.name, f.stat().st_size) for f in out.iterdir())
@@ -91,6 +105,16 @@ def test_cli_writes_and_never_overwrites(tmp_path: Path) -> None:
     assert len(r2.stderr.strip().splitlines()) == 1 and "Traceback" not in r2.stderr
     assert sorted((f.name, f.stat().st_size) for f in out.iterdir()) == before
     bad = subprocess.run(
-        [sys.executable, "-m", "rail_localization.nodes.gnss_import", str(tmp_path / "no.csv"),
-         "--output", str(tmp_path / "x")], capture_output=True, text=True, timeout=120)
+        [
+            sys.executable,
+            "-m",
+            "rail_localization.nodes.gnss_import",
+            str(tmp_path / "no.csv"),
+            "--output",
+            str(tmp_path / "x"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode == 2 and "file not found" in bad.stderr and "Traceback" not in bad.stderr

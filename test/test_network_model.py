@@ -15,36 +15,61 @@ from rail_localization.errors import TrackFileError
 from rail_localization.geodesy import lla_to_ecef
 from rail_localization.network import NetworkError, load_network, network_from_geojson
 
-DATA = Path(os.environ.get("RAIL_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data")) / "belgium_airport_gnss"
+DATA = (
+    Path(
+        os.environ.get(
+            "RAIL_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"
+        )
+    )
+    / "belgium_airport_gnss"
+)
 LAT0, LON0 = 50.9, 4.48
 M_PER_DEG_LAT = 111_250.0
 
 
 def _lonlat(x: float, y: float) -> list[float]:
     """Approximate lon/lat (deg) of a point x east, y north (m) of (LAT0, LON0)."""
-    return [float(LON0 + x / (M_PER_DEG_LAT * np.cos(np.radians(LAT0)))),
-            float(LAT0 + y / M_PER_DEG_LAT)]
+    return [
+        float(LON0 + x / (M_PER_DEG_LAT * np.cos(np.radians(LAT0)))),
+        float(LAT0 + y / M_PER_DEG_LAT),
+    ]
 
 
 def _line(tid: str, pts: list[tuple[float, float]]) -> dict[str, Any]:
-    return {"type": "Feature", "properties": {"id": tid},
-            "geometry": {"type": "LineString", "coordinates": [_lonlat(*p) for p in pts]}}
+    return {
+        "type": "Feature",
+        "properties": {"id": tid},
+        "geometry": {"type": "LineString", "coordinates": [_lonlat(*p) for p in pts]},
+    }
 
 
 def _rel(a: str, pa: int, b: str, pb: int, nav: str = "both") -> dict[str, Any]:
-    return {"type": "Feature", "geometry": {"type": "Point", "coordinates": [LON0, LAT0]},
-            "properties": {"type": "netrelation", "netelementA": a, "positionOnA": pa,
-                           "netelementB": b, "positionOnB": pb, "navigability": nav}}
+    return {
+        "type": "Feature",
+        "geometry": {"type": "Point", "coordinates": [LON0, LAT0]},
+        "properties": {
+            "type": "netrelation",
+            "netelementA": a,
+            "positionOnA": pa,
+            "netelementB": b,
+            "positionOnB": pb,
+            "navigability": nav,
+        },
+    }
 
 
 def switch_doc(nav: str = "both") -> dict[str, Any]:
     """A: (0,0)→(200,0); B continues straight to (400,0); C diverges to (400,30)."""
-    return {"type": "FeatureCollection", "features": [
-        _line("A", [(0, 0), (100, 0), (200, 0)]),
-        _line("B", [(200, 0), (300, 0), (400, 0)]),
-        _line("C", [(200, 0), (300, 10), (400, 30)]),
-        _rel("A", 1, "B", 0, nav), _rel("A", 1, "C", 0, nav),
-    ]}
+    return {
+        "type": "FeatureCollection",
+        "features": [
+            _line("A", [(0, 0), (100, 0), (200, 0)]),
+            _line("B", [(200, 0), (300, 0), (400, 0)]),
+            _line("C", [(200, 0), (300, 10), (400, 30)]),
+            _rel("A", 1, "B", 0, nav),
+            _rel("A", 1, "C", 0, nav),
+        ],
+    }
 
 
 def test_geojson_switch_lengths_and_successors() -> None:
@@ -62,8 +87,10 @@ def test_geojson_switch_lengths_and_successors() -> None:
     assert net.route(b, c) is None  # B → C would reverse at the switch
 
 
-@pytest.mark.parametrize("nav, a_to_b, b_to_a", [("AB", True, False), ("BA", False, True),
-                                                  ("none", False, False), ("both", True, True)])
+@pytest.mark.parametrize(
+    "nav, a_to_b, b_to_a",
+    [("AB", True, False), ("BA", False, True), ("none", False, False), ("both", True, True)],
+)
 def test_navigability(nav: str, a_to_b: bool, b_to_a: bool) -> None:
     net = network_from_geojson(switch_doc(nav))
     a, b = net.index("A"), net.index("B")
@@ -71,16 +98,21 @@ def test_navigability(nav: str, a_to_b: bool, b_to_a: bool) -> None:
     assert ((a, "last") in net.successors(b, "first")) is b_to_a
 
 
-@pytest.mark.parametrize("mutate, match", [
-    (lambda d: d["features"].append(_line("A", [(0, 5), (10, 5)])), "duplicate id 'A'"),
-    (lambda d: d["features"][3]["properties"].update(netelementB="X"), "unknown track id 'X'"),
-    (lambda d: d["features"][3]["properties"].update(positionOnB=1),
-     "has no end 'last' at track 'B'"),
-    (lambda d: d["features"][3]["properties"].update(positionOnA=2), "expected 0 or 1"),
-    (lambda d: d["features"][3]["properties"].pop("netelementB"), "dangling connection"),
-    (lambda d: d["features"][3]["properties"].update(navigability="sometimes"), "navigability"),
-    (lambda d: d.update(features=[]), "expected a GeoJSON FeatureCollection|no LineString"),
-])
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda d: d["features"].append(_line("A", [(0, 5), (10, 5)])), "duplicate id 'A'"),
+        (lambda d: d["features"][3]["properties"].update(netelementB="X"), "unknown track id 'X'"),
+        (
+            lambda d: d["features"][3]["properties"].update(positionOnB=1),
+            "has no end 'last' at track 'B'",
+        ),
+        (lambda d: d["features"][3]["properties"].update(positionOnA=2), "expected 0 or 1"),
+        (lambda d: d["features"][3]["properties"].pop("netelementB"), "dangling connection"),
+        (lambda d: d["features"][3]["properties"].update(navigability="sometimes"), "navigability"),
+        (lambda d: d.update(features=[]), "expected a GeoJSON FeatureCollection|no LineString"),
+    ],
+)
 def test_geojson_validation_errors(mutate: Any, match: str, tmp_path: Path) -> None:
     doc = switch_doc()
     mutate(doc)
@@ -139,13 +171,22 @@ def test_yaml_centreline_tracks_join_ends_and_rails(tmp_path: Path) -> None:
     assert net.track("main").length == pytest.approx(100.0, rel=3e-2)
 
 
-@pytest.mark.parametrize("conn, match", [
-    ("connections:\n  - {a: main, a_end: last, b: nope, b_end: first}\n", "unknown track id 'nope'"),
-    ("connections:\n  - {a: main, a_end: last, b: far, b_end: first}\n", "m apart"),
-    ("connections:\n  - {a: main, a_end: middle, b: next, b_end: first}\n", "'first' or 'last'"),
-    ("connections:\n  - {a: main, a_end: last}\n", "dangling connection"),
-    ("connections:\n  - {a: main, a_end: last, b: main, b_end: last}\n", "dangling connection"),
-])
+@pytest.mark.parametrize(
+    "conn, match",
+    [
+        (
+            "connections:\n  - {a: main, a_end: last, b: nope, b_end: first}\n",
+            "unknown track id 'nope'",
+        ),
+        ("connections:\n  - {a: main, a_end: last, b: far, b_end: first}\n", "m apart"),
+        (
+            "connections:\n  - {a: main, a_end: middle, b: next, b_end: first}\n",
+            "'first' or 'last'",
+        ),
+        ("connections:\n  - {a: main, a_end: last}\n", "dangling connection"),
+        ("connections:\n  - {a: main, a_end: last, b: main, b_end: last}\n", "dangling connection"),
+    ],
+)
 def test_yaml_connection_errors(conn: str, match: str, tmp_path: Path) -> None:
     with pytest.raises(NetworkError, match=match) as info:
         load_network(_write_yaml(tmp_path, _yaml_net(conn)))
@@ -186,7 +227,7 @@ def test_projection_is_exact_against_brute_force() -> None:
 
 def test_within_radius_lists_each_track_once() -> None:
     net = network_from_geojson(switch_doc())
-    p = net.tracks[net.index("A")].point(190.0) + [0.0, 3.0]
+    p = net.tracks[net.index("A")].point(190.0) + np.array([0.0, 3.0])
     c = net.projector.within(p[None, :], 20.0)
     assert sorted(net.ids[k] for k in c.track) == ["A", "B", "C"]
     a = list(c.track).index(net.index("A"))

@@ -42,7 +42,7 @@ def network_from_geojson(doc: Any, source: str = "<memory>") -> TrackNetwork:
     """Build a validated TrackNetwork from a parsed GeoJSON document."""
     if not isinstance(doc, dict) or not isinstance(doc.get("features"), list):
         raise NetworkError(f"{source}: key 'features': expected a GeoJSON FeatureCollection")
-    lines: list[tuple[int, str, np.ndarray]] = []
+    lines: list[tuple[int, Any, np.ndarray]] = []
     relations: list[tuple[int, dict[str, Any]]] = []
     for i, feat in enumerate(doc["features"]):
         where = f"{source}: features[{i}]"
@@ -61,8 +61,9 @@ def network_from_geojson(doc: Any, source: str = "<memory>") -> TrackNetwork:
     check_ids([tid for _, tid, _ in lines], source, "features(LineString)")
     frame = frame_for(ll for _, _, ll in lines)
     tracks = [
-        polyline_track(tid, frame.from_lonlat(ll[:, 0], ll[:, 1]), source=source,
-                       key=f"features[{i}]")
+        polyline_track(
+            tid, frame.from_lonlat(ll[:, 0], ll[:, 1]), source=source, key=f"features[{i}]"
+        )
         for i, tid, ll in lines
     ]
     connections = []
@@ -80,8 +81,9 @@ def network_from_geojson(doc: Any, source: str = "<memory>") -> TrackNetwork:
                 raise NetworkError(f"{where}.positionOn{side}: expected 0 or 1, got {pos!r}")
             ends.append((str(tid), "first" if pos == 0 else "last"))
         nav = p.get("navigability", "both")
-        connections.append(Connection(ends[0][0], ends[0][1], ends[1][0], ends[1][1], nav,
-                                      id=str(p.get("id", ""))))
+        connections.append(
+            Connection(ends[0][0], ends[0][1], ends[1][0], ends[1][1], nav, id=str(p.get("id", "")))
+        )
     check_connections(tracks, connections, source, key="netrelations")
     return TrackNetwork(tracks, connections, frame, source=source, is_3d=False)
 

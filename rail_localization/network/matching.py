@@ -107,7 +107,9 @@ class Lattice:
         self.routes: list[tuple[int, ...]] = [()]
         self._build_edges(config.v_max_mps * config.step_s + h)
 
-    def _reach(self, k: int, s: float, d: int, budget: float) -> list[tuple[int, int, float, tuple[int, ...]]]:
+    def _reach(
+        self, k: int, s: float, d: int, budget: float
+    ) -> list[tuple[int, int, float, tuple[int, ...]]]:
         """(cell, direction, distance, passed tracks) reachable moving from s on track k."""
         out: list[tuple[int, int, float, tuple[int, ...]]] = []
         stack: list[tuple[int, float, int, float, tuple[int, ...]]] = [(k, s, d, 0.0, ())]
@@ -127,8 +129,7 @@ class Lattice:
                 if len(route) > 8:
                     continue
                 s_u = 0.0 if f == "first" else self.network.tracks[u].length
-                stack.append((u, s_u, 1 if f == "first" else -1, done + to_end,
-                              (*route, k)))
+                stack.append((u, s_u, 1 if f == "first" else -1, done + to_end, (*route, k)))
         return out
 
     def _build_edges(self, budget: float) -> None:
@@ -169,12 +170,13 @@ class Lattice:
         if len(self.group_start) != self.n_states:
             raise RuntimeError("every state must be reachable from itself")
         self.max_in = int(np.max(np.diff(np.r_[self.group_start, len(self.dst)])))
-        self.T = sparse.csr_matrix((np.exp(self.logw), (self.dst, self.src)),
-                                   shape=(self.n_states, self.n_states))
+        self.T = sparse.csr_matrix(
+            (np.exp(self.logw), (self.dst, self.src)), shape=(self.n_states, self.n_states)
+        )
 
-    def emissions(self, xy: FloatArray, sigma: FloatArray, valid: NDArray[np.bool_]) -> tuple[
-        FloatArray, dict[tuple[int, int], tuple[float, float]]
-    ]:
+    def emissions(
+        self, xy: FloatArray, sigma: FloatArray, valid: NDArray[np.bool_]
+    ) -> tuple[FloatArray, dict[tuple[int, int], tuple[float, float]]]:
         """Log-likelihood (n_fix, n_cells) of each fix in each cell, and the projection
         (s, distance) of fix i onto every track k within ``near_radius`` (key (i, k))."""
         cfg = self.config
@@ -192,8 +194,10 @@ class Lattice:
             lo, hi = self.track_first[k], self.track_first[k + 1]
             along = np.maximum(np.abs(self.cell_s[lo:hi] - s) - 0.5 * h, 0.0)
             r2 = d * d + along * along
-            g = (1 - cfg.outlier_probability) * np.exp(-0.5 * r2 / sig[i] ** 2) / (
-                math.sqrt(2 * math.pi) * sig[i]
+            g = (
+                (1 - cfg.outlier_probability)
+                * np.exp(-0.5 * r2 / sig[i] ** 2)
+                / (math.sqrt(2 * math.pi) * sig[i])
             )
             ll[i, lo:hi] = np.log(g + cfg.outlier_probability / cfg.outlier_width_m)
         ll[~valid] = 0.0
@@ -293,7 +297,9 @@ def match_gnss(
         dedup = [k for idx, k in enumerate(seq) if idx == 0 or k != seq[idx - 1]]
         return dedup[1:-1]
 
-    def build(method: str, states: IntArray, passed: list[list[int]], prob: FloatArray) -> NetworkTrajectory:
+    def build(
+        method: str, states: IntArray, passed: list[list[int]], prob: FloatArray
+    ) -> NetworkTrajectory:
         trk = lat_.cell_track[states // 2]
         s = lat_.cell_s[states // 2].copy()
         for i in range(n):
@@ -302,8 +308,14 @@ def match_gnss(
                 s[i] = p[0]
         pts = np.array([network.tracks[k].point(v) for k, v in zip(trk, s, strict=True)])
         return NetworkTrajectory(
-            method, t.copy(), trk.astype(np.intp), [network.tracks[k].id for k in trk], s, pts,
-            network.frame.to_lonlat(pts), prob,
+            method,
+            t.copy(),
+            trk.astype(np.intp),
+            [network.tracks[k].id for k in trk],
+            s,
+            pts,
+            network.frame.to_lonlat(pts),
+            prob,
             [[network.tracks[k].id for k in p] for p in passed],
         )
 
@@ -312,7 +324,7 @@ def match_gnss(
     for i in range(1, n):
         a, b = int(f_trk[i - 1]), int(f_trk[i])
         f_passed.append((network.route(a, b) or []) if a != b else [])
-    s_passed = [[]] + [passed_between(i) for i in range(1, n)]
+    s_passed: list[list[int]] = [[]] + [passed_between(i) for i in range(1, n)]
     s_trk = lat_.cell_track[s_state // 2]
     rows = np.arange(n)
     return {
@@ -321,8 +333,9 @@ def match_gnss(
     }
 
 
-def distance_to_track(network: TrackNetwork, traj: NetworkTrajectory, lat: ArrayLike,
-                      lon: ArrayLike) -> FloatArray:
+def distance_to_track(
+    network: TrackNetwork, traj: NetworkTrajectory, lat: ArrayLike, lon: ArrayLike
+) -> FloatArray:
     """Horizontal distance (m) of every fix to the centreline of the track chosen for it."""
     xy = network.frame.from_lonlat(lon, lat)
     out = np.empty(len(xy))

@@ -112,8 +112,12 @@ class NetworkTrack:
     def point(self, s: ArrayLike) -> FloatArray:
         """Plane point(s) (m) at track distance(s) s (m), clamped to [0, length]: (2,) | (N, 2)."""
         a = np.asarray(s, dtype=float)
-        out = np.column_stack([np.interp(a.ravel(), self.s, self.xy[:, 0]),
-                               np.interp(a.ravel(), self.s, self.xy[:, 1])])
+        out = np.column_stack(
+            [
+                np.interp(a.ravel(), self.s, self.xy[:, 0]),
+                np.interp(a.ravel(), self.s, self.xy[:, 1]),
+            ]
+        )
         return out[0] if a.ndim == 0 else out
 
     def end_point(self, end: str) -> FloatArray:
@@ -152,8 +156,10 @@ class TrackNetwork:
         self._index = {t.id: i for i, t in enumerate(self.tracks)}
         self._succ = {}
         for c in self.connections:
-            for (t, e), (u, f) in (((c.a, c.a_end), (c.b, c.b_end)),
-                                   ((c.b, c.b_end), (c.a, c.a_end))):
+            for (t, e), (u, f) in (
+                ((c.a, c.a_end), (c.b, c.b_end)),
+                ((c.b, c.b_end), (c.a, c.a_end)),
+            ):
                 if c.allows(t, e):
                     self._succ.setdefault((self._index[t], e), []).append((self._index[u], f))
 
@@ -280,7 +286,9 @@ def check_connections(
             )
 
 
-def join_ends(tracks: Sequence[NetworkTrack], tolerance: float = JOIN_TOLERANCE) -> list[Connection]:
+def join_ends(
+    tracks: Sequence[NetworkTrack], tolerance: float = JOIN_TOLERANCE
+) -> list[Connection]:
     """Connections (navigability both) between every pair of track ends within ``tolerance``
     (m, horizontally). Three ends at one point are joined pairwise: give explicit
     connections to forbid a move between the two legs of a switch."""

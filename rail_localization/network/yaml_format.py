@@ -82,7 +82,9 @@ def network_from_yaml(doc: Any, source: str = "<memory>") -> TrackNetwork:
         try:
             return to_ecef(p, crs)
         except UnknownCRSError as exc:
-            raise NetworkError(f"{source}: key 'crs': expected a 3D CRS pyproj knows ({exc})") from exc
+            raise NetworkError(
+                f"{source}: key 'crs': expected a 3D CRS pyproj knows ({exc})"
+            ) from exc
 
     models = []
     for i, t in enumerate(raw):
@@ -91,7 +93,9 @@ def network_from_yaml(doc: Any, source: str = "<memory>") -> TrackNetwork:
         if unknown:
             raise NetworkError(f"{where}: unknown key(s) {unknown} (expected {list(_TRACK_KEYS)})")
         if "alignment" in t:
-            raise NetworkError(f"{where}.alignment: design alignments in networks are not supported yet")
+            raise NetworkError(
+                f"{where}.alignment: design alignments in networks are not supported yet"
+            )
         if "centreline" in t:
             c = ecef(_points(t["centreline"], f"{where}.centreline"), where)
             left, right = rails_from_centreline(c, float(gauge))
@@ -132,8 +136,15 @@ def network_from_yaml(doc: Any, source: str = "<memory>") -> TrackNetwork:
                     raise NetworkError(
                         f"{source}: connections[{i}].{key}: dangling connection (no track)"
                     )
-            connections.append(Connection(str(c["a"]), str(c.get("a_end")), str(c["b"]),
-                                          str(c.get("b_end")), str(c.get("navigability", "both"))))
+            connections.append(
+                Connection(
+                    str(c["a"]),
+                    str(c.get("a_end")),
+                    str(c["b"]),
+                    str(c.get("b_end")),
+                    str(c.get("navigability", "both")),
+                )
+            )
         check_connections(tracks, connections, source)
     lms = []
     for i, lm in enumerate(doc.get("landmarks") or []):
