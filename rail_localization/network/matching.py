@@ -6,11 +6,13 @@ the connections a train may pass (navigability), by at most ``v_max`` × Δt (un
 speed prior, no encoders needed), or reverses in place at a small prior cost; a short
 track passed within one step is remembered on the transition, so it stays on the path.
 A fix's likelihood is heavy-tailed in its distance to the cell (Gaussian of
-σ = √(σ_h² + σ_map²) mixed with a uniform outlier term): fixes that jump 200 m, or drift
-inside a tunnel, cost a bounded amount instead of dragging the path away.
+σ = √(σ_h² + σ_map²) mixed with a Cauchy tail): a fix that jumps 200 m costs a bounded
+amount instead of dragging the path away, while a log whose fixes sit 150 m off the
+tracks for minutes (seen in the real logs) still prefers the nearer track, since the
+tail keeps decaying (∝ 1/d²).
 
 ``filtered`` is causal (forward algorithm: the track of highest probability given the
-fixes so far); ``smoothed`` is the most likely whole path (Viterbi). All states are kept
+fixes so far, kept while its probability stays >= ``filtered_hold_probability``); ``smoothed`` is the most likely whole path (Viterbi). All states are kept
 (no pruning), so a hypothesis with weak evidence is never lost.
 """
 
@@ -39,10 +41,11 @@ class MatchConfig:
     v_max_mps: float = 50.0  # largest speed of the vehicle
     step_s: float = 0.4  # longest time step; longer gaps are split into steps without a fix
     sigma_map_m: float = 1.0  # centreline accuracy, added in quadrature to each fix's σ_h
-    outlier_probability: float = 0.05  # share of fixes that may be anywhere
-    outlier_width_m: float = 500.0  # width over which an outlier fix is spread
-    near_radius_m: float = 150.0  # tracks further from a fix get the outlier likelihood
+    outlier_probability: float = 0.05  # share of fixes in the heavy (Cauchy) tail
+    outlier_scale_m: float = 30.0  # scale of the Cauchy tail
+    near_radius_m: float = 500.0  # cells further from a fix all get the tail's value there
     reverse_log_prior: float = -15.0  # log prior of reversing the direction of travel
+    filtered_hold_probability: float = 0.2  # `filtered` keeps its track while this likely
 
 
 @dataclass
@@ -181,7 +184,12 @@ class Lattice:
         (s, distance) of fix i onto every track k within ``near_radius`` (key (i, k))."""
         cfg = self.config
         h = cfg.cell_m
-        floor = math.log(cfg.outlier_probability / cfg.outlier_width_m)
+        eps, w = cfg.outlier_probability, cfg.outlier_scale_m
+
+        def tail(r2: FloatArray | float) -> Any:
+            return eps / (math.pi * w * (1.0 + np.asarray(r2) / (w * w)))
+
+        floor = float(np.log(tail(cfg.near_radius_m**2)))
         ll = np.full((len(xy), self.n_cells), floor)
         cand = self.network.projector.within(xy, cfg.near_radius_m)
         proj = {}
@@ -194,12 +202,8 @@ class Lattice:
             lo, hi = self.track_first[k], self.track_first[k + 1]
             along = np.maximum(np.abs(self.cell_s[lo:hi] - s) - 0.5 * h, 0.0)
             r2 = d * d + along * along
-            g = (
-                (1 - cfg.outlier_probability)
-                * np.exp(-0.5 * r2 / sig[i] ** 2)
-                / (math.sqrt(2 * math.pi) * sig[i])
-            )
-            ll[i, lo:hi] = np.log(g + cfg.outlier_probability / cfg.outlier_width_m)
+            g = (1 - eps) * np.exp(-0.5 * r2 / sig[i] ** 2) / (math.sqrt(2 * math.pi) * sig[i])
+            ll[i, lo:hi] = np.maximum(np.log(g + tail(r2)), floor)
         ll[~valid] = 0.0
         return ll, proj
 
@@ -245,6 +249,7 @@ def match_gnss(
     track_prob = np.zeros((n, len(network.tracks)))
     f_state = np.zeros(n, dtype=np.intp)
     alpha = np.full(lat_.n_states, 1.0 / lat_.n_states)
+    k_prev = 0
     for i in range(n):
         for _ in range(steps[i]):
             alpha = TT @ alpha
@@ -254,6 +259,9 @@ def match_gnss(
         tp = np.bincount(lat_.cell_track[cell_of], weights=alpha, minlength=len(network.tracks))
         track_prob[i] = tp
         k = int(np.argmax(tp))
+        if i > 0 and tp[k_prev] >= cfg.filtered_hold_probability:
+            k = k_prev  # hysteresis: no flicker between tracks of similar probability
+        k_prev = k
         lo, hi = 2 * lat_.track_first[k], 2 * lat_.track_first[k + 1]
         f_state[i] = lo + int(np.argmax(alpha[lo:hi]))
 
