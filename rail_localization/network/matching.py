@@ -12,8 +12,9 @@ tracks for minutes (seen in the real logs) still prefers the nearer track, since
 tail keeps decaying (∝ 1/d²).
 
 ``filtered`` is causal (forward algorithm: the track of highest probability given the
-fixes so far, kept while its probability stays >= ``filtered_hold_probability``); ``smoothed`` is the most likely whole path (Viterbi). All states are kept
-(no pruning), so a hypothesis with weak evidence is never lost.
+fixes so far, kept while its probability stays >= ``filtered_hold_probability``);
+``smoothed`` is the most likely whole path (Viterbi). All states are kept (no pruning),
+so a hypothesis with weak evidence is never lost.
 """
 
 from __future__ import annotations
