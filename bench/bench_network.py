@@ -88,6 +88,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
         out[f"log_{key}_sequence_equal"] = float(eq)
         out[f"log_{key}_rtk_within_2m"] = share
         out[f"log_{key}_rtk_within_2m_of_any_track"] = share_any
+        out[f"log_{key}_rtk_median_distance_m"] = float(np.median(d[rtk])) if rtk.any() else 0.0
         out[f"log_{key}_filtered_sequence_equal"] = float(
             res["filtered"].sequence() == expected[name]
         )

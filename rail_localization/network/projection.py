@@ -87,30 +87,39 @@ class NetworkProjector:
         q = np.stack([ax + u * dx, ay + u * dy], axis=-1)
         return dist, s, q
 
+    def _distance(self, p: FloatArray, piece: IntArray) -> FloatArray:
+        """Distance (m) of points p (N, 2) to pieces (N, k)."""
+        ax, ay = self._ax[piece], self._ay[piece]
+        dx, dy = self._dx[piece], self._dy[piece]
+        rx, ry = p[:, 0:1] - ax, p[:, 1:2] - ay
+        u = np.clip((rx * dx + ry * dy) * self._inv_dd[piece], 0.0, 1.0)
+        ex, ey = rx - u * dx, ry - u * dy
+        return np.sqrt(ex * ex + ey * ey)
+
     def nearest(self, points: ArrayLike, *, k: int = 8) -> NetworkProjection:
         """Closest track point to each plane point (N, 2) m (exact)."""
         p = np.atleast_2d(np.asarray(points, dtype=float))
         n = len(p)
         best_d = np.full(n, np.inf)
-        best_s = np.zeros(n)
-        best_q = np.zeros((n, 2))
         best_piece = np.zeros(n, dtype=np.intp)
         todo = np.arange(n)
         while todo.size:
             kk = min(k, len(self.s0))
-            dk, ik = self.tree.query(p[todo], k=kk)
+            pt = p if todo.size == n else p[todo]
+            dk, ik = self.tree.query(pt, k=kk)
             dk = dk.reshape(len(todo), kk)
             ik = ik.reshape(len(todo), kk)
-            dist, s, q = self._onto(p[todo][:, None, :], ik)
+            dist = self._distance(pt, ik)
             j = np.argmin(dist, axis=1)
             rows = np.arange(len(todo))
-            best_d[todo], best_s[todo], best_q[todo] = dist[rows, j], s[rows, j], q[rows, j]
+            best_d[todo] = dist[rows, j]
             best_piece[todo] = ik[rows, j]
             if kk == len(self.s0):
                 break
             # exact once no unseen midpoint can be nearer than best + half a piece
             todo = todo[dk[:, -1] - self.half <= best_d[todo]]
             k *= 4
+        _, best_s, best_q = self._onto(p, best_piece)
         return NetworkProjection(self.piece_track[best_piece], best_s, best_d, best_q)
 
     def within(self, points: ArrayLike, radius: float) -> TrackCandidates:
