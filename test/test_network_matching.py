@@ -166,3 +166,23 @@ def test_real_log_end_to_end() -> None:
     log = read_gnss_csv(DATA / "logs" / name)
     res = match_gnss(net, log.stamp_ns, log.latitude, log.longitude, log.sigma_h, log.status)
     assert res["smoothed"].sequence() == expected
+
+
+def test_live_filter_equals_filtered_method() -> None:
+    from rail_localization.network.matching import NetworkFilter
+
+    net = network_from_geojson(switch_doc())
+    t_ns, xy, _ = _drive(net, [("A", 1), ("C", 1)])
+    lat, lon, sig, st = _fixes(net, xy, 1.0, seed=7)
+    batch = match_gnss(net, t_ns, lat, lon, sig, st)["filtered"]
+    live = NetworkFilter(net)
+    est = [
+        live.update(int(a), b, c, d, int(e))
+        for a, b, c, d, e in zip(t_ns, lat, lon, sig, st, strict=True)
+    ]
+    assert [e.track for e in est] == batch.track
+    np.testing.assert_allclose([e.s for e in est], batch.s, atol=1e-9)
+    np.testing.assert_allclose([e.probability for e in est], batch.probability, rtol=1e-9)
+    assert est[-1].track == "C" and est[-1].hypotheses >= 1
+    with pytest.raises(ValueError, match="not after"):
+        live.update(int(t_ns[-1]), lat[0], lon[0], 1.0, 0)

@@ -4,7 +4,10 @@ projection, and the GNSS-only track-path estimator (``match_gnss``)."""
 from rail_localization.network.evaluation import PathScore, score_path, wrong_track_fraction
 from rail_localization.network.geojson import load_geojson_network, network_from_geojson
 from rail_localization.network.matching import (
+    FilterEstimate,
+    Lattice,
     MatchConfig,
+    NetworkFilter,
     NetworkTrajectory,
     distance_to_track,
     match_gnss,
@@ -22,8 +25,11 @@ from rail_localization.network.yaml_format import is_network_file, load_network,
 
 __all__ = [
     "Connection",
+    "FilterEstimate",
+    "Lattice",
     "MatchConfig",
     "NetworkError",
+    "NetworkFilter",
     "NetworkProjection",
     "NetworkProjector",
     "NetworkTrack",

@@ -209,6 +209,82 @@ class Lattice:
         return ll, proj
 
 
+@dataclass(frozen=True)
+class FilterEstimate:
+    """The live filter's estimate after one fix: best track (id, index), s (m) on it, its
+    probability, and the number of live hypotheses (tracks with probability >= 1e-3)."""
+
+    track: str
+    track_index: int
+    s: float
+    probability: float
+    hypotheses: int
+
+
+class NetworkFilter:
+    """Causal (forward-algorithm) track filter over the lattice, one fix at a time: the
+    ``filtered`` method of ``match_gnss``, for live use (``track_id``, /diagnostics)."""
+
+    def __init__(
+        self,
+        network: TrackNetwork,
+        *,
+        config: MatchConfig | None = None,
+        lattice: Lattice | None = None,
+    ):
+        self.network = network
+        self.lattice = lattice or Lattice(network, config or MatchConfig())
+        self.config = self.lattice.config
+        self._cell_of = np.arange(self.lattice.n_states) // 2
+        self.alpha = np.full(self.lattice.n_states, 1.0 / self.lattice.n_states)
+        self._k: int | None = None
+        self._last_ns: int | None = None
+
+    def step(self, n_steps: int, ll_cells: FloatArray) -> tuple[int, FloatArray]:
+        """Predict ``n_steps`` transitions, weight by the fix's log-likelihood per cell;
+        returns (best state, probability per track)."""
+        lat_ = self.lattice
+        for _ in range(n_steps):
+            self.alpha = lat_.T @ self.alpha
+        e = ll_cells[self._cell_of]
+        a = self.alpha * np.exp(e - e.max())
+        self.alpha = a / a.sum()
+        tp = np.bincount(
+            lat_.cell_track[self._cell_of], weights=self.alpha, minlength=len(self.network.tracks)
+        ).astype(np.float64)
+        k = int(np.argmax(tp))
+        if self._k is not None and tp[self._k] >= self.config.filtered_hold_probability:
+            k = self._k  # hysteresis: no flicker between tracks of similar probability
+        self._k = k
+        lo, hi = 2 * lat_.track_first[k], 2 * lat_.track_first[k + 1]
+        return int(lo) + int(np.argmax(self.alpha[lo:hi])), tp
+
+    def update(
+        self, t_ns: int, lat: float, lon: float, sigma_h: float, status: int
+    ) -> FilterEstimate:
+        """Take one fix (stamp ns, WGS84 deg, horizontal 1σ m, NavSatStatus status)."""
+        if self._last_ns is not None and t_ns <= self._last_ns:
+            raise ValueError(f"NetworkFilter.update: stamp {t_ns} not after {self._last_ns}")
+        steps = (
+            0
+            if self._last_ns is None
+            else int(_steps(np.array([self._last_ns, t_ns]), self.config.step_s)[1])
+        )
+        self._last_ns = t_ns
+        xy = self.network.frame.from_lonlat([lon], [lat])
+        valid = np.array([status >= 0 and bool(np.isfinite(xy).all())])
+        ll, proj = self.lattice.emissions(xy, np.array([float(sigma_h)]), valid)
+        state, tp = self.step(steps, ll[0])
+        k = int(self.lattice.cell_track[state // 2])
+        s = float(self.lattice.cell_s[state // 2])
+        p = proj.get((0, k))
+        if p is not None and valid[0] and abs(p[0] - s) <= self.config.cell_m:
+            s = p[0]
+        return FilterEstimate(
+            self.network.tracks[k].id, k, s, float(tp[k]), int(np.sum(tp >= 1e-3))
+        )
+
+
 def _steps(t_ns: NDArray[np.int64], step_s: float) -> IntArray:
     """Number of transition steps before each fix (0 for the first)."""
     dt = np.diff(t_ns.astype(np.float64)) * 1e-9
@@ -243,28 +319,14 @@ def match_gnss(
     ll, proj = lat_.emissions(xy, sig, valid)
     steps = _steps(t, cfg.step_s)
     cell_of = np.arange(lat_.n_states) // 2
-    TT = lat_.T
     n = len(t)
 
-    # forward (filtered)
+    # forward (filtered): the live filter's recursion
     track_prob = np.zeros((n, len(network.tracks)))
     f_state = np.zeros(n, dtype=np.intp)
-    alpha = np.full(lat_.n_states, 1.0 / lat_.n_states)
-    k_prev = 0
+    forward = NetworkFilter(network, lattice=lat_)
     for i in range(n):
-        for _ in range(steps[i]):
-            alpha = TT @ alpha
-        e = ll[i, cell_of]
-        alpha = alpha * np.exp(e - e.max())
-        alpha /= alpha.sum()
-        tp = np.bincount(lat_.cell_track[cell_of], weights=alpha, minlength=len(network.tracks))
-        track_prob[i] = tp
-        k = int(np.argmax(tp))
-        if i > 0 and tp[k_prev] >= cfg.filtered_hold_probability:
-            k = k_prev  # hysteresis: no flicker between tracks of similar probability
-        k_prev = k
-        lo, hi = 2 * lat_.track_first[k], 2 * lat_.track_first[k + 1]
-        f_state[i] = lo + int(np.argmax(alpha[lo:hi]))
+        f_state[i], track_prob[i] = forward.step(int(steps[i]), ll[i])
 
     # Viterbi (smoothed); back-pointers as offsets within each state's group of in-edges
     dtype = np.uint8 if lat_.max_in < 256 else np.uint16
