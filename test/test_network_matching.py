@@ -186,3 +186,21 @@ def test_live_filter_equals_filtered_method() -> None:
     assert est[-1].track == "C" and est[-1].hypotheses >= 1
     with pytest.raises(ValueError, match="not after"):
         live.update(int(t_ns[-1]), lat[0], lon[0], 1.0, 0)
+
+
+def test_direction_and_ecef_heading() -> None:
+    from rail_localization.geodesy import ecef_to_lla, enu_basis
+    from rail_localization.network import trajectory_ecef
+
+    net = network_from_geojson(switch_doc())
+    t_ns, xy, _ = _drive(net, [("B", -1), ("A", -1)])  # westbound, s decreasing
+    lat, lon, sig, st = _fixes(net, xy, 0.5, seed=8)
+    sm = match_gnss(net, t_ns, lat, lon, sig, st)["smoothed"]
+    assert sm.sequence() == ["B", "A"] and np.all(sm.direction == -1)
+    pos, head = trajectory_ecef(net, sm)
+    lla = ecef_to_lla(pos)
+    np.testing.assert_allclose(lla[:, 2], 0.0, atol=1e-6)  # 2-D network: height 0
+    np.testing.assert_allclose(lla[:, [1, 0]], sm.lonlat, atol=1e-9)
+    for p, h in zip(pos[::10], head[::10], strict=True):
+        east, _, up = enu_basis(p) @ h
+        assert east < -0.99 and abs(up) < 1e-3  # heading west, horizontal

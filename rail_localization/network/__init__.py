@@ -12,6 +12,7 @@ from rail_localization.network.matching import (
     distance_to_track,
     match_gnss,
     track_path_json,
+    trajectory_ecef,
 )
 from rail_localization.network.model import (
     Connection,
@@ -46,5 +47,6 @@ __all__ = [
     "network_from_yaml",
     "score_path",
     "track_path_json",
+    "trajectory_ecef",
     "wrong_track_fraction",
 ]

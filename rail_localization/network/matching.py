@@ -52,8 +52,9 @@ class MatchConfig:
 @dataclass
 class NetworkTrajectory:
     """One method's estimate at every fix: stamps (ns), track index and id, s (m), plane
-    point (m), WGS84 lon/lat (deg), probability of the track, and the tracks passed between
-    consecutive fixes without a fix on them (``passed[i]``: between fix i-1 and fix i)."""
+    point (m), WGS84 lon/lat (deg), probability of the track, the tracks passed between
+    consecutive fixes without a fix on them (``passed[i]``: between fix i-1 and fix i), and
+    the direction of travel (+1: s increasing, -1: decreasing)."""
 
     method: str
     stamps_ns: NDArray[np.int64]
@@ -64,6 +65,7 @@ class NetworkTrajectory:
     lonlat: FloatArray
     probability: FloatArray
     passed: list[list[str]] = field(default_factory=list)
+    direction: NDArray[np.int8] = field(default_factory=lambda: np.zeros(0, dtype=np.int8))
 
     def track_path(self) -> list[dict[str, Any]]:
         """Stretches on one track, in order: ``{"track", "first_stamp", "last_stamp"}`` (s)."""
@@ -388,6 +390,7 @@ def match_gnss(
             network.frame.to_lonlat(pts),
             prob,
             [[network.tracks[k].id for k in p] for p in passed],
+            np.where(states % 2 == 0, 1, -1).astype(np.int8),
         )
 
     f_trk = lat_.cell_track[f_state // 2]
@@ -402,6 +405,27 @@ def match_gnss(
         "filtered": build("filtered", f_state, f_passed, track_prob[rows, f_trk]),
         "smoothed": build("smoothed", s_state, s_passed, track_prob[rows, s_trk]),
     }
+
+
+def trajectory_ecef(
+    network: TrackNetwork, traj: NetworkTrajectory, *, baseline_m: float = 1.0
+) -> tuple[FloatArray, FloatArray]:
+    """ECEF positions (N, 3) m of a trajectory (``network.ecef``: height 0 on 2-D networks)
+    and unit ECEF heading vectors (N, 3) in the direction of travel (central difference of
+    the track's positions ``baseline_m`` either side, clamped to the track)."""
+    pos = np.zeros((len(traj.s), 3))
+    head = np.zeros((len(traj.s), 3))
+    for k in np.unique(traj.track_index):
+        sel = np.flatnonzero(traj.track_index == k)
+        length = network.tracks[k].length
+        s = traj.s[sel]
+        pos[sel] = network.ecef(int(k), s)
+        lo = np.clip(s - baseline_m, 0.0, length)
+        hi = np.clip(s + baseline_m, 0.0, length)
+        d = network.ecef(int(k), hi) - network.ecef(int(k), lo)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        head[sel] = d * traj.direction[sel, None]
+    return pos, head
 
 
 def distance_to_track(
