@@ -175,7 +175,14 @@ class Lattice:
         self.group_start = np.flatnonzero(np.r_[True, self.dst[1:] != self.dst[:-1]])
         if len(self.group_start) != self.n_states:
             raise RuntimeError("every state must be reachable from itself")
-        self.max_in = int(np.max(np.diff(np.r_[self.group_start, len(self.dst)])))
+        counts = np.diff(np.r_[self.group_start, len(self.dst)])
+        self.max_in = int(np.max(counts))
+        # in-edges padded to max_in per target state (pad: source n_states, log weight -inf)
+        slot = np.arange(len(self.dst)) - self.group_start[self.dst]
+        self.in_src = np.full((self.n_states, self.max_in), self.n_states, dtype=np.intp)
+        self.in_logw = np.full((self.n_states, self.max_in), -np.inf)
+        self.in_src[self.dst, slot] = self.src
+        self.in_logw[self.dst, slot] = self.logw
         self.T = sparse.csr_matrix(
             (np.exp(self.logw), (self.dst, self.src)), shape=(self.n_states, self.n_states)
         )
@@ -330,27 +337,24 @@ def match_gnss(
     for i in range(n):
         f_state[i], track_prob[i] = forward.step(int(steps[i]), ll[i])
 
-    # Viterbi (smoothed); back-pointers as offsets within each state's group of in-edges
+    # Viterbi (smoothed); back-pointers as the slot of the best in-edge of each state
     dtype = np.uint8 if lat_.max_in < 256 else np.uint16
     back: list[NDArray[Any]] = []
-    delta = ll[0, cell_of] - math.log(lat_.n_states)
-    counts = np.diff(np.r_[lat_.group_start, len(lat_.dst)])
-    gs = lat_.group_start
+    delta = np.append(ll[0, cell_of] - math.log(lat_.n_states), -np.inf)  # + pad state
+    rows = np.arange(lat_.n_states)
     for i in range(1, n):
         for j in range(steps[i]):
-            vals = delta[lat_.src] + lat_.logw
-            m = np.maximum.reduceat(vals, gs)
-            hit = np.flatnonzero(vals >= np.repeat(m, counts))
-            grp = np.searchsorted(gs, hit, side="right") - 1
-            first = hit[np.r_[True, grp[1:] != grp[:-1]]]
-            back.append((first - gs).astype(dtype))
-            delta = m + (ll[i, cell_of] if j == steps[i] - 1 else 0.0)
-        delta -= delta.max()
-    state = int(np.argmax(delta))
+            vals = delta[lat_.in_src] + lat_.in_logw
+            b = np.argmax(vals, axis=1)
+            back.append(b.astype(dtype))
+            delta[:-1] = vals[rows, b] + (ll[i, cell_of] if j == steps[i] - 1 else 0.0)
+        delta[:-1] -= delta[:-1].max()
+    gs = lat_.group_start
+    state = int(np.argmax(delta[:-1]))
     sub_states = [state]
     sub_routes: list[int] = []
-    for b in reversed(back):
-        e = gs[state] + int(b[state])
+    for bk in reversed(back):
+        e = gs[state] + int(bk[state])
         sub_routes.append(int(lat_.route_id[e]))
         state = int(lat_.src[e])
         sub_states.append(state)
