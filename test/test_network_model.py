@@ -240,3 +240,48 @@ def test_shared_airport_network_loads() -> None:
     assert len(net.tracks) == 74 and len(net.connections) == 142
     assert sum(c.navigability == "none" for c in net.connections) == 53
     assert not net.is_3d
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("crs: EPSG:4979\n", r"key 'tracks': expected a non-empty list"),
+        ("tracks: []\n", r"key 'tracks': expected a non-empty list"),
+        (
+            "crs: EPSG:99999\ntracks:\n"
+            "  - {id: a, centreline: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]}\n",
+            r"key 'crs': expected a 3D CRS",
+        ),
+        (
+            "tracks:\n  - {id: a, centreline: [[0, 0, 0], [1, 0, 0]]}\n",
+            r"tracks\[0\] \(a\)\.centreline: expected >= 4",
+        ),
+        (
+            "tracks:\n  - {id: a, alignment: {file: line.xml}}\n",
+            "design alignments in networks are not supported",
+        ),
+        (
+            "tracks:\n  - {id: a, left_rail: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]}\n",
+            "expected left_rail and right_rail, or centreline",
+        ),
+        (
+            "tracks:\n  - {centreline: [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]}\n",
+            r"tracks\[0\]\.id: expected a non-empty string",
+        ),
+        ("tracks: [\n", "invalid YAML"),
+    ],
+)
+def test_yaml_file_errors(text: str, match: str, tmp_path: Path) -> None:
+    p = _write_yaml(tmp_path, text)
+    with pytest.raises(NetworkError, match=match) as info:
+        load_network(p)
+    assert "\n" not in str(info.value) and str(p) in str(info.value)
+
+
+def test_geojson_bad_coordinates(tmp_path: Path) -> None:
+    doc = switch_doc()
+    doc["features"][0]["geometry"]["coordinates"] = [[500.0, 50.0], [4.0, 50.0]]
+    p = tmp_path / "n.geojson"
+    p.write_text(json.dumps(doc))
+    with pytest.raises(NetworkError, match=r"features\[0\]\.geometry: expected WGS84 lon/lat"):
+        load_network(p)
