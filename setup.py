@@ -49,6 +49,7 @@ setup(
             "postprocess = rail_localization.nodes.postprocess:main",
             "simulate = rail_localization.nodes.simulate:main",
             "track-info = rail_localization.nodes.track_info:main",
+            "gnss-import = rail_localization.nodes.gnss_import:main",
         ],
     },
 )
