@@ -13,7 +13,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/config", glob("config/*.yaml") + glob("config/*.xml")),
     ],
     python_requires=">=3.10",
     install_requires=[
@@ -37,6 +37,7 @@ setup(
             "psutil>=5",
             "colcon-common-extensions>=0.3",
         ],
+        "ifc": ["ifcopenshell>=0.8"],
     },
     zip_safe=True,
     maintainer="rail_localization developers",
@@ -48,6 +49,7 @@ setup(
             "localizer = rail_localization.nodes.localizer:main",
             "postprocess = rail_localization.nodes.postprocess:main",
             "simulate = rail_localization.nodes.simulate:main",
+            "compare-survey = rail_localization.nodes.compare_survey:main",
         ],
     },
 )

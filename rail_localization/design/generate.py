@@ -64,8 +64,12 @@ def chain(spec: DesignSpec) -> Horizontal:
     return Horizontal(out)
 
 
+def _f(v: float) -> str:
+    return repr(float(v))
+
+
 def _pt(e: float, n: float) -> str:
-    return f"{n!r} {e!r}"
+    return f"{_f(n)} {_f(e)}"
 
 
 def landxml_text(spec: DesignSpec) -> str:
@@ -100,8 +104,8 @@ def landxml_text(spec: DesignSpec) -> str:
             "</Profile></Alignment>"
         )
     lines.append(
-        f'    <Alignment name="{spec.name}" oid="{spec.name}-oid" length="{h.length!r}"'
-        f' staStart="{spec.sta_start!r}">'
+        f'    <Alignment name="{spec.name}" oid="{spec.name}-oid" length="{_f(h.length)}"'
+        f' staStart="{_f(spec.sta_start)}">'
     )
     lines.append("      <CoordGeom>")
     for el in h.elements:
@@ -110,7 +114,7 @@ def landxml_text(spec: DesignSpec) -> str:
         b = _pt(e1, n1)
         if el.kind == "line":
             lines.append(
-                f'        <Line length="{el.length!r}"><Start>{a}</Start><End>{b}</End></Line>'
+                f'        <Line length="{_f(el.length)}"><Start>{a}</Start><End>{b}</End></Line>'
             )
         elif el.kind == "arc":
             r = 1.0 / el.k0
@@ -118,14 +122,14 @@ def landxml_text(spec: DesignSpec) -> str:
             ce = el.start[0] - r * math.sin(el.theta0)
             cn = el.start[1] + r * math.cos(el.theta0)
             lines.append(
-                f'        <Curve rot="{rot}" radius="{abs(r)!r}" length="{el.length!r}">'
+                f'        <Curve rot="{rot}" radius="{_f(abs(r))}" length="{_f(el.length)}">'
                 f"<Start>{a}</Start><Center>{_pt(ce, cn)}</Center><End>{b}</End></Curve>"
             )
         else:
             k = el.k1 if el.k1 != 0.0 else el.k0
             rot = "ccw" if k > 0 else "cw"
-            r0 = "INF" if el.k0 == 0.0 else repr(abs(1.0 / el.k0))
-            r1 = "INF" if el.k1 == 0.0 else repr(abs(1.0 / el.k1))
+            r0 = "INF" if el.k0 == 0.0 else _f(abs(1.0 / el.k0))
+            r1 = "INF" if el.k1 == 0.0 else _f(abs(1.0 / el.k1))
             # PI: intersection of the start and end tangents
             d0 = complex(math.cos(el.theta0), math.sin(el.theta0))
             d1 = complex(math.cos(t1), math.sin(t1))
@@ -134,29 +138,29 @@ def landxml_text(spec: DesignSpec) -> str:
             t = ((p1 - p0).conjugate() * d1).imag / cross if abs(cross) > 1e-15 else el.length / 2
             pi = p0 + t * d0
             lines.append(
-                f'        <Spiral length="{el.length!r}" radiusStart="{r0}" radiusEnd="{r1}"'
+                f'        <Spiral length="{_f(el.length)}" radiusStart="{r0}" radiusEnd="{r1}"'
                 f' rot="{rot}" spiType="clothoid"><Start>{a}</Start>'
                 f"<PI>{_pt(pi.real, pi.imag)}</PI><End>{b}</End></Spiral>"
             )
     lines.append("      </CoordGeom>")
     for internal, ahead in spec.equations:
-        lines.append(f'      <StaEquation staInternal="{internal!r}" staAhead="{ahead!r}"/>')
+        lines.append(f'      <StaEquation staInternal="{_f(internal)}" staAhead="{_f(ahead)}"/>')
     lines.append('      <Profile name="profile">')
     lines.append('        <ProfAlign name="design">')
     for sta, z, kind, par in spec.pvis:
         if kind == "pvi":
-            lines.append(f"          <PVI>{sta!r} {z!r}</PVI>")
+            lines.append(f"          <PVI>{_f(sta)} {_f(z)}</PVI>")
         elif kind == "para":
-            lines.append(f'          <ParaCurve length="{par!r}">{sta!r} {z!r}</ParaCurve>')
+            lines.append(f'          <ParaCurve length="{_f(par)}">{_f(sta)} {_f(z)}</ParaCurve>')
         else:
-            lines.append(f'          <CircCurve radius="{par!r}">{sta!r} {z!r}</CircCurve>')
+            lines.append(f'          <CircCurve radius="{_f(par)}">{_f(sta)} {_f(z)}</CircCurve>')
     lines.append("        </ProfAlign>")
     lines.append("      </Profile>")
     if spec.cant:
         lines.append('      <Cant name="cant" rotationPoint="insideRail">')
         for sta, val, rot in spec.cant:
             attr = f' curvature="{"clockwise" if rot == "cw" else "counterClockwise"}"' if rot else ""
-            lines.append(f'        <CantStation station="{sta!r}" appliedCant="{val!r}"{attr}/>')
+            lines.append(f'        <CantStation station="{_f(sta)}" appliedCant="{_f(val)}"{attr}/>')
         lines.append("      </Cant>")
     lines.append("    </Alignment>")
     lines.append("  </Alignments>")
