@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from rail_localization.alignment import DEFAULT_ORIGIN, Alignment, default_alignment
+from rail_localization.design.truth import DesignTruth
 from rail_localization.errors import RailLocalizationError
 from rail_localization.geodesy import ecef_to_lla
 
@@ -33,6 +34,9 @@ IntArray = NDArray[np.int64]
 
 DEMO_SEED = 2013  # the bundled config/demo_line*.yaml are this seed's survey
 TWO_PI = 2.0 * math.pi
+SURVEY_MODELS = ("independent", "trolley")
+
+Line = Alignment | DesignTruth  # the true line: analytic, or a design alignment
 
 
 class SimulationError(RailLocalizationError):
@@ -51,7 +55,13 @@ class SimulationConfig:
     azimuth_deg: float = 30.0  # initial heading, clockwise from north
     # survey
     survey_spacing: float = 30.0  # along the left rail
-    survey_sigma: float = 0.02  # per ECEF axis, 1σ
+    survey_sigma: float = 0.02  # per ECEF axis, 1σ (survey_model "independent")
+    # "independent": every surveyed rail point has its own error (survey_sigma per axis);
+    # "trolley": a survey trolley's, a common error per station shared by both rails
+    # (survey_common_sigma per axis) plus a rail-to-rail error (survey_rail_sigma per axis)
+    survey_model: str = "independent"
+    survey_common_sigma: float = 0.015
+    survey_rail_sigma: float = 0.001
     landmarks: int = 5
     # track distances (m) between which the targets are spread; None: the forward run's span,
     # so each is seen once per pass. A calibration run on the same survey keeps the main run's.
@@ -103,11 +113,16 @@ class SimulationConfig:
             "survey_sigma", "landmark_sigma", "range_sigma", "angle_sigma", "initial_wait",
             "stop_duration", "final_wait", "slip_max", "fix_sigma_horizontal",
             "fix_sigma_vertical", "fix_time", "landmark_height", "landmark_offset",
+            "survey_common_sigma", "survey_rail_sigma",
         )  # fmt: skip
         for name in non_negative:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise SimulationError(f"{name} must be >= 0, got {v}")
+        if self.survey_model not in SURVEY_MODELS:
+            raise SimulationError(
+                f"survey_model must be one of {SURVEY_MODELS}, got {self.survey_model!r}"
+            )
         if self.ticks_per_revolution < 1:
             raise SimulationError(
                 f"ticks_per_revolution must be >= 1, got {self.ticks_per_revolution}"
@@ -205,7 +220,7 @@ class SimulatedRun:
     """One simulated trolley run."""
 
     config: SimulationConfig
-    alignment: Alignment
+    alignment: Line
     survey: Survey
     truth: GroundTruth
     encoders: Encoders
@@ -276,7 +291,7 @@ def sample_stamps(config: SimulationConfig, n: int) -> FloatArray:
 
 
 def _rear_left(
-    a: Alignment, u_front: FloatArray, front: FloatArray, wheelbase: float
+    a: Line, u_front: FloatArray, front: FloatArray, wheelbase: float
 ) -> FloatArray:
     """Left-rail points (ENU) ``wheelbase`` m (Euclidean) behind ``front`` (Newton on u)."""
     u = u_front - wheelbase
@@ -292,7 +307,7 @@ def _rear_left(
 
 
 def trolley_frames(
-    a: Alignment, s: FloatArray, *, wheelbase: float
+    a: Line, s: FloatArray, *, wheelbase: float
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """True wheel contacts and body frame at left arc lengths ``s`` (N,), all ENU.
 
@@ -314,7 +329,7 @@ def trolley_frames(
 
 
 def ground_truth(
-    a: Alignment, stamps: FloatArray, s: FloatArray, speed: FloatArray, *, wheelbase: float
+    a: Line, stamps: FloatArray, s: FloatArray, speed: FloatArray, *, wheelbase: float
 ) -> tuple[GroundTruth, FloatArray]:
     """The true trajectory at ``stamps`` and the right-rail arc length of the front-right wheel."""
     # Repeated s (while stopped) computed once.
@@ -350,7 +365,7 @@ def ground_truth(
 # ---------------------------------------------------------------- sensors
 
 
-def _survey(a: Alignment, c: SimulationConfig, rng: np.random.Generator) -> Survey:
+def _survey(a: Line, c: SimulationConfig, rng: np.random.Generator) -> Survey:
     s_pts = np.arange(0.0, a.left_length + 1e-9, c.survey_spacing)
     if len(s_pts) < 4:
         raise SimulationError(
@@ -359,8 +374,15 @@ def _survey(a: Alignment, c: SimulationConfig, rng: np.random.Generator) -> Surv
         )
     u = a.u_of_s_left(s_pts)
     left_true, right_true = a.rails_ecef(u)  # cross-sections of the centreline
-    left = left_true + rng.normal(0.0, c.survey_sigma, left_true.shape)
-    right = right_true + rng.normal(0.0, c.survey_sigma, right_true.shape)
+    if c.survey_model == "trolley":
+        common = rng.normal(0.0, c.survey_common_sigma, left_true.shape)
+        left = left_true + common + rng.normal(0.0, c.survey_rail_sigma, left_true.shape)
+        right = right_true + common + rng.normal(0.0, c.survey_rail_sigma, right_true.shape)
+        sigma = math.hypot(c.survey_common_sigma, c.survey_rail_sigma)
+    else:
+        left = left_true + rng.normal(0.0, c.survey_sigma, left_true.shape)
+        right = right_true + rng.normal(0.0, c.survey_sigma, right_true.shape)
+        sigma = c.survey_sigma
     n = c.landmarks
     lo, hi = c.landmark_span or (c.start_distance, c.start_distance + c.forward_distance)
     lm_s = lo + (hi - lo) * (np.arange(n) + 0.5) / max(n, 1)
@@ -381,7 +403,7 @@ def _survey(a: Alignment, c: SimulationConfig, rng: np.random.Generator) -> Surv
         landmarks=lm,
         landmarks_true=lm_true,
         left_s_true=s_pts,
-        sigma=c.survey_sigma,
+        sigma=sigma,
     )
 
 
@@ -473,7 +495,7 @@ def _detections(
 
 
 def _fixes(
-    a: Alignment, truth: GroundTruth, c: SimulationConfig, rng: np.random.Generator
+    a: Line, truth: GroundTruth, c: SimulationConfig, rng: np.random.Generator
 ) -> Fixes:
     cov = np.diag([c.fix_sigma_horizontal**2, c.fix_sigma_horizontal**2, c.fix_sigma_vertical**2])
     if c.fixes == 0:
@@ -490,9 +512,13 @@ def _fixes(
 
 
 def simulate(
-    config: SimulationConfig | None = None, *, alignment: Alignment | None = None
+    config: SimulationConfig | None = None, *, alignment: Line | None = None
 ) -> SimulatedRun:
-    """Simulate the survey and one trolley run (default: the paper's, 220 m out and back)."""
+    """Simulate the survey and one trolley run (default: the paper's, 220 m out and back).
+
+    ``alignment``: the true line, an analytic ``Alignment`` or a design
+    (``DesignTruth(load_design_alignment(...))``); default: ``default_alignment``.
+    """
     c = config if config is not None else SimulationConfig()
     c.validate()
     a = (

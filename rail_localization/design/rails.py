@@ -77,16 +77,25 @@ class DesignAlignment:
         return self.to_ecef(*self.centreline_grid(u))
 
     def frame_ecef(self, u: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Centreline (N, 3), unit tangent t, horizontal left normal n, up z at ``u`` (ECEF)."""
+        """Centreline (N, 3), horizontal unit tangent t, horizontal left normal n, geodetic up z
+        at ``u`` (ECEF). The tangent is the image of the grid tangent (exact heading θ)."""
         uu = np.atleast_1d(np.asarray(u, dtype=float))
+        e, nn, theta, _ = self.horizontal.evaluate(uu)
+        z_h = self.profile.height(self.sta_start + uu)
         h = _DIFF_STEP
-        p = self.centreline_ecef(np.concatenate([uu, uu - h, uu + h]))
-        c, a, b = p[: len(uu)], p[len(uu) : 2 * len(uu)], p[2 * len(uu) :]
-        t = b - a
-        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        de, dn = h * np.cos(theta), h * np.sin(theta)
+        p = self.to_ecef(
+            np.concatenate([e, e - de, e + de]),
+            np.concatenate([nn, nn - dn, nn + dn]),
+            np.concatenate([z_h, z_h, z_h]),
+        )
+        k = len(uu)
+        c, a, b = p[:k], p[k : 2 * k], p[2 * k :]
         z = geodetic_up(c)
+        t = b - a
+        t -= np.einsum("ij,ij->i", t, z)[:, None] * z
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
         n = np.cross(z, t)
-        n /= np.linalg.norm(n, axis=1, keepdims=True)
         return c, t, n, z
 
     def rails_ecef(self, u: ArrayLike) -> tuple[FloatArray, FloatArray]:
