@@ -7,7 +7,7 @@ rails, with ``track.stationing`` (a ``Stationing``) and ``track.design`` (the ex
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -16,7 +16,7 @@ from rail_localization.design.rails import DesignAlignment
 from rail_localization.design.stationing import Stationing
 
 if TYPE_CHECKING:
-    from rail_localization.track import TrackModel
+    from rail_localization.track import Landmark, TrackModel
 
 __all__ = [
     "DESIGN_SUFFIXES",
@@ -72,10 +72,12 @@ def load_design(
     geoid_undulation: float | None = None,
     rail_head_distance: float | None = None,
     cant_pivot: str | None = None,
+    landmarks: Iterable[Landmark | Mapping[str, Any]] = (),
 ) -> TrackModel:
     """A TrackModel of one design alignment (``track.stationing``, ``track.design`` attached).
 
-    Options as in INTERFACE.md "Design alignments"; DesignError (a TrackFileError) on bad input.
+    Options as in INTERFACE.md "Design alignments"; ``landmarks`` (ECEF) as for
+    ``track_from_points``. DesignError (a TrackFileError) on bad input.
     """
     design = load_design_alignment(
         path,
@@ -85,15 +87,20 @@ def load_design(
         rail_head_distance=rail_head_distance,
         cant_pivot=cant_pivot,
     )
-    return design.build()
+    return design.build(landmarks=landmarks)
 
 
 def load_design_mapping(
-    value: Mapping[str, Any], base_dir: str | Path, *, source: str = "track file"
+    value: Mapping[str, Any],
+    base_dir: str | Path,
+    *,
+    source: str = "track file",
+    landmarks: Iterable[Landmark | Mapping[str, Any]] = (),
 ) -> TrackModel:
     """The track YAML wrapper form: top-level ``alignment:`` mapping
     ``{file, alignment, crs, geoid_undulation, rail_head_distance, cant_pivot}``,
-    ``file`` relative to ``base_dir`` (the YAML's directory) unless absolute."""
+    ``file`` relative to ``base_dir`` (the YAML's directory) unless absolute; ``landmarks``
+    (ECEF, already converted from the YAML's ``crs``) go into the model."""
     if not isinstance(value, Mapping):
         raise DesignError(
             f"{source}: key 'alignment': expected a mapping with key 'file', got {value!r}"
@@ -124,4 +131,4 @@ def load_design_mapping(
         else:
             v = str(v)
         opts[k] = v
-    return load_design(p, **opts)
+    return load_design(p, landmarks=landmarks, **opts)

@@ -8,6 +8,7 @@ No ROS runtime is needed (bags are written with rosbags). Topics (contract names
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -19,7 +20,13 @@ import yaml
 from rail_localization import bag_io
 from rail_localization.alignment import DEFAULT_ORIGIN
 from rail_localization.errors import RailLocalizationError
-from rail_localization.simulation import DEMO_SEED, SimulatedRun, SimulationConfig, simulate
+from rail_localization.simulation import (
+    DEMO_SEED,
+    SURVEY_MODELS,
+    SimulatedRun,
+    SimulationConfig,
+    simulate,
+)
 from rail_localization.track import Landmark, load_track, write_track
 
 LEFT_JOINT = "front_left_wheel_joint"
@@ -222,6 +229,33 @@ def _parser() -> argparse.ArgumentParser:
                    "forward run's span; give the main run's for a calibration run)")  # fmt: skip
     g.add_argument("--landmark-noise", type=float, default=d.landmark_sigma, metavar="M",
                    help="1σ noise of the surveyed target coordinates per axis")  # fmt: skip
+    g.add_argument("--survey-model", choices=SURVEY_MODELS, default=d.survey_model,
+                   help="independent: each rail point its own error (--survey-noise); trolley: "
+                   "a common station error shared by both rails plus a rail-to-rail "
+                   "error")  # fmt: skip
+    g.add_argument("--survey-common-noise", type=float, default=d.survey_common_sigma,
+                   metavar="M", help="trolley model: 1σ per axis of the common station "
+                   "error")  # fmt: skip
+    g.add_argument("--survey-rail-noise", type=float, default=d.survey_rail_sigma, metavar="M",
+                   help="trolley model: 1σ per axis of the rail-to-rail error")  # fmt: skip
+    dg = p.add_argument_group(
+        "design alignment (drive on a LandXML design instead of the analytic line)"
+    )
+    dg.add_argument("--design", metavar="FILE", help="LandXML 1.2 design alignment, e.g. "
+                    "config/design_line.xml; --length, --gauge, --origin, --azimuth are then "
+                    "the design's")  # fmt: skip
+    dg.add_argument("--alignment", metavar="NAME", help="name or id of the alignment in FILE")
+    dg.add_argument("--crs", metavar="CRS", help="the design's CRS when the file names none")
+    dg.add_argument("--geoid-undulation", type=float, metavar="M",
+                    help="explicit N (ellipsoidal = orthometric + N) when the geoid grid is "
+                    "not installed")  # fmt: skip
+    dg.add_argument("--rail-head-distance", type=float, metavar="M",
+                    help="distance between the rail-head centre lines (default 1.5)")  # fmt: skip
+    dg.add_argument("--cant-pivot", choices=("low_rail", "centreline"),
+                    help="cant rotation axis (default low_rail)")  # fmt: skip
+    dg.add_argument("--design-track-output", metavar="FILE",
+                    help="track YAML (wrapper form) naming the design, with the surveyed "
+                    "landmarks (default: <BAG_DIR>_design_track.yaml)")  # fmt: skip
     r = p.add_argument_group("run and sensors")
     r.add_argument("--run-seed", type=int, default=None, metavar="N",
                    help="seed of the run's noise alone (default: from --seed); the survey "
@@ -273,7 +307,38 @@ def config_from_args(a: argparse.Namespace) -> SimulationConfig:
         ticks_per_revolution=a.ticks_per_revolution, wheelbase=a.wheelbase,
         radius_error=a.radius_error, slip_episodes=a.slip, slip_max=a.slip_max,
         range_sigma=a.range_noise, fixes=a.fixes, tick_offset=a.tick_offset,
+        survey_model=a.survey_model, survey_common_sigma=a.survey_common_noise,
+        survey_rail_sigma=a.survey_rail_noise,
     )  # fmt: skip
+
+
+def design_options(a: argparse.Namespace) -> dict[str, Any]:
+    """The design options given on the command line (alignment, crs, ...), None left out."""
+    keys = ("alignment", "crs", "geoid_undulation", "rail_head_distance", "cant_pivot")
+    return {k: getattr(a, k) for k in keys if getattr(a, k) is not None}
+
+
+def write_design_track_file(
+    run: SimulatedRun, path: str | Path, design_file: str | Path, options: dict[str, Any]
+) -> Path:
+    """The track YAML wrapper naming the design (absolute path) with the run's surveyed
+    landmarks (ECEF): what a design-based ``track_file`` looks like."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    sv = run.survey
+    doc = {
+        "crs": "EPSG:4978",
+        "alignment": {"file": str(Path(design_file).resolve()), **options},
+        "landmarks": [
+            {"id": i, "position": [float(v) for v in x]}
+            for i, x in zip(sv.landmark_ids, sv.landmarks, strict=True)
+        ],
+    }
+    p.write_text(
+        "# design alignment as the track (written by `simulate --design`)\n"
+        + yaml.safe_dump(doc, sort_keys=False)
+    )
+    return p
 
 
 def regenerate_config(directory: str | Path) -> tuple[Path, Path]:
@@ -315,12 +380,32 @@ def run_cli(argv: Sequence[str]) -> int:
     for p in (out, track_path, *([params_path] if params_path else [])):
         _refuse_existing(p, args.overwrite)
     config = config_from_args(args)
-    run = simulate(config)
+    design_path = None
+    if args.design:
+        from rail_localization.design import load_design_alignment
+        from rail_localization.design.truth import DesignTruth
+
+        design = load_design_alignment(args.design, **design_options(args))
+        truth_line = DesignTruth(design)
+        config = dataclasses.replace(
+            config, line_length=truth_line.left_length, gauge=truth_line.gauge
+        )
+        design_path = (
+            Path(args.design_track_output)
+            if args.design_track_output
+            else out.parent / f"{out.name}_design_track.yaml"
+        )
+        _refuse_existing(design_path, args.overwrite)
+        run = simulate(config, alignment=truth_line)
+    else:
+        run = simulate(config)
     counts = write_bag(
         run, out, storage=args.storage, encoder_input=args.encoder_input, overwrite=args.overwrite
     )
     write_track_file(run, track_path)
     s0 = initial_track_distance(run, track_path)
+    if design_path is not None:
+        write_design_track_file(run, design_path, args.design, design_options(args))
     if params_path is not None:
         write_params_file(
             params_path,
@@ -334,6 +419,7 @@ def run_cli(argv: Sequence[str]) -> int:
         print(
             f"wrote {out} ({n} messages, {run.info['duration_s']:.0f} s, seed {config.seed}), "
             f"track {track_path}" + (f", params {params_path}" if params_path else "")
+            + (f", design track {design_path}" if design_path else "")
             + f"; start at s = {s0:.3f} m on the model"
         )  # fmt: skip
     return 0
