@@ -42,6 +42,14 @@ class Stationing:
         self._int1 = np.append(self._int0[1:], np.inf)
         self.equations = tuple(eq)
 
+    def u_of_s(self, s: ArrayLike) -> FloatArray:
+        """Centreline distance ``u`` (m, from the design's start) at left-rail ``s`` (m)."""
+        return np.interp(np.atleast_1d(np.asarray(s, dtype=float)), self._s, self._u)
+
+    def s_of_u(self, u: ArrayLike) -> FloatArray:
+        """Left-rail ``s`` (m) at centreline distance ``u`` (m)."""
+        return np.interp(np.atleast_1d(np.asarray(u, dtype=float)), self._u, self._s)
+
     def _internal(self, s: FloatArray) -> FloatArray:
         return self.sta_start + np.interp(s, self._s, self._u)
 
