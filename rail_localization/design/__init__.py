@@ -49,12 +49,14 @@ def load_design_alignment(
 ) -> DesignAlignment:
     """The exact design (no model built) of one alignment in a LandXML or IFC file."""
     if Path(path).suffix.lower() == ".ifc":
-        raise DesignError(
-            f"{path}: IFC 4.3 alignments are not supported yet (convert to LandXML 1.2)"
-        )
-    from rail_localization.design.landxml import read_landxml
+        from rail_localization.design.ifc import read_ifc
 
-    return read_landxml(
+        reader = read_ifc
+    else:
+        from rail_localization.design.landxml import read_landxml
+
+        reader = read_landxml
+    return reader(
         path,
         alignment=alignment,
         crs=crs,
