@@ -102,19 +102,37 @@ class SimulationConfig:
     def validate(self) -> None:
         """Raise SimulationError naming the first bad parameter."""
         positive = (
-            "line_length", "gauge", "survey_spacing", "speed", "acceleration", "rate",
-            "wheelbase", "wheel_radius", "forward_distance",
-        )  # fmt: skip
+            "line_length",
+            "gauge",
+            "survey_spacing",
+            "speed",
+            "acceleration",
+            "rate",
+            "wheelbase",
+            "wheel_radius",
+            "forward_distance",
+        )
         for name in positive:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise SimulationError(f"{name} must be a positive number, got {v}")
         non_negative = (
-            "survey_sigma", "landmark_sigma", "range_sigma", "angle_sigma", "initial_wait",
-            "stop_duration", "final_wait", "slip_max", "fix_sigma_horizontal",
-            "fix_sigma_vertical", "fix_time", "landmark_height", "landmark_offset",
-            "survey_common_sigma", "survey_rail_sigma",
-        )  # fmt: skip
+            "survey_sigma",
+            "landmark_sigma",
+            "range_sigma",
+            "angle_sigma",
+            "initial_wait",
+            "stop_duration",
+            "final_wait",
+            "slip_max",
+            "fix_sigma_horizontal",
+            "fix_sigma_vertical",
+            "fix_time",
+            "landmark_height",
+            "landmark_offset",
+            "survey_common_sigma",
+            "survey_rail_sigma",
+        )
         for name in non_negative:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
@@ -290,9 +308,7 @@ def sample_stamps(config: SimulationConfig, n: int) -> FloatArray:
 # ---------------------------------------------------------------- ground truth
 
 
-def _rear_left(
-    a: Line, u_front: FloatArray, front: FloatArray, wheelbase: float
-) -> FloatArray:
+def _rear_left(a: Line, u_front: FloatArray, front: FloatArray, wheelbase: float) -> FloatArray:
     """Left-rail points (ENU) ``wheelbase`` m (Euclidean) behind ``front`` (Newton on u)."""
     u = u_front - wheelbase
     for _ in range(20):
@@ -408,9 +424,13 @@ def _survey(a: Line, c: SimulationConfig, rng: np.random.Generator) -> Survey:
 
 
 def _slip(
-    stamps: FloatArray, ds_left: FloatArray, ds_right: FloatArray, speed: FloatArray,
-    c: SimulationConfig, rng: np.random.Generator,
-) -> tuple[FloatArray, FloatArray, tuple[tuple[float, float, str, float], ...]]:  # fmt: skip
+    stamps: FloatArray,
+    ds_left: FloatArray,
+    ds_right: FloatArray,
+    speed: FloatArray,
+    c: SimulationConfig,
+    rng: np.random.Generator,
+) -> tuple[FloatArray, FloatArray, tuple[tuple[float, float, str, float], ...]]:
     """Cumulative extra wheel travel (m) from random slip episodes while moving."""
     extra = [np.zeros(len(stamps)), np.zeros(len(stamps))]
     windows: list[tuple[float, float, str, float]] = []
@@ -432,9 +452,13 @@ def _slip(
 
 
 def _encoders(
-    stamps: FloatArray, s: FloatArray, s_right: FloatArray, speed: FloatArray,
-    c: SimulationConfig, rng: np.random.Generator,
-) -> Encoders:  # fmt: skip
+    stamps: FloatArray,
+    s: FloatArray,
+    s_right: FloatArray,
+    speed: FloatArray,
+    c: SimulationConfig,
+    rng: np.random.Generator,
+) -> Encoders:
     left_true = s - s[0]
     right_true = s_right - s_right[0]
     slip_l, slip_r, windows = _slip(stamps, np.diff(left_true), np.diff(right_true), speed, c, rng)
@@ -494,9 +518,7 @@ def _detections(
     )
 
 
-def _fixes(
-    a: Line, truth: GroundTruth, c: SimulationConfig, rng: np.random.Generator
-) -> Fixes:
+def _fixes(a: Line, truth: GroundTruth, c: SimulationConfig, rng: np.random.Generator) -> Fixes:
     cov = np.diag([c.fix_sigma_horizontal**2, c.fix_sigma_horizontal**2, c.fix_sigma_vertical**2])
     if c.fixes == 0:
         return Fixes(stamps=np.zeros(0), lla=np.zeros((0, 3)), covariance=cov)
@@ -553,9 +575,15 @@ def simulate(
         "max_curvature_1pm": float(np.max(np.abs(a.curvature(np.linspace(0, a.length, 2001))))),
     }
     return SimulatedRun(
-        config=c, alignment=a, survey=survey, truth=truth, encoders=enc,
-        detections=det, fixes=fixes, info=info,
-    )  # fmt: skip
+        config=c,
+        alignment=a,
+        survey=survey,
+        truth=truth,
+        encoders=enc,
+        detections=det,
+        fixes=fixes,
+        info=info,
+    )
 
 
 def start_track_distance(run: SimulatedRun) -> float:

@@ -53,7 +53,7 @@ def test_known_offsets_are_recovered(track) -> None:  # type: ignore[no-untyped-
 
 def test_unpaired_survey_uses_closest_points(track) -> None:  # type: ignore[no-untyped-def]
     u = np.linspace(5.0, 500.0, 40)
-    left, right, t, n, z = _frame(track, u)
+    left, right, _t, n, z = _frame(track, u)
     sl = left + 0.004 * n - 0.003 * z
     out = compare(track, sl, right[::2] + 0.002 * z[::2])
     np.testing.assert_allclose(out[0].cross, 0.004, atol=2e-5)
@@ -65,8 +65,10 @@ def test_unpaired_survey_uses_closest_points(track) -> None:  # type: ignore[no-
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "rail_localization.nodes.compare_survey", *args],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def test_cli_writes_csv_plot_summary(track, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
@@ -83,7 +85,9 @@ def test_cli_writes_csv_plot_summary(track, tmp_path: Path) -> None:  # type: ig
     summ = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summ["right"]["vertical_rms_mm"] == pytest.approx(2.0, abs=0.1)
     assert (tmp_path / "o" / "deviations.png").stat().st_size > 10_000
-    again = _cli(str(CONFIG / "design_line_track.yaml"), str(survey), "--output", str(tmp_path / "o"))
+    again = _cli(
+        str(CONFIG / "design_line_track.yaml"), str(survey), "--output", str(tmp_path / "o")
+    )
     assert again.returncode == 2 and "exists" in again.stderr
     assert len(again.stderr.strip().splitlines()) == 1
 
@@ -94,7 +98,9 @@ def test_cli_help_and_errors(tmp_path: Path) -> None:
     r = _cli(str(CONFIG / "design_line.xml"), str(tmp_path / "none.yaml"))
     assert r.returncode == 2 and "geoid_undulation" in r.stderr  # heights never guessed
     assert len(r.stderr.strip().splitlines()) == 1
-    r = _cli(str(CONFIG / "design_line.xml"), str(tmp_path / "none.yaml"), "--geoid-undulation", "55")
+    r = _cli(
+        str(CONFIG / "design_line.xml"), str(tmp_path / "none.yaml"), "--geoid-undulation", "55"
+    )
     assert r.returncode == 2 and "not found" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
 

@@ -36,11 +36,17 @@ ELEMENTS = [
 U0 = np.concatenate([[0.0], np.cumsum([e[1] for e in ELEMENTS])])
 STA0 = 500.0
 CANT = [
-    (STA0 + U0[1], 0.0, ""), (STA0 + U0[2], 0.1, "ccw"), (STA0 + U0[3], 0.1, "ccw"),
-    (STA0 + U0[4], 0.0, ""), (STA0 + U0[5], 0.11, "cw"), (STA0 + U0[6], 0.11, "cw"),
-    (STA0 + U0[7], 0.05, "cw"), (STA0 + U0[8], 0.14, "cw"), (STA0 + U0[9], 0.14, "cw"),
+    (STA0 + U0[1], 0.0, ""),
+    (STA0 + U0[2], 0.1, "ccw"),
+    (STA0 + U0[3], 0.1, "ccw"),
+    (STA0 + U0[4], 0.0, ""),
+    (STA0 + U0[5], 0.11, "cw"),
+    (STA0 + U0[6], 0.11, "cw"),
+    (STA0 + U0[7], 0.05, "cw"),
+    (STA0 + U0[8], 0.14, "cw"),
+    (STA0 + U0[9], 0.14, "cw"),
     (STA0 + U0[10], 0.0, ""),
-]  # fmt: skip
+]
 PVIS = [
     (STA0, 80.0, "pvi", 0.0),
     (STA0 + 300.0, 80.0 + 0.015 * 300.0, "para", 120.0),
@@ -51,9 +57,15 @@ PVIS = [
 
 def spec(**kw: object) -> DesignSpec:
     base: dict[str, object] = dict(
-        name="T1", start=(-40000.0, 160000.0), heading_deg=75.0, elements=ELEMENTS,
-        pvis=PVIS, cant=CANT, sta_start=STA0, epsg=CRS.split(":")[1],
-    )  # fmt: skip
+        name="T1",
+        start=(-40000.0, 160000.0),
+        heading_deg=75.0,
+        elements=ELEMENTS,
+        pvis=PVIS,
+        cant=CANT,
+        sta_start=STA0,
+        epsg=CRS.split(":")[1],
+    )
     base.update(kw)
     return DesignSpec(**base)  # type: ignore[arg-type]
 
@@ -98,16 +110,23 @@ def test_horizontal_matches_closed_forms(xml: Path) -> None:
         else:  # clothoid between two radii: numerical quadrature of the heading
             c = (el.k1 - el.k0) / (2.0 * el.length)
 
-            def f(x: float, part: int) -> float:
-                ang = el.theta0 + el.k0 * x + c * x * x
+            def f(
+                x: float, part: int, th0: float = el.theta0, k0: float = el.k0, c: float = c
+            ) -> float:
+                ang = th0 + k0 * x + c * x * x
                 return math.cos(ang) if part == 0 else math.sin(ang)
 
             want = np.array(
-                [quad(f, 0.0, ti, args=(0,), epsabs=1e-12)[0]
-                 + 1j * quad(f, 0.0, ti, args=(1,), epsabs=1e-12)[0] for ti in t]
-            )  # fmt: skip
+                [
+                    quad(f, 0.0, ti, args=(0,), epsabs=1e-12)[0]
+                    + 1j * quad(f, 0.0, ti, args=(1,), epsabs=1e-12)[0]
+                    for ti in t
+                ]
+            )
         np.testing.assert_allclose(np.abs(got - want), 0.0, atol=1e-6)
-        np.testing.assert_allclose(theta, el.theta0 + el.k0 * t + 0.5 * (el.k1 - el.k0) / el.length * t * t)
+        np.testing.assert_allclose(
+            theta, el.theta0 + el.k0 * t + 0.5 * (el.k1 - el.k0) / el.length * t * t
+        )
 
 
 def test_profile_matches_closed_forms(xml: Path) -> None:
@@ -169,7 +188,9 @@ def test_model_rails_and_roll_match_design(xml: Path, pivot: str) -> None:
     lm = track.position(s)
     rm = np.array([track.right_closest(float(si), p).point for si, p in zip(s, lm, strict=True)])
     v = lm - rm
-    roll = np.degrees(np.arcsin(np.einsum("ij,ij->i", v, geodetic_up(lm)) / np.linalg.norm(v, axis=1)))
+    roll = np.degrees(
+        np.arcsin(np.einsum("ij,ij->i", v, geodetic_up(lm)) / np.linalg.norm(v, axis=1))
+    )
     want = np.degrees(np.arcsin(e[::20] / 1.5))
     assert np.max(np.abs(roll - want)) < 0.01
     assert np.max(np.abs(want)) > 5.0  # the cant is really there (0.14 m on 1.5 m)
@@ -192,14 +213,21 @@ def test_feet_file_equals_metre_file(tmp_path: Path) -> None:
     def scaled(k: float) -> DesignSpec:
         els = [(e[0], *(v * k for v in e[1:])) for e in ELEMENTS]
         return spec(
-            elements=els, start=(6.5e6 * k, 1.9e6 * k), sta_start=STA0 * k,
+            elements=els,
+            start=(6.5e6 * k, 1.9e6 * k),
+            sta_start=STA0 * k,
             pvis=[(a * k, b * k, c, p * k) for a, b, c, p in PVIS],
-            cant=[(a * k, b * k, c) for a, b, c in CANT], epsg="2229",
+            cant=[(a * k, b * k, c) for a, b, c in CANT],
+            epsg="2229",
             linear_unit="meter" if k == 1.0 else "USSurveyFoot",
-        )  # fmt: skip
+        )
 
-    dm = load_design_alignment(write_landxml(scaled(1.0), tmp_path / "m.xml"), geoid_undulation=-30.0)
-    df = load_design_alignment(write_landxml(scaled(1.0 / ft), tmp_path / "f.xml"), geoid_undulation=-30.0)
+    dm = load_design_alignment(
+        write_landxml(scaled(1.0), tmp_path / "m.xml"), geoid_undulation=-30.0
+    )
+    df = load_design_alignment(
+        write_landxml(scaled(1.0 / ft), tmp_path / "f.xml"), geoid_undulation=-30.0
+    )
     assert df.length == pytest.approx(dm.length, abs=1e-9)
     u = np.linspace(0.0, dm.length, 301)
     for a, b in zip(dm.rails_ecef(u), df.rails_ecef(u), strict=True):

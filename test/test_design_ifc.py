@@ -3,21 +3,21 @@
 from __future__ import annotations
 
 import builtins
+import itertools
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from test_design_geometry import CANT, PVIS, STA0, spec
 
 from rail_localization.design import DesignError, load_design, load_design_alignment
 from rail_localization.design.generate import chain, write_landxml
 
-from test_design_geometry import CANT, PVIS, STA0, spec
-
 ifcopenshell = pytest.importorskip("ifcopenshell")
-import ifcopenshell.api  # noqa: E402
-import ifcopenshell.api.alignment as A  # noqa: E402
+ifc_api = pytest.importorskip("ifcopenshell.api")
+ifc_alignment = pytest.importorskip("ifcopenshell.api.alignment")
 
 N = 55.0
 E0, N0, ROT = -40500.0, 159500.0, math.radians(20.0)  # map conversion of the local frame
@@ -40,36 +40,47 @@ def _vertical_segments() -> list[tuple[float, float, float, float, float, str, f
             b, e = x[i] - t * math.cos(a1), x[i] + t * math.cos(a2)
             curves.append((b, e, z[i] - t * math.sin(a1), g[i - 1], g[i], "CIRCULARARC", par))
     segs = []
-    pos, zpos, grade_i = 0.0, z[0], 0
-    for b, e, zb, g0, g1, kind, r in curves:
-        segs.append((pos, b - pos, zpos, g[grade_i], g[grade_i], "CONSTANTGRADIENT", 0.0))
+    pos, zpos = 0.0, z[0]
+    for i, (b, e, zb, g0, g1, kind, r) in enumerate(curves):
+        segs.append((pos, b - pos, zpos, g[i], g[i], "CONSTANTGRADIENT", 0.0))
         segs.append((b, e - b, zb, g0, g1, kind, r))
-        grade_i += 1
         pos = e
-        zpos = z[grade_i] + g[grade_i] * (e - x[grade_i])
+        zpos = z[i + 1] + g[i + 1] * (e - x[i + 1])
     segs.append((pos, x[-1] - pos, zpos, g[-1], g[-1], "CONSTANTGRADIENT", 0.0))
     return segs
 
 
-def write_ifc(path: Path, *, rail_head: float | None = 1.5, with_crs: bool = True,
-              angle_deg: bool = False, clothoid_type: str = "CLOTHOID") -> Path:  # fmt: skip
+def write_ifc(
+    path: Path,
+    *,
+    rail_head: float | None = 1.5,
+    with_crs: bool = True,
+    angle_deg: bool = False,
+    clothoid_type: str = "CLOTHOID",
+) -> Path:
     f = ifcopenshell.file(schema="IFC4X3_ADD2")
-    ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcProject", name="rail")
-    ifcopenshell.api.run("unit.assign_unit", f, length={"is_metric": True, "raw": "METERS"})
-    ctx = ifcopenshell.api.run("context.add_context", f, context_type="Model")
+    ifc_api.run("root.create_entity", f, ifc_class="IfcProject", name="rail")
+    ifc_api.run("unit.assign_unit", f, length={"is_metric": True, "raw": "METERS"})
+    ctx = ifc_api.run("context.add_context", f, context_type="Model")
     if angle_deg:
         deg = f.createIfcConversionBasedUnit(
-            f.createIfcDimensionalExponents(0, 0, 0, 0, 0, 0, 0), "PLANEANGLEUNIT", "DEGREE",
-            f.createIfcMeasureWithUnit(f.createIfcPlaneAngleMeasure(math.pi / 180.0),
-                                       f.createIfcSIUnit(None, "PLANEANGLEUNIT", None, "RADIAN")),
-        )  # fmt: skip
+            f.createIfcDimensionalExponents(0, 0, 0, 0, 0, 0, 0),
+            "PLANEANGLEUNIT",
+            "DEGREE",
+            f.createIfcMeasureWithUnit(
+                f.createIfcPlaneAngleMeasure(math.pi / 180.0),
+                f.createIfcSIUnit(None, "PLANEANGLEUNIT", None, "RADIAN"),
+            ),
+        )
         ua = f.by_type("IfcUnitAssignment")[0]
         ua.Units = [u for u in ua.Units if getattr(u, "UnitType", None) != "PLANEANGLEUNIT"] + [deg]
     if with_crs:
         crs = f.createIfcProjectedCRS(Name="EPSG:3763")
         f.createIfcMapConversion(ctx, crs, E0, N0, 0.0, math.cos(ROT), math.sin(ROT), 1.0)
-    al = A.create(f, "T1", include_vertical=True, include_cant=True, include_geometry=False)
-    h = A.get_horizontal_layout(al)
+    al = ifc_alignment.create(
+        f, "T1", include_vertical=True, include_cant=True, include_geometry=False
+    )
+    h = ifc_alignment.get_horizontal_layout(al)
     ang = 180.0 / math.pi if angle_deg else 1.0
     c, s = math.cos(-ROT), math.sin(-ROT)
     for el in chain(spec()).elements:
@@ -81,32 +92,43 @@ def write_ifc(path: Path, *, rail_head: float | None = 1.5, with_crs: bool = Tru
             StartDirection=(el.theta0 - ROT) * ang,
             StartRadiusOfCurvature=0.0 if el.k0 == 0 else 1.0 / el.k0,
             EndRadiusOfCurvature=0.0 if el.k1 == 0 else 1.0 / el.k1,
-            SegmentLength=el.length, PredefinedType=kind,
-        )  # fmt: skip
-        A.create_layout_segment(f, h, seg)
-    v = A.get_vertical_layout(al)
+            SegmentLength=el.length,
+            PredefinedType=kind,
+        )
+        ifc_alignment.create_layout_segment(f, h, seg)
+    v = ifc_alignment.get_vertical_layout(al)
     for x0, length, z0, g0, g1, kind, r in _vertical_segments():
         seg = f.createIfcAlignmentVerticalSegment(
-            StartDistAlong=x0, HorizontalLength=length, StartHeight=z0, StartGradient=g0,
-            EndGradient=g1, RadiusOfCurvature=r if r else None, PredefinedType=kind,
-        )  # fmt: skip
-        A.create_layout_segment(f, v, seg)
-    cant = A.get_cant_layout(al)
+            StartDistAlong=x0,
+            HorizontalLength=length,
+            StartHeight=z0,
+            StartGradient=g0,
+            EndGradient=g1,
+            RadiusOfCurvature=r if r else None,
+            PredefinedType=kind,
+        )
+        ifc_alignment.create_layout_segment(f, v, seg)
+    cant = ifc_alignment.get_cant_layout(al)
     cant.RailHeadDistance = rail_head
-    for (x0, e0, r0), (x1, e1, r1) in zip(CANT[:-1], CANT[1:], strict=True):
+    for (x0, e0, r0), (x1, e1, r1) in itertools.pairwise(CANT):
         se0 = -e0 if r0 == "ccw" else e0  # superelevation left over right
         se1 = -e1 if r1 == "ccw" else e1
         seg = f.createIfcAlignmentCantSegment(
-            StartDistAlong=x0 - STA0, HorizontalLength=x1 - x0,
-            StartCantLeft=max(se0, 0.0), EndCantLeft=max(se1, 0.0),
-            StartCantRight=max(-se0, 0.0), EndCantRight=max(-se1, 0.0),
+            StartDistAlong=x0 - STA0,
+            HorizontalLength=x1 - x0,
+            StartCantLeft=max(se0, 0.0),
+            EndCantLeft=max(se1, 0.0),
+            StartCantRight=max(-se0, 0.0),
+            EndCantRight=max(-se1, 0.0),
             PredefinedType="CONSTANTCANT" if se0 == se1 else "LINEARTRANSITION",
-        )  # fmt: skip
-        A.create_layout_segment(f, cant, seg)
-    ref = f.createIfcReferent(ifcopenshell.guid.new(), None, "start", None, None, None, None, "STATION")
-    pset = ifcopenshell.api.run("pset.add_pset", f, product=ref, name="Pset_Stationing")
-    ifcopenshell.api.run("pset.edit_pset", f, pset=pset, properties={"Station": STA0})
-    ifcopenshell.api.run("nest.assign_object", f, related_objects=[ref], relating_object=al)
+        )
+        ifc_alignment.create_layout_segment(f, cant, seg)
+    ref = f.createIfcReferent(
+        ifcopenshell.guid.new(), None, "start", None, None, None, None, "STATION"
+    )
+    pset = ifc_api.run("pset.add_pset", f, product=ref, name="Pset_Stationing")
+    ifc_api.run("pset.edit_pset", f, pset=pset, properties={"Station": STA0})
+    ifc_api.run("nest.assign_object", f, related_objects=[ref], relating_object=al)
     f.write(str(path))
     return path
 

@@ -30,11 +30,19 @@ INF = math.inf
 
 def small(**kw: object) -> DesignSpec:
     base: dict[str, object] = dict(
-        name="A2", start=(-40000.0, 160000.0), heading_deg=10.0,
-        elements=[("line", 50.0), ("clothoid", 40.0, INF, 300.0), ("arc", 60.0, 300.0),
-                  ("clothoid", 40.0, 300.0, INF), ("line", 60.0)],
-        pvis=[(0.0, 10.0, "pvi", 0.0), (250.0, 12.0, "pvi", 0.0)], epsg="3763",
-    )  # fmt: skip
+        name="A2",
+        start=(-40000.0, 160000.0),
+        heading_deg=10.0,
+        elements=[
+            ("line", 50.0),
+            ("clothoid", 40.0, INF, 300.0),
+            ("arc", 60.0, 300.0),
+            ("clothoid", 40.0, 300.0, INF),
+            ("line", 60.0),
+        ],
+        pvis=[(0.0, 10.0, "pvi", 0.0), (250.0, 12.0, "pvi", 0.0)],
+        epsg="3763",
+    )
     base.update(kw)
     return DesignSpec(**base)  # type: ignore[arg-type]
 

@@ -58,9 +58,14 @@ def test_trolley_survey_error_model() -> None:
 
 def test_simulated_run_lies_on_the_design(truth: DesignTruth) -> None:
     c = SimulationConfig(
-        line_length=truth.left_length, start_distance=1500.0, forward_distance=40.0,
-        stop_duration=1.0, initial_wait=2.0, final_wait=1.0, survey_model="trolley",
-    )  # fmt: skip
+        line_length=truth.left_length,
+        start_distance=1500.0,
+        forward_distance=40.0,
+        stop_duration=1.0,
+        initial_wait=2.0,
+        final_wait=1.0,
+        survey_model="trolley",
+    )
     run = simulate(c, alignment=truth)
     model = load_design(DESIGN, geoid_undulation=N)
     pr = model.left.closest(run.truth.positions)
@@ -74,11 +79,30 @@ def test_simulated_run_lies_on_the_design(truth: DesignTruth) -> None:
 def test_simulate_cli_on_design(tmp_path: Path) -> None:
     bag = tmp_path / "bag"
     r = subprocess.run(
-        [sys.executable, "-m", "rail_localization.nodes.simulate", "--output", str(bag),
-         "--design", str(DESIGN), "--geoid-undulation", str(N), "--survey-model", "trolley",
-         "--start-distance", "200", "--forward-distance", "30", "--stop", "1", "--quiet"],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "rail_localization.nodes.simulate",
+            "--output",
+            str(bag),
+            "--design",
+            str(DESIGN),
+            "--geoid-undulation",
+            str(N),
+            "--survey-model",
+            "trolley",
+            "--start-distance",
+            "200",
+            "--forward-distance",
+            "30",
+            "--stop",
+            "1",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     doc = yaml.safe_load((tmp_path / "bag_design_track.yaml").read_text())
     assert doc["alignment"]["geoid_undulation"] == N
@@ -87,10 +111,19 @@ def test_simulate_cli_on_design(tmp_path: Path) -> None:
     survey = load_track(tmp_path / "bag_track.yaml")
     assert survey.length == pytest.approx(3150.0, abs=1.0)  # survey points every 30 m
     r = subprocess.run(
-        [sys.executable, "-m", "rail_localization.nodes.simulate", "--output",
-         str(tmp_path / "b2"), "--design", str(DESIGN)],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "rail_localization.nodes.simulate",
+            "--output",
+            str(tmp_path / "b2"),
+            "--design",
+            str(DESIGN),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 2 and "geoid_undulation" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
 
@@ -104,9 +137,11 @@ def test_postprocess_on_the_design_reaches_millimetres(tmp_path: Path, truth: De
     from rail_localization.params import settings_from_values
 
     c = SimulationConfig(
-        survey_model="trolley", line_length=truth.left_length, start_distance=100.0,
+        survey_model="trolley",
+        line_length=truth.left_length,
+        start_distance=100.0,
         forward_distance=300.0,
-    )  # fmt: skip
+    )
     run = simulate(c, alignment=truth)
     write_bag(run, tmp_path / "bag")
     survey_path = write_track_file(run, tmp_path / "survey.yaml")
@@ -114,21 +149,28 @@ def test_postprocess_on_the_design_reaches_millimetres(tmp_path: Path, truth: De
     lms = [Landmark(id=i, position=p) for i, p in zip(sv.landmark_ids, sv.landmarks, strict=True)]
     design = load_design(DESIGN, geoid_undulation=N, landmarks=lms)
     settings = settings_from_values(
-        dict(track_file=str(survey_path), wheel_radius=c.wheel_radius,
-             ticks_per_revolution=c.ticks_per_revolution, wheelbase=c.wheelbase,
-             initial_track_distance=float(design.project(run.truth.positions[0])))
-    )  # fmt: skip
+        dict(
+            track_file=str(survey_path),
+            wheel_radius=c.wheel_radius,
+            ticks_per_revolution=c.ticks_per_revolution,
+            wheelbase=c.wheelbase,
+            initial_track_distance=float(design.project(run.truth.positions[0])),
+        )
+    )
     rep = replay.process_bag(tmp_path / "bag", tmp_path / "out", settings, track=design)
     assert rep.summary is not None
     floor = rep.summary["model_floor_rms_m"]
     best = min(m["position_rms_m"] for m in rep.summary["methods"].values())
     survey_model = load_track(survey_path)
     survey_floor = replay.model_floor_rms(
-        (run.truth.stamps, run.truth.positions, run.truth.quaternions), survey_model,
+        (run.truth.stamps, run.truth.positions, run.truth.quaternions),
+        survey_model,
         settings.pipeline,
-    )  # fmt: skip
-    print(f"design floor {floor * 1e3:.4f} mm, best {best * 1e3:.2f} mm; "
-          f"survey-point floor {survey_floor * 1e3:.2f} mm")  # fmt: skip
+    )
+    print(
+        f"design floor {floor * 1e3:.4f} mm, best {best * 1e3:.2f} mm; "
+        f"survey-point floor {survey_floor * 1e3:.2f} mm"
+    )
     assert floor <= 0.002
     assert survey_floor > 0.005  # the trolley survey's spline is a cm-level floor
     assert best < survey_floor  # the design beats what the survey-point line can reach at all

@@ -124,10 +124,14 @@ def compare(track: TrackModel, left: FloatArray, right: FloatArray) -> list[Devi
         s = stationing.s_of_u(u)
         out.append(
             Deviations(
-                name, s, _station(track, s), np.einsum("ij,ij->i", dv, t),
-                np.einsum("ij,ij->i", dv, n), np.einsum("ij,ij->i", dv, z),
+                name,
+                s,
+                _station(track, s),
+                np.einsum("ij,ij->i", dv, t),
+                np.einsum("ij,ij->i", dv, n),
+                np.einsum("ij,ij->i", dv, z),
             )
-        )  # fmt: skip
+        )
     return out
 
 
@@ -140,10 +144,16 @@ def write_csv(path: str | Path, devs: list[Deviations]) -> Path:
         for d in devs:
             for i in range(len(d.s)):
                 w.writerow(
-                    [d.rail, i, f"{d.s[i]:.4f}", f"{d.station[i]:.4f}",
-                     f"{d.along[i] * 1e3:.3f}", f"{d.cross[i] * 1e3:.3f}",
-                     f"{d.vertical[i] * 1e3:.3f}"]
-                )  # fmt: skip
+                    [
+                        d.rail,
+                        i,
+                        f"{d.s[i]:.4f}",
+                        f"{d.station[i]:.4f}",
+                        f"{d.along[i] * 1e3:.3f}",
+                        f"{d.cross[i] * 1e3:.3f}",
+                        f"{d.vertical[i] * 1e3:.3f}",
+                    ]
+                )
     return p
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -23,7 +24,7 @@ FloatArray = NDArray[np.float64]
 
 
 class DesignError(TrackFileError):
-    """A design alignment file (LandXML / IFC) that cannot be read as a track; names file and item."""
+    """A design alignment (LandXML / IFC) that cannot be read as a track; names file and item."""
 
 
 @dataclass(frozen=True)
@@ -82,6 +83,17 @@ class Horizontal:
         return out[0], out[1], out[2], out[3]
 
 
+class HeightProfile(Protocol):
+    """What the rails need of a vertical profile: heights, and where its curvature jumps."""
+
+    x: FloatArray  # internal stations (m) of the profile's breakpoints
+    curves: list[tuple[float, float, str, tuple[float, ...]]]  # (begin, end, kind, params)
+
+    def height(self, sta: ArrayLike) -> FloatArray:
+        """Height (m) at internal stations ``sta`` (m)."""
+        ...
+
+
 @dataclass(frozen=True)
 class VerticalCurve:
     """A vertical curve at a PVI: ``kind`` 'para' (symmetric parabola of horizontal ``length``)
@@ -113,7 +125,9 @@ class Profile:
             raise DesignError(f"{source}: expected >= 2 PVIs with a station and a height each")
         if np.any(np.diff(x) <= 0.0):
             i = int(np.argmin(np.diff(x)))
-            raise DesignError(f"{source}: PVI {i + 1}: stations must increase ({x[i]} → {x[i + 1]})")
+            raise DesignError(
+                f"{source}: PVI {i + 1}: stations must increase ({x[i]} → {x[i + 1]})"
+            )
         self.x, self.z = x, z
         self.g = np.diff(z) / np.diff(x)
         # Per interior PVI: (x_begin, x_end, kind, params)

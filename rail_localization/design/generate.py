@@ -11,6 +11,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from rail_localization.design.elements import Horizontal, HorizontalElement
 
@@ -26,7 +27,7 @@ class DesignSpec:
     name: str
     start: tuple[float, float]  # E, N (file units)
     heading_deg: float  # grid azimuth, clockwise from grid north
-    elements: Sequence[tuple[float, ...] | tuple[str, float] | tuple[str, float, float]]
+    elements: Sequence[tuple[Any, ...]]
     # (station, height, kind, parameter): kind 'pvi' | 'para' (length) | 'circ' (radius)
     pvis: Sequence[tuple[float, float, str, float]]
     # (station, applied cant in file units, 'cw' | 'ccw' | '')
@@ -99,7 +100,7 @@ def landxml_text(spec: DesignSpec) -> str:
     for extra in spec.extra_alignments:
         lines.append(
             f'    <Alignment name="{extra}" length="10.0" staStart="0.0"><CoordGeom>'
-            '<Line><Start>0.0 0.0</Start><End>10.0 0.0</End></Line></CoordGeom>'
+            "<Line><Start>0.0 0.0</Start><End>10.0 0.0</End></Line></CoordGeom>"
             '<Profile><ProfAlign name="p"><PVI>0.0 0.0</PVI><PVI>10.0 0.0</PVI></ProfAlign>'
             "</Profile></Alignment>"
         )
@@ -159,8 +160,12 @@ def landxml_text(spec: DesignSpec) -> str:
     if spec.cant:
         lines.append('      <Cant name="cant" rotationPoint="insideRail">')
         for sta, val, rot in spec.cant:
-            attr = f' curvature="{"clockwise" if rot == "cw" else "counterClockwise"}"' if rot else ""
-            lines.append(f'        <CantStation station="{_f(sta)}" appliedCant="{_f(val)}"{attr}/>')
+            attr = (
+                f' curvature="{"clockwise" if rot == "cw" else "counterClockwise"}"' if rot else ""
+            )
+            lines.append(
+                f'        <CantStation station="{_f(sta)}" appliedCant="{_f(val)}"{attr}/>'
+            )
         lines.append("      </Cant>")
     lines.append("    </Alignment>")
     lines.append("  </Alignments>")
@@ -180,7 +185,7 @@ def bundled_spec() -> DesignSpec:
     curve without transition, parabolic and circular vertical curves, cant ramps on the
     clothoids, and one station equation. Near Porto in ETRS89 / PT-TM06."""
     inf = math.inf
-    els: list[tuple[str, float] | tuple[str, float, float] | tuple[float, ...]] = [
+    els: list[tuple[Any, ...]] = [
         ("line", 150.0),
         ("clothoid", 80.0, inf, 600.0),
         ("arc", 350.0, 600.0),
@@ -208,12 +213,23 @@ def bundled_spec() -> DesignSpec:
         return sta0 + u[i]
 
     cant = [
-        (at(1), 0.0, ""), (at(2), 0.10, "ccw"), (at(3), 0.10, "ccw"), (at(4), 0.0, ""),
-        (at(5), 0.0, ""), (at(6), 0.12, "cw"), (at(7), 0.12, "cw"), (at(8), 0.0, ""),
-        (at(9), 0.09, "ccw"), (at(10), 0.09, "ccw"), (at(11), 0.06, "ccw"),
-        (at(12), 0.0, ""), (at(13), 0.0, ""), (at(14), 0.08, "cw"), (at(15), 0.08, "cw"),
+        (at(1), 0.0, ""),
+        (at(2), 0.10, "ccw"),
+        (at(3), 0.10, "ccw"),
+        (at(4), 0.0, ""),
+        (at(5), 0.0, ""),
+        (at(6), 0.12, "cw"),
+        (at(7), 0.12, "cw"),
+        (at(8), 0.0, ""),
+        (at(9), 0.09, "ccw"),
+        (at(10), 0.09, "ccw"),
+        (at(11), 0.06, "ccw"),
+        (at(12), 0.0, ""),
+        (at(13), 0.0, ""),
+        (at(14), 0.08, "cw"),
+        (at(15), 0.08, "cw"),
         (at(16), 0.0, ""),
-    ]  # fmt: skip
+    ]
     end = at(len(els))
     pvis = [
         (sta0, 95.0, "pvi", 0.0),

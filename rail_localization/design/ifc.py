@@ -30,9 +30,9 @@ INSTALL_HINT = "pip install -e .[ifc] (or pip install ifcopenshell)"
 
 def _ifcopenshell(source: str) -> Any:
     try:
-        import ifcopenshell  # type: ignore[import-not-found]
-        import ifcopenshell.api.alignment  # type: ignore[import-not-found]  # noqa: F401
-        import ifcopenshell.util.unit  # type: ignore[import-not-found]  # noqa: F401
+        import ifcopenshell
+        import ifcopenshell.api.alignment
+        import ifcopenshell.util.unit
     except ImportError:
         raise DesignError(
             f"{source}: reading IFC alignments needs the optional ifcopenshell: {INSTALL_HINT}"
@@ -62,10 +62,7 @@ class SegmentProfile:
             x0, length, z0, g0, g1, kind, r = self.segs[j]
             m = i == j
             t = s[m] - x0
-            if j == len(self.segs) - 1:
-                beyond = t > length
-            else:
-                beyond = np.zeros(len(t), bool)
+            beyond = t > length if j == len(self.segs) - 1 else np.zeros(len(t), bool)
             tt = np.minimum(t, length)
             if kind == "CONSTANTGRADIENT":
                 z = z0 + g0 * tt
@@ -98,7 +95,9 @@ def read_ifc(
     try:
         f = ios.open(src)
     except Exception as exc:  # ifcopenshell raises its own error types
-        raise DesignError(f"{src}: not a readable IFC file ({' '.join(str(exc).split())})") from None
+        raise DesignError(
+            f"{src}: not a readable IFC file ({' '.join(str(exc).split())})"
+        ) from None
     aligns = [a for a in f.by_type("IfcAlignment") if A.get_parent_alignment(a) is None]
     names = [a.Name or a.GlobalId for a in aligns]
     if not aligns:
@@ -132,7 +131,9 @@ def read_ifc(
     convs = f.by_type("IfcMapConversion")
     if convs:
         mc = convs[0]
-        e0, n0, h0 = (float(v or 0.0) * unit for v in (mc.Eastings, mc.Northings, mc.OrthogonalHeight))
+        e0, n0, h0 = (
+            float(v or 0.0) * unit for v in (mc.Eastings, mc.Northings, mc.OrthogonalHeight)
+        )
         rot = math.atan2(float(mc.XAxisOrdinate or 0.0), float(mc.XAxisAbscissa or 1.0))
         scale = float(mc.Scale or 1.0)
         target = mc.TargetCRS
@@ -158,7 +159,9 @@ def read_ifc(
             continue  # the closing zero-length segment
         kind = str(p.PredefinedType)
         if kind not in ("LINE", "CIRCULARARC", "CLOTHOID"):
-            raise DesignError(f"{w}: segment type {kind} is not supported (LINE, CIRCULARARC, CLOTHOID)")
+            raise DesignError(
+                f"{w}: segment type {kind} is not supported (LINE, CIRCULARARC, CLOTHOID)"
+            )
         r0, r1 = float(p.StartRadiusOfCurvature) * unit, float(p.EndRadiusOfCurvature) * unit
         k0 = 0.0 if r0 == 0.0 else 1.0 / r0
         k1 = 0.0 if r1 == 0.0 else 1.0 / r1
@@ -169,10 +172,14 @@ def read_ifc(
         x, y = (float(c) * unit for c in p.StartPoint.Coordinates[:2])
         elements.append(
             HorizontalElement(
-                kind.lower(), to_grid(x, y), float(p.StartDirection) * ang + rot,
-                length * scale, k0 / scale, k1 / scale,
+                kind.lower(),
+                to_grid(x, y),
+                float(p.StartDirection) * ang + rot,
+                length * scale,
+                k0 / scale,
+                k1 / scale,
             )
-        )  # fmt: skip
+        )
     if not elements:
         raise DesignError(f"{where}: the horizontal layout has no segments")
     horiz = Horizontal(elements)
@@ -191,9 +198,16 @@ def read_ifc(
             raise DesignError(f"{where}: vertical segment {i}: type {kind} is not supported")
         r = float(p.RadiusOfCurvature or 0.0) * unit
         vsegs.append(
-            (sta0 + float(p.StartDistAlong) * unit, length, float(p.StartHeight) * unit + h0,
-             float(p.StartGradient), float(p.EndGradient), kind, abs(r))
-        )  # fmt: skip
+            (
+                sta0 + float(p.StartDistAlong) * unit,
+                length,
+                float(p.StartHeight) * unit + h0,
+                float(p.StartGradient),
+                float(p.EndGradient),
+                kind,
+                abs(r),
+            )
+        )
     profile = SegmentProfile(vsegs)
     cant_layout = A.get_cant_layout(al)
     cx: list[float] = []
@@ -227,14 +241,25 @@ def read_ifc(
             " (e.g. EPSG:2056+5728)"
         )
     to_ecef = grid_to_ecef(use_crs, geoid_undulation, source=src)
-    d = d_file if d_file is not None else (1.5 if rail_head_distance is None else float(rail_head_distance))
+    d = (
+        d_file
+        if d_file is not None
+        else (1.5 if rail_head_distance is None else float(rail_head_distance))
+    )
     if not (0.5 <= d <= 3.0):
         raise DesignError(f"{src}: rail_head_distance {d} m: expected within [0.5, 3.0]")
     pivot = cant_pivot or DEFAULT_CANT_PIVOT
     if pivot not in CANT_PIVOTS:
         raise DesignError(f"{src}: cant_pivot {pivot!r}: expected one of {list(CANT_PIVOTS)}")
     return DesignAlignment(
-        name=name, horizontal=horiz, profile=profile, cant=Cant(cx, ce),  # type: ignore[arg-type]
-        to_ecef=to_ecef, sta_start=sta0, equations=(), rail_head_distance=d,
-        cant_pivot=pivot, source=src,
-    )  # fmt: skip
+        name=name,
+        horizontal=horiz,
+        profile=profile,
+        cant=Cant(cx, ce),
+        to_ecef=to_ecef,
+        sta_start=sta0,
+        equations=(),
+        rail_head_distance=d,
+        cant_pivot=pivot,
+        source=src,
+    )

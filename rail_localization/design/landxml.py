@@ -148,8 +148,9 @@ def _horizontal(al: ET.Element, unit: float, where: str) -> Horizontal:
         kind = _local(el.tag)
         w = f"{where}: CoordGeom element {i} ({kind})"
         if kind == "Line":
-            a, b = _point(_child(el, "Start"), f"{w} Start", unit), _point(
-                _child(el, "End"), f"{w} End", unit
+            a, b = (
+                _point(_child(el, "Start"), f"{w} Start", unit),
+                _point(_child(el, "End"), f"{w} End", unit),
             )
             length = math.hypot(b[0] - a[0], b[1] - a[1])
             he = HorizontalElement("line", a, _heading(a, b), length, 0.0, 0.0)
@@ -240,9 +241,13 @@ def _profile(al: ET.Element, unit: float, where: str) -> Profile:
         if kind == "PVI":
             curves.append(None)
         elif kind == "ParaCurve":
-            curves.append(VerticalCurve("para", length=_num(el.get("length"), f"{w} length") * unit))
+            curves.append(
+                VerticalCurve("para", length=_num(el.get("length"), f"{w} length") * unit)
+            )
         else:
-            curves.append(VerticalCurve("circ", radius=_num(el.get("radius"), f"{w} radius") * unit))
+            curves.append(
+                VerticalCurve("circ", radius=_num(el.get("radius"), f"{w} radius") * unit)
+            )
     return Profile(stas, zs, curves, source=f"{where}: ProfAlign")
 
 
@@ -312,9 +317,11 @@ def read_landxml(
     for i, eq in enumerate(_children(al, "StaEquation")):
         w = f"{where}: StaEquation {i}"
         equations.append(
-            (_num(eq.get("staInternal"), f"{w} staInternal") * unit,
-             _num(eq.get("staAhead"), f"{w} staAhead") * unit)
-        )  # fmt: skip
+            (
+                _num(eq.get("staInternal"), f"{w} staInternal") * unit,
+                _num(eq.get("staAhead"), f"{w} staAhead") * unit,
+            )
+        )
     profile = _profile(al, unit, where)
     cant = _cant(al, unit, horiz, sta0, where)
     file_crs = read_crs(root)

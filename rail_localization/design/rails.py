@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rail_localization.design.crs import GridToEcef
-from rail_localization.design.elements import Cant, DesignError, Horizontal, Profile
+from rail_localization.design.elements import Cant, DesignError, HeightProfile, Horizontal
 from rail_localization.design.stationing import Stationing
 from rail_localization.geodesy import geodetic_up
 
@@ -48,7 +48,7 @@ class DesignAlignment:
 
     name: str
     horizontal: Horizontal
-    profile: Profile
+    profile: HeightProfile
     cant: Cant
     to_ecef: GridToEcef
     sta_start: float = 0.0

@@ -31,21 +31,40 @@ def _parser() -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("design", metavar="TRACK_DESIGN",
-                   help="LandXML 1.2 file (.xml), or a track YAML whose 'alignment:' names one")  # fmt: skip
+    p.add_argument(
+        "design",
+        metavar="TRACK_DESIGN",
+        help="LandXML 1.2 (.xml) or IFC 4.3 (.ifc) file, or a track YAML whose "
+        "'alignment:' names one",
+    )
     p.add_argument("survey", metavar="SURVEY.yaml", help="surveyed rails (a contract track file)")
-    p.add_argument("--output", metavar="DIR", default="compare_survey_output",
-                   help="directory for deviations.csv, deviations.png, summary.json")  # fmt: skip
+    p.add_argument(
+        "--output",
+        metavar="DIR",
+        default="compare_survey_output",
+        help="directory for deviations.csv, deviations.png, summary.json",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs in DIR")
     g = p.add_argument_group("design options (as the track file parameters)")
     g.add_argument("--alignment", metavar="NAME", help="name or id of the alignment")
     g.add_argument("--crs", metavar="CRS", help="the design's CRS when the file names none")
-    g.add_argument("--geoid-undulation", type=float, metavar="M",
-                   help="explicit N, ellipsoidal = orthometric + N")  # fmt: skip
-    g.add_argument("--rail-head-distance", type=float, metavar="M",
-                   help="rail-head centre distance when the file gives none (default 1.5)")  # fmt: skip
-    g.add_argument("--cant-pivot", choices=("low_rail", "centreline"),
-                   help="cant rotation axis (default low_rail)")  # fmt: skip
+    g.add_argument(
+        "--geoid-undulation",
+        type=float,
+        metavar="M",
+        help="explicit N, ellipsoidal = orthometric + N",
+    )
+    g.add_argument(
+        "--rail-head-distance",
+        type=float,
+        metavar="M",
+        help="rail-head centre distance when the file gives none (default 1.5)",
+    )
+    g.add_argument(
+        "--cant-pivot",
+        choices=("low_rail", "centreline"),
+        help="cant rotation axis (default low_rail)",
+    )
     return p
 
 

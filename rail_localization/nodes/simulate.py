@@ -150,9 +150,13 @@ def write_bag(
         if topic == "/fix":
             lat, lon, h = fx.lla[i]
             return bag_io.navsat_msg(
-                stamp=stamp, latitude=lat, longitude=lon, altitude=h, covariance=cov,
+                stamp=stamp,
+                latitude=lat,
+                longitude=lon,
+                altitude=h,
+                covariance=cov,
                 frame_id="base_link",
-            )  # fmt: skip
+            )
         return bag_io.odometry_msg(
             stamp=stamp,
             frame_id="earth",
@@ -196,16 +200,19 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--output", metavar="BAG_DIR", help="rosbag2 directory to write (required)")
     p.add_argument(
-        "--track-output", metavar="FILE",
+        "--track-output",
+        metavar="FILE",
         help="track file to write (default: <BAG_DIR>_track.yaml next to the bag)",
-    )  # fmt: skip
+    )
     p.add_argument("--params-output", metavar="FILE", help="per-line params YAML to write")
     p.add_argument("--seed", type=int, default=d.seed, help="random seed (same seed, same run)")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage")
     p.add_argument(
-        "--encoder-input", choices=ENCODER_INPUTS, default="both",
+        "--encoder-input",
+        choices=ENCODER_INPUTS,
+        default="both",
         help="encoder topics: /joint_states, /front_*/ticks, or both",
-    )  # fmt: skip
+    )
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     g = p.add_argument_group("line and survey")
     g.add_argument("--length", type=float, default=d.line_length, metavar="M", help="line length")
@@ -213,83 +220,208 @@ def _parser() -> argparse.ArgumentParser:
         "--gauge", type=float, default=d.gauge, metavar="M", help="rail-to-rail distance"
     )
     g.add_argument(
-        "--origin", type=float, nargs=3, default=list(DEFAULT_ORIGIN), metavar=("LAT", "LON", "H"),
+        "--origin",
+        type=float,
+        nargs=3,
+        default=list(DEFAULT_ORIGIN),
+        metavar=("LAT", "LON", "H"),
         help="geodetic origin of the line (deg, deg, m ellipsoidal)",
-    )  # fmt: skip
-    g.add_argument("--azimuth", type=float, default=d.azimuth_deg, metavar="DEG",
-                   help="initial heading, clockwise from north")  # fmt: skip
-    g.add_argument("--survey-spacing", type=float, default=d.survey_spacing, metavar="M",
-                   help="distance between surveyed rail points")  # fmt: skip
-    g.add_argument("--survey-noise", type=float, default=d.survey_sigma, metavar="M",
-                   help="1σ survey noise per axis")  # fmt: skip
-    g.add_argument("--landmarks", type=int, default=d.landmarks, metavar="N",
-                   help="reflective targets beside the track")  # fmt: skip
-    g.add_argument("--landmark-span", type=float, nargs=2, default=None, metavar=("FROM", "TO"),
-                   help="track distances between which the targets stand (default: the "
-                   "forward run's span; give the main run's for a calibration run)")  # fmt: skip
-    g.add_argument("--landmark-noise", type=float, default=d.landmark_sigma, metavar="M",
-                   help="1σ noise of the surveyed target coordinates per axis")  # fmt: skip
-    g.add_argument("--survey-model", choices=SURVEY_MODELS, default=d.survey_model,
-                   help="independent: each rail point its own error (--survey-noise); trolley: "
-                   "a common station error shared by both rails plus a rail-to-rail "
-                   "error")  # fmt: skip
-    g.add_argument("--survey-common-noise", type=float, default=d.survey_common_sigma,
-                   metavar="M", help="trolley model: 1σ per axis of the common station "
-                   "error")  # fmt: skip
-    g.add_argument("--survey-rail-noise", type=float, default=d.survey_rail_sigma, metavar="M",
-                   help="trolley model: 1σ per axis of the rail-to-rail error")  # fmt: skip
+    )
+    g.add_argument(
+        "--azimuth",
+        type=float,
+        default=d.azimuth_deg,
+        metavar="DEG",
+        help="initial heading, clockwise from north",
+    )
+    g.add_argument(
+        "--survey-spacing",
+        type=float,
+        default=d.survey_spacing,
+        metavar="M",
+        help="distance between surveyed rail points",
+    )
+    g.add_argument(
+        "--survey-noise",
+        type=float,
+        default=d.survey_sigma,
+        metavar="M",
+        help="1σ survey noise per axis",
+    )
+    g.add_argument(
+        "--landmarks",
+        type=int,
+        default=d.landmarks,
+        metavar="N",
+        help="reflective targets beside the track",
+    )
+    g.add_argument(
+        "--landmark-span",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("FROM", "TO"),
+        help="track distances between which the targets stand (default: the "
+        "forward run's span; give the main run's for a calibration run)",
+    )
+    g.add_argument(
+        "--landmark-noise",
+        type=float,
+        default=d.landmark_sigma,
+        metavar="M",
+        help="1σ noise of the surveyed target coordinates per axis",
+    )
+    g.add_argument(
+        "--survey-model",
+        choices=SURVEY_MODELS,
+        default=d.survey_model,
+        help="independent: each rail point its own error (--survey-noise); trolley: "
+        "a common station error shared by both rails plus a rail-to-rail "
+        "error",
+    )
+    g.add_argument(
+        "--survey-common-noise",
+        type=float,
+        default=d.survey_common_sigma,
+        metavar="M",
+        help="trolley model: 1σ per axis of the common station error",
+    )
+    g.add_argument(
+        "--survey-rail-noise",
+        type=float,
+        default=d.survey_rail_sigma,
+        metavar="M",
+        help="trolley model: 1σ per axis of the rail-to-rail error",
+    )
     dg = p.add_argument_group(
         "design alignment (drive on a LandXML design instead of the analytic line)"
     )
-    dg.add_argument("--design", metavar="FILE", help="LandXML 1.2 design alignment, e.g. "
-                    "config/design_line.xml; --length, --gauge, --origin, --azimuth are then "
-                    "the design's")  # fmt: skip
+    dg.add_argument(
+        "--design",
+        metavar="FILE",
+        help="LandXML 1.2 design alignment, e.g. "
+        "config/design_line.xml; --length, --gauge, --origin, --azimuth are then "
+        "the design's",
+    )
     dg.add_argument("--alignment", metavar="NAME", help="name or id of the alignment in FILE")
     dg.add_argument("--crs", metavar="CRS", help="the design's CRS when the file names none")
-    dg.add_argument("--geoid-undulation", type=float, metavar="M",
-                    help="explicit N (ellipsoidal = orthometric + N) when the geoid grid is "
-                    "not installed")  # fmt: skip
-    dg.add_argument("--rail-head-distance", type=float, metavar="M",
-                    help="distance between the rail-head centre lines (default 1.5)")  # fmt: skip
-    dg.add_argument("--cant-pivot", choices=("low_rail", "centreline"),
-                    help="cant rotation axis (default low_rail)")  # fmt: skip
-    dg.add_argument("--design-track-output", metavar="FILE",
-                    help="track YAML (wrapper form) naming the design, with the surveyed "
-                    "landmarks (default: <BAG_DIR>_design_track.yaml)")  # fmt: skip
+    dg.add_argument(
+        "--geoid-undulation",
+        type=float,
+        metavar="M",
+        help="explicit N (ellipsoidal = orthometric + N) when the geoid grid is not installed",
+    )
+    dg.add_argument(
+        "--rail-head-distance",
+        type=float,
+        metavar="M",
+        help="distance between the rail-head centre lines (default 1.5)",
+    )
+    dg.add_argument(
+        "--cant-pivot",
+        choices=("low_rail", "centreline"),
+        help="cant rotation axis (default low_rail)",
+    )
+    dg.add_argument(
+        "--design-track-output",
+        metavar="FILE",
+        help="track YAML (wrapper form) naming the design, with the surveyed "
+        "landmarks (default: <BAG_DIR>_design_track.yaml)",
+    )
     r = p.add_argument_group("run and sensors")
-    r.add_argument("--run-seed", type=int, default=None, metavar="N",
-                   help="seed of the run's noise alone (default: from --seed); the survey "
-                   "stays that of --seed")  # fmt: skip
-    r.add_argument("--start-distance", type=float, default=d.start_distance, metavar="M",
-                   help="true left-rail distance of the start")  # fmt: skip
-    r.add_argument("--forward-distance", type=float, default=d.forward_distance, metavar="M",
-                   help="distance driven forward before returning")  # fmt: skip
+    r.add_argument(
+        "--run-seed",
+        type=int,
+        default=None,
+        metavar="N",
+        help="seed of the run's noise alone (default: from --seed); the survey "
+        "stays that of --seed",
+    )
+    r.add_argument(
+        "--start-distance",
+        type=float,
+        default=d.start_distance,
+        metavar="M",
+        help="true left-rail distance of the start",
+    )
+    r.add_argument(
+        "--forward-distance",
+        type=float,
+        default=d.forward_distance,
+        metavar="M",
+        help="distance driven forward before returning",
+    )
     r.add_argument("--speed", type=float, default=d.speed, metavar="M/S", help="cruise speed")
-    r.add_argument("--stop", type=float, default=d.stop_duration, metavar="S",
-                   help="stop at the far end")  # fmt: skip
+    r.add_argument(
+        "--stop", type=float, default=d.stop_duration, metavar="S", help="stop at the far end"
+    )
     r.add_argument("--rate", type=float, default=d.rate, metavar="HZ", help="encoder rate")
-    r.add_argument("--wheel-radius", type=float, default=d.wheel_radius, metavar="M",
-                   help="nominal wheel radius")  # fmt: skip
+    r.add_argument(
+        "--wheel-radius",
+        type=float,
+        default=d.wheel_radius,
+        metavar="M",
+        help="nominal wheel radius",
+    )
     r.add_argument("--ticks-per-revolution", type=int, default=d.ticks_per_revolution, metavar="N")
-    r.add_argument("--wheelbase", type=float, default=d.wheelbase, metavar="M",
-                   help="front-left to rear-left wheel")  # fmt: skip
-    r.add_argument("--radius-error", type=float, default=d.radius_error, metavar="REL",
-                   help="true radius = nominal × (1 + REL)")  # fmt: skip
-    r.add_argument("--slip", type=int, default=d.slip_episodes, metavar="N",
-                   help="random slip episodes (0: none)")  # fmt: skip
-    r.add_argument("--slip-max", type=float, default=d.slip_max, metavar="REL",
-                   help="largest relative slip in an episode")  # fmt: skip
-    r.add_argument("--range-noise", type=float, default=d.range_sigma, metavar="M",
-                   help="1σ LIDAR range noise of target detections")  # fmt: skip
-    r.add_argument("--fixes", type=int, default=d.fixes, metavar="N",
-                   help="GNSS fixes at the start, 1 Hz (0: none)")  # fmt: skip
-    r.add_argument("--tick-offset", type=int, default=d.tick_offset, metavar="N",
-                   help="tick counter value at zero angle (exercise 32-bit wrap)")  # fmt: skip
+    r.add_argument(
+        "--wheelbase",
+        type=float,
+        default=d.wheelbase,
+        metavar="M",
+        help="front-left to rear-left wheel",
+    )
+    r.add_argument(
+        "--radius-error",
+        type=float,
+        default=d.radius_error,
+        metavar="REL",
+        help="true radius = nominal × (1 + REL)",
+    )
+    r.add_argument(
+        "--slip",
+        type=int,
+        default=d.slip_episodes,
+        metavar="N",
+        help="random slip episodes (0: none)",
+    )
+    r.add_argument(
+        "--slip-max",
+        type=float,
+        default=d.slip_max,
+        metavar="REL",
+        help="largest relative slip in an episode",
+    )
+    r.add_argument(
+        "--range-noise",
+        type=float,
+        default=d.range_sigma,
+        metavar="M",
+        help="1σ LIDAR range noise of target detections",
+    )
+    r.add_argument(
+        "--fixes",
+        type=int,
+        default=d.fixes,
+        metavar="N",
+        help="GNSS fixes at the start, 1 Hz (0: none)",
+    )
+    r.add_argument(
+        "--tick-offset",
+        type=int,
+        default=d.tick_offset,
+        metavar="N",
+        help="tick counter value at zero angle (exercise 32-bit wrap)",
+    )
     p.add_argument(
-        "--regenerate-config", metavar="DIR", nargs="?", const="config", default=None,
+        "--regenerate-config",
+        metavar="DIR",
+        nargs="?",
+        const="config",
+        default=None,
         help=f"write the bundled {TRACK_NAME} and {PARAMS_NAME} (seed {DEMO_SEED}) into DIR "
         "and exit",
-    )  # fmt: skip
+    )
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     return p
 
@@ -297,19 +429,35 @@ def _parser() -> argparse.ArgumentParser:
 def config_from_args(a: argparse.Namespace) -> SimulationConfig:
     """The SimulationConfig the parsed command line asks for."""
     return SimulationConfig(
-        seed=a.seed, line_length=a.length, gauge=a.gauge, origin=tuple(a.origin),
-        azimuth_deg=a.azimuth, survey_spacing=a.survey_spacing, survey_sigma=a.survey_noise,
-        landmarks=a.landmarks, landmark_sigma=a.landmark_noise,
+        seed=a.seed,
+        line_length=a.length,
+        gauge=a.gauge,
+        origin=tuple(a.origin),
+        azimuth_deg=a.azimuth,
+        survey_spacing=a.survey_spacing,
+        survey_sigma=a.survey_noise,
+        landmarks=a.landmarks,
+        landmark_sigma=a.landmark_noise,
         landmark_span=None if a.landmark_span is None else tuple(a.landmark_span),
-        run_seed=a.run_seed, start_distance=a.start_distance,
-        forward_distance=a.forward_distance, speed=a.speed,
-        stop_duration=a.stop, rate=a.rate, wheel_radius=a.wheel_radius,
-        ticks_per_revolution=a.ticks_per_revolution, wheelbase=a.wheelbase,
-        radius_error=a.radius_error, slip_episodes=a.slip, slip_max=a.slip_max,
-        range_sigma=a.range_noise, fixes=a.fixes, tick_offset=a.tick_offset,
-        survey_model=a.survey_model, survey_common_sigma=a.survey_common_noise,
+        run_seed=a.run_seed,
+        start_distance=a.start_distance,
+        forward_distance=a.forward_distance,
+        speed=a.speed,
+        stop_duration=a.stop,
+        rate=a.rate,
+        wheel_radius=a.wheel_radius,
+        ticks_per_revolution=a.ticks_per_revolution,
+        wheelbase=a.wheelbase,
+        radius_error=a.radius_error,
+        slip_episodes=a.slip,
+        slip_max=a.slip_max,
+        range_sigma=a.range_noise,
+        fixes=a.fixes,
+        tick_offset=a.tick_offset,
+        survey_model=a.survey_model,
+        survey_common_sigma=a.survey_common_noise,
         survey_rail_sigma=a.survey_rail_noise,
-    )  # fmt: skip
+    )
 
 
 def design_options(a: argparse.Namespace) -> dict[str, Any]:
@@ -418,10 +566,11 @@ def run_cli(argv: Sequence[str]) -> int:
         n = sum(counts.values())
         print(
             f"wrote {out} ({n} messages, {run.info['duration_s']:.0f} s, seed {config.seed}), "
-            f"track {track_path}" + (f", params {params_path}" if params_path else "")
+            f"track {track_path}"
+            + (f", params {params_path}" if params_path else "")
             + (f", design track {design_path}" if design_path else "")
             + f"; start at s = {s0:.3f} m on the model"
-        )  # fmt: skip
+        )
     return 0
 
 
