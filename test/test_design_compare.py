@@ -42,8 +42,6 @@ def test_known_offsets_are_recovered(track) -> None:  # type: ignore[no-untyped-
     out = compare(track, sl, sr)
     for k, d in enumerate(out):
         got = np.column_stack([d.along, d.cross, d.vertical])
-        # the cross-section through the pair's midpoint turns with the cross deviations:
-        # second order, well under 0.1 mm
         np.testing.assert_allclose(got, dev[k], atol=2e-5)
     # stations increase with the design's and include the equation jump
     st = out[0].station
@@ -94,7 +92,14 @@ def test_cli_writes_csv_plot_summary(track, tmp_path: Path) -> None:  # type: ig
 
 def test_cli_help_and_errors(tmp_path: Path) -> None:
     r = _cli("--help")
-    assert r.returncode == 0 and "TRACK_DESIGN" in r.stdout and "rclpy" not in sys.modules
+    assert r.returncode == 0 and "TRACK_DESIGN" in r.stdout
+    probe = (
+        "import sys\nfrom rail_localization.nodes import compare_survey\n"
+        "try:\n    compare_survey.main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "print('ROS', 'rclpy' in sys.modules)"
+    )
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert "ROS False" in r.stdout
     r = _cli(str(CONFIG / "design_line.xml"), str(tmp_path / "none.yaml"))
     assert r.returncode == 2 and "geoid_undulation" in r.stderr  # heights never guessed
     assert len(r.stderr.strip().splitlines()) == 1
