@@ -3,7 +3,10 @@
 ``run(quick=False)`` returns metric -> value. Targets: a 20 km LandXML alignment loads
 (parse + dense sampling + model build) in <= 2 s; its rails within 1 mm of the design; the
 per-update cost (scalar position + tangent, a projection) within 1.5x of a survey-point
-model of the same line loaded in the same run (the baseline).
+model of the same line loaded in the same run (the baseline); (full run only) a bag
+simulated on the bundled design line, post-processed with the design, has a model floor
+<= 2 mm, reported beside its best method, the survey-point line's floor, and the best
+method with 10x more precise landmarks (what limits the localizer once the model is exact).
 Run alone: ``python -m bench.bench_design [--quick]``.
 """
 
@@ -61,6 +64,57 @@ def long_spec(length_km: float) -> object:
     return spec
 
 
+def postprocess_on_design(**noise: float) -> dict[str, float]:
+    """Simulate a trolley-surveyed run on the bundled design, post-process it with the design
+    model (Python API) and score it: design floor, best method, survey-point floor (m)."""
+    from rail_localization import replay
+    from rail_localization.design import load_design_alignment
+    from rail_localization.design.truth import DesignTruth
+    from rail_localization.nodes.simulate import write_bag, write_track_file
+    from rail_localization.params import settings_from_values
+    from rail_localization.simulation import SimulationConfig, simulate
+    from rail_localization.track import Landmark
+
+    cfg = Path(__file__).resolve().parents[1] / "config" / "design_line.xml"
+    design = load_design_alignment(cfg, geoid_undulation=N)
+    truth = DesignTruth(design)
+    c = SimulationConfig(
+        survey_model="trolley",
+        line_length=truth.left_length,
+        start_distance=100.0,
+        forward_distance=300.0,
+        **noise,  # type: ignore[arg-type]
+    )
+    run = simulate(c, alignment=truth)
+    sv = run.survey
+    lms = [Landmark(id=i, position=p) for i, p in zip(sv.landmark_ids, sv.landmarks, strict=True)]
+    track = design.build(landmarks=lms)
+    with tempfile.TemporaryDirectory() as tmp:
+        write_bag(run, Path(tmp) / "bag")
+        survey_path = write_track_file(run, Path(tmp) / "survey.yaml")
+        settings = settings_from_values(
+            dict(
+                track_file=str(survey_path),
+                wheel_radius=c.wheel_radius,
+                ticks_per_revolution=c.ticks_per_revolution,
+                wheelbase=c.wheelbase,
+                initial_track_distance=float(track.project(run.truth.positions[0])),
+            )
+        )
+        rep = replay.process_bag(Path(tmp) / "bag", Path(tmp) / "out", settings, track=track)
+        survey_floor = replay.model_floor_rms(
+            (run.truth.stamps, run.truth.positions, run.truth.quaternions),
+            load_track(survey_path),
+            settings.pipeline,
+        )
+    assert rep.summary is not None
+    return {
+        "floor": float(rep.summary["model_floor_rms_m"]),
+        "best": min(float(m["position_rms_m"]) for m in rep.summary["methods"].values()),
+        "survey_floor": float(survey_floor),
+    }
+
+
 def _per_call(fn, args, repeat: int) -> float:  # type: ignore[no-untyped-def]
     best = math.inf
     for _ in range(3):
@@ -115,6 +169,14 @@ def run(*, quick: bool = False) -> dict[str, float]:
     out["design_load_met"] = float(out["design_load_s"] <= 2.0 and km >= 20.0)
     out["design_rails_1mm_met"] = float(out["design_rail_max_error_mm"] <= 1.0)
     out["design_update_cost_met"] = float(t_design <= 1.5 * t_survey and t_dp <= 1.5 * t_sp)
+    if not quick:  # accuracy on the design line (about a minute per run)
+        r = postprocess_on_design()
+        out["design_e2e_floor_mm"] = r["floor"] * 1e3
+        out["design_e2e_best_mm"] = r["best"] * 1e3
+        out["design_e2e_survey_point_floor_mm"] = r["survey_floor"] * 1e3
+        out["design_e2e_floor_met"] = float(r["floor"] <= 0.002)
+        precise = postprocess_on_design(landmark_sigma=0.0005, range_sigma=0.001, angle_sigma=1e-4)
+        out["design_e2e_best_precise_landmarks_mm"] = precise["best"] * 1e3
     return out
 
 
