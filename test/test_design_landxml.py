@@ -71,6 +71,10 @@ def test_bundled_wrapper_loads_with_stationing() -> None:
     assert st.station(s_eq + 1.0) == pytest.approx(12051.0, abs=2e-3)
     with pytest.raises(TrackRangeError):
         st.s_at_station(12020.0)  # in the equation's gap
+    with pytest.raises(TrackRangeError):
+        st.s_at_station(9999.0)  # before the start
+    with pytest.raises(TrackRangeError):
+        st.station(track.length + 0.1)
     s = np.linspace(0.0, track.length, 50)
     np.testing.assert_allclose(st.s_at_station(st.station(s)), s, atol=1e-9)
     assert isinstance(st.station(1.0), float)

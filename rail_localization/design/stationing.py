@@ -54,8 +54,18 @@ class Stationing:
         return self.sta_start + np.interp(s, self._s, self._u)
 
     def station(self, s: ArrayLike) -> FloatArray | float:
-        """Stated design station (m) at left-rail track distance(s) ``s`` (m)."""
+        """Stated design station (m) at left-rail track distance(s) ``s`` (m).
+
+        Raises TrackRangeError for ``s`` outside ``[0, length]`` (1e-9 m tolerance).
+        """
         a = np.asarray(s, dtype=float)
+        flat = np.atleast_1d(a)
+        bad = ~np.isfinite(flat) | (flat < self._s[0] - 1e-9) | (flat > self._s[-1] + 1e-9)
+        if np.any(bad):
+            raise TrackRangeError(
+                f"track distance {float(flat[np.argmax(bad)])} m is outside the line"
+                f" [0, {self._s[-1]:.3f}] m"
+            )
         internal = self._internal(np.atleast_1d(a))
         k = np.clip(np.searchsorted(self._int0, internal, side="right") - 1, 0, len(self._int0) - 1)
         out = self._ahead[k] + (internal - self._int0[k])
@@ -80,7 +90,8 @@ class Stationing:
         if np.any(bad):
             raise TrackRangeError(
                 f"station {float(st[np.argmax(bad)])} m is not on this line (stations"
-                f" {self.station(self._s[0]):.3f} to {self.station(self._s[-1]):.3f} m)"
+                f" {self.station(float(self._s[0])):.3f} to"
+                f" {self.station(float(self._s[-1])):.3f} m)"
             )
         out = np.interp(u, self._u, self._s)
         return float(out[0]) if a.ndim == 0 else out
