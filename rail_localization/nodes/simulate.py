@@ -294,12 +294,12 @@ def _parser() -> argparse.ArgumentParser:
         help="trolley model: 1σ per axis of the rail-to-rail error",
     )
     dg = p.add_argument_group(
-        "design alignment (drive on a LandXML design instead of the analytic line)"
+        "design alignment (drive on a LandXML or IFC design instead of the analytic line)"
     )
     dg.add_argument(
         "--design",
         metavar="FILE",
-        help="LandXML 1.2 design alignment, e.g. "
+        help="LandXML 1.2 (.xml) or IFC 4.3 (.ifc) design alignment, e.g. "
         "config/design_line.xml; --length, --gauge, --origin, --azimuth are then "
         "the design's",
     )
