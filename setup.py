@@ -13,7 +13,10 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*.yaml") + glob("config/*.json")),
+        (
+            "share/" + package_name + "/config",
+            glob("config/*.yaml") + glob("config/*.json") + glob("config/*.xml"),
+        ),
     ],
     python_requires=">=3.10",
     install_requires=[
@@ -37,6 +40,7 @@ setup(
             "psutil>=5",
             "colcon-common-extensions>=0.3",
         ],
+        "ifc": ["ifcopenshell>=0.8"],
     },
     zip_safe=True,
     maintainer="rail_localization developers",
@@ -50,6 +54,7 @@ setup(
             "simulate = rail_localization.nodes.simulate:main",
             "track-info = rail_localization.nodes.track_info:main",
             "gnss-import = rail_localization.nodes.gnss_import:main",
+            "compare-survey = rail_localization.nodes.compare_survey:main",
         ],
     },
 )
