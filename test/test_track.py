@@ -13,12 +13,8 @@ from scipy.integrate import quad
 
 from rail_localization.errors import TrackRangeError
 from rail_localization.geodesy import geodetic_up
-from rail_localization.track import (
-    RailSpline,
-    TrackModel,
-    _closest_quintic,
-    track_from_points,
-)
+from rail_localization.track import RailSpline, TrackModel, track_from_points
+from rail_localization.track.projection import _closest_quintic
 
 FRAME = Frame()
 GAUGE = 1.5  # m between rail centre lines
@@ -192,8 +188,12 @@ def test_single_point_warm_start_and_jumps_agree_with_batch():
     batch = rs.closest(q)
     single = np.array([float(rs.closest(p).s) for p in q])
     np.testing.assert_allclose(single, batch.s, atol=1e-9)
-    guided = np.array([float(rs.closest(p, lam_guess=float(lam)).s) for p, lam in
-                       zip(q, batch.lam + 3.0, strict=True)])
+    guided = np.array(
+        [
+            float(rs.closest(p, lam_guess=float(lam)).s)
+            for p, lam in zip(q, batch.lam + 3.0, strict=True)
+        ]
+    )
     np.testing.assert_allclose(guided, batch.s, atol=1e-9)
 
 

@@ -15,13 +15,8 @@ from hypothesis import strategies as st
 
 from rail_localization.errors import TrackFileError
 from rail_localization.geodesy import ecef_to_lla, geodetic_up
-from rail_localization.track import (
-    Landmark,
-    _parse_yaml,
-    load_track,
-    track_from_points,
-    write_track,
-)
+from rail_localization.track import Landmark, load_track, track_from_points, write_track
+from rail_localization.track.trackfile import _parse_yaml
 
 FRAME = Frame()
 
@@ -93,7 +88,10 @@ def test_geographic_crs_gives_the_same_model(tmp_path: Path):
     lla_l, lla_r = ecef_to_lla(left), ecef_to_lla(right)
     f = tmp_path / "geo.yaml"
     write_track(
-        f, left=lla_l[:, [1, 0, 2]], right=lla_r[:, [1, 0, 2]], crs="EPSG:4979",
+        f,
+        left=lla_l[:, [1, 0, 2]],
+        right=lla_r[:, [1, 0, 2]],
+        crs="EPSG:4979",
         landmarks=[{"id": "A", "position": lla_l[5, [1, 0, 2]]}],
     )
     tr = load_track(f)
@@ -126,17 +124,18 @@ L_, R_ = GOOD, GOOD_R
 BAD_CASES = {
     "fewer than 4 points": (doc(left=L_[:3]), ["left_rail", "at least 4", "got 3"]),
     "2 numbers": (
-        doc(left=[*L_[:5], "[1.0, 2.0]", *L_[6:]]), ["left_rail", "point 5", "3 numbers"]
+        doc(left=[*L_[:5], "[1.0, 2.0]", *L_[6:]]),
+        ["left_rail", "point 5", "3 numbers"],
     ),
     "a string": (
-        doc(right=[*R_[:2], "[1.0, abc, 2.0]", *R_[3:]]), ["right_rail", "point 2", "3 numbers"]
+        doc(right=[*R_[:2], "[1.0, abc, 2.0]", *R_[3:]]),
+        ["right_rail", "point 2", "3 numbers"],
     ),
-    "1e5 is a string": (
-        doc(left=["[1e5, 0.0, 0.0]", *L_[1:]]), ["left_rail", "point 0", "1.0e+5"]
-    ),
+    "1e5 is a string": (doc(left=["[1e5, 0.0, 0.0]", *L_[1:]]), ["left_rail", "point 0", "1.0e+5"]),
     "NaN": (doc(left=[*L_[:4], "[.nan, 0.0, 0.0]", *L_[5:]]), ["left_rail", "point 4", "finite"]),
     "inf": (
-        doc(right=[*R_[:6], "[1.0, -.inf, 0.0]", *R_[7:]]), ["right_rail", "point 6", "finite"]
+        doc(right=[*R_[:6], "[1.0, -.inf, 0.0]", *R_[7:]]),
+        ["right_rail", "point 6", "finite"],
     ),
     "closer than 1 mm": (
         doc(left=[*L_[:3], "[2.0005, 0.04, 0.0]", *L_[3:]]),
@@ -149,9 +148,7 @@ BAD_CASES = {
         ["left_rail", "right_rail", "5%"],
     ),
     "missing key": ("crs: EPSG:4978\nleft_rail:\n" + pts_text(L_), ["right_rail", "missing"]),
-    "not a list": (
-        doc().replace("left_rail:\n", "left_rail: 3\nx_:\n", 1), ["left_rail", "list"]
-    ),
+    "not a list": (doc().replace("left_rail:\n", "left_rail: 3\nx_:\n", 1), ["left_rail", "list"]),
     "YAML does not parse": ("left_rail: [1, 2\nright_rail: ]", ["does not parse", "line"]),
     "not a mapping": ("- 1\n- 2\n", ["mapping"]),
     "bad landmark": (
@@ -159,8 +156,10 @@ BAD_CASES = {
         ["landmarks", "landmark 0", "T1"],
     ),
     "duplicate landmark": (
-        doc(extra="landmarks:\n  - {id: T1, position: [1.0, 2.0, 0.0]}\n"
-            "  - {id: T1, position: [3.0, 2.0, 0.0]}\n"),
+        doc(
+            extra="landmarks:\n  - {id: T1, position: [1.0, 2.0, 0.0]}\n"
+            "  - {id: T1, position: [3.0, 2.0, 0.0]}\n"
+        ),
         ["landmarks", "landmark 1", "duplicate"],
     ),
     "bad survey_sigma": (doc(extra="survey_sigma: -1.0\n"), ["survey_sigma", "positive"]),

@@ -10,7 +10,8 @@ from scipy.interpolate import make_smoothing_spline
 from rail_localization import simulation as sim
 from rail_localization.evaluation import Trajectory, model_floor
 from rail_localization.geodesy import geodetic_up
-from rail_localization.track import TrackModel, _reinsch, _ubre_lams, track_from_points
+from rail_localization.track import TrackModel, track_from_points
+from rail_localization.track.survey_smoothing import _reinsch, _ubre_lams
 
 FRAME = Frame()
 GAUGE = 1.5
@@ -59,8 +60,11 @@ def rails_of(c, cant, s):
 def test_smoothed_model_is_closer_to_the_truth(case, spacing, right_spacing, sigma):
     c, cant = case(spacing)
     s_l = np.linspace(0.0, c.length, round(c.length / spacing) + 1)
-    s_r = s_l if right_spacing is None else np.linspace(
-        0.0, c.length, round(c.length / right_spacing) + 1)
+    s_r = (
+        s_l
+        if right_spacing is None
+        else np.linspace(0.0, c.length, round(c.length / right_spacing) + 1)
+    )
     left, _ = rails_of(c, cant, s_l)
     _, right = rails_of(c, cant, s_r)
     sd = np.linspace(0.05 * c.length, 0.95 * c.length, 600)
@@ -130,8 +134,13 @@ def test_model_floor_on_the_simulated_survey_improves():
         for sig in (None, run.survey.sigma):
             tr = track_from_points(run.survey.left, run.survey.right, survey_sigma=sig)
             st[sig] = model_floor(tr, truth, wheelbase=1.0, base_link_offset=(0, 0, 0)).stats()
-        rows.append([st[k][m] for k in (None, run.survey.sigma)
-                     for m in ("position_rms_m", "orientation_max_deg")])
+        rows.append(
+            [
+                st[k][m]
+                for k in (None, run.survey.sigma)
+                for m in ("position_rms_m", "orientation_max_deg")
+            ]
+        )
     p_int, o_int, p_sm, o_sm = np.array(rows).T
     assert np.mean(p_sm) < 0.9 * np.mean(p_int), rows
     assert np.mean(o_sm) < 0.6 * np.mean(o_int), rows

@@ -1,0 +1,143 @@
+"""The track model (paper §2, §3.1): both rails, landmarks, left → right rail tables.
+
+Track distance ``s`` (m) is arc length along the left rail, 0 at its first point. The right
+rail is reached through tables sampled every ``TABLE_SPACING`` of ``s``: the right-rail arc
+length and λ of the right-rail point closest to ``left.position(s)``, as 1-D not-a-knot cubics
+(``right_s``, its slope ``right_rate``, and λ start guesses for ``right_closest``).
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import CubicSpline
+
+from rail_localization.track.constants import S_TOLERANCE, TABLE_SPACING
+from rail_localization.track.projection import RailProjection, RailSpline
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Landmark:
+    """A surveyed reflective target."""
+
+    id: str
+    position: FloatArray  # (3,) ECEF, m
+
+
+class _FastCubic:
+    """A 1-D CubicSpline with a pure-Python scalar path (bisect + Horner) for value and slope."""
+
+    def __init__(self, x: FloatArray, y: FloatArray):
+        self.spline = CubicSpline(x, y, bc_type="not-a-knot")
+        self.deriv = self.spline.derivative()
+        self._x = x.tolist()
+        self._c = np.ascontiguousarray(self.spline.c.T)
+        self._n = len(x) - 1
+
+    def value(self, v: float) -> float:
+        i = min(max(bisect_right(self._x, v) - 1, 0), self._n - 1)
+        a, b, c, d = self._c[i].tolist()
+        t = v - self._x[i]
+        return ((a * t + b) * t + c) * t + d
+
+    def slope(self, v: float) -> float:
+        i = min(max(bisect_right(self._x, v) - 1, 0), self._n - 1)
+        a, b, c, _ = self._c[i].tolist()
+        t = v - self._x[i]
+        return (3.0 * a * t + 2.0 * b) * t + c
+
+
+class TrackModel:
+    """Both rails of a track, landmarks, and the left → right rail distance mapping."""
+
+    def __init__(
+        self,
+        left: RailSpline,
+        right: RailSpline,
+        *,
+        landmarks: Sequence[Landmark] = (),
+        survey_sigma: float | None = None,
+        source: str = "<memory>",
+    ):
+        """Assemble a model from two rails (see ``track_from_points`` for validated input)."""
+        self.left = left
+        self.right = right
+        self.landmarks: tuple[Landmark, ...] = tuple(landmarks)
+        self.survey_sigma = survey_sigma
+        self.source = source
+        self.length = left.length
+        n = max(left.n_segments + 1, math.ceil(left.length / TABLE_SPACING) + 1)
+        grid = np.linspace(0.0, left.length, n)
+        proj = right.closest(left.position(grid))
+        self._right_s = _FastCubic(grid, np.asarray(proj.s, dtype=float))
+        self._right_lam = _FastCubic(grid, np.asarray(proj.lam, dtype=float))
+        if self.landmarks:
+            pos = np.array([lm.position for lm in self.landmarks], dtype=float)
+            self.landmark_s: FloatArray = np.asarray(left.project(pos), dtype=float)
+        else:
+            self.landmark_s = np.zeros(0)
+
+    def position(self, s: ArrayLike) -> FloatArray:
+        """Left-rail ECEF point (m) at track distance s (m): float → (3,), array → (N, 3)."""
+        return self.left.position(s)
+
+    def tangent(self, s: ArrayLike) -> FloatArray:
+        """Left-rail unit tangent at track distance s (m): float → (3,), array → (N, 3)."""
+        return self.left.tangent(s)
+
+    def project(self, points: ArrayLike) -> Any:
+        """Track distance (m) of the closest left-rail point: (3,) → float, (N, 3) → (N,)."""
+        return self.left.project(points)
+
+    def project_full(self, points: ArrayLike) -> RailProjection:
+        """Closest left-rail point with segment, λ, distance and lateral/vertical offsets."""
+        return self.left.closest(points)
+
+    def contains(self, s: ArrayLike) -> bool | NDArray[np.bool_]:
+        """Whether track distances (m) lie within [0, length] (1e-9 m tolerance)."""
+        return self.left.contains(s)
+
+    def _check(self, s: ArrayLike) -> FloatArray:
+        a = np.asarray(s, dtype=float)
+        ok = self.left.contains(a)
+        if not np.all(ok) or not np.all(np.isfinite(a)):
+            bad = a[~np.asarray(ok)] if a.ndim else a
+            raise self.left.range_error(bad.ravel()[0] if bad.size else a)
+        return np.clip(a, 0.0, self.length)
+
+    def _scalar(self, s: float) -> float:
+        if not -S_TOLERANCE <= s <= self.length + S_TOLERANCE:
+            raise self.left.range_error(s)
+        return min(max(s, 0.0), self.length)
+
+    def right_s(self, s_left: ArrayLike) -> Any:
+        """Right-rail arc length (m) of the right-rail point closest to left.position(s_left)."""
+        if isinstance(s_left, (float, int)):
+            return self._right_s.value(self._scalar(float(s_left)))
+        a = self._check(s_left)
+        if a.ndim == 0:
+            return self._right_s.value(float(a))
+        return np.asarray(self._right_s.spline(a), dtype=float)
+
+    def right_rate(self, s_left: ArrayLike) -> Any:
+        """d right_s / d s_left (≈ 1 ± gauge × curvature): right increment = rate × left one."""
+        if isinstance(s_left, (float, int)):
+            return self._right_s.slope(self._scalar(float(s_left)))
+        a = self._check(s_left)
+        if a.ndim == 0:
+            return self._right_s.slope(float(a))
+        return np.asarray(self._right_s.deriv(a), dtype=float)
+
+    def right_closest(self, s_left: float, point: ArrayLike) -> RailProjection:
+        """Closest right-rail point to one (3,) ECEF point near the left-rail point at s_left
+        (λ table as the initial guess: no tree search)."""
+        guess = self._right_lam.value(self._scalar(float(s_left)))
+        return self.right.closest(point, lam_guess=guess)

@@ -1,0 +1,311 @@
+"""Closest rail point (paper Algorithm 1): k-d tree start points, Newton on d(d²)/dλ.
+
+Start points come from a k-d tree (``scipy.spatial.cKDTree``) over samples every
+<= ``SAMPLE_SPACING`` of λ: coarse on purpose, a small tree stays in cache so long lines
+project as fast as short ones. A scalar Newton (warm-started from the previous query) serves
+single points; batches run a vectorised Newton in chunks ordered along the rail. Where Newton
+leaves the basin of its start, the paper's exact quintic on the neighbouring segments decides.
+`RailSpline` = `spline.ArcLengthSpline` + the tree, the samples and these queries.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from rail_localization.errors import RailLocalizationError
+from rail_localization.geodesy import geodetic_sincos, geodetic_up
+from rail_localization.track.constants import CHUNK, NEWTON_TOLERANCE, SAMPLE_SPACING
+from rail_localization.track.spline import ArcLengthSpline
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RailProjection:
+    """Closest rail points: fields (N,) / (N, 3), or numpy scalars / (3,) for a single point."""
+
+    s: Any  # arc length of the closest rail point along this rail, m
+    segment: Any  # int, spline segment index (knots[segment] <= lam <= knots[segment + 1])
+    lam: Any  # spline parameter λ of the closest point, m
+    point: FloatArray  # closest point, ECEF, m
+    distance: Any  # Euclidean distance query → closest point, m
+    lateral: Any  # offset along up × tangent (+ left of increasing s), m
+    vertical: Any  # offset along the geodetic up (WGS84 normal) at the closest point, m
+
+
+class RailSpline(ArcLengthSpline):
+    """One rail: the arc-length spline of `spline` plus closest-point queries (k-d tree starts)."""
+
+    def __init__(
+        self, points: ArrayLike, *, name: str = "rail", origin: ArrayLike | None = None
+    ) -> None:
+        """Build the spline through (N, 3) ECEF points (m), N >= 4, distinct consecutive points,
+        and the k-d tree over samples every <= SAMPLE_SPACING in λ (projection start points)."""
+        super().__init__(points, name=name, origin=origin)
+        knots, h = self.knots, self.knot_spacing
+        self._warm: tuple[float, float, float, float, int, float] | None = None
+        # ^ last single-point answer (x, y, z, distance, segment, t)
+        n_samp = max(2, math.ceil(knots[-1] / SAMPLE_SPACING) + 1)
+        lam_s = np.linspace(0.0, knots[-1], n_samp)
+        seg = np.clip(np.searchsorted(knots, lam_s, side="right") - 1, 0, self.n_segments - 1)
+        t = lam_s - knots[seg]
+        self._sample_seg = seg
+        self._sample_t = t
+        self._sample_lam = knots[seg] + t
+        self._sample_d1 = self._eval(seg, t, 1)
+        self._sample_hmax = np.maximum(h[seg], 2.0 * SAMPLE_SPACING)
+        self._tree = cKDTree(self._eval(seg, t, 0))
+
+    def closest(self, points: ArrayLike, *, lam_guess: float | None = None) -> RailProjection:
+        """Closest rail point of (3,) or (N, 3) ECEF points (m) (paper Algorithm 1).
+
+        Start points come from a k-d tree over samples every <= 5 m of the rail, refined by Newton
+        on d(d²)/dλ across segments, clamped to the model. A single point may pass ``lam_guess``
+        (λ near the answer) to skip the tree; otherwise a single point within 1 m of the
+        previous single-point query warm-starts from its answer (valid unless another part of
+        the rail passes that close, which a track does not).
+        """
+        p = np.asarray(points, dtype=float)
+        if p.ndim == 1:
+            if p.shape != (3,) or not all(math.isfinite(v) for v in p.tolist()):
+                raise RailLocalizationError(f"expected a finite (3,) ECEF point, got {p!r}")
+            return self._closest_one(p, lam_guess)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise RailLocalizationError(f"expected (N, 3) ECEF points, got shape {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise RailLocalizationError("points must be finite")
+        seg, lam, P, D1, x = self._closest_batch(p)
+        return self._projection_batch(seg, lam, P, D1, x)
+
+    def project(self, points: ArrayLike) -> Any:
+        """Arc length (m) of the closest rail point: (3,) → float, (N, 3) → (N,)."""
+        p = np.asarray(points, dtype=float)
+        if p.ndim == 1:
+            return float(self.closest(p).s)
+        if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+            raise RailLocalizationError(f"expected finite (N, 3) ECEF points, got {p.shape}")
+        out = np.empty(len(p))
+        order = self._spatial_order(p) if len(p) > CHUNK else np.arange(len(p))
+        for i in range(0, len(p), CHUNK):
+            idx = order[i : i + CHUNK]
+            seg, lam, _, _, _ = self._closest_chunk(p[idx])
+            out[idx] = self.s_knots[seg] + self._partial_batch(seg, lam - self.knots[seg])
+        return out
+
+    def _newton_one(
+        self, x: float, y: float, z: float, lam: float
+    ) -> tuple[int, float, float, tuple[float, float, float, float, float, float]]:
+        """Scalar Newton on g(λ) = (P - x)·P' from λ (local frame).
+
+        Returns (segment, t, squared distance, (P, P') at the answer)."""
+        end = self.lam_end
+        for _ in range(60):
+            i, t = self._locate_lam(lam)
+            a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._C12[i].tolist()
+            X = ((a0 * t + b0) * t + c0) * t + d0
+            Y = ((a1 * t + b1) * t + c1) * t + d1
+            Z = ((a2 * t + b2) * t + c2) * t + d2
+            px = (3.0 * a0 * t + 2.0 * b0) * t + c0
+            py = (3.0 * a1 * t + 2.0 * b1) * t + c1
+            pz = (3.0 * a2 * t + 2.0 * b2) * t + c2
+            rx, ry, rz = X - x, Y - y, Z - z
+            g = rx * px + ry * py + rz * pz
+            n1 = px * px + py * py + pz * pz
+            gp = (
+                n1
+                + rx * (6.0 * a0 * t + 2.0 * b0)
+                + ry * (6.0 * a1 * t + 2.0 * b1)
+                + rz * (6.0 * a2 * t + 2.0 * b2)
+            )
+            if gp < 0.1 * n1:
+                gp = n1  # Gauss–Newton where d² is not convex: always a descent direction
+            hmax = max(self._h_l[i], 2.0 * SAMPLE_SPACING)
+            step = min(max(-g / gp, -hmax), hmax)
+            new = min(max(lam + step, 0.0), end)
+            if abs(new - lam) < NEWTON_TOLERANCE:
+                break
+            lam = new
+        return i, t, rx * rx + ry * ry + rz * rz, (X, Y, Z, px, py, pz)
+
+    def _closest_one(self, p: FloatArray, lam_guess: float | None) -> RailProjection:
+        o = self._o
+        x, y, z = float(p[0]) - o[0], float(p[1]) - o[1], float(p[2]) - o[2]
+        warm = self._warm
+        result = None
+        if lam_guess is not None:
+            result = self._newton_one(x, y, z, min(max(float(lam_guess), 0.0), self.lam_end))
+        elif warm is not None:
+            wx, wy, wz, wd, wi, wt = warm
+            delta = math.sqrt((x - wx) ** 2 + (y - wy) ** 2 + (z - wz) ** 2)
+            if delta <= 1.0:
+                result = self._newton_one(x, y, z, self._knots_l[wi] + wt)
+                if math.sqrt(result[2]) > wd + delta + 1e-9:  # not the global minimum: search
+                    result = None
+        if result is None:
+            d_sample, k = self._tree.query((x, y, z))
+            k = int(k)
+            lam0 = self._knots_l[int(self._sample_seg[k])] + float(self._sample_t[k])
+            result = self._newton_one(x, y, z, lam0)
+            if result[2] > d_sample * d_sample + 1e-12:  # Newton left the basin: exact fallback
+                i, t, _ = _closest_quintic(self, np.array([x, y, z]), int(self._sample_seg[k]))
+                P = self._point_deriv(i, t)
+                result = (i, t, (P[0] - x) ** 2 + (P[1] - y) ** 2 + (P[2] - z) ** 2, P)
+        i, t, d2, (X, Y, Z, dx, dy, dz) = result
+        self._warm = (x, y, z, math.sqrt(d2), i, t)
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
+        tx, ty, tz = dx / n, dy / n, dz / n
+        gx, gy, gz = X + o[0], Y + o[1], Z + o[2]
+        sp, cp, sl, cl = geodetic_sincos(gx, gy, gz)
+        ux, uy, uz = cp * cl, cp * sl, sp
+        lx, ly, lz = uy * tz - uz * ty, uz * tx - ux * tz, ux * ty - uy * tx
+        ln = math.sqrt(lx * lx + ly * ly + lz * lz)
+        rx, ry, rz = x - X, y - Y, z - Z
+        return RailProjection(
+            s=np.float64(self._s_knots_l[i] + self._partial(self._Q[i].tolist(), t)),
+            segment=i,
+            lam=np.float64(self._knots_l[i] + t),
+            point=np.array([gx, gy, gz]),
+            distance=np.float64(math.sqrt(d2)),
+            lateral=np.float64((rx * lx + ry * ly + rz * lz) / ln),
+            vertical=np.float64(rx * ux + ry * uy + rz * uz),
+        )
+
+    def _closest_batch(
+        self, p: FloatArray
+    ) -> tuple[NDArray[np.intp], FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Chunks of _closest_chunk: small temporaries stay in cache and in the heap."""
+        if len(p) <= CHUNK:
+            return self._closest_chunk(p)
+        order = self._spatial_order(p)
+        parts = [self._closest_chunk(p[order[i : i + CHUNK]]) for i in range(0, len(p), CHUNK)]
+        seg, lam, P, D1, x = (np.concatenate(z) for z in zip(*parts, strict=True))
+        inv = np.empty_like(order)
+        inv[order] = np.arange(len(order))
+        return seg[inv], lam[inv], P[inv], D1[inv], x[inv]
+
+    def _spatial_order(self, p: FloatArray) -> NDArray[np.intp]:
+        """Order of points along the rail's widest axis: chunks then touch nearby parts of the
+        tree and of the coefficient table (cache-friendly on long lines)."""
+        span = self._tree.maxes - self._tree.mins
+        return np.argsort(p[:, int(np.argmax(span))], kind="stable")
+
+    def _closest_chunk(
+        self, p: FloatArray
+    ) -> tuple[NDArray[np.intp], FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Vectorised Newton from the nearest sample; returns seg, λ, P, P' (local), x (local)."""
+        x = p - self.origin
+        d_sample, k = self._tree.query(x)
+        knots, end = self.knots, self.lam_end
+        # one Gauss–Newton step on the sample's tangent gives Newton a close start
+        D = self._sample_d1[k]
+        g0 = np.einsum("ij,ij->i", x - self._tree.data[k], D) / np.einsum("ij,ij->i", D, D)
+        hmax = self._sample_hmax[k]
+        lam = np.clip(self._sample_lam[k] + np.clip(g0, -hmax, hmax), 0.0, end)
+        seg = np.clip(np.searchsorted(knots, lam, side="right") - 1, 0, self.n_segments - 1)
+        xs, ys, zs = x[:, 0].copy(), x[:, 1].copy(), x[:, 2].copy()
+        act = np.arange(len(x))
+        for it in range(60):
+            if act.size == 0:
+                break
+            sa = seg[act] if it else seg
+            la = lam[act] if it else lam.copy()
+            t = la - knots[sa]
+            C = self._C12[sa]
+            g = np.zeros_like(t)
+            n1 = np.zeros_like(t)
+            curv = np.zeros_like(t)
+            for ax, q in enumerate((xs, ys, zs)):
+                a, b, c, d = C[:, ax], C[:, 3 + ax], C[:, 6 + ax], C[:, 9 + ax]
+                r = ((a * t + b) * t + c) * t + d - (q[act] if it else q)
+                d1 = (3.0 * a * t + 2.0 * b) * t + c
+                g += r * d1
+                n1 += d1 * d1
+                curv += r * (6.0 * a * t + 2.0 * b)
+            gp = n1 + curv
+            newton = gp >= 0.1 * n1
+            gp = np.where(newton, gp, n1)
+            hm = np.maximum(self._h[sa], 2.0 * SAMPLE_SPACING)
+            step = np.clip(-g / gp, -hm, hm)
+            new = np.clip(la + step, 0.0, end)
+            lam[act] = new
+            moved = np.flatnonzero((new < knots[sa]) | (new > knots[sa + 1]))
+            if moved.size:
+                m = act[moved]
+                seg[m] = np.clip(
+                    np.searchsorted(knots, lam[m], side="right") - 1, 0, self.n_segments - 1
+                )
+            # Newton converges quadratically (error after a step ~ κ step²): a Newton step under
+            # 1e-6 m leaves < 1e-11 m; Gauss–Newton steps converge linearly, so they must be tiny
+            tol = np.where(newton & (step == new - la), 1e-6, NEWTON_TOLERANCE)
+            act = act[np.abs(new - la) >= tol]
+        t = lam - knots[seg]
+        P = self._eval(seg, t, 0)
+        D1 = self._eval(seg, t, 1)
+        dist2 = np.einsum("ij,ij->i", P - x, P - x)
+        bad = np.flatnonzero(dist2 > d_sample**2 + 1e-12)
+        for j in bad:  # Newton left the basin of the nearest sample (rare): exact fallback
+            i, tj, _ = _closest_quintic(self, x[j], int(self._sample_seg[k[j]]))
+            seg[j], lam[j] = i, knots[i] + tj
+            P[j] = self._eval(np.array([i]), np.array([tj]), 0)[0]
+            D1[j] = self._eval(np.array([i]), np.array([tj]), 1)[0]
+        return seg, lam, P, D1, x
+
+    def _projection_batch(
+        self,
+        seg: NDArray[np.intp],
+        lam: FloatArray,
+        P: FloatArray,
+        D1: FloatArray,
+        x: FloatArray,
+    ) -> RailProjection:
+        s = self.s_knots[seg] + self._partial_batch(seg, lam - self.knots[seg])
+        point = P + self.origin
+        T = D1 / np.linalg.norm(D1, axis=1, keepdims=True)
+        up = geodetic_up(point)
+        left = np.cross(up, T)
+        left /= np.linalg.norm(left, axis=1, keepdims=True)
+        r = x - P
+        return RailProjection(
+            s=s,
+            segment=seg,
+            lam=lam,
+            point=point,
+            distance=np.linalg.norm(r, axis=1),
+            lateral=np.einsum("ij,ij->i", r, left),
+            vertical=np.einsum("ij,ij->i", r, up),
+        )
+
+
+def _closest_quintic(rail: RailSpline, x: FloatArray, seg: int) -> tuple[int, float, float]:
+    """Paper's exact solution on segments seg-1..seg+1: real roots of the quintic d(d²)/dλ = 0,
+    plus the segment ends (domain check); x in the rail's local frame. Returns (seg, t, d²)."""
+    best = (seg, 0.0, math.inf)
+    for i in range(max(seg - 1, 0), min(seg + 2, rail.n_segments)):
+        a, b, c, d = rail.coefficients[i]
+        h = float(rail.knot_spacing[i])
+        e = d - x
+        # (P - x)·P' with P = a t³ + b t² + c t + e, P' = 3a t² + 2b t + c
+        coeffs = [
+            3 * a @ a,
+            5 * a @ b,
+            4 * a @ c + 2 * b @ b,
+            3 * a @ e + 3 * b @ c,
+            2 * b @ e + c @ c,
+            c @ e,
+        ]
+        roots = np.roots(coeffs)
+        cand = [0.0, h] + [
+            float(r.real) for r in roots if abs(r.imag) < 1e-9 * max(1.0, h) and 0 <= r.real <= h
+        ]
+        for t in cand:
+            P = ((a * t + b) * t + c) * t + e
+            d2 = float(P @ P)
+            if d2 < best[2]:
+                best = (i, t, d2)
+    return best

@@ -1,0 +1,372 @@
+"""One rail as a spline (paper §2, eq. 1–5, 10–11): not-a-knot cubic per ECEF axis over λ.
+
+λ = cumulative chord length; the spline is ``scipy.interpolate.CubicSpline`` in a local frame
+(ECEF minus an origin, for round-off). Arc length ``s`` (m) comes from a per-segment
+Gauss–Legendre table whose order is chosen until the segment lengths converge; s → λ is a
+safeguarded Newton bracketed by the segment's knots. Scalar calls take a pure-Python fast path
+(Horner on the spline's coefficients, bisection on the knots); array calls are vectorised numpy.
+All positions are ECEF (EPSG:4978), metres. `projection.RailSpline` adds closest points.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from bisect import bisect_right
+from typing import Any
+
+import numpy as np
+from numpy.polynomial.legendre import leggauss
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import CubicSpline
+
+from rail_localization.errors import RailLocalizationError, TrackFileError, TrackRangeError
+from rail_localization.track.constants import NEWTON_TOLERANCE, S_TOLERANCE
+
+FloatArray = NDArray[np.float64]
+
+_GL_ORDERS = (4, 6, 8, 12, 16, 24, 32, 48, 64)
+
+
+def _gl_rule(order: int) -> tuple[FloatArray, FloatArray]:
+    """Gauss–Legendre nodes and weights mapped to [0, 1] (weights sum to 1)."""
+    x, w = leggauss(order)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def qpoly(Q: FloatArray, u: FloatArray) -> FloatArray:
+    """|dP/dλ|² (quartic, coefficients highest first per row of Q) at local parameters u."""
+    return (((Q[..., 0] * u + Q[..., 1]) * u + Q[..., 2]) * u + Q[..., 3]) * u + Q[..., 4]
+
+
+class ArcLengthSpline:
+    """One rail: not-a-knot cubic spline per ECEF axis over λ = cumulative chord (m)."""
+
+    def __init__(self, points: ArrayLike, *, name: str = "rail", origin: ArrayLike | None = None):
+        """Build the spline through (N, 3) ECEF points (m), N >= 4, distinct consecutive points."""
+        p = np.asarray(points, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 4:
+            raise TrackFileError(f"{name}: expected >= 4 points of shape (N, 3), got {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise TrackFileError(f"{name}: points must be finite")
+        self.name = name
+        self.origin: FloatArray = (p[0] if origin is None else np.asarray(origin, float)).copy()
+        self._o = tuple(float(v) for v in self.origin)
+        local = p - self.origin
+        chords = np.linalg.norm(np.diff(local, axis=0), axis=1)
+        if np.any(chords <= 0.0):
+            i = int(np.argmin(chords))
+            raise TrackFileError(f"{name}: points {i} and {i + 1} coincide")
+        knots = np.concatenate([[0.0], np.cumsum(chords)])
+        self._spline = CubicSpline(knots, local, axis=0, bc_type="not-a-knot")
+        n_seg = len(knots) - 1
+        C = np.ascontiguousarray(self._spline.c.transpose(1, 0, 2))  # (n_seg, 4, 3): a b c d
+        C.setflags(write=False)
+        self.coefficients: FloatArray = C  # read-only (n_seg, 4, 3): a, b, c, d of each segment
+        self._C12 = C.reshape(n_seg, 12)
+        self._rows: list[tuple[float, ...]] = [tuple(r) for r in self._C12.tolist()]
+        a, b, c = C[:, 0], C[:, 1], C[:, 2]
+
+        def dot(u: FloatArray, v: FloatArray) -> FloatArray:
+            return np.einsum("ij,ij->i", u, v)
+
+        # |P'(t)|² with P'(t) = 3a t² + 2b t + c, as a quartic in t = λ - λ_i
+        self._Q = np.ascontiguousarray(
+            np.stack(
+                [
+                    9 * dot(a, a),
+                    12 * dot(a, b),
+                    4 * dot(b, b) + 6 * dot(a, c),
+                    4 * dot(b, c),
+                    dot(c, c),
+                ],
+                axis=1,
+            )
+        )
+        h = np.diff(knots)
+        self.gl_order, seg_len = self._choose_order(h)
+        self._gx, self._gw = _gl_rule(self.gl_order)
+        self._gl_pairs = tuple(zip(self._gx.tolist(), self._gw.tolist(), strict=True))
+        self.knots: FloatArray = knots
+        self.s_knots: FloatArray = np.concatenate([[0.0], np.cumsum(seg_len)])
+        self.length = float(self.s_knots[-1])
+        self.lam_end = float(knots[-1])
+        self.n_segments = n_seg
+        h.setflags(write=False)
+        self.knot_spacing: FloatArray = h  # read-only (n_seg,): λ length of each segment, m
+        self._h = h
+        self._seg_len = seg_len
+        self._knots_l: list[float] = knots.tolist()
+        self._s_knots_l: list[float] = self.s_knots.tolist()
+        self._h_l: list[float] = h.tolist()
+        self._len_l: list[float] = seg_len.tolist()
+        self._cache: tuple[float, int, float] = (math.nan, 0, 0.0)  # last (s, segment, t)
+
+    # ---------------------------------------------------------------- internals
+    def _choose_order(self, h: FloatArray) -> tuple[int, FloatArray]:
+        """Smallest Gauss–Legendre order whose segment lengths agree with the next order."""
+        prev: FloatArray | None = None
+        prev_order = _GL_ORDERS[0]
+        for order in _GL_ORDERS:
+            x, w = _gl_rule(order)
+            q = qpoly(self._Q[:, None, :], h[:, None] * x[None, :])
+            L = h * (np.sqrt(np.maximum(q, 0.0)) @ w)
+            if prev is not None and np.all(np.abs(L - prev) <= 1e-14 * h + 1e-15):
+                return prev_order, prev
+            prev, prev_order = L, order
+        assert prev is not None
+        warnings.warn(f"{self.name}: arc length quadrature did not converge", stacklevel=3)
+        return prev_order, prev
+
+    def _eval(self, seg: NDArray[np.intp], t: FloatArray, nu: int) -> FloatArray:
+        """ν-th λ-derivative of the local-frame spline at (segment, t = λ - λ_seg), (N, 3)."""
+        C = self.coefficients[seg]
+        a, b, c, d = C[:, 0], C[:, 1], C[:, 2], C[:, 3]
+        tt = t[:, None]
+        if nu == 0:
+            return ((a * tt + b) * tt + c) * tt + d
+        if nu == 1:
+            return (3.0 * a * tt + 2.0 * b) * tt + c
+        return 6.0 * a * tt + 2.0 * b
+
+    def _partial(self, q: list[float], t: float) -> float:
+        """Arc length from the segment start to t (scalar, Gauss–Legendre)."""
+        q0, q1, q2, q3, q4 = q
+        acc = 0.0
+        for x, w in self._gl_pairs:
+            u = t * x
+            v = (((q0 * u + q1) * u + q2) * u + q3) * u + q4
+            acc += w * math.sqrt(v if v > 0.0 else 0.0)
+        return acc * t
+
+    def _partial_batch(self, seg: NDArray[np.intp], t: FloatArray) -> FloatArray:
+        q = qpoly(self._Q[seg][:, None, :], t[:, None] * self._gx[None, :])
+        return t * (np.sqrt(np.maximum(q, 0.0)) @ self._gw)
+
+    def range_error(self, s: Any) -> TrackRangeError:
+        """The error for a track distance ``s`` (m) outside [0, length] of this rail."""
+        return TrackRangeError(
+            f"{self.name}: track distance {s} m is outside [0, {self.length!r}] m of the model"
+        )
+
+    def _check_s(self, s: FloatArray) -> FloatArray:
+        bad = (s < -S_TOLERANCE) | (s > self.length + S_TOLERANCE) | ~np.isfinite(s)
+        if np.any(bad):
+            raise self.range_error(s[bad][0])
+        return np.clip(s, 0.0, self.length)
+
+    def _seg_t(self, s: float) -> tuple[int, float]:
+        """Scalar s → (segment, t): safeguarded Newton bracketed by the segment's knots."""
+        cs, ci, ct = self._cache
+        if s == cs:
+            return ci, ct
+        if not -S_TOLERANCE <= s <= self.length + S_TOLERANCE:
+            raise self.range_error(s)
+        s = min(max(s, 0.0), self.length)
+        i = bisect_right(self._s_knots_l, s) - 1
+        i = min(max(i, 0), self.n_segments - 1)
+        ds = s - self._s_knots_l[i]
+        h = self._h_l[i]
+        L = self._len_l[i]
+        if ds <= 0.0:
+            t = 0.0
+        elif ds >= L:
+            t = h
+        else:
+            q = self._Q[i].tolist()
+            q0, q1, q2, q3, q4 = q
+            lo, hi = 0.0, h
+            t = ds * h / L
+            for _ in range(60):
+                f = self._partial(q, t) - ds
+                if f > 0.0:
+                    hi = t
+                else:
+                    lo = t
+                v = (((q0 * t + q1) * t + q2) * t + q3) * t + q4
+                tn = t - f / math.sqrt(v) if v > 0.0 else 0.5 * (lo + hi)
+                if not lo <= tn <= hi:
+                    tn = 0.5 * (lo + hi)
+                if abs(tn - t) < NEWTON_TOLERANCE:
+                    t = tn
+                    break
+                t = tn
+        self._cache = (s, i, t)
+        return i, t
+
+    def _seg_t_batch(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
+        """Vectorised s → (segment, t), same safeguarded Newton as the scalar path."""
+        s = self._check_s(s)
+        seg = np.clip(np.searchsorted(self.s_knots, s, side="right") - 1, 0, self.n_segments - 1)
+        ds = s - self.s_knots[seg]
+        h = self._h[seg]
+        L = self._seg_len[seg]
+        ds = np.clip(ds, 0.0, L)
+        t = ds * h / L
+        lo = np.zeros_like(t)
+        hi = h.copy()
+        act = np.flatnonzero((ds > 0.0) & (ds < L))
+        for _ in range(60):
+            if act.size == 0:
+                break
+            sa, ta = seg[act], t[act]
+            f = self._partial_batch(sa, ta) - ds[act]
+            pos = f > 0.0
+            hi[act] = np.where(pos, ta, hi[act])
+            lo[act] = np.where(pos, lo[act], ta)
+            v = np.sqrt(np.maximum(qpoly(self._Q[sa], ta), 1e-300))
+            tn = ta - f / v
+            mid = 0.5 * (lo[act] + hi[act])
+            tn = np.where((tn < lo[act]) | (tn > hi[act]), mid, tn)
+            t[act] = tn
+            act = act[np.abs(tn - ta) >= NEWTON_TOLERANCE]
+        return seg, t
+
+    def _point_deriv(self, i: int, t: float) -> tuple[float, float, float, float, float, float]:
+        """Local-frame position and dP/dλ at (segment, t), scalar Horner."""
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._rows[i]
+        return (
+            ((a0 * t + b0) * t + c0) * t + d0,
+            ((a1 * t + b1) * t + c1) * t + d1,
+            ((a2 * t + b2) * t + c2) * t + d2,
+            (3.0 * a0 * t + 2.0 * b0) * t + c0,
+            (3.0 * a1 * t + 2.0 * b1) * t + c1,
+            (3.0 * a2 * t + 2.0 * b2) * t + c2,
+        )
+
+    def _locate_lam(self, lam: float) -> tuple[int, float]:
+        i = bisect_right(self._knots_l, lam) - 1
+        i = min(max(i, 0), self.n_segments - 1)
+        return i, lam - self._knots_l[i]
+
+    # ------------------------------------------------------------------ public
+    def contains(self, s: ArrayLike) -> bool | NDArray[np.bool_]:
+        """Whether track distances (m) lie in [0, length] (within 1e-9 m)."""
+        a = np.asarray(s, dtype=float)
+        ok = (a >= -S_TOLERANCE) & (a <= self.length + S_TOLERANCE)
+        return bool(ok) if a.ndim == 0 else ok
+
+    def position(self, s: ArrayLike) -> FloatArray:
+        """ECEF point (m) at arc length s (m): float → (3,), array → (N, 3)."""
+        if np.ndim(s) == 0:
+            i, t = self._seg_t(float(s))  # type: ignore[arg-type]
+            x, y, z, _, _, _ = self._point_deriv(i, t)
+            o = self._o
+            return np.array([x + o[0], y + o[1], z + o[2]])
+        seg, tb = self._seg_t_batch(np.asarray(s, dtype=float).ravel())
+        return self._eval(seg, tb, 0) + self.origin
+
+    def tangent(self, s: ArrayLike) -> FloatArray:
+        """Unit tangent (towards increasing s) at arc length s (m): float → (3,), array → (N, 3)."""
+        if np.ndim(s) == 0:
+            return self.position_tangent(float(s))[1]  # type: ignore[arg-type]
+        seg, t = self._seg_t_batch(np.asarray(s, dtype=float).ravel())
+        d = self._eval(seg, t, 1)
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def position_tangent(self, s: float) -> tuple[FloatArray, FloatArray]:
+        """Fast scalar path: ECEF point (3,) and unit tangent (3,) at arc length s (m)."""
+        i, t = self._seg_t(float(s))
+        x, y, z, dx, dy, dz = self._point_deriv(i, t)
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
+        o = self._o
+        return np.array([x + o[0], y + o[1], z + o[2]]), np.array([dx / n, dy / n, dz / n])
+
+    def lam_of_s(self, s: ArrayLike) -> Any:
+        """Spline parameter λ (m) of arc length s (m); float → float, array → (N,)."""
+        if np.ndim(s) == 0:
+            i, t = self._seg_t(float(s))  # type: ignore[arg-type]
+            return self._knots_l[i] + t
+        seg, tb = self._seg_t_batch(np.asarray(s, dtype=float).ravel())
+        return self.knots[seg] + tb
+
+    def eval_local(self, lam: float) -> tuple[float, ...]:
+        """Scalar fast path at λ (no range check): P − origin, dP/dλ, d²P/dλ² as 9 floats
+        (x, y, z of each), by Horner on the spline's own coefficients (~1 µs)."""
+        i, t = self._locate_lam(lam)
+        a0, a1, a2, b0, b1, b2 = self._rows[i][:6]
+        return (
+            *self._point_deriv(i, t),
+            6.0 * a0 * t + 2.0 * b0,
+            6.0 * a1 * t + 2.0 * b1,
+            6.0 * a2 * t + 2.0 * b2,
+        )
+
+    def eval_local_batch(self, lam: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Vectorised :meth:`eval_local` (same arithmetic): P − origin, dP/dλ, d²P/dλ², (3, N)."""
+        i = np.clip(np.searchsorted(self.knots, lam, side="right") - 1, 0, self.n_segments - 1)
+        t = lam - self.knots[i]
+        out = np.empty((3, 3, len(t)))
+        C = self.coefficients
+        for ax in range(3):
+            a, b, c, d = (np.take(C[:, j, ax], i) for j in range(4))
+            out[0, ax] = ((a * t + b) * t + c) * t + d
+            out[1, ax] = (3.0 * a * t + 2.0 * b) * t + c
+            out[2, ax] = 6.0 * a * t + 2.0 * b
+        return out[0], out[1], out[2]
+
+    def eval_lam(self, lam: ArrayLike, nu: int = 0) -> FloatArray:
+        """ECEF point (``nu=0``, m) or ν-th λ-derivative of the spline at λ (m, clamped to
+        [0, λ_end]): (N,) → (N, 3). Vectorised; no arc-length inversion."""
+        a = np.clip(np.asarray(lam, dtype=float), 0.0, self.lam_end)
+        v = np.asarray(self._spline(a, nu), dtype=float)
+        return v + self.origin if nu == 0 else v
+
+    def s_of_lam(self, lam: ArrayLike) -> Any:
+        """Arc length s (m) at spline parameter λ (m); float → float, array → (N,)."""
+        a = np.asarray(lam, dtype=float)
+        bad = (a < -S_TOLERANCE) | (a > self.lam_end + S_TOLERANCE) | ~np.isfinite(a)
+        if np.any(bad):
+            raise TrackRangeError(
+                f"{self.name}: λ {a[bad][0] if a.ndim else a} outside [0, {self.lam_end!r}]"
+            )
+        if a.ndim == 0:
+            i, t = self._locate_lam(min(max(float(a), 0.0), self.lam_end))
+            return self._s_knots_l[i] + self._partial(self._Q[i].tolist(), t)
+        a = np.clip(a.ravel(), 0.0, self.lam_end)
+        seg = np.clip(np.searchsorted(self.knots, a, side="right") - 1, 0, self.n_segments - 1)
+        t = a - self.knots[seg]
+        return self.s_knots[seg] + self._partial_batch(seg, t)
+
+    def at_chord(self, s: float, distance: float, direction: int = -1) -> float:
+        """Arc length s' behind (direction -1) or ahead (+1) of s (m) whose point is ``distance``
+        m (Euclidean) from position(s). TrackRangeError if it would fall off the model."""
+        if direction not in (-1, 1):
+            raise RailLocalizationError(f"direction must be -1 or +1, got {direction!r}")
+        if not distance > 0.0:
+            raise RailLocalizationError(f"distance must be > 0 m, got {distance!r}")
+        i, t = self._seg_t(float(s))
+        x0, y0, z0, dx, dy, dz = self._point_deriv(i, t)
+        lam0 = self._knots_l[i] + t
+        # λ is close to arc length (chord parametrisation): start at λ0 ± distance / |P'|
+        lam = lam0 + direction * distance / math.sqrt(dx * dx + dy * dy + dz * dz)
+        end = self.lam_end
+        for _ in range(60):
+            lam = min(max(lam, 0.0), end)
+            j, u = self._locate_lam(lam)
+            x, y, z, dx, dy, dz = self._point_deriv(j, u)
+            rx, ry, rz = x - x0, y - y0, z - z0
+            r = math.sqrt(rx * rx + ry * ry + rz * rz)
+            if r == 0.0:
+                lam += direction * distance
+                continue
+            f = r - distance
+            fp = (rx * dx + ry * dy + rz * dz) / r
+            if fp * direction <= 0.0:  # chord not growing along direction: curled back
+                fp = direction * math.sqrt(dx * dx + dy * dy + dz * dz)
+            step = -f / fp
+            new = lam + step
+            if (new < 0.0 and lam == 0.0) or (new > end and lam == end):
+                raise TrackRangeError(
+                    f"{self.name}: no point {distance} m"
+                    f" {'ahead of' if direction > 0 else 'behind'} s = {s} m"
+                    f" within the model [0, {self.length!r}] m"
+                )
+            if abs(step) < NEWTON_TOLERANCE:
+                lam = min(max(new, 0.0), end)
+                break
+            lam = new
+        else:
+            raise RailLocalizationError(f"{self.name}: at_chord did not converge at s = {s}")
+        j, u = self._locate_lam(lam)
+        return self._s_knots_l[j] + self._partial(self._Q[j].tolist(), u)
