@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+import warnings
 from functools import lru_cache
 
 import numpy as np
 import pyproj
 from numpy.typing import ArrayLike, NDArray
+from pyproj.transformer import TransformerGroup
 
 from rail_localization.errors import RailLocalizationError
 
@@ -17,6 +19,10 @@ LLA_CRS = "EPSG:4979"  # WGS84 geographic 3D: lon, lat (deg), ellipsoidal height
 
 class UnknownCRSError(RailLocalizationError):
     """A coordinate reference system that pyproj does not know, or that is not 3D."""
+
+
+class MissingGridError(UnknownCRSError):
+    """The best transformation of a CRS needs a grid (e.g. a geoid model) that is not installed."""
 
 
 @lru_cache(maxsize=32)
@@ -131,3 +137,120 @@ def enu_basis(ecef_point: ArrayLike) -> NDArray[np.float64]:
             [cp * cl, cp * sl, sp],
         ]
     )
+
+
+def _parse_crs(crs: str) -> pyproj.CRS:
+    try:
+        return pyproj.CRS.from_user_input(crs)
+    except (pyproj.exceptions.CRSError, TypeError) as exc:
+        raise UnknownCRSError(f"unknown CRS {crs!r}: {exc}") from exc
+
+
+def has_orthometric_height(crs: str) -> bool:
+    """Whether ``crs`` is compound with a vertical (gravity-related, not ellipsoidal) height."""
+    src = _parse_crs(crs)
+    return bool(src.is_compound) and any(c.is_vertical for c in src.sub_crs_list)
+
+
+@lru_cache(maxsize=32)
+def _best_transformer(src: str, dst: str) -> pyproj.Transformer:
+    """The best transformation src → dst (always_xy); MissingGridError if it is unavailable."""
+    with warnings.catch_warnings():  # TransformerGroup warns on stderr; we raise instead
+        warnings.simplefilter("ignore")
+        group = TransformerGroup(_parse_crs(src), _parse_crs(dst), always_xy=True)
+    if not group.best_available or not group.transformers:
+        grids = sorted(
+            {
+                g.short_name
+                for op in group.unavailable_operations[:1]
+                for g in op.grids
+                if not g.available
+            }
+        )
+        raise MissingGridError(
+            f"CRS {src!r}: the best transformation to {dst} needs the grid"
+            f" {', '.join(grids) or '(unknown)'}, which is not installed; install it (e.g."
+            " `projsync --file NAME`, or PROJ_NETWORK=ON) or, for heights, set the track-file"
+            " key geoid_undulation (m, ellipsoidal = orthometric + N)"
+        )
+    return group.transformers[0]
+
+
+def crs_to_ecef(
+    points: ArrayLike, crs: str, *, geoid_undulation: float | None = None
+) -> NDArray[np.float64]:
+    """(N, 3) points in a 3-D CRS (always_xy axis order) to ECEF (N, 3), heights never guessed.
+
+    Only the best transformation pyproj knows is used (MissingGridError names the missing
+    grid otherwise). With ``geoid_undulation`` N (m) and a compound CRS with orthometric
+    heights H, the horizontal part goes through the 2-D CRS and the ellipsoidal height is H + N.
+    """
+    p = np.atleast_2d(np.asarray(points, dtype=float))
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {np.shape(points)}")
+    src = _parse_crs(crs)
+    if geoid_undulation is not None:
+        if not has_orthometric_height(crs):
+            raise UnknownCRSError(
+                f"CRS {crs!r} has no orthometric height: geoid_undulation applies only to a"
+                " compound CRS with a vertical (gravity-related) height, e.g. EPSG:2056+5728"
+            )
+        horiz = src.sub_crs_list[0].to_2d()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            group = TransformerGroup(horiz, pyproj.CRS.from_epsg(4326), always_xy=True)
+        if not group.best_available or not group.transformers:
+            raise MissingGridError(
+                f"CRS {crs!r}: the best horizontal transformation to WGS 84 needs a grid that"
+                " is not installed"
+            )
+        lon, lat = group.transformers[0].transform(p[:, 0], p[:, 1])
+        out = np.asarray(lla_to_ecef(lat, lon, p[:, 2] + float(geoid_undulation)), dtype=float)
+        out = out.reshape(-1, 3)
+    else:
+        if src == pyproj.CRS.from_user_input(ECEF_CRS):
+            return p.copy()
+        if len(src.axis_info) < 3:
+            raise UnknownCRSError(f"CRS {crs!r} is not 3D (it has {len(src.axis_info)} axes)")
+        x, y, z = _best_transformer(str(crs), ECEF_CRS).transform(p[:, 0], p[:, 1], p[:, 2])
+        out = np.column_stack([x, y, z]).astype(float)
+    if not np.all(np.isfinite(out)):
+        raise UnknownCRSError(f"CRS {crs!r}: conversion to ECEF gave non-finite coordinates")
+    return out
+
+
+def plausibility_warnings(point: ArrayLike, crs: str) -> list[str]:
+    """One-line warnings about where a (3,) point given in ``crs`` lands on the Earth.
+
+    Far (> 1°) outside the CRS's area of use, or, for a geographic CRS, |lat| < |lon| <= 90
+    (what a lat, lon pair written in lon, lat order gives in Europe; a heuristic that can also
+    fire on a correct file in e.g. Africa or eastern America). The point is quoted as lat/lon.
+    """
+    src = _parse_crs(crs)
+    q = np.asarray(point, dtype=float).ravel()
+    base = src.sub_crs_list[0] if src.is_compound else src
+    if base.is_geocentric:
+        lat, lon, _ = (float(v) for v in ecef_to_lla(q))
+    else:  # horizontal position only (any available transformation will do for this check)
+        t = pyproj.Transformer.from_crs(base.to_2d(), pyproj.CRS.from_epsg(4326), always_xy=True)
+        lon, lat = (float(v) for v in t.transform(q[0], q[1]))
+        if not (math.isfinite(lat) and math.isfinite(lon)):
+            return [f"the first point {q.tolist()!r} does not convert to lat/lon in {crs}"]
+    out: list[str] = []
+    area = base.area_of_use
+    if area is not None:
+        w, s, e, n = area.bounds
+        inside_lon = (w - 1.0 <= lon <= e + 1.0) if w <= e else (lon >= w - 1.0 or lon <= e + 1.0)
+        if not (s - 1.0 <= lat <= n + 1.0 and inside_lon):
+            out.append(
+                f"the first point lies at lat {lat:.6f}, lon {lon:.6f}, outside the area of use"
+                f" of {crs} ({area.name}: lon {w:g}..{e:g}, lat {s:g}..{n:g}); wrong CRS or"
+                " swapped coordinates?"
+            )
+    if base.is_geographic and abs(lat) < abs(lon) <= 90.0:
+        out.append(
+            f"the first point lies at lat {lat:.6f}, lon {lon:.6f}; if the line is at lat"
+            f" {lon:.6f}, lon {lat:.6f}, the file has lat and lon swapped (track files are"
+            " x = lon, y = lat)"
+        )
+    return out

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
 from pathlib import Path
 
@@ -170,8 +169,7 @@ BAD_CASES = {
 def test_bad_input_names_file_key_and_index(tmp_path: Path, case: str):
     text, needles = BAD_CASES[case]
     f = write_raw(tmp_path, text)
-    warn = pytest.warns(UserWarning) if case == "not a list" else contextlib.nullcontext()
-    with warn, pytest.raises(TrackFileError) as info:
+    with pytest.raises(TrackFileError) as info:
         load_track(f)
     msg = str(info.value)
     assert str(f) in msg

@@ -18,7 +18,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 
-from rail_localization.track.constants import S_TOLERANCE, TABLE_SPACING
+from rail_localization.track.constants import (
+    DEFAULT_RAIL_HEAD_DISTANCE,
+    MAX_TABLE,
+    S_TOLERANCE,
+    TABLE_SPACING,
+)
 from rail_localization.track.projection import RailProjection, RailSpline
 
 FloatArray = NDArray[np.float64]
@@ -66,15 +71,27 @@ class TrackModel:
         landmarks: Sequence[Landmark] = (),
         survey_sigma: float | None = None,
         source: str = "<memory>",
+        crs: str = "EPSG:4978",
+        rail_head_distance: float = DEFAULT_RAIL_HEAD_DISTANCE,
+        warnings: Sequence[str] = (),
     ):
-        """Assemble a model from two rails (see ``track_from_points`` for validated input)."""
+        """Assemble a model from two rails (see ``track_from_points`` for validated input).
+
+        ``crs``: the track file's CRS string (for logs; the model itself is ECEF).
+        ``warnings``: one-line plausibility warnings found on load, for the caller to log.
+        """
         self.left = left
         self.right = right
         self.landmarks: tuple[Landmark, ...] = tuple(landmarks)
         self.survey_sigma = survey_sigma
         self.source = source
+        self.crs = str(crs)
+        self.rail_head_distance = float(rail_head_distance)
+        self.warnings: tuple[str, ...] = tuple(warnings)
         self.length = left.length
-        n = max(left.n_segments + 1, math.ceil(left.length / TABLE_SPACING) + 1)
+        # every TABLE_SPACING, at least one entry per knot, at most MAX_TABLE beyond that
+        n = min(math.ceil(left.length / TABLE_SPACING) + 1, MAX_TABLE)
+        n = max(left.n_segments + 1, n)
         grid = np.linspace(0.0, left.length, n)
         proj = right.closest(left.position(grid))
         self._right_s = _FastCubic(grid, np.asarray(proj.s, dtype=float))

@@ -20,7 +20,12 @@ from scipy.spatial import cKDTree
 
 from rail_localization.errors import RailLocalizationError
 from rail_localization.geodesy import geodetic_sincos, geodetic_up
-from rail_localization.track.constants import CHUNK, NEWTON_TOLERANCE, SAMPLE_SPACING
+from rail_localization.track.constants import (
+    CHUNK,
+    MAX_SAMPLES,
+    NEWTON_TOLERANCE,
+    SAMPLE_SPACING,
+)
 from rail_localization.track.spline import ArcLengthSpline
 
 FloatArray = NDArray[np.float64]
@@ -51,7 +56,9 @@ class RailSpline(ArcLengthSpline):
         knots, h = self.knots, self.knot_spacing
         self._warm: tuple[float, float, float, float, int, float] | None = None
         # ^ last single-point answer (x, y, z, distance, segment, t)
+        # (capped on very long lines: at least two per knot, else MAX_SAMPLES)
         n_samp = max(2, math.ceil(knots[-1] / SAMPLE_SPACING) + 1)
+        n_samp = min(n_samp, max(MAX_SAMPLES, 2 * (self.n_segments + 1)))
         lam_s = np.linspace(0.0, knots[-1], n_samp)
         seg = np.clip(np.searchsorted(knots, lam_s, side="right") - 1, 0, self.n_segments - 1)
         t = lam_s - knots[seg]

@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 import math
 import re
-import warnings
-from collections.abc import Iterable, Mapping
+import reprlib
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,66 +22,162 @@ import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from rail_localization.errors import TrackFileError
-from rail_localization.geodesy import ECEF_CRS, UnknownCRSError, to_ecef
-from rail_localization.track.constants import MAX_LENGTH_MISMATCH, MIN_POINT_SPACING
+from rail_localization.geodesy import (
+    ECEF_CRS,
+    MissingGridError,
+    UnknownCRSError,
+    crs_to_ecef,
+    plausibility_warnings,
+)
+from rail_localization.track.checks import check_pair, check_points, check_progress
+from rail_localization.track.constants import (
+    DEFAULT_RAIL_HEAD_DISTANCE,
+    MAX_FILE_BYTES,
+    MAX_LENGTH_MISMATCH,
+    MAX_POINTS,
+    QUOTE_CHARS,
+)
 from rail_localization.track.model import Landmark, TrackModel
 from rail_localization.track.projection import RailSpline
 from rail_localization.track.survey_smoothing import smooth_survey
 
 FloatArray = NDArray[np.float64]
 
-_KEYS = ("crs", "left_rail", "right_rail", "landmarks", "survey_sigma")
+_KEYS = (
+    "crs",
+    "left_rail",
+    "right_rail",
+    "landmarks",
+    "survey_sigma",
+    "rail_head_distance",
+    "geoid_undulation",
+)
 
 
+# The fast path reads rail blocks written as ``write_track`` writes them, and nothing else:
+# spaces only (YAML forbids tab indentation), YAML 1.1 decimals, one row per line, the same
+# indentation on every row; anything it does not recognise goes to the safe loader as it is.
 _NUM = r"[-+]?(?:[0-9]+\.[0-9]*(?:[eE][-+][0-9]+)?|0|[1-9][0-9]*)"  # YAML 1.1 decimals
-_ITEM = re.compile(rf"(\s*)-\s*\[\s*({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})\s*\]\s*(?:#.*)?")
-_KEYLINE = re.compile(r"(left_rail|right_rail):\s*(?:#.*)?")
-_BLANK = re.compile(r"\s*(?:#.*)?")
+_TAIL = r" *(?: #[^\n]*)?"  # trailing spaces, or a comment after at least one space
+_ROW = rf" *- *\[ *{_NUM} *, *{_NUM} *, *{_NUM} *\]{_TAIL}"
+_BLANK = r" *(?:#[^\n]*)?"
+_BLOCK = {
+    key: re.compile(rf"^{key}:{_TAIL}\n((?:(?:{_ROW}|{_BLANK})\n)*)", re.MULTILINE)
+    for key in ("left_rail", "right_rail")
+}
+_INDENT = re.compile(r"^( *)- *\[", re.MULTILINE)
+_ROW_PREFIX = re.compile(r"^ *- *\[", re.MULTILINE)
+_COMMENT = re.compile(r"#[^\n]*")
+_PUNCT = str.maketrans({",": " ", "]": " "})
+_SAFE_BASE: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _DuplicateKeysRefused:
+    """Mixin for a safe loader: a mapping with a repeated key is an error."""
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self.construct_object(key_node, deep=deep)  # type: ignore[attr-defined]
+            try:
+                dup = key in seen
+            except TypeError:  # unhashable: the base class reports it
+                break
+            if dup:
+                raise yaml.constructor.ConstructorError(
+                    "while constructing a mapping",
+                    node.start_mark,
+                    f"found duplicate key {_quote(key)}",
+                    key_node.start_mark,
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)  # type: ignore[misc]
+
+
+class _FastLoader(_DuplicateKeysRefused, _SAFE_BASE):
+    """libyaml's safe loader (C), duplicate keys refused."""
+
+
+class _PureLoader(_DuplicateKeysRefused, yaml.SafeLoader):
+    """yaml.safe_load's own loader (pure Python), duplicate keys refused: used whenever the
+    text holds a tab, where libyaml accepts what safe_load refuses."""
+
+
+def _quote(value: Any) -> str:
+    """repr of a value, bounded in size and in the work it takes (aliases, deep nesting)."""
+    r = reprlib.Repr()
+    r.maxlevel, r.maxlist, r.maxdict, r.maxstring, r.maxother = 2, 4, 4, QUOTE_CHARS, QUOTE_CHARS
+    text = r.repr(value)
+    return text if len(text) <= QUOTE_CHARS else text[: QUOTE_CHARS - 3] + "..."
+
+
+def _yaml_error(exc: yaml.YAMLError, source: str) -> TrackFileError:
+    """One line: file, line and column, what PyYAML found."""
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    parts = [getattr(exc, "context", None), getattr(exc, "problem", None)]
+    what = ": ".join(str(p) for p in parts if p) or " ".join(str(exc).split())
+    what = " ".join(what.split())[:200]
+    return TrackFileError(f"{source}: YAML does not parse{where}: {what}")
+
+
+def _fast_block(text: str, key: str) -> tuple[FloatArray, int, int] | None:
+    """(N, 3) points of a plain rail block and its span in ``text``, or None (not sure)."""
+    if text.count(f"\n{key}:") + text.startswith(f"{key}:") != 1:
+        return None
+    m = _BLOCK[key].search(text)
+    if m is None or not m.group(1):
+        return None
+    body = m.group(1)
+    first = _INDENT.search(body)
+    if first is None:
+        return None
+    ind = first.group(1)
+    row = rf"{ind}- *\[ *{_NUM} *, *{_NUM} *, *{_NUM} *\]{_TAIL}"
+    if not re.fullmatch(rf"(?:(?:{row}|{_BLANK})\n)*", body):
+        return None  # rows not all at the same indentation
+    end = m.end(1)
+    nxt = text[end : end + 1]
+    if nxt not in ("", "\n") and nxt in (" ", "\t", "-"):
+        return None  # the block continues in a form the fast path does not read
+    n_rows = len(_INDENT.findall(body))
+    if "#" in body:
+        body = _COMMENT.sub("", body)
+    nums = np.fromstring(_ROW_PREFIX.sub(" ", body).translate(_PUNCT), sep=" ")
+    if nums.size != 3 * n_rows:
+        return None
+    return nums.reshape(-1, 3), m.start(1), end
 
 
 def _parse_yaml(text: str, source: str) -> Any:
-    """yaml.safe_load, with rail blocks in the plain ``- [x, y, z]`` form (as write_track writes
-    them) read by a strict decimal-number grammar that gives what safe_load gives, ~30× faster."""
-    lines = text.splitlines()
+    """yaml.safe_load (duplicate keys refused), with rail blocks in the plain ``- [x, y, z]``
+    form read by a strict decimal grammar that gives what safe_load gives, ~30× faster."""
+    text = text.replace("\r\n", "\n")
     fast: dict[str, FloatArray] = {}
-    drop: set[int] = set()
-    for key in ("left_rail", "right_rail"):
-        starts = [i for i, ln in enumerate(lines) if _KEYLINE.fullmatch(ln) and ln.startswith(key)]
-        if len(starts) != 1:
-            continue
-        rows: list[tuple[str, str, str]] = []
-        indent: str | None = None
-        j = starts[0] + 1
-        ok = True
-        while j < len(lines):
-            ln = lines[j]
-            if _BLANK.fullmatch(ln):
-                j += 1
-                continue
-            m = _ITEM.fullmatch(ln)
-            if m is None:
-                if ln[:1] not in (" ", "\t", "-"):
-                    break  # next top-level key
-                ok = False
-                break
-            if indent is None:
-                indent = m.group(1)
-            elif m.group(1) != indent:
-                ok = False
-                break
-            rows.append((m.group(2), m.group(3), m.group(4)))
-            j += 1
-        if ok and rows:
-            fast[key] = np.array(rows, dtype=float)
-            drop.update(range(starts[0] + 1, j))
-            lines[starts[0]] = f"{key}: []"
+    spans: list[tuple[int, int, str]] = []
+    if "\r" not in text and "\t" not in text:  # rare characters: let the safe loader decide
+        for key in ("left_rail", "right_rail"):
+            got = _fast_block(text, key)
+            if got is not None:
+                fast[key] = got[0]
+                spans.append((got[1], got[2], key))
+    rest = text
+    for a, b, key in sorted(spans, reverse=True):
+        # the key line becomes "key: []" (its row block removed), same line count kept
+        ks = rest.rfind(f"{key}:", 0, a)
+        rest = rest[:ks] + f"{key}: []\n" + "\n" * rest[a:b].count("\n") + rest[b:]
     try:
-        doc = yaml.load(
-            "\n".join(ln for i, ln in enumerate(lines) if i not in drop),
-            Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader),
-        )
+        loader = _PureLoader if "\t" in rest else _FastLoader
+        doc = yaml.load(rest, Loader=loader)
     except yaml.YAMLError as exc:
-        raise TrackFileError(f"{source}: YAML does not parse ({exc})") from exc
+        raise _yaml_error(exc, source) from None
+    except RecursionError:
+        raise TrackFileError(f"{source}: YAML nesting is too deep") from None
+    except ValueError as exc:  # PyYAML's int(): e.g. more digits than Python converts
+        msg = " ".join(str(exc).split())[:QUOTE_CHARS]
+        raise TrackFileError(f"{source}: YAML value cannot be read ({msg})") from None
     if isinstance(doc, dict):
         for key, arr in fast.items():
             doc[key] = arr
@@ -101,37 +197,38 @@ def _points_from_yaml(value: Any, source: str, key: str) -> FloatArray:
             f"{source}: key '{key}': expected a list of [x, y, z] points,"
             f" got {type(value).__name__}"
         )
+    if len(value) > MAX_POINTS:
+        raise TrackFileError(
+            f"{source}: key '{key}': expected at most {MAX_POINTS} points, got {len(value)}"
+        )
     for i, item in enumerate(value):
         if not (isinstance(item, list) and len(item) == 3 and all(_is_number(v) for v in item)):
             hint = ""
-            if isinstance(item, list) and any(isinstance(v, str) for v in item):
+            if isinstance(item, list) and any(isinstance(v, str) for v in item[:3]):
                 hint = " (YAML 1.1 reads e.g. 1e5 as a string: write 1.0e+5)"
             raise TrackFileError(
-                f"{source}: key '{key}', point {i}: expected 3 numbers [x, y, z], got {item!r}"
-                f"{hint}"
+                f"{source}: key '{key}', point {i}: expected 3 numbers [x, y, z], got"
+                f" {_quote(item)}{hint}"
             )
-    return np.array(value, dtype=float).reshape(-1, 3)
+    try:
+        return np.array(value, dtype=float).reshape(-1, 3)
+    except OverflowError:  # an integer too large for a float (e.g. 400 digits)
+        i = next(i for i, item in enumerate(value) if not all(_fits_float(v) for v in item))
+        raise TrackFileError(
+            f"{source}: key '{key}', point {i}: expected finite numbers, got an integer too"
+            " large for a float"
+        ) from None
+
+
+def _fits_float(v: Any) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
 
 
 def _check_points(p: FloatArray, source: str, key: str, *, spacing: bool) -> None:
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise TrackFileError(f"{source}: key '{key}': expected (N, 3) points, got shape {p.shape}")
-    finite = np.isfinite(p).all(axis=1)
-    if not finite.all():
-        i = int(np.argmin(finite))
-        raise TrackFileError(
-            f"{source}: key '{key}', point {i}: expected finite numbers, got {p[i].tolist()!r}"
-        )
-    if len(p) < 4:
-        raise TrackFileError(f"{source}: key '{key}': expected at least 4 points, got {len(p)}")
-    if spacing:
-        gaps = np.linalg.norm(np.diff(p, axis=0), axis=1)
-        if np.any(gaps < MIN_POINT_SPACING):
-            i = int(np.argmax(gaps < MIN_POINT_SPACING))
-            raise TrackFileError(
-                f"{source}: key '{key}', points {i} and {i + 1}: expected consecutive points at"
-                f" least {MIN_POINT_SPACING * 1e3:g} mm apart, got {gaps[i] * 1e3:.6g} mm"
-            )
+    check_points(p, source, key, spacing=spacing)
 
 
 def _as_landmarks(items: Iterable[Any], source: str, key: str = "landmarks") -> list[Landmark]:
@@ -139,33 +236,45 @@ def _as_landmarks(items: Iterable[Any], source: str, key: str = "landmarks") -> 
     seen: set[str] = set()
     for i, item in enumerate(items):
         if isinstance(item, Landmark):
-            lid, pos = item.id, item.position
+            lid, pos = item.id, list(item.position.tolist())
         elif isinstance(item, Mapping) and "id" in item and "position" in item:
             lid, pos = item["id"], item["position"]
         else:
             raise TrackFileError(
                 f"{source}: key '{key}', landmark {i}: expected {{id: ..., position: [x, y, z]}},"
-                f" got {item!r}"
+                f" got {_quote(item)}"
             )
         if isinstance(lid, bool) or not isinstance(lid, (str, int)):
             raise TrackFileError(f"{source}: key '{key}', landmark {i}: id must be a string")
         lid = str(lid)
         if lid in seen:
-            raise TrackFileError(f"{source}: key '{key}', landmark {i}: duplicate id {lid!r}")
+            raise TrackFileError(f"{source}: key '{key}', landmark {i}: duplicate id {_quote(lid)}")
         seen.add(lid)
-        p = np.asarray(pos, dtype=object).ravel()
-        if not (p.size == 3 and all(_is_number(v) for v in p.tolist())):
+        if isinstance(pos, np.ndarray):
+            pos = list(pos.ravel().tolist())
+        if not (
+            isinstance(pos, (list, tuple)) and len(pos) == 3 and all(_is_number(v) for v in pos)
+        ):
             raise TrackFileError(
-                f"{source}: key '{key}', landmark {i} ({lid}): position: expected 3 numbers,"
-                f" got {pos!r}"
+                f"{source}: key '{key}', landmark {i} ({_quote(lid)}): position: expected 3"
+                f" numbers, got {_quote(pos)}"
             )
-        q = p.astype(float)
+        q = np.array([float(v) if _fits_float(v) else math.inf for v in pos])
         if not np.all(np.isfinite(q)):
             raise TrackFileError(
-                f"{source}: key '{key}', landmark {i} ({lid}): position: expected finite numbers"
+                f"{source}: key '{key}', landmark {i} ({_quote(lid)}): position: expected finite"
+                " numbers"
             )
         out.append(Landmark(id=lid, position=q))
     return out
+
+
+def _positive(value: Any, source: str, key: str) -> float:
+    if not (_is_number(value) and _fits_float(value) and math.isfinite(value) and value > 0):
+        raise TrackFileError(
+            f"{source}: key '{key}': expected a positive number of metres, got {_quote(value)}"
+        )
+    return float(value)
 
 
 def track_from_points(
@@ -174,33 +283,62 @@ def track_from_points(
     *,
     landmarks: Iterable[Landmark | Mapping[str, Any]] = (),
     survey_sigma: float | None = None,
+    rail_head_distance: float | None = None,
     source: str = "<memory>",
+    crs: str = ECEF_CRS,
+    warnings: Sequence[str] = (),
 ) -> TrackModel:
     """Build a validated TrackModel from (N, 3) ECEF rail points (m) and landmarks.
 
     ``survey_sigma`` (m, 1σ per coordinate): fit smoothing splines that honour that survey noise
-    (and smooth the cant) instead of interpolating the points exactly.
+    (and smooth the cant) instead of interpolating the points exactly. ``rail_head_distance``
+    (m, default 1.5): the rails' separation, checked ± GAUGE_TOLERANCE along the line. ``crs``
+    and ``warnings`` are only recorded on the model (a loader passes the file's). Every check
+    (`checks`) raises a one-line TrackFileError naming the check, the key and the index.
     """
     pts = {}
     for key, value in (("left_rail", left), ("right_rail", right)):
         try:
             p = np.asarray(value, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise TrackFileError(f"{source}: key '{key}': expected (N, 3) numbers ({exc})") from exc
-        _check_points(p, source, key, spacing=True)
-        pts[key] = p
-    sigma: float | None = None
-    if survey_sigma is not None:
-        if not (_is_number(survey_sigma) and math.isfinite(survey_sigma) and survey_sigma > 0):
+        except (TypeError, ValueError, OverflowError) as exc:
+            msg = " ".join(str(exc).split())[:QUOTE_CHARS]
             raise TrackFileError(
-                f"{source}: key 'survey_sigma': expected a positive number of metres,"
-                f" got {survey_sigma!r}"
-            )
-        sigma = float(survey_sigma)
+                f"{source}: key '{key}': expected (N, 3) numbers ({msg})"
+            ) from None
+        check_points(p, source, key, spacing=True)
+        check_progress(p, source, key)
+        pts[key] = p
+    sigma = None if survey_sigma is None else _positive(survey_sigma, source, "survey_sigma")
+    gauge = (
+        DEFAULT_RAIL_HEAD_DISTANCE
+        if rail_head_distance is None
+        else _positive(rail_head_distance, source, "rail_head_distance")
+    )
     lm = _as_landmarks(landmarks, source)
     lp, rp = pts["left_rail"], pts["right_rail"]
     if sigma is not None:
+        # the raw pair must be sane before the smoother pairs and divides by it
+        _checked_pair(lp, rp, gauge, source)
         lp, rp = smooth_survey(lp, rp, sigma)
+        for key, p in (("left_rail", lp), ("right_rail", rp)):
+            check_points(p, f"{source} (after survey_sigma smoothing)", key, spacing=True)
+    lrail, rrail = _checked_pair(lp, rp, gauge, source)
+    return TrackModel(
+        lrail,
+        rrail,
+        landmarks=lm,
+        survey_sigma=sigma,
+        source=source,
+        crs=crs,
+        rail_head_distance=gauge,
+        warnings=warnings,
+    )
+
+
+def _checked_pair(
+    lp: FloatArray, rp: FloatArray, gauge: float, source: str
+) -> tuple[RailSpline, RailSpline]:
+    """Both rail splines (the right one in the left one's local frame), after the checks."""
     lrail = RailSpline(lp, name=f"{source}: left_rail")
     rrail = RailSpline(rp, name=f"{source}: right_rail", origin=lrail.origin)
     if abs(rrail.length - lrail.length) > MAX_LENGTH_MISMATCH * lrail.length:
@@ -209,57 +347,124 @@ def track_from_points(
             f" {MAX_LENGTH_MISMATCH:.0%} of each other, got {lrail.length:.3f} m and"
             f" {rrail.length:.3f} m"
         )
-    return TrackModel(lrail, rrail, landmarks=lm, survey_sigma=sigma, source=source)
+    check_pair(lrail, rrail, gauge, source)
+    return lrail, rrail
 
 
-def load_track(path: str | Path) -> TrackModel:
-    """Load a track file (../shared/INTERFACE.md); TrackFileError names file, key and index."""
+TrackLoader = Callable[..., TrackModel]
+_LOADERS: dict[str, TrackLoader] = {}
+
+
+def register_loader(suffix: str, loader: TrackLoader) -> None:
+    """Make `load_track` read files ending in ``suffix`` (e.g. ".xml") with ``loader``.
+
+    ``loader(path, **options) -> TrackModel``; it should build the model through
+    `track_from_points` (ECEF rails) so that every geometry check applies.
+    """
+    _LOADERS[suffix.lower()] = loader
+
+
+def load_track(path: str | Path, **options: Any) -> TrackModel:
+    """Load a track file; TrackFileError (one line) names file, key and index.
+
+    Dispatches on the file suffix (`register_loader`): ``.yaml``/``.yml`` (and, for
+    compatibility, any unregistered suffix) is the YAML track file of ../shared/INTERFACE.md.
+    ``options`` go to the format's loader (the YAML loader takes none).
+    """
+    loader = _LOADERS.get(Path(path).suffix.lower(), load_yaml_track)
+    return loader(path, **options)
+
+
+def _read_text(path: str | Path) -> str:
     src = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError as exc:
-        raise TrackFileError(f"{src}: file not found (expected a YAML track file)") from exc
+        size = Path(path).stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise TrackFileError(
+                f"{src}: expected a track file of at most {MAX_FILE_BYTES // 2**20} MiB, got"
+                f" {size / 2**20:.0f} MiB"
+            )
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise TrackFileError(f"{src}: file not found (expected a YAML track file)") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise TrackFileError(f"{src}: cannot read the track file ({exc})") from exc
-    doc = _parse_yaml(text, src)
+        msg = " ".join(str(exc).split())[:200]
+        raise TrackFileError(f"{src}: cannot read the track file ({msg})") from None
+
+
+def load_yaml_track(path: str | Path, **options: Any) -> TrackModel:
+    """The YAML track file (keys: crs, left_rail, right_rail, landmarks, survey_sigma,
+    rail_head_distance, geoid_undulation); see ../shared/INTERFACE.md and docs/pending."""
+    if options:
+        raise TypeError(f"the YAML track loader takes no options, got {sorted(options)}")
+    src = str(path)
+    doc = _parse_yaml(_read_text(path), src)
     if not isinstance(doc, dict):
         raise TrackFileError(
             f"{src}: expected a mapping with keys crs, left_rail, right_rail, got"
             f" {type(doc).__name__}"
         )
-    unknown = sorted(str(k) for k in doc if k not in _KEYS)
+    notes: list[str] = []
+    unknown = sorted(str(k)[:QUOTE_CHARS] for k in doc if k not in _KEYS)
     if unknown:
-        warnings.warn(f"{src}: ignoring unknown keys {unknown}", stacklevel=2)
+        more = f" and {len(unknown) - 10} more" if len(unknown) > 10 else ""
+        notes.append(f"ignoring unknown keys {', '.join(unknown[:10])}{more}")
     crs = doc.get("crs", ECEF_CRS)
     if crs is None:
         crs = ECEF_CRS
     if not isinstance(crs, str):
         raise TrackFileError(
-            f"{src}: key 'crs': expected a CRS string such as EPSG:4978, got {crs!r}"
+            f"{src}: key 'crs': expected a CRS string such as EPSG:4978, got {_quote(crs)}"
         )
     rails = {}
     for key in ("left_rail", "right_rail"):
         if key not in doc:
             raise TrackFileError(f"{src}: key '{key}': missing (expected a list of [x, y, z])")
         p = _points_from_yaml(doc[key], src, key)
-        _check_points(p, src, key, spacing=False)
+        check_points(p, src, key, spacing=False)
         rails[key] = p
     raw_lm = doc.get("landmarks") or []
     if not isinstance(raw_lm, list):
         raise TrackFileError(f"{src}: key 'landmarks': expected a list of {{id, position}}")
     lms = _as_landmarks(raw_lm, src)
+    n_geoid = doc.get("geoid_undulation")
+    if n_geoid is not None and not (
+        _is_number(n_geoid) and _fits_float(n_geoid) and abs(float(n_geoid)) < 200.0
+    ):
+        raise TrackFileError(
+            f"{src}: key 'geoid_undulation': expected a number of metres within ±200 (N:"
+            f" ellipsoidal height = orthometric height + N), got {_quote(n_geoid)}"
+        )
+    und = None if n_geoid is None else float(n_geoid)
     try:
+        notes += plausibility_warnings(rails["left_rail"][0], crs)
         for key in rails:
-            rails[key] = to_ecef(rails[key], crs)
+            rails[key] = crs_to_ecef(rails[key], crs, geoid_undulation=und)
         if lms:
-            lpos = to_ecef(np.array([lm.position for lm in lms]), crs)
+            lpos = crs_to_ecef(np.array([lm.position for lm in lms]), crs, geoid_undulation=und)
             lms = [Landmark(lm.id, q) for lm, q in zip(lms, lpos, strict=True)]
+    except MissingGridError as exc:
+        raise TrackFileError(f"{src}: key 'crs': {exc}") from None
     except UnknownCRSError as exc:
-        raise TrackFileError(f"{src}: key 'crs': expected a 3D CRS pyproj knows ({exc})") from exc
-    sigma = doc.get("survey_sigma")
+        key = "geoid_undulation" if und is not None and "geoid_undulation" in str(exc) else "crs"
+        msg = " ".join(str(exc).split())[:300]
+        raise TrackFileError(
+            f"{src}: key '{key}': expected a 3D CRS pyproj knows ({msg})"
+        ) from None
     return track_from_points(
-        rails["left_rail"], rails["right_rail"], landmarks=lms, survey_sigma=sigma, source=src
+        rails["left_rail"],
+        rails["right_rail"],
+        landmarks=lms,
+        survey_sigma=doc.get("survey_sigma"),
+        rail_head_distance=doc.get("rail_head_distance"),
+        source=src,
+        crs=crs,
+        warnings=[f"{src}: {w}" for w in notes],
     )
+
+
+register_loader(".yaml", load_yaml_track)
+register_loader(".yml", load_yaml_track)
 
 
 def _yaml_float(v: float) -> str:
