@@ -101,7 +101,7 @@ def test_lam_of_s_inverts_s_of_lam_both_directions_and_across_segments():
 
 def test_outside_the_model_is_an_error_never_an_extrapolation():
     rs = RAILS["circle"]
-    for bad in (-1e-6, rs.length + 1e-6, math.nan):
+    for bad in (-2e-6, rs.length + 2e-6, math.nan):
         with pytest.raises(TrackRangeError):
             rs.position(bad)
         with pytest.raises(TrackRangeError):
@@ -109,7 +109,20 @@ def test_outside_the_model_is_an_error_never_an_extrapolation():
         with pytest.raises(TrackRangeError):
             rs.lam_of_s(bad)
     np.testing.assert_allclose(rs.position(-5e-10), rs.position(0.0), atol=1e-9)
-    assert rs.contains(rs.length) and not rs.contains(rs.length + 1e-6)
+    assert rs.contains(rs.length) and not rs.contains(rs.length + 2e-6)
+
+
+def test_within_a_micrometre_beyond_either_end_is_clamped():
+    """Floating-point slack (issue 12): e.g. position(240.0) on a model 239.99999996 m long."""
+    rs = RAILS["circle"]
+    for s, end in ((-9e-7, 0.0), (rs.length + 9e-7, rs.length), (rs.length + 4e-8, rs.length)):
+        np.testing.assert_array_equal(rs.position(s), rs.position(end))
+        np.testing.assert_array_equal(rs.position(np.array([s])), rs.position(np.array([end])))
+        assert rs.contains(s)
+    tr = two_rail_circle()
+    assert tr.right_s(tr.length + 9e-7) == tr.right_s(tr.length)
+    with pytest.raises(TrackRangeError):
+        tr.right_s(tr.length + 2e-6)
     np.testing.assert_array_equal(rs.contains(np.array([-1.0, 0.0, 1.0])), [False, True, True])
 
 

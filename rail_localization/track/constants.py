@@ -1,6 +1,6 @@
 """Numerical tolerances and sampling steps of the railroad model (all in metres)."""
 
-S_TOLERANCE = 1e-9  # m: how far outside [0, length] a distance may be and still be clamped
+S_TOLERANCE = 1e-6  # m: how far (1 µm) outside [0, length] a distance may be and still be clamped
 NEWTON_TOLERANCE = 1e-10  # m (λ or s step) at which the Newton iterations stop, as paper Alg. 2
 MIN_POINT_SPACING = 1e-3  # m between consecutive surveyed points
 MAX_LENGTH_MISMATCH = 0.05  # relative difference of the two rail lengths

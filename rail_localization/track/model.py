@@ -119,7 +119,7 @@ class TrackModel:
         return self.left.closest(points)
 
     def contains(self, s: ArrayLike) -> bool | NDArray[np.bool_]:
-        """Whether track distances (m) lie within [0, length] (1e-9 m tolerance)."""
+        """Whether track distances (m) lie within [0, length] (1 µm tolerance, S_TOLERANCE)."""
         return self.left.contains(s)
 
     def _check(self, s: ArrayLike) -> FloatArray:

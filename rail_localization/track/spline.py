@@ -241,7 +241,7 @@ class ArcLengthSpline:
 
     # ------------------------------------------------------------------ public
     def contains(self, s: ArrayLike) -> bool | NDArray[np.bool_]:
-        """Whether track distances (m) lie in [0, length] (within 1e-9 m)."""
+        """Whether track distances (m) lie in [0, length] (within S_TOLERANCE = 1 µm)."""
         a = np.asarray(s, dtype=float)
         ok = (a >= -S_TOLERANCE) & (a <= self.length + S_TOLERANCE)
         return bool(ok) if a.ndim == 0 else ok

@@ -451,16 +451,22 @@ def load_yaml_track(path: str | Path, **options: Any) -> TrackModel:
         raise TrackFileError(
             f"{src}: key '{key}': expected a 3D CRS pyproj knows ({msg})"
         ) from None
-    return track_from_points(
-        rails["left_rail"],
-        rails["right_rail"],
-        landmarks=lms,
-        survey_sigma=doc.get("survey_sigma"),
-        rail_head_distance=doc.get("rail_head_distance"),
-        source=src,
-        crs=crs,
-        warnings=[f"{src}: {w}" for w in notes],
-    )
+    try:
+        return track_from_points(
+            rails["left_rail"],
+            rails["right_rail"],
+            landmarks=lms,
+            survey_sigma=doc.get("survey_sigma"),
+            rail_head_distance=doc.get("rail_head_distance"),
+            source=src,
+            crs=crs,
+            warnings=[f"{src}: {w}" for w in notes],
+        )
+    except TrackFileError as exc:
+        if not notes:
+            raise
+        # a failed check may have this cause (e.g. lon/lat swapped mirrors the rails)
+        raise TrackFileError(f"{exc}; note: {notes[-1]}") from None
 
 
 register_loader(".yaml", load_yaml_track)
