@@ -10,6 +10,7 @@ from analytic import CURVES, Circle, Clothoid, Frame, Helix
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
+from scipy.interpolate import CubicSpline
 
 from rail_localization.errors import TrackRangeError
 from rail_localization.geodesy import geodetic_up
@@ -74,9 +75,10 @@ def test_error_converges_as_h4(name):
 def test_arc_length_matches_adaptive_quadrature(spacing):
     rs = rail(Clothoid(a=80.0, length=300.0), spacing)
     rng = np.random.default_rng(3)
+    sp = CubicSpline(rs.knots, rs.eval_lam(rs.knots), axis=0, bc_type="not-a-knot")  # scipy's
 
     def speed(lam: float) -> float:
-        return float(np.linalg.norm(rs._spline(lam, 1)))
+        return float(np.linalg.norm(sp(lam, 1)))
 
     for i in rng.choice(rs.n_segments, 5, replace=False):
         lo, hi = rs.knots[i], rs.knots[i + 1]
@@ -273,13 +275,17 @@ def test_helix_geometry_is_independent_of_location_on_earth():
 
 def test_eval_local_is_the_model_spline_with_its_derivatives() -> None:
     """The scalar λ-domain fast path (used by the pose solver) against the model's spline."""
-    rail = RailSpline(FRAME.to_ecef(Circle(radius=400.0, length=300.0).samples(30.0)[1]))
+    pts = FRAME.to_ecef(Circle(radius=400.0, length=300.0).samples(30.0)[1])
+    rail = RailSpline(pts)
+    scipy_spline = CubicSpline(rail.knots, pts - rail.origin, axis=0, bc_type="not-a-knot")
     rng = np.random.default_rng(7)
     lam = np.concatenate([rail.knots, rng.uniform(0.0, rail.lam_end, 50)])
     P, D, DD = rail.eval_local_batch(lam)
     for nu, batch in enumerate((P, D, DD)):
-        ref = rail.eval_lam(lam, nu) - (rail.origin if nu == 0 else 0.0)
+        ref = scipy_spline(lam, nu)
         np.testing.assert_allclose(batch.T, ref, atol=1e-9, rtol=1e-12)
+        mine = rail.eval_lam(lam, nu) - (rail.origin if nu == 0 else 0.0)
+        np.testing.assert_allclose(mine, ref, atol=1e-9, rtol=1e-12)
     for k, la in enumerate(lam):
         scalar = np.array(rail.eval_local(float(la))).reshape(3, 3)  # P, dP, d²P rows
         np.testing.assert_array_equal(scalar, np.stack([P[:, k], D[:, k], DD[:, k]]))

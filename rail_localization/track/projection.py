@@ -114,7 +114,7 @@ class RailSpline(ArcLengthSpline):
         end = self.lam_end
         for _ in range(60):
             i, t = self._locate_lam(lam)
-            a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._C12[i].tolist()
+            a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._row(i)
             X = ((a0 * t + b0) * t + c0) * t + d0
             Y = ((a1 * t + b1) * t + c1) * t + d1
             Z = ((a2 * t + b2) * t + c2) * t + d2

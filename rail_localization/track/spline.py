@@ -26,6 +26,7 @@ from rail_localization.track.constants import NEWTON_TOLERANCE, S_TOLERANCE
 FloatArray = NDArray[np.float64]
 
 _GL_ORDERS = (4, 6, 8, 12, 16, 24, 32, 48, 64)
+_ROW_SHIFT = 8  # 256 segments per block of the scalar paths' coefficient cache
 
 
 def _gl_rule(order: int) -> tuple[FloatArray, FloatArray]:
@@ -58,13 +59,17 @@ class ArcLengthSpline:
             i = int(np.argmin(chords))
             raise TrackFileError(f"{name}: points {i} and {i + 1} coincide")
         knots = np.concatenate([[0.0], np.cumsum(chords)])
-        self._spline = CubicSpline(knots, local, axis=0, bc_type="not-a-knot")
+        spline = CubicSpline(knots, local, axis=0, bc_type="not-a-knot")
         n_seg = len(knots) - 1
-        C = np.ascontiguousarray(self._spline.c.transpose(1, 0, 2))  # (n_seg, 4, 3): a b c d
+        C = np.ascontiguousarray(spline.c.transpose(1, 0, 2))  # (n_seg, 4, 3): a b c d
+        del spline  # the coefficient table is all we keep (memory on long lines)
         C.setflags(write=False)
         self.coefficients: FloatArray = C  # read-only (n_seg, 4, 3): a, b, c, d of each segment
         self._C12 = C.reshape(n_seg, 12)
-        self._rows: list[tuple[float, ...]] = [tuple(r) for r in self._C12.tolist()]
+        # scalar paths read coefficient rows as Python floats, converted per block of
+        # _ROW_BLOCK segments on first use: per-call cost and memory independent of length
+        self._row_block = -1
+        self._row_cache: list[tuple[float, ...]] = []
         a, b, c = C[:, 0], C[:, 1], C[:, 2]
 
         def dot(u: FloatArray, v: FloatArray) -> FloatArray:
@@ -224,7 +229,7 @@ class ArcLengthSpline:
 
     def _point_deriv(self, i: int, t: float) -> tuple[float, float, float, float, float, float]:
         """Local-frame position and dP/dλ at (segment, t), scalar Horner."""
-        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._rows[i]
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._row(i)
         return (
             ((a0 * t + b0) * t + c0) * t + d0,
             ((a1 * t + b1) * t + c1) * t + d1,
@@ -233,6 +238,15 @@ class ArcLengthSpline:
             (3.0 * a1 * t + 2.0 * b1) * t + c1,
             (3.0 * a2 * t + 2.0 * b2) * t + c2,
         )
+
+    def _row(self, i: int) -> tuple[float, ...]:
+        """Coefficients a0 a1 a2 b0 … d2 of segment i as Python floats (block cache)."""
+        b = i >> _ROW_SHIFT
+        if b != self._row_block:
+            lo = b << _ROW_SHIFT
+            self._row_cache = [tuple(r) for r in self._C12[lo : lo + (1 << _ROW_SHIFT)].tolist()]
+            self._row_block = b
+        return self._row_cache[i - (b << _ROW_SHIFT)]
 
     def _locate_lam(self, lam: float) -> tuple[int, float]:
         i = bisect_right(self._knots_l, lam) - 1
@@ -284,7 +298,7 @@ class ArcLengthSpline:
         """Scalar fast path at λ (no range check): P − origin, dP/dλ, d²P/dλ² as 9 floats
         (x, y, z of each), by Horner on the spline's own coefficients (~1 µs)."""
         i, t = self._locate_lam(lam)
-        a0, a1, a2, b0, b1, b2 = self._rows[i][:6]
+        a0, a1, a2, b0, b1, b2 = self._row(i)[:6]
         return (
             *self._point_deriv(i, t),
             6.0 * a0 * t + 2.0 * b0,
@@ -308,8 +322,15 @@ class ArcLengthSpline:
     def eval_lam(self, lam: ArrayLike, nu: int = 0) -> FloatArray:
         """ECEF point (``nu=0``, m) or ν-th λ-derivative of the spline at λ (m, clamped to
         [0, λ_end]): (N,) → (N, 3). Vectorised; no arc-length inversion."""
+        if nu not in (0, 1, 2, 3):
+            raise RailLocalizationError(f"derivative order must be 0..3, got {nu!r}")
         a = np.clip(np.asarray(lam, dtype=float), 0.0, self.lam_end)
-        v = np.asarray(self._spline(a, nu), dtype=float)
+        shape = a.shape
+        a = a.ravel()
+        seg = np.clip(np.searchsorted(self.knots, a, side="right") - 1, 0, self.n_segments - 1)
+        t = a - self.knots[seg]
+        v = 6.0 * self.coefficients[seg, 0] if nu == 3 else self._eval(seg, t, nu)
+        v = v.reshape(*shape, 3)
         return v + self.origin if nu == 0 else v
 
     def s_of_lam(self, lam: ArrayLike) -> Any:

@@ -54,21 +54,23 @@ _KEYS = (
 )
 
 
-# The fast path reads rail blocks written as ``write_track`` writes them, and nothing else:
-# spaces only (YAML forbids tab indentation), YAML 1.1 decimals, one row per line, the same
-# indentation on every row; anything it does not recognise goes to the safe loader as it is.
+# The fast path reads rail blocks exactly as ``write_track`` writes them: spaces only (YAML
+# forbids tab indentation), ``- [x, y, z]`` rows of YAML 1.1 decimals, the same indentation
+# on every row, no comments or blank lines inside the block. Whenever it is not sure, the
+# text goes to the safe loader as it is.
 _NUM = r"[-+]?(?:[0-9]+\.[0-9]*(?:[eE][-+][0-9]+)?|0|[1-9][0-9]*)"  # YAML 1.1 decimals
 _TAIL = r" *(?: #[^\n]*)?"  # trailing spaces, or a comment after at least one space
-_ROW = rf" *- *\[ *{_NUM} *, *{_NUM} *, *{_NUM} *\]{_TAIL}"
-_BLANK = r" *(?:#[^\n]*)?"
-_BLOCK = {
-    key: re.compile(rf"^{key}:{_TAIL}\n((?:(?:{_ROW}|{_BLANK})\n)*)", re.MULTILINE)
-    for key in ("left_rail", "right_rail")
+_KEYLINE = {
+    key: re.compile(rf"^{key}:{_TAIL}\n", re.MULTILINE) for key in ("left_rail", "right_rail")
 }
-_INDENT = re.compile(r"^( *)- *\[", re.MULTILINE)
-_ROW_PREFIX = re.compile(r"^ *- *\[", re.MULTILINE)
-_COMMENT = re.compile(r"#[^\n]*")
+_FIRST_ROW = re.compile(r"( *)- \[")
 _PUNCT = str.maketrans({",": " ", "]": " "})
+
+
+def _rows_pattern(indent: str) -> re.Pattern[str]:
+    return re.compile(rf"(?:{indent}- \[ *{_NUM} *, *{_NUM} *, *{_NUM} *\] *\n)+")
+
+
 _SAFE_BASE: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
@@ -127,34 +129,37 @@ def _fast_block(text: str, key: str) -> tuple[FloatArray, int, int] | None:
     """(N, 3) points of a plain rail block and its span in ``text``, or None (not sure)."""
     if text.count(f"\n{key}:") + text.startswith(f"{key}:") != 1:
         return None
-    m = _BLOCK[key].search(text)
-    if m is None or not m.group(1):
+    m = _KEYLINE[key].search(text)
+    if m is None:
         return None
-    body = m.group(1)
-    first = _INDENT.search(body)
+    start = m.end()
+    first = _FIRST_ROW.match(text, start)
     if first is None:
         return None
-    ind = first.group(1)
-    row = rf"{ind}- *\[ *{_NUM} *, *{_NUM} *, *{_NUM} *\]{_TAIL}"
-    if not re.fullmatch(rf"(?:(?:{row}|{_BLANK})\n)*", body):
-        return None  # rows not all at the same indentation
-    end = m.end(1)
-    nxt = text[end : end + 1]
-    if nxt not in ("", "\n") and nxt in (" ", "\t", "-"):
-        return None  # the block continues in a form the fast path does not read
-    n_rows = len(_INDENT.findall(body))
-    if "#" in body:
-        body = _COMMENT.sub("", body)
-    nums = np.fromstring(_ROW_PREFIX.sub(" ", body).translate(_PUNCT), sep=" ")
+    indent = first.group(1)
+    rows = _rows_pattern(indent).match(text, start)
+    if rows is None:
+        return None
+    end = rows.end()
+    after = end
+    while text.startswith("\n", after):
+        after += 1
+    if text[after : after + 1] in (" ", "\t", "-", "#"):
+        return None  # the block goes on in a form the fast path does not read
+    body = text[start:end]
+    n_rows = body.count("\n")
+    nums = np.fromstring(body.replace(f"{indent}- [", " ").translate(_PUNCT), sep=" ")
     if nums.size != 3 * n_rows:
         return None
-    return nums.reshape(-1, 3), m.start(1), end
+    return nums.reshape(-1, 3), start, end
 
 
 def _parse_yaml(text: str, source: str) -> Any:
     """yaml.safe_load (duplicate keys refused), with rail blocks in the plain ``- [x, y, z]``
     form read by a strict decimal grammar that gives what safe_load gives, ~30× faster."""
     text = text.replace("\r\n", "\n")
+    if not text.endswith("\n"):
+        text += "\n"
     fast: dict[str, FloatArray] = {}
     spans: list[tuple[int, int, str]] = []
     if "\r" not in text and "\t" not in text:  # rare characters: let the safe loader decide
