@@ -2,7 +2,9 @@
 
 ``run(quick=False)`` returns metric -> value; targets: scalar position+tangent >= 20x the
 reference at equal accuracy, batch projection >= 500 000 points/s, a 100 000-point line loads
-in < 2 s.
+in < 2 s; long lines (issue 19): 10⁶ points per rail load in <= 5 s and <= 500 B per point,
+per-update cost (position_tangent, right_s, single-point projection) at 10⁶ points within
+1.5× of 10³ points.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import sys
 import tempfile
 import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +27,9 @@ def _line(n: int, spacing: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     s = np.arange(n) * spacing
     R = 1500.0
     th = s / R
-    left = np.column_stack([R * np.sin(th), R * (1 - np.cos(th)) + 20 * np.sin(s / 700.0),
-                            0.01 * s])
+    left = np.column_stack(
+        [R * np.sin(th), R * (1 - np.cos(th)) + 20 * np.sin(s / 700.0), 0.01 * s]
+    )
     d = np.gradient(left, axis=0)
     nrm = np.column_stack([-d[:, 1], d[:, 0], np.zeros(n)])
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
@@ -64,16 +68,18 @@ def run(*, quick: bool = False) -> dict[str, float]:
     out["scalar_position_tangent_us"] = t_ours * 1e6
     out["reference_position_tangent_us"] = t_ref * 1e6
     out["scalar_speedup"] = t_ref / t_ours
-    out["scalar_speedup_met"] = float(out["scalar_speedup"] >= 20 and
-                                      out["scalar_max_difference_m"] < 1e-6)
+    out["scalar_speedup_met"] = float(
+        out["scalar_speedup"] >= 20 and out["scalar_max_difference_m"] < 1e-6
+    )
     # single-point projection vs the paper's quintic
     q = rail.position(s[:50]) + rng.normal(scale=1.0, size=(50, 3))
     t_ref_p = _per_call(ref.project, q, 50)
     t_our_p = _per_call(lambda p: rail.closest(p), q, 50)
     out["projection_single_us"] = t_our_p * 1e6
     out["reference_projection_single_us"] = t_ref_p * 1e6
-    out["projection_max_difference_m"] = float(max(abs(rail.project(p) - ref.project(p))
-                                                    for p in q[:20]))
+    out["projection_max_difference_m"] = float(
+        max(abs(rail.project(p) - ref.project(p)) for p in q[:20])
+    )
     # batch projection throughput, short line vs long line
     n_pts = 100_000 if quick else 1_000_000
     for n_line, key in ((10, "short"), (100_000, "long")):
@@ -86,8 +92,9 @@ def run(*, quick: bool = False) -> dict[str, float]:
         r.project(pts)
         out[f"projection_points_per_s_{key}_line"] = n_pts / (time.perf_counter() - t0)
     out["projection_points_per_s"] = out["projection_points_per_s_long_line"]
-    out["projection_long_over_short"] = (out["projection_points_per_s_long_line"]
-                                         / out["projection_points_per_s_short_line"])
+    out["projection_long_over_short"] = (
+        out["projection_points_per_s_long_line"] / out["projection_points_per_s_short_line"]
+    )
     out["projection_points_per_s_met"] = float(out["projection_points_per_s"] >= 500_000)
     # load time of a 100 000-point line (file written by write_track)
     n_load = 20_000 if quick else 100_000
@@ -100,6 +107,68 @@ def run(*, quick: bool = False) -> dict[str, float]:
         out["load_s"] = time.perf_counter() - t0
     out["load_points"] = float(n_load)
     out["load_met"] = float(out["load_s"] < 2.0 * n_load / 100_000)
+    out.update(_long_lines(quick))
+    return out
+
+
+def _per_update(model, n_calls: int = 2000) -> dict[str, float]:
+    """Per-call cost (µs) of the live node's per-update calls, moving forward 0.2 m a call,
+    from the middle of the line: position_tangent, right_s, single-point projection."""
+    s0 = 0.5 * model.length
+    s = s0 + 0.2 * np.arange(n_calls)
+    pts = [*np.asarray(model.position(s), dtype=float), 0.3, -0.2, 0.1]
+    left = model.left
+    res = {}
+    for name, fn, args in (
+        ("position_tangent", left.position_tangent, s.tolist()),
+        ("right_s", model.right_s, s.tolist()),
+        ("projection", left.closest, list(pts)),
+    ):
+        fn(args[0])
+        res[name] = _per_call(fn, args, n_calls) * 1e6
+    return res
+
+
+def _long_lines(quick: bool) -> dict[str, float]:
+    """Issue 19: load time, bytes per point and per-update cost at 10³ and 10⁶ points per rail
+    (10⁵ with --quick). Bytes per point: tracemalloc peak of a second load / points per rail
+    (both rails, the file text and every temporary included); retained: what the model keeps."""
+    out: dict[str, float] = {}
+    sizes = (1_000, 100_000 if quick else 1_000_000)
+    costs = []
+    for n in sizes:
+        key = "1e3" if n == 1_000 else f"1e{len(str(n)) - 1}"
+        lft, rgt = _line(n, 1.0)
+        with tempfile.TemporaryDirectory() as tmp:
+            f = Path(tmp) / "line.yaml"
+            write_track(f, left=lft, right=rgt)
+            del lft, rgt
+            t0 = time.perf_counter()
+            model = load_track(f)
+            out[f"track_{key}_load_s"] = time.perf_counter() - t0
+            del model
+            tracemalloc.start()
+            model = load_track(f)
+            current, peak = tracemalloc.get_traced_memory()
+            tracemalloc.stop()
+        out[f"track_{key}_peak_bytes_per_point"] = peak / n
+        out[f"track_{key}_retained_bytes_per_point"] = current / n
+        c = _per_update(model)
+        costs.append(c)
+        for name, v in c.items():
+            out[f"track_{key}_{name}_us"] = v
+        del model
+    big = "1e5" if quick else "1e6"
+    for name in costs[0]:
+        out[f"track_{name}_long_over_short"] = costs[1][name] / costs[0][name]
+    out["track_per_update_independent_of_length_met"] = float(
+        all(costs[1][k] <= 1.5 * costs[0][k] for k in costs[0])
+    )
+    if not quick:
+        out["track_1e6_load_met"] = float(out[f"track_{big}_load_s"] <= 5.0)
+        out["track_1e6_bytes_per_point_met"] = float(
+            out[f"track_{big}_peak_bytes_per_point"] <= 500.0
+        )
     return out
 
 

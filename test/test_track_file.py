@@ -45,6 +45,7 @@ def test_write_load_round_trip_is_exact(tmp_path: Path):
     doc = yaml.safe_load(text)
     np.testing.assert_array_equal(np.array(doc["left_rail"]), left)
     fast = _parse_yaml(text, "x")
+    assert isinstance(fast["left_rail"], np.ndarray)  # the fast reader took the block
     np.testing.assert_array_equal(fast["left_rail"], left)
     assert fast["landmarks"] == doc["landmarks"]
 

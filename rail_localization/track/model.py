@@ -9,7 +9,6 @@ length and λ of the right-rail point closest to ``left.position(s)``, as 1-D no
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -38,26 +37,45 @@ class Landmark:
 
 
 class _FastCubic:
-    """A 1-D CubicSpline with a pure-Python scalar path (bisect + Horner) for value and slope."""
+    """A not-a-knot cubic over a uniform grid (np.linspace): O(1) segment lookup, pure-Python
+    scalar value and slope, vectorised batch; keeps only the grid and the (n, 4) coefficients."""
 
     def __init__(self, x: FloatArray, y: FloatArray):
-        self.spline = CubicSpline(x, y, bc_type="not-a-knot")
-        self.deriv = self.spline.derivative()
-        self._x = x.tolist()
-        self._c = np.ascontiguousarray(self.spline.c.T)
+        spline = CubicSpline(x, y, bc_type="not-a-knot")
+        self._c = np.ascontiguousarray(spline.c.T)  # (n_seg, 4): a b c d
+        self._x = x
         self._n = len(x) - 1
+        self._x0 = float(x[0])
+        self._inv_h = self._n / float(x[-1] - x[0])
+
+    def _seg(self, v: float) -> tuple[int, float]:
+        """bisect_right(x, v) - 1 clamped to a segment, and v - x[i]."""
+        n, x = self._n, self._x
+        i = min(max(int((v - self._x0) * self._inv_h), 0), n - 1)
+        if i > 0 and v < x[i]:
+            i -= 1
+        elif i < n - 1 and v >= x[i + 1]:
+            i += 1
+        return i, v - float(x[i])
 
     def value(self, v: float) -> float:
-        i = min(max(bisect_right(self._x, v) - 1, 0), self._n - 1)
+        i, t = self._seg(v)
         a, b, c, d = self._c[i].tolist()
-        t = v - self._x[i]
         return ((a * t + b) * t + c) * t + d
 
     def slope(self, v: float) -> float:
-        i = min(max(bisect_right(self._x, v) - 1, 0), self._n - 1)
+        i, t = self._seg(v)
         a, b, c, _ = self._c[i].tolist()
-        t = v - self._x[i]
         return (3.0 * a * t + 2.0 * b) * t + c
+
+    def batch(self, v: FloatArray, nu: int = 0) -> FloatArray:
+        """Value (nu=0) or slope (nu=1) at an array of points (same segments as scipy)."""
+        i = np.clip(np.searchsorted(self._x, v, side="right") - 1, 0, self._n - 1)
+        t = v - self._x[i]
+        a, b, c, d = (self._c[i, k] for k in range(4))
+        if nu == 0:
+            return np.asarray(((a * t + b) * t + c) * t + d, dtype=float)
+        return np.asarray((3.0 * a * t + 2.0 * b) * t + c, dtype=float)
 
 
 class TrackModel:
@@ -142,7 +160,7 @@ class TrackModel:
         a = self._check(s_left)
         if a.ndim == 0:
             return self._right_s.value(float(a))
-        return np.asarray(self._right_s.spline(a), dtype=float)
+        return self._right_s.batch(np.asarray(a, dtype=float))
 
     def right_rate(self, s_left: ArrayLike) -> Any:
         """d right_s / d s_left (≈ 1 ± gauge × curvature): right increment = rate × left one."""
@@ -151,7 +169,7 @@ class TrackModel:
         a = self._check(s_left)
         if a.ndim == 0:
             return self._right_s.slope(float(a))
-        return np.asarray(self._right_s.deriv(a), dtype=float)
+        return self._right_s.batch(np.asarray(a, dtype=float), 1)
 
     def right_closest(self, s_left: float, point: ArrayLike) -> RailProjection:
         """Closest right-rail point to one (3,) ECEF point near the left-rail point at s_left
