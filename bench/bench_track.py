@@ -116,7 +116,7 @@ def _per_update(model, n_calls: int = 2000) -> dict[str, float]:
     from the middle of the line: position_tangent, right_s, single-point projection."""
     s0 = 0.5 * model.length
     s = s0 + 0.2 * np.arange(n_calls)
-    pts = [*np.asarray(model.position(s), dtype=float), 0.3, -0.2, 0.1]
+    pts = np.asarray(model.position(s), dtype=float) + np.array([0.3, -0.2, 0.1])
     left = model.left
     res = {}
     for name, fn, args in (
