@@ -111,9 +111,9 @@ class TrackModel:
         n = min(math.ceil(left.length / TABLE_SPACING) + 1, MAX_TABLE)
         n = max(left.n_segments + 1, n)
         grid = np.linspace(0.0, left.length, n)
-        proj = right.closest(left.position(grid))
-        self._right_s = _FastCubic(grid, np.asarray(proj.s, dtype=float))
-        self._right_lam = _FastCubic(grid, np.asarray(proj.lam, dtype=float))
+        s_right, lam_right = right.project_s_lam(left.position(grid))
+        self._right_s = _FastCubic(grid, s_right)
+        self._right_lam = _FastCubic(grid, lam_right)
         if self.landmarks:
             pos = np.array([lm.position for lm in self.landmarks], dtype=float)
             self.landmark_s: FloatArray = np.asarray(left.project(pos), dtype=float)

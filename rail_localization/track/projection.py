@@ -95,15 +95,23 @@ class RailSpline(ArcLengthSpline):
         p = np.asarray(points, dtype=float)
         if p.ndim == 1:
             return float(self.closest(p).s)
+        return self.project_s_lam(p)[0]
+
+    def project_s_lam(self, points: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Arc length s (m) and spline parameter λ (m) of the closest rail points of (N, 3)
+        ECEF points, in chunks (memory bounded by CHUNK, not by N)."""
+        p = np.asarray(points, dtype=float)
         if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
             raise RailLocalizationError(f"expected finite (N, 3) ECEF points, got {p.shape}")
         out = np.empty(len(p))
+        out_lam = np.empty(len(p))
         order = self._spatial_order(p) if len(p) > CHUNK else np.arange(len(p))
         for i in range(0, len(p), CHUNK):
             idx = order[i : i + CHUNK]
             seg, lam, _, _, _ = self._closest_chunk(p[idx])
             out[idx] = self.s_knots[seg] + self._partial_batch(seg, lam - self.knots[seg])
-        return out
+            out_lam[idx] = lam
+        return out, out_lam
 
     def _newton_one(
         self, x: float, y: float, z: float, lam: float

@@ -26,6 +26,7 @@ from rail_localization.track.constants import NEWTON_TOLERANCE, S_TOLERANCE
 FloatArray = NDArray[np.float64]
 
 _GL_ORDERS = (4, 6, 8, 12, 16, 24, 32, 48, 64)
+_ORDER_CHUNK = 65536  # segments per block when choosing the quadrature order
 _ROW_SHIFT = 8  # 256 segments per block of the scalar paths' coefficient cache
 
 
@@ -114,8 +115,11 @@ class ArcLengthSpline:
         prev_order = _GL_ORDERS[0]
         for order in _GL_ORDERS:
             x, w = _gl_rule(order)
-            q = qpoly(self._Q[:, None, :], h[:, None] * x[None, :])
-            L = h * (np.sqrt(np.maximum(q, 0.0)) @ w)
+            L = np.empty_like(h)
+            for a in range(0, len(h), _ORDER_CHUNK):  # bounded temporaries on long lines
+                hb = h[a : a + _ORDER_CHUNK]
+                q = qpoly(self._Q[a : a + _ORDER_CHUNK, None, :], hb[:, None] * x[None, :])
+                L[a : a + _ORDER_CHUNK] = hb * (np.sqrt(np.maximum(q, 0.0)) @ w)
             if prev is not None and np.all(np.abs(L - prev) <= 1e-14 * h + 1e-15):
                 return prev_order, prev
             prev, prev_order = L, order
