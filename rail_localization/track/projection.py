@@ -122,7 +122,8 @@ class RailSpline(ArcLengthSpline):
         end = self.lam_end
         for _ in range(60):
             i, t = self._locate_lam(lam)
-            a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._row(i)
+            r = self._rec(i)
+            a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = r[:12]
             X = ((a0 * t + b0) * t + c0) * t + d0
             Y = ((a1 * t + b1) * t + c1) * t + d1
             Z = ((a2 * t + b2) * t + c2) * t + d2
@@ -140,7 +141,7 @@ class RailSpline(ArcLengthSpline):
             )
             if gp < 0.1 * n1:
                 gp = n1  # Gauss–Newton where d² is not convex: always a descent direction
-            hmax = max(self._h_l[i], 2.0 * SAMPLE_SPACING)
+            hmax = max(r[14], 2.0 * SAMPLE_SPACING)
             step = min(max(-g / gp, -hmax), hmax)
             new = min(max(lam + step, 0.0), end)
             if abs(new - lam) < NEWTON_TOLERANCE:
@@ -159,19 +160,20 @@ class RailSpline(ArcLengthSpline):
             wx, wy, wz, wd, wi, wt = warm
             delta = math.sqrt((x - wx) ** 2 + (y - wy) ** 2 + (z - wz) ** 2)
             if delta <= 1.0:
-                result = self._newton_one(x, y, z, self._knots_l[wi] + wt)
+                result = self._newton_one(x, y, z, self._rec(wi)[12] + wt)
                 if math.sqrt(result[2]) > wd + delta + 1e-9:  # not the global minimum: search
                     result = None
         if result is None:
             d_sample, k = self._tree.query((x, y, z))
             k = int(k)
-            lam0 = self._knots_l[int(self._sample_seg[k])] + float(self._sample_t[k])
+            lam0 = self._rec(int(self._sample_seg[k]))[12] + float(self._sample_t[k])
             result = self._newton_one(x, y, z, lam0)
             if result[2] > d_sample * d_sample + 1e-12:  # Newton left the basin: exact fallback
                 i, t, _ = _closest_quintic(self, np.array([x, y, z]), int(self._sample_seg[k]))
                 P = self._point_deriv(i, t)
                 result = (i, t, (P[0] - x) ** 2 + (P[1] - y) ** 2 + (P[2] - z) ** 2, P)
         i, t, d2, (X, Y, Z, dx, dy, dz) = result
+        rec = self._rec(i)
         self._warm = (x, y, z, math.sqrt(d2), i, t)
         n = math.sqrt(dx * dx + dy * dy + dz * dz)
         tx, ty, tz = dx / n, dy / n, dz / n
@@ -182,9 +184,9 @@ class RailSpline(ArcLengthSpline):
         ln = math.sqrt(lx * lx + ly * ly + lz * lz)
         rx, ry, rz = x - X, y - Y, z - Z
         return RailProjection(
-            s=np.float64(self._s_knots_l[i] + self._partial(self._Q[i].tolist(), t)),
+            s=np.float64(rec[13] + self._partial(rec[16:], t)),
             segment=i,
-            lam=np.float64(self._knots_l[i] + t),
+            lam=np.float64(rec[12] + t),
             point=np.array([gx, gy, gz]),
             distance=np.float64(math.sqrt(d2)),
             lateral=np.float64((rx * lx + ry * ly + rz * lz) / ln),

@@ -27,7 +27,7 @@ FloatArray = NDArray[np.float64]
 
 _GL_ORDERS = (4, 6, 8, 12, 16, 24, 32, 48, 64)
 _ORDER_CHUNK = 65536  # segments per block when choosing the quadrature order
-_ROW_SHIFT = 8  # 256 segments per block of the scalar paths' coefficient cache
+_BLOCK = 256  # segments per block of the scalar paths' cache of Python floats
 
 
 def _gl_rule(order: int) -> tuple[FloatArray, FloatArray]:
@@ -69,8 +69,7 @@ class ArcLengthSpline:
         self._C12 = C.reshape(n_seg, 12)
         # scalar paths read coefficient rows as Python floats, converted per block of
         # _ROW_BLOCK segments on first use: per-call cost and memory independent of length
-        self._row_block = -1
-        self._row_cache: list[tuple[float, ...]] = []
+        self._blocks: dict[int, tuple[list[tuple[float, ...]], list[float], list[float]]] = {}
         a, b, c = C[:, 0], C[:, 1], C[:, 2]
 
         def dot(u: FloatArray, v: FloatArray) -> FloatArray:
@@ -102,10 +101,9 @@ class ArcLengthSpline:
         self.knot_spacing: FloatArray = h  # read-only (n_seg,): λ length of each segment, m
         self._h = h
         self._seg_len = seg_len
-        self._knots_l: list[float] = knots.tolist()
-        self._s_knots_l: list[float] = self.s_knots.tolist()
-        self._h_l: list[float] = h.tolist()
-        self._len_l: list[float] = seg_len.tolist()
+        # block starts for the scalar paths' two-level bisection (see _block)
+        self._knots_coarse: list[float] = knots[:n_seg:_BLOCK].tolist()
+        self._s_coarse: list[float] = self.s_knots[:n_seg:_BLOCK].tolist()
         self._cache: tuple[float, int, float] = (math.nan, 0, 0.0)  # last (s, segment, t)
 
     # ---------------------------------------------------------------- internals
@@ -138,7 +136,7 @@ class ArcLengthSpline:
             return (3.0 * a * tt + 2.0 * b) * tt + c
         return 6.0 * a * tt + 2.0 * b
 
-    def _partial(self, q: list[float], t: float) -> float:
+    def _partial(self, q: tuple[float, ...], t: float) -> float:
         """Arc length from the segment start to t (scalar, Gauss–Legendre)."""
         q0, q1, q2, q3, q4 = q
         acc = 0.0
@@ -172,17 +170,18 @@ class ArcLengthSpline:
         if not -S_TOLERANCE <= s <= self.length + S_TOLERANCE:
             raise self.range_error(s)
         s = min(max(s, 0.0), self.length)
-        i = bisect_right(self._s_knots_l, s) - 1
+        i = self._seg_of(s, self._s_coarse, 2)
         i = min(max(i, 0), self.n_segments - 1)
-        ds = s - self._s_knots_l[i]
-        h = self._h_l[i]
-        L = self._len_l[i]
+        r = self._rec(i)
+        ds = s - r[13]
+        h = r[14]
+        L = r[15]
         if ds <= 0.0:
             t = 0.0
         elif ds >= L:
             t = h
         else:
-            q = self._Q[i].tolist()
+            q = r[16:]
             q0, q1, q2, q3, q4 = q
             lo, hi = 0.0, h
             t = ds * h / L
@@ -233,7 +232,7 @@ class ArcLengthSpline:
 
     def _point_deriv(self, i: int, t: float) -> tuple[float, float, float, float, float, float]:
         """Local-frame position and dP/dλ at (segment, t), scalar Horner."""
-        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._row(i)
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = self._rec(i)[:12]
         return (
             ((a0 * t + b0) * t + c0) * t + d0,
             ((a1 * t + b1) * t + c1) * t + d1,
@@ -243,19 +242,47 @@ class ArcLengthSpline:
             (3.0 * a2 * t + 2.0 * b2) * t + c2,
         )
 
-    def _row(self, i: int) -> tuple[float, ...]:
-        """Coefficients a0 a1 a2 b0 … d2 of segment i as Python floats (block cache)."""
-        b = i >> _ROW_SHIFT
-        if b != self._row_block:
-            lo = b << _ROW_SHIFT
-            self._row_cache = [tuple(r) for r in self._C12[lo : lo + (1 << _ROW_SHIFT)].tolist()]
-            self._row_block = b
-        return self._row_cache[i - (b << _ROW_SHIFT)]
+    def _block(self, b: int) -> tuple[list[tuple[float, ...]], list[float], list[float]]:
+        """Segments b·_BLOCK … of the scalar paths as Python floats, converted on first use
+        (a few blocks kept): per segment (a0 a1 a2 b0 … d2, λ_i, s_i, h_i, L_i, q0 … q4), and
+        the block's knots and s at knots (one more than its segments) for bisection. Per-call
+        cost and memory do not grow with the line's length."""
+        got = self._blocks.get(b)
+        if got is None:
+            lo, hi = b * _BLOCK, min((b + 1) * _BLOCK, self.n_segments)
+            table = np.column_stack(
+                [
+                    self._C12[lo:hi],
+                    self.knots[lo:hi],
+                    self.s_knots[lo:hi],
+                    self._h[lo:hi],
+                    self._seg_len[lo:hi],
+                    self._Q[lo:hi],
+                ]
+            )
+            got = (
+                [tuple(r) for r in table.tolist()],
+                self.knots[lo : hi + 1].tolist(),
+                self.s_knots[lo : hi + 1].tolist(),
+            )
+            if len(self._blocks) >= 4:
+                self._blocks.clear()
+            self._blocks[b] = got
+        return got
+
+    def _rec(self, i: int) -> tuple[float, ...]:
+        """Scalar record of segment i (0 <= i < n_segments), see _block."""
+        return self._block(i // _BLOCK)[0][i % _BLOCK]
+
+    def _seg_of(self, v: float, coarse: list[float], which: int) -> int:
+        """bisect_right(knots or s_knots, v) - 1 (``which`` 1 or 2), in two levels."""
+        b = min(max(bisect_right(coarse, v) - 1, 0), len(coarse) - 1)
+        return b * _BLOCK + bisect_right(self._block(b)[which], v) - 1
 
     def _locate_lam(self, lam: float) -> tuple[int, float]:
-        i = bisect_right(self._knots_l, lam) - 1
+        i = self._seg_of(lam, self._knots_coarse, 1)
         i = min(max(i, 0), self.n_segments - 1)
-        return i, lam - self._knots_l[i]
+        return i, lam - self._rec(i)[12]
 
     # ------------------------------------------------------------------ public
     def contains(self, s: ArrayLike) -> bool | NDArray[np.bool_]:
@@ -294,7 +321,7 @@ class ArcLengthSpline:
         """Spline parameter λ (m) of arc length s (m); float → float, array → (N,)."""
         if np.ndim(s) == 0:
             i, t = self._seg_t(float(s))  # type: ignore[arg-type]
-            return self._knots_l[i] + t
+            return self._rec(i)[12] + t
         seg, tb = self._seg_t_batch(np.asarray(s, dtype=float).ravel())
         return self.knots[seg] + tb
 
@@ -302,7 +329,7 @@ class ArcLengthSpline:
         """Scalar fast path at λ (no range check): P − origin, dP/dλ, d²P/dλ² as 9 floats
         (x, y, z of each), by Horner on the spline's own coefficients (~1 µs)."""
         i, t = self._locate_lam(lam)
-        a0, a1, a2, b0, b1, b2 = self._row(i)[:6]
+        a0, a1, a2, b0, b1, b2 = self._rec(i)[:6]
         return (
             *self._point_deriv(i, t),
             6.0 * a0 * t + 2.0 * b0,
@@ -347,7 +374,8 @@ class ArcLengthSpline:
             )
         if a.ndim == 0:
             i, t = self._locate_lam(min(max(float(a), 0.0), self.lam_end))
-            return self._s_knots_l[i] + self._partial(self._Q[i].tolist(), t)
+            r = self._rec(i)
+            return r[13] + self._partial(r[16:], t)
         a = np.clip(a.ravel(), 0.0, self.lam_end)
         seg = np.clip(np.searchsorted(self.knots, a, side="right") - 1, 0, self.n_segments - 1)
         t = a - self.knots[seg]
@@ -362,7 +390,7 @@ class ArcLengthSpline:
             raise RailLocalizationError(f"distance must be > 0 m, got {distance!r}")
         i, t = self._seg_t(float(s))
         x0, y0, z0, dx, dy, dz = self._point_deriv(i, t)
-        lam0 = self._knots_l[i] + t
+        lam0 = self._rec(i)[12] + t
         # λ is close to arc length (chord parametrisation): start at λ0 ± distance / |P'|
         lam = lam0 + direction * distance / math.sqrt(dx * dx + dy * dy + dz * dz)
         end = self.lam_end
@@ -394,4 +422,5 @@ class ArcLengthSpline:
         else:
             raise RailLocalizationError(f"{self.name}: at_chord did not converge at s = {s}")
         j, u = self._locate_lam(lam)
-        return self._s_knots_l[j] + self._partial(self._Q[j].tolist(), u)
+        rec = self._rec(j)
+        return rec[13] + self._partial(rec[16:], u)
