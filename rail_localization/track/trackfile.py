@@ -68,7 +68,8 @@ _PUNCT = str.maketrans({",": " ", "]": " "})
 
 
 def _rows_pattern(indent: str) -> re.Pattern[str]:
-    return re.compile(rf"(?:{indent}- \[ *{_NUM} *, *{_NUM} *, *{_NUM} *\] *\n)+")
+    # possessive: no backtracking state is kept per row (memory O(1), not O(rows))
+    return re.compile(rf"(?:{indent}- \[ *{_NUM} *, *{_NUM} *, *{_NUM} *\] *\n)++")
 
 
 _SAFE_BASE: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -157,7 +158,8 @@ def _fast_block(text: str, key: str) -> tuple[FloatArray, int, int] | None:
 def _parse_yaml(text: str, source: str) -> Any:
     """yaml.safe_load (duplicate keys refused), with rail blocks in the plain ``- [x, y, z]``
     form read by a strict decimal grammar that gives what safe_load gives, ~30× faster."""
-    text = text.replace("\r\n", "\n")
+    if "\r" in text:
+        text = text.replace("\r\n", "\n")
     if not text.endswith("\n"):
         text += "\n"
     fast: dict[str, FloatArray] = {}
@@ -168,11 +170,14 @@ def _parse_yaml(text: str, source: str) -> Any:
             if got is not None:
                 fast[key] = got[0]
                 spans.append((got[1], got[2], key))
-    rest = text
-    for a, b, key in sorted(spans, reverse=True):
+    pieces: list[str] = []
+    pos = 0
+    for a, b, key in sorted(spans):
         # the key line becomes "key: []" (its row block removed), same line count kept
-        ks = rest.rfind(f"{key}:", 0, a)
-        rest = rest[:ks] + f"{key}: []\n" + "\n" * rest[a:b].count("\n") + rest[b:]
+        ks = text.rfind(f"{key}:", 0, a)
+        pieces += [text[pos:ks], f"{key}: []\n", "\n" * text.count("\n", a, b)]
+        pos = b
+    rest = "".join([*pieces, text[pos:]]) if spans else text
     try:
         loader = _PureLoader if "\t" in rest else _FastLoader
         doc = yaml.load(rest, Loader=loader)
