@@ -130,7 +130,8 @@ def _fast_block(text: str, key: str) -> tuple[FloatArray, int, int] | None:
     """(N, 3) points of a plain rail block and its span in ``text``, or None (not sure)."""
     if text.count(f"\n{key}:") + text.startswith(f"{key}:") != 1:
         return None
-    m = _KEYLINE[key].search(text)
+    line = 0 if text.startswith(f"{key}:") else text.find(f"\n{key}:") + 1
+    m = _KEYLINE[key].match(text, line)  # (str.find: a regex search is ~100x slower here)
     if m is None:
         return None
     start = m.end()
