@@ -131,13 +131,13 @@ def _per_update(model, n_calls: int = 2000) -> dict[str, float]:
 
 def _long_lines(quick: bool) -> dict[str, float]:
     """Issue 19: load time, bytes per point and per-update cost at 10³ and 10⁶ points per rail
-    (10⁵ with --quick). Bytes per point: tracemalloc peak of a second load / points per rail
+    (2·10⁴ with --quick). Bytes per point: tracemalloc peak of a second load / points per rail
     (both rails, the file text and every temporary included); retained: what the model keeps."""
     out: dict[str, float] = {}
-    sizes = (1_000, 100_000 if quick else 1_000_000)
+    sizes = (1_000, 20_000 if quick else 1_000_000)
     costs = []
     for n in sizes:
-        key = "1e3" if n == 1_000 else f"1e{len(str(n)) - 1}"
+        key = f"{n:.0e}".replace("e+0", "e")  # 1e3, 2e4, 1e6
         lft, rgt = _line(n, 1.0)
         with tempfile.TemporaryDirectory() as tmp:
             f = Path(tmp) / "line.yaml"
@@ -158,17 +158,14 @@ def _long_lines(quick: bool) -> dict[str, float]:
         for name, v in c.items():
             out[f"track_{key}_{name}_us"] = v
         del model
-    big = "1e5" if quick else "1e6"
     for name in costs[0]:
         out[f"track_{name}_long_over_short"] = costs[1][name] / costs[0][name]
     out["track_per_update_independent_of_length_met"] = float(
         all(costs[1][k] <= 1.5 * costs[0][k] for k in costs[0])
     )
     if not quick:
-        out["track_1e6_load_met"] = float(out[f"track_{big}_load_s"] <= 5.0)
-        out["track_1e6_bytes_per_point_met"] = float(
-            out[f"track_{big}_peak_bytes_per_point"] <= 500.0
-        )
+        out["track_1e6_load_met"] = float(out["track_1e6_load_s"] <= 5.0)
+        out["track_1e6_bytes_per_point_met"] = float(out["track_1e6_peak_bytes_per_point"] <= 500.0)
     return out
 
 
