@@ -10,15 +10,12 @@ from analytic import CURVES, Circle, Clothoid, Frame, Helix
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
+from scipy.interpolate import CubicSpline
 
 from rail_localization.errors import TrackRangeError
 from rail_localization.geodesy import geodetic_up
-from rail_localization.track import (
-    RailSpline,
-    TrackModel,
-    _closest_quintic,
-    track_from_points,
-)
+from rail_localization.track import RailSpline, TrackModel, track_from_points
+from rail_localization.track.projection import _closest_quintic
 
 FRAME = Frame()
 GAUGE = 1.5  # m between rail centre lines
@@ -78,9 +75,10 @@ def test_error_converges_as_h4(name):
 def test_arc_length_matches_adaptive_quadrature(spacing):
     rs = rail(Clothoid(a=80.0, length=300.0), spacing)
     rng = np.random.default_rng(3)
+    sp = CubicSpline(rs.knots, rs.eval_lam(rs.knots), axis=0, bc_type="not-a-knot")  # scipy's
 
     def speed(lam: float) -> float:
-        return float(np.linalg.norm(rs._spline(lam, 1)))
+        return float(np.linalg.norm(sp(lam, 1)))
 
     for i in rng.choice(rs.n_segments, 5, replace=False):
         lo, hi = rs.knots[i], rs.knots[i + 1]
@@ -105,7 +103,7 @@ def test_lam_of_s_inverts_s_of_lam_both_directions_and_across_segments():
 
 def test_outside_the_model_is_an_error_never_an_extrapolation():
     rs = RAILS["circle"]
-    for bad in (-1e-6, rs.length + 1e-6, math.nan):
+    for bad in (-2e-6, rs.length + 2e-6, math.nan):
         with pytest.raises(TrackRangeError):
             rs.position(bad)
         with pytest.raises(TrackRangeError):
@@ -113,7 +111,20 @@ def test_outside_the_model_is_an_error_never_an_extrapolation():
         with pytest.raises(TrackRangeError):
             rs.lam_of_s(bad)
     np.testing.assert_allclose(rs.position(-5e-10), rs.position(0.0), atol=1e-9)
-    assert rs.contains(rs.length) and not rs.contains(rs.length + 1e-6)
+    assert rs.contains(rs.length) and not rs.contains(rs.length + 2e-6)
+
+
+def test_within_a_micrometre_beyond_either_end_is_clamped():
+    """Floating-point slack (issue 12): e.g. position(240.0) on a model 239.99999996 m long."""
+    rs = RAILS["circle"]
+    for s, end in ((-9e-7, 0.0), (rs.length + 9e-7, rs.length), (rs.length + 4e-8, rs.length)):
+        np.testing.assert_array_equal(rs.position(s), rs.position(end))
+        np.testing.assert_array_equal(rs.position(np.array([s])), rs.position(np.array([end])))
+        assert rs.contains(s)
+    tr = two_rail_circle()
+    assert tr.right_s(tr.length + 9e-7) == tr.right_s(tr.length)
+    with pytest.raises(TrackRangeError):
+        tr.right_s(tr.length + 2e-6)
     np.testing.assert_array_equal(rs.contains(np.array([-1.0, 0.0, 1.0])), [False, True, True])
 
 
@@ -192,8 +203,12 @@ def test_single_point_warm_start_and_jumps_agree_with_batch():
     batch = rs.closest(q)
     single = np.array([float(rs.closest(p).s) for p in q])
     np.testing.assert_allclose(single, batch.s, atol=1e-9)
-    guided = np.array([float(rs.closest(p, lam_guess=float(lam)).s) for p, lam in
-                       zip(q, batch.lam + 3.0, strict=True)])
+    guided = np.array(
+        [
+            float(rs.closest(p, lam_guess=float(lam)).s)
+            for p, lam in zip(q, batch.lam + 3.0, strict=True)
+        ]
+    )
     np.testing.assert_allclose(guided, batch.s, atol=1e-9)
 
 
@@ -260,13 +275,17 @@ def test_helix_geometry_is_independent_of_location_on_earth():
 
 def test_eval_local_is_the_model_spline_with_its_derivatives() -> None:
     """The scalar λ-domain fast path (used by the pose solver) against the model's spline."""
-    rail = RailSpline(FRAME.to_ecef(Circle(radius=400.0, length=300.0).samples(30.0)[1]))
+    pts = FRAME.to_ecef(Circle(radius=400.0, length=300.0).samples(30.0)[1])
+    rail = RailSpline(pts)
+    scipy_spline = CubicSpline(rail.knots, pts - rail.origin, axis=0, bc_type="not-a-knot")
     rng = np.random.default_rng(7)
     lam = np.concatenate([rail.knots, rng.uniform(0.0, rail.lam_end, 50)])
     P, D, DD = rail.eval_local_batch(lam)
     for nu, batch in enumerate((P, D, DD)):
-        ref = rail.eval_lam(lam, nu) - (rail.origin if nu == 0 else 0.0)
+        ref = scipy_spline(lam, nu)
         np.testing.assert_allclose(batch.T, ref, atol=1e-9, rtol=1e-12)
+        mine = rail.eval_lam(lam, nu) - (rail.origin if nu == 0 else 0.0)
+        np.testing.assert_allclose(mine, ref, atol=1e-9, rtol=1e-12)
     for k, la in enumerate(lam):
         scalar = np.array(rail.eval_local(float(la))).reshape(3, 3)  # P, dP, d²P rows
         np.testing.assert_array_equal(scalar, np.stack([P[:, k], D[:, k], DD[:, k]]))

@@ -1,0 +1,522 @@
+"""Track files (../shared/INTERFACE.md): YAML parsing, validation, `load_track`, `write_track`.
+
+`load_track` reads a YAML track file (rails and landmarks in any 3-D CRS pyproj knows),
+validates it and builds a `TrackModel` through `track_from_points` (ECEF arrays → model),
+which a loader of another format can call directly. Rail blocks in the plain ``- [x, y, z]``
+form that `write_track` writes are read by a strict decimal grammar (~30× faster than PyYAML);
+everything else goes through ``yaml.safe_load``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import reprlib
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import ArrayLike, NDArray
+
+from rail_localization.errors import TrackFileError
+from rail_localization.geodesy import (
+    ECEF_CRS,
+    MissingGridError,
+    UnknownCRSError,
+    crs_to_ecef,
+    plausibility_warnings,
+)
+from rail_localization.track.checks import check_pair, check_points, check_progress
+from rail_localization.track.constants import (
+    DEFAULT_RAIL_HEAD_DISTANCE,
+    MAX_FILE_BYTES,
+    MAX_LENGTH_MISMATCH,
+    MAX_POINTS,
+    QUOTE_CHARS,
+)
+from rail_localization.track.model import Landmark, TrackModel
+from rail_localization.track.projection import RailSpline
+from rail_localization.track.survey_smoothing import smooth_survey
+
+FloatArray = NDArray[np.float64]
+
+_KEYS = (
+    "crs",
+    "left_rail",
+    "right_rail",
+    "landmarks",
+    "survey_sigma",
+    "rail_head_distance",
+    "geoid_undulation",
+)
+
+
+# The fast path reads rail blocks exactly as ``write_track`` writes them: spaces only (YAML
+# forbids tab indentation), ``- [x, y, z]`` rows of YAML 1.1 decimals, the same indentation
+# on every row, no comments or blank lines inside the block. Whenever it is not sure, the
+# text goes to the safe loader as it is.
+_NUM = r"[-+]?(?:[0-9]+\.[0-9]*(?:[eE][-+][0-9]+)?|0|[1-9][0-9]*)"  # YAML 1.1 decimals
+_TAIL = r" *(?: #[^\n]*)?"  # trailing spaces, or a comment after at least one space
+_KEYLINE = {
+    key: re.compile(rf"^{key}:{_TAIL}\n", re.MULTILINE) for key in ("left_rail", "right_rail")
+}
+_FIRST_ROW = re.compile(r"( *)- \[")
+_PUNCT = str.maketrans({",": " ", "]": " "})
+
+
+def _rows_pattern(indent: str) -> re.Pattern[str]:
+    # possessive: no backtracking state is kept per row (memory O(1), not O(rows))
+    return re.compile(rf"(?:{indent}- \[ *{_NUM} *, *{_NUM} *, *{_NUM} *\] *\n)++")
+
+
+_SAFE_BASE: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _DuplicateKeysRefused:
+    """Mixin for a safe loader: a mapping with a repeated key is an error."""
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self.construct_object(key_node, deep=deep)  # type: ignore[attr-defined]
+            try:
+                dup = key in seen
+            except TypeError:  # unhashable: the base class reports it
+                break
+            if dup:
+                raise yaml.constructor.ConstructorError(
+                    "while constructing a mapping",
+                    node.start_mark,
+                    f"found duplicate key {_quote(key)}",
+                    key_node.start_mark,
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)  # type: ignore[misc]
+
+
+class _FastLoader(_DuplicateKeysRefused, _SAFE_BASE):
+    """libyaml's safe loader (C), duplicate keys refused."""
+
+
+class _PureLoader(_DuplicateKeysRefused, yaml.SafeLoader):
+    """yaml.safe_load's own loader (pure Python), duplicate keys refused: used whenever the
+    text holds a tab, where libyaml accepts what safe_load refuses."""
+
+
+def _quote(value: Any) -> str:
+    """repr of a value, bounded in size and in the work it takes (aliases, deep nesting)."""
+    r = reprlib.Repr()
+    r.maxlevel, r.maxlist, r.maxdict, r.maxstring, r.maxother = 2, 4, 4, QUOTE_CHARS, QUOTE_CHARS
+    text = r.repr(value)
+    return text if len(text) <= QUOTE_CHARS else text[: QUOTE_CHARS - 3] + "..."
+
+
+def _yaml_error(exc: yaml.YAMLError, source: str) -> TrackFileError:
+    """One line: file, line and column, what PyYAML found."""
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    parts = [getattr(exc, "context", None), getattr(exc, "problem", None)]
+    what = ": ".join(str(p) for p in parts if p) or " ".join(str(exc).split())
+    what = " ".join(what.split())[:200]
+    return TrackFileError(f"{source}: YAML does not parse{where}: {what}")
+
+
+def _fast_block(text: str, key: str) -> tuple[FloatArray, int, int] | None:
+    """(N, 3) points of a plain rail block and its span in ``text``, or None (not sure)."""
+    if text.count(f"\n{key}:") + text.startswith(f"{key}:") != 1:
+        return None
+    line = 0 if text.startswith(f"{key}:") else text.find(f"\n{key}:") + 1
+    m = _KEYLINE[key].match(text, line)  # (str.find: a regex search is ~100x slower here)
+    if m is None:
+        return None
+    start = m.end()
+    first = _FIRST_ROW.match(text, start)
+    if first is None:
+        return None
+    indent = first.group(1)
+    rows = _rows_pattern(indent).match(text, start)
+    if rows is None:
+        return None
+    end = rows.end()
+    after = end
+    while text.startswith("\n", after):
+        after += 1
+    if text[after : after + 1] in (" ", "\t", "-", "#"):
+        return None  # the block goes on in a form the fast path does not read
+    body = text[start:end]
+    n_rows = body.count("\n")
+    nums = np.fromstring(body.replace(f"{indent}- [", " ").translate(_PUNCT), sep=" ")
+    if nums.size != 3 * n_rows:
+        return None
+    return nums.reshape(-1, 3), start, end
+
+
+def _parse_yaml(text: str, source: str) -> Any:
+    """yaml.safe_load (duplicate keys refused), with rail blocks in the plain ``- [x, y, z]``
+    form read by a strict decimal grammar that gives what safe_load gives, ~30× faster."""
+    if "\r" in text:
+        text = text.replace("\r\n", "\n")
+    if not text.endswith("\n"):
+        text += "\n"
+    fast: dict[str, FloatArray] = {}
+    spans: list[tuple[int, int, str]] = []
+    if "\r" not in text and "\t" not in text:  # rare characters: let the safe loader decide
+        for key in ("left_rail", "right_rail"):
+            got = _fast_block(text, key)
+            if got is not None:
+                fast[key] = got[0]
+                spans.append((got[1], got[2], key))
+    pieces: list[str] = []
+    pos = 0
+    for a, b, key in sorted(spans):
+        # the key line becomes "key: []" (its row block removed), same line count kept
+        ks = text.rfind(f"{key}:", 0, a)
+        pieces += [text[pos:ks], f"{key}: []\n", "\n" * text.count("\n", a, b)]
+        pos = b
+    rest = "".join([*pieces, text[pos:]]) if spans else text
+    try:
+        loader = _PureLoader if "\t" in rest else _FastLoader
+        doc = yaml.load(rest, Loader=loader)
+    except yaml.YAMLError as exc:
+        raise _yaml_error(exc, source) from None
+    except RecursionError:
+        raise TrackFileError(f"{source}: YAML nesting is too deep") from None
+    except ValueError as exc:  # PyYAML's int(): e.g. more digits than Python converts
+        msg = " ".join(str(exc).split())[:QUOTE_CHARS]
+        raise TrackFileError(f"{source}: YAML value cannot be read ({msg})") from None
+    if isinstance(doc, dict):
+        for key, arr in fast.items():
+            doc[key] = arr
+    return doc
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _points_from_yaml(value: Any, source: str, key: str) -> FloatArray:
+    """Validate a YAML list of [x, y, z] (or a fast-parsed array) into (N, 3) floats."""
+    if isinstance(value, np.ndarray):
+        return value
+    if not isinstance(value, list):
+        raise TrackFileError(
+            f"{source}: key '{key}': expected a list of [x, y, z] points,"
+            f" got {type(value).__name__}"
+        )
+    if len(value) > MAX_POINTS:
+        raise TrackFileError(
+            f"{source}: key '{key}': expected at most {MAX_POINTS} points, got {len(value)}"
+        )
+    for i, item in enumerate(value):
+        if not (isinstance(item, list) and len(item) == 3 and all(_is_number(v) for v in item)):
+            hint = ""
+            if isinstance(item, list) and any(isinstance(v, str) for v in item[:3]):
+                hint = " (YAML 1.1 reads e.g. 1e5 as a string: write 1.0e+5)"
+            raise TrackFileError(
+                f"{source}: key '{key}', point {i}: expected 3 numbers [x, y, z], got"
+                f" {_quote(item)}{hint}"
+            )
+    try:
+        return np.array(value, dtype=float).reshape(-1, 3)
+    except OverflowError:  # an integer too large for a float (e.g. 400 digits)
+        i = next(i for i, item in enumerate(value) if not all(_fits_float(v) for v in item))
+        raise TrackFileError(
+            f"{source}: key '{key}', point {i}: expected finite numbers, got an integer too"
+            " large for a float"
+        ) from None
+
+
+def _fits_float(v: Any) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
+def _check_points(p: FloatArray, source: str, key: str, *, spacing: bool) -> None:
+    check_points(p, source, key, spacing=spacing)
+
+
+def _as_landmarks(items: Iterable[Any], source: str, key: str = "landmarks") -> list[Landmark]:
+    out: list[Landmark] = []
+    seen: set[str] = set()
+    for i, item in enumerate(items):
+        if isinstance(item, Landmark):
+            lid, pos = item.id, list(item.position.tolist())
+        elif isinstance(item, Mapping) and "id" in item and "position" in item:
+            lid, pos = item["id"], item["position"]
+        else:
+            raise TrackFileError(
+                f"{source}: key '{key}', landmark {i}: expected {{id: ..., position: [x, y, z]}},"
+                f" got {_quote(item)}"
+            )
+        if isinstance(lid, bool) or not isinstance(lid, (str, int)):
+            raise TrackFileError(f"{source}: key '{key}', landmark {i}: id must be a string")
+        lid = str(lid)
+        if lid in seen:
+            raise TrackFileError(f"{source}: key '{key}', landmark {i}: duplicate id {_quote(lid)}")
+        seen.add(lid)
+        if isinstance(pos, np.ndarray):
+            pos = list(pos.ravel().tolist())
+        if not (
+            isinstance(pos, (list, tuple)) and len(pos) == 3 and all(_is_number(v) for v in pos)
+        ):
+            raise TrackFileError(
+                f"{source}: key '{key}', landmark {i} ({_quote(lid)}): position: expected 3"
+                f" numbers, got {_quote(pos)}"
+            )
+        q = np.array([float(v) if _fits_float(v) else math.inf for v in pos])
+        if not np.all(np.isfinite(q)):
+            raise TrackFileError(
+                f"{source}: key '{key}', landmark {i} ({_quote(lid)}): position: expected finite"
+                " numbers"
+            )
+        out.append(Landmark(id=lid, position=q))
+    return out
+
+
+def _positive(value: Any, source: str, key: str) -> float:
+    if not (_is_number(value) and _fits_float(value) and math.isfinite(value) and value > 0):
+        raise TrackFileError(
+            f"{source}: key '{key}': expected a positive number of metres, got {_quote(value)}"
+        )
+    return float(value)
+
+
+def track_from_points(
+    left: ArrayLike,
+    right: ArrayLike,
+    *,
+    landmarks: Iterable[Landmark | Mapping[str, Any]] = (),
+    survey_sigma: float | None = None,
+    rail_head_distance: float | None = None,
+    source: str = "<memory>",
+    crs: str = ECEF_CRS,
+    warnings: Sequence[str] = (),
+) -> TrackModel:
+    """Build a validated TrackModel from (N, 3) ECEF rail points (m) and landmarks.
+
+    ``survey_sigma`` (m, 1σ per coordinate): fit smoothing splines that honour that survey noise
+    (and smooth the cant) instead of interpolating the points exactly. ``rail_head_distance``
+    (m, default 1.5): the rails' separation, checked ± GAUGE_TOLERANCE along the line. ``crs``
+    and ``warnings`` are only recorded on the model (a loader passes the file's). Every check
+    (`checks`) raises a one-line TrackFileError naming the check, the key and the index.
+    """
+    pts = {}
+    for key, value in (("left_rail", left), ("right_rail", right)):
+        try:
+            p = np.asarray(value, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            msg = " ".join(str(exc).split())[:QUOTE_CHARS]
+            raise TrackFileError(
+                f"{source}: key '{key}': expected (N, 3) numbers ({msg})"
+            ) from None
+        check_points(p, source, key, spacing=True)
+        check_progress(p, source, key)
+        pts[key] = p
+    sigma = None if survey_sigma is None else _positive(survey_sigma, source, "survey_sigma")
+    gauge = (
+        DEFAULT_RAIL_HEAD_DISTANCE
+        if rail_head_distance is None
+        else _positive(rail_head_distance, source, "rail_head_distance")
+    )
+    lm = _as_landmarks(landmarks, source)
+    lp, rp = pts["left_rail"], pts["right_rail"]
+    if sigma is not None:
+        # the raw pair must be sane before the smoother pairs and divides by it
+        _checked_pair(lp, rp, gauge, source)
+        lp, rp = smooth_survey(lp, rp, sigma)
+        for key, p in (("left_rail", lp), ("right_rail", rp)):
+            check_points(p, f"{source} (after survey_sigma smoothing)", key, spacing=True)
+    lrail, rrail = _checked_pair(lp, rp, gauge, source)
+    return TrackModel(
+        lrail,
+        rrail,
+        landmarks=lm,
+        survey_sigma=sigma,
+        source=source,
+        crs=crs,
+        rail_head_distance=gauge,
+        warnings=warnings,
+    )
+
+
+def _checked_pair(
+    lp: FloatArray, rp: FloatArray, gauge: float, source: str
+) -> tuple[RailSpline, RailSpline]:
+    """Both rail splines (the right one in the left one's local frame), after the checks."""
+    lrail = RailSpline(lp, name=f"{source}: left_rail")
+    rrail = RailSpline(rp, name=f"{source}: right_rail", origin=lrail.origin)
+    if abs(rrail.length - lrail.length) > MAX_LENGTH_MISMATCH * lrail.length:
+        raise TrackFileError(
+            f"{source}: keys 'left_rail' and 'right_rail': expected rail lengths within"
+            f" {MAX_LENGTH_MISMATCH:.0%} of each other, got {lrail.length:.3f} m and"
+            f" {rrail.length:.3f} m"
+        )
+    check_pair(lrail, rrail, gauge, source)
+    return lrail, rrail
+
+
+TrackLoader = Callable[..., TrackModel]
+_LOADERS: dict[str, TrackLoader] = {}
+
+
+def register_loader(suffix: str, loader: TrackLoader) -> None:
+    """Make `load_track` read files ending in ``suffix`` (e.g. ".xml") with ``loader``.
+
+    ``loader(path, **options) -> TrackModel``; it should build the model through
+    `track_from_points` (ECEF rails) so that every geometry check applies.
+    """
+    _LOADERS[suffix.lower()] = loader
+
+
+def load_track(path: str | Path, **options: Any) -> TrackModel:
+    """Load a track file; TrackFileError (one line) names file, key and index.
+
+    Dispatches on the file suffix (`register_loader`): ``.yaml``/``.yml`` (and, for
+    compatibility, any unregistered suffix) is the YAML track file of ../shared/INTERFACE.md.
+    ``options`` go to the format's loader (the YAML loader takes none).
+    """
+    loader = _LOADERS.get(Path(path).suffix.lower(), load_yaml_track)
+    return loader(path, **options)
+
+
+def _read_text(path: str | Path) -> str:
+    src = str(path)
+    try:
+        size = Path(path).stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise TrackFileError(
+                f"{src}: expected a track file of at most {MAX_FILE_BYTES // 2**20} MiB, got"
+                f" {size / 2**20:.0f} MiB"
+            )
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise TrackFileError(f"{src}: file not found (expected a YAML track file)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        msg = " ".join(str(exc).split())[:200]
+        raise TrackFileError(f"{src}: cannot read the track file ({msg})") from None
+
+
+def load_yaml_track(path: str | Path, **options: Any) -> TrackModel:
+    """The YAML track file (keys: crs, left_rail, right_rail, landmarks, survey_sigma,
+    rail_head_distance, geoid_undulation); see ../shared/INTERFACE.md and docs/pending."""
+    if options:
+        raise TypeError(f"the YAML track loader takes no options, got {sorted(options)}")
+    src = str(path)
+    doc = _parse_yaml(_read_text(path), src)
+    if not isinstance(doc, dict):
+        raise TrackFileError(
+            f"{src}: expected a mapping with keys crs, left_rail, right_rail, got"
+            f" {type(doc).__name__}"
+        )
+    notes: list[str] = []
+    unknown = sorted(str(k)[:QUOTE_CHARS] for k in doc if k not in _KEYS)
+    if unknown:
+        more = f" and {len(unknown) - 10} more" if len(unknown) > 10 else ""
+        notes.append(f"ignoring unknown keys {', '.join(unknown[:10])}{more}")
+    crs = doc.get("crs", ECEF_CRS)
+    if crs is None:
+        crs = ECEF_CRS
+    if not isinstance(crs, str):
+        raise TrackFileError(
+            f"{src}: key 'crs': expected a CRS string such as EPSG:4978, got {_quote(crs)}"
+        )
+    rails = {}
+    for key in ("left_rail", "right_rail"):
+        if key not in doc:
+            raise TrackFileError(f"{src}: key '{key}': missing (expected a list of [x, y, z])")
+        p = _points_from_yaml(doc[key], src, key)
+        check_points(p, src, key, spacing=False)
+        rails[key] = p
+    raw_lm = doc.get("landmarks") or []
+    if not isinstance(raw_lm, list):
+        raise TrackFileError(f"{src}: key 'landmarks': expected a list of {{id, position}}")
+    lms = _as_landmarks(raw_lm, src)
+    n_geoid = doc.get("geoid_undulation")
+    if n_geoid is not None and not (
+        _is_number(n_geoid) and _fits_float(n_geoid) and abs(float(n_geoid)) < 200.0
+    ):
+        raise TrackFileError(
+            f"{src}: key 'geoid_undulation': expected a number of metres within ±200 (N:"
+            f" ellipsoidal height = orthometric height + N), got {_quote(n_geoid)}"
+        )
+    und = None if n_geoid is None else float(n_geoid)
+    try:
+        notes += plausibility_warnings(rails["left_rail"][0], crs)
+        for key in rails:
+            rails[key] = crs_to_ecef(rails[key], crs, geoid_undulation=und)
+        if lms:
+            lpos = crs_to_ecef(np.array([lm.position for lm in lms]), crs, geoid_undulation=und)
+            lms = [Landmark(lm.id, q) for lm, q in zip(lms, lpos, strict=True)]
+    except MissingGridError as exc:
+        raise TrackFileError(f"{src}: key 'crs': {exc}") from None
+    except UnknownCRSError as exc:
+        key = "geoid_undulation" if und is not None and "geoid_undulation" in str(exc) else "crs"
+        msg = " ".join(str(exc).split())[:300]
+        raise TrackFileError(
+            f"{src}: key '{key}': expected a 3D CRS pyproj knows ({msg})"
+        ) from None
+    try:
+        return track_from_points(
+            rails["left_rail"],
+            rails["right_rail"],
+            landmarks=lms,
+            survey_sigma=doc.get("survey_sigma"),
+            rail_head_distance=doc.get("rail_head_distance"),
+            source=src,
+            crs=crs,
+            warnings=[f"{src}: {w}" for w in notes],
+        )
+    except TrackFileError as exc:
+        if not notes:
+            raise
+        # a failed check may have this cause (e.g. lon/lat swapped mirrors the rails)
+        raise TrackFileError(f"{exc}; note: {notes[-1]}") from None
+
+
+register_loader(".yaml", load_yaml_track)
+register_loader(".yml", load_yaml_track)
+
+
+def _yaml_float(v: float) -> str:
+    """repr of a float (round-trips exactly) in a form YAML 1.1 reads back as a float."""
+    f = float(v)
+    if not math.isfinite(f):
+        raise TrackFileError(f"cannot write a non-finite coordinate {v!r}")
+    r = repr(f)
+    if "e" in r and "." not in r:
+        r = r.replace("e", ".0e")
+    return r
+
+
+def write_track(
+    path: str | Path,
+    *,
+    left: ArrayLike,
+    right: ArrayLike,
+    landmarks: Iterable[Landmark | Mapping[str, Any]] = (),
+    crs: str = ECEF_CRS,
+    survey_sigma: float | None = None,
+) -> None:
+    """Write a track file; coordinates (in ``crs``, always_xy order) at full float precision."""
+    out = [f"crs: {json.dumps(str(crs))}"]
+    for key, value in (("left_rail", left), ("right_rail", right)):
+        p = np.asarray(value, dtype=float)
+        _check_points(p, str(path), key, spacing=False)
+        out.append(f"{key}:")
+        out.extend(f"  - [{_yaml_float(a)}, {_yaml_float(b)}, {_yaml_float(c)}]" for a, b, c in p)
+    lms = _as_landmarks(landmarks, str(path))
+    if lms:
+        out.append("landmarks:")
+        for lm in lms:
+            a, b, c = (_yaml_float(v) for v in lm.position)
+            out.append(f"  - {{id: {json.dumps(lm.id)}, position: [{a}, {b}, {c}]}}")
+    if survey_sigma is not None:
+        out.append(f"survey_sigma: {_yaml_float(survey_sigma)}")
+    Path(path).write_text("\n".join(out) + "\n", encoding="utf-8")
