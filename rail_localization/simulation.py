@@ -594,5 +594,7 @@ def start_track_distance(run: SimulatedRun) -> float:
         Landmark(id=i, position=p)
         for i, p in zip(run.survey.landmark_ids, run.survey.landmarks, strict=True)
     ]
-    track = track_from_points(run.survey.left, run.survey.right, landmarks=landmarks)
+    track = track_from_points(
+        run.survey.left, run.survey.right, landmarks=landmarks, rail_head_distance=run.config.gauge
+    )
     return float(track.project(run.truth.positions[0]))

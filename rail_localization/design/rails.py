@@ -147,7 +147,13 @@ class DesignAlignment:
 
         u = self.sample_u(spacing)
         left, right = self.rails_ecef(u)
-        track = track_from_points(left, right, landmarks=landmarks, source=self.source)
+        track = track_from_points(
+            left,
+            right,
+            landmarks=landmarks,
+            rail_head_distance=self.rail_head_distance,
+            source=self.source,
+        )
         s_knots = np.asarray(track.left.s_knots, dtype=float)
         if len(s_knots) != len(u):
             raise DesignError(f"{self.source}: internal: {len(s_knots)} knots for {len(u)} samples")

@@ -105,7 +105,9 @@ def network_from_yaml(doc: Any, source: str = "<memory>") -> TrackNetwork:
         else:
             raise NetworkError(f"{where}: expected left_rail and right_rail, or centreline")
         try:
-            models.append(track_from_points(left, right, source=where))
+            models.append(
+                track_from_points(left, right, rail_head_distance=float(gauge), source=where)
+            )
         except TrackFileError as exc:
             raise NetworkError(str(exc)) from exc
     # plane samples of each centreline (mid-rail), s = left-rail distance

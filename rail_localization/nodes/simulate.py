@@ -28,6 +28,7 @@ from rail_localization.simulation import (
     simulate,
 )
 from rail_localization.track import Landmark, load_track, write_track
+from rail_localization.track.constants import DEFAULT_RAIL_HEAD_DISTANCE
 
 LEFT_JOINT = "front_left_wheel_joint"
 RIGHT_JOINT = "front_right_wheel_joint"
@@ -48,8 +49,15 @@ def write_track_file(run: SimulatedRun, path: str | Path) -> Path:
         Landmark(id=i, position=np.asarray(x))
         for i, x in zip(sv.landmark_ids, sv.landmarks, strict=True)
     ]
+    gauge = run.config.gauge
     write_track(
-        p, left=sv.left, right=sv.right, landmarks=landmarks, crs="EPSG:4978", survey_sigma=sv.sigma
+        p,
+        left=sv.left,
+        right=sv.right,
+        landmarks=landmarks,
+        crs="EPSG:4978",
+        survey_sigma=sv.sigma,
+        rail_head_distance=None if gauge == DEFAULT_RAIL_HEAD_DISTANCE else gauge,
     )
     return p
 

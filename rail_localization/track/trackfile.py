@@ -503,6 +503,7 @@ def write_track(
     landmarks: Iterable[Landmark | Mapping[str, Any]] = (),
     crs: str = ECEF_CRS,
     survey_sigma: float | None = None,
+    rail_head_distance: float | None = None,
 ) -> None:
     """Write a track file; coordinates (in ``crs``, always_xy order) at full float precision."""
     out = [f"crs: {json.dumps(str(crs))}"]
@@ -519,4 +520,6 @@ def write_track(
             out.append(f"  - {{id: {json.dumps(lm.id)}, position: [{a}, {b}, {c}]}}")
     if survey_sigma is not None:
         out.append(f"survey_sigma: {_yaml_float(survey_sigma)}")
+    if rail_head_distance is not None:
+        out.append(f"rail_head_distance: {_yaml_float(rail_head_distance)}")
     Path(path).write_text("\n".join(out) + "\n", encoding="utf-8")
