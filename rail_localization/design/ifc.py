@@ -261,5 +261,6 @@ def read_ifc(
         equations=(),
         rail_head_distance=d,
         cant_pivot=pivot,
+        crs=str(use_crs),
         source=src,
     )

@@ -347,5 +347,6 @@ def read_landxml(
         equations=tuple(equations),
         rail_head_distance=d,
         cant_pivot=pivot,
+        crs=str(use_crs),
         source=src,
     )

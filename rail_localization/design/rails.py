@@ -56,6 +56,7 @@ class DesignAlignment:
     rail_head_distance: float = DEFAULT_RAIL_HEAD_DISTANCE
     cant_pivot: str = DEFAULT_CANT_PIVOT
     source: str = "<design>"
+    crs: str = "EPSG:4978"  # the design's grid + vertical CRS, for logs
 
     @property
     def length(self) -> float:
@@ -153,6 +154,7 @@ class DesignAlignment:
             landmarks=landmarks,
             rail_head_distance=self.rail_head_distance,
             source=self.source,
+            crs=self.crs,
         )
         s_knots = np.asarray(track.left.s_knots, dtype=float)
         if len(s_knots) != len(u):

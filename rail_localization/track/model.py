@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 
+from rail_localization.errors import TrackFileError
 from rail_localization.track.constants import (
     DEFAULT_RAIL_HEAD_DISTANCE,
     MAX_TABLE,
@@ -106,6 +107,7 @@ class TrackModel:
         self.crs = str(crs)
         self.rail_head_distance = float(rail_head_distance)
         self.warnings: tuple[str, ...] = tuple(warnings)
+        self.stationing: Any = None  # set by a design alignment: s ⇄ design station (m)
         self.length = left.length
         # every TABLE_SPACING, at least one entry per knot, at most MAX_TABLE beyond that
         n = min(math.ceil(left.length / TABLE_SPACING) + 1, MAX_TABLE)
@@ -119,6 +121,29 @@ class TrackModel:
             self.landmark_s: FloatArray = np.asarray(left.project(pos), dtype=float)
         else:
             self.landmark_s = np.zeros(0)
+
+    @property
+    def has_stationing(self) -> bool:
+        """Whether the model carries the design's stationing (a design alignment)."""
+        return self.stationing is not None
+
+    def station(self, s: ArrayLike) -> Any:
+        """Design station (m, as the design states it) at track distance s (m): float or (N,).
+
+        TrackRangeError outside the model; TrackFileError when the track has no stationing
+        (a surveyed-points track file)."""
+        return self._stationing().station(s)
+
+    def s_at_station(self, station: ArrayLike) -> Any:
+        """Track distance s (m) at a design station (m), station equations applied."""
+        return self._stationing().s_at_station(station)
+
+    def _stationing(self) -> Any:
+        if self.stationing is None:
+            raise TrackFileError(
+                f"{self.source}: no stationing (only a design alignment track file has one)"
+            )
+        return self.stationing
 
     def position(self, s: ArrayLike) -> FloatArray:
         """Left-rail ECEF point (m) at track distance s (m): float → (3,), array → (N, 3)."""

@@ -406,14 +406,24 @@ def _read_text(path: str | Path) -> str:
 def load_yaml_track(path: str | Path, **options: Any) -> TrackModel:
     """The YAML track file (keys: crs, left_rail, right_rail, landmarks, survey_sigma,
     rail_head_distance, geoid_undulation); see ../shared/INTERFACE.md and docs/pending."""
-    if options:
-        raise TypeError(f"the YAML track loader takes no options, got {sorted(options)}")
     src = str(path)
     doc = _parse_yaml(_read_text(path), src)
     if not isinstance(doc, dict):
         raise TrackFileError(
             f"{src}: expected a mapping with keys crs, left_rail, right_rail, got"
             f" {type(doc).__name__}"
+        )
+    if "tracks" in doc:
+        raise TrackFileError(
+            f"{src}: key 'tracks': this file is a track network; load it with"
+            " rail_localization.network.load_network"
+        )
+    if isinstance(doc.get("alignment"), dict) and "left_rail" not in doc:
+        return _load_design_wrapper(doc, src, Path(path).parent, options)
+    if options:
+        raise TrackFileError(
+            f"{src}: options {', '.join(sorted(options))} apply to design alignments (.xml,"
+            " .ifc, or a track YAML with an 'alignment' mapping), not to surveyed rails"
         )
     notes: list[str] = []
     unknown = sorted(str(k)[:QUOTE_CHARS] for k in doc if k not in _KEYS)
@@ -480,8 +490,61 @@ def load_yaml_track(path: str | Path, **options: Any) -> TrackModel:
         raise TrackFileError(f"{exc}; note: {notes[-1]}") from None
 
 
+def _load_design_wrapper(
+    doc: Mapping[str, Any], src: str, base_dir: Path, options: Mapping[str, Any]
+) -> TrackModel:
+    """A track YAML whose ``alignment`` mapping names a design file; its landmarks are in the
+    YAML's ``crs`` (ECEF by default). ``options`` (the nodes' parameters) fill in keys the
+    mapping does not give; a key given in both with different values is an error."""
+    from rail_localization.design import load_design_mapping
+
+    mapping = dict(doc["alignment"])
+    for key, value in options.items():
+        if value is None:
+            continue
+        if key in mapping and mapping[key] != value:
+            raise TrackFileError(
+                f"{src}: key 'alignment.{key}': {_quote(mapping[key])} in the file but"
+                f" {_quote(value)} as a parameter; give it once"
+            )
+        mapping[key] = value
+    extra = sorted(str(k)[:QUOTE_CHARS] for k in doc if k not in ("alignment", "landmarks", "crs"))
+    if extra:
+        raise TrackFileError(
+            f"{src}: keys {', '.join(extra)}: not allowed beside 'alignment' (expected"
+            " alignment, landmarks, crs)"
+        )
+    raw_lm = doc.get("landmarks") or []
+    if not isinstance(raw_lm, list):
+        raise TrackFileError(f"{src}: key 'landmarks': expected a list of {{id, position}}")
+    lms = _as_landmarks(raw_lm, src)
+    crs = doc.get("crs") or ECEF_CRS
+    if lms:
+        und = mapping.get("geoid_undulation")
+        try:
+            lpos = crs_to_ecef(
+                np.array([lm.position for lm in lms]),
+                str(crs),
+                geoid_undulation=None if und is None else float(und),
+            )
+        except (MissingGridError, UnknownCRSError) as exc:
+            msg = " ".join(str(exc).split())[:300]
+            raise TrackFileError(f"{src}: key 'crs' (landmarks): {msg}") from None
+        lms = [Landmark(lm.id, q) for lm, q in zip(lms, lpos, strict=True)]
+    return load_design_mapping(mapping, base_dir, source=src, landmarks=lms)
+
+
+def _load_design(path: str | Path, **options: Any) -> TrackModel:
+    """A design alignment file (LandXML 1.2 or IFC 4.3); options as `design.load_design`."""
+    from rail_localization.design import load_design
+
+    return load_design(path, **{k: v for k, v in options.items() if v is not None})
+
+
 register_loader(".yaml", load_yaml_track)
 register_loader(".yml", load_yaml_track)
+for _suffix in (".xml", ".landxml", ".ifc"):
+    register_loader(_suffix, _load_design)
 
 
 def _yaml_float(v: float) -> str:
