@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -94,8 +94,9 @@ def _f(name: str, default: Any, unit: str, description: str, low: float | None =
 
 PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("track_file", str, NO_DEFAULT, "",
-              "track model YAML: absolute; else relative to the working directory; else "
-              "relative to share/rail_localization/config", required=True),
+              "track model YAML: absolute; else relative to the params file's directory, "
+              "then the working directory, then share/rail_localization/config",
+              required=True),
     _f("wheel_radius", 0.1, "m", "front-left wheel radius", 0.0, 10.0, open_low=True),
     _f("right_wheel_radius", 0.0, "m", "front-right wheel radius; 0 = same as wheel_radius",
        0.0, 10.0),
@@ -251,19 +252,35 @@ def share_config_dirs() -> list[Path]:
     return dirs
 
 
-def resolve_track_file(value: str) -> Path:
+def track_file_candidates(value: str, base_dirs: Sequence[Path] = ()) -> list[Path]:
+    """Where a ``track_file`` value is looked for, in order.
+
+    Absolute: that path only. Relative: each of ``base_dirs`` (the directory of the params
+    file that set it), then the working directory, then the installed
+    ``share/rail_localization/config`` directories.
+    """
+    path = Path(os.path.expanduser(value))
+    if path.is_absolute():
+        return [path]
+    dirs = [Path(d) for d in base_dirs] + [Path.cwd()] + share_config_dirs()
+    out: list[Path] = []
+    for d in dirs:
+        candidate = d / path
+        if candidate not in out:
+            out.append(candidate)
+    return out
+
+
+def resolve_track_file(value: str, base_dirs: Sequence[Path] = ()) -> Path:
     """The track file named by the ``track_file`` parameter, as an absolute path.
 
-    Absolute paths are taken as they are; a relative one is looked up in the working
-    directory, then in the package's installed ``share/rail_localization/config``.
+    Looked up as `track_file_candidates` lists (params file's directory, working directory,
+    share/rail_localization/config); the first existing file wins.
     Raises ParameterError listing every place it looked.
     """
     spec = SPECS["track_file"]
     value = validate_value(spec, value)
-    path = Path(os.path.expanduser(value))
-    candidates = [path] if path.is_absolute() else [Path.cwd() / path] + [
-        d / path for d in share_config_dirs()
-    ]
+    candidates = track_file_candidates(value, base_dirs)
     for candidate in candidates:
         if candidate.is_file():
             return candidate.resolve()
@@ -271,10 +288,13 @@ def resolve_track_file(value: str) -> Path:
     raise ParameterError(f"parameter track_file = {value!r}: no such file (looked in {looked})")
 
 
-def settings_from_values(values: Mapping[str, Any]) -> NodeSettings:
+def settings_from_values(
+    values: Mapping[str, Any], *, base_dirs: Sequence[Path] = ()
+) -> NodeSettings:
     """Validate plain parameter values (name -> value; missing or None = not set).
 
-    Unknown names raise ParameterError; the track file is resolved (not loaded).
+    Unknown names raise ParameterError; the track file is resolved (not loaded), a relative
+    one against ``base_dirs`` first (see `track_file_candidates`).
     """
     from rail_localization.pipeline import PipelineConfig
 
@@ -282,7 +302,7 @@ def settings_from_values(values: Mapping[str, Any]) -> NodeSettings:
     if unknown:
         raise ParameterError(f"unknown parameter {unknown[0]} = {values[unknown[0]]!r}")
     v = {spec.name: validate_value(spec, values.get(spec.name)) for spec in PARAMETERS}
-    track_path = resolve_track_file(v["track_file"])
+    track_path = resolve_track_file(v["track_file"], base_dirs)
     config = PipelineConfig(
         **{name: v[name] for name in _PIPELINE_FIELDS},
         right_wheel_radius=v["right_wheel_radius"] or None,
@@ -308,6 +328,154 @@ def check_initial_track_distance(s: float | None, length: float) -> None:
             f"parameter initial_track_distance = {s!r}: expected a double in "
             f"[0, {length:g}] (m, the track model's length)"
         )
+
+
+# ---------------------------------------------------------------- the command line
+
+
+@dataclass(frozen=True)
+class CommandLine:
+    """The parameters a ``--ros-args`` command line names for one node (ROS-free parse).
+
+    ``overrides``: ``-p [node:]name:=value`` for this node, name -> the value text (the last
+    one wins, as in rcl). ``foreign``: ``-p`` rules prefixed with another node's name, as
+    (prefix, name, value text). ``from_files``: name -> the params file that set it last for
+    this node. ``files_without_section``: params files with no section for this node.
+    """
+
+    overrides: dict[str, str]
+    foreign: tuple[tuple[str, str, str], ...]
+    from_files: dict[str, Path]
+    files_without_section: tuple[Path, ...]
+
+    def names(self) -> set[str]:
+        """Every parameter name the command line sets for this node."""
+        return set(self.overrides) | set(self.from_files)
+
+    def base_dirs(self, name: str) -> list[Path]:
+        """Directory to resolve a relative path parameter against: the params file's that
+        set ``name``, unless a ``-p`` rule (which rcl applies after params files) set it."""
+        if name in self.overrides or name not in self.from_files:
+            return []
+        return [self.from_files[name].parent]
+
+
+def _node_key_matches(key: str, fqn: str) -> bool:
+    """Does a params-file top-level key (``/**``, ``localizer``, ``/ns/*``…) name node ``fqn``."""
+    pattern = [k for k in ("/" + key.lstrip("/")).split("/") if k]
+    tokens = [k for k in fqn.split("/") if k]
+
+    def match(i: int, j: int) -> bool:
+        if i == len(pattern):
+            return j == len(tokens)
+        if pattern[i] == "**":
+            return any(match(i + 1, jj) for jj in range(j, len(tokens) + 1))
+        if j == len(tokens):
+            return False
+        return (pattern[i] == "*" or pattern[i] == tokens[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)
+
+
+def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in mapping.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, name + "."))
+        else:
+            out[name] = v
+    return out
+
+
+def _params_file_names(path: Path, fqn: str) -> tuple[set[str], bool]:
+    """Parameter names a params file sets for node ``fqn``, and whether any section matched.
+    An unreadable file gives (empty, True): rcl has already refused it with its own error."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return set(), True
+    if not isinstance(data, Mapping):
+        return set(), True
+    names: set[str] = set()
+    matched = False
+    for key, section in data.items():
+        if not _node_key_matches(str(key), fqn):
+            continue
+        matched = True
+        if isinstance(section, Mapping) and isinstance(section.get("ros__parameters"), Mapping):
+            names |= set(_flatten(section["ros__parameters"]))
+    return names, matched
+
+
+def parse_command_line(argv: Sequence[str], *, node_name: str, fqn: str) -> CommandLine:
+    """The parameter rules of every ``--ros-args`` block of ``argv`` for one node.
+
+    ``node_name`` is the node's name, ``fqn`` its fully qualified name (``/ns/name``).
+    """
+    overrides: dict[str, str] = {}
+    foreign: list[tuple[str, str, str]] = []
+    files: list[Path] = []
+    inside = False
+    args = list(argv)
+    i = 0
+    while i < len(args):
+        arg = args[i]
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--" and inside:
+            inside = False
+        elif inside and arg in ("-p", "--param") and i + 1 < len(args):
+            i += 1
+            rule = args[i]
+            head, sep, value = rule.partition(":=")
+            if sep:
+                prefix, _, name = head.rpartition(":")
+                if prefix and prefix not in (node_name, fqn, fqn.lstrip("/")):
+                    foreign.append((prefix, name, value))
+                else:
+                    overrides[name] = value
+        elif inside and arg == "--params-file" and i + 1 < len(args):
+            i += 1
+            files.append(Path(args[i]))
+        i += 1
+    from_files: dict[str, Path] = {}
+    unmatched: list[Path] = []
+    for path in files:
+        names, matched = _params_file_names(path, fqn)
+        if not matched:
+            unmatched.append(path)
+        for name in names:
+            from_files[name] = path.absolute()
+    return CommandLine(overrides, tuple(foreign), from_files, tuple(unmatched))
+
+
+def check_command_line(cli: CommandLine, given: Mapping[str, bool], node_name: str) -> None:
+    """Raise ParameterError when the command line named a parameter of the table whose value
+    did not reach the node (``given[name]``: did the node receive a value for it), a ``-p``
+    rule addressed another node, or a params file holds no section for this node."""
+    for prefix, name, value in cli.foreign:
+        if name in SPECS:
+            raise ParameterError(
+                f"parameter {name}: the rule -p {prefix}:{name}:={value} is for node "
+                f"{prefix!r}, this node is {node_name!r} (drop the prefix)")
+    for name, value in cli.overrides.items():
+        if name in SPECS and not given.get(name, False):
+            raise ParameterError(
+                f"parameter {name} = {value!r} from -p did not take (rcl dropped it); "
+                f"expected {SPECS[name].expected()}")
+    for name, path in cli.from_files.items():
+        if name in SPECS and not given.get(name, False):
+            raise ParameterError(
+                f"parameter {name} in {path} did not take (rcl dropped it); "
+                f"expected {SPECS[name].expected()}")
+    if cli.files_without_section and not cli.from_files:
+        path = cli.files_without_section[0]
+        raise ParameterError(
+            f"params file {path}: no section for node {node_name!r} (use /**: or "
+            f"{node_name}: above ros__parameters:)")
 
 
 # ---------------------------------------------------------------- ROS side
@@ -348,56 +516,56 @@ def descriptor(spec: ParamSpec) -> Any:
     return desc
 
 
-def _override(node: Any, name: str) -> Any:
-    """The raw value given for ``name`` at node start (params file, -p), or None."""
-    param = getattr(node, "_parameter_overrides", {}).get(name)
-    return None if param is None else param.value
+def _given(node: Any, spec: ParamSpec) -> Any:
+    """The raw value the node was given for ``spec`` at start (params file, ``-p``,
+    ``parameter_overrides``), or None: declared once with dynamic typing to read it, then
+    undeclared so that it can be declared with its type and descriptor."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    param = node.declare_parameter(
+        spec.name, None, ParameterDescriptor(name=spec.name, dynamic_typing=True))
+    value = param.value
+    node.undeclare_parameter(spec.name)
+    return value
 
 
-def _declare_one(node: Any, spec: ParamSpec) -> Any:
-    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-
-    default = spec.default if spec.has_default else _ros_type(spec)
-    if spec.type is tuple:
-        default = list(default)
-    raw = _override(node, spec.name)
-    if spec.type in (float, tuple) and raw is not None:
-        # `wheelbase: 1` or `[0, 0, 1]` in a params file: accept integers where doubles go.
-        coerced: float | list[float] | None = None
-        if spec.type is float and isinstance(raw, int) and not isinstance(raw, bool):
-            coerced = float(raw)
-        elif spec.type is tuple and not isinstance(raw, (str, bytes)) and hasattr(raw, "__len__"):
-            items = list(raw)
-            if items and all(isinstance(x, int) and not isinstance(x, bool) for x in items):
-                coerced = [float(x) for x in items]
-        if coerced is not None:
-            validate_value(spec, coerced)
-            param = node.declare_parameter(
-                spec.name, coerced, descriptor(spec), ignore_override=True
-            )
-            return param.value
-    try:
-        param = node.declare_parameter(spec.name, default, descriptor(spec))
-    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        validate_value(spec, raw)  # raises the one-line message for the given value
-        raise ParameterError(f"parameter {spec.name} = {raw!r}: {exc}") from None
-    return param.value
+def _declare_one(node: Any, spec: ParamSpec) -> tuple[Any, bool]:
+    """Declare one parameter with its type and descriptor; return (validated value, given)."""
+    raw = _given(node, spec)
+    if isinstance(raw, (list, tuple)) or type(raw).__name__ == "array":
+        raw = list(raw)
+    value = validate_value(spec, raw)  # ParameterError naming the given value
+    if value is None:
+        node.declare_parameter(spec.name, _ros_type(spec), descriptor(spec), ignore_override=True)
+    else:
+        declared = list(value) if spec.type is tuple else value
+        node.declare_parameter(spec.name, declared, descriptor(spec), ignore_override=True)
+    return value, raw is not None
 
 
-def declare_parameters(node: Any) -> NodeSettings:
+def declare_parameters(node: Any, argv: Sequence[str] | None = None) -> NodeSettings:
     """Declare every parameter of the table on an rclpy node, read and validate them.
 
-    Parameters given at start (params file, ``-p``) that the table does not know are
-    logged as a warning. Raises ParameterError with a one-line message.
+    With ``argv`` (the process's command line), the ``--ros-args`` rules are checked too:
+    a parameter the command line names that did not reach the node is an error
+    (`check_command_line`), unknown names are logged as a warning, and a relative
+    ``track_file`` from a params file resolves against that file's directory first.
+    Raises ParameterError with a one-line message.
     """
     values: dict[str, Any] = {}
+    given: dict[str, bool] = {}
     for spec in PARAMETERS:
-        value = _declare_one(node, spec)
-        if spec.type is tuple and value is not None:
-            value = list(value)
-        values[spec.name] = value
-    known = set(SPECS) | {"use_sim_time", "start_type_description_service"}
-    for name in sorted(set(getattr(node, "_parameter_overrides", {})) - known):
-        if not name.startswith("qos_overrides."):
-            node.get_logger().warning(f"ignoring unknown parameter {name}")
-    return settings_from_values(values)
+        values[spec.name], given[spec.name] = _declare_one(node, spec)
+        if spec.type is tuple and values[spec.name] is not None:
+            values[spec.name] = list(values[spec.name])
+    base_dirs: list[Path] = []
+    if argv is not None:
+        cli = parse_command_line(argv, node_name=node.get_name(),
+                                 fqn=node.get_fully_qualified_name())
+        check_command_line(cli, given, node.get_name())
+        known = set(SPECS) | {"use_sim_time", "start_type_description_service"}
+        for name in sorted(cli.names() - known):
+            if not name.startswith("qos_overrides."):
+                node.get_logger().warning(f"ignoring unknown parameter {name}")
+        base_dirs = cli.base_dirs("track_file")
+    return settings_from_values(values, base_dirs=base_dirs)

@@ -5,13 +5,30 @@ plain values and handed to the pipeline; its estimates are published as `odom`, 
 `track_distance` at every encoder update once initialised; `/diagnostics` on a timer.
 """
 
+# ruff: noqa: E402 - the start-up signal handlers go in before the heavy imports
 from __future__ import annotations
+
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+
+
+def _quiet_exit(signum: int, frame: FrameType | None) -> None:
+    """SIGINT/SIGTERM while the executable is still importing: exit 0, no traceback."""
+    raise SystemExit(0)
+
+
+# Run as the console script: Ctrl-C during the imports below (about a second of numpy,
+# scipy, pyproj and rclpy) exits quietly like Ctrl-C later. Not when imported by tests.
+if Path(sys.argv[0]).name == "localizer":
+    for _sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_sig, _quiet_exit)
 
 import argparse
 import dataclasses
 import math
 import re
-import sys
 import time
 from collections import Counter
 from collections.abc import Sequence
@@ -24,6 +41,7 @@ from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamp
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState, NavSatFix
@@ -31,6 +49,7 @@ from std_msgs.msg import Float64, Int32
 
 from rail_localization import inputs
 from rail_localization import ros_conversions as rc
+from rail_localization.geodesy import ecef_to_lla
 from rail_localization.params import (
     SPECS,
     check_initial_track_distance,
@@ -57,8 +76,14 @@ diagnostics_period.
 NODE_NAME = "localizer"
 DIAGNOSTIC_NAME = "rail_localization: localizer"
 ENCODER_DEPTH = 100  # sensor-data QoS (best effort) with room for bursts at 1 kHz
-DRAIN_MAX = 50  # queued JointStates handled per executor wake
 LOG_PERIOD = 1.0  # s, at most one log line per rejection reason per period
+ENCODER_WARN_AFTER = 1.0  # s without a usable encoder message: /diagnostics WARN
+ENCODER_ERROR_AFTER = 5.0  # s: ERROR
+MAX_CACHED_LAYOUT = 64  # JointStates with more names are not cached by name layout
+MAX_LAYOUTS = 64  # distinct name layouts cached
+MAX_NAMES_SEEN = 16  # joint names remembered for "names seen" (diagnostics, log)
+MAX_NAME_CHARS = 64  # of one joint name, in diagnostics and log lines
+SPIN_TIMEOUT = 0.1  # s, executor wake-up: Ctrl-C / SIGTERM are seen within this
 
 
 def body_rate(q0: Sequence[float], q1: Sequence[float], dt: float) -> np.ndarray:
@@ -86,6 +111,18 @@ def _slug(reason: str) -> str:
     return "_".join(re.findall(r"[a-z]+", head))[:40] or "rejected"
 
 
+def _short(name: str) -> str:
+    """A joint name as logged: at most MAX_NAME_CHARS characters."""
+    return name if len(name) <= MAX_NAME_CHARS else name[: MAX_NAME_CHARS - 1] + "…"
+
+
+def names_text(names: Sequence[str], limit: int = 8) -> str:
+    """At most ``limit`` names (each shortened) and how many there are: bounded log text."""
+    shown = ", ".join(repr(_short(n)) for n in list(names[:limit]))
+    more = f", … ({len(names)} names)" if len(names) > limit else ""
+    return f"[{shown}{more}]"
+
+
 def _scalars(obj: Any) -> dict[str, Any]:
     """The scalar fields of a diagnostics object (dataclass, plain object or mapping)."""
     if obj is None:
@@ -108,9 +145,13 @@ def _scalars(obj: Any) -> dict[str, Any]:
 class LocalizerNode(Node):
     """ROS 2 node `localizer`; raises ParameterError / TrackFileError on bad configuration."""
 
-    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+    def __init__(
+        self, node_name: str = NODE_NAME, *, argv: Sequence[str] | None = None, **kwargs: Any
+    ) -> None:
+        """``argv``: the process's command line, to check its ``--ros-args`` rules
+        (`params.declare_parameters`); ``kwargs`` go to rclpy's Node."""
         super().__init__(node_name, **kwargs)
-        self.settings = declare_parameters(self)
+        self.settings = declare_parameters(self, argv)
         s = self.settings
         self.track = load_track(s.track_path)
         check_initial_track_distance(s.initial_track_distance, self.track.length)
@@ -123,6 +164,10 @@ class LocalizerNode(Node):
         self._prev: Any = None  # last published estimate, for the body rates
         self._period_counts = (0, 0, 0)  # encoder messages, rejected, published: last report
         self._joint_index: dict[tuple[str, ...], tuple[int, int] | None] = {}
+        self._names_seen: dict[str, None] = {}  # insertion-ordered, bounded set
+        self._started = time.monotonic()
+        self._last_usable = {key: math.nan for key in self._encoder_keys()}
+        self._encoder_alarm = ""  # level of the last logged encoder alarm, "" = none
         radius = max(self.config.wheel_radius, self.config.right_wheel_radius or 0.0)
         self._resolution = 2.0 * math.pi * radius / self.config.ticks_per_revolution
 
@@ -137,15 +182,16 @@ class LocalizerNode(Node):
             reliability=qos_profile_sensor_data.reliability,
             durability=qos_profile_sensor_data.durability,
         )
+        self._encoder_subs: dict[str, Any] = {}
         if s.encoder_input == "joint_state":
-            self._js_sub = self.create_subscription(
-                JointState, "joint_states", self._on_joint_states, sensor)
+            self._encoder_subs["joint_states"] = self.create_subscription(
+                JointState, "joint_states", self._on_joint_state, sensor)
         else:
             # right first: when both counters are waiting, the executor takes them in this
             # order, and the core combines a left sample best once the right one is in
-            self.create_subscription(
+            self._encoder_subs["right_ticks"] = self.create_subscription(
                 Int32, "front_right/ticks", lambda m: self._on_ticks("right", m), sensor)
-            self.create_subscription(
+            self._encoder_subs["left_ticks"] = self.create_subscription(
                 Int32, "front_left/ticks", lambda m: self._on_ticks("left", m), sensor)
         self.create_subscription(PointStamped, "landmarks", self._on_landmark, 10)
         self.create_subscription(NavSatFix, "fix", self._on_fix, 10)
@@ -155,14 +201,50 @@ class LocalizerNode(Node):
         self._diag_timer = self.create_timer(s.diagnostics_period, self.publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
+        self._log_startup()
         if s.initial_track_distance is not None:
             self.pipeline.initialise(s=s.initial_track_distance)
             self.get_logger().info(
                 f"initialised at s = {s.initial_track_distance:.3f} m on {s.track_path.name}")
         else:
-            self.get_logger().info(
-                f"track {s.track_path.name} ({self.track.length:.1f} m) loaded; waiting for "
-                "fix or initialpose")
+            self.get_logger().info("waiting for fix or initialpose")
+
+    def _encoder_keys(self) -> tuple[str, ...]:
+        if self.settings.encoder_input == "joint_state":
+            return ("joint_states",)
+        return ("left_ticks", "right_ticks")
+
+    def startup_lines(self) -> list[str]:
+        """What the start-up log says: track file, CRS, length, first point, landmarks,
+        encoder mode and topics (one item per line)."""
+        s, track = self.settings, self.track
+        lat, lon, h = (float(v) for v in ecef_to_lla(track.position(0.0)))
+        crs = getattr(track, "crs", None) or "not reported by the track model"
+        lines = [
+            f"track file {s.track_path}",
+            f"track CRS {crs}; length {track.length:.3f} m; first left-rail point "
+            f"lat {lat:.7f} deg, lon {lon:.7f} deg, h {h:.2f} m; "
+            f"{len(track.landmarks)} landmarks",
+        ]
+        lines += [f"track warning: {w}" for w in getattr(track, "warnings", ()) or ()]
+        if s.encoder_input == "joint_state":
+            sub = self._encoder_subs["joint_states"]
+            lines.append(
+                f"encoder input joint_state: {sub.topic_name} (sensor_msgs/msg/JointState), "
+                f"joints {s.left_wheel_joint!r} (left), {s.right_wheel_joint!r} (right)")
+        else:
+            topics = ", ".join(self._encoder_subs[k].topic_name
+                               for k in ("left_ticks", "right_ticks"))
+            lines.append(f"encoder input ticks: {topics} (std_msgs/msg/Int32), "
+                         f"{self.config.ticks_per_revolution} ticks per revolution")
+        return lines
+
+    def _log_startup(self) -> None:
+        for line in self.startup_lines():
+            if line.startswith("track warning:"):
+                self.get_logger().warning(line)
+            else:
+                self.get_logger().info(line)
 
     # ------------------------------------------------------------ helpers
 
@@ -212,31 +294,19 @@ class LocalizerNode(Node):
 
     # ------------------------------------------------------------ encoders
 
-    def _on_joint_states(self, msg: Any) -> None:
-        """Handle one JointState, then the ones already queued behind it: one executor wake
-        per burst instead of one per message keeps up with 1 kHz encoders."""
-        self._on_joint_state(msg)
-        sub = self._js_sub
-        for _ in range(DRAIN_MAX):
-            try:
-                with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
-            except Exception:  # an rclpy without this internal API: the executor takes them
-                return
-            if taken is None:
-                return
-            self._on_joint_state(taken[0])
-
     def _on_joint_state(self, msg: Any) -> None:
         self.counts["encoder_messages"] += 1
-        names, positions = tuple(msg.name), msg.position
-        if names in self._joint_index:
-            idx = self._joint_index[names]
+        names, positions = msg.name, msg.position
+        key = tuple(names) if len(names) <= MAX_CACHED_LAYOUT else None
+        if key is not None and key in self._joint_index:
+            idx = self._joint_index[key]
         else:
             s = self.settings
             idx = inputs.joint_indices(names, s.left_wheel_joint, s.right_wheel_joint)
-            if len(self._joint_index) < 64:  # a few name layouts, cached
-                self._joint_index[names] = idx
+            if key is not None and len(self._joint_index) < MAX_LAYOUTS:
+                self._joint_index[key] = idx
+            if idx is None:
+                self._remember_names(names)
         ok = idx is not None and len(positions) == len(names)
         left = float(positions[idx[0]]) if ok and idx is not None else math.nan
         right = float(positions[idx[1]]) if ok and idx is not None else math.nan
@@ -245,7 +315,7 @@ class LocalizerNode(Node):
         if reason is not None:
             detail = {
                 inputs.MISMATCHED_LENGTHS: f"{len(names)} names but {len(positions)} positions",
-                inputs.MISSING_JOINT: f"names {list(names)} lack "
+                inputs.MISSING_JOINT: f"names {names_text(names)} lack "
                 f"{self.settings.left_wheel_joint!r} or {self.settings.right_wheel_joint!r}",
             }.get(reason, f"wheel angles {left}, {right}")
             self._reject(reason, detail)
@@ -253,14 +323,23 @@ class LocalizerNode(Node):
         stamp = self._stamp(msg.header.stamp)
         if not self._check_order("joint_states", stamp):
             return
+        self._last_usable["joint_states"] = time.monotonic()
         est = self._call("encoder_rejected", self.pipeline.on_joint_state, stamp, left, right)
         self._publish(est)
+
+    def _remember_names(self, names: Sequence[str]) -> None:
+        """Keep a few joint names seen (bounded however many a message carries)."""
+        for name in names[:MAX_NAMES_SEEN]:
+            if len(self._names_seen) >= MAX_NAMES_SEEN:
+                return
+            self._names_seen.setdefault(_short(str(name)), None)
 
     def _on_ticks(self, wheel: str, msg: Any) -> None:
         self.counts["encoder_messages"] += 1
         stamp = self.get_clock().now().nanoseconds * 1e-9  # Int32 carries no stamp
         if not self._check_order(f"{wheel}_ticks", stamp):
             return
+        self._last_usable[f"{wheel}_ticks"] = time.monotonic()
         est = self._call("encoder_rejected", self.pipeline.on_ticks, stamp, wheel,
                          int(msg.data))
         if wheel == "left":
@@ -361,6 +440,32 @@ class LocalizerNode(Node):
         values.update({f"dropped.{k}": v for k, v in sorted(self.dropped.items())})
         return values
 
+    def encoder_alarm(self, now: float | None = None) -> tuple[str, str] | None:
+        """(level, text) when no usable encoder message arrived for ENCODER_WARN_AFTER s
+        (WARN) or ENCODER_ERROR_AFTER s (ERROR) on some encoder topic, else None. ``now`` is
+        monotonic s. The text names the topic, the expected type, the publishers seen on it
+        and, for JointState, the configured joints against the names seen."""
+        now = time.monotonic() if now is None else now
+        since = {k: now - (t if math.isfinite(t) else self._started)
+                 for k, t in self._last_usable.items()}
+        key = max(since, key=lambda k: since[k])
+        if since[key] < ENCODER_WARN_AFTER:
+            return None
+        level = "ERROR" if since[key] >= ENCODER_ERROR_AFTER else "WARN"
+        topic = self._encoder_subs[key].topic_name
+        expected = ("sensor_msgs/msg/JointState" if key == "joint_states"
+                    else "std_msgs/msg/Int32")
+        types = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)})
+        pubs = f"publishers of {', '.join(types)}" if types else "no publisher"
+        text = f"no usable encoder message for {since[key]:.1f} s on {topic} (expected " \
+               f"{expected}; {pubs}"
+        if key == "joint_states":
+            s = self.settings
+            text += f"; joints configured {s.left_wheel_joint!r}, {s.right_wheel_joint!r}"
+            if self._names_seen:
+                text += f", names seen {names_text(list(self._names_seen))}"
+        return level, text + ")"
+
     def publish_diagnostics(self) -> None:
         """Publish one DiagnosticArray on /diagnostics."""
         values = self.diagnostics_values()
@@ -368,17 +473,33 @@ class LocalizerNode(Node):
                self.counts["published"])
         d_enc, d_rej, d_pub = (a - b for a, b in zip(now, self._period_counts, strict=True))
         self._period_counts = now
-        level, message = "OK", "tracking"
+        problems: list[tuple[str, str]] = []
+        alarm = self.encoder_alarm()
+        if alarm is not None:
+            problems.append(alarm)
+            if not self._encoder_alarm:
+                self.get_logger().warning(alarm[1])
+            self._encoder_alarm = alarm[0]
+        elif self._encoder_alarm:
+            self._encoder_alarm = ""
+            self.get_logger().info("encoder messages arrive again")
         if not self.pipeline.initialised:
-            level, message = "WARN", "waiting for initialisation (fix or initialpose)"
+            problems.append(("WARN", "waiting for initialisation (fix or initialpose)"))
         elif d_enc > 0 and d_pub == 0:
-            level, message = "ERROR", "encoder messages arrive but none is usable"
+            problems.append(("ERROR", "encoder messages arrive but none is usable"))
         elif self._prev is not None and self._prev.at_end:
-            level, message = "WARN", "at the end of the track model"
+            problems.append(("WARN", "at the end of the track model"))
         elif d_rej > 0:
-            level, message = "WARN", f"{d_rej} messages dropped in the last period"
+            problems.append(("WARN", f"{d_rej} messages dropped in the last period"))
         elif self._prev is not None and self._prev.slip:
-            level, message = "WARN", "wheel slip"
+            problems.append(("WARN", "wheel slip"))
+        level, message = "OK", "tracking"
+        if problems:
+            rank = {"OK": 0, "WARN": 1, "ERROR": 2}
+            level = max((p[0] for p in problems), key=rank.__getitem__)
+            message = "; ".join(p[1] for p in problems)
+        values["encoder_alarm"] = alarm[1] if alarm is not None else "none"
+        values["joint_names_seen"] = names_text(list(self._names_seen))
         self.pub_diag.publish(rc.diagnostics_msg(
             stamp=self.get_clock().now().nanoseconds * 1e-9, name=DIAGNOSTIC_NAME,
             level=level, message=message, values=values, hardware_id=self.get_name()))
@@ -407,8 +528,27 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     return parser.parse_args(plain)
 
 
+def spin(node: Node) -> None:
+    """Run ``node`` on an EventsExecutor until its context shuts down (SIGINT/SIGTERM).
+
+    Driven by ``spin_once(timeout_sec=SPIN_TIMEOUT)``: the events executor's ``spin()`` does
+    not return on shutdown in rclpy 7.1.6; this loop sees it within SPIN_TIMEOUT.
+    """
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while node.context.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+
+
 def main(args: Sequence[str] | None = None) -> int:
-    """Console script `localizer`: run the node until SIGINT/SIGTERM; returns the exit code."""
+    """Console script `localizer`: run the node until SIGINT/SIGTERM; returns the exit code.
+
+    Configuration errors: one line on stderr, exit 1. SIGINT/SIGTERM at any time, start-up
+    included: exit 0 without a traceback.
+    """
     argv = list(sys.argv[1:] if args is None else args)
     _parse_args(argv)  # --help exits here, before ROS starts
     rcl_error: type[Exception]
@@ -421,16 +561,24 @@ def main(args: Sequence[str] | None = None) -> int:
 
     node = None
     code = 0
+    started = False
     try:
+        # rclpy's handlers take over from the start-up ones: they shut the context down,
+        # which ends `spin` (and makes a half-built node fail, treated as a stop below)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         rclpy.init(args=["localizer", *argv])
-        node = LocalizerNode()
-        rclpy.spin(node)
+        started = True
+        node = LocalizerNode(argv=argv)
+        spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, OSError, rcl_error) as exc:  # configuration: one line, no traceback
-        text = str(exc).splitlines()[0] if str(exc) else repr(exc)
-        print(f"localizer: error: {text}", file=sys.stderr)
-        code = 1
+        if started and not rclpy.ok():
+            pass  # a signal shut ROS down while the node was being built
+        else:
+            text = str(exc).splitlines()[0] if str(exc) else repr(exc)
+            print(f"localizer: error: {text}", file=sys.stderr)
+            code = 1
     finally:
         if node is not None:
             node.destroy_node()
