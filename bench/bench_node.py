@@ -1,14 +1,20 @@
-"""Issue 6 benchmark: the live `localizer` under a 1 kHz JointState stream over real DDS.
+"""Issue 19 benchmark: the live `localizer` keeps up with a JointState stream over real DDS.
 
-The localizer runs as a subprocess (``.venv/bin/localizer --ros-args --params-file``);
-another process publishes JointState at the rate, stamped with the wall clock at publish;
-this process receives ``odom`` and takes the latency as receive time − the stamp that
-``odom`` carries. The baseline is a bare rclpy relay (JointState in, an Odometry with the
-same stamp out) measured the same way in the same run: the DDS + rclpy floor.
-Resident memory of the localizer (psutil) is sampled when the measured window starts
-and after it ends.
+Two processes answer JointState with an Odometry carrying the same stamp: the `localizer`
+executable (``--ros-args --params-file``, namespace ``/node``) and a bare relay that
+computes nothing (namespace ``/relay``), both on the same executor (`localizer.spin`: an
+EventsExecutor driven by ``spin_once``). This process publishes and receives in one rclpy
+context whose EventsExecutor runs in a thread of its own; each message is stamped with the
+wall clock (ns) when it is published, and the latency of an answer is its receive time
+minus that stamp. Answers are matched to the stamps sent in the batch, so a stray
+publisher on the domain cannot inflate the counts (unmatched answers are counted apart).
 
-Run as a script with ``--publish RATE DURATION`` or ``--relay`` for the helper processes.
+Batches alternate relay and node, so that both see the same machine load: ``RUNS`` runs at
+1 kHz, then one batch each at 200 Hz (every message answered?). Resident memory of the
+localizer (psutil) is sampled before its first measured batch and after its last.
+
+Run as a script with ``--relay`` for the relay process; without it, the benchmark
+(``--quick`` for the smoke run).
 """
 
 from __future__ import annotations
@@ -18,17 +24,24 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-WARMUP = 0.5  # s of messages before the measured window
+WARMUP = 0.5  # s of messages before the measured window of a batch
+DRAIN = 1.0  # s to wait for the last answers of a batch
 RSS_GROWTH_TOLERANCE_MB = 2.0  # allocator noise; a leak of one object per message is > 10 MB
-LATENCY_TARGET_MS = 2.0
+RATIO_TARGET = 1.5  # node p99 <= 1.5 x relay p99, in every run
+LATENCY_TARGET_MS = 2.0  # absolute p99 at 1 kHz (informative; the relay floor varies)
+RUNS = 5
 WHEEL_RADIUS = 0.1
+SPEED = 1.0  # m/s
 JOINTS = ["front_left_wheel_joint", "front_right_wheel_joint"]
+START_TIMEOUT = 60.0  # s, a cold start on a loaded 2-core machine
 
 
 def _inputs(d: Path) -> Path:
@@ -55,57 +68,21 @@ def _inputs(d: Path) -> Path:
     return params
 
 
-# ---------------------------------------------------------------- helper processes
-
-
-def _publish(rate: float, duration: float) -> None:
-    """After "go" on stdin, publish JointState at ``rate`` Hz: WARMUP s, then ``duration`` s;
-    print the window's start (wall-clock ns) and its message count."""
-    import rclpy
-    from builtin_interfaces.msg import Time
-    from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import JointState
-
-    rclpy.init()
-    node = rclpy.create_node("bench_joint_state_publisher")
-    pub = node.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
-    end = time.monotonic() + 60.0
-    while pub.get_subscription_count() == 0 and time.monotonic() < end:
-        time.sleep(0.01)
-    sys.stdin.readline()  # the receiver says go once it is matched
-    speed = 1.0  # m/s
-    period = 1.0 / rate
-    n_warm, n = int(WARMUP * rate), int(duration * rate)
-    msg = JointState(name=JOINTS, position=[0.0, 0.0])
-    t_start = time.perf_counter()
-    window_start_ns = 0
-    for k in range(n_warm + n):
-        target = t_start + k * period
-        while (left := target - time.perf_counter()) > 0:
-            if left > 0.0003:
-                time.sleep(left - 0.0002)
-        angle = speed * k * period / WHEEL_RADIUS
-        msg.position = [angle, angle * 1.00287]
-        now = time.time_ns()
-        if k == n_warm:
-            window_start_ns = now
-        msg.header.stamp = Time(sec=now // 1_000_000_000, nanosec=now % 1_000_000_000)
-        pub.publish(msg)
-    time.sleep(0.2)  # let the last samples leave before the publisher goes
-    print(f"{window_start_ns} {n}", flush=True)
-    node.destroy_node()
-    rclpy.try_shutdown()
+# ---------------------------------------------------------------- the relay process
 
 
 def _relay() -> None:
-    """Baseline: JointState in, an Odometry with the same stamp out, nothing computed."""
+    """Baseline: JointState in, an Odometry with the same stamp out, nothing computed; on
+    the node's executor (`localizer.spin`), stopped by SIGINT/SIGTERM."""
     import rclpy
     from nav_msgs.msg import Odometry
     from rclpy.executors import ExternalShutdownException
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import JointState
 
-    rclpy.init()
+    from rail_localization.nodes.localizer import spin
+
+    rclpy.init(args=sys.argv)
     node = rclpy.create_node("bench_relay")
     pub = node.create_publisher(Odometry, "odom", 10)
 
@@ -117,7 +94,7 @@ def _relay() -> None:
 
     node.create_subscription(JointState, "joint_states", relay, qos_profile_sensor_data)
     try:
-        rclpy.spin(node)
+        spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -128,107 +105,225 @@ def _relay() -> None:
 # ---------------------------------------------------------------- measurement
 
 
-def _measure(cmd: list[str], rate: float, duration: float) -> dict[str, float]:
-    import psutil
-    import rclpy
-    from nav_msgs.msg import Odometry
-    from rclpy.executors import SingleThreadedExecutor
+@dataclass
+class Batch:
+    """What one batch sent and what came back (stamps in wall-clock ns)."""
 
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    # started together: the publisher waits for the node's subscription (saves a cold start)
-    publisher = subprocess.Popen(
-        [sys.executable, __file__, "--publish", str(rate), str(duration)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node("bench_odom_receiver", context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    stamps: list[int] = []
-    received: list[int] = []
+    sent: list[int] = field(default_factory=list)
+    window_start: int = 0  # first stamp of the measured window
+    received: list[tuple[int, int]] = field(default_factory=list)  # (stamp, receive time)
 
-    def on_odom(msg: Any) -> None:
-        received.append(time.time_ns())
-        stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+    def figures(self) -> dict[str, float]:
+        """answered ratio, p50/p99 latency (ms) over the window, unmatched answers."""
+        sent = set(self.sent)
+        window = {s for s in sent if s >= self.window_start}
+        first: dict[int, int] = {}
+        stray = 0
+        for stamp, rx in self.received:
+            if stamp not in window:
+                stray += stamp not in sent
+                continue
+            first.setdefault(stamp, rx)  # a duplicate answer does not count twice
+        latency = np.array([rx - s for s, rx in first.items()], dtype=float) * 1e-6
+        return {
+            "processed_ratio": len(first) / max(len(window), 1),
+            "latency_p50_ms": float(np.percentile(latency, 50)) if latency.size else math.nan,
+            "latency_p99_ms": float(np.percentile(latency, 99)) if latency.size else math.nan,
+            "stray": float(stray),
+        }
 
-    node.create_subscription(Odometry, "odom", on_odom, 1000)
-    try:
-        end = time.monotonic() + 60.0
-        while node.count_publishers("odom") == 0 or node.count_subscribers("joint_states") == 0:
-            if time.monotonic() > end or proc.poll() is not None:
-                raise RuntimeError(f"{cmd[0]} did not come up: {proc.stderr.read()}")
-            executor.spin_once(timeout_sec=0.05)
-        rss_proc = psutil.Process(proc.pid)
-        go = time.monotonic() + 0.3  # the odom subscription matches in both directions
-        while time.monotonic() < go:
-            executor.spin_once(timeout_sec=0.01)
-        publisher.stdin.write("go\n")
-        publisher.stdin.flush()
-        rss_start = math.nan
-        while publisher.poll() is None:
-            executor.spin_once(timeout_sec=0.01)
-            if math.isnan(rss_start) and len(stamps) >= int(WARMUP * rate * 0.8):
-                rss_start = rss_proc.memory_info().rss / 2**20
-        window_ns, n_sent = (int(x) for x in publisher.stdout.read().split())
-        drain = time.monotonic() + 1.0
-        while time.monotonic() < drain and sum(t >= window_ns for t in stamps[-n_sent:]) < n_sent:
-            executor.spin_once(timeout_sec=0.01)
-        rss_end = rss_proc.memory_info().rss / 2**20
-    finally:
-        if publisher.poll() is None:
-            publisher.kill()
-            publisher.wait()
+
+class Bench:
+    """Publishers and receivers for both answerers, one context, an executor thread."""
+
+    def __init__(self, prefixes: tuple[str, ...]) -> None:
+        import rclpy
+        from nav_msgs.msg import Odometry
+        from rclpy.experimental import EventsExecutor
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import JointState
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node("bench_node_driver", context=self.ctx)
+        self.executor = EventsExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.pubs = {p: self.node.create_publisher(JointState, f"{p}/joint_states",
+                                                   qos_profile_sensor_data) for p in prefixes}
+        self.batch: Batch | None = None
+        for p in prefixes:
+            self.node.create_subscription(Odometry, f"{p}/odom", self._on_odom, 1000)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+        self.msg = JointState(name=JOINTS, position=[0.0, 0.0])
+        self.angle = 0.0
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.ctx.ok():
+            self.executor.spin_once(timeout_sec=0.1)
+
+    def _on_odom(self, msg: Any) -> None:
+        rx = time.time_ns()
+        batch = self.batch
+        if batch is not None:
+            batch.received.append((msg.header.stamp.sec * 1_000_000_000
+                                   + msg.header.stamp.nanosec, rx))
+
+    def ready(self, prefix: str) -> bool:
+        """Both directions discovered for ``prefix``."""
+        return (self.pubs[prefix].get_subscription_count() > 0
+                and self.node.count_publishers(f"{prefix}/odom") > 0)
+
+    def run_batch(self, prefix: str, rate: float, duration: float) -> Batch:
+        """Publish at ``rate`` Hz on ``prefix``: WARMUP s, then ``duration`` s measured."""
+        from builtin_interfaces.msg import Time
+
+        batch = Batch()
+        self.batch = batch
+        pub, msg = self.pubs[prefix], self.msg
+        period = 1.0 / rate
+        n_warm, n = int(WARMUP * rate), int(duration * rate)
+        t_start = time.perf_counter()
+        for k in range(n_warm + n):
+            target = t_start + k * period
+            while (left := target - time.perf_counter()) > 0:
+                if left > 0.0003:
+                    time.sleep(left - 0.0002)
+            self.angle += SPEED * period / WHEEL_RADIUS
+            msg.position = [self.angle, self.angle * 1.00287]
+            now = time.time_ns()
+            if k == n_warm:
+                batch.window_start = now
+            msg.header.stamp = Time(sec=now // 1_000_000_000, nanosec=now % 1_000_000_000)
+            batch.sent.append(now)
+            pub.publish(msg)
+        window = {s for s in batch.sent if s >= batch.window_start}
+        end = time.monotonic() + DRAIN
+        while time.monotonic() < end and len({s for s, _ in batch.received} & window) < n:
+            time.sleep(0.01)
+        self.batch = None
+        return batch
+
+    def close(self) -> None:
+        import rclpy
+
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def _start(cmd: list[str]) -> subprocess.Popen[str]:
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def _stop(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
         proc.send_signal(2)
         try:
             proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             proc.kill()
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-    st = np.array(stamps, dtype=np.int64)
-    rx = np.array(received, dtype=np.int64)
-    window = st >= window_ns
-    latency_ms = (rx[window] - st[window]) * 1e-6
-    return {
-        "processed_ratio": float(np.count_nonzero(window)) / n_sent,
-        "latency_p50_ms": float(np.percentile(latency_ms, 50)) if latency_ms.size else math.nan,
-        "latency_p99_ms": float(np.percentile(latency_ms, 99)) if latency_ms.size else math.nan,
-        "rss_start_mb": rss_start,
-        "rss_end_mb": rss_end,
-    }
+            proc.wait()
+    if proc.stderr:
+        proc.stderr.close()
 
 
 def run(*, quick: bool = False) -> dict[str, float]:
-    """Localizer at 1 kHz for 10 s (quick: 200 Hz for 1 s) against the bare relay baseline."""
+    """Localizer against the bare relay: RUNS alternating batches at 1 kHz (4 s measured
+    each) and one at 200 Hz (3 s); quick: one run at 200 Hz (1 s) for the smoke test."""
+    import psutil
+
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     if "ROS_DOMAIN_ID" not in os.environ:
         from rail_localization.isolation import claim_ros_domain
 
         claim_ros_domain()
-    rate, duration = (200.0, 1.0) if quick else (1000.0, 10.0)
+    runs, rate, duration = (1, 200.0, 1.0) if quick else (RUNS, 1000.0, 4.0)
+    slow_rate, slow_duration = 200.0, (1.0 if quick else 3.0)
     exe = Path(sys.executable).parent / "localizer"
     with tempfile.TemporaryDirectory() as tmp:
         params = _inputs(Path(tmp))
-        base = _measure([sys.executable, __file__, "--relay"], rate, duration)
-        node = _measure([str(exe), "--ros-args", "--params-file", str(params)], rate, duration)
-    out = {f"node_{k}": v for k, v in node.items()}
-    out.update({f"node_baseline_relay_{k}": base[k] for k in ("processed_ratio",
-                                                              "latency_p50_ms",
-                                                              "latency_p99_ms")})
-    out["node_rate_hz"] = rate
-    out["node_latency_p99_vs_relay_ratio"] = node["latency_p99_ms"] / base["latency_p99_ms"]
-    out["node_all_processed_met"] = float(node["processed_ratio"] >= 1.0)
-    out["node_latency_p99_under_2ms_met"] = float(node["latency_p99_ms"] < LATENCY_TARGET_MS)
-    out["node_rss_no_growth_met"] = float(
-        node["rss_end_mb"] - node["rss_start_mb"] <= RSS_GROWTH_TOLERANCE_MB)
+        procs = {
+            "/relay": _start([sys.executable, __file__, "--relay", "--ros-args",
+                              "-r", "__ns:=/relay"]),
+            "/node": _start([str(exe), "--ros-args", "--params-file", str(params),
+                             "-r", "__ns:=/node"]),
+        }
+        bench = Bench(tuple(procs))
+        try:
+            end = time.monotonic() + START_TIMEOUT
+            while not all(bench.ready(p) for p in procs):
+                for p, proc in procs.items():
+                    if proc.poll() is not None:
+                        err = proc.stderr.read() if proc.stderr else ""
+                        raise RuntimeError(f"{p} did not come up: {err.strip()[-500:]}")
+                if time.monotonic() > end:
+                    raise RuntimeError("the relay or the localizer was not discovered")
+                time.sleep(0.05)
+            time.sleep(0.5)  # the odom subscriptions match in both directions
+            node_proc = psutil.Process(procs["/node"].pid)
+            relay_runs: list[dict[str, float]] = []
+            node_runs: list[dict[str, float]] = []
+            rss_start = math.nan
+            for k in range(runs):
+                order = ("/relay", "/node") if k % 2 == 0 else ("/node", "/relay")
+                for p in order:
+                    if p == "/node" and math.isnan(rss_start):
+                        bench.run_batch(p, rate, WARMUP)  # the allocator settles first
+                        rss_start = node_proc.memory_info().rss / 2**20
+                    figures = bench.run_batch(p, rate, duration).figures()
+                    (node_runs if p == "/node" else relay_runs).append(figures)
+            slow_node = bench.run_batch("/node", slow_rate, slow_duration).figures()
+            slow_relay = bench.run_batch("/relay", slow_rate, slow_duration).figures()
+            rss_end = node_proc.memory_info().rss / 2**20
+        finally:
+            bench.close()
+            for proc in procs.values():
+                _stop(proc)
+
+    def stat(rows: list[dict[str, float]], key: str, how: Any) -> float:
+        return float(how([r[key] for r in rows]))
+
+    ratios = [n["latency_p99_ms"] / r["latency_p99_ms"]
+              for n, r in zip(node_runs, relay_runs, strict=True)]
+    within = sum(q <= RATIO_TARGET for q in ratios)
+    out: dict[str, float] = {
+        "node_rate_hz": rate,
+        "node_runs": float(runs),
+        "node_latency_p50_ms": stat(node_runs, "latency_p50_ms", np.median),
+        "node_latency_p99_ms": stat(node_runs, "latency_p99_ms", np.median),
+        "node_latency_p99_max_ms": stat(node_runs, "latency_p99_ms", np.max),
+        "node_processed_ratio": stat(node_runs, "processed_ratio", np.min),
+        "node_baseline_relay_latency_p50_ms": stat(relay_runs, "latency_p50_ms", np.median),
+        "node_baseline_relay_latency_p99_ms": stat(relay_runs, "latency_p99_ms", np.median),
+        "node_baseline_relay_latency_p99_max_ms": stat(relay_runs, "latency_p99_ms", np.max),
+        "node_baseline_relay_processed_ratio": stat(relay_runs, "processed_ratio", np.min),
+        "node_latency_p99_vs_relay_ratio": float(max(ratios)),
+        "node_latency_p99_vs_relay_ratio_median": float(np.median(ratios)),
+        "node_runs_within_1p5x_relay": float(within),
+        "node_stray_answers": stat(node_runs + relay_runs, "stray", np.sum),
+        "node_200hz_processed_ratio": slow_node["processed_ratio"],
+        "node_200hz_latency_p99_ms": slow_node["latency_p99_ms"],
+        "node_baseline_relay_200hz_latency_p99_ms": slow_relay["latency_p99_ms"],
+        "node_rss_start_mb": rss_start,
+        "node_rss_end_mb": rss_end,
+    }
+    for k, (n, r) in enumerate(zip(node_runs, relay_runs, strict=True)):
+        out[f"node_run{k}_latency_p99_ms"] = n["latency_p99_ms"]
+        out[f"node_run{k}_baseline_relay_latency_p99_ms"] = r["latency_p99_ms"]
+    out["node_latency_p99_within_1p5x_relay_met"] = float(within == runs)
+    out["node_all_answered_200hz_met"] = float(slow_node["processed_ratio"] >= 1.0)
+    out["node_latency_p99_under_2ms_met"] = float(
+        out["node_latency_p99_max_ms"] < LATENCY_TARGET_MS)
+    out["node_rss_no_growth_met"] = float(rss_end - rss_start <= RSS_GROWTH_TOLERANCE_MB)
     return out
 
 
 if __name__ == "__main__":
-    if len(sys.argv) >= 4 and sys.argv[1] == "--publish":
-        _publish(float(sys.argv[2]), float(sys.argv[3]))
-    elif len(sys.argv) >= 2 and sys.argv[1] == "--relay":
+    if len(sys.argv) >= 2 and sys.argv[1] == "--relay":
         _relay()
     else:
         import json

@@ -46,9 +46,14 @@ def is_zero(stamp: Any) -> bool:
 
 def stamp_or_now(msg_stamp: Any, clock: Any) -> float:
     """The message stamp in float seconds, or the clock's now when the stamp is zero."""
+    return from_time(stamp_msg_or_now(msg_stamp, clock))
+
+
+def stamp_msg_or_now(msg_stamp: Any, clock: Any) -> Time:
+    """The message stamp as a builtin_interfaces/Time (exact), or the clock's now when zero."""
     if is_zero(msg_stamp):
-        return clock.now().nanoseconds * 1e-9
-    return from_time(msg_stamp)
+        return clock.now().to_msg()  # type: ignore[no-any-return]
+    return Time(sec=msg_stamp.sec, nanosec=msg_stamp.nanosec)
 
 
 def twist_covariance(
@@ -82,14 +87,16 @@ def odometry_msg(
     child_frame_id: str,
     angular: ArrayLike = (0.0, 0.0, 0.0),
     twist_cov: NDArray[np.float64] | None = None,
+    stamp: Time | None = None,
 ) -> Odometry:
     """nav_msgs/Odometry of a PoseEstimate: pose in ``frame_id``, twist in ``child_frame_id``.
 
     ``angular`` is the body angular velocity (rad/s); ``twist_cov`` the 6×6 twist covariance
-    (default: the speed and rates given a 1σ of 1 % plus a 1 mm/s floor).
+    (default: the speed and rates given a 1σ of 1 % plus a 1 mm/s floor). ``stamp``: the
+    header stamp to carry exactly (the input message's), default ``est.stamp`` rounded to ns.
     """
     msg = Odometry()
-    msg.header.stamp = to_time(est.stamp)
+    msg.header.stamp = to_time(est.stamp) if stamp is None else stamp
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id
     _fill_pose(msg.pose.pose, est)
@@ -113,10 +120,11 @@ def _fill_pose(pose: Any, est: Any) -> None:
     o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
 
 
-def pose_stamped_msg(est: Any, *, frame_id: str) -> PoseStamped:
-    """geometry_msgs/PoseStamped of a PoseEstimate (pose of base_link in ``frame_id``)."""
+def pose_stamped_msg(est: Any, *, frame_id: str, stamp: Time | None = None) -> PoseStamped:
+    """geometry_msgs/PoseStamped of a PoseEstimate (pose of base_link in ``frame_id``);
+    ``stamp`` as in `odometry_msg`."""
     msg = PoseStamped()
-    msg.header.stamp = to_time(est.stamp)
+    msg.header.stamp = to_time(est.stamp) if stamp is None else stamp
     msg.header.frame_id = frame_id
     _fill_pose(msg.pose, est)
     return msg

@@ -29,6 +29,7 @@ import argparse
 import dataclasses
 import math
 import re
+import threading
 import time
 from collections import Counter
 from collections.abc import Sequence
@@ -44,6 +45,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState, NavSatFix
 from std_msgs.msg import Float64, Int32
 
@@ -259,6 +261,11 @@ class LocalizerNode(Node):
     def _stamp(self, stamp_msg: Any) -> float:
         return rc.stamp_or_now(stamp_msg, self.get_clock())
 
+    def _stamps(self, stamp_msg: Any) -> tuple[float, Any]:
+        """(float s for the pipeline, the exact builtin_interfaces/Time for the outputs)."""
+        exact = rc.stamp_msg_or_now(stamp_msg, self.get_clock())
+        return rc.from_time(exact), exact
+
     def _check_order(self, key: str, stamp: float) -> bool:
         last = self._last_encoder_stamp.get(key, -math.inf)
         accepted, self._last_encoder_stamp[key] = inputs.stamp_order(stamp, last=last)
@@ -320,12 +327,12 @@ class LocalizerNode(Node):
             }.get(reason, f"wheel angles {left}, {right}")
             self._reject(reason, detail)
             return
-        stamp = self._stamp(msg.header.stamp)
+        stamp, exact = self._stamps(msg.header.stamp)
         if not self._check_order("joint_states", stamp):
             return
         self._last_usable["joint_states"] = time.monotonic()
         est = self._call("encoder_rejected", self.pipeline.on_joint_state, stamp, left, right)
-        self._publish(est)
+        self._publish(est, exact if est is not None and est.stamp == stamp else None)
 
     def _remember_names(self, names: Sequence[str]) -> None:
         """Keep a few joint names seen (bounded however many a message carries)."""
@@ -336,16 +343,19 @@ class LocalizerNode(Node):
 
     def _on_ticks(self, wheel: str, msg: Any) -> None:
         self.counts["encoder_messages"] += 1
-        stamp = self.get_clock().now().nanoseconds * 1e-9  # Int32 carries no stamp
+        exact = self.get_clock().now().to_msg()  # Int32 carries no stamp
+        stamp = rc.from_time(exact)
         if not self._check_order(f"{wheel}_ticks", stamp):
             return
         self._last_usable[f"{wheel}_ticks"] = time.monotonic()
         est = self._call("encoder_rejected", self.pipeline.on_ticks, stamp, wheel,
                          int(msg.data))
         if wheel == "left":
-            self._publish(est)
+            self._publish(est, exact if est is not None and est.stamp == stamp else None)
 
-    def _publish(self, est: Any) -> None:
+    def _publish(self, est: Any, stamp: Any = None) -> None:
+        """Publish odom (and pose, track_distance when heard) of ``est``, stamped ``stamp``
+        (the encoder message's exact builtin_interfaces/Time) or else ``est.stamp``."""
         if est is None or not self.pipeline.initialised:
             return
         s = self.settings
@@ -359,10 +369,10 @@ class LocalizerNode(Node):
             orientation_sigma=max(self.pipeline.model_sigmas.orientation[1:]))  # pitch, yaw
         self.pub_odom.publish(rc.odometry_msg(
             est, frame_id=s.frame_id, child_frame_id=s.child_frame_id, angular=angular,
-            twist_cov=twist_cov))
+            twist_cov=twist_cov, stamp=stamp))
         # Building a message costs tens of µs at 1 kHz: the derived topics only when heard.
         if self.pub_pose.get_subscription_count():
-            self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id))
+            self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id, stamp=stamp))
         if self.pub_s.get_subscription_count():
             self.pub_s.publish(rc.float64_msg(est.s))
         self.counts["published"] += 1
@@ -528,16 +538,36 @@ def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     return parser.parse_args(plain)
 
 
-def spin(node: Node) -> None:
-    """Run ``node`` on an EventsExecutor until its context shuts down (SIGINT/SIGTERM).
+class StopSignals:
+    """SIGINT/SIGTERM handling of the executable (rclpy's own handlers are not installed).
+
+    While starting (parameters, track file, node), a signal raises KeyboardInterrupt, which
+    `main` turns into exit 0; once spinning, it only sets ``requested``, and `spin` returns
+    within SPIN_TIMEOUT s.
+    """
+
+    def __init__(self) -> None:
+        self.requested = threading.Event()
+        self.spinning = False
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.requested.set()
+        if not self.spinning:
+            raise KeyboardInterrupt
+
+
+def spin(node: Node, stop: threading.Event | None = None) -> None:
+    """Run ``node`` on an EventsExecutor until ``stop`` is set or its context shuts down.
 
     Driven by ``spin_once(timeout_sec=SPIN_TIMEOUT)``: the events executor's ``spin()`` does
-    not return on shutdown in rclpy 7.1.6; this loop sees it within SPIN_TIMEOUT.
+    not return on shutdown in rclpy 7.1.6; this loop sees either within SPIN_TIMEOUT.
     """
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
     try:
-        while node.context.ok():
+        while node.context.ok() and not (stop is not None and stop.is_set()):
             executor.spin_once(timeout_sec=SPIN_TIMEOUT)
     finally:
         executor.shutdown(timeout_sec=1.0)
@@ -561,25 +591,21 @@ def main(args: Sequence[str] | None = None) -> int:
 
     node = None
     code = 0
-    started = False
+    stop = StopSignals()
     try:
-        # rclpy's handlers take over from the start-up ones: they shut the context down,
-        # which ends `spin` (and makes a half-built node fail, treated as a stop below)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        rclpy.init(args=["localizer", *argv])
-        started = True
+        rclpy.init(args=["localizer", *argv], signal_handler_options=SignalHandlerOptions.NO)
         node = LocalizerNode(argv=argv)
-        spin(node)
+        stop.spinning = True
+        if not stop.requested.is_set():
+            spin(node, stop.requested)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, OSError, rcl_error) as exc:  # configuration: one line, no traceback
-        if started and not rclpy.ok():
-            pass  # a signal shut ROS down while the node was being built
-        else:
-            text = str(exc).splitlines()[0] if str(exc) else repr(exc)
-            print(f"localizer: error: {text}", file=sys.stderr)
-            code = 1
+        text = str(exc).splitlines()[0] if str(exc) else repr(exc)
+        print(f"localizer: error: {text}", file=sys.stderr)
+        code = 1
     finally:
+        stop.spinning = True  # no KeyboardInterrupt while cleaning up
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
