@@ -72,12 +72,16 @@ def twist_covariance(
     """
     w = np.asarray(angular, dtype=float).reshape(3)
     v = abs(float(speed))
-    rel = speed_sigma / v if v > 1e-9 else 1.0
-    var = np.empty(6)
-    var[0] = speed_sigma**2
-    var[1:3] = (v * orientation_sigma) ** 2
-    var[3:6] = (np.abs(w) * min(rel, 1.0)) ** 2
-    return np.diag(np.maximum(var, _VAR_FLOOR))
+    rel = min(speed_sigma / v if v > 1e-9 else 1.0, 1.0)
+    lateral = max((v * orientation_sigma) ** 2, _VAR_FLOOR)
+    # scalar arithmetic: this runs once per encoder message (1 kHz) in the live node
+    var = (max(speed_sigma**2, _VAR_FLOOR), lateral, lateral,
+           max((abs(float(w[0])) * rel) ** 2, _VAR_FLOOR),
+           max((abs(float(w[1])) * rel) ** 2, _VAR_FLOOR),
+           max((abs(float(w[2])) * rel) ** 2, _VAR_FLOOR))
+    out = np.zeros((6, 6))
+    out.flat[::7] = var
+    return out
 
 
 def odometry_msg(
@@ -88,14 +92,17 @@ def odometry_msg(
     angular: ArrayLike = (0.0, 0.0, 0.0),
     twist_cov: NDArray[np.float64] | None = None,
     stamp: Time | None = None,
+    out: Odometry | None = None,
 ) -> Odometry:
     """nav_msgs/Odometry of a PoseEstimate: pose in ``frame_id``, twist in ``child_frame_id``.
 
     ``angular`` is the body angular velocity (rad/s); ``twist_cov`` the 6×6 twist covariance
     (default: the speed and rates given a 1σ of 1 % plus a 1 mm/s floor). ``stamp``: the
     header stamp to carry exactly (the input message's), default ``est.stamp`` rounded to ns.
+    ``out``: a message to fill in place and return (saves building one per update; every
+    field set here is overwritten).
     """
-    msg = Odometry()
+    msg = Odometry() if out is None else out
     msg.header.stamp = to_time(est.stamp) if stamp is None else stamp
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id

@@ -174,6 +174,7 @@ class LocalizerNode(Node):
         self._resolution = 2.0 * math.pi * radius / self.config.ticks_per_revolution
 
         self.pub_odom = self.create_publisher(Odometry, "odom", 10)
+        self._odom_msg = Odometry()  # filled in place per update; publish serialises it
         self.pub_pose = self.create_publisher(PoseStamped, "pose", 10)
         self.pub_s = self.create_publisher(Float64, "track_distance", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -263,7 +264,10 @@ class LocalizerNode(Node):
 
     def _stamps(self, stamp_msg: Any) -> tuple[float, Any]:
         """(float s for the pipeline, the exact builtin_interfaces/Time for the outputs)."""
-        exact = rc.stamp_msg_or_now(stamp_msg, self.get_clock())
+        if rc.is_zero(stamp_msg):
+            exact = self.get_clock().now().to_msg()
+        else:
+            exact = stamp_msg  # the received message's own field: not reused by rclpy
         return rc.from_time(exact), exact
 
     def _check_order(self, key: str, stamp: float) -> bool:
@@ -369,7 +373,7 @@ class LocalizerNode(Node):
             orientation_sigma=max(self.pipeline.model_sigmas.orientation[1:]))  # pitch, yaw
         self.pub_odom.publish(rc.odometry_msg(
             est, frame_id=s.frame_id, child_frame_id=s.child_frame_id, angular=angular,
-            twist_cov=twist_cov, stamp=stamp))
+            twist_cov=twist_cov, stamp=stamp, out=self._odom_msg))
         # Building a message costs tens of µs at 1 kHz: the derived topics only when heard.
         if self.pub_pose.get_subscription_count():
             self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id, stamp=stamp))

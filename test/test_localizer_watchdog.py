@@ -1,0 +1,192 @@
+"""The live node does not fail silently: start-up log, missing encoder data, bounded cost of
+huge JointStates, exact output stamps. In-process rclpy on loopback DDS (see
+test_localizer_node)."""
+
+from __future__ import annotations
+
+import math
+import re
+import tracemalloc
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+from std_msgs.msg import Float64
+from test_localizer_node import (
+    BASE,
+    ORIGIN_LLA,
+    RIGHT_RATE,
+    WHEEL_RADIUS,
+    Harness,
+    _time,
+    write_helix_track,
+)
+
+from rail_localization.nodes import localizer as L  # noqa: N812
+from rail_localization.ros_conversions import diagnostics_values
+from rail_localization.track import load_track
+
+WARN_AFTER, ERROR_AFTER = 0.3, 0.9  # s, shortened watchdog thresholds for these tests
+
+
+@pytest.fixture(scope="module")
+def context() -> Iterator[Any]:
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture(scope="module")
+def track_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_helix_track(tmp_path_factory.mktemp("track") / "helix_track.yaml")
+
+
+@pytest.fixture
+def make(context: Any, track_file: Path, monkeypatch: pytest.MonkeyPatch
+         ) -> Iterator[Callable[..., Harness]]:
+    monkeypatch.setattr(L, "ENCODER_WARN_AFTER", WARN_AFTER)
+    monkeypatch.setattr(L, "ENCODER_ERROR_AFTER", ERROR_AFTER)
+    made: list[Harness] = []
+
+    def factory(**params: Any) -> Harness:
+        h = Harness(context, {"track_file": str(track_file), **BASE,
+                              "diagnostics_period": 0.1, **params})
+        made.append(h)
+        return h
+
+    yield factory
+    for h in made:
+        h.close()
+
+
+def _level(h: Harness) -> int:
+    return int.from_bytes(h.diag[-1].status[0].level, "little")
+
+
+def _wait_level(h: Harness, level: int, what: str) -> dict[str, str]:
+    h.spin_until(lambda: bool(h.diag) and _level(h) == level, what, timeout=5.0)
+    return diagnostics_values(h.diag[-1])
+
+
+def test_startup_log_names_track_crs_first_point_landmarks_and_topics(make, track_file):
+    h = make(initial_track_distance=5.0)
+    lines = h.node.startup_lines()
+    text = "\n".join(lines)
+    track = load_track(track_file)
+    assert f"track file {track_file.resolve()}" in lines[0]
+    assert f"length {track.length:.3f} m" in text
+    found = re.search(r"lat (-?[\d.]+) deg, lon (-?[\d.]+) deg", text)
+    assert found is not None, text
+    lat, lon = float(found[1]), float(found[2])
+    assert lat == pytest.approx(ORIGIN_LLA[0], abs=1e-6)  # the helix starts at the origin
+    assert lon == pytest.approx(ORIGIN_LLA[1], abs=1e-6)
+    assert f"{len(track.landmarks)} landmarks" in text and len(track.landmarks) == 2
+    assert "/joint_states (sensor_msgs/msg/JointState)" in text
+    assert "'front_left_wheel_joint' (left)" in text
+    assert "CRS" in text
+    ticks = make(initial_track_distance=5.0, encoder_input="ticks")
+    text = "\n".join(ticks.node.startup_lines())
+    assert "/front_left/ticks, /front_right/ticks (std_msgs/msg/Int32)" in text
+
+
+def test_no_encoder_data_warns_then_errors_naming_topic_and_type(make, capfd) -> None:
+    h = make(initial_track_distance=5.0)
+    # a publisher of the wrong type on the encoder topic (a participant of its own: one
+    # participant holds one type per topic): named in the alarm
+    other = rclpy.Context()
+    rclpy.init(context=other)
+    wrong_node = rclpy.create_node("wrong_type_publisher", context=other)
+    wrong_node.create_publisher(Float64, "joint_states", 10)
+    d = _wait_level(h, 1, "WARN without encoder data")
+    message = h.diag[-1].status[0].message
+    assert "no usable encoder message" in message and "/joint_states" in message
+    assert "expected sensor_msgs/msg/JointState" in message
+    assert d["encoder_alarm"].startswith("no usable encoder message")
+    _wait_level(h, 1, "still WARN")
+    d = _wait_level(h, 2, "ERROR after longer without encoder data")
+    message = h.diag[-1].status[0].message
+    assert "std_msgs/msg/Float64" in message  # the publisher seen on the topic
+    assert "'front_left_wheel_joint', 'front_right_wheel_joint'" in message
+    h.spin_for(0.3)
+    err = capfd.readouterr().err
+    assert err.count("no usable encoder message") == 1  # logged once, not every period
+    # data arrives: the alarm clears, the log says so
+    for k in range(3):
+        h.pub_js.publish(h.joint_state(100.0 + 0.01 * k, 0.01 * k, 0.01 * k * RIGHT_RATE))
+    h.spin_until(lambda: diagnostics_values(h.diag[-1])["encoder_alarm"] == "none",
+                 "alarm cleared")
+    assert _level(h) in (0, 1)
+    h.spin_for(0.2)
+    assert "encoder messages arrive again" in capfd.readouterr().err
+    wrong_node.destroy_node()
+    rclpy.try_shutdown(context=other)
+
+
+def test_wrong_joint_names_are_named_in_the_alarm(make) -> None:
+    h = make(initial_track_distance=5.0, left_wheel_joint="fl", right_wheel_joint="fr")
+    for k in range(30):
+        h.pub_js.publish(h.joint_state(200.0 + 0.01 * k, 0.01 * k, 0.01 * k))
+        h.spin_for(0.02)
+    _wait_level(h, 2, "ERROR with unusable encoder messages")
+    message = h.diag[-1].status[0].message
+    assert "joints configured 'fl', 'fr'" in message
+    assert "names seen ['front_left_wheel_joint', 'front_right_wheel_joint']" in message
+
+
+def test_huge_joint_states_cost_bounded_memory_and_log(make, capfd) -> None:
+    h = make(initial_track_distance=5.0)
+    n = 100_000
+    tracemalloc.start()
+    try:
+        baseline = None
+        for k in range(12):
+            # a new name layout every message (a cache keyed by layout would keep each)
+            names = [f"joint_{k:02d}_{i:06d}_with_a_rather_long_name" for i in range(n)]
+            if k % 2 == 0:
+                names[0], names[-1] = "front_left_wheel_joint", "front_right_wheel_joint"
+            msg = h.joint_state(300.0 + 0.01 * k, 0.0, 0.0)
+            msg.name = names
+            del names
+            msg.position = [0.01 * k] * n
+            if k % 2 == 0:
+                msg.position[-1] = 0.01 * k * RIGHT_RATE
+            before = h.node.counts["encoder_messages"]
+            h.pub_js.publish(msg)
+            h.spin_until(lambda b=before: h.node.counts["encoder_messages"] > b, f"message {k}")
+            if k == 1:
+                baseline = tracemalloc.get_traced_memory()[0]
+        h.spin_for(0.3)
+        grown = tracemalloc.get_traced_memory()[0] - baseline
+    finally:
+        tracemalloc.stop()
+    # one message's names alone are ~6 MB of str objects: none may be kept
+    assert grown < 2 * 2**20, f"{grown / 2**20:.1f} MiB kept"
+    err = capfd.readouterr().err
+    assert len(err) < 20_000, f"{len(err)} bytes of log"
+    assert "(100000 names)" in err
+    d = diagnostics_values(h.diag[-1])
+    assert len(d["joint_names_seen"]) < 2000
+    assert int(d["dropped.joint_state_missing_joint"]) == 6
+    assert len(h.odom) >= 5  # the messages that name both wheels are used
+
+
+def test_odom_and_pose_carry_the_input_stamp_exactly(make) -> None:
+    h = make(initial_track_distance=5.0)
+    stamps = [_time(1750000000.005 + 0.01 * k) for k in range(20)]
+    for k, st in enumerate(stamps):
+        msg = h.joint_state(0.0, 0.02 * k, 0.02 * k * RIGHT_RATE)
+        msg.header.stamp = st
+        h.pub_js.publish(msg)
+        h.spin_for(0.01)
+    h.spin_until(lambda: len(h.odom) >= 20 and len(h.pose) >= 20, "odom")
+    got = [(o.header.stamp.sec, o.header.stamp.nanosec) for o in h.odom]
+    assert got == [(s.sec, s.nanosec) for s in stamps]
+    assert [(p.header.stamp.sec, p.header.stamp.nanosec) for p in h.pose] == got
+    assert h.odom[-1].pose.pose.position.x != 0.0
+    assert math.isfinite(h.s[-1]) and h.s[-1] == pytest.approx(
+        5.0 + 0.02 * 19 * WHEEL_RADIUS, abs=1e-6)
+    assert np.all(np.diff(h.s) > 0)
