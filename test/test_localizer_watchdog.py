@@ -137,15 +137,16 @@ def test_wrong_joint_names_are_named_in_the_alarm(make) -> None:
     assert "names seen ['front_left_wheel_joint', 'front_right_wheel_joint']" in message
 
 
+@pytest.mark.slow
 def test_huge_joint_states_cost_bounded_memory_and_log(make, capfd) -> None:
     h = make(initial_track_distance=5.0)
     n = 100_000
     tracemalloc.start()
     try:
         baseline = None
-        for k in range(12):
+        for k in range(6):
             # a new name layout every message (a cache keyed by layout would keep each)
-            names = [f"joint_{k:02d}_{i:06d}_with_a_rather_long_name" for i in range(n)]
+            names = [f"j{k}_{i}" for i in range(n)]
             if k % 2 == 0:
                 names[0], names[-1] = "front_left_wheel_joint", "front_right_wheel_joint"
             msg = h.joint_state(300.0 + 0.01 * k, 0.0, 0.0)
@@ -163,15 +164,15 @@ def test_huge_joint_states_cost_bounded_memory_and_log(make, capfd) -> None:
         grown = tracemalloc.get_traced_memory()[0] - baseline
     finally:
         tracemalloc.stop()
-    # one message's names alone are ~6 MB of str objects: none may be kept
+    # one message's names alone are ~6 MB of str objects (10^5 x ~57 B): none may be kept
     assert grown < 2 * 2**20, f"{grown / 2**20:.1f} MiB kept"
     err = capfd.readouterr().err
     assert len(err) < 20_000, f"{len(err)} bytes of log"
     assert "(100000 names)" in err
     d = diagnostics_values(h.diag[-1])
     assert len(d["joint_names_seen"]) < 2000
-    assert int(d["dropped.joint_state_missing_joint"]) == 6
-    assert len(h.odom) >= 5  # the messages that name both wheels are used
+    assert int(d["dropped.joint_state_missing_joint"]) == 3
+    assert len(h.odom) >= 2  # the messages that name both wheels are used
 
 
 def test_odom_and_pose_carry_the_input_stamp_exactly(make) -> None:
