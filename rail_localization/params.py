@@ -452,22 +452,56 @@ def parse_command_line(argv: Sequence[str], *, node_name: str, fqn: str) -> Comm
     return CommandLine(overrides, tuple(foreign), from_files, tuple(unmatched))
 
 
-def check_command_line(cli: CommandLine, given: Mapping[str, bool], node_name: str) -> None:
+def _took(text: str, value: Any) -> bool:
+    """Is ``value`` (what the node received) what the ``-p`` value ``text`` says? Lenient
+    where YAML dialects differ (``1e6`` is a double to rcl, a string to PyYAML)."""
+    import yaml
+
+    if value is None:
+        return False
+
+    def parsed() -> Any:
+        try:
+            return yaml.safe_load(text)
+        except yaml.YAMLError:
+            return text
+
+    if isinstance(value, bool):
+        return parsed() is value or text.strip().lower() == str(value).lower()
+    if isinstance(value, (int, float)):
+        try:
+            return float(text) == float(value)
+        except ValueError:
+            return False
+    if isinstance(value, str):
+        return value == text or parsed() == value
+    if isinstance(value, (list, tuple)):
+        items = parsed()
+        return isinstance(items, list) and len(items) == len(value) and all(
+            _took(str(p).lower() if isinstance(p, bool) else str(p), v)
+            for p, v in zip(items, value, strict=True))
+    return True
+
+
+def check_command_line(cli: CommandLine, given: Mapping[str, Any], node_name: str) -> None:
     """Raise ParameterError when the command line named a parameter of the table whose value
-    did not reach the node (``given[name]``: did the node receive a value for it), a ``-p``
-    rule addressed another node, or a params file holds no section for this node."""
+    did not reach the node (``given[name]``: the raw value the node received, None = none;
+    rcl drops e.g. a ``-p wheel_radius:=0.2m`` whose type differs from the params file's),
+    a ``-p`` rule addressed another node, or a params file holds no section for this node."""
     for prefix, name, value in cli.foreign:
         if name in SPECS:
             raise ParameterError(
                 f"parameter {name}: the rule -p {prefix}:{name}:={value} is for node "
                 f"{prefix!r}, this node is {node_name!r} (drop the prefix)")
     for name, value in cli.overrides.items():
-        if name in SPECS and not given.get(name, False):
+        if name in SPECS and not _took(value, given.get(name)):
+            got = given.get(name)
+            now = "no value" if got is None else f"{got!r} instead"
             raise ParameterError(
-                f"parameter {name} = {value!r} from -p did not take (rcl dropped it); "
-                f"expected {SPECS[name].expected()}")
+                f"parameter {name} = {value!r} from -p did not take (rcl dropped it, "
+                f"{now}); expected {SPECS[name].expected()}")
     for name, path in cli.from_files.items():
-        if name in SPECS and not given.get(name, False):
+        if name in SPECS and given.get(name) is None:
             raise ParameterError(
                 f"parameter {name} in {path} did not take (rcl dropped it); "
                 f"expected {SPECS[name].expected()}")
@@ -529,18 +563,16 @@ def _given(node: Any, spec: ParamSpec) -> Any:
     return value
 
 
-def _declare_one(node: Any, spec: ParamSpec) -> tuple[Any, bool]:
-    """Declare one parameter with its type and descriptor; return (validated value, given)."""
-    raw = _given(node, spec)
-    if isinstance(raw, (list, tuple)) or type(raw).__name__ == "array":
-        raw = list(raw)
-    value = validate_value(spec, raw)  # ParameterError naming the given value
+def _declare_one(node: Any, spec: ParamSpec, raw: Any) -> Any:
+    """Declare one parameter with its type and descriptor from the ``raw`` value given (None
+    = not given); return the validated value. Raises ParameterError naming ``raw``."""
+    value = validate_value(spec, raw)
     if value is None:
         node.declare_parameter(spec.name, _ros_type(spec), descriptor(spec), ignore_override=True)
     else:
         declared = list(value) if spec.type is tuple else value
         node.declare_parameter(spec.name, declared, descriptor(spec), ignore_override=True)
-    return value, raw is not None
+    return value
 
 
 def declare_parameters(node: Any, argv: Sequence[str] | None = None) -> NodeSettings:
@@ -552,14 +584,14 @@ def declare_parameters(node: Any, argv: Sequence[str] | None = None) -> NodeSett
     ``track_file`` from a params file resolves against that file's directory first.
     Raises ParameterError with a one-line message.
     """
-    values: dict[str, Any] = {}
-    given: dict[str, bool] = {}
+    given: dict[str, Any] = {}
     for spec in PARAMETERS:
-        values[spec.name], given[spec.name] = _declare_one(node, spec)
-        if spec.type is tuple and values[spec.name] is not None:
-            values[spec.name] = list(values[spec.name])
+        raw = _given(node, spec)
+        given[spec.name] = list(raw) if isinstance(raw, (list, tuple)) or (
+            type(raw).__name__ == "array") else raw
     base_dirs: list[Path] = []
     if argv is not None:
+        # first: a value that did not take explains a later "expected ..." best
         cli = parse_command_line(argv, node_name=node.get_name(),
                                  fqn=node.get_fully_qualified_name())
         check_command_line(cli, given, node.get_name())
@@ -568,4 +600,9 @@ def declare_parameters(node: Any, argv: Sequence[str] | None = None) -> NodeSett
             if not name.startswith("qos_overrides."):
                 node.get_logger().warning(f"ignoring unknown parameter {name}")
         base_dirs = cli.base_dirs("track_file")
+    values: dict[str, Any] = {}
+    for spec in PARAMETERS:
+        values[spec.name] = _declare_one(node, spec, given[spec.name])
+        if spec.type is tuple and values[spec.name] is not None:
+            values[spec.name] = list(values[spec.name])
     return settings_from_values(values, base_dirs=base_dirs)

@@ -73,11 +73,22 @@ def test_bad_parameters_one_line_error(files: dict[str, Path]) -> None:
         "encoder input": (["-p", "encoder_input:=quadrature"], "encoder_input = 'quadrature'"),
         "beyond track": (["-p", "initial_track_distance:=1e6"], "initial_track_distance"),
         "broken track": (["-p", f"track_file:={broken}"], "broken_track.yaml"),
+        # rcl takes "0.2m" as a string: the one line names the value that did not take
+        "unit in value": (["-p", "wheel_radius:=0.2m"], "wheel_radius = '0.2m'"),
+        # rcl keeps this rule for a node named "trolley": it never reaches this node
+        "other node": (["-p", "trolley:wheel_radius:=0.2"], "for node 'trolley'"),
     }
     procs = {name: _start("--ros-args", "--params-file", str(files["params"]), *extra, cwd=d)
              for name, (extra, _) in cases.items()}
+    try:
+        errs = {name: proc.communicate(timeout=60)[1] for name, proc in procs.items()}
+    finally:
+        for proc in procs.values():  # a case that started the node must not outlive the test
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
     for name, proc in procs.items():
-        _, err = proc.communicate(timeout=60)
+        err = errs[name]
         lines = err.strip().splitlines()
         assert proc.returncode not in (0, None), name
         assert "Traceback" not in err, f"{name}: {err}"
@@ -184,3 +195,75 @@ def test_runs_answers_publishes_and_stops_on_signals(files: dict[str, Path], dri
             for stream in (proc.stdout, proc.stderr):
                 if stream:
                     stream.close()
+
+
+def _read_until(proc: subprocess.Popen[str], marker: str, limit: int = 200) -> list[str]:
+    """stderr lines of ``proc`` up to the first containing ``marker`` (bounded)."""
+    lines: list[str] = []
+    while len(lines) < limit:
+        line = proc.stderr.readline() if proc.stderr else ""
+        if not line:
+            break
+        lines.append(line.rstrip("\n"))
+        if marker in line:
+            break
+    return lines
+
+
+def test_params_file_without_a_section_for_the_node_fails(files: dict[str, Path]) -> None:
+    d = files["dir"]
+    other = d / "other_node.yaml"
+    other.write_text(files["params"].read_text().replace("/**:", "trolley:"))
+    out = subprocess.run([str(EXE), "--ros-args", "--params-file", str(other), "-p",
+                          f"track_file:={files['track']}"], capture_output=True, text=True,
+                         timeout=60, cwd=d)
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 1 and len(lines) == 1, out.stderr
+    assert "no section for node 'localizer'" in lines[0] and str(other) in lines[0]
+
+
+def test_relative_track_file_from_params_file_directory_and_startup_log(
+    files: dict[str, Path], tmp_path: Path
+) -> None:
+    line_dir = tmp_path / "line"
+    line_dir.mkdir()
+    track = line_dir / "helix_track.yaml"
+    track.write_text(files["track"].read_text())
+    params = _params_file(line_dir / "line.yaml", Path("helix_track.yaml"),
+                          initial_track_distance=10.0)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    proc = _start("--ros-args", "--params-file", str(params), cwd=elsewhere)
+    try:
+        lines = _read_until(proc, "initialised at s")
+        text = "\n".join(lines)
+        assert f"track file {track.resolve()}" in text, text
+        assert "length 249.012 m" in text or "length " in text
+        assert "lat 48.1000000 deg, lon 11.5000000 deg" in text  # the helix starts there
+        assert "2 landmarks" in text
+        assert "encoder input joint_state: /joint_states" in text
+        assert "initialised at s = 10.000 m" in text
+        assert _stop(proc, signal.SIGINT) < 2.0 and proc.returncode == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for stream in (proc.stdout, proc.stderr):
+            if stream:
+                stream.close()
+
+
+@pytest.mark.slow
+def test_signal_during_startup_exits_0_without_traceback(files: dict[str, Path]) -> None:
+    """SIGINT/SIGTERM at several moments of the start-up (imports, parameters, track load,
+    first spin). Not before ~0.1 s: the interpreter itself starts then, before any code of
+    the package runs."""
+    d = files["dir"]
+    for sig, delay in [(signal.SIGINT, 0.8), (signal.SIGTERM, 1.2), (signal.SIGINT, 1.6),
+                       (signal.SIGTERM, 2.2), (signal.SIGINT, 3.0)]:
+        proc = _start("--ros-args", "--params-file", str(files["params"]), cwd=d)
+        time.sleep(delay)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0, f"{sig!r} at {delay} s: rc {proc.returncode}: {err}"
+        assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
