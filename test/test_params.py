@@ -235,3 +235,110 @@ def test_declare_rejects_bad_values(context, tmp_path: Path, overrides, expected
         assert "\n" not in str(info.value)
     finally:
         node.destroy_node()
+
+
+# ---------------------------------------------------------------- the command line
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def test_parse_command_line_rules_for_this_node(tmp_path: Path) -> None:
+    params = _write(tmp_path / "line.yaml", "/**:\n  ros__parameters:\n    track_file: t.yaml\n"
+                    "    wheel_radius: 0.1\n    nested:\n      key: 1\n"
+                    "other:\n  ros__parameters:\n    wheelbase: 3.0\n")
+    argv = ["--verbose", "--ros-args", "--params-file", str(params), "-p", "wheel_radius:=0.2m",
+            "-p", "localizer:wheelbase:=2.0", "--param", "trolley:fuse:=false", "-r",
+            "__ns:=/x", "--", "-p", "not_a_rule:=1"]
+    cli = P.parse_command_line(argv, node_name="localizer", fqn="/localizer")
+    assert cli.overrides == {"wheel_radius": "0.2m", "wheelbase": "2.0"}
+    assert cli.foreign == (("trolley", "fuse", "false"),)
+    assert set(cli.from_files) == {"track_file", "wheel_radius", "nested.key"}
+    assert cli.files_without_section == ()
+    # a relative track_file resolves against the params file's directory, unless -p set it
+    assert cli.base_dirs("track_file") == [params.absolute().parent]
+    assert cli.base_dirs("wheel_radius") == []
+    other = P.parse_command_line(["--ros-args", "--params-file", str(params)],
+                                 node_name="other", fqn="/other")
+    assert set(other.from_files) == {"track_file", "wheel_radius", "nested.key", "wheelbase"}
+
+
+@pytest.mark.parametrize(("key", "fqn", "matches"), [
+    ("/**", "/localizer", True), ("/**", "/ns/deep/localizer", True),
+    ("localizer", "/localizer", True), ("/localizer", "/localizer", True),
+    ("localizer", "/ns/localizer", False), ("/ns/*", "/ns/localizer", True),
+    ("/*", "/ns/localizer", False), ("/**/localizer", "/a/b/localizer", True),
+    ("trolley", "/localizer", False),
+])
+def test_params_file_node_keys(key: str, fqn: str, matches: bool) -> None:
+    assert P._node_key_matches(key, fqn) is matches
+
+
+def test_check_command_line_names_what_did_not_take(tmp_path: Path) -> None:
+    def cli(*argv: str) -> P.CommandLine:
+        return P.parse_command_line(["--ros-args", *argv], node_name="localizer",
+                                    fqn="/localizer")
+
+    P.check_command_line(cli("-p", "wheel_radius:=0.2"), {"wheel_radius": 0.2}, "localizer")
+    P.check_command_line(cli("-p", "initial_track_distance:=1e6"),
+                         {"initial_track_distance": 1e6}, "localizer")
+    P.check_command_line(cli("-p", "base_link_offset:=[0, 0.5, 1]"),
+                         {"base_link_offset": [0, 0.5, 1.0]}, "localizer")
+    P.check_command_line(cli("-p", "fuse:=false"), {"fuse": False}, "localizer")
+    P.check_command_line(cli("-p", "frame_id:=earth"), {"frame_id": "earth"}, "localizer")
+    P.check_command_line(cli("-p", "unknown_name:=1"), {}, "localizer")  # only a warning
+    with pytest.raises(ParameterError) as info:  # rcl dropped it: the file's value stayed
+        P.check_command_line(cli("-p", "wheel_radius:=0.2m"), {"wheel_radius": 0.1},
+                             "localizer")
+    text = str(info.value)
+    assert "\n" not in text
+    assert text.startswith("parameter wheel_radius = '0.2m' from -p did not take")
+    assert "0.1 instead" in text
+    with pytest.raises(ParameterError, match="wheelbase = '2' from -p did not take"):
+        P.check_command_line(cli("-p", "wheelbase:=2"), {}, "localizer")
+    with pytest.raises(ParameterError, match="for node 'trolley', this node is 'localizer'"):
+        P.check_command_line(cli("-p", "trolley:wheel_radius:=0.2"), {}, "localizer")
+    params = _write(tmp_path / "p.yaml", "trolley:\n  ros__parameters:\n    wheel_radius: 0.1\n")
+    with pytest.raises(ParameterError, match="no section for node 'localizer'"):
+        P.check_command_line(cli("--params-file", str(params)), {}, "localizer")
+
+
+def test_resolve_relative_to_params_file_directory_first(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    line_dir, cwd = tmp_path / "line", tmp_path / "cwd"
+    line_dir.mkdir()
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    beside = _track(line_dir)
+    assert P.resolve_track_file("line.yaml", [line_dir]) == beside.resolve()
+    local = _track(cwd)
+    assert P.resolve_track_file("line.yaml", [line_dir]) == beside.resolve()
+    assert P.resolve_track_file("line.yaml") == local.resolve()
+    beside.unlink()
+    assert P.resolve_track_file("line.yaml", [line_dir]) == local.resolve()  # then the cwd
+    with pytest.raises(ParameterError) as info:
+        P.resolve_track_file("absent.yaml", [line_dir])
+    assert str(line_dir / "absent.yaml") in str(info.value)
+    assert str(cwd / "absent.yaml") in str(info.value)
+
+
+def test_declare_with_argv_detects_a_rule_that_did_not_reach_the_node(
+    context, tmp_path: Path
+) -> None:
+    path = _track(tmp_path)
+    node = _node(context, {"track_file": str(path)})
+    try:
+        # the command line says wheel_radius 0.3, the node got nothing: as when rcl drops it
+        with pytest.raises(ParameterError, match="wheel_radius = '0.3' from -p did not take"):
+            P.declare_parameters(node, ["--ros-args", "-p", "wheel_radius:=0.3"])
+    finally:
+        node.destroy_node()
+    node = _node(context, {"track_file": str(path), "wheel_radius": 0.3})
+    try:
+        s = P.declare_parameters(node, ["--ros-args", "-p", "wheel_radius:=0.3"])
+        assert s.pipeline.wheel_radius == 0.3
+    finally:
+        node.destroy_node()
