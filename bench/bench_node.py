@@ -148,8 +148,10 @@ class Bench:
         self.node = rclpy.create_node("bench_node_driver", context=self.ctx)
         self.executor = EventsExecutor(context=self.ctx)
         self.executor.add_node(self.node)
-        self.pubs = {p: self.node.create_publisher(JointState, f"{p}/joint_states",
-                                                   qos_profile_sensor_data) for p in prefixes}
+        self.pubs = {
+            p: self.node.create_publisher(JointState, f"{p}/joint_states", qos_profile_sensor_data)
+            for p in prefixes
+        }
         self.batch: Batch | None = None
         for p in prefixes:
             self.node.create_subscription(Odometry, f"{p}/odom", self._on_odom, 1000)
@@ -167,13 +169,16 @@ class Bench:
         rx = time.time_ns()
         batch = self.batch
         if batch is not None:
-            batch.received.append((msg.header.stamp.sec * 1_000_000_000
-                                   + msg.header.stamp.nanosec, rx))
+            batch.received.append(
+                (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, rx)
+            )
 
     def ready(self, prefix: str) -> bool:
         """Both directions discovered for ``prefix``."""
-        return (self.pubs[prefix].get_subscription_count() > 0
-                and self.node.count_publishers(f"{prefix}/odom") > 0)
+        return (
+            self.pubs[prefix].get_subscription_count() > 0
+            and self.node.count_publishers(f"{prefix}/odom") > 0
+        )
 
     def run_batch(self, prefix: str, rate: float, duration: float) -> Batch:
         """Publish at ``rate`` Hz on ``prefix``: WARMUP s, then ``duration`` s measured."""
@@ -247,10 +252,12 @@ def run(*, quick: bool = False) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         params = _inputs(Path(tmp))
         procs = {
-            "/relay": _start([sys.executable, __file__, "--relay", "--ros-args",
-                              "-r", "__ns:=/relay"]),
-            "/node": _start([str(exe), "--ros-args", "--params-file", str(params),
-                             "-r", "__ns:=/node"]),
+            "/relay": _start(
+                [sys.executable, __file__, "--relay", "--ros-args", "-r", "__ns:=/relay"]
+            ),
+            "/node": _start(
+                [str(exe), "--ros-args", "--params-file", str(params), "-r", "__ns:=/node"]
+            ),
         }
         bench = Bench(tuple(procs))
         try:
@@ -287,8 +294,10 @@ def run(*, quick: bool = False) -> dict[str, float]:
     def stat(rows: list[dict[str, float]], key: str, how: Any) -> float:
         return float(how([r[key] for r in rows]))
 
-    ratios = [n["latency_p99_ms"] / r["latency_p99_ms"]
-              for n, r in zip(node_runs, relay_runs, strict=True)]
+    ratios = [
+        n["latency_p99_ms"] / r["latency_p99_ms"]
+        for n, r in zip(node_runs, relay_runs, strict=True)
+    ]
     within = sum(q <= RATIO_TARGET for q in ratios)
     out: dict[str, float] = {
         "node_rate_hz": rate,
@@ -317,7 +326,8 @@ def run(*, quick: bool = False) -> dict[str, float]:
     out["node_latency_p99_within_1p5x_relay_met"] = float(within == runs)
     out["node_all_answered_200hz_met"] = float(slow_node["processed_ratio"] >= 1.0)
     out["node_latency_p99_under_2ms_met"] = float(
-        out["node_latency_p99_max_ms"] < LATENCY_TARGET_MS)
+        out["node_latency_p99_max_ms"] < LATENCY_TARGET_MS
+    )
     out["node_rss_no_growth_met"] = float(rss_end - rss_start <= RSS_GROWTH_TOLERANCE_MB)
     return out
 

@@ -87,76 +87,216 @@ def _num(x: float) -> str:
     return str(int(x)) if float(x).is_integer() and abs(x) < 1e12 else f"{x:.6g}"
 
 
-def _f(name: str, default: Any, unit: str, description: str, low: float | None = None,
-       high: float | None = None, **kw: Any) -> ParamSpec:
+def _f(
+    name: str,
+    default: Any,
+    unit: str,
+    description: str,
+    low: float | None = None,
+    high: float | None = None,
+    **kw: Any,
+) -> ParamSpec:
     return ParamSpec(name, float, default, unit, description, low, high, **kw)
 
 
 PARAMETERS: tuple[ParamSpec, ...] = (
-    ParamSpec("track_file", str, NO_DEFAULT, "",
-              "track model YAML: absolute; else relative to the params file's directory, "
-              "then the working directory, then share/rail_localization/config",
-              required=True),
+    ParamSpec(
+        "track_file",
+        str,
+        NO_DEFAULT,
+        "",
+        "track model YAML: absolute; else relative to the params file's directory, "
+        "then the working directory, then share/rail_localization/config",
+        required=True,
+    ),
     _f("wheel_radius", 0.1, "m", "front-left wheel radius", 0.0, 10.0, open_low=True),
-    _f("right_wheel_radius", 0.0, "m", "front-right wheel radius; 0 = same as wheel_radius",
-       0.0, 10.0),
-    ParamSpec("ticks_per_revolution", int, 16000, "ticks", "encoder ticks per wheel revolution",
-              1, 2**31 - 1),
-    ParamSpec("encoder_input", str, "joint_state", "",
-              "encoder source: joint_state (sensor_msgs/JointState angles, rad) or ticks "
-              "(std_msgs/Int32 counters on front_left/ticks, front_right/ticks)",
-              choices=ENCODER_INPUTS),
-    ParamSpec("left_wheel_joint", str, "front_left_wheel_joint", "",
-              "JointState name of the front-left wheel"),
-    ParamSpec("right_wheel_joint", str, "front_right_wheel_joint", "",
-              "JointState name of the front-right wheel"),
-    _f("wheelbase", 1.0, "m", "front-left to rear-left wheel distance", 0.0, 100.0,
-       open_low=True),
-    _f("initial_track_distance", NO_DEFAULT, "m",
-       "track distance s at start; leave out to wait for fix or initialpose", 0.0, 1.0e8),
+    _f(
+        "right_wheel_radius",
+        0.0,
+        "m",
+        "front-right wheel radius; 0 = same as wheel_radius",
+        0.0,
+        10.0,
+    ),
+    ParamSpec(
+        "ticks_per_revolution",
+        int,
+        16000,
+        "ticks",
+        "encoder ticks per wheel revolution",
+        1,
+        2**31 - 1,
+    ),
+    ParamSpec(
+        "encoder_input",
+        str,
+        "joint_state",
+        "",
+        "encoder source: joint_state (sensor_msgs/JointState angles, rad) or ticks "
+        "(std_msgs/Int32 counters on front_left/ticks, front_right/ticks)",
+        choices=ENCODER_INPUTS,
+    ),
+    ParamSpec(
+        "left_wheel_joint",
+        str,
+        "front_left_wheel_joint",
+        "",
+        "JointState name of the front-left wheel",
+    ),
+    ParamSpec(
+        "right_wheel_joint",
+        str,
+        "front_right_wheel_joint",
+        "",
+        "JointState name of the front-right wheel",
+    ),
+    _f("wheelbase", 1.0, "m", "front-left to rear-left wheel distance", 0.0, 100.0, open_low=True),
+    _f(
+        "initial_track_distance",
+        NO_DEFAULT,
+        "m",
+        "track distance s at start; leave out to wait for fix or initialpose",
+        0.0,
+        1.0e8,
+    ),
     ParamSpec("frame_id", str, "earth", "", "frame of the published pose (REP 105 ECEF)"),
     ParamSpec("child_frame_id", str, "base_link", "", "body frame of the published twist"),
-    ParamSpec("base_link_offset", tuple, (0.0, 0.0, 0.0), "m",
-              "base_link origin in the front-left wheel frame (x forward, y left, z up)",
-              -100.0, 100.0, length=3),
-    _f("max_speed", 15.0, "m/s", "faster encoder increments are rejected as glitches",
-       0.0, 1000.0, open_low=True),
+    ParamSpec(
+        "base_link_offset",
+        tuple,
+        (0.0, 0.0, 0.0),
+        "m",
+        "base_link origin in the front-left wheel frame (x forward, y left, z up)",
+        -100.0,
+        100.0,
+        length=3,
+    ),
+    _f(
+        "max_speed",
+        15.0,
+        "m/s",
+        "faster encoder increments are rejected as glitches",
+        0.0,
+        1000.0,
+        open_low=True,
+    ),
     _f("slip_threshold", 0.01, "m/s", "two-wheel disagreement reported as slip", 0.0, 100.0),
     _f("scale_sigma", 0.01, "1", "1-sigma prior of the relative encoder scale error", 0.0, 1.0),
     _f("scale_random_walk", 1.0e-5, "1/sqrt(m)", "random walk of the encoder scale", 0.0, 1.0),
     _f("random_walk", 1.0e-3, "m/sqrt(m)", "along-track random walk of s", 0.0, 1.0),
-    _f("landmark_sigma", 0.02, "m", "1-sigma of a landmark fix along track", 0.0, 100.0,
-       open_low=True),
-    _f("gnss_sigma", 0.05, "m", "1-sigma of a NavSatFix without covariance", 0.0, 1000.0,
-       open_low=True),
-    _f("gate_probability", 0.999, "1", "chi-square(1) gate probability of fixes", 0.0, 1.0,
-       open_low=True, open_high=True),
-    _f("landmark_match_radius", 2.0, "m", "max distance of a detection to a surveyed target",
-       0.0, 1000.0, open_low=True),
-    _f("cross_track_sigma", 0.005, "m", "1-sigma cross-track error of the track model",
-       0.0, 10.0),
-    _f("orientation_sigma", 0.002, "rad", "1-sigma orientation error of the track model",
-       0.0, math.pi),
-    _f("glitch_margin", 0.01, "m", "added to max_speed × Δt before an encoder jump is a glitch",
-       0.0, 10.0),
-    _f("initial_sigma", 0.1, "m", "1-sigma of s after initial_track_distance or initialpose",
-       0.0, 1000.0, open_low=True),
-    ParamSpec("slip_history", int, 10, "updates",
-              "encoder updates averaged for the recent speed of slip checks", 1, 100000),
-    ParamSpec("fuse", bool, True, "",
-              "fuse landmark and GNSS fixes; false = pure dead reckoning after initialisation"),
-    _f("diagnostics_period", 1.0, "s", "period of /diagnostics", 0.0, 3600.0, open_low=True,
-       read_only=False),
+    _f(
+        "landmark_sigma",
+        0.02,
+        "m",
+        "1-sigma of a landmark fix along track",
+        0.0,
+        100.0,
+        open_low=True,
+    ),
+    _f(
+        "gnss_sigma",
+        0.05,
+        "m",
+        "1-sigma of a NavSatFix without covariance",
+        0.0,
+        1000.0,
+        open_low=True,
+    ),
+    _f(
+        "gate_probability",
+        0.999,
+        "1",
+        "chi-square(1) gate probability of fixes",
+        0.0,
+        1.0,
+        open_low=True,
+        open_high=True,
+    ),
+    _f(
+        "landmark_match_radius",
+        2.0,
+        "m",
+        "max distance of a detection to a surveyed target",
+        0.0,
+        1000.0,
+        open_low=True,
+    ),
+    _f("cross_track_sigma", 0.005, "m", "1-sigma cross-track error of the track model", 0.0, 10.0),
+    _f(
+        "orientation_sigma",
+        0.002,
+        "rad",
+        "1-sigma orientation error of the track model",
+        0.0,
+        math.pi,
+    ),
+    _f(
+        "glitch_margin",
+        0.01,
+        "m",
+        "added to max_speed × Δt before an encoder jump is a glitch",
+        0.0,
+        10.0,
+    ),
+    _f(
+        "initial_sigma",
+        0.1,
+        "m",
+        "1-sigma of s after initial_track_distance or initialpose",
+        0.0,
+        1000.0,
+        open_low=True,
+    ),
+    ParamSpec(
+        "slip_history",
+        int,
+        10,
+        "updates",
+        "encoder updates averaged for the recent speed of slip checks",
+        1,
+        100000,
+    ),
+    ParamSpec(
+        "fuse",
+        bool,
+        True,
+        "",
+        "fuse landmark and GNSS fixes; false = pure dead reckoning after initialisation",
+    ),
+    _f(
+        "diagnostics_period",
+        1.0,
+        "s",
+        "period of /diagnostics",
+        0.0,
+        3600.0,
+        open_low=True,
+        read_only=False,
+    ),
 )
 
 SPECS: dict[str, ParamSpec] = {p.name: p for p in PARAMETERS}
 
 # PipelineConfig fields with the same name and meaning as the parameter.
 _PIPELINE_FIELDS = (
-    "wheel_radius", "ticks_per_revolution", "wheelbase", "max_speed", "slip_threshold",
-    "scale_sigma", "scale_random_walk", "random_walk", "landmark_sigma", "gnss_sigma",
-    "gate_probability", "landmark_match_radius", "cross_track_sigma", "orientation_sigma",
-    "fuse", "glitch_margin", "initial_sigma", "slip_history",
+    "wheel_radius",
+    "ticks_per_revolution",
+    "wheelbase",
+    "max_speed",
+    "slip_threshold",
+    "scale_sigma",
+    "scale_random_walk",
+    "random_walk",
+    "landmark_sigma",
+    "gnss_sigma",
+    "gate_probability",
+    "landmark_match_radius",
+    "cross_track_sigma",
+    "orientation_sigma",
+    "fuse",
+    "glitch_margin",
+    "initial_sigma",
+    "slip_history",
 )
 
 
@@ -196,8 +336,7 @@ def validate_value(spec: ParamSpec, value: Any) -> Any:
     """
     if value is None:
         if spec.required:
-            raise ParameterError(
-                f"parameter {spec.name} is required: expected {spec.expected()}")
+            raise ParameterError(f"parameter {spec.name} is required: expected {spec.expected()}")
         if not spec.has_default:
             return None
         return spec.default
@@ -477,9 +616,14 @@ def _took(text: str, value: Any) -> bool:
         return value == text or parsed() == value
     if isinstance(value, (list, tuple)):
         items = parsed()
-        return isinstance(items, list) and len(items) == len(value) and all(
-            _took(str(p).lower() if isinstance(p, bool) else str(p), v)
-            for p, v in zip(items, value, strict=True))
+        return (
+            isinstance(items, list)
+            and len(items) == len(value)
+            and all(
+                _took(str(p).lower() if isinstance(p, bool) else str(p), v)
+                for p, v in zip(items, value, strict=True)
+            )
+        )
     return True
 
 
@@ -492,24 +636,28 @@ def check_command_line(cli: CommandLine, given: Mapping[str, Any], node_name: st
         if name in SPECS:
             raise ParameterError(
                 f"parameter {name}: the rule -p {prefix}:{name}:={value} is for node "
-                f"{prefix!r}, this node is {node_name!r} (drop the prefix)")
+                f"{prefix!r}, this node is {node_name!r} (drop the prefix)"
+            )
     for name, value in cli.overrides.items():
         if name in SPECS and not _took(value, given.get(name)):
             got = given.get(name)
             now = "no value" if got is None else f"{got!r} instead"
             raise ParameterError(
                 f"parameter {name} = {value!r} from -p did not take (rcl dropped it, "
-                f"{now}); expected {SPECS[name].expected()}")
+                f"{now}); expected {SPECS[name].expected()}"
+            )
     for name, path in cli.from_files.items():
         if name in SPECS and given.get(name) is None:
             raise ParameterError(
                 f"parameter {name} in {path} did not take (rcl dropped it); "
-                f"expected {SPECS[name].expected()}")
+                f"expected {SPECS[name].expected()}"
+            )
     if cli.files_without_section and not cli.from_files:
         path = cli.files_without_section[0]
         raise ParameterError(
             f"params file {path}: no section for node {node_name!r} (use /**: or "
-            f"{node_name}: above ros__parameters:)")
+            f"{node_name}: above ros__parameters:)"
+        )
 
 
 # ---------------------------------------------------------------- ROS side
@@ -557,7 +705,8 @@ def _given(node: Any, spec: ParamSpec) -> Any:
     from rcl_interfaces.msg import ParameterDescriptor
 
     param = node.declare_parameter(
-        spec.name, None, ParameterDescriptor(name=spec.name, dynamic_typing=True))
+        spec.name, None, ParameterDescriptor(name=spec.name, dynamic_typing=True)
+    )
     value = param.value
     node.undeclare_parameter(spec.name)
     return value
@@ -587,13 +736,15 @@ def declare_parameters(node: Any, argv: Sequence[str] | None = None) -> NodeSett
     given: dict[str, Any] = {}
     for spec in PARAMETERS:
         raw = _given(node, spec)
-        given[spec.name] = list(raw) if isinstance(raw, (list, tuple)) or (
-            type(raw).__name__ == "array") else raw
+        given[spec.name] = (
+            list(raw) if isinstance(raw, (list, tuple)) or (type(raw).__name__ == "array") else raw
+        )
     base_dirs: list[Path] = []
     if argv is not None:
         # first: a value that did not take explains a later "expected ..." best
-        cli = parse_command_line(argv, node_name=node.get_name(),
-                                 fqn=node.get_fully_qualified_name())
+        cli = parse_command_line(
+            argv, node_name=node.get_name(), fqn=node.get_fully_qualified_name()
+        )
         check_command_line(cli, given, node.get_name())
         known = set(SPECS) | {"use_sim_time", "start_type_description_service"}
         for name in sorted(cli.names() - known):

@@ -19,8 +19,12 @@ from nav_msgs.msg import Odometry
 from numpy.typing import ArrayLike, NDArray
 from std_msgs.msg import Float64
 
-LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
-          "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
+LEVELS = {
+    "OK": DiagnosticStatus.OK,
+    "WARN": DiagnosticStatus.WARN,
+    "ERROR": DiagnosticStatus.ERROR,
+    "STALE": DiagnosticStatus.STALE,
+}
 
 # Smallest variance put on the diagonal so that a covariance stays positive definite.
 _VAR_FLOOR = 1e-12
@@ -52,7 +56,7 @@ def stamp_or_now(msg_stamp: Any, clock: Any) -> float:
 def stamp_msg_or_now(msg_stamp: Any, clock: Any) -> Time:
     """The message stamp as a builtin_interfaces/Time (exact), or the clock's now when zero."""
     if is_zero(msg_stamp):
-        return clock.now().to_msg()  # type: ignore[no-any-return]
+        return clock.now().to_msg()
     return Time(sec=msg_stamp.sec, nanosec=msg_stamp.nanosec)
 
 
@@ -75,10 +79,14 @@ def twist_covariance(
     rel = min(speed_sigma / v if v > 1e-9 else 1.0, 1.0)
     lateral = max((v * orientation_sigma) ** 2, _VAR_FLOOR)
     # scalar arithmetic: this runs once per encoder message (1 kHz) in the live node
-    var = (max(speed_sigma**2, _VAR_FLOOR), lateral, lateral,
-           max((abs(float(w[0])) * rel) ** 2, _VAR_FLOOR),
-           max((abs(float(w[1])) * rel) ** 2, _VAR_FLOOR),
-           max((abs(float(w[2])) * rel) ** 2, _VAR_FLOOR))
+    var = (
+        max(speed_sigma**2, _VAR_FLOOR),
+        lateral,
+        lateral,
+        max((abs(float(w[0])) * rel) ** 2, _VAR_FLOOR),
+        max((abs(float(w[1])) * rel) ** 2, _VAR_FLOOR),
+        max((abs(float(w[2])) * rel) ** 2, _VAR_FLOOR),
+    )
     out = np.zeros((6, 6))
     out.flat[::7] = var
     return out
@@ -111,10 +119,14 @@ def odometry_msg(
     w = np.asarray(angular, dtype=float).reshape(3)
     msg.twist.twist.linear.x = float(est.speed)
     msg.twist.twist.angular.x, msg.twist.twist.angular.y, msg.twist.twist.angular.z = (
-        float(w[0]), float(w[1]), float(w[2]))
+        float(w[0]),
+        float(w[1]),
+        float(w[2]),
+    )
     if twist_cov is None:
-        twist_cov = twist_covariance(est.speed, w, speed_sigma=0.01 * abs(est.speed) + 1e-3,
-                                     orientation_sigma=0.0)
+        twist_cov = twist_covariance(
+            est.speed, w, speed_sigma=0.01 * abs(est.speed) + 1e-3, orientation_sigma=0.0
+        )
     msg.twist.covariance = np.ascontiguousarray(twist_cov, dtype=float).reshape(36)
     return msg
 

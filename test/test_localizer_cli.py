@@ -27,11 +27,19 @@ START_TIMEOUT = 30.0  # s: a cold start imports numpy, scipy, pyproj and rclpy o
 
 
 def _params_file(path: Path, track: Path, **extra: Any) -> Path:
-    lines = ["/**:", "  ros__parameters:", f"    track_file: {track}",
-             f"    wheel_radius: {WHEEL_RADIUS}", "    ticks_per_revolution: 16000",
-             "    encoder_input: joint_state", "    left_wheel_joint: front_left_wheel_joint",
-             "    right_wheel_joint: front_right_wheel_joint", "    wheelbase: 1.0",
-             "    frame_id: earth", "    child_frame_id: base_link"]
+    lines = [
+        "/**:",
+        "  ros__parameters:",
+        f"    track_file: {track}",
+        f"    wheel_radius: {WHEEL_RADIUS}",
+        "    ticks_per_revolution: 16000",
+        "    encoder_input: joint_state",
+        "    left_wheel_joint: front_left_wheel_joint",
+        "    right_wheel_joint: front_right_wheel_joint",
+        "    wheelbase: 1.0",
+        "    frame_id: earth",
+        "    child_frame_id: base_link",
+    ]
     lines += [f"    {k}: {v}" for k, v in extra.items()]
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -41,24 +49,31 @@ def _params_file(path: Path, track: Path, **extra: Any) -> Path:
 def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("cli")
     track = write_helix_track(d / "helix_track.yaml")
-    return {"dir": d, "track": track,
-            "params": _params_file(d / "line.yaml", track, initial_track_distance=10.0,
-                                   diagnostics_period=0.25)}
+    return {
+        "dir": d,
+        "track": track,
+        "params": _params_file(
+            d / "line.yaml", track, initial_track_distance=10.0, diagnostics_period=0.25
+        ),
+    }
 
 
 def _start(*args: str, cwd: Path) -> subprocess.Popen[str]:
-    return subprocess.Popen([str(EXE), *args], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [str(EXE), *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def test_help_without_ros(tmp_path: Path) -> None:
-    out = subprocess.run([str(EXE), "--help"], capture_output=True, text=True, timeout=60,
-                         cwd=tmp_path)
+    out = subprocess.run(
+        [str(EXE), "--help"], capture_output=True, text=True, timeout=60, cwd=tmp_path
+    )
     assert out.returncode == 0
     assert "usage: localizer" in out.stdout and "--params-file" in out.stdout
     assert "track_file" in out.stdout
-    bad = subprocess.run([str(EXE), "--frobnicate"], capture_output=True, text=True, timeout=60,
-                         cwd=tmp_path)
+    bad = subprocess.run(
+        [str(EXE), "--frobnicate"], capture_output=True, text=True, timeout=60, cwd=tmp_path
+    )
     assert bad.returncode == 2 and "--frobnicate" in bad.stderr
 
 
@@ -78,8 +93,10 @@ def test_bad_parameters_one_line_error(files: dict[str, Path]) -> None:
         # rcl keeps this rule for a node named "trolley": it never reaches this node
         "other node": (["-p", "trolley:wheel_radius:=0.2"], "for node 'trolley'"),
     }
-    procs = {name: _start("--ros-args", "--params-file", str(files["params"]), *extra, cwd=d)
-             for name, (extra, _) in cases.items()}
+    procs = {
+        name: _start("--ros-args", "--params-file", str(files["params"]), *extra, cwd=d)
+        for name, (extra, _) in cases.items()
+    }
     try:
         errs = {name: proc.communicate(timeout=60)[1] for name, proc in procs.items()}
     finally:
@@ -94,7 +111,7 @@ def test_bad_parameters_one_line_error(files: dict[str, Path]) -> None:
         assert "Traceback" not in err, f"{name}: {err}"
         assert len(lines) == 1, f"{name}: {err}"
         assert lines[0].startswith("localizer: error: "), f"{name}: {err}"
-        assert lines[0][len("localizer: error: "):][:1] not in "\"'", f"{name}: quoted: {err}"
+        assert lines[0][len("localizer: error: ") :][:1] not in "\"'", f"{name}: quoted: {err}"
         assert cases[name][1] in lines[0], f"{name}: {err}"
 
 
@@ -143,18 +160,24 @@ def _stop(proc: subprocess.Popen[str], sig: int) -> float:
 def test_runs_answers_publishes_and_stops_on_signals(files: dict[str, Path], driver: Driver):
     d = files["dir"]
     main = _start("--ros-args", "--params-file", str(files["params"]), cwd=d)
-    second = _start("--ros-args", "--params-file", str(files["params"]), "-r", "__ns:=/second",
-                    cwd=d)
+    second = _start(
+        "--ros-args", "--params-file", str(files["params"]), "-r", "__ns:=/second", cwd=d
+    )
     try:
         node = driver.node
         pub = node.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
         node.create_subscription(Odometry, "odom", driver.odom.append, 10)
         node.create_subscription(DiagnosticArray, "/diagnostics", driver.diag.append, 10)
         client = node.create_client(GetParameters, "/localizer/get_parameters")
-        driver.spin_until(lambda: pub.get_subscription_count() > 0
-                          and node.count_publishers("odom") > 0
-                          and node.count_publishers("/second/odom") > 0, "discovery",
-                          START_TIMEOUT)
+        driver.spin_until(
+            lambda: (
+                pub.get_subscription_count() > 0
+                and node.count_publishers("odom") > 0
+                and node.count_publishers("/second/odom") > 0
+            ),
+            "discovery",
+            START_TIMEOUT,
+        )
         assert main.poll() is None and second.poll() is None
         # it answers: parameters over the parameter service
         assert client.wait_for_service(timeout_sec=10.0)
@@ -168,8 +191,10 @@ def test_runs_answers_publishes_and_stops_on_signals(files: dict[str, Path], dri
         deadline = time.monotonic() + 10.0
         while len(driver.odom) < 5:
             assert time.monotonic() < deadline, "no odom from the localizer"
-            msg = JointState(name=["front_left_wheel_joint", "front_right_wheel_joint"],
-                             position=[0.05 * k, 0.05 * k * RIGHT_RATE])
+            msg = JointState(
+                name=["front_left_wheel_joint", "front_right_wheel_joint"],
+                position=[0.05 * k, 0.05 * k * RIGHT_RATE],
+            )
             msg.header.stamp = Time(sec=500 + k // 100, nanosec=(k % 100) * 10_000_000)
             pub.publish(msg)
             k += 1
@@ -180,8 +205,11 @@ def test_runs_answers_publishes_and_stops_on_signals(files: dict[str, Path], dri
         assert odom.header.frame_id == "earth" and odom.child_frame_id == "base_link"
         assert odom.header.stamp.sec == 500 and odom.header.stamp.nanosec % 10_000_000 == 0
         assert all(math.isfinite(c) for c in odom.pose.covariance)
-        driver.spin_until(lambda: any(m.status[0].hardware_id == "localizer"
-                                      for m in driver.diag), "/diagnostics", 5.0)
+        driver.spin_until(
+            lambda: any(m.status[0].hardware_id == "localizer" for m in driver.diag),
+            "/diagnostics",
+            5.0,
+        )
         # it stops: SIGINT and SIGTERM, exit 0 within 2 s
         assert _stop(main, signal.SIGINT) < 2.0
         assert main.returncode == 0, main.stderr.read() if main.stderr else ""
@@ -214,9 +242,20 @@ def test_params_file_without_a_section_for_the_node_fails(files: dict[str, Path]
     d = files["dir"]
     other = d / "other_node.yaml"
     other.write_text(files["params"].read_text().replace("/**:", "trolley:"))
-    out = subprocess.run([str(EXE), "--ros-args", "--params-file", str(other), "-p",
-                          f"track_file:={files['track']}"], capture_output=True, text=True,
-                         timeout=60, cwd=d)
+    out = subprocess.run(
+        [
+            str(EXE),
+            "--ros-args",
+            "--params-file",
+            str(other),
+            "-p",
+            f"track_file:={files['track']}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=d,
+    )
     lines = out.stderr.strip().splitlines()
     assert out.returncode == 1 and len(lines) == 1, out.stderr
     assert "no section for node 'localizer'" in lines[0] and str(other) in lines[0]
@@ -229,8 +268,9 @@ def test_relative_track_file_from_params_file_directory_and_startup_log(
     line_dir.mkdir()
     track = line_dir / "helix_track.yaml"
     track.write_text(files["track"].read_text())
-    params = _params_file(line_dir / "line.yaml", Path("helix_track.yaml"),
-                          initial_track_distance=10.0)
+    params = _params_file(
+        line_dir / "line.yaml", Path("helix_track.yaml"), initial_track_distance=10.0
+    )
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     proc = _start("--ros-args", "--params-file", str(params), cwd=elsewhere)
@@ -259,8 +299,13 @@ def test_signal_during_startup_exits_0_without_traceback(files: dict[str, Path])
     first spin). Not before ~0.1 s: the interpreter itself starts then, before any code of
     the package runs."""
     d = files["dir"]
-    for sig, delay in [(signal.SIGINT, 0.8), (signal.SIGTERM, 1.2), (signal.SIGINT, 1.6),
-                       (signal.SIGTERM, 2.2), (signal.SIGINT, 3.0)]:
+    for sig, delay in [
+        (signal.SIGINT, 0.8),
+        (signal.SIGTERM, 1.2),
+        (signal.SIGINT, 1.6),
+        (signal.SIGTERM, 2.2),
+        (signal.SIGINT, 3.0),
+    ]:
         proc = _start("--ros-args", "--params-file", str(files["params"]), cwd=d)
         time.sleep(delay)
         proc.send_signal(sig)

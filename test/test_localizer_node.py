@@ -48,8 +48,9 @@ def helix_at(radius: float, theta: np.ndarray) -> np.ndarray:
     """ECEF points at angles theta (rad) of a counter-clockwise circle of ``radius`` in the
     local ENU plane at ORIGIN_LLA, rising GRADE × RADIUS per radian (both rails alike)."""
     theta = np.asarray(theta, dtype=float)
-    enu = np.stack([radius * np.sin(theta), RADIUS - radius * np.cos(theta),
-                    GRADE * RADIUS * theta], axis=-1)
+    enu = np.stack(
+        [radius * np.sin(theta), RADIUS - radius * np.cos(theta), GRADE * RADIUS * theta], axis=-1
+    )
     origin = lla_to_ecef(*ORIGIN_LLA)
     return origin + enu @ enu_basis(origin)
 
@@ -64,12 +65,15 @@ def write_helix_track(path: Path) -> Path:
     TARGET_OFFSET right of the left rail at s = 60 m and 140 m."""
     theta = np.arange(0.0, LENGTH / arc_per_radian(RADIUS), 1.0 / RADIUS)
     targets = [
-        {"id": f"T{i}",
-         "position": helix_at(RADIUS + TARGET_OFFSET, s / arc_per_radian(RADIUS)).tolist()}
+        {
+            "id": f"T{i}",
+            "position": helix_at(RADIUS + TARGET_OFFSET, s / arc_per_radian(RADIUS)).tolist(),
+        }
         for i, s in enumerate((60.0, 140.0), start=1)
     ]
-    write_track(path, left=helix_at(RADIUS, theta), right=helix_at(RADIUS + GAUGE, theta),
-                landmarks=targets)
+    write_track(
+        path, left=helix_at(RADIUS, theta), right=helix_at(RADIUS + GAUGE, theta), landmarks=targets
+    )
     return path
 
 
@@ -102,8 +106,8 @@ class Harness:
     def __init__(self, context: Any, params: dict[str, Any]) -> None:
         self.params = params
         self.node = LocalizerNode(
-            context=context,
-            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+            context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]
+        )
         self.test = rclpy.create_node("localizer_test_driver", context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
@@ -123,12 +127,20 @@ class Harness:
         t.create_subscription(PoseStamped, "pose", self.pose.append, 100)
         t.create_subscription(Float64, "track_distance", lambda m: self.s.append(m.data), 100)
         t.create_subscription(DiagnosticArray, "/diagnostics", self.diag.append, 10)
-        encoders = [self.pub_js] if params.get("encoder_input", "joint_state") == "joint_state" \
+        encoders = (
+            [self.pub_js]
+            if params.get("encoder_input", "joint_state") == "joint_state"
             else [self.pub_left, self.pub_right]
+        )
         pubs = [*encoders, self.pub_landmark, self.pub_fix, self.pub_initial]
-        self.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs)
-                        and self.test.count_publishers("odom") > 0
-                        and self.test.count_publishers("/diagnostics") > 0, "discovery")
+        self.spin_until(
+            lambda: (
+                all(p.get_subscription_count() > 0 for p in pubs)
+                and self.test.count_publishers("odom") > 0
+                and self.test.count_publishers("/diagnostics") > 0
+            ),
+            "discovery",
+        )
         # matched subscriptions on both sides: give the reverse direction a moment too
         self.spin_for(0.1)
 
@@ -144,9 +156,13 @@ class Harness:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.01)
 
-    def joint_state(self, stamp: float, left: float, right: float,
-                    names: tuple[str, ...] = ("front_left_wheel_joint",
-                                              "front_right_wheel_joint")) -> JointState:
+    def joint_state(
+        self,
+        stamp: float,
+        left: float,
+        right: float,
+        names: tuple[str, ...] = ("front_left_wheel_joint", "front_right_wheel_joint"),
+    ) -> JointState:
         msg = JointState(name=list(names), position=[left, right][: len(names)])
         msg.header.stamp = _time(stamp)
         return msg
@@ -209,8 +225,9 @@ def test_drive_along_helix_matches_core_pipeline(make, track_file: Path) -> None
         if est is not None:
             expected.append(est)
             n = len(expected)
-            h.spin_until(lambda n=n: len(h.odom) >= n and len(h.s) >= n and len(h.pose) >= n,
-                         f"odom {k}")
+            h.spin_until(
+                lambda n=n: len(h.odom) >= n and len(h.s) >= n and len(h.pose) >= n, f"odom {k}"
+            )
         else:
             h.spin_for(0.005)
     assert len(expected) >= len(t) - 1
@@ -322,12 +339,13 @@ def test_bad_messages_are_survived_and_counted(make, track_file: Path) -> None:
     h.pub_js.publish(h.joint_state(t0 + 0.01, 0.1, 0.1 * RIGHT_RATE))
     h.spin_until(lambda: len(h.odom) >= 2 and len(h.s) >= 2, "first odoms")
     bad = [
-        h.joint_state(t0 + 0.02, math.nan, 0.2),                       # non-finite
-        h.joint_state(t0 + 0.03, math.inf, 0.2),                       # non-finite
-        h.joint_state(t0 + 0.04, 0.2, 0.2, names=("a", "b")),         # missing joints
-        JointState(name=["front_left_wheel_joint", "front_right_wheel_joint"],
-                   position=[0.2]),                                    # mismatched lengths
-        h.joint_state(t0 - 1.0, 0.2, 0.2),                             # stamp backwards
+        h.joint_state(t0 + 0.02, math.nan, 0.2),  # non-finite
+        h.joint_state(t0 + 0.03, math.inf, 0.2),  # non-finite
+        h.joint_state(t0 + 0.04, 0.2, 0.2, names=("a", "b")),  # missing joints
+        JointState(
+            name=["front_left_wheel_joint", "front_right_wheel_joint"], position=[0.2]
+        ),  # mismatched lengths
+        h.joint_state(t0 - 1.0, 0.2, 0.2),  # stamp backwards
     ]
     for msg in bad:
         h.pub_js.publish(msg)

@@ -46,15 +46,17 @@ def track_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture
-def make(context: Any, track_file: Path, monkeypatch: pytest.MonkeyPatch
-         ) -> Iterator[Callable[..., Harness]]:
+def make(
+    context: Any, track_file: Path, monkeypatch: pytest.MonkeyPatch
+) -> Iterator[Callable[..., Harness]]:
     monkeypatch.setattr(L, "ENCODER_WARN_AFTER", WARN_AFTER)
     monkeypatch.setattr(L, "ENCODER_ERROR_AFTER", ERROR_AFTER)
     made: list[Harness] = []
 
     def factory(**params: Any) -> Harness:
-        h = Harness(context, {"track_file": str(track_file), **BASE,
-                              "diagnostics_period": 0.1, **params})
+        h = Harness(
+            context, {"track_file": str(track_file), **BASE, "diagnostics_period": 0.1, **params}
+        )
         made.append(h)
         return h
 
@@ -117,8 +119,7 @@ def test_no_encoder_data_warns_then_errors_naming_topic_and_type(make, capfd) ->
     # data arrives: the alarm clears, the log says so
     for k in range(3):
         h.pub_js.publish(h.joint_state(100.0 + 0.01 * k, 0.01 * k, 0.01 * k * RIGHT_RATE))
-    h.spin_until(lambda: diagnostics_values(h.diag[-1])["encoder_alarm"] == "none",
-                 "alarm cleared")
+    h.spin_until(lambda: diagnostics_values(h.diag[-1])["encoder_alarm"] == "none", "alarm cleared")
     assert _level(h) in (0, 1)
     h.spin_for(0.2)
     assert "encoder messages arrive again" in capfd.readouterr().err
@@ -189,5 +190,6 @@ def test_odom_and_pose_carry_the_input_stamp_exactly(make) -> None:
     assert [(p.header.stamp.sec, p.header.stamp.nanosec) for p in h.pose] == got
     assert h.odom[-1].pose.pose.position.x != 0.0
     assert math.isfinite(h.s[-1]) and h.s[-1] == pytest.approx(
-        5.0 + 0.02 * 19 * WHEEL_RADIUS, abs=1e-6)
+        5.0 + 0.02 * 19 * WHEEL_RADIUS, abs=1e-6
+    )
     assert np.all(np.diff(h.s) > 0)

@@ -12,8 +12,16 @@ from rail_localization import params as P  # noqa: N812
 from rail_localization.params import ParameterError
 
 CONTRACT = (
-    "track_file", "wheel_radius", "ticks_per_revolution", "encoder_input", "left_wheel_joint",
-    "right_wheel_joint", "wheelbase", "initial_track_distance", "frame_id", "child_frame_id",
+    "track_file",
+    "wheel_radius",
+    "ticks_per_revolution",
+    "encoder_input",
+    "left_wheel_joint",
+    "right_wheel_joint",
+    "wheelbase",
+    "initial_track_distance",
+    "frame_id",
+    "child_frame_id",
 )
 
 
@@ -49,15 +57,30 @@ def test_defaults_equal_pipeline_config_defaults() -> None:
 @pytest.mark.parametrize(
     ("name", "value"),
     [
-        ("wheel_radius", 0.0), ("wheel_radius", -0.1), ("wheel_radius", math.nan),
-        ("wheel_radius", math.inf), ("wheel_radius", "0.1"), ("wheel_radius", True),
-        ("right_wheel_radius", -1.0), ("ticks_per_revolution", 0),
-        ("ticks_per_revolution", 1.5), ("encoder_input", "quadrature"), ("encoder_input", 3),
-        ("left_wheel_joint", ""), ("wheelbase", 0.0), ("initial_track_distance", -1.0),
-        ("frame_id", "  "), ("base_link_offset", [0.0, 0.0]),
-        ("base_link_offset", [0.0, math.nan, 0.0]), ("base_link_offset", "0 0 0"),
-        ("gate_probability", 1.0), ("gate_probability", 0.0), ("landmark_sigma", 0.0),
-        ("fuse", 1), ("diagnostics_period", 0.0), ("max_speed", -3.0),
+        ("wheel_radius", 0.0),
+        ("wheel_radius", -0.1),
+        ("wheel_radius", math.nan),
+        ("wheel_radius", math.inf),
+        ("wheel_radius", "0.1"),
+        ("wheel_radius", True),
+        ("right_wheel_radius", -1.0),
+        ("ticks_per_revolution", 0),
+        ("ticks_per_revolution", 1.5),
+        ("encoder_input", "quadrature"),
+        ("encoder_input", 3),
+        ("left_wheel_joint", ""),
+        ("wheelbase", 0.0),
+        ("initial_track_distance", -1.0),
+        ("frame_id", "  "),
+        ("base_link_offset", [0.0, 0.0]),
+        ("base_link_offset", [0.0, math.nan, 0.0]),
+        ("base_link_offset", "0 0 0"),
+        ("gate_probability", 1.0),
+        ("gate_probability", 0.0),
+        ("landmark_sigma", 0.0),
+        ("fuse", 1),
+        ("diagnostics_period", 0.0),
+        ("max_speed", -3.0),
     ],
 )
 def test_bad_values_give_one_line_naming_parameter_and_value(name: str, value: object) -> None:
@@ -129,8 +152,14 @@ def test_missing_track_file_lists_where_it_looked(
 
 def test_settings_from_values(tmp_path: Path) -> None:
     path = _track(tmp_path)
-    s = P.settings_from_values({"track_file": str(path), "wheel_radius": 0.2,
-                                "base_link_offset": [0.1, 0.0, 0.3], "fuse": False})
+    s = P.settings_from_values(
+        {
+            "track_file": str(path),
+            "wheel_radius": 0.2,
+            "base_link_offset": [0.1, 0.0, 0.3],
+            "fuse": False,
+        }
+    )
     assert s.track_path == path.resolve()
     assert s.pipeline.wheel_radius == 0.2
     assert s.pipeline.right_wheel_radius is None
@@ -139,8 +168,9 @@ def test_settings_from_values(tmp_path: Path) -> None:
     assert s.initial_track_distance is None
     assert (s.encoder_input, s.frame_id, s.child_frame_id) == ("joint_state", "earth", "base_link")
     assert s.diagnostics_period == 1.0
-    s2 = P.settings_from_values({"track_file": str(path), "right_wheel_radius": 0.11,
-                                 "initial_track_distance": 3})
+    s2 = P.settings_from_values(
+        {"track_file": str(path), "right_wheel_radius": 0.11, "initial_track_distance": 3}
+    )
     assert s2.pipeline.right_wheel_radius == 0.11 and s2.initial_track_distance == 3.0
     with pytest.raises(ParameterError, match="unknown parameter wheel_radus"):
         P.settings_from_values({"track_file": str(path), "wheel_radus": 0.1})
@@ -173,7 +203,8 @@ def _node(context, overrides: dict[str, object]):
     from rclpy.parameter import Parameter
 
     return rclpy.create_node(
-        "param_test", context=context,
+        "param_test",
+        context=context,
         parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()],
     )
 
@@ -183,8 +214,15 @@ def test_declare_on_node(context, tmp_path: Path) -> None:
     from rclpy.parameter import Parameter
 
     path = _track(tmp_path)
-    node = _node(context, {"track_file": str(path), "wheelbase": 2, "base_link_offset": [0, 0, 1],
-                           "encoder_input": "ticks"})
+    node = _node(
+        context,
+        {
+            "track_file": str(path),
+            "wheelbase": 2,
+            "base_link_offset": [0, 0, 1],
+            "encoder_input": "ticks",
+        },
+    )
     try:
         s = P.declare_parameters(node)
         assert s.pipeline.wheelbase == 2.0 and tuple(s.pipeline.base_link_offset) == (0, 0, 1.0)
@@ -198,7 +236,8 @@ def test_declare_on_node(context, tmp_path: Path) -> None:
         assert d.type == ParameterType.PARAMETER_DOUBLE
         assert not node.describe_parameter("diagnostics_period").read_only
         assert node.describe_parameter("base_link_offset").type == (
-            ParameterType.PARAMETER_DOUBLE_ARRAY)
+            ParameterType.PARAMETER_DOUBLE_ARRAY
+        )
         res = node.set_parameters([Parameter("wheel_radius", value=0.3)])
         assert not res[0].successful
         res = node.set_parameters([Parameter("diagnostics_period", value=0.5)])
@@ -246,12 +285,29 @@ def _write(path: Path, text: str) -> Path:
 
 
 def test_parse_command_line_rules_for_this_node(tmp_path: Path) -> None:
-    params = _write(tmp_path / "line.yaml", "/**:\n  ros__parameters:\n    track_file: t.yaml\n"
-                    "    wheel_radius: 0.1\n    nested:\n      key: 1\n"
-                    "other:\n  ros__parameters:\n    wheelbase: 3.0\n")
-    argv = ["--verbose", "--ros-args", "--params-file", str(params), "-p", "wheel_radius:=0.2m",
-            "-p", "localizer:wheelbase:=2.0", "--param", "trolley:fuse:=false", "-r",
-            "__ns:=/x", "--", "-p", "not_a_rule:=1"]
+    params = _write(
+        tmp_path / "line.yaml",
+        "/**:\n  ros__parameters:\n    track_file: t.yaml\n"
+        "    wheel_radius: 0.1\n    nested:\n      key: 1\n"
+        "other:\n  ros__parameters:\n    wheelbase: 3.0\n",
+    )
+    argv = [
+        "--verbose",
+        "--ros-args",
+        "--params-file",
+        str(params),
+        "-p",
+        "wheel_radius:=0.2m",
+        "-p",
+        "localizer:wheelbase:=2.0",
+        "--param",
+        "trolley:fuse:=false",
+        "-r",
+        "__ns:=/x",
+        "--",
+        "-p",
+        "not_a_rule:=1",
+    ]
     cli = P.parse_command_line(argv, node_name="localizer", fqn="/localizer")
     assert cli.overrides == {"wheel_radius": "0.2m", "wheelbase": "2.0"}
     assert cli.foreign == (("trolley", "fuse", "false"),)
@@ -260,38 +316,46 @@ def test_parse_command_line_rules_for_this_node(tmp_path: Path) -> None:
     # a relative track_file resolves against the params file's directory, unless -p set it
     assert cli.base_dirs("track_file") == [params.absolute().parent]
     assert cli.base_dirs("wheel_radius") == []
-    other = P.parse_command_line(["--ros-args", "--params-file", str(params)],
-                                 node_name="other", fqn="/other")
+    other = P.parse_command_line(
+        ["--ros-args", "--params-file", str(params)], node_name="other", fqn="/other"
+    )
     assert set(other.from_files) == {"track_file", "wheel_radius", "nested.key", "wheelbase"}
 
 
-@pytest.mark.parametrize(("key", "fqn", "matches"), [
-    ("/**", "/localizer", True), ("/**", "/ns/deep/localizer", True),
-    ("localizer", "/localizer", True), ("/localizer", "/localizer", True),
-    ("localizer", "/ns/localizer", False), ("/ns/*", "/ns/localizer", True),
-    ("/*", "/ns/localizer", False), ("/**/localizer", "/a/b/localizer", True),
-    ("trolley", "/localizer", False),
-])
+@pytest.mark.parametrize(
+    ("key", "fqn", "matches"),
+    [
+        ("/**", "/localizer", True),
+        ("/**", "/ns/deep/localizer", True),
+        ("localizer", "/localizer", True),
+        ("/localizer", "/localizer", True),
+        ("localizer", "/ns/localizer", False),
+        ("/ns/*", "/ns/localizer", True),
+        ("/*", "/ns/localizer", False),
+        ("/**/localizer", "/a/b/localizer", True),
+        ("trolley", "/localizer", False),
+    ],
+)
 def test_params_file_node_keys(key: str, fqn: str, matches: bool) -> None:
     assert P._node_key_matches(key, fqn) is matches
 
 
 def test_check_command_line_names_what_did_not_take(tmp_path: Path) -> None:
     def cli(*argv: str) -> P.CommandLine:
-        return P.parse_command_line(["--ros-args", *argv], node_name="localizer",
-                                    fqn="/localizer")
+        return P.parse_command_line(["--ros-args", *argv], node_name="localizer", fqn="/localizer")
 
     P.check_command_line(cli("-p", "wheel_radius:=0.2"), {"wheel_radius": 0.2}, "localizer")
-    P.check_command_line(cli("-p", "initial_track_distance:=1e6"),
-                         {"initial_track_distance": 1e6}, "localizer")
-    P.check_command_line(cli("-p", "base_link_offset:=[0, 0.5, 1]"),
-                         {"base_link_offset": [0, 0.5, 1.0]}, "localizer")
+    P.check_command_line(
+        cli("-p", "initial_track_distance:=1e6"), {"initial_track_distance": 1e6}, "localizer"
+    )
+    P.check_command_line(
+        cli("-p", "base_link_offset:=[0, 0.5, 1]"), {"base_link_offset": [0, 0.5, 1.0]}, "localizer"
+    )
     P.check_command_line(cli("-p", "fuse:=false"), {"fuse": False}, "localizer")
     P.check_command_line(cli("-p", "frame_id:=earth"), {"frame_id": "earth"}, "localizer")
     P.check_command_line(cli("-p", "unknown_name:=1"), {}, "localizer")  # only a warning
     with pytest.raises(ParameterError) as info:  # rcl dropped it: the file's value stayed
-        P.check_command_line(cli("-p", "wheel_radius:=0.2m"), {"wheel_radius": 0.1},
-                             "localizer")
+        P.check_command_line(cli("-p", "wheel_radius:=0.2m"), {"wheel_radius": 0.1}, "localizer")
     text = str(info.value)
     assert "\n" not in text
     assert text.startswith("parameter wheel_radius = '0.2m' from -p did not take")
@@ -332,7 +396,7 @@ def test_declare_with_argv_detects_a_rule_that_did_not_reach_the_node(
     node = _node(context, {"track_file": str(path)})
     try:
         # the command line says wheel_radius 0.3, the node got nothing: as when rcl drops it
-        with pytest.raises(ParameterError, match="wheel_radius = '0.3' from -p did not take"):
+        with pytest.raises(ParameterError, match=r"wheel_radius = '0\.3' from -p did not take"):
             P.declare_parameters(node, ["--ros-args", "-p", "wheel_radius:=0.3"])
     finally:
         node.destroy_node()

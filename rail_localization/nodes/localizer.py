@@ -188,18 +188,22 @@ class LocalizerNode(Node):
         self._encoder_subs: dict[str, Any] = {}
         if s.encoder_input == "joint_state":
             self._encoder_subs["joint_states"] = self.create_subscription(
-                JointState, "joint_states", self._on_joint_state, sensor)
+                JointState, "joint_states", self._on_joint_state, sensor
+            )
         else:
             # right first: when both counters are waiting, the executor takes them in this
             # order, and the core combines a left sample best once the right one is in
             self._encoder_subs["right_ticks"] = self.create_subscription(
-                Int32, "front_right/ticks", lambda m: self._on_ticks("right", m), sensor)
+                Int32, "front_right/ticks", lambda m: self._on_ticks("right", m), sensor
+            )
             self._encoder_subs["left_ticks"] = self.create_subscription(
-                Int32, "front_left/ticks", lambda m: self._on_ticks("left", m), sensor)
+                Int32, "front_left/ticks", lambda m: self._on_ticks("left", m), sensor
+            )
         self.create_subscription(PointStamped, "landmarks", self._on_landmark, 10)
         self.create_subscription(NavSatFix, "fix", self._on_fix, 10)
         self.create_subscription(
-            PoseWithCovarianceStamped, "initialpose", self._on_initial_pose, 10)
+            PoseWithCovarianceStamped, "initialpose", self._on_initial_pose, 10
+        )
 
         self._diag_timer = self.create_timer(s.diagnostics_period, self.publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -208,7 +212,8 @@ class LocalizerNode(Node):
         if s.initial_track_distance is not None:
             self.pipeline.initialise(s=s.initial_track_distance)
             self.get_logger().info(
-                f"initialised at s = {s.initial_track_distance:.3f} m on {s.track_path.name}")
+                f"initialised at s = {s.initial_track_distance:.3f} m on {s.track_path.name}"
+            )
         else:
             self.get_logger().info("waiting for fix or initialpose")
 
@@ -234,12 +239,16 @@ class LocalizerNode(Node):
             sub = self._encoder_subs["joint_states"]
             lines.append(
                 f"encoder input joint_state: {sub.topic_name} (sensor_msgs/msg/JointState), "
-                f"joints {s.left_wheel_joint!r} (left), {s.right_wheel_joint!r} (right)")
+                f"joints {s.left_wheel_joint!r} (left), {s.right_wheel_joint!r} (right)"
+            )
         else:
-            topics = ", ".join(self._encoder_subs[k].topic_name
-                               for k in ("left_ticks", "right_ticks"))
-            lines.append(f"encoder input ticks: {topics} (std_msgs/msg/Int32), "
-                         f"{self.config.ticks_per_revolution} ticks per revolution")
+            topics = ", ".join(
+                self._encoder_subs[k].topic_name for k in ("left_ticks", "right_ticks")
+            )
+            lines.append(
+                f"encoder input ticks: {topics} (std_msgs/msg/Int32), "
+                f"{self.config.ticks_per_revolution} ticks per revolution"
+            )
         return lines
 
     def _log_startup(self) -> None:
@@ -257,25 +266,23 @@ class LocalizerNode(Node):
         if now - self._last_log.get(reason, -math.inf) >= LOG_PERIOD:
             self._last_log[reason] = now
             self.get_logger().warning(
-                f"dropped message ({reason}): {detail} [{self.dropped[reason]} so far]")
+                f"dropped message ({reason}): {detail} [{self.dropped[reason]} so far]"
+            )
 
     def _stamp(self, stamp_msg: Any) -> float:
         return rc.stamp_or_now(stamp_msg, self.get_clock())
 
     def _stamps(self, stamp_msg: Any) -> tuple[float, Any]:
         """(float s for the pipeline, the exact builtin_interfaces/Time for the outputs)."""
-        if rc.is_zero(stamp_msg):
-            exact = self.get_clock().now().to_msg()
-        else:
-            exact = stamp_msg  # the received message's own field: not reused by rclpy
+        # the received message's own stamp field (rclpy does not reuse it), or now when 0
+        exact = self.get_clock().now().to_msg() if rc.is_zero(stamp_msg) else stamp_msg
         return rc.from_time(exact), exact
 
     def _check_order(self, key: str, stamp: float) -> bool:
         last = self._last_encoder_stamp.get(key, -math.inf)
         accepted, self._last_encoder_stamp[key] = inputs.stamp_order(stamp, last=last)
         if not accepted:
-            self._reject(inputs.STAMP_BACKWARDS,
-                         f"{key} stamp {stamp:.9f} s < last {last:.9f} s")
+            self._reject(inputs.STAMP_BACKWARDS, f"{key} stamp {stamp:.9f} s < last {last:.9f} s")
         return bool(accepted)
 
     def _call(self, reason: str, fn: Any, *args: Any, **kw: Any) -> Any:
@@ -302,7 +309,6 @@ class LocalizerNode(Node):
             why = str(getattr(outcome, "reason", None) or "rejected")
             self._reject(f"{kind}_{_slug(why)}", f"{kind} fix not used: {why}")
 
-
     # ------------------------------------------------------------ encoders
 
     def _on_joint_state(self, msg: Any) -> None:
@@ -321,8 +327,9 @@ class LocalizerNode(Node):
         ok = idx is not None and len(positions) == len(names)
         left = float(positions[idx[0]]) if ok and idx is not None else math.nan
         right = float(positions[idx[1]]) if ok and idx is not None else math.nan
-        reason = inputs.first(inputs.joint_state_reasons(
-            len(names), len(positions), idx is not None, left, right))
+        reason = inputs.first(
+            inputs.joint_state_reasons(len(names), len(positions), idx is not None, left, right)
+        )
         if reason is not None:
             detail = {
                 inputs.MISMATCHED_LENGTHS: f"{len(names)} names but {len(positions)} positions",
@@ -352,8 +359,7 @@ class LocalizerNode(Node):
         if not self._check_order(f"{wheel}_ticks", stamp):
             return
         self._last_usable[f"{wheel}_ticks"] = time.monotonic()
-        est = self._call("encoder_rejected", self.pipeline.on_ticks, stamp, wheel,
-                         int(msg.data))
+        est = self._call("encoder_rejected", self.pipeline.on_ticks, stamp, wheel, int(msg.data))
         if wheel == "left":
             self._publish(est, exact if est is not None and est.stamp == stamp else None)
 
@@ -367,13 +373,25 @@ class LocalizerNode(Node):
         dt = est.stamp - prev.stamp if prev is not None else 0.0
         angular = body_rate(prev.quaternion, est.quaternion, dt) if dt > 0 else np.zeros(3)
         speed_sigma = self.config.scale_sigma * abs(est.speed) + (
-            self._resolution / dt if dt > 0 else 0.0)
+            self._resolution / dt if dt > 0 else 0.0
+        )
         twist_cov = rc.twist_covariance(
-            est.speed, angular, speed_sigma=speed_sigma,
-            orientation_sigma=max(self.pipeline.model_sigmas.orientation[1:]))  # pitch, yaw
-        self.pub_odom.publish(rc.odometry_msg(
-            est, frame_id=s.frame_id, child_frame_id=s.child_frame_id, angular=angular,
-            twist_cov=twist_cov, stamp=stamp, out=self._odom_msg))
+            est.speed,
+            angular,
+            speed_sigma=speed_sigma,
+            orientation_sigma=max(self.pipeline.model_sigmas.orientation[1:]),
+        )  # pitch, yaw
+        self.pub_odom.publish(
+            rc.odometry_msg(
+                est,
+                frame_id=s.frame_id,
+                child_frame_id=s.child_frame_id,
+                angular=angular,
+                twist_cov=twist_cov,
+                stamp=stamp,
+                out=self._odom_msg,
+            )
+        )
         # Building a message costs tens of µs at 1 kHz: the derived topics only when heard.
         if self.pub_pose.get_subscription_count():
             self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id, stamp=stamp))
@@ -397,29 +415,48 @@ class LocalizerNode(Node):
             return
         stamp = self._stamp(msg.header.stamp)
         if inputs.landmark_in_earth(msg.header.frame_id, self.settings.frame_id):
-            out = self._call("landmark_rejected", self.pipeline.on_landmark_earth,
-                             stamp, point)
+            out = self._call("landmark_rejected", self.pipeline.on_landmark_earth, stamp, point)
         else:
-            out = self._call("landmark_rejected", self.pipeline.on_landmark_body,
-                             stamp, point)
+            out = self._call("landmark_rejected", self.pipeline.on_landmark_body, stamp, point)
         self._outcome("landmark", out)
 
     def _on_fix(self, msg: Any) -> None:
         self.counts["fix_messages"] += 1
         cov9 = np.asarray(msg.position_covariance, dtype=float)
-        reason = inputs.first(inputs.navsat_reasons(
-            msg.status.status, msg.latitude, msg.longitude, msg.altitude,
-            msg.position_covariance_type, cov9))
+        reason = inputs.first(
+            inputs.navsat_reasons(
+                msg.status.status,
+                msg.latitude,
+                msg.longitude,
+                msg.altitude,
+                msg.position_covariance_type,
+                cov9,
+            )
+        )
         if reason is not None:
-            self._reject(reason, f"NavSatFix status {msg.status.status}, {msg.latitude}, "
-                         f"{msg.longitude}, {msg.altitude}")
+            self._reject(
+                reason,
+                f"NavSatFix status {msg.status.status}, {msg.latitude}, "
+                f"{msg.longitude}, {msg.altitude}",
+            )
             return
-        cov = (None if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN
-               else cov9.reshape(3, 3))
+        cov = (
+            None
+            if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN
+            else cov9.reshape(3, 3)
+        )
         stamp = self._stamp(msg.header.stamp)
         was = self.pipeline.initialised
-        out = self._call("fix_rejected", self.pipeline.on_navsat, stamp, msg.latitude,
-                         msg.longitude, msg.altitude, covariance=cov, valid=True)
+        out = self._call(
+            "fix_rejected",
+            self.pipeline.on_navsat,
+            stamp,
+            msg.latitude,
+            msg.longitude,
+            msg.altitude,
+            covariance=cov,
+            valid=True,
+        )
         self._outcome("fix", out)
         if not was and self.pipeline.initialised:
             self.get_logger().info("initialised from fix")
@@ -427,17 +464,26 @@ class LocalizerNode(Node):
     def _on_initial_pose(self, msg: Any) -> None:
         self.counts["initialpose_messages"] += 1
         pos, qv, cov = inputs.pose_with_covariance_arrays(msg)
-        reason = inputs.first(inputs.initial_pose_reasons(
-            msg.header.frame_id, self.settings.frame_id, pos, qv, cov))
+        reason = inputs.first(
+            inputs.initial_pose_reasons(msg.header.frame_id, self.settings.frame_id, pos, qv, cov)
+        )
         if reason is not None:
-            self._reject(reason, f"initialpose in frame {msg.header.frame_id!r} (expected "
-                         f"{self.settings.frame_id!r}), position {pos}, quaternion {qv}")
+            self._reject(
+                reason,
+                f"initialpose in frame {msg.header.frame_id!r} (expected "
+                f"{self.settings.frame_id!r}), position {pos}, quaternion {qv}",
+            )
             return
         cov = cov.reshape(6, 6)
         stamp = self._stamp(msg.header.stamp)
-        s = self._call("initialpose_rejected", self.pipeline.on_initial_pose, stamp,
-                       pos, qv / float(np.linalg.norm(qv)),
-                       covariance=cov if np.any(cov) else None)
+        s = self._call(
+            "initialpose_rejected",
+            self.pipeline.on_initial_pose,
+            stamp,
+            pos,
+            qv / float(np.linalg.norm(qv)),
+            covariance=cov if np.any(cov) else None,
+        )
         if s is not None:
             self._prev = None
             self.counts["initialisations"] += 1
@@ -460,19 +506,22 @@ class LocalizerNode(Node):
         monotonic s. The text names the topic, the expected type, the publishers seen on it
         and, for JointState, the configured joints against the names seen."""
         now = time.monotonic() if now is None else now
-        since = {k: now - (t if math.isfinite(t) else self._started)
-                 for k, t in self._last_usable.items()}
+        since = {
+            k: now - (t if math.isfinite(t) else self._started)
+            for k, t in self._last_usable.items()
+        }
         key = max(since, key=lambda k: since[k])
         if since[key] < ENCODER_WARN_AFTER:
             return None
         level = "ERROR" if since[key] >= ENCODER_ERROR_AFTER else "WARN"
         topic = self._encoder_subs[key].topic_name
-        expected = ("sensor_msgs/msg/JointState" if key == "joint_states"
-                    else "std_msgs/msg/Int32")
+        expected = "sensor_msgs/msg/JointState" if key == "joint_states" else "std_msgs/msg/Int32"
         types = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)})
         pubs = f"publishers of {', '.join(types)}" if types else "no publisher"
-        text = f"no usable encoder message for {since[key]:.1f} s on {topic} (expected " \
-               f"{expected}; {pubs}"
+        text = (
+            f"no usable encoder message for {since[key]:.1f} s on {topic} (expected "
+            f"{expected}; {pubs}"
+        )
         if key == "joint_states":
             s = self.settings
             text += f"; joints configured {s.left_wheel_joint!r}, {s.right_wheel_joint!r}"
@@ -483,8 +532,11 @@ class LocalizerNode(Node):
     def publish_diagnostics(self) -> None:
         """Publish one DiagnosticArray on /diagnostics."""
         values = self.diagnostics_values()
-        now = (self.counts["encoder_messages"], sum(self.dropped.values()),
-               self.counts["published"])
+        now = (
+            self.counts["encoder_messages"],
+            sum(self.dropped.values()),
+            self.counts["published"],
+        )
         d_enc, d_rej, d_pub = (a - b for a, b in zip(now, self._period_counts, strict=True))
         self._period_counts = now
         problems: list[tuple[str, str]] = []
@@ -514,9 +566,16 @@ class LocalizerNode(Node):
             message = "; ".join(p[1] for p in problems)
         values["encoder_alarm"] = alarm[1] if alarm is not None else "none"
         values["joint_names_seen"] = names_text(list(self._names_seen))
-        self.pub_diag.publish(rc.diagnostics_msg(
-            stamp=self.get_clock().now().nanoseconds * 1e-9, name=DIAGNOSTIC_NAME,
-            level=level, message=message, values=values, hardware_id=self.get_name()))
+        self.pub_diag.publish(
+            rc.diagnostics_msg(
+                stamp=self.get_clock().now().nanoseconds * 1e-9,
+                name=DIAGNOSTIC_NAME,
+                level=level,
+                message=message,
+                values=values,
+                hardware_id=self.get_name(),
+            )
+        )
 
     def _on_set_parameters(self, params: list[Any]) -> Any:
         for p in params:
@@ -531,14 +590,16 @@ class LocalizerNode(Node):
         return SetParametersResult(successful=True)
 
 
-
 def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     plain = list(argv)
     if "--ros-args" in plain:
         plain = plain[: plain.index("--ros-args")]
     parser = argparse.ArgumentParser(
-        prog="localizer", usage=argparse.SUPPRESS, description=USAGE,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        prog="localizer",
+        usage=argparse.SUPPRESS,
+        description=USAGE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     return parser.parse_args(plain)
 
 
