@@ -27,7 +27,7 @@ SENSOR_TOPICS = {"/joint_states", "/front_left/ticks", "/front_right/ticks"}
 def message_class(msgtype: str) -> type:
     """The rclpy message class of a rosbags type name such as ``sensor_msgs/msg/JointState``."""
     package, _, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{package}.msg"), name)  # type: ignore[no-any-return]
+    return getattr(importlib.import_module(f"{package}.msg"), name)
 
 
 @dataclass
