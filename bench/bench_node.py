@@ -317,6 +317,8 @@ def run(*, quick: bool = False) -> dict[str, float]:
         "node_200hz_processed_ratio": slow_node["processed_ratio"],
         "node_200hz_latency_p99_ms": slow_node["latency_p99_ms"],
         "node_baseline_relay_200hz_latency_p99_ms": slow_relay["latency_p99_ms"],
+        # the machine's load while measuring: 2 cores shared with other work skew both
+        "node_load_average_1min": os.getloadavg()[0],
         "node_rss_start_mb": rss_start,
         "node_rss_end_mb": rss_end,
     }

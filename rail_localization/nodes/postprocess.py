@@ -85,7 +85,7 @@ def read_settings(ros_args: Sequence[str]) -> Any:
         rclpy.init(args=[NODE_NAME, *ros_args], context=context)
         node = rclpy.create_node(NODE_NAME, context=context)
         try:
-            return declare_parameters(node)
+            return declare_parameters(node, ros_args)
         finally:
             node.destroy_node()
     except rclpy_implementation.RCLError as exc:
