@@ -2,9 +2,10 @@
 
 Two processes answer JointState with an Odometry carrying the same stamp: the `localizer`
 executable (``--ros-args --params-file``, namespace ``/node``) and a bare relay that
-computes nothing (namespace ``/relay``), both on the same executor (`localizer.spin`: an
-EventsExecutor driven by ``spin_once``). This process publishes and receives in one rclpy
-context whose EventsExecutor runs in a thread of its own; each message is stamped with the
+computes nothing (namespace ``/relay``), both on the same executor (`localizer.spin`: a
+SingleThreadedExecutor driven by ``spin_once``). This process publishes and receives in one
+rclpy context whose EventsExecutor (cheap: the receiver must not be what the node competes
+with) runs in a thread of its own; each message is stamped with the
 wall clock (ns) when it is published, and the latency of an answer is its receive time
 minus that stamp. Answers are matched to the stamps sent in the batch, so a stray
 publisher on the domain cannot inflate the counts (unmatched answers are counted apart).

@@ -31,7 +31,7 @@ import math
 import re
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -41,8 +41,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
@@ -85,6 +84,8 @@ MAX_CACHED_LAYOUT = 64  # JointStates with more names are not cached by name lay
 MAX_LAYOUTS = 64  # distinct name layouts cached
 MAX_NAMES_SEEN = 16  # joint names remembered for "names seen" (diagnostics, log)
 MAX_NAME_CHARS = 64  # of one joint name, in diagnostics and log lines
+FIX_HOLD = 0.5  # s, longest a fix waits for the encoders to reach its stamp
+MAX_HELD = 32  # fixes held at most
 SPIN_TIMEOUT = 0.1  # s, executor wake-up: Ctrl-C / SIGTERM are seen within this
 
 
@@ -170,6 +171,7 @@ class LocalizerNode(Node):
         self._started = time.monotonic()
         self._last_usable = {key: math.nan for key in self._encoder_keys()}
         self._encoder_alarm = ""  # level of the last logged encoder alarm, "" = none
+        self._held: deque[tuple[float, float, Any, Any]] = deque()  # see _hold
         radius = max(self.config.wheel_radius, self.config.right_wheel_radius or 0.0)
         self._resolution = 2.0 * math.pi * radius / self.config.ticks_per_revolution
 
@@ -343,6 +345,8 @@ class LocalizerNode(Node):
             return
         self._last_usable["joint_states"] = time.monotonic()
         est = self._call("encoder_rejected", self.pipeline.on_joint_state, stamp, left, right)
+        if self._held:
+            self._release()
         self._publish(est, exact if est is not None and est.stamp == stamp else None)
 
     def _remember_names(self, names: Sequence[str]) -> None:
@@ -360,6 +364,8 @@ class LocalizerNode(Node):
             return
         self._last_usable[f"{wheel}_ticks"] = time.monotonic()
         est = self._call("encoder_rejected", self.pipeline.on_ticks, stamp, wheel, int(msg.data))
+        if self._held:
+            self._release()
         if wheel == "left":
             self._publish(est, exact if est is not None and est.stamp == stamp else None)
 
@@ -405,7 +411,41 @@ class LocalizerNode(Node):
 
     # ------------------------------------------------------------ fixes
 
+    def _hold(self, msg: Any, handler: Any) -> bool:
+        """Hold a fix stamped after the newest encoder sample until the encoders reach its
+        stamp (at most FIX_HOLD s, MAX_HELD fixes): under load the encoder queue lags, and a
+        fix handled before the encoder samples of its time would be placed at an old s."""
+        if not self.pipeline.initialised or rc.is_zero(msg.header.stamp):
+            return False
+        latest = max(self._last_encoder_stamp.values(), default=-math.inf)
+        if not math.isfinite(latest) or rc.from_time(msg.header.stamp) <= latest:
+            return False
+        last_rx = max((t for t in self._last_usable.values() if math.isfinite(t)), default=None)
+        now = time.monotonic()
+        if last_rx is None or now - last_rx > FIX_HOLD:
+            return False  # no encoder stream to wait for
+        if len(self._held) >= MAX_HELD:
+            self._release(force_one=True)
+        self._held.append((rc.from_time(msg.header.stamp), now, msg, handler))
+        return True
+
+    def _release(self, force_one: bool = False) -> None:
+        """Handle the held fixes the encoders have reached (or that waited FIX_HOLD s)."""
+        latest = max(self._last_encoder_stamp.values(), default=-math.inf)
+        now = time.monotonic()
+        while self._held:
+            stamp, held_at, msg, handler = self._held[0]
+            if not (force_one or stamp <= latest or now - held_at > FIX_HOLD):
+                return
+            self._held.popleft()
+            force_one = False
+            handler(msg)
+
     def _on_landmark(self, msg: Any) -> None:
+        if not self._hold(msg, self._handle_landmark):
+            self._handle_landmark(msg)
+
+    def _handle_landmark(self, msg: Any) -> None:
         self.counts["landmark_messages"] += 1
         p = msg.point
         point = np.array([p.x, p.y, p.z])
@@ -421,6 +461,10 @@ class LocalizerNode(Node):
         self._outcome("landmark", out)
 
     def _on_fix(self, msg: Any) -> None:
+        if not self._hold(msg, self._handle_fix):
+            self._handle_fix(msg)
+
+    def _handle_fix(self, msg: Any) -> None:
         self.counts["fix_messages"] += 1
         cov9 = np.asarray(msg.position_covariance, dtype=float)
         reason = inputs.first(
@@ -530,7 +574,9 @@ class LocalizerNode(Node):
         return level, text + ")"
 
     def publish_diagnostics(self) -> None:
-        """Publish one DiagnosticArray on /diagnostics."""
+        """Publish one DiagnosticArray on /diagnostics (and handle fixes held too long)."""
+        if self._held:
+            self._release()
         values = self.diagnostics_values()
         now = (
             self.counts["encoder_messages"],
@@ -624,12 +670,17 @@ class StopSignals:
 
 
 def spin(node: Node, stop: threading.Event | None = None) -> None:
-    """Run ``node`` on an EventsExecutor until ``stop`` is set or its context shuts down.
+    """Run ``node`` on a SingleThreadedExecutor until ``stop`` is set or its context shuts
+    down, seen within SPIN_TIMEOUT s (``spin_once`` loop).
 
-    Driven by ``spin_once(timeout_sec=SPIN_TIMEOUT)``: the events executor's ``spin()`` does
-    not return on shutdown in rclpy 7.1.6; this loop sees either within SPIN_TIMEOUT.
+    Not rclpy's EventsExecutor: it runs one callback per message arrival in arrival order,
+    so when encoders arrive faster than the node handles them its event queue grows without
+    bound and a landmark or fix waits seconds behind it (measured: 3.6 s behind a 4 kHz
+    flood; the demo's 20x replay then rejects 7 of 11 landmarks). The wait-set executor
+    serves every ready subscription each round, and the encoder queue (best effort, depth
+    ENCODER_DEPTH) bounds the lag; fixes ahead of the encoders are held (`_hold`).
     """
-    executor = EventsExecutor(context=node.context)
+    executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     try:
         while node.context.ok() and not (stop is not None and stop.is_set()):
