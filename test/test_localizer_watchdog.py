@@ -193,3 +193,38 @@ def test_odom_and_pose_carry_the_input_stamp_exactly(make) -> None:
         5.0 + 0.02 * 19 * WHEEL_RADIUS, abs=1e-6
     )
     assert np.all(np.diff(h.s) > 0)
+
+
+def test_fix_ahead_of_the_encoders_waits_for_them(make, track_file: Path) -> None:
+    """A landmark stamped 0.5 s after the newest encoder sample (the encoder queue lags
+    under load) is held until the encoders reach its stamp, then placed right."""
+    from geometry_msgs.msg import PointStamped
+    from test_localizer_node import _reference
+
+    h = make(initial_track_distance=30.0)
+    ref = _reference(track_file, h.params)
+    t0, speed = 500.0, 1.0  # s, m/s
+    stamps = t0 + 0.02 * np.arange(51)
+    travel = speed * (stamps - t0)
+    est_at = {}
+    for t, d in zip(stamps, travel, strict=True):
+        est = ref.on_joint_state(float(t), d / WHEEL_RADIUS, d * RIGHT_RATE / WHEEL_RADIUS)
+        if est is not None:
+            est_at[round(float(t), 3)] = est
+    seen = est_at[round(t0 + 0.5, 3)]  # base_link where the landmark sees the trolley
+    msg = PointStamped()
+    msg.header.frame_id = "earth"
+    msg.header.stamp = _time(t0 + 0.5)
+    msg.point.x, msg.point.y, msg.point.z = (float(v) for v in seen.position)
+    h.pub_js.publish(h.joint_state(t0, 0.0, 0.0))
+    h.spin_until(lambda: h.node.counts["encoder_messages"] >= 1, "first encoder message")
+    h.pub_landmark.publish(msg)  # arrives before the encoder samples of its time
+    h.spin_for(0.2)  # received, but held: not handled before the encoders reach it
+    assert h.node.counts["landmark_messages"] == 0
+    for t, d in zip(stamps[1:], travel[1:], strict=True):
+        h.pub_js.publish(h.joint_state(float(t), d / WHEEL_RADIUS, d * RIGHT_RATE / WHEEL_RADIUS))
+        h.spin_for(0.005)
+    h.spin_until(lambda: h.node.counts["landmark_messages"] == 1, "landmark handled")
+    diag = h.node.pipeline.diagnostics
+    assert diag.fixes_accepted == 1 and diag.fixes_rejected == 0
+    assert abs(diag.last_innovation) < 0.01  # m: placed at its own time, not 0.5 m later
