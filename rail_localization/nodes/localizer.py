@@ -676,7 +676,7 @@ def spin(node: Node, stop: threading.Event | None = None) -> None:
     Not rclpy's EventsExecutor: it runs one callback per message arrival in arrival order,
     so when encoders arrive faster than the node handles them its event queue grows without
     bound and a landmark or fix waits seconds behind it (measured: 3.6 s behind a 4 kHz
-    flood; the demo's 20x replay then rejects 7 of 11 landmarks). The wait-set executor
+    flood; the demo's 20x replay then rejects 7-8 of 11 landmarks). The wait-set executor
     serves every ready subscription each round, and the encoder queue (best effort, depth
     ENCODER_DEPTH) bounds the lag; fixes ahead of the encoders are held (`_hold`).
     """
