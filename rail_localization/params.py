@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -87,75 +87,216 @@ def _num(x: float) -> str:
     return str(int(x)) if float(x).is_integer() and abs(x) < 1e12 else f"{x:.6g}"
 
 
-def _f(name: str, default: Any, unit: str, description: str, low: float | None = None,
-       high: float | None = None, **kw: Any) -> ParamSpec:
+def _f(
+    name: str,
+    default: Any,
+    unit: str,
+    description: str,
+    low: float | None = None,
+    high: float | None = None,
+    **kw: Any,
+) -> ParamSpec:
     return ParamSpec(name, float, default, unit, description, low, high, **kw)
 
 
 PARAMETERS: tuple[ParamSpec, ...] = (
-    ParamSpec("track_file", str, NO_DEFAULT, "",
-              "track model YAML: absolute; else relative to the working directory; else "
-              "relative to share/rail_localization/config", required=True),
+    ParamSpec(
+        "track_file",
+        str,
+        NO_DEFAULT,
+        "",
+        "track model YAML: absolute; else relative to the params file's directory, "
+        "then the working directory, then share/rail_localization/config",
+        required=True,
+    ),
     _f("wheel_radius", 0.1, "m", "front-left wheel radius", 0.0, 10.0, open_low=True),
-    _f("right_wheel_radius", 0.0, "m", "front-right wheel radius; 0 = same as wheel_radius",
-       0.0, 10.0),
-    ParamSpec("ticks_per_revolution", int, 16000, "ticks", "encoder ticks per wheel revolution",
-              1, 2**31 - 1),
-    ParamSpec("encoder_input", str, "joint_state", "",
-              "encoder source: joint_state (sensor_msgs/JointState angles, rad) or ticks "
-              "(std_msgs/Int32 counters on front_left/ticks, front_right/ticks)",
-              choices=ENCODER_INPUTS),
-    ParamSpec("left_wheel_joint", str, "front_left_wheel_joint", "",
-              "JointState name of the front-left wheel"),
-    ParamSpec("right_wheel_joint", str, "front_right_wheel_joint", "",
-              "JointState name of the front-right wheel"),
-    _f("wheelbase", 1.0, "m", "front-left to rear-left wheel distance", 0.0, 100.0,
-       open_low=True),
-    _f("initial_track_distance", NO_DEFAULT, "m",
-       "track distance s at start; leave out to wait for fix or initialpose", 0.0, 1.0e8),
+    _f(
+        "right_wheel_radius",
+        0.0,
+        "m",
+        "front-right wheel radius; 0 = same as wheel_radius",
+        0.0,
+        10.0,
+    ),
+    ParamSpec(
+        "ticks_per_revolution",
+        int,
+        16000,
+        "ticks",
+        "encoder ticks per wheel revolution",
+        1,
+        2**31 - 1,
+    ),
+    ParamSpec(
+        "encoder_input",
+        str,
+        "joint_state",
+        "",
+        "encoder source: joint_state (sensor_msgs/JointState angles, rad) or ticks "
+        "(std_msgs/Int32 counters on front_left/ticks, front_right/ticks)",
+        choices=ENCODER_INPUTS,
+    ),
+    ParamSpec(
+        "left_wheel_joint",
+        str,
+        "front_left_wheel_joint",
+        "",
+        "JointState name of the front-left wheel",
+    ),
+    ParamSpec(
+        "right_wheel_joint",
+        str,
+        "front_right_wheel_joint",
+        "",
+        "JointState name of the front-right wheel",
+    ),
+    _f("wheelbase", 1.0, "m", "front-left to rear-left wheel distance", 0.0, 100.0, open_low=True),
+    _f(
+        "initial_track_distance",
+        NO_DEFAULT,
+        "m",
+        "track distance s at start; leave out to wait for fix or initialpose",
+        0.0,
+        1.0e8,
+    ),
     ParamSpec("frame_id", str, "earth", "", "frame of the published pose (REP 105 ECEF)"),
     ParamSpec("child_frame_id", str, "base_link", "", "body frame of the published twist"),
-    ParamSpec("base_link_offset", tuple, (0.0, 0.0, 0.0), "m",
-              "base_link origin in the front-left wheel frame (x forward, y left, z up)",
-              -100.0, 100.0, length=3),
-    _f("max_speed", 15.0, "m/s", "faster encoder increments are rejected as glitches",
-       0.0, 1000.0, open_low=True),
+    ParamSpec(
+        "base_link_offset",
+        tuple,
+        (0.0, 0.0, 0.0),
+        "m",
+        "base_link origin in the front-left wheel frame (x forward, y left, z up)",
+        -100.0,
+        100.0,
+        length=3,
+    ),
+    _f(
+        "max_speed",
+        15.0,
+        "m/s",
+        "faster encoder increments are rejected as glitches",
+        0.0,
+        1000.0,
+        open_low=True,
+    ),
     _f("slip_threshold", 0.01, "m/s", "two-wheel disagreement reported as slip", 0.0, 100.0),
     _f("scale_sigma", 0.01, "1", "1-sigma prior of the relative encoder scale error", 0.0, 1.0),
     _f("scale_random_walk", 1.0e-5, "1/sqrt(m)", "random walk of the encoder scale", 0.0, 1.0),
     _f("random_walk", 1.0e-3, "m/sqrt(m)", "along-track random walk of s", 0.0, 1.0),
-    _f("landmark_sigma", 0.02, "m", "1-sigma of a landmark fix along track", 0.0, 100.0,
-       open_low=True),
-    _f("gnss_sigma", 0.05, "m", "1-sigma of a NavSatFix without covariance", 0.0, 1000.0,
-       open_low=True),
-    _f("gate_probability", 0.999, "1", "chi-square(1) gate probability of fixes", 0.0, 1.0,
-       open_low=True, open_high=True),
-    _f("landmark_match_radius", 2.0, "m", "max distance of a detection to a surveyed target",
-       0.0, 1000.0, open_low=True),
-    _f("cross_track_sigma", 0.005, "m", "1-sigma cross-track error of the track model",
-       0.0, 10.0),
-    _f("orientation_sigma", 0.002, "rad", "1-sigma orientation error of the track model",
-       0.0, math.pi),
-    _f("glitch_margin", 0.01, "m", "added to max_speed × Δt before an encoder jump is a glitch",
-       0.0, 10.0),
-    _f("initial_sigma", 0.1, "m", "1-sigma of s after initial_track_distance or initialpose",
-       0.0, 1000.0, open_low=True),
-    ParamSpec("slip_history", int, 10, "updates",
-              "encoder updates averaged for the recent speed of slip checks", 1, 100000),
-    ParamSpec("fuse", bool, True, "",
-              "fuse landmark and GNSS fixes; false = pure dead reckoning after initialisation"),
-    _f("diagnostics_period", 1.0, "s", "period of /diagnostics", 0.0, 3600.0, open_low=True,
-       read_only=False),
+    _f(
+        "landmark_sigma",
+        0.02,
+        "m",
+        "1-sigma of a landmark fix along track",
+        0.0,
+        100.0,
+        open_low=True,
+    ),
+    _f(
+        "gnss_sigma",
+        0.05,
+        "m",
+        "1-sigma of a NavSatFix without covariance",
+        0.0,
+        1000.0,
+        open_low=True,
+    ),
+    _f(
+        "gate_probability",
+        0.999,
+        "1",
+        "chi-square(1) gate probability of fixes",
+        0.0,
+        1.0,
+        open_low=True,
+        open_high=True,
+    ),
+    _f(
+        "landmark_match_radius",
+        2.0,
+        "m",
+        "max distance of a detection to a surveyed target",
+        0.0,
+        1000.0,
+        open_low=True,
+    ),
+    _f("cross_track_sigma", 0.005, "m", "1-sigma cross-track error of the track model", 0.0, 10.0),
+    _f(
+        "orientation_sigma",
+        0.002,
+        "rad",
+        "1-sigma orientation error of the track model",
+        0.0,
+        math.pi,
+    ),
+    _f(
+        "glitch_margin",
+        0.01,
+        "m",
+        "added to max_speed × Δt before an encoder jump is a glitch",
+        0.0,
+        10.0,
+    ),
+    _f(
+        "initial_sigma",
+        0.1,
+        "m",
+        "1-sigma of s after initial_track_distance or initialpose",
+        0.0,
+        1000.0,
+        open_low=True,
+    ),
+    ParamSpec(
+        "slip_history",
+        int,
+        10,
+        "updates",
+        "encoder updates averaged for the recent speed of slip checks",
+        1,
+        100000,
+    ),
+    ParamSpec(
+        "fuse",
+        bool,
+        True,
+        "",
+        "fuse landmark and GNSS fixes; false = pure dead reckoning after initialisation",
+    ),
+    _f(
+        "diagnostics_period",
+        1.0,
+        "s",
+        "period of /diagnostics",
+        0.0,
+        3600.0,
+        open_low=True,
+        read_only=False,
+    ),
 )
 
 SPECS: dict[str, ParamSpec] = {p.name: p for p in PARAMETERS}
 
 # PipelineConfig fields with the same name and meaning as the parameter.
 _PIPELINE_FIELDS = (
-    "wheel_radius", "ticks_per_revolution", "wheelbase", "max_speed", "slip_threshold",
-    "scale_sigma", "scale_random_walk", "random_walk", "landmark_sigma", "gnss_sigma",
-    "gate_probability", "landmark_match_radius", "cross_track_sigma", "orientation_sigma",
-    "fuse", "glitch_margin", "initial_sigma", "slip_history",
+    "wheel_radius",
+    "ticks_per_revolution",
+    "wheelbase",
+    "max_speed",
+    "slip_threshold",
+    "scale_sigma",
+    "scale_random_walk",
+    "random_walk",
+    "landmark_sigma",
+    "gnss_sigma",
+    "gate_probability",
+    "landmark_match_radius",
+    "cross_track_sigma",
+    "orientation_sigma",
+    "fuse",
+    "glitch_margin",
+    "initial_sigma",
+    "slip_history",
 )
 
 
@@ -195,8 +336,7 @@ def validate_value(spec: ParamSpec, value: Any) -> Any:
     """
     if value is None:
         if spec.required:
-            raise ParameterError(
-                f"parameter {spec.name} is required: expected {spec.expected()}")
+            raise ParameterError(f"parameter {spec.name} is required: expected {spec.expected()}")
         if not spec.has_default:
             return None
         return spec.default
@@ -251,19 +391,35 @@ def share_config_dirs() -> list[Path]:
     return dirs
 
 
-def resolve_track_file(value: str) -> Path:
+def track_file_candidates(value: str, base_dirs: Sequence[Path] = ()) -> list[Path]:
+    """Where a ``track_file`` value is looked for, in order.
+
+    Absolute: that path only. Relative: each of ``base_dirs`` (the directory of the params
+    file that set it), then the working directory, then the installed
+    ``share/rail_localization/config`` directories.
+    """
+    path = Path(os.path.expanduser(value))
+    if path.is_absolute():
+        return [path]
+    dirs = [Path(d) for d in base_dirs] + [Path.cwd()] + share_config_dirs()
+    out: list[Path] = []
+    for d in dirs:
+        candidate = d / path
+        if candidate not in out:
+            out.append(candidate)
+    return out
+
+
+def resolve_track_file(value: str, base_dirs: Sequence[Path] = ()) -> Path:
     """The track file named by the ``track_file`` parameter, as an absolute path.
 
-    Absolute paths are taken as they are; a relative one is looked up in the working
-    directory, then in the package's installed ``share/rail_localization/config``.
+    Looked up as `track_file_candidates` lists (params file's directory, working directory,
+    share/rail_localization/config); the first existing file wins.
     Raises ParameterError listing every place it looked.
     """
     spec = SPECS["track_file"]
     value = validate_value(spec, value)
-    path = Path(os.path.expanduser(value))
-    candidates = [path] if path.is_absolute() else [Path.cwd() / path] + [
-        d / path for d in share_config_dirs()
-    ]
+    candidates = track_file_candidates(value, base_dirs)
     for candidate in candidates:
         if candidate.is_file():
             return candidate.resolve()
@@ -271,10 +427,13 @@ def resolve_track_file(value: str) -> Path:
     raise ParameterError(f"parameter track_file = {value!r}: no such file (looked in {looked})")
 
 
-def settings_from_values(values: Mapping[str, Any]) -> NodeSettings:
+def settings_from_values(
+    values: Mapping[str, Any], *, base_dirs: Sequence[Path] = ()
+) -> NodeSettings:
     """Validate plain parameter values (name -> value; missing or None = not set).
 
-    Unknown names raise ParameterError; the track file is resolved (not loaded).
+    Unknown names raise ParameterError; the track file is resolved (not loaded), a relative
+    one against ``base_dirs`` first (see `track_file_candidates`).
     """
     from rail_localization.pipeline import PipelineConfig
 
@@ -282,7 +441,7 @@ def settings_from_values(values: Mapping[str, Any]) -> NodeSettings:
     if unknown:
         raise ParameterError(f"unknown parameter {unknown[0]} = {values[unknown[0]]!r}")
     v = {spec.name: validate_value(spec, values.get(spec.name)) for spec in PARAMETERS}
-    track_path = resolve_track_file(v["track_file"])
+    track_path = resolve_track_file(v["track_file"], base_dirs)
     config = PipelineConfig(
         **{name: v[name] for name in _PIPELINE_FIELDS},
         right_wheel_radius=v["right_wheel_radius"] or None,
@@ -307,6 +466,197 @@ def check_initial_track_distance(s: float | None, length: float) -> None:
         raise ParameterError(
             f"parameter initial_track_distance = {s!r}: expected a double in "
             f"[0, {length:g}] (m, the track model's length)"
+        )
+
+
+# ---------------------------------------------------------------- the command line
+
+
+@dataclass(frozen=True)
+class CommandLine:
+    """The parameters a ``--ros-args`` command line names for one node (ROS-free parse).
+
+    ``overrides``: ``-p [node:]name:=value`` for this node, name -> the value text (the last
+    one wins, as in rcl). ``foreign``: ``-p`` rules prefixed with another node's name, as
+    (prefix, name, value text). ``from_files``: name -> the params file that set it last for
+    this node. ``files_without_section``: params files with no section for this node.
+    """
+
+    overrides: dict[str, str]
+    foreign: tuple[tuple[str, str, str], ...]
+    from_files: dict[str, Path]
+    files_without_section: tuple[Path, ...]
+
+    def names(self) -> set[str]:
+        """Every parameter name the command line sets for this node."""
+        return set(self.overrides) | set(self.from_files)
+
+    def base_dirs(self, name: str) -> list[Path]:
+        """Directory to resolve a relative path parameter against: the params file's that
+        set ``name``, unless a ``-p`` rule (which rcl applies after params files) set it."""
+        if name in self.overrides or name not in self.from_files:
+            return []
+        return [self.from_files[name].parent]
+
+
+def _node_key_matches(key: str, fqn: str) -> bool:
+    """Does a params-file top-level key (``/**``, ``localizer``, ``/ns/*``…) name node ``fqn``."""
+    pattern = [k for k in ("/" + key.lstrip("/")).split("/") if k]
+    tokens = [k for k in fqn.split("/") if k]
+
+    def match(i: int, j: int) -> bool:
+        if i == len(pattern):
+            return j == len(tokens)
+        if pattern[i] == "**":
+            return any(match(i + 1, jj) for jj in range(j, len(tokens) + 1))
+        if j == len(tokens):
+            return False
+        return (pattern[i] == "*" or pattern[i] == tokens[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)
+
+
+def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in mapping.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, name + "."))
+        else:
+            out[name] = v
+    return out
+
+
+def _params_file_names(path: Path, fqn: str) -> tuple[set[str], bool]:
+    """Parameter names a params file sets for node ``fqn``, and whether any section matched.
+    An unreadable file gives (empty, True): rcl has already refused it with its own error."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return set(), True
+    if not isinstance(data, Mapping):
+        return set(), True
+    names: set[str] = set()
+    matched = False
+    for key, section in data.items():
+        if not _node_key_matches(str(key), fqn):
+            continue
+        matched = True
+        if isinstance(section, Mapping) and isinstance(section.get("ros__parameters"), Mapping):
+            names |= set(_flatten(section["ros__parameters"]))
+    return names, matched
+
+
+def parse_command_line(argv: Sequence[str], *, node_name: str, fqn: str) -> CommandLine:
+    """The parameter rules of every ``--ros-args`` block of ``argv`` for one node.
+
+    ``node_name`` is the node's name, ``fqn`` its fully qualified name (``/ns/name``).
+    """
+    overrides: dict[str, str] = {}
+    foreign: list[tuple[str, str, str]] = []
+    files: list[Path] = []
+    inside = False
+    args = list(argv)
+    i = 0
+    while i < len(args):
+        arg = args[i]
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--" and inside:
+            inside = False
+        elif inside and arg in ("-p", "--param") and i + 1 < len(args):
+            i += 1
+            rule = args[i]
+            head, sep, value = rule.partition(":=")
+            if sep:
+                prefix, _, name = head.rpartition(":")
+                if prefix and prefix not in (node_name, fqn, fqn.lstrip("/")):
+                    foreign.append((prefix, name, value))
+                else:
+                    overrides[name] = value
+        elif inside and arg == "--params-file" and i + 1 < len(args):
+            i += 1
+            files.append(Path(args[i]))
+        i += 1
+    from_files: dict[str, Path] = {}
+    unmatched: list[Path] = []
+    for path in files:
+        names, matched = _params_file_names(path, fqn)
+        if not matched:
+            unmatched.append(path)
+        for name in names:
+            from_files[name] = path.absolute()
+    return CommandLine(overrides, tuple(foreign), from_files, tuple(unmatched))
+
+
+def _took(text: str, value: Any) -> bool:
+    """Is ``value`` (what the node received) what the ``-p`` value ``text`` says? Lenient
+    where YAML dialects differ (``1e6`` is a double to rcl, a string to PyYAML)."""
+    import yaml
+
+    if value is None:
+        return False
+
+    def parsed() -> Any:
+        try:
+            return yaml.safe_load(text)
+        except yaml.YAMLError:
+            return text
+
+    if isinstance(value, bool):
+        return parsed() is value or text.strip().lower() == str(value).lower()
+    if isinstance(value, (int, float)):
+        try:
+            return float(text) == float(value)
+        except ValueError:
+            return False
+    if isinstance(value, str):
+        return value == text or parsed() == value
+    if isinstance(value, (list, tuple)):
+        items = parsed()
+        return (
+            isinstance(items, list)
+            and len(items) == len(value)
+            and all(
+                _took(str(p).lower() if isinstance(p, bool) else str(p), v)
+                for p, v in zip(items, value, strict=True)
+            )
+        )
+    return True
+
+
+def check_command_line(cli: CommandLine, given: Mapping[str, Any], node_name: str) -> None:
+    """Raise ParameterError when the command line named a parameter of the table whose value
+    did not reach the node (``given[name]``: the raw value the node received, None = none;
+    rcl drops e.g. a ``-p wheel_radius:=0.2m`` whose type differs from the params file's),
+    a ``-p`` rule addressed another node, or a params file holds no section for this node."""
+    for prefix, name, value in cli.foreign:
+        if name in SPECS:
+            raise ParameterError(
+                f"parameter {name}: the rule -p {prefix}:{name}:={value} is for node "
+                f"{prefix!r}, this node is {node_name!r} (drop the prefix)"
+            )
+    for name, value in cli.overrides.items():
+        if name in SPECS and not _took(value, given.get(name)):
+            got = given.get(name)
+            now = "no value" if got is None else f"{got!r} instead"
+            raise ParameterError(
+                f"parameter {name} = {value!r} from -p did not take (rcl dropped it, "
+                f"{now}); expected {SPECS[name].expected()}"
+            )
+    for name, path in cli.from_files.items():
+        if name in SPECS and given.get(name) is None:
+            raise ParameterError(
+                f"parameter {name} in {path} did not take (rcl dropped it); "
+                f"expected {SPECS[name].expected()}"
+            )
+    if cli.files_without_section and not cli.from_files:
+        path = cli.files_without_section[0]
+        raise ParameterError(
+            f"params file {path}: no section for node {node_name!r} (use /**: or "
+            f"{node_name}: above ros__parameters:)"
         )
 
 
@@ -348,56 +698,62 @@ def descriptor(spec: ParamSpec) -> Any:
     return desc
 
 
-def _override(node: Any, name: str) -> Any:
-    """The raw value given for ``name`` at node start (params file, -p), or None."""
-    param = getattr(node, "_parameter_overrides", {}).get(name)
-    return None if param is None else param.value
+def _given(node: Any, spec: ParamSpec) -> Any:
+    """The raw value the node was given for ``spec`` at start (params file, ``-p``,
+    ``parameter_overrides``), or None: declared once with dynamic typing to read it, then
+    undeclared so that it can be declared with its type and descriptor."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    param = node.declare_parameter(
+        spec.name, None, ParameterDescriptor(name=spec.name, dynamic_typing=True)
+    )
+    value = param.value
+    node.undeclare_parameter(spec.name)
+    return value
 
 
-def _declare_one(node: Any, spec: ParamSpec) -> Any:
-    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-
-    default = spec.default if spec.has_default else _ros_type(spec)
-    if spec.type is tuple:
-        default = list(default)
-    raw = _override(node, spec.name)
-    if spec.type in (float, tuple) and raw is not None:
-        # `wheelbase: 1` or `[0, 0, 1]` in a params file: accept integers where doubles go.
-        coerced: float | list[float] | None = None
-        if spec.type is float and isinstance(raw, int) and not isinstance(raw, bool):
-            coerced = float(raw)
-        elif spec.type is tuple and not isinstance(raw, (str, bytes)) and hasattr(raw, "__len__"):
-            items = list(raw)
-            if items and all(isinstance(x, int) and not isinstance(x, bool) for x in items):
-                coerced = [float(x) for x in items]
-        if coerced is not None:
-            validate_value(spec, coerced)
-            param = node.declare_parameter(
-                spec.name, coerced, descriptor(spec), ignore_override=True
-            )
-            return param.value
-    try:
-        param = node.declare_parameter(spec.name, default, descriptor(spec))
-    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        validate_value(spec, raw)  # raises the one-line message for the given value
-        raise ParameterError(f"parameter {spec.name} = {raw!r}: {exc}") from None
-    return param.value
+def _declare_one(node: Any, spec: ParamSpec, raw: Any) -> Any:
+    """Declare one parameter with its type and descriptor from the ``raw`` value given (None
+    = not given); return the validated value. Raises ParameterError naming ``raw``."""
+    value = validate_value(spec, raw)
+    if value is None:
+        node.declare_parameter(spec.name, _ros_type(spec), descriptor(spec), ignore_override=True)
+    else:
+        declared = list(value) if spec.type is tuple else value
+        node.declare_parameter(spec.name, declared, descriptor(spec), ignore_override=True)
+    return value
 
 
-def declare_parameters(node: Any) -> NodeSettings:
+def declare_parameters(node: Any, argv: Sequence[str] | None = None) -> NodeSettings:
     """Declare every parameter of the table on an rclpy node, read and validate them.
 
-    Parameters given at start (params file, ``-p``) that the table does not know are
-    logged as a warning. Raises ParameterError with a one-line message.
+    With ``argv`` (the process's command line), the ``--ros-args`` rules are checked too:
+    a parameter the command line names that did not reach the node is an error
+    (`check_command_line`), unknown names are logged as a warning, and a relative
+    ``track_file`` from a params file resolves against that file's directory first.
+    Raises ParameterError with a one-line message.
     """
+    given: dict[str, Any] = {}
+    for spec in PARAMETERS:
+        raw = _given(node, spec)
+        given[spec.name] = (
+            list(raw) if isinstance(raw, (list, tuple)) or (type(raw).__name__ == "array") else raw
+        )
+    base_dirs: list[Path] = []
+    if argv is not None:
+        # first: a value that did not take explains a later "expected ..." best
+        cli = parse_command_line(
+            argv, node_name=node.get_name(), fqn=node.get_fully_qualified_name()
+        )
+        check_command_line(cli, given, node.get_name())
+        known = set(SPECS) | {"use_sim_time", "start_type_description_service"}
+        for name in sorted(cli.names() - known):
+            if not name.startswith("qos_overrides."):
+                node.get_logger().warning(f"ignoring unknown parameter {name}")
+        base_dirs = cli.base_dirs("track_file")
     values: dict[str, Any] = {}
     for spec in PARAMETERS:
-        value = _declare_one(node, spec)
-        if spec.type is tuple and value is not None:
-            value = list(value)
-        values[spec.name] = value
-    known = set(SPECS) | {"use_sim_time", "start_type_description_service"}
-    for name in sorted(set(getattr(node, "_parameter_overrides", {})) - known):
-        if not name.startswith("qos_overrides."):
-            node.get_logger().warning(f"ignoring unknown parameter {name}")
-    return settings_from_values(values)
+        values[spec.name] = _declare_one(node, spec, given[spec.name])
+        if spec.type is tuple and values[spec.name] is not None:
+            values[spec.name] = list(values[spec.name])
+    return settings_from_values(values, base_dirs=base_dirs)

@@ -19,8 +19,12 @@ from nav_msgs.msg import Odometry
 from numpy.typing import ArrayLike, NDArray
 from std_msgs.msg import Float64
 
-LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
-          "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
+LEVELS = {
+    "OK": DiagnosticStatus.OK,
+    "WARN": DiagnosticStatus.WARN,
+    "ERROR": DiagnosticStatus.ERROR,
+    "STALE": DiagnosticStatus.STALE,
+}
 
 # Smallest variance put on the diagonal so that a covariance stays positive definite.
 _VAR_FLOOR = 1e-12
@@ -46,9 +50,14 @@ def is_zero(stamp: Any) -> bool:
 
 def stamp_or_now(msg_stamp: Any, clock: Any) -> float:
     """The message stamp in float seconds, or the clock's now when the stamp is zero."""
+    return from_time(stamp_msg_or_now(msg_stamp, clock))
+
+
+def stamp_msg_or_now(msg_stamp: Any, clock: Any) -> Time:
+    """The message stamp as a builtin_interfaces/Time (exact), or the clock's now when zero."""
     if is_zero(msg_stamp):
-        return clock.now().nanoseconds * 1e-9
-    return from_time(msg_stamp)
+        return clock.now().to_msg()
+    return Time(sec=msg_stamp.sec, nanosec=msg_stamp.nanosec)
 
 
 def twist_covariance(
@@ -67,12 +76,20 @@ def twist_covariance(
     """
     w = np.asarray(angular, dtype=float).reshape(3)
     v = abs(float(speed))
-    rel = speed_sigma / v if v > 1e-9 else 1.0
-    var = np.empty(6)
-    var[0] = speed_sigma**2
-    var[1:3] = (v * orientation_sigma) ** 2
-    var[3:6] = (np.abs(w) * min(rel, 1.0)) ** 2
-    return np.diag(np.maximum(var, _VAR_FLOOR))
+    rel = min(speed_sigma / v if v > 1e-9 else 1.0, 1.0)
+    lateral = max((v * orientation_sigma) ** 2, _VAR_FLOOR)
+    # scalar arithmetic: this runs once per encoder message (1 kHz) in the live node
+    var = (
+        max(speed_sigma**2, _VAR_FLOOR),
+        lateral,
+        lateral,
+        max((abs(float(w[0])) * rel) ** 2, _VAR_FLOOR),
+        max((abs(float(w[1])) * rel) ** 2, _VAR_FLOOR),
+        max((abs(float(w[2])) * rel) ** 2, _VAR_FLOOR),
+    )
+    out = np.zeros((6, 6))
+    out.flat[::7] = var
+    return out
 
 
 def odometry_msg(
@@ -82,14 +99,19 @@ def odometry_msg(
     child_frame_id: str,
     angular: ArrayLike = (0.0, 0.0, 0.0),
     twist_cov: NDArray[np.float64] | None = None,
+    stamp: Time | None = None,
+    out: Odometry | None = None,
 ) -> Odometry:
     """nav_msgs/Odometry of a PoseEstimate: pose in ``frame_id``, twist in ``child_frame_id``.
 
     ``angular`` is the body angular velocity (rad/s); ``twist_cov`` the 6×6 twist covariance
-    (default: the speed and rates given a 1σ of 1 % plus a 1 mm/s floor).
+    (default: the speed and rates given a 1σ of 1 % plus a 1 mm/s floor). ``stamp``: the
+    header stamp to carry exactly (the input message's), default ``est.stamp`` rounded to ns.
+    ``out``: a message to fill in place and return (saves building one per update; every
+    field set here is overwritten).
     """
-    msg = Odometry()
-    msg.header.stamp = to_time(est.stamp)
+    msg = Odometry() if out is None else out
+    msg.header.stamp = to_time(est.stamp) if stamp is None else stamp
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id
     _fill_pose(msg.pose.pose, est)
@@ -97,10 +119,14 @@ def odometry_msg(
     w = np.asarray(angular, dtype=float).reshape(3)
     msg.twist.twist.linear.x = float(est.speed)
     msg.twist.twist.angular.x, msg.twist.twist.angular.y, msg.twist.twist.angular.z = (
-        float(w[0]), float(w[1]), float(w[2]))
+        float(w[0]),
+        float(w[1]),
+        float(w[2]),
+    )
     if twist_cov is None:
-        twist_cov = twist_covariance(est.speed, w, speed_sigma=0.01 * abs(est.speed) + 1e-3,
-                                     orientation_sigma=0.0)
+        twist_cov = twist_covariance(
+            est.speed, w, speed_sigma=0.01 * abs(est.speed) + 1e-3, orientation_sigma=0.0
+        )
     msg.twist.covariance = np.ascontiguousarray(twist_cov, dtype=float).reshape(36)
     return msg
 
@@ -113,10 +139,11 @@ def _fill_pose(pose: Any, est: Any) -> None:
     o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
 
 
-def pose_stamped_msg(est: Any, *, frame_id: str) -> PoseStamped:
-    """geometry_msgs/PoseStamped of a PoseEstimate (pose of base_link in ``frame_id``)."""
+def pose_stamped_msg(est: Any, *, frame_id: str, stamp: Time | None = None) -> PoseStamped:
+    """geometry_msgs/PoseStamped of a PoseEstimate (pose of base_link in ``frame_id``);
+    ``stamp`` as in `odometry_msg`."""
     msg = PoseStamped()
-    msg.header.stamp = to_time(est.stamp)
+    msg.header.stamp = to_time(est.stamp) if stamp is None else stamp
     msg.header.frame_id = frame_id
     _fill_pose(msg.pose, est)
     return msg

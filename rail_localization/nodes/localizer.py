@@ -5,15 +5,33 @@ plain values and handed to the pipeline; its estimates are published as `odom`, 
 `track_distance` at every encoder update once initialised; `/diagnostics` on a timer.
 """
 
+# ruff: noqa: E402 - the start-up signal handlers go in before the heavy imports
 from __future__ import annotations
+
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+
+
+def _quiet_exit(signum: int, frame: FrameType | None) -> None:
+    """SIGINT/SIGTERM while the executable is still importing: exit 0, no traceback."""
+    raise SystemExit(0)
+
+
+# Run as the console script: Ctrl-C during the imports below (about a second of numpy,
+# scipy, pyproj and rclpy) exits quietly like Ctrl-C later. Not when imported by tests.
+if Path(sys.argv[0]).name == "localizer":
+    for _sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_sig, _quiet_exit)
 
 import argparse
 import dataclasses
 import math
 import re
-import sys
+import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -23,14 +41,16 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState, NavSatFix
 from std_msgs.msg import Float64, Int32
 
 from rail_localization import inputs
 from rail_localization import ros_conversions as rc
+from rail_localization.geodesy import ecef_to_lla
 from rail_localization.params import (
     SPECS,
     check_initial_track_distance,
@@ -57,8 +77,16 @@ diagnostics_period.
 NODE_NAME = "localizer"
 DIAGNOSTIC_NAME = "rail_localization: localizer"
 ENCODER_DEPTH = 100  # sensor-data QoS (best effort) with room for bursts at 1 kHz
-DRAIN_MAX = 50  # queued JointStates handled per executor wake
 LOG_PERIOD = 1.0  # s, at most one log line per rejection reason per period
+ENCODER_WARN_AFTER = 1.0  # s without a usable encoder message: /diagnostics WARN
+ENCODER_ERROR_AFTER = 5.0  # s: ERROR
+MAX_CACHED_LAYOUT = 64  # JointStates with more names are not cached by name layout
+MAX_LAYOUTS = 64  # distinct name layouts cached
+MAX_NAMES_SEEN = 16  # joint names remembered for "names seen" (diagnostics, log)
+MAX_NAME_CHARS = 64  # of one joint name, in diagnostics and log lines
+FIX_HOLD = 0.5  # s, longest a fix waits for the encoders to reach its stamp
+MAX_HELD = 32  # fixes held at most
+SPIN_TIMEOUT = 0.1  # s, executor wake-up: Ctrl-C / SIGTERM are seen within this
 
 
 def body_rate(q0: Sequence[float], q1: Sequence[float], dt: float) -> np.ndarray:
@@ -86,6 +114,18 @@ def _slug(reason: str) -> str:
     return "_".join(re.findall(r"[a-z]+", head))[:40] or "rejected"
 
 
+def _short(name: str) -> str:
+    """A joint name as logged: at most MAX_NAME_CHARS characters."""
+    return name if len(name) <= MAX_NAME_CHARS else name[: MAX_NAME_CHARS - 1] + "…"
+
+
+def names_text(names: Sequence[str], limit: int = 8) -> str:
+    """At most ``limit`` names (each shortened) and how many there are: bounded log text."""
+    shown = ", ".join(repr(_short(n)) for n in list(names[:limit]))
+    more = f", … ({len(names)} names)" if len(names) > limit else ""
+    return f"[{shown}{more}]"
+
+
 def _scalars(obj: Any) -> dict[str, Any]:
     """The scalar fields of a diagnostics object (dataclass, plain object or mapping)."""
     if obj is None:
@@ -108,9 +148,13 @@ def _scalars(obj: Any) -> dict[str, Any]:
 class LocalizerNode(Node):
     """ROS 2 node `localizer`; raises ParameterError / TrackFileError on bad configuration."""
 
-    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+    def __init__(
+        self, node_name: str = NODE_NAME, *, argv: Sequence[str] | None = None, **kwargs: Any
+    ) -> None:
+        """``argv``: the process's command line, to check its ``--ros-args`` rules
+        (`params.declare_parameters`); ``kwargs`` go to rclpy's Node."""
         super().__init__(node_name, **kwargs)
-        self.settings = declare_parameters(self)
+        self.settings = declare_parameters(self, argv)
         s = self.settings
         self.track = load_track(s.track_path)
         check_initial_track_distance(s.initial_track_distance, self.track.length)
@@ -123,10 +167,16 @@ class LocalizerNode(Node):
         self._prev: Any = None  # last published estimate, for the body rates
         self._period_counts = (0, 0, 0)  # encoder messages, rejected, published: last report
         self._joint_index: dict[tuple[str, ...], tuple[int, int] | None] = {}
+        self._names_seen: dict[str, None] = {}  # insertion-ordered, bounded set
+        self._started = time.monotonic()
+        self._last_usable = {key: math.nan for key in self._encoder_keys()}
+        self._encoder_alarm = ""  # level of the last logged encoder alarm, "" = none
+        self._held: deque[tuple[float, float, Any, Any]] = deque()  # see _hold
         radius = max(self.config.wheel_radius, self.config.right_wheel_radius or 0.0)
         self._resolution = 2.0 * math.pi * radius / self.config.ticks_per_revolution
 
         self.pub_odom = self.create_publisher(Odometry, "odom", 10)
+        self._odom_msg = Odometry()  # filled in place per update; publish serialises it
         self.pub_pose = self.create_publisher(PoseStamped, "pose", 10)
         self.pub_s = self.create_publisher(Float64, "track_distance", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -137,32 +187,78 @@ class LocalizerNode(Node):
             reliability=qos_profile_sensor_data.reliability,
             durability=qos_profile_sensor_data.durability,
         )
+        self._encoder_subs: dict[str, Any] = {}
         if s.encoder_input == "joint_state":
-            self._js_sub = self.create_subscription(
-                JointState, "joint_states", self._on_joint_states, sensor)
+            self._encoder_subs["joint_states"] = self.create_subscription(
+                JointState, "joint_states", self._on_joint_state, sensor
+            )
         else:
             # right first: when both counters are waiting, the executor takes them in this
             # order, and the core combines a left sample best once the right one is in
-            self.create_subscription(
-                Int32, "front_right/ticks", lambda m: self._on_ticks("right", m), sensor)
-            self.create_subscription(
-                Int32, "front_left/ticks", lambda m: self._on_ticks("left", m), sensor)
+            self._encoder_subs["right_ticks"] = self.create_subscription(
+                Int32, "front_right/ticks", lambda m: self._on_ticks("right", m), sensor
+            )
+            self._encoder_subs["left_ticks"] = self.create_subscription(
+                Int32, "front_left/ticks", lambda m: self._on_ticks("left", m), sensor
+            )
         self.create_subscription(PointStamped, "landmarks", self._on_landmark, 10)
         self.create_subscription(NavSatFix, "fix", self._on_fix, 10)
         self.create_subscription(
-            PoseWithCovarianceStamped, "initialpose", self._on_initial_pose, 10)
+            PoseWithCovarianceStamped, "initialpose", self._on_initial_pose, 10
+        )
 
         self._diag_timer = self.create_timer(s.diagnostics_period, self.publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
+        self._log_startup()
         if s.initial_track_distance is not None:
             self.pipeline.initialise(s=s.initial_track_distance)
             self.get_logger().info(
-                f"initialised at s = {s.initial_track_distance:.3f} m on {s.track_path.name}")
+                f"initialised at s = {s.initial_track_distance:.3f} m on {s.track_path.name}"
+            )
         else:
-            self.get_logger().info(
-                f"track {s.track_path.name} ({self.track.length:.1f} m) loaded; waiting for "
-                "fix or initialpose")
+            self.get_logger().info("waiting for fix or initialpose")
+
+    def _encoder_keys(self) -> tuple[str, ...]:
+        if self.settings.encoder_input == "joint_state":
+            return ("joint_states",)
+        return ("left_ticks", "right_ticks")
+
+    def startup_lines(self) -> list[str]:
+        """What the start-up log says: track file, CRS, length, first point, landmarks,
+        encoder mode and topics (one item per line)."""
+        s, track = self.settings, self.track
+        lat, lon, h = (float(v) for v in ecef_to_lla(track.position(0.0)))
+        crs = getattr(track, "crs", None) or "not reported by the track model"
+        lines = [
+            f"track file {s.track_path}",
+            f"track CRS {crs}; length {track.length:.3f} m; first left-rail point "
+            f"lat {lat:.7f} deg, lon {lon:.7f} deg, h {h:.2f} m; "
+            f"{len(track.landmarks)} landmarks",
+        ]
+        lines += [f"track warning: {w}" for w in getattr(track, "warnings", ()) or ()]
+        if s.encoder_input == "joint_state":
+            sub = self._encoder_subs["joint_states"]
+            lines.append(
+                f"encoder input joint_state: {sub.topic_name} (sensor_msgs/msg/JointState), "
+                f"joints {s.left_wheel_joint!r} (left), {s.right_wheel_joint!r} (right)"
+            )
+        else:
+            topics = ", ".join(
+                self._encoder_subs[k].topic_name for k in ("left_ticks", "right_ticks")
+            )
+            lines.append(
+                f"encoder input ticks: {topics} (std_msgs/msg/Int32), "
+                f"{self.config.ticks_per_revolution} ticks per revolution"
+            )
+        return lines
+
+    def _log_startup(self) -> None:
+        for line in self.startup_lines():
+            if line.startswith("track warning:"):
+                self.get_logger().warning(line)
+            else:
+                self.get_logger().info(line)
 
     # ------------------------------------------------------------ helpers
 
@@ -172,17 +268,23 @@ class LocalizerNode(Node):
         if now - self._last_log.get(reason, -math.inf) >= LOG_PERIOD:
             self._last_log[reason] = now
             self.get_logger().warning(
-                f"dropped message ({reason}): {detail} [{self.dropped[reason]} so far]")
+                f"dropped message ({reason}): {detail} [{self.dropped[reason]} so far]"
+            )
 
     def _stamp(self, stamp_msg: Any) -> float:
         return rc.stamp_or_now(stamp_msg, self.get_clock())
+
+    def _stamps(self, stamp_msg: Any) -> tuple[float, Any]:
+        """(float s for the pipeline, the exact builtin_interfaces/Time for the outputs)."""
+        # the received message's own stamp field (rclpy does not reuse it), or now when 0
+        exact = self.get_clock().now().to_msg() if rc.is_zero(stamp_msg) else stamp_msg
+        return rc.from_time(exact), exact
 
     def _check_order(self, key: str, stamp: float) -> bool:
         last = self._last_encoder_stamp.get(key, -math.inf)
         accepted, self._last_encoder_stamp[key] = inputs.stamp_order(stamp, last=last)
         if not accepted:
-            self._reject(inputs.STAMP_BACKWARDS,
-                         f"{key} stamp {stamp:.9f} s < last {last:.9f} s")
+            self._reject(inputs.STAMP_BACKWARDS, f"{key} stamp {stamp:.9f} s < last {last:.9f} s")
         return bool(accepted)
 
     def _call(self, reason: str, fn: Any, *args: Any, **kw: Any) -> Any:
@@ -209,64 +311,67 @@ class LocalizerNode(Node):
             why = str(getattr(outcome, "reason", None) or "rejected")
             self._reject(f"{kind}_{_slug(why)}", f"{kind} fix not used: {why}")
 
-
     # ------------------------------------------------------------ encoders
-
-    def _on_joint_states(self, msg: Any) -> None:
-        """Handle one JointState, then the ones already queued behind it: one executor wake
-        per burst instead of one per message keeps up with 1 kHz encoders."""
-        self._on_joint_state(msg)
-        sub = self._js_sub
-        for _ in range(DRAIN_MAX):
-            try:
-                with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
-            except Exception:  # an rclpy without this internal API: the executor takes them
-                return
-            if taken is None:
-                return
-            self._on_joint_state(taken[0])
 
     def _on_joint_state(self, msg: Any) -> None:
         self.counts["encoder_messages"] += 1
-        names, positions = tuple(msg.name), msg.position
-        if names in self._joint_index:
-            idx = self._joint_index[names]
+        names, positions = msg.name, msg.position
+        key = tuple(names) if len(names) <= MAX_CACHED_LAYOUT else None
+        if key is not None and key in self._joint_index:
+            idx = self._joint_index[key]
         else:
             s = self.settings
             idx = inputs.joint_indices(names, s.left_wheel_joint, s.right_wheel_joint)
-            if len(self._joint_index) < 64:  # a few name layouts, cached
-                self._joint_index[names] = idx
+            if key is not None and len(self._joint_index) < MAX_LAYOUTS:
+                self._joint_index[key] = idx
+            if idx is None:
+                self._remember_names(names)
         ok = idx is not None and len(positions) == len(names)
         left = float(positions[idx[0]]) if ok and idx is not None else math.nan
         right = float(positions[idx[1]]) if ok and idx is not None else math.nan
-        reason = inputs.first(inputs.joint_state_reasons(
-            len(names), len(positions), idx is not None, left, right))
+        reason = inputs.first(
+            inputs.joint_state_reasons(len(names), len(positions), idx is not None, left, right)
+        )
         if reason is not None:
             detail = {
                 inputs.MISMATCHED_LENGTHS: f"{len(names)} names but {len(positions)} positions",
-                inputs.MISSING_JOINT: f"names {list(names)} lack "
+                inputs.MISSING_JOINT: f"names {names_text(names)} lack "
                 f"{self.settings.left_wheel_joint!r} or {self.settings.right_wheel_joint!r}",
             }.get(reason, f"wheel angles {left}, {right}")
             self._reject(reason, detail)
             return
-        stamp = self._stamp(msg.header.stamp)
+        stamp, exact = self._stamps(msg.header.stamp)
         if not self._check_order("joint_states", stamp):
             return
+        self._last_usable["joint_states"] = time.monotonic()
         est = self._call("encoder_rejected", self.pipeline.on_joint_state, stamp, left, right)
-        self._publish(est)
+        if self._held:
+            self._release()
+        self._publish(est, exact if est is not None and est.stamp == stamp else None)
+
+    def _remember_names(self, names: Sequence[str]) -> None:
+        """Keep a few joint names seen (bounded however many a message carries)."""
+        for name in names[:MAX_NAMES_SEEN]:
+            if len(self._names_seen) >= MAX_NAMES_SEEN:
+                return
+            self._names_seen.setdefault(_short(str(name)), None)
 
     def _on_ticks(self, wheel: str, msg: Any) -> None:
         self.counts["encoder_messages"] += 1
-        stamp = self.get_clock().now().nanoseconds * 1e-9  # Int32 carries no stamp
+        exact = self.get_clock().now().to_msg()  # Int32 carries no stamp
+        stamp = rc.from_time(exact)
         if not self._check_order(f"{wheel}_ticks", stamp):
             return
-        est = self._call("encoder_rejected", self.pipeline.on_ticks, stamp, wheel,
-                         int(msg.data))
+        self._last_usable[f"{wheel}_ticks"] = time.monotonic()
+        est = self._call("encoder_rejected", self.pipeline.on_ticks, stamp, wheel, int(msg.data))
+        if self._held:
+            self._release()
         if wheel == "left":
-            self._publish(est)
+            self._publish(est, exact if est is not None and est.stamp == stamp else None)
 
-    def _publish(self, est: Any) -> None:
+    def _publish(self, est: Any, stamp: Any = None) -> None:
+        """Publish odom (and pose, track_distance when heard) of ``est``, stamped ``stamp``
+        (the encoder message's exact builtin_interfaces/Time) or else ``est.stamp``."""
         if est is None or not self.pipeline.initialised:
             return
         s = self.settings
@@ -274,16 +379,28 @@ class LocalizerNode(Node):
         dt = est.stamp - prev.stamp if prev is not None else 0.0
         angular = body_rate(prev.quaternion, est.quaternion, dt) if dt > 0 else np.zeros(3)
         speed_sigma = self.config.scale_sigma * abs(est.speed) + (
-            self._resolution / dt if dt > 0 else 0.0)
+            self._resolution / dt if dt > 0 else 0.0
+        )
         twist_cov = rc.twist_covariance(
-            est.speed, angular, speed_sigma=speed_sigma,
-            orientation_sigma=max(self.pipeline.model_sigmas.orientation[1:]))  # pitch, yaw
-        self.pub_odom.publish(rc.odometry_msg(
-            est, frame_id=s.frame_id, child_frame_id=s.child_frame_id, angular=angular,
-            twist_cov=twist_cov))
+            est.speed,
+            angular,
+            speed_sigma=speed_sigma,
+            orientation_sigma=max(self.pipeline.model_sigmas.orientation[1:]),
+        )  # pitch, yaw
+        self.pub_odom.publish(
+            rc.odometry_msg(
+                est,
+                frame_id=s.frame_id,
+                child_frame_id=s.child_frame_id,
+                angular=angular,
+                twist_cov=twist_cov,
+                stamp=stamp,
+                out=self._odom_msg,
+            )
+        )
         # Building a message costs tens of µs at 1 kHz: the derived topics only when heard.
         if self.pub_pose.get_subscription_count():
-            self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id))
+            self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id, stamp=stamp))
         if self.pub_s.get_subscription_count():
             self.pub_s.publish(rc.float64_msg(est.s))
         self.counts["published"] += 1
@@ -294,7 +411,41 @@ class LocalizerNode(Node):
 
     # ------------------------------------------------------------ fixes
 
+    def _hold(self, msg: Any, handler: Any) -> bool:
+        """Hold a fix stamped after the newest encoder sample until the encoders reach its
+        stamp (at most FIX_HOLD s, MAX_HELD fixes): under load the encoder queue lags, and a
+        fix handled before the encoder samples of its time would be placed at an old s."""
+        if not self.pipeline.initialised or rc.is_zero(msg.header.stamp):
+            return False
+        latest = max(self._last_encoder_stamp.values(), default=-math.inf)
+        if not math.isfinite(latest) or rc.from_time(msg.header.stamp) <= latest:
+            return False
+        last_rx = max((t for t in self._last_usable.values() if math.isfinite(t)), default=None)
+        now = time.monotonic()
+        if last_rx is None or now - last_rx > FIX_HOLD:
+            return False  # no encoder stream to wait for
+        if len(self._held) >= MAX_HELD:
+            self._release(force_one=True)
+        self._held.append((rc.from_time(msg.header.stamp), now, msg, handler))
+        return True
+
+    def _release(self, force_one: bool = False) -> None:
+        """Handle the held fixes the encoders have reached (or that waited FIX_HOLD s)."""
+        latest = max(self._last_encoder_stamp.values(), default=-math.inf)
+        now = time.monotonic()
+        while self._held:
+            stamp, held_at, msg, handler = self._held[0]
+            if not (force_one or stamp <= latest or now - held_at > FIX_HOLD):
+                return
+            self._held.popleft()
+            force_one = False
+            handler(msg)
+
     def _on_landmark(self, msg: Any) -> None:
+        if not self._hold(msg, self._handle_landmark):
+            self._handle_landmark(msg)
+
+    def _handle_landmark(self, msg: Any) -> None:
         self.counts["landmark_messages"] += 1
         p = msg.point
         point = np.array([p.x, p.y, p.z])
@@ -304,29 +455,52 @@ class LocalizerNode(Node):
             return
         stamp = self._stamp(msg.header.stamp)
         if inputs.landmark_in_earth(msg.header.frame_id, self.settings.frame_id):
-            out = self._call("landmark_rejected", self.pipeline.on_landmark_earth,
-                             stamp, point)
+            out = self._call("landmark_rejected", self.pipeline.on_landmark_earth, stamp, point)
         else:
-            out = self._call("landmark_rejected", self.pipeline.on_landmark_body,
-                             stamp, point)
+            out = self._call("landmark_rejected", self.pipeline.on_landmark_body, stamp, point)
         self._outcome("landmark", out)
 
     def _on_fix(self, msg: Any) -> None:
+        if not self._hold(msg, self._handle_fix):
+            self._handle_fix(msg)
+
+    def _handle_fix(self, msg: Any) -> None:
         self.counts["fix_messages"] += 1
         cov9 = np.asarray(msg.position_covariance, dtype=float)
-        reason = inputs.first(inputs.navsat_reasons(
-            msg.status.status, msg.latitude, msg.longitude, msg.altitude,
-            msg.position_covariance_type, cov9))
+        reason = inputs.first(
+            inputs.navsat_reasons(
+                msg.status.status,
+                msg.latitude,
+                msg.longitude,
+                msg.altitude,
+                msg.position_covariance_type,
+                cov9,
+            )
+        )
         if reason is not None:
-            self._reject(reason, f"NavSatFix status {msg.status.status}, {msg.latitude}, "
-                         f"{msg.longitude}, {msg.altitude}")
+            self._reject(
+                reason,
+                f"NavSatFix status {msg.status.status}, {msg.latitude}, "
+                f"{msg.longitude}, {msg.altitude}",
+            )
             return
-        cov = (None if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN
-               else cov9.reshape(3, 3))
+        cov = (
+            None
+            if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN
+            else cov9.reshape(3, 3)
+        )
         stamp = self._stamp(msg.header.stamp)
         was = self.pipeline.initialised
-        out = self._call("fix_rejected", self.pipeline.on_navsat, stamp, msg.latitude,
-                         msg.longitude, msg.altitude, covariance=cov, valid=True)
+        out = self._call(
+            "fix_rejected",
+            self.pipeline.on_navsat,
+            stamp,
+            msg.latitude,
+            msg.longitude,
+            msg.altitude,
+            covariance=cov,
+            valid=True,
+        )
         self._outcome("fix", out)
         if not was and self.pipeline.initialised:
             self.get_logger().info("initialised from fix")
@@ -334,17 +508,26 @@ class LocalizerNode(Node):
     def _on_initial_pose(self, msg: Any) -> None:
         self.counts["initialpose_messages"] += 1
         pos, qv, cov = inputs.pose_with_covariance_arrays(msg)
-        reason = inputs.first(inputs.initial_pose_reasons(
-            msg.header.frame_id, self.settings.frame_id, pos, qv, cov))
+        reason = inputs.first(
+            inputs.initial_pose_reasons(msg.header.frame_id, self.settings.frame_id, pos, qv, cov)
+        )
         if reason is not None:
-            self._reject(reason, f"initialpose in frame {msg.header.frame_id!r} (expected "
-                         f"{self.settings.frame_id!r}), position {pos}, quaternion {qv}")
+            self._reject(
+                reason,
+                f"initialpose in frame {msg.header.frame_id!r} (expected "
+                f"{self.settings.frame_id!r}), position {pos}, quaternion {qv}",
+            )
             return
         cov = cov.reshape(6, 6)
         stamp = self._stamp(msg.header.stamp)
-        s = self._call("initialpose_rejected", self.pipeline.on_initial_pose, stamp,
-                       pos, qv / float(np.linalg.norm(qv)),
-                       covariance=cov if np.any(cov) else None)
+        s = self._call(
+            "initialpose_rejected",
+            self.pipeline.on_initial_pose,
+            stamp,
+            pos,
+            qv / float(np.linalg.norm(qv)),
+            covariance=cov if np.any(cov) else None,
+        )
         if s is not None:
             self._prev = None
             self.counts["initialisations"] += 1
@@ -361,27 +544,84 @@ class LocalizerNode(Node):
         values.update({f"dropped.{k}": v for k, v in sorted(self.dropped.items())})
         return values
 
+    def encoder_alarm(self, now: float | None = None) -> tuple[str, str] | None:
+        """(level, text) when no usable encoder message arrived for ENCODER_WARN_AFTER s
+        (WARN) or ENCODER_ERROR_AFTER s (ERROR) on some encoder topic, else None. ``now`` is
+        monotonic s. The text names the topic, the expected type, the publishers seen on it
+        and, for JointState, the configured joints against the names seen."""
+        now = time.monotonic() if now is None else now
+        since = {
+            k: now - (t if math.isfinite(t) else self._started)
+            for k, t in self._last_usable.items()
+        }
+        key = max(since, key=lambda k: since[k])
+        if since[key] < ENCODER_WARN_AFTER:
+            return None
+        level = "ERROR" if since[key] >= ENCODER_ERROR_AFTER else "WARN"
+        topic = self._encoder_subs[key].topic_name
+        expected = "sensor_msgs/msg/JointState" if key == "joint_states" else "std_msgs/msg/Int32"
+        types = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)})
+        pubs = f"publishers of {', '.join(types)}" if types else "no publisher"
+        text = (
+            f"no usable encoder message for {since[key]:.1f} s on {topic} (expected "
+            f"{expected}; {pubs}"
+        )
+        if key == "joint_states":
+            s = self.settings
+            text += f"; joints configured {s.left_wheel_joint!r}, {s.right_wheel_joint!r}"
+            if self._names_seen:
+                text += f", names seen {names_text(list(self._names_seen))}"
+        return level, text + ")"
+
     def publish_diagnostics(self) -> None:
-        """Publish one DiagnosticArray on /diagnostics."""
+        """Publish one DiagnosticArray on /diagnostics (and handle fixes held too long)."""
+        if self._held:
+            self._release()
         values = self.diagnostics_values()
-        now = (self.counts["encoder_messages"], sum(self.dropped.values()),
-               self.counts["published"])
+        now = (
+            self.counts["encoder_messages"],
+            sum(self.dropped.values()),
+            self.counts["published"],
+        )
         d_enc, d_rej, d_pub = (a - b for a, b in zip(now, self._period_counts, strict=True))
         self._period_counts = now
-        level, message = "OK", "tracking"
+        problems: list[tuple[str, str]] = []
+        alarm = self.encoder_alarm()
+        if alarm is not None:
+            problems.append(alarm)
+            if not self._encoder_alarm:
+                self.get_logger().warning(alarm[1])
+            self._encoder_alarm = alarm[0]
+        elif self._encoder_alarm:
+            self._encoder_alarm = ""
+            self.get_logger().info("encoder messages arrive again")
         if not self.pipeline.initialised:
-            level, message = "WARN", "waiting for initialisation (fix or initialpose)"
+            problems.append(("WARN", "waiting for initialisation (fix or initialpose)"))
         elif d_enc > 0 and d_pub == 0:
-            level, message = "ERROR", "encoder messages arrive but none is usable"
+            problems.append(("ERROR", "encoder messages arrive but none is usable"))
         elif self._prev is not None and self._prev.at_end:
-            level, message = "WARN", "at the end of the track model"
+            problems.append(("WARN", "at the end of the track model"))
         elif d_rej > 0:
-            level, message = "WARN", f"{d_rej} messages dropped in the last period"
+            problems.append(("WARN", f"{d_rej} messages dropped in the last period"))
         elif self._prev is not None and self._prev.slip:
-            level, message = "WARN", "wheel slip"
-        self.pub_diag.publish(rc.diagnostics_msg(
-            stamp=self.get_clock().now().nanoseconds * 1e-9, name=DIAGNOSTIC_NAME,
-            level=level, message=message, values=values, hardware_id=self.get_name()))
+            problems.append(("WARN", "wheel slip"))
+        level, message = "OK", "tracking"
+        if problems:
+            rank = {"OK": 0, "WARN": 1, "ERROR": 2}
+            level = max((p[0] for p in problems), key=rank.__getitem__)
+            message = "; ".join(p[1] for p in problems)
+        values["encoder_alarm"] = alarm[1] if alarm is not None else "none"
+        values["joint_names_seen"] = names_text(list(self._names_seen))
+        self.pub_diag.publish(
+            rc.diagnostics_msg(
+                stamp=self.get_clock().now().nanoseconds * 1e-9,
+                name=DIAGNOSTIC_NAME,
+                level=level,
+                message=message,
+                values=values,
+                hardware_id=self.get_name(),
+            )
+        )
 
     def _on_set_parameters(self, params: list[Any]) -> Any:
         for p in params:
@@ -396,19 +636,65 @@ class LocalizerNode(Node):
         return SetParametersResult(successful=True)
 
 
-
 def _parse_args(argv: Sequence[str]) -> argparse.Namespace:
     plain = list(argv)
     if "--ros-args" in plain:
         plain = plain[: plain.index("--ros-args")]
     parser = argparse.ArgumentParser(
-        prog="localizer", usage=argparse.SUPPRESS, description=USAGE,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        prog="localizer",
+        usage=argparse.SUPPRESS,
+        description=USAGE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     return parser.parse_args(plain)
 
 
+class StopSignals:
+    """SIGINT/SIGTERM handling of the executable (rclpy's own handlers are not installed).
+
+    While starting (parameters, track file, node), a signal raises KeyboardInterrupt, which
+    `main` turns into exit 0; once spinning, it only sets ``requested``, and `spin` returns
+    within SPIN_TIMEOUT s.
+    """
+
+    def __init__(self) -> None:
+        self.requested = threading.Event()
+        self.spinning = False
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.requested.set()
+        if not self.spinning:
+            raise KeyboardInterrupt
+
+
+def spin(node: Node, stop: threading.Event | None = None) -> None:
+    """Run ``node`` on a SingleThreadedExecutor until ``stop`` is set or its context shuts
+    down, seen within SPIN_TIMEOUT s (``spin_once`` loop).
+
+    Not rclpy's EventsExecutor: it runs one callback per message arrival in arrival order,
+    so when encoders arrive faster than the node handles them its event queue grows without
+    bound and a landmark or fix waits seconds behind it (measured: 3.6 s behind a 4 kHz
+    flood; the demo's 20x replay then rejects 7-8 of 11 landmarks). The wait-set executor
+    serves every ready subscription each round, and the encoder queue (best effort, depth
+    ENCODER_DEPTH) bounds the lag; fixes ahead of the encoders are held (`_hold`).
+    """
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while node.context.ok() and not (stop is not None and stop.is_set()):
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+
+
 def main(args: Sequence[str] | None = None) -> int:
-    """Console script `localizer`: run the node until SIGINT/SIGTERM; returns the exit code."""
+    """Console script `localizer`: run the node until SIGINT/SIGTERM; returns the exit code.
+
+    Configuration errors: one line on stderr, exit 1. SIGINT/SIGTERM at any time, start-up
+    included: exit 0 without a traceback.
+    """
     argv = list(sys.argv[1:] if args is None else args)
     _parse_args(argv)  # --help exits here, before ROS starts
     rcl_error: type[Exception]
@@ -421,10 +707,13 @@ def main(args: Sequence[str] | None = None) -> int:
 
     node = None
     code = 0
+    stop = StopSignals()
     try:
-        rclpy.init(args=["localizer", *argv])
-        node = LocalizerNode()
-        rclpy.spin(node)
+        rclpy.init(args=["localizer", *argv], signal_handler_options=SignalHandlerOptions.NO)
+        node = LocalizerNode(argv=argv)
+        stop.spinning = True
+        if not stop.requested.is_set():
+            spin(node, stop.requested)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, OSError, rcl_error) as exc:  # configuration: one line, no traceback
@@ -432,6 +721,7 @@ def main(args: Sequence[str] | None = None) -> int:
         print(f"localizer: error: {text}", file=sys.stderr)
         code = 1
     finally:
+        stop.spinning = True  # no KeyboardInterrupt while cleaning up
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
