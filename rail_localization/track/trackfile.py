@@ -27,6 +27,7 @@ from rail_localization.geodesy import (
     MissingGridError,
     UnknownCRSError,
     crs_to_ecef,
+    has_orthometric_height,
     plausibility_warnings,
 )
 from rail_localization.track.checks import check_pair, check_points, check_progress
@@ -525,7 +526,9 @@ def _load_design_wrapper(
             lpos = crs_to_ecef(
                 np.array([lm.position for lm in lms]),
                 str(crs),
-                geoid_undulation=None if und is None else float(und),
+                geoid_undulation=(
+                    float(und) if und is not None and has_orthometric_height(str(crs)) else None
+                ),
             )
         except (MissingGridError, UnknownCRSError) as exc:
             msg = " ".join(str(exc).split())[:300]
