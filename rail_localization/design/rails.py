@@ -159,7 +159,7 @@ class DesignAlignment:
         s_knots = np.asarray(track.left.s_knots, dtype=float)
         if len(s_knots) != len(u):
             raise DesignError(f"{self.source}: internal: {len(s_knots)} knots for {len(u)} samples")
-        track.stationing = Stationing(  # type: ignore[attr-defined]
+        track.stationing = Stationing(
             s_knots, u, sta_start=self.sta_start, equations=self.equations
         )
         track.design = self  # type: ignore[attr-defined]
