@@ -49,7 +49,7 @@ def _time_pipeline(track: TrackModel, n: int) -> tuple[list[float], list[tuple[f
     pl.initialise(s=S0, sigma=0.02)
     r = cfg.wheel_radius
     left = right = 0.0
-    pl.on_joint_state(0.0, left, right)
+    pl.on_joint_state(0, left, right)
     times: list[float] = []
     out: list[tuple[float, ...]] = []
     clock = time.perf_counter_ns
@@ -59,7 +59,7 @@ def _time_pipeline(track: TrackModel, n: int) -> tuple[list[float], list[tuple[f
         right += STEP * float(track.right_rate(s + 0.5 * STEP)) / r
         s += STEP
         t0 = clock()
-        est = pl.on_joint_state(0.01 * k, left, right)
+        est = pl.on_joint_state(k * 10_000_000, left, right)  # 100 Hz, int ns
         times.append((clock() - t0) * 1e-3)
         assert est is not None
         out.append((est.s, *est.position, *est.quaternion))

@@ -11,7 +11,6 @@ the counters the localizer reports in ``/diagnostics`` (``dropped.<name>``) and 
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from collections.abc import Sequence
 from typing import Any
@@ -34,8 +33,17 @@ NAVSAT_NO_FIX = "navsat_no_fix"
 NAVSAT_STATUS_UNKNOWN = "navsat_status_unknown"
 INITIALPOSE_WRONG_FRAME = "initialpose_wrong_frame"
 INITIALPOSE_BAD_QUATERNION = "initialpose_bad_quaternion"
-REASONS = ("", MISMATCHED_LENGTHS, MISSING_JOINT, NON_FINITE, STAMP_BACKWARDS, NAVSAT_NO_FIX,
-           NAVSAT_STATUS_UNKNOWN, INITIALPOSE_WRONG_FRAME, INITIALPOSE_BAD_QUATERNION)
+REASONS = (
+    "",
+    MISMATCHED_LENGTHS,
+    MISSING_JOINT,
+    NON_FINITE,
+    STAMP_BACKWARDS,
+    NAVSAT_NO_FIX,
+    NAVSAT_STATUS_UNKNOWN,
+    INITIALPOSE_WRONG_FRAME,
+    INITIALPOSE_BAD_QUATERNION,
+)
 """Reason names by code (0 = usable)."""
 CODE = {name: np.int8(i) for i, name in enumerate(REASONS)}
 _NAMES = np.array(REASONS)
@@ -53,8 +61,9 @@ def _pick(conditions: Sequence[ArrayLike], names: Sequence[str]) -> Reasons:
     conds = [np.asarray(c, dtype=bool) for c in conditions]
     codes = [CODE[n] for n in names]
     if all(c.ndim == 0 for c in conds):  # one message: skip np.select's overhead
-        return np.array(next((k for c, k in zip(conds, codes, strict=True) if c), USABLE),
-                        dtype=np.int8)
+        return np.array(
+            next((k for c, k in zip(conds, codes, strict=True) if c), USABLE), dtype=np.int8
+        )
     return np.select(np.broadcast_arrays(*conds), codes, default=USABLE).astype(np.int8)
 
 
@@ -88,7 +97,10 @@ def joint_indices(names: Sequence[str], left: str, right: str) -> tuple[int, int
 
 
 def joint_state_reasons(
-    n_names: ArrayLike, n_positions: ArrayLike, found: ArrayLike, left: ArrayLike,
+    n_names: ArrayLike,
+    n_positions: ArrayLike,
+    found: ArrayLike,
+    left: ArrayLike,
     right: ArrayLike,
 ) -> Reasons:
     """JointState checks, in order: as many positions as names, both wheel joints named
@@ -103,29 +115,37 @@ def joint_state_reasons(
     )
 
 
+NO_STAMP = int(np.iinfo(np.int64).min)
+"""``last`` of `stamp_order` before any message (earlier than every int64 ns stamp)."""
+
+
 def stamp_order(
-    stamps: ArrayLike, ok: ArrayLike = True, *, last: float = -math.inf
-) -> tuple[BoolArray, float]:
-    """Per-topic order check of encoder stamps (s) in arrival order.
+    stamps_ns: ArrayLike, ok: ArrayLike = True, *, last: int = NO_STAMP
+) -> tuple[BoolArray, int]:
+    """Per-topic order check of encoder stamps (int ns) in arrival order.
 
     A message (among the ``ok`` ones) is accepted unless its stamp is earlier than the latest
     accepted one (``last`` before the first message); equal stamps pass. Returns the accepted
-    mask (same shape as ``stamps``) and the new ``last``. Rejected: `STAMP_BACKWARDS`.
+    mask (same shape as ``stamps_ns``) and the new ``last``. Rejected: `STAMP_BACKWARDS`.
     """
-    t = np.asarray(stamps, dtype=float)
+    t = np.asarray(stamps_ns, dtype=np.int64)
     good = np.broadcast_to(np.asarray(ok, dtype=bool), t.shape)
     if t.ndim == 0:
-        accept = bool(good) and not float(t) < last
-        return np.array(accept), max(last, float(t)) if accept else last
-    s = np.where(good, t, -np.inf).ravel()
+        accept = bool(good) and not int(t) < last
+        return np.array(accept), max(last, int(t)) if accept else last
+    s = np.where(good, t, NO_STAMP).ravel()
     prev = np.maximum.accumulate(np.concatenate([[last], s]))[:-1].reshape(t.shape)
     accepted = good & ~(t < prev)
-    return accepted, float(max(last, np.max(s, initial=-np.inf)))
+    return accepted, int(max(last, int(np.max(s, initial=NO_STAMP))))
 
 
 def navsat_reasons(
-    status: ArrayLike, latitude: ArrayLike, longitude: ArrayLike, altitude: ArrayLike,
-    covariance_type: ArrayLike = COVARIANCE_TYPE_UNKNOWN, covariance: ArrayLike | None = None,
+    status: ArrayLike,
+    latitude: ArrayLike,
+    longitude: ArrayLike,
+    altitude: ArrayLike,
+    covariance_type: ArrayLike = COVARIANCE_TYPE_UNKNOWN,
+    covariance: ArrayLike | None = None,
 ) -> Reasons:
     """NavSatFix checks, in order: a fix (status >= STATUS_FIX; STATUS_NO_FIX and anything
     below, e.g. STATUS_UNKNOWN, the message default, are told apart), finite lat/lon (deg) and
@@ -162,7 +182,10 @@ def pose_with_covariance_arrays(msg: Any) -> tuple[FloatVec, FloatVec, FloatVec]
 
 
 def initial_pose_reasons(
-    frame_id: ArrayLike, frame: str, position: ArrayLike, quaternion: ArrayLike,
+    frame_id: ArrayLike,
+    frame: str,
+    position: ArrayLike,
+    quaternion: ArrayLike,
     covariance: ArrayLike,
 ) -> Reasons:
     """PoseWithCovarianceStamped checks, in order: header frame empty or ``frame`` (the

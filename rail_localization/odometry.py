@@ -16,6 +16,8 @@ from collections import deque
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rail_localization.stamps import NS_PER_S
+
 TICKS_MODULUS = 1 << 32
 _HALF_MODULUS = 1 << 31
 
@@ -87,9 +89,9 @@ class WheelDecoder:
             else 2.0 * math.pi * self.radius / ticks_per_revolution
         )
         self.raw: float | int | None = None
-        self.stamp = 0.0
+        self.stamp_ns = 0  # stamp of the baseline sample, ns
         self._period = 0.0  # s, running mean of the sample interval (0 = unknown)
-        self._pending: tuple[float | int, float] | None = None
+        self._pending: tuple[float | int, int] | None = None  # (raw, stamp ns)
 
     @property
     def resolution(self) -> float:
@@ -106,40 +108,50 @@ class WheelDecoder:
             return (float(cur) - float(prev)) * self._scale
         return unwrap_int32(int(cur) - int(prev)) * self._scale
 
-    def update(self, stamp: float, raw: float | int) -> tuple[float, float, StepStatus]:
-        """Feed one sample; returns (distance increment m, time it covers s, status)."""
-        if not (math.isfinite(raw) and math.isfinite(stamp)):
+    def rebase(self, stamp_ns: int, steps: int = 1) -> None:
+        """Move the baseline onto a new time base: the next sample, stamped ``stamp_ns``, is
+        taken to come ``steps`` typical intervals after the baseline (its motion is kept when
+        plausible; the old stamps mean nothing on the new clock)."""
+        self.stamp_ns = int(stamp_ns) - round(self._period * max(int(steps), 1) * NS_PER_S)
+        self._pending = None
+
+    def update(self, stamp_ns: int, raw: float | int) -> tuple[float, float, StepStatus]:
+        """Feed one sample stamped ``stamp_ns`` (int ns); returns (distance increment m, time
+        it covers s, status)."""
+        if not math.isfinite(raw):
             return 0.0, 0.0, StepStatus.INVALID
         if self.raw is None:
-            self.raw, self.stamp = raw, stamp
+            self.raw, self.stamp_ns = raw, stamp_ns
             return 0.0, 0.0, StepStatus.FIRST
-        dt = stamp - self.stamp
-        if dt < 0.0:
+        dt_ns = stamp_ns - self.stamp_ns
+        if dt_ns < 0:
             return 0.0, 0.0, StepStatus.STALE
+        dt = dt_ns / NS_PER_S
         d = self._distance(self.raw, raw)
         # receive-time stamps come in bursts (Δt ≈ 0): allow at least one typical interval
         if abs(d) <= self.max_speed * max(dt, self._period) + self.margin:
-            self.raw, self.stamp, self._pending = raw, stamp, None
+            self.raw, self.stamp_ns, self._pending = raw, stamp_ns, None
             self._period += 0.1 * (min(dt, self.pending_timeout) - self._period)
             return d, dt, StepStatus.OK
         pending = self._pending
+        timeout_ns = self.pending_timeout * NS_PER_S
         if pending is not None:
             p_raw, p_stamp = pending
-            dt2 = stamp - p_stamp
+            dt2 = (stamp_ns - p_stamp) / NS_PER_S
             d2 = self._distance(p_raw, raw)
             if dt2 <= self.pending_timeout and abs(d2) <= self.max_speed * dt2 + self.margin:
                 # the glitch was a spike: keep only this interval's share (the glitched interval
                 # stays unintegrated, as the glitch itself was)
-                self.raw, self.stamp, self._pending = raw, stamp, None
+                self.raw, self.stamp_ns, self._pending = raw, stamp_ns, None
                 return (d2 * dt / dt2 if dt2 > 0.0 else 0.0), dt, StepStatus.OK
         if raw == 0:
             self._pending = None
             status = StepStatus.RESET
         else:
-            if pending is None or stamp - pending[1] > self.pending_timeout:
-                self._pending = (self.raw, self.stamp)
+            if pending is None or stamp_ns - pending[1] > timeout_ns:
+                self._pending = (self.raw, self.stamp_ns)
             status = StepStatus.GLITCH
-        self.raw, self.stamp = raw, stamp
+        self.raw, self.stamp_ns = raw, stamp_ns
         return 0.0, dt, status
 
 

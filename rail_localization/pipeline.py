@@ -2,14 +2,16 @@
 
 Plain Python/numpy (no ROS). Feed it encoder samples (``on_joint_state`` or ``on_ticks``),
 fixes (``on_landmark_body``, ``on_landmark_earth``, ``on_navsat``) and (re)initialisations;
-it returns a :class:`PoseEstimate` per encoder update once initialised. Stamps are float
-seconds; positions ECEF (``earth``) m; the trolley faces increasing s.
+it returns a :class:`PoseEstimate` per encoder update once initialised. Stamps are integer
+nanoseconds (``stamp_ns``, see :mod:`rail_localization.stamps`): an output carries its
+encoder message's stamp exactly. Positions ECEF (``earth``) m; the trolley faces increasing s.
 """
 
 from __future__ import annotations
 
 import bisect
 import math
+import operator
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -28,14 +30,15 @@ from rail_localization.pose import (
     model_sigmas,
     quaternion_from_rows,
 )
+from rail_localization.stamps import NS_PER_S
 
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
 
-_RIGHT_TIMEOUT = 0.5  # s: a right-wheel counter older than this is not used (left alone)
+_RIGHT_TIMEOUT_NS = 500_000_000  # a right-wheel counter older than this is not used
 _LEFT_HISTORY = 64  # left samples kept to compare the wheels at the right's stamp
 _HISTORY = 512  # encoder updates kept to place delayed fixes
-_CLOCK_MISMATCH = 1.0  # s: a fix stamped this much before the history is taken as "now"
+_CLOCK_MISMATCH_NS = NS_PER_S  # a fix stamped this much before the history is taken as "now"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -65,15 +68,27 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         positive = (
-            "wheel_radius", "ticks_per_revolution", "max_speed", "landmark_sigma",
-            "gnss_sigma", "landmark_match_radius", "initial_sigma", "slip_history",
+            "wheel_radius",
+            "ticks_per_revolution",
+            "max_speed",
+            "landmark_sigma",
+            "gnss_sigma",
+            "landmark_match_radius",
+            "initial_sigma",
+            "slip_history",
         )
         for name in positive:
             if not getattr(self, name) > 0:
                 raise RailLocalizationError(f"PipelineConfig.{name} must be > 0")
         nonneg = (
-            "wheelbase", "slip_threshold", "scale_sigma", "scale_random_walk", "random_walk",
-            "cross_track_sigma", "orientation_sigma", "glitch_margin",
+            "wheelbase",
+            "slip_threshold",
+            "scale_sigma",
+            "scale_random_walk",
+            "random_walk",
+            "cross_track_sigma",
+            "orientation_sigma",
+            "glitch_margin",
         )
         for name in nonneg:
             if not getattr(self, name) >= 0:
@@ -90,7 +105,7 @@ class PipelineConfig:
 class PoseEstimate:
     """One output pose: base_link in ``earth`` at the encoder stamp."""
 
-    stamp: float  # s
+    stamp_ns: int  # the encoder message's stamp, exactly
     s: float  # m, track distance of the front-left wheel
     position: NDArray[np.float64]  # (3,) ECEF m of base_link
     quaternion: NDArray[np.float64]  # (4,) xyzw, base_link -> earth
@@ -99,6 +114,11 @@ class PoseEstimate:
     s_sigma: float  # m, 1σ of s
     at_end: bool  # s clamped at an end of the model
     slip: bool  # the two wheels disagreed on this update
+
+    @property
+    def stamp(self) -> float:
+        """The stamp in float seconds (for display; use ``stamp_ns`` to match stamps)."""
+        return self.stamp_ns / NS_PER_S
 
 
 @dataclass
@@ -109,7 +129,7 @@ class FixRecord:
     moment (m); ``accepted``: passed the innovation gate (applied online unless fuse=False).
     """
 
-    stamp: float
+    stamp_ns: int
     index: int
     s_obs: float
     variance: float  # m²
@@ -117,30 +137,46 @@ class FixRecord:
     accepted: bool
     landmark_id: str | None = None
 
+    @property
+    def stamp(self) -> float:
+        """The stamp in float seconds."""
+        return self.stamp_ns / NS_PER_S
+
 
 @dataclass
 class Recording:
     """What the offline smoothers need: s0, every integrated increment, every fix.
 
-    While recording, ``stamps`` and ``increments`` are lists; :meth:`freeze` returns a copy
-    with float arrays. ``increments`` are the combined measured along-track increments (m,
-    signed, before the scale estimate), one per pose output, stamped with the encoder stamp.
+    While recording, ``stamps_ns`` and ``increments`` are lists; :meth:`freeze` returns a
+    copy with arrays (int64 ns, float m). ``increments`` are the combined measured
+    along-track increments (m, signed, before the scale estimate), one per pose output,
+    stamped with the encoder message's stamp (int ns, exact).
     """
 
     s0: float
-    init_stamp: float
-    stamps: NDArray[np.float64] | list[float] = field(default_factory=list)
+    init_stamp_ns: int
+    stamps_ns: NDArray[np.int64] | list[int] = field(default_factory=list)
     increments: NDArray[np.float64] | list[float] = field(default_factory=list)
     fixes: list[FixRecord] = field(default_factory=list)
     s0_variance: float = 0.0  # m²
     s_min: float = 0.0  # m, lowest s of a pose (rear wheel on the model)
     length: float = math.inf  # m, model length
 
+    @property
+    def init_stamp(self) -> float:
+        """The initialisation stamp in float seconds."""
+        return self.init_stamp_ns / NS_PER_S
+
+    @property
+    def stamps(self) -> NDArray[np.float64]:
+        """The increments' stamps in float seconds (N,)."""
+        return np.asarray(self.stamps_ns, dtype=np.int64).astype(np.float64) / NS_PER_S
+
     def freeze(self) -> Recording:
-        """Copy with ``stamps``/``increments`` as float arrays (N,)."""
+        """Copy with ``stamps_ns`` (int64) / ``increments`` (float) as arrays (N,)."""
         return replace(
             self,
-            stamps=np.asarray(self.stamps, dtype=float),
+            stamps_ns=np.asarray(self.stamps_ns, dtype=np.int64),
             increments=np.asarray(self.increments, dtype=float),
             fixes=list(self.fixes),
         )
@@ -194,7 +230,11 @@ class Pipeline:
     """Encoders → s → pose, with online fusion of fixes. One instance per trolley run."""
 
     def __init__(
-        self, track: TrackModel, config: PipelineConfig, *, record: bool = False,
+        self,
+        track: TrackModel,
+        config: PipelineConfig,
+        *,
+        record: bool = False,
         poses: bool = True,
     ) -> None:
         """``record``: keep a :class:`Recording` for the offline smoothers. ``poses=False``
@@ -211,7 +251,8 @@ class Pipeline:
         self.filter = AlongTrackFilter(config, length=self.solver.length, s_min=self.solver.s_min)
         # the configured model σ, raised to what the track's survey_sigma allows (if given)
         self.model_sigmas = model_sigmas(
-            track, cross_track_sigma=config.cross_track_sigma,
+            track,
+            cross_track_sigma=config.cross_track_sigma,
             orientation_sigma=config.orientation_sigma,
         )
         self._cov = CovarianceBuilder(
@@ -243,19 +284,19 @@ class Pipeline:
         # right wheel: latest cumulative left-rail-mapped distance and its stamp; left wheel:
         # cumulative distance history, to compare both at the right's stamp (slip test)
         self._right_total = 0.0
-        self._right_t: float | None = None
+        self._right_t: int | None = None  # ns
         self._right_used: float | None = None
         self._right_broken = False
         self._left_total = 0.0
-        self._left_hist: deque[tuple[float, float, int]] = deque(maxlen=_LEFT_HISTORY)
+        self._left_hist: deque[tuple[int, float, int]] = deque(maxlen=_LEFT_HISTORY)  # ns, m, k
         self._left_count = 0  # left samples seen
-        # last paired comparison: (left total, right total, right stamp, left sample number)
-        self._slip_ref: tuple[float, float, float, int] | None = None
+        # last paired comparison: (left total, right total, right stamp ns, left sample number)
+        self._slip_ref: tuple[float, float, int, int] | None = None
         self._fill_offset: float | None = None  # left - right to restore after a left gap
-        self._last_stamp = 0.0
+        self._last_stamp = 0  # ns
         self._speed = 0.0
         self._odo = 0.0  # cumulative integrated distance (m), unaffected by fixes
-        self._hist_t: deque[float] = deque(maxlen=_HISTORY)
+        self._hist_t: deque[int] = deque(maxlen=_HISTORY)  # ns
         self._hist_odo: deque[float] = deque(maxlen=_HISTORY)
         self._was_at_end = False
         self._was_slip = False
@@ -278,22 +319,25 @@ class Pipeline:
 
     # ------------------------------------------------------------ encoders
     def on_joint_state(
-        self, stamp: float, left_angle: float, right_angle: float
+        self, stamp_ns: int, left_angle: float, right_angle: float
     ) -> PoseEstimate | None:
-        """Both front wheel angles (rad, cumulative, + forward) at one stamp (s)."""
+        """Both front wheel angles (rad, cumulative, + forward) at one stamp (int ns)."""
+        stamp = operator.index(stamp_ns)
         self.diagnostics.messages += 1
         left, right = self._angle
         if not (math.isfinite(left_angle) and math.isfinite(right_angle)):
             self.diagnostics.reject_message("non-finite encoder value")
             return None
-        if stamp < left.stamp and left.raw is not None:
+        if stamp < left.stamp_ns and left.raw is not None:
             self.diagnostics.reject_message("stamp went backwards")
             return None
         self._right_sample(stamp, *right.update(stamp, right_angle))
         return self._left_sample(stamp, *left.update(stamp, left_angle))
 
-    def on_ticks(self, stamp: float, wheel: str, ticks: int) -> PoseEstimate | None:
-        """A cumulative 32-bit counter of ``wheel`` ("left" | "right"); a pose on each left."""
+    def on_ticks(self, stamp_ns: int, wheel: str, ticks: int) -> PoseEstimate | None:
+        """A cumulative 32-bit counter of ``wheel`` ("left" | "right") at ``stamp_ns`` (int
+        ns); a pose on each left."""
+        stamp = operator.index(stamp_ns)
         self.diagnostics.messages += 1
         if wheel == "right":
             self._right_sample(stamp, *self._ticks[1].update(stamp, int(ticks)))
@@ -313,7 +357,7 @@ class Pipeline:
         elif status is StepStatus.INVALID:
             self.diagnostics.reject_message("non-finite encoder value")
 
-    def _right_sample(self, stamp: float, d: float, dt: float, status: StepStatus) -> None:
+    def _right_sample(self, stamp: int, d: float, dt: float, status: StepStatus) -> None:
         if status is StepStatus.OK:
             self._right_total += d / self.solver.right_rate(self.filter.s)
         elif status is StepStatus.STALE or status is StepStatus.INVALID:
@@ -324,7 +368,7 @@ class Pipeline:
             self._right_broken = True
         self._right_t = stamp
 
-    def _left_at(self, stamp: float) -> tuple[float, int] | None:
+    def _left_at(self, stamp: int) -> tuple[float, int] | None:
         """(Left cumulative distance m, sample number) of the left sample nearest in time to
         ``stamp``: both counters are sampled together, so that is the right sample's partner
         (None when ``stamp`` is before the history)."""
@@ -340,14 +384,14 @@ class Pipeline:
         return None
 
     def _right_increment(
-        self, stamp: float
+        self, stamp: int
     ) -> tuple[float | None, tuple[float, float, float, int] | bool, float]:
         """Right increment since the previous left output (the latest received total, never
         extrapolated: telescoping keeps the totals exact whatever the arrival order), the slip
         check (both wheels' motion between the right's last two stamps), and the fill of a
         left gap (m: the right's motion over it, once a right sample covers it)."""
         tr = self._right_t
-        if tr is None or stamp - tr > _RIGHT_TIMEOUT:
+        if tr is None or stamp - tr > _RIGHT_TIMEOUT_NS:
             self._right_used = self._slip_ref = self._fill_offset = None
             return None, False, 0.0
         total = self._right_total
@@ -368,8 +412,9 @@ class Pipeline:
             fill = self._fill_offset - (l_at - total)
             self._fill_offset = None
             self._left_total += fill
-            self._left_hist = deque(((t, v + fill, k) for t, v, k in self._left_hist),
-                                    maxlen=_LEFT_HISTORY)
+            self._left_hist = deque(
+                ((t, v + fill, k) for t, v, k in self._left_hist), maxlen=_LEFT_HISTORY
+            )
             l_at += fill
         ref = self._slip_ref
         if ref is not None and tr <= ref[2]:
@@ -377,10 +422,11 @@ class Pipeline:
         self._slip_ref = (l_at, total, tr, k_at)
         if ref is None:
             return d_right, False, fill
-        return d_right, (l_at - ref[0], total - ref[1], tr - ref[2], k_at - ref[3]), fill
+        a_dt = (tr - ref[2]) / NS_PER_S
+        return d_right, (l_at - ref[0], total - ref[1], a_dt, k_at - ref[3]), fill
 
     def _left_sample(
-        self, stamp: float, d_left: float, dt: float, status: StepStatus
+        self, stamp: int, d_left: float, dt: float, status: StepStatus
     ) -> PoseEstimate | None:
         diag = self.diagnostics
         if status is StepStatus.STALE or status is StepStatus.INVALID:
@@ -408,7 +454,7 @@ class Pipeline:
             d_left, dt = 0.0, 0.0
             d_right = None
         elif dt <= 0.0:
-            dt = stamp - self._last_stamp if stamp > self._last_stamp else 0.0
+            dt = (stamp - self._last_stamp) / NS_PER_S if stamp > self._last_stamp else 0.0
         if gap and d_right is not None:  # the lost left motion is filled from the right
             d_l: float | None = fill  # 0 until a right sample covers the gap
         elif not left_ok:
@@ -424,7 +470,7 @@ class Pipeline:
         self._last_stamp = stamp
         return self._advance(stamp, d, dt, slip)
 
-    def _advance(self, stamp: float, d: float, dt: float, slip: bool) -> PoseEstimate | None:
+    def _advance(self, stamp: int, d: float, dt: float, slip: bool) -> PoseEstimate | None:
         f = self.filter
         c = f.c
         s = f.predict(d)
@@ -439,7 +485,7 @@ class Pipeline:
         self._hist_odo.append(self._odo)
         rec = self.recording
         if rec is not None:
-            rec.stamps.append(stamp)  # type: ignore[union-attr]
+            rec.stamps_ns.append(stamp)  # type: ignore[union-attr]
             rec.increments.append(d)  # type: ignore[union-attr]
         tr = self.trace
         if tr is not None:
@@ -452,21 +498,30 @@ class Pipeline:
             return None
         return self._estimate(stamp, s, slip)
 
-    def _estimate(self, stamp: float, s: float, slip: bool) -> PoseEstimate:
+    def _estimate(self, stamp: int, s: float, slip: bool) -> PoseEstimate:
         f = self.filter
         p = self.solver.solve(s)
         var = f.s_variance
         self.diagnostics.distance_since_fix = f.distance_since_fix
         return PoseEstimate(
-            stamp, s, np.array(p[:3]), np.array(quaternion_from_rows(*p[3:12])),
-            self._cov.build(p, var), self._speed, math.sqrt(var), f.at_end, slip,
+            stamp,
+            s,
+            np.array(p[:3]),
+            np.array(quaternion_from_rows(*p[3:12])),
+            self._cov.build(p, var),
+            self._speed,
+            math.sqrt(var),
+            f.at_end,
+            slip,
         )
 
-    def pose(self, stamp: float | None = None) -> PoseEstimate | None:
-        """The pose at the current s (None before initialisation)."""
+    def pose(self, stamp_ns: int | None = None) -> PoseEstimate | None:
+        """The pose at the current s, stamped ``stamp_ns`` (int ns; default the last encoder
+        stamp); None before initialisation."""
         if not self.filter.initialised:
             return None
-        return self._estimate(self._last_stamp if stamp is None else stamp, self.filter.s, False)
+        t = self._last_stamp if stamp_ns is None else operator.index(stamp_ns)
+        return self._estimate(t, self.filter.s, False)
 
     # --------------------------------------------------------- initialisation
     def initialise(
@@ -477,11 +532,12 @@ class Pipeline:
         navsat: Sequence[float] | None = None,
         pose: tuple[ArrayLike, ArrayLike] | None = None,
         sigma: float | None = None,
-        stamp: float | None = None,
+        stamp_ns: int | None = None,
     ) -> float:
         """(Re)initialise from exactly one of: track distance ``s`` (m), an ECEF base_link
         ``position`` (m), ``navsat`` = (lat deg, lon deg, ellipsoidal height m), or ``pose`` =
-        (ECEF position, quaternion xyzw). ``sigma``: 1σ of s (m). Returns the s used."""
+        (ECEF position, quaternion xyzw). ``sigma``: 1σ of s (m); ``stamp_ns``: int ns (default
+        the last encoder stamp). Returns the s used."""
         given = [x is not None for x in (s, position, navsat, pose)]
         if sum(given) != 1:
             raise RailLocalizationError("initialise needs exactly one of s, position, navsat, pose")
@@ -499,10 +555,10 @@ class Pipeline:
             assert pose is not None
             s0, _ = self._project_base_link(np.asarray(pose[0], dtype=float))
             sig, source = cfg.initial_sigma, "initialpose"
-        return self._initialise(s0, cfg_sigma(sigma, sig), stamp, source)
+        return self._initialise(s0, cfg_sigma(sigma, sig), stamp_ns, source)
 
-    def _initialise(self, s: float, sigma: float, stamp: float | None, source: str) -> float:
-        t = self._last_stamp if stamp is None else float(stamp)
+    def _initialise(self, s: float, sigma: float, stamp: int | None, source: str) -> float:
+        t = self._last_stamp if stamp is None else operator.index(stamp)
         f = self.filter
         was = f.initialised
         s0 = f.initialise(s, sigma, keep_scale=True)
@@ -515,29 +571,32 @@ class Pipeline:
         if self.record:
             if not was or self.recording is None:
                 self.recording = Recording(
-                    s0=s0, init_stamp=t, s0_variance=sigma**2, s_min=self.solver.s_min,
+                    s0=s0,
+                    init_stamp_ns=t,
+                    s0_variance=sigma**2,
+                    s_min=self.solver.s_min,
                     length=self.solver.length,
                 )
             else:
                 self.recording.fixes.append(
-                    FixRecord(t, len(self.recording.increments), s0, sigma**2, "initialpose",
-                              True)
+                    FixRecord(t, len(self.recording.increments), s0, sigma**2, "initialpose", True)
                 )
         return s0
 
     def on_initial_pose(
         self,
-        stamp: float,
+        stamp_ns: int,
         position_ecef: ArrayLike,
         quaternion: ArrayLike,
         covariance: ArrayLike | None = None,
     ) -> float:
-        """(Re)initialise from a pose in earth; ``covariance`` 6×6 (position block used)."""
+        """(Re)initialise from a pose in earth at ``stamp_ns`` (int ns); ``covariance`` 6×6
+        (position block used)."""
         p = np.asarray(position_ecef, dtype=float).reshape(3)
         s0, _ = self._project_base_link(p)
         var = self._along_variance(covariance, s0, enu=False)
         sig = math.sqrt(var) if var is not None else self.config.initial_sigma
-        return self._initialise(s0, sig, stamp, "initialpose")
+        return self._initialise(s0, sig, stamp_ns, "initialpose")
 
     # ------------------------------------------------------------------ fixes
     def _project_base_link(self, p: NDArray[np.float64]) -> tuple[float, float]:
@@ -559,7 +618,11 @@ class Pipeline:
         return s, dist
 
     def _along_variance(
-        self, covariance: ArrayLike | None, s: float, *, enu: bool,
+        self,
+        covariance: ArrayLike | None,
+        s: float,
+        *,
+        enu: bool,
         point: NDArray[np.float64] | None = None,
     ) -> float | None:
         """Variance along the tangent at s (m²) from a 3×3 covariance or a 6×6 one's position
@@ -582,10 +645,10 @@ class Pipeline:
         v = float(t @ C @ t)
         return v if v > 0.0 else None
 
-    def _s_then(self, stamp: float) -> float:
-        """Estimated s at an earlier ``stamp`` (odometry back from now)."""
+    def _s_then(self, stamp: int) -> float:
+        """Estimated s at an earlier ``stamp`` (ns; odometry back from now)."""
         ts = self._hist_t
-        if not ts or stamp <= 0.0 or stamp >= ts[-1] or stamp < ts[0] - _CLOCK_MISMATCH:
+        if not ts or stamp <= 0 or stamp >= ts[-1] or stamp < ts[0] - _CLOCK_MISMATCH_NS:
             return self.filter.s  # current, future, unknown or another clock's stamp: now
         odo = self._hist_odo
         i = bisect.bisect_right(ts, stamp)
@@ -606,15 +669,26 @@ class Pipeline:
         return FixOutcome.rejected(reason)
 
     def _fix(
-        self, stamp: float, s_obs: float, variance: float, source: str,
+        self,
+        stamp: int,
+        s_obs: float,
+        variance: float,
+        source: str,
         landmark_id: str | None = None,
     ) -> FixOutcome:
         f = self.filter
         out = f.update(s_obs, variance, apply=self.config.fuse)
         if self.recording is not None:
             self.recording.fixes.append(
-                FixRecord(stamp, len(self.recording.increments), s_obs, variance, source,
-                          out.accepted, landmark_id)
+                FixRecord(
+                    stamp,
+                    len(self.recording.increments),
+                    s_obs,
+                    variance,
+                    source,
+                    out.accepted,
+                    landmark_id,
+                )
             )
         d = self.diagnostics
         d.last_innovation, d.last_nis = out.innovation, out.nis
@@ -631,8 +705,9 @@ class Pipeline:
             d.last_fix_reason = out.reason
         return out
 
-    def on_landmark_body(self, stamp: float, point_body: ArrayLike) -> FixOutcome:
-        """A detected target at ``point_body`` (m, base_link frame) at ``stamp`` (s)."""
+    def on_landmark_body(self, stamp_ns: int, point_body: ArrayLike) -> FixOutcome:
+        """A detected target at ``point_body`` (m, base_link frame) at ``stamp_ns`` (int ns)."""
+        stamp = operator.index(stamp_ns)
         if not self.filter.initialised:
             return self._reject("not initialised")
         if self._landmark_s.size == 0:
@@ -648,13 +723,16 @@ class Pipeline:
             )
         s_w = float(np.ravel(self.track.left.closest(w).s)[0])
         s_obs = s_then + (float(self._landmark_s[j]) - s_w) + (self.filter.s - s_then)
-        return self._fix(stamp, s_obs, self.config.landmark_sigma**2, "landmark",
-                         self._landmark_ids[j])
+        return self._fix(
+            stamp, s_obs, self.config.landmark_sigma**2, "landmark", self._landmark_ids[j]
+        )
 
     def on_landmark_earth(
-        self, stamp: float, position_ecef: ArrayLike, covariance: ArrayLike | None = None
+        self, stamp_ns: int, position_ecef: ArrayLike, covariance: ArrayLike | None = None
     ) -> FixOutcome:
-        """An observed base_link position in earth (m); ``covariance`` 3×3 ECEF m² or None."""
+        """An observed base_link position in earth (m) at ``stamp_ns`` (int ns);
+        ``covariance`` 3×3 ECEF m² or None."""
+        stamp = operator.index(stamp_ns)
         p = np.asarray(position_ecef, dtype=float).reshape(3)
         s_p, dist = self._project_base_link(p)
         if dist > self.config.landmark_match_radius:
@@ -669,14 +747,16 @@ class Pipeline:
 
     def on_navsat(
         self,
-        stamp: float,
+        stamp_ns: int,
         lat_deg: float,
         lon_deg: float,
         height_m: float,
         covariance: ArrayLike | None = None,
         valid: bool = True,
     ) -> FixOutcome:
-        """A GNSS fix (WGS84 deg, ellipsoidal m); ``covariance`` 3×3 ENU m² (None: unknown)."""
+        """A GNSS fix (WGS84 deg, ellipsoidal m) at ``stamp_ns`` (int ns); ``covariance`` 3×3
+        ENU m² (None: unknown)."""
+        stamp = operator.index(stamp_ns)
         if not valid:
             return self._reject("invalid GNSS status")
         vals = (lat_deg, lon_deg, height_m)

@@ -160,8 +160,11 @@ def _rotate_diagonal(R: Vec, d: tuple[float, ...], out: Vec) -> None:
     in order: the arithmetic of :meth:`CovarianceBuilder.build`."""
     for i in range(3):
         for j in range(i, 3):
-            v = (R[..., i, 0] * d[0] * R[..., j, 0] + R[..., i, 1] * d[1] * R[..., j, 1]
-                 + R[..., i, 2] * d[2] * R[..., j, 2])  # fmt: skip
+            v = (
+                R[..., i, 0] * d[0] * R[..., j, 0]
+                + R[..., i, 1] * d[1] * R[..., j, 1]
+                + R[..., i, 2] * d[2] * R[..., j, 2]
+            )
             out[..., i, j] = v
             out[..., j, i] = v
 
@@ -530,15 +533,27 @@ def _quaternions(
     b2 = ~b0 & ~b1 & (m11 >= m22)
     q = np.empty((4, len(tr)))
     branches = (  # Shepperd: divide by the largest of 4w, 4x, 4y, 4z
-        (b0, lambda: 1.0 + tr, lambda k: ((m21 - m12) / k, (m02 - m20) / k, (m10 - m01) / k,
-                                          0.25 * k)),
-        (b1, lambda: 1.0 + m00 - m11 - m22, lambda k: (0.25 * k, (m01 + m10) / k,
-                                                       (m02 + m20) / k, (m21 - m12) / k)),
-        (b2, lambda: 1.0 - m00 + m11 - m22, lambda k: ((m01 + m10) / k, 0.25 * k,
-                                                       (m12 + m21) / k, (m02 - m20) / k)),
-        (~(b0 | b1 | b2), lambda: 1.0 - m00 - m11 + m22,
-         lambda k: ((m02 + m20) / k, (m12 + m21) / k, 0.25 * k, (m10 - m01) / k)),
-    )  # fmt: skip
+        (
+            b0,
+            lambda: 1.0 + tr,
+            lambda k: ((m21 - m12) / k, (m02 - m20) / k, (m10 - m01) / k, 0.25 * k),
+        ),
+        (
+            b1,
+            lambda: 1.0 + m00 - m11 - m22,
+            lambda k: (0.25 * k, (m01 + m10) / k, (m02 + m20) / k, (m21 - m12) / k),
+        ),
+        (
+            b2,
+            lambda: 1.0 - m00 + m11 - m22,
+            lambda k: ((m01 + m10) / k, 0.25 * k, (m12 + m21) / k, (m02 - m20) / k),
+        ),
+        (
+            ~(b0 | b1 | b2),
+            lambda: 1.0 - m00 - m11 + m22,
+            lambda k: ((m02 + m20) / k, (m12 + m21) / k, 0.25 * k, (m10 - m01) / k),
+        ),
+    )
     for sel, arg, comps in branches:
         if sel.all():
             q[:] = comps(2.0 * np.sqrt(np.maximum(arg(), 0.0)))
@@ -553,8 +568,15 @@ def _quaternions(
 
 
 def quaternion_from_rows(
-    m00: float, m01: float, m02: float, m10: float, m11: float, m12: float,
-    m20: float, m21: float, m22: float,
+    m00: float,
+    m01: float,
+    m02: float,
+    m10: float,
+    m11: float,
+    m12: float,
+    m20: float,
+    m21: float,
+    m22: float,
 ) -> tuple[float, float, float, float]:
     """Unit quaternion (x, y, z, w), w ≥ 0, of a rotation matrix given row by row."""
     tr = m00 + m11 + m22
@@ -584,7 +606,10 @@ class CovarianceBuilder:
     """
 
     def __init__(
-        self, *, cross_track_sigma: float, orientation_sigma: float | Sequence[float],
+        self,
+        *,
+        cross_track_sigma: float,
+        orientation_sigma: float | Sequence[float],
         base_link_offset: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> None:
         self.ct2 = cross_track_sigma**2
@@ -604,8 +629,11 @@ class CovarianceBuilder:
         if self.has_offset:
             R = np.array(pose[3:12]).reshape(3, 3)
             return pose_covariance(
-                np.array(pose[12:15]), s_variance, cross_track_sigma=math.sqrt(self.ct2),
-                orientation_sigma=self.orientation_sigma, rotation=R,
+                np.array(pose[12:15]),
+                s_variance,
+                cross_track_sigma=math.sqrt(self.ct2),
+                orientation_sigma=self.orientation_sigma,
+                rotation=R,
                 offset_world=R @ self.offset,
             )
         tx, ty, tz = pose[12], pose[13], pose[14]

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 from rosbags.highlevel import AnyReader
 
-from rail_localization import bag_io, inputs, smoothing
+from rail_localization import bag_io, inputs, smoothing, stamps
 from rail_localization.errors import RailLocalizationError
 from rail_localization.pipeline import Pipeline, PipelineConfig, Recording
 from rail_localization.pose import PoseSolver, model_sigmas, pose_covariance
@@ -322,9 +322,9 @@ class _Feeder:
             self.dropped[reason] += 1
         return None
 
-    def _stamp(self, msg: Any, t_ns: int) -> float:
+    def _stamp(self, msg: Any, t_ns: int) -> int:
         st = msg.header.stamp
-        return bag_io.from_time(st) if (st.sec or st.nanosec) else t_ns * 1e-9
+        return t_ns if stamps.is_zero(st) else stamps.of_time(st)
 
     def landmark(self, msg: Any, t_ns: int) -> None:
         pt = np.array([msg.point.x, msg.point.y, msg.point.z], dtype=float)
@@ -456,12 +456,10 @@ def read_raw(path: str | Path, encoder_input: str, *, progress: bool = False,
     return RawBag(p, topics, times, raws, code, index)
 
 
-def _float_stamps(sec: IntArray, nsec: IntArray, t_ns: IntArray) -> tuple[FloatArray, IntArray]:
-    """The live node's float stamps (header stamp, or the receive time where it is zero) and
-    the exact ns of the same choice."""
+def _header_stamps(sec: IntArray, nsec: IntArray, t_ns: IntArray) -> IntArray:
+    """The live node's stamps, int ns: the header stamp, or the receive time where it is 0."""
     has = (sec != 0) | (nsec != 0)
-    stamp = np.where(has, sec.astype(float) + nsec.astype(float) * 1e-9, t_ns.astype(float) * 1e-9)
-    return stamp, np.where(has, sec * 1_000_000_000 + nsec, t_ns)
+    return np.where(has, stamps.join_array(sec, nsec), np.asarray(t_ns, dtype=np.int64))
 
 
 def _count(counter: Counter[str], reason: str, mask: NDArray[np.bool_]) -> None:
@@ -495,7 +493,7 @@ def replay_bag(
         pipeline.initialise(s=settings.initial_track_distance)
     feed = _Feeder(pipeline, settings)
     try:
-        calls, out_stamps, out_ns, encoder_messages = _encoder_calls(raw, settings, feed)
+        calls, encoder_messages = _encoder_calls(raw, settings, feed)
         others = _other_events(raw, feed)
         _run(pipeline, feed, raw, calls, others)
         truth_ns, truth = _truth(raw)
@@ -514,16 +512,10 @@ def replay_bag(
             "usable /fix or /initialpose before the encoder data ended)"
         )
     rec = pipeline.recording.freeze()
-    stamps = np.asarray(rec.stamps, dtype=float)
-    # each increment carries its encoder message's stamp: exact ns from the accepted messages
-    k = np.clip(np.searchsorted(out_stamps, stamps), 0, max(len(out_stamps) - 1, 0))
-    hit = out_stamps[k] == stamps if len(out_stamps) else np.zeros(len(stamps), dtype=bool)
-    stamps_ns = np.rint(stamps * 1e9).astype(np.int64)  # (only if a stamp is not found)
-    stamps_ns[hit] = out_ns[k[hit]]
     return ReplayResult(
         bag=p,
         recording=rec,
-        stamps_ns=stamps_ns.astype(np.int64),
+        stamps_ns=np.asarray(rec.stamps_ns, dtype=np.int64),  # the encoder stamps, exact
         filtered_s=np.asarray(trace.s, dtype=float),
         filtered_sigma=np.sqrt(np.asarray(trace.variance, dtype=float)),
         filtered_speed=np.asarray(trace.speed, dtype=float),
@@ -545,11 +537,9 @@ class _Calls:
     args: list[tuple[Any, ...]]
 
 
-def _encoder_calls(
-    raw: RawBag, settings: Any, feed: _Feeder
-) -> tuple[_Calls, FloatArray, IntArray, int]:
+def _encoder_calls(raw: RawBag, settings: Any, feed: _Feeder) -> tuple[_Calls, int]:
     """Decode the encoder stream and apply the live node's message checks (vectorised);
-    returns the calls, and the float stamps / exact ns of the messages that yield an output."""
+    returns the calls (stamps int ns) and the number of encoder messages."""
     drop = feed.dropped
     if settings.encoder_input == "joint_state":
         k = raw.topic("/joint_states")
@@ -560,7 +550,7 @@ def _encoder_calls(
         reason = js.reason_codes
         drop.update(inputs.count(reason))
         ok = reason == inputs.USABLE
-        stamp, ns = _float_stamps(js.sec, js.nsec, t_ns)
+        stamp = _header_stamps(js.sec, js.nsec, t_ns)
         acc, _ = inputs.stamp_order(stamp, ok)
         _count(drop, inputs.STAMP_BACKWARDS, ok & ~acc)
         idx = np.flatnonzero(acc)
@@ -568,8 +558,8 @@ def _encoder_calls(
         args = list(zip(stamp[idx].tolist(), js.left[idx].tolist(), js.right[idx].tolist(),
                         strict=True))  # fmt: skip
         calls = _Calls(pos, feed.p.on_joint_state, args)
-        return calls, stamp[idx], ns[idx], n
-    orders, arglists, out = [], [], (np.zeros(0), np.zeros(0, dtype=np.int64))
+        return calls, n
+    orders, arglists = [], []
     total = 0
     for wheel, topic in (("left", "/front_left/ticks"), ("right", "/front_right/ticks")):
         k = raw.topic(topic)
@@ -577,20 +567,18 @@ def _encoder_calls(
         ticks = decode_int32(raw.raws[k])
         total += len(ticks)
         t_ns = np.asarray(raw.times[k], dtype=np.int64)
-        stamp = t_ns.astype(float) * 1e-9  # Int32 carries no stamp: the receive time, as live
+        stamp = t_ns  # Int32 carries no stamp: the receive time, as live
         acc, _ = inputs.stamp_order(stamp)
         _count(drop, inputs.STAMP_BACKWARDS, ~acc)
         idx = np.flatnonzero(acc)
         orders.append(np.flatnonzero(raw.order_code == k)[idx])
         arglists.append([(t, wheel, d) for t, d in zip(stamp[idx].tolist(),
                                                        ticks[idx].tolist(), strict=True)])
-        if wheel == "left":
-            out = (stamp[idx], t_ns[idx])
     order = np.concatenate(orders)
     merged = np.argsort(order, kind="stable")
     args_all = arglists[0] + arglists[1]
     calls = _Calls(order[merged], feed.p.on_ticks, [args_all[i] for i in merged])
-    return calls, out[0], out[1], total
+    return calls, total
 
 
 def _other_events(raw: RawBag, feed: _Feeder) -> list[tuple[int, Callable[[Any, int], None],

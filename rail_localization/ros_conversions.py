@@ -19,6 +19,8 @@ from nav_msgs.msg import Odometry
 from numpy.typing import ArrayLike, NDArray
 from std_msgs.msg import Float64
 
+from rail_localization import stamps
+
 LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
           "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
 
@@ -30,6 +32,12 @@ def to_time(t: float) -> Time:
     """Float seconds to a builtin_interfaces/Time (exact to the nanosecond)."""
     sec, nsec = divmod(round(float(t) * 1e9), 1_000_000_000)
     return Time(sec=int(sec), nanosec=int(nsec))
+
+
+def time_from_ns(ns: int) -> Time:
+    """Integer nanoseconds to a builtin_interfaces/Time (exact)."""
+    sec, nsec = stamps.split(ns)
+    return Time(sec=sec, nanosec=nsec)
 
 
 def from_time(stamp: Any) -> float:
@@ -89,7 +97,7 @@ def odometry_msg(
     (default: the speed and rates given a 1σ of 1 % plus a 1 mm/s floor).
     """
     msg = Odometry()
-    msg.header.stamp = to_time(est.stamp)
+    msg.header.stamp = time_from_ns(est.stamp_ns)
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id
     _fill_pose(msg.pose.pose, est)
@@ -116,7 +124,7 @@ def _fill_pose(pose: Any, est: Any) -> None:
 def pose_stamped_msg(est: Any, *, frame_id: str) -> PoseStamped:
     """geometry_msgs/PoseStamped of a PoseEstimate (pose of base_link in ``frame_id``)."""
     msg = PoseStamped()
-    msg.header.stamp = to_time(est.stamp)
+    msg.header.stamp = time_from_ns(est.stamp_ns)
     msg.header.frame_id = frame_id
     _fill_pose(msg.pose, est)
     return msg

@@ -74,7 +74,7 @@ def test_scale_error_is_estimated_and_error_after_last_fix_shrinks():
     # the error after the last fix stays within the filter's own 3σ
     assert err_fused < 3 * np.sqrt(f.s_variance)
     # variance grows between fixes and drops at them
-    assert np.all(np.diff(var[last + 1:]) > 0)
+    assert np.all(np.diff(var[last + 1 :]) > 0)
     assert var[last] < var[last - 1]
 
 

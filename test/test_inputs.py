@@ -20,8 +20,7 @@ from rail_localization.track import write_track
 nan, inf = math.nan, math.inf
 
 
-def _check_scalars_equal_array(fn: Any, rows: list[tuple[Any, ...]],
-                               expected: list[str]) -> None:
+def _check_scalars_equal_array(fn: Any, rows: list[tuple[Any, ...]], expected: list[str]) -> None:
     """fn on each message alone (scalars) and on all of them at once (arrays) agree."""
     one = [inputs.first(fn(*r)) for r in rows]
     assert one == [e or None for e in expected]
@@ -35,14 +34,20 @@ def _check_scalars_equal_array(fn: Any, rows: list[tuple[Any, ...]],
 def test_joint_state_reasons_in_order():
     rows = [
         (2, 2, True, 0.1, 0.2),
-        (2, 1, True, nan, 0.2),   # mismatched lengths first, whatever else is wrong
+        (2, 1, True, nan, 0.2),  # mismatched lengths first, whatever else is wrong
         (3, 3, False, nan, nan),  # missing joint before non-finite
         (2, 2, True, 0.1, -inf),
         (2, 2, True, nan, 0.0),
         (0, 0, False, nan, nan),
     ]
-    expected = ["", inputs.MISMATCHED_LENGTHS, inputs.MISSING_JOINT, inputs.NON_FINITE,
-                inputs.NON_FINITE, inputs.MISSING_JOINT]
+    expected = [
+        "",
+        inputs.MISMATCHED_LENGTHS,
+        inputs.MISSING_JOINT,
+        inputs.NON_FINITE,
+        inputs.NON_FINITE,
+        inputs.MISSING_JOINT,
+    ]
     _check_scalars_equal_array(inputs.joint_state_reasons, rows, expected)
     # a constant column broadcasts against arrays
     r = inputs.joint_state_reasons(2, 2, True, np.array([0.0, nan]), np.array([1.0, 1.0]))
@@ -56,7 +61,9 @@ def test_codes_name_the_reasons():
     assert inputs.names(codes).tolist() == [n for n in inputs.REASONS for _ in range(2)]
     assert inputs.count(codes) == Counter({n: 2 for n in inputs.REASONS[1:]})
     assert [inputs.first(np.int8(k)) for k in range(len(inputs.REASONS))] == [
-        None, *inputs.REASONS[1:]]
+        None,
+        *inputs.REASONS[1:],
+    ]
 
 
 def test_joint_indices_by_name():
@@ -67,24 +74,28 @@ def test_joint_indices_by_name():
 
 def test_stamp_order_scalar_sequence_equals_array():
     rng = np.random.default_rng(3)
-    stamps = np.round(np.cumsum(rng.normal(0.01, 0.02, 400)), 2)  # backwards steps, ties
+    # ns at today's epoch, backwards steps and ties (10 ms grid)
+    steps = np.round(rng.normal(0.01, 0.02, 400), 2)
+    stamps = 1_750_000_000_000_000_000 + np.cumsum(np.rint(steps * 1e9).astype(np.int64))
     ok = rng.random(400) > 0.2
-    last, seq = -math.inf, []
+    last, seq = inputs.NO_STAMP, []
     for t, g in zip(stamps, ok, strict=True):
-        a, last = inputs.stamp_order(float(t), bool(g), last=last)
+        a, last = inputs.stamp_order(int(t), bool(g), last=last)
         seq.append(bool(a))
     acc, last_all = inputs.stamp_order(stamps, ok)
     assert acc.tolist() == seq
-    assert last_all == last == np.max(stamps[ok])
+    assert last_all == last == int(np.max(stamps[ok]))
+    assert isinstance(last_all, int)
     # the rule itself: accepted = ok and not before any earlier accepted stamp
     for i in np.flatnonzero(acc):
         earlier = stamps[:i][acc[:i]]
         assert not np.any(stamps[i] < earlier)
     assert np.any(ok & ~acc) and np.any(acc[1:] & (np.diff(stamps) == 0)[:] & acc[:-1])
-    # a state carried in from before, and equal stamps passing
-    acc, new_last = inputs.stamp_order(np.array([1.0, 2.0, 2.0, 1.5, 3.0]), last=2.0)
-    assert acc.tolist() == [False, True, True, False, True] and new_last == 3.0
-    assert inputs.stamp_order(np.zeros(0))[1] == -math.inf
+    # a state carried in from before, equal stamps passing, 1 ns differences exact
+    t0 = 1_750_000_000_005_000_000
+    acc, new_last = inputs.stamp_order(np.array([t0 - 1, t0, t0, t0 - 1, t0 + 1]), last=t0)
+    assert acc.tolist() == [False, True, True, False, True] and new_last == t0 + 1
+    assert inputs.stamp_order(np.zeros(0, dtype=np.int64))[1] == inputs.NO_STAMP
 
 
 def test_navsat_reasons_in_order():
@@ -99,11 +110,18 @@ def test_navsat_reasons_in_order():
         (1, 48.0, inf, 500.0, 0, good_cov),
         (2, 48.0, 11.0, nan, 0, good_cov),
         (0, 48.0, 11.0, 500.0, 2, bad_cov),
-        (0, 48.0, 11.0, 500.0, 0, bad_cov),   # covariance ignored when its type is unknown
+        (0, 48.0, 11.0, 500.0, 0, bad_cov),  # covariance ignored when its type is unknown
     ]
-    expected = ["", inputs.NAVSAT_NO_FIX, inputs.NAVSAT_STATUS_UNKNOWN,
-                inputs.NAVSAT_STATUS_UNKNOWN, inputs.NON_FINITE, inputs.NON_FINITE,
-                inputs.NON_FINITE, ""]
+    expected = [
+        "",
+        inputs.NAVSAT_NO_FIX,
+        inputs.NAVSAT_STATUS_UNKNOWN,
+        inputs.NAVSAT_STATUS_UNKNOWN,
+        inputs.NON_FINITE,
+        inputs.NON_FINITE,
+        inputs.NON_FINITE,
+        "",
+    ]
     _check_scalars_equal_array(inputs.navsat_reasons, rows, expected)
     assert inputs.first(inputs.navsat_reasons(0, 1.0, 2.0, 3.0)) is None
 
@@ -116,8 +134,8 @@ def test_initial_pose_reasons_in_order():
     p = np.array([1.0, 2.0, 3.0])
     rows = [
         ("earth", p, q, cov),
-        ("", p, q, cov),                                 # no frame: taken as earth
-        ("map", p * nan, q, cov),                        # wrong frame first
+        ("", p, q, cov),  # no frame: taken as earth
+        ("map", p * nan, q, cov),  # wrong frame first
         ("earth", np.array([1.0, inf, 3.0]), q, cov),
         ("earth", p, np.array([0.0, nan, 0.0, 1.0]), cov),
         ("earth", p, q, nan_cov),
@@ -125,9 +143,17 @@ def test_initial_pose_reasons_in_order():
         ("earth", p, np.full(4, 1e-7), cov),
         ("earth", p, np.array([0.0, 0.0, 2.0, 0.0]), cov),  # not unit: normalised later
     ]
-    expected = ["", "", inputs.INITIALPOSE_WRONG_FRAME, inputs.NON_FINITE, inputs.NON_FINITE,
-                inputs.NON_FINITE, inputs.INITIALPOSE_BAD_QUATERNION,
-                inputs.INITIALPOSE_BAD_QUATERNION, ""]
+    expected = [
+        "",
+        "",
+        inputs.INITIALPOSE_WRONG_FRAME,
+        inputs.NON_FINITE,
+        inputs.NON_FINITE,
+        inputs.NON_FINITE,
+        inputs.INITIALPOSE_BAD_QUATERNION,
+        inputs.INITIALPOSE_BAD_QUATERNION,
+        "",
+    ]
 
     def fn(frame_id: Any, position: Any, quaternion: Any, covariance: Any) -> Any:
         return inputs.initial_pose_reasons(frame_id, "earth", position, quaternion, covariance)
@@ -138,9 +164,15 @@ def test_initial_pose_reasons_in_order():
 def test_landmark_reasons_and_routing():
     pts = np.array([[1.0, 2.0, 3.0], [nan, 0.0, 0.0], [0.0, 0.0, -inf]])
     assert inputs.names(inputs.landmark_reasons(pts)).tolist() == [
-        "", inputs.NON_FINITE, inputs.NON_FINITE]
+        "",
+        inputs.NON_FINITE,
+        inputs.NON_FINITE,
+    ]
     assert [inputs.first(inputs.landmark_reasons(p)) for p in pts] == [
-        None, inputs.NON_FINITE, inputs.NON_FINITE]
+        None,
+        inputs.NON_FINITE,
+        inputs.NON_FINITE,
+    ]
     frames = np.array(["earth", "base_link", "", "earth_x"])
     assert inputs.landmark_in_earth(frames, "earth").tolist() == [True, False, False, False]
     assert bool(inputs.landmark_in_earth("earth", "earth"))
@@ -151,17 +183,17 @@ def test_landmark_reasons_and_routing():
 
 L, R = "front_left_wheel_joint", "front_right_wheel_joint"
 JOINT_STATES: list[tuple[float, list[str], list[float]]] = [
-    (10.00, [L, R], [0.0, 0.0]),           # the template of replay's fast path
-    (10.01, [L, R], [nan, 0.1]),           # same layout: read by the fast path
+    (10.00, [L, R], [0.0, 0.0]),  # the template of replay's fast path
+    (10.01, [L, R], [nan, 0.1]),  # same layout: read by the fast path
     (10.02, [L, R], [0.2, inf]),
-    (10.03, [R, L], [0.3, 0.3]),           # other layout: rosbags-deserialised
+    (10.03, [R, L], [0.3, 0.3]),  # other layout: rosbags-deserialised
     (10.04, ["a", "b"], [0.4, 0.4]),
     (10.05, [L, R], [0.5]),
-    (9.00, [L, R], [0.6, 0.6]),            # backwards
+    (9.00, [L, R], [0.6, 0.6]),  # backwards
     (10.05, [L, "x", R], [0.7, 1.0, 0.7]),
-    (10.05, [L, R], [0.8, 0.8]),           # equal stamp: passes
-    (10.04, [R, L], [0.9, 0.9]),           # backwards again
-    (10.01, [L, R], [nan, 1.0]),           # backwards but non-finite first
+    (10.05, [L, R], [0.8, 0.8]),  # equal stamp: passes
+    (10.04, [R, L], [0.9, 0.9]),  # backwards again
+    (10.01, [L, R], [nan, 1.0]),  # backwards but non-finite first
     (10.06, [L, R], [1.1, 1.1]),
 ]
 
@@ -180,11 +212,20 @@ def _navsats() -> list[dict[str, Any]]:
     ]
 
 
-LANDMARKS = [("earth", [1.0, 2.0, 3.0]), ("base_link", [4.0, 1.0, 0.0]), ("lidar", [nan, 0, 0]),
-             ("", [1.0, 0.0, 0.5]), ("earth", [0.0, inf, 0.0])]
-POSES = [("earth", [1.0, 2.0, 3.0], [0, 0, 0, 2.0]), ("map", [1.0, 2.0, 3.0], [0, 0, 0, 1.0]),
-         ("", [nan, 2.0, 3.0], [0, 0, 0, 1.0]), ("earth", [1.0, 2.0, 3.0], [0, 0, 0, 0]),
-         ("", [1.0, 2.0, 3.0], [0, 0.6, 0, 0.8])]
+LANDMARKS = [
+    ("earth", [1.0, 2.0, 3.0]),
+    ("base_link", [4.0, 1.0, 0.0]),
+    ("lidar", [nan, 0, 0]),
+    ("", [1.0, 0.0, 0.5]),
+    ("earth", [0.0, inf, 0.0]),
+]
+POSES = [
+    ("earth", [1.0, 2.0, 3.0], [0, 0, 0, 2.0]),
+    ("map", [1.0, 2.0, 3.0], [0, 0, 0, 1.0]),
+    ("", [nan, 2.0, 3.0], [0, 0, 0, 1.0]),
+    ("earth", [1.0, 2.0, 3.0], [0, 0, 0, 0]),
+    ("", [1.0, 2.0, 3.0], [0, 0.6, 0, 0.8]),
+]
 
 
 class Recorder:
@@ -238,8 +279,9 @@ def node(line: dict[str, Any]) -> Iterator[Any]:
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
-    n = LocalizerNode(context=ctx, parameter_overrides=[
-        Parameter(k, value=v) for k, v in line["values"].items()])
+    n = LocalizerNode(
+        context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in line["values"].items()]
+    )
     yield n
     n.destroy_node()
     rclpy.try_shutdown(context=ctx)
@@ -282,11 +324,12 @@ def test_joint_states_live_equals_replay(node, line):
     live_reasons, live_calls = _live(node, node._on_joint_state, msgs)
 
     n = len(raws)
-    raw = replay.RawBag(Path("mem"), ["/joint_states"], [[int(1e9)] * n], [raws],
-                        np.zeros(n, np.int8), np.arange(n))
+    raw = replay.RawBag(
+        Path("mem"), ["/joint_states"], [[int(1e9)] * n], [raws], np.zeros(n, np.int8), np.arange(n)
+    )
     rec = Recorder()
     feed = replay._Feeder(rec, line["settings"])
-    calls, _, _, count = replay._encoder_calls(raw, line["settings"], feed)
+    calls, count = replay._encoder_calls(raw, line["settings"], feed)
     assert count == n
     replay_calls = [("on_joint_state", *_plain(a)) for a in calls.args]
     assert replay_calls == live_calls
@@ -298,20 +341,37 @@ def test_joint_states_live_equals_replay(node, line):
     per_msg = [r or None for r in js.reason.tolist()]
     per_msg = [r if r or i in passed else inputs.STAMP_BACKWARDS for i, r in enumerate(per_msg)]
     assert per_msg == live_reasons
-    assert live_reasons == [None, "non_finite", "non_finite", None, "joint_state_missing_joint",
-                            "joint_state_mismatched_lengths", "stamp_backwards", None, None,
-                            "stamp_backwards", "non_finite", None]
+    assert live_reasons == [
+        None,
+        "non_finite",
+        "non_finite",
+        None,
+        "joint_state_missing_joint",
+        "joint_state_mismatched_lengths",
+        "stamp_backwards",
+        None,
+        None,
+        "stamp_backwards",
+        "non_finite",
+        None,
+    ]
 
 
 def _navsat_pair(d: dict[str, Any]) -> tuple[Any, Any]:
     from sensor_msgs.msg import NavSatFix
 
-    m = NavSatFix(latitude=d["lat"], longitude=d["lon"], altitude=d["alt"],
-                  position_covariance=d["cov"], position_covariance_type=d["ctype"])
+    m = NavSatFix(
+        latitude=d["lat"],
+        longitude=d["lon"],
+        altitude=d["alt"],
+        position_covariance=d["cov"],
+        position_covariance_type=d["ctype"],
+    )
     m.status.status = d["status"]
     m.header.stamp = _time(5.0)
-    b = bag_io.navsat_msg(stamp=5.0, latitude=d["lat"], longitude=d["lon"],
-                          altitude=d["alt"], status=d["status"])
+    b = bag_io.navsat_msg(
+        stamp=5.0, latitude=d["lat"], longitude=d["lon"], altitude=d["alt"], status=d["status"]
+    )
     b.position_covariance = np.asarray(d["cov"], dtype=float)
     b.position_covariance_type = d["ctype"]
     return m, b
@@ -334,8 +394,10 @@ def _pose_pair(frame: str, p: list[float], q: list[float]) -> tuple[Any, Any]:
     pp, qq = m.pose.pose.position, m.pose.pose.orientation
     pp.x, pp.y, pp.z = (float(v) for v in p)
     qq.x, qq.y, qq.z, qq.w = (float(v) for v in q)
-    b = bag_io.TYPESTORE.deserialize_cdr(bytes(bag_io.TYPESTORE.serialize_cdr(
-        _ros_to_rosbags_pose(frame, p, q), replay.POSE_COV)), replay.POSE_COV)
+    b = bag_io.TYPESTORE.deserialize_cdr(
+        bytes(bag_io.TYPESTORE.serialize_cdr(_ros_to_rosbags_pose(frame, p, q), replay.POSE_COV)),
+        replay.POSE_COV,
+    )
     return m, b
 
 
@@ -344,10 +406,13 @@ def _ros_to_rosbags_pose(frame: str, p: list[float], q: list[float]) -> Any:
     pose = T["geometry_msgs/msg/Pose"](
         position=T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
         orientation=T["geometry_msgs/msg/Quaternion"](
-            x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
+            x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+        ),
+    )
     return T[replay.POSE_COV](
         header=bag_io.header(7.0, frame),
-        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)))
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+    )
 
 
 @pytest.mark.parametrize("kind", ["navsat", "landmark", "initial_pose"])
@@ -373,8 +438,11 @@ def test_fixes_live_equal_replay(node, line, kind):
     assert rec.calls == live_calls
     assert any(r is None for r in live_reasons) and any(live_reasons)
     if kind == "landmark":  # earth vs body routing
-        assert [c[0] for c in live_calls] == ["on_landmark_earth", "on_landmark_body",
-                                              "on_landmark_body"]
+        assert [c[0] for c in live_calls] == [
+            "on_landmark_earth",
+            "on_landmark_body",
+            "on_landmark_body",
+        ]
 
 
 def test_pose_with_covariance_arrays_reads_rclpy_and_rosbags_messages_alike() -> None:
@@ -390,12 +458,15 @@ def test_pose_with_covariance_arrays_reads_rclpy_and_rosbags_messages_alike() ->
     T = TYPESTORE.types
     bag = T["geometry_msgs/msg/PoseWithCovarianceStamped"](
         header=T["std_msgs/msg/Header"](
-            stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="earth"),
+            stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="earth"
+        ),
         pose=T["geometry_msgs/msg/PoseWithCovariance"](
             pose=T["geometry_msgs/msg/Pose"](
                 position=T["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0),
-                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.6, w=0.8)),
-            covariance=np.array(cov)),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.6, w=0.8),
+            ),
+            covariance=np.array(cov),
+        ),
     )
     for msg in (live, bag):
         pos, quat, c = inputs.pose_with_covariance_arrays(msg)

@@ -27,11 +27,12 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState, NavSatFix, NavSatStatus
 from std_msgs.msg import Float64, Int32
 
+from rail_localization import stamps
 from rail_localization.geodesy import ecef_to_lla, enu_basis, lla_to_ecef
 from rail_localization.nodes.localizer import LocalizerNode
 from rail_localization.params import settings_from_values
 from rail_localization.pipeline import Pipeline
-from rail_localization.ros_conversions import diagnostics_values, from_time
+from rail_localization.ros_conversions import diagnostics_values
 from rail_localization.track import load_track, write_track
 
 RADIUS = 150.0  # m, left rail
@@ -198,14 +199,15 @@ def test_drive_along_helix_matches_core_pipeline(make, track_file: Path) -> None
     h = make(initial_track_distance=s0)
     ref = _reference(track_file, h.params)
     track = load_track(track_file)
-    t = 1000.0 + np.arange(120) * 0.02
+    t = 1_750_000_000.005 + np.arange(120) * 0.02  # today's epoch: float s are ~240 ns coarse
     travel = 2.0 * (t - t[0]) + 0.3 * np.sin(t - t[0])  # m along the left rail, speeds ~2 m/s
     left = travel / WHEEL_RADIUS
     right = travel * RIGHT_RATE / WHEEL_RADIUS
     expected = []
     for k in range(len(t)):
         h.pub_js.publish(h.joint_state(float(t[k]), float(left[k]), float(right[k])))
-        est = ref.on_joint_state(float(t[k]), float(left[k]), float(right[k]))
+        est = ref.on_joint_state(stamps.of_time(_time(float(t[k]))), float(left[k]),
+                                 float(right[k]))
         if est is not None:
             expected.append(est)
             n = len(expected)
@@ -218,7 +220,7 @@ def test_drive_along_helix_matches_core_pipeline(make, track_file: Path) -> None
     for est, odom, pose, s in zip(expected, h.odom, h.pose, h.s, strict=True):
         assert odom.header.frame_id == "earth" and odom.child_frame_id == "base_link"
         assert pose.header.frame_id == "earth"
-        assert from_time(odom.header.stamp) == pytest.approx(est.stamp, abs=1e-9)
+        assert stamps.of_time(odom.header.stamp) == est.stamp_ns  # exactly the input stamp
         assert odom.header.stamp == pose.header.stamp
         p = odom.pose.pose.position
         np.testing.assert_allclose([p.x, p.y, p.z], est.position, rtol=0, atol=1e-6)
@@ -243,10 +245,10 @@ def test_drive_along_helix_matches_core_pipeline(make, track_file: Path) -> None
 
 def test_ticks_input_publishes_on_left_ticks(make, track_file: Path) -> None:
     h = make(initial_track_distance=20.0, encoder_input="ticks", ticks_per_revolution=16000)
-    calls: list[tuple[float, str, int]] = []
+    calls: list[tuple[int, str, int]] = []
     on_ticks = h.node.pipeline.on_ticks
 
-    def recording(stamp: float, wheel: str, ticks: int) -> Any:
+    def recording(stamp: int, wheel: str, ticks: int) -> Any:
         calls.append((stamp, wheel, ticks))
         return on_ticks(stamp, wheel, ticks)
 

@@ -18,6 +18,9 @@ from rail_localization.odometry import (
     unwrap_int32,
     unwrap_ticks,
 )
+from rail_localization.stamps import from_seconds
+
+MS = 1_000_000  # ns
 
 R = 0.1
 TPR = 16000
@@ -36,7 +39,7 @@ def ticks_decoder() -> WheelDecoder:
 def feed(dec: WheelDecoder, stamps, raws) -> tuple[float, list[StepStatus]]:
     total, statuses = 0.0, []
     for t, r in zip(stamps, raws, strict=True):
-        d, _, st = dec.update(float(t), r)
+        d, _, st = dec.update(from_seconds(float(t)), r)
         total += d
         statuses.append(st)
     return total, statuses
@@ -100,13 +103,35 @@ def test_step_glitch_rebaselines():
 
 def test_angle_decoder_and_stale_stamp():
     dec = WheelDecoder(radius=0.2, max_speed=15.0, margin=0.01)
-    assert dec.update(0.0, 1.0)[2] is StepStatus.FIRST
-    d, dt, st = dec.update(0.1, 1.5)
-    assert (d, dt, st) == (pytest.approx(0.1), pytest.approx(0.1), StepStatus.OK)
-    assert dec.update(0.05, 1.6)[2] is StepStatus.STALE  # stamp went back: ignored
-    d, _, st = dec.update(0.2, 1.0)  # reversing
+    assert dec.update(0, 1.0)[2] is StepStatus.FIRST
+    d, dt, st = dec.update(100 * MS, 1.5)
+    assert (d, dt, st) == (pytest.approx(0.1), 0.1, StepStatus.OK)
+    assert dec.update(50 * MS, 1.6)[2] is StepStatus.STALE  # stamp went back: ignored
+    d, _, st = dec.update(200 * MS, 1.0)  # reversing
     assert st is StepStatus.OK and d == pytest.approx(-0.1)
-    assert dec.update(0.3, 50.0)[2] is StepStatus.GLITCH  # 9.8 m in 0.1 s > 1.5 m allowed
+    assert dec.update(300 * MS, 50.0)[2] is StepStatus.GLITCH  # 9.8 m in 0.1 s > 1.5 m allowed
+
+
+def test_dt_is_exact_from_integer_stamps_at_todays_epoch():
+    """Δt comes from the integer difference: 1 ms at 1.75e18 ns is exactly 1e-3 s (a float of
+    seconds there has ~240 ns steps)."""
+    dec = WheelDecoder(radius=0.1, max_speed=15.0, margin=0.01)
+    t0 = 1_750_000_000_005_000_000
+    dec.update(t0, 0.0)
+    _, dt, st = dec.update(t0 + MS, 0.001)
+    assert st is StepStatus.OK and dt == 0.001
+    assert dec.stamp_ns == t0 + MS
+
+
+def test_rebase_keeps_the_motion_across_a_new_time_base():
+    dec = WheelDecoder(radius=0.1, max_speed=15.0, margin=0.01)
+    for k in range(50):
+        dec.update(k * 10 * MS, 0.2 * k)  # 2 m/s at 100 Hz
+    new_base = 5 * MS  # the clock restarted near zero
+    dec.rebase(new_base, steps=3)
+    d, dt, st = dec.update(new_base, 0.2 * 52)
+    assert st is StepStatus.OK and d == pytest.approx(0.06)
+    assert dt == pytest.approx(0.03, rel=0.05)  # three typical intervals
 
 
 def test_combiner_averages_and_detects_slip():
@@ -120,8 +145,9 @@ def test_combiner_averages_and_detects_slip():
     right_slip = right.copy()
     right_slip[slipping] *= 1.3  # right wheel spins 30 % faster
     comb = TwoWheelCombiner(slip_threshold=0.01, quantisation=2 * q)
-    out, flags = zip(*(comb.combine(a, b, dt) for a, b in zip(left, right_slip, strict=True)),
-                     strict=True)
+    out, flags = zip(
+        *(comb.combine(a, b, dt) for a, b in zip(left, right_slip, strict=True)), strict=True
+    )
     out_a, flags_a = np.array(out), np.array(flags)
     assert flags_a[slipping].all() and not flags_a[:300].any() and not flags_a[600:].any()
     err_left_only = abs(left.sum() - truth.sum())
@@ -136,8 +162,15 @@ def test_combiner_averages_and_detects_slip():
 
 def test_dead_reckon_clamps_and_matches_step():
     rng = np.random.default_rng(7)
-    d = np.concatenate([np.full(300, 0.5), rng.normal(0, 0.3, 200), np.full(600, -0.5),
-                        rng.normal(0, 0.3, 100), np.full(100, 0.25)])
+    d = np.concatenate(
+        [
+            np.full(300, 0.5),
+            rng.normal(0, 0.3, 200),
+            np.full(600, -0.5),
+            rng.normal(0, 0.3, 100),
+            np.full(100, 0.25),
+        ]
+    )
     s, at_end = dead_reckon(10.0, d, 100.0, s_min=1.0)
     ref, ref_end, x = [], [], 10.0
     for inc in d:
@@ -160,8 +193,8 @@ def test_dead_reckon_clamps_and_matches_step():
 
 def test_non_finite_sample_is_ignored():
     dec = WheelDecoder(radius=0.1, max_speed=15.0, margin=0.01)
-    dec.update(0.0, 0.0)
-    assert dec.update(0.1, math.nan)[2] is StepStatus.INVALID
-    assert dec.update(math.inf, 1.0)[2] is StepStatus.INVALID
-    d, _, st = dec.update(0.2, 1.0)
+    dec.update(0, 0.0)
+    assert dec.update(100 * MS, math.nan)[2] is StepStatus.INVALID
+    assert dec.update(150 * MS, math.inf)[2] is StepStatus.INVALID
+    d, _, st = dec.update(200 * MS, 1.0)
     assert st is StepStatus.OK and d == pytest.approx(0.1)

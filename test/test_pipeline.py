@@ -13,6 +13,7 @@ from test_pose import CURVES, FRAME, GAUGE, WHEELBASE, angle_between, assert_psd
 from rail_localization.geodesy import ecef_to_lla
 from rail_localization.odometry import dead_reckon
 from rail_localization.pipeline import Pipeline, PipelineConfig, Recording
+from rail_localization.stamps import from_seconds as ns
 from rail_localization.track import Landmark, TrackModel, track_from_points
 
 R_WHEEL = 0.1
@@ -58,14 +59,15 @@ def test_drive_out_and_back_matches_truth(name):
     rlen = right_length(curve)
     t, s_true = out_and_back(20.0, 220.0, 60.0, 0.02)  # paper-like: 220 m out and back
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL, wheelbase=WHEELBASE))
-    assert pl.on_joint_state(0.0, 0.0, 0.0) is None  # not initialised yet
+    assert pl.on_joint_state(ns(0.0), 0.0, 0.0) is None  # not initialised yet
     assert pl.initialise(s=20.0, sigma=0.0) == 20.0
     worst_s = worst_p = worst_a = 0.0
     sig = []
     r0 = float(rlen(20.0))
     for k in range(1, len(t)):
-        est = pl.on_joint_state(t[k], (s_true[k] - 20.0) / R_WHEEL,
-                                (float(rlen(s_true[k])) - r0) / R_WHEEL)
+        est = pl.on_joint_state(
+            ns(t[k]), (s_true[k] - 20.0) / R_WHEEL, (float(rlen(s_true[k])) - r0) / R_WHEEL
+        )
         assert est is not None and not est.slip and not est.at_end
         sig.append(est.s_sigma)
         worst_s = max(worst_s, abs(est.s - s_true[k]))
@@ -112,17 +114,17 @@ def test_ticks_wrap_glitch_reset_and_right_lag(helix):
         lr = to_int32(int(left_n[k]) - offset) if k >= reset_at else left_raw[k]
         # right arrives after the left on even steps, before it on odd steps
         if k % 2:
-            pl.on_ticks(t[k], "right", right_raw[k])
-            est = pl.on_ticks(t[k], "left", lr)
+            pl.on_ticks(ns(t[k]), "right", right_raw[k])
+            est = pl.on_ticks(ns(t[k]), "left", lr)
         else:
-            est = pl.on_ticks(t[k], "left", lr)
-            pl.on_ticks(t[k], "right", right_raw[k])
+            est = pl.on_ticks(ns(t[k]), "left", lr)
+            pl.on_ticks(ns(t[k]), "right", right_raw[k])
         assert est is not None
     d = pl.diagnostics
     assert d.glitches == 1 and d.resets == 1
     assert d.slip_events == 0
     assert abs(est.s - s_true[-1]) < 0.01  # 100 m through a wrap, a glitch and a reset
-    assert pl.on_ticks(30.0, "middle", 5) is None
+    assert pl.on_ticks(ns(30.0), "middle", 5) is None
     assert d.rejected_messages["unknown wheel"] == 1
 
 
@@ -169,8 +171,7 @@ def feed_ticks(track, events):
     cfg = PipelineConfig(wheel_radius=R_WHEEL, ticks_per_revolution=TPR_4096)
     pl = Pipeline(track, cfg)
     pl.initialise(s=30.0, sigma=0.01)
-    out = [(st, est) for st, w, raw in events
-           if (est := pl.on_ticks(st, w, raw)) is not None]
+    out = [(st, est) for st, w, raw in events if (est := pl.on_ticks(ns(st), w, raw)) is not None]
     return pl, out
 
 
@@ -219,7 +220,7 @@ def test_one_wheel_slipping(helix, slipping):
     la, ra = np.cumsum(ld) / R_WHEEL, np.cumsum(rd) / R_WHEEL
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL))
     pl.initialise(s=10.0, sigma=0.01)
-    flags = [pl.on_joint_state(t[k], la[k], ra[k]).slip for k in range(len(t))]
+    flags = [pl.on_joint_state(ns(t[k]), la[k], ra[k]).slip for k in range(len(t))]
     assert np.array(flags)[slip].mean() > 0.95 and not np.array(flags)[~slip].any()
     assert pl.diagnostics.slip_events == 1
     assert abs(pl.s - s_true[-1]) < 1e-4  # the other wheel (exact here) carried the distance
@@ -236,23 +237,26 @@ def fuse_run(helix, *, fuse: bool, extra_fix=None):
     ra = (rlen(s_true) - rlen(30.0)) / true_r
     cfg = PipelineConfig(wheel_radius=R_WHEEL, fuse=fuse)
     pl = Pipeline(track, cfg, record=True)
-    pl.initialise(s=30.0, sigma=0.02, stamp=0.0)
+    pl.initialise(s=30.0, sigma=0.02, stamp_ns=0)
     lm_pos = np.array([lm.position for lm in track.landmarks])
     # each landmark is detected once, when the trolley passes 0.5 m before it (no fixes in
     # the last ~70 m)
-    detect = {int(np.searchsorted(s_true, s_lm - 0.5)): j
-              for j, s_lm in enumerate(track.landmark_s) if s_lm < 390.0}
+    detect = {
+        int(np.searchsorted(s_true, s_lm - 0.5)): j
+        for j, s_lm in enumerate(track.landmark_s)
+        if s_lm < 390.0
+    }
     sig, outcomes = [], []
     last_fix_s = None
     for k in range(len(t)):
-        est = pl.on_joint_state(t[k], la[k], ra[k])
+        est = pl.on_joint_state(ns(t[k]), la[k], ra[k])
         sig.append(est.s_sigma)
         if k % 10 == 0:
             assert_psd(est.covariance)
         if k in detect:
             j = detect[k]
             p, R = truth(curve, float(s_true[k]))
-            outcomes.append(pl.on_landmark_body(t[k], R.T @ (lm_pos[j] - p)))
+            outcomes.append(pl.on_landmark_body(ns(t[k]), R.T @ (lm_pos[j] - p)))
             last_fix_s = s_true[k]
         if extra_fix is not None and k == extra_fix[0]:
             outcomes.append(extra_fix[1](pl, s_true[k], t[k]))
@@ -271,9 +275,12 @@ def test_fusion_estimates_scale_and_beats_dead_reckoning(helix):
     assert not any(o.accepted for o in out_dr)  # fuse=False: offered, never applied
     assert "fusion disabled" in out_dr[0].reason
     # s_sigma: shrinks at each fix, grows between them
-    drops = np.flatnonzero(np.diff(sig) < 0)
+    step = np.diff(sig)
+    drops = np.flatnonzero(step < 0)
     assert len(drops) == len(outcomes)
-    assert np.all(np.diff(sig)[np.diff(sig) >= 0] >= 0)
+    # every other update (the trolley moves on each) grows σ: no step is flat or a drop
+    # without a fix
+    assert np.count_nonzero(step <= 0) == len(outcomes)
     d = pl.diagnostics
     assert d.fixes_accepted == len(outcomes) and d.fixes_rejected == 0
     # the recording holds what the offline methods need, and replays to the online DR
@@ -294,7 +301,7 @@ def test_fix_10m_off_is_rejected(helix):
     _curve, track, _ = helix
 
     def bad_fix(pl, s, stamp):
-        return pl.on_landmark_earth(stamp, track.position(s + 10.0))
+        return pl.on_landmark_earth(ns(stamp), track.position(s + 10.0))
 
     pl, s_true, _, outcomes, _ = fuse_run(helix, fuse=True, extra_fix=(5000, bad_fix))
     bad = [o for o in outcomes if not o.accepted]
@@ -308,21 +315,22 @@ def test_fix_10m_off_is_rejected(helix):
 def test_delayed_and_unmatched_landmarks(helix):
     curve, track, rlen = helix
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL))
-    assert not pl.on_landmark_body(0.0, [1.0, 2.0, 0.0]).accepted  # not initialised
+    assert not pl.on_landmark_body(ns(0.0), [1.0, 2.0, 0.0]).accepted  # not initialised
     pl.initialise(s=35.0, sigma=0.05)
     t = np.arange(0.0, 6.0, 0.01)
     s_true = 35.0 + 5.0 * t
     for k in range(len(t)):
-        pl.on_joint_state(t[k], (s_true[k] - 35.0) / R_WHEEL,
-                          (rlen(s_true[k]) - rlen(35.0)) / R_WHEEL)
+        pl.on_joint_state(
+            ns(t[k]), (s_true[k] - 35.0) / R_WHEEL, (rlen(s_true[k]) - rlen(35.0)) / R_WHEEL
+        )
     # a detection of T0 (s = 40 m) made at t = 0.9 s (s = 39.5 m), delivered now
     lm = track.landmarks[0]
     p, R = truth(curve, 39.5)
-    out = pl.on_landmark_body(0.9, R.T @ (lm.position - p))
+    out = pl.on_landmark_body(ns(0.9), R.T @ (lm.position - p))
     assert out.accepted and abs(out.innovation) < 1e-3  # referred to its own stamp
-    far = pl.on_landmark_body(t[-1], [0.0, 30.0, 0.0])
+    far = pl.on_landmark_body(ns(t[-1]), [0.0, 30.0, 0.0])
     assert not far.accepted and far.reason.startswith("no landmark near")
-    off_track = pl.on_landmark_earth(t[-1], track.position(60.0) + 50.0)
+    off_track = pl.on_landmark_earth(ns(t[-1]), track.position(60.0) + 50.0)
     assert not off_track.accepted and "far from track" in off_track.reason
     d = pl.diagnostics
     assert d.fix_rejections == {"not initialised": 1, "no landmark near": 1, "far from track": 1}
@@ -331,24 +339,24 @@ def test_delayed_and_unmatched_landmarks(helix):
 def test_navsat_init_update_and_invalid(helix):
     curve, track, _rlen = helix
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL), record=True)
-    assert pl.on_joint_state(0.0, 0.0, 0.0) is None
-    assert not pl.on_navsat(0.0, 41.0, -8.0, 0.0, valid=False).accepted
+    assert pl.on_joint_state(ns(0.0), 0.0, 0.0) is None
+    assert not pl.on_navsat(ns(0.0), 41.0, -8.0, 0.0, valid=False).accepted
     assert not pl.initialised
     lat, lon, h = ecef_to_lla(track.position(100.0))
-    out = pl.on_navsat(0.1, lat, lon, h, covariance=np.diag([0.04, 0.04, 0.09]).ravel())
+    out = pl.on_navsat(ns(0.1), lat, lon, h, covariance=np.diag([0.04, 0.04, 0.09]).ravel())
     assert out.accepted and pl.initialised and pl.s == pytest.approx(100.0, abs=1e-6)
     assert pl.recording.s0 == pytest.approx(100.0, abs=1e-6)
-    est = pl.on_joint_state(0.2, 0.0, 0.0)
+    est = pl.on_joint_state(ns(0.2), 0.0, 0.0)
     # ENU σ (0.2, 0.2, 0.3) m along the tangent of a graded track
     sin2 = curve.rise**2 / (curve.radius**2 + curve.rise**2)
     assert est.s_sigma == pytest.approx(math.sqrt(0.04 * (1 - sin2) + 0.09 * sin2), rel=1e-6)
     assert est.s == pytest.approx(100.0, abs=1e-6)
     lat, lon, h = ecef_to_lla(track.position(100.3))
-    upd = pl.on_navsat(0.3, lat, lon, h)  # no covariance: gnss_sigma
+    upd = pl.on_navsat(ns(0.3), lat, lon, h)  # no covariance: gnss_sigma
     assert upd.accepted and upd.variance == pytest.approx(0.05**2)
     assert pl.s == pytest.approx(100.0 + 0.3 * 0.2**2 / (0.2**2 + 0.05**2), abs=1e-3)
     # re-initialisation from a pose
-    s_new = pl.on_initial_pose(0.4, track.position(150.0), [0, 0, 0, 1])
+    s_new = pl.on_initial_pose(ns(0.4), track.position(150.0), [0, 0, 0, 1])
     assert s_new == pytest.approx(150.0, abs=1e-6) and pl.s == s_new
     assert pl.recording.fixes[-1].source == "initialpose"
 
@@ -359,13 +367,15 @@ def test_end_of_model_clamps_and_flags(helix):
     pl.initialise(s=track.length - 2.0, sigma=0.01)
     c = curve
     rate = math.hypot(c.radius + GAUGE, c.rise) / math.hypot(c.radius, c.rise)  # right/left
-    ests = [pl.on_joint_state(0.1 * k, 0.5 * k / R_WHEEL, rate * 0.5 * k / R_WHEEL)
-            for k in range(10)]
+    ests = [
+        pl.on_joint_state(ns(0.1 * k), 0.5 * k / R_WHEEL, rate * 0.5 * k / R_WHEEL)
+        for k in range(10)
+    ]
     assert ests[3].at_end is False and ests[5].at_end and ests[-1].at_end
     assert ests[-1].s == track.length
     assert np.all(np.isfinite(ests[-1].position))
     # reverse: leaves the end at once (no extrapolated overshoot to unwind)
-    back = pl.on_joint_state(1.0, 4.0 / R_WHEEL, rate * 4.0 / R_WHEEL)
+    back = pl.on_joint_state(ns(1.0), 4.0 / R_WHEEL, rate * 4.0 / R_WHEEL)
     assert back.s == pytest.approx(track.length - 0.5) and not back.at_end
     assert pl.diagnostics.end_of_model_events == 1
     # start of the model: the rear wheel must stay on it, so s stops at s_min ≈ wheelbase
@@ -391,16 +401,17 @@ def test_base_link_offset_init_and_body_landmark(helix):
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL, base_link_offset=off))
     p80, R80 = truth(curve, 80.0, off)
     assert pl.initialise(position=p80) == pytest.approx(80.0, abs=1e-6)
-    est = pl.on_joint_state(0.0, 0.0, 0.0)
+    est = pl.on_joint_state(ns(0.0), 0.0, 0.0)
     np.testing.assert_allclose(est.position, p80, atol=1e-6)
     # a landmark seen from base_link (not from the wheel) gives s back exactly
     lm = track.landmarks[1]  # T1 at s = 80 m, 3 m left, 1.5 m up
-    out = pl.on_landmark_body(0.0, R80.T @ (lm.position - p80))
+    out = pl.on_landmark_body(ns(0.0), R80.T @ (lm.position - p80))
     assert out.accepted and abs(out.innovation) < 1e-6
     assert_psd(est.covariance)
     # initialise from a pose and from a (lat, lon, h) tuple
     assert pl.initialise(pose=(truth(curve, 120.0, off)[0], [0, 0, 0, 1])) == pytest.approx(
-        120.0, abs=1e-6)
+        120.0, abs=1e-6
+    )
     lat, lon, h = ecef_to_lla(truth(curve, 150.0, off)[0])
     assert pl.initialise(navsat=(lat, lon, h), sigma=0.5) == pytest.approx(150.0, abs=1e-5)
     assert pl.filter.s_variance == pytest.approx(0.25)
@@ -413,11 +424,36 @@ def test_non_finite_and_stale_encoder_messages(helix):
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL))
     pl.initialise(s=50.0, sigma=0.01)
     rate = float(track.right_rate(50.0))
-    assert pl.on_joint_state(0.0, 0.0, 0.0) is not None
-    assert pl.on_joint_state(0.1, math.nan, 1.0) is None
-    assert pl.on_joint_state(0.2, 1.0, 1.0 * rate).s == pytest.approx(50.1, abs=1e-6)
-    assert pl.on_joint_state(0.15, 0.5, 0.5) is None  # stamp went backwards
-    est = pl.on_joint_state(0.3, 2.0, 2.0 * rate)
+    assert pl.on_joint_state(ns(0.0), 0.0, 0.0) is not None
+    assert pl.on_joint_state(ns(0.1), math.nan, 1.0) is None
+    assert pl.on_joint_state(ns(0.2), 1.0, 1.0 * rate).s == pytest.approx(50.1, abs=1e-6)
+    assert pl.on_joint_state(ns(0.15), 0.5, 0.5) is None  # stamp went backwards
+    est = pl.on_joint_state(ns(0.3), 2.0, 2.0 * rate)
     assert est.s == pytest.approx(50.2, abs=1e-6) and not est.slip
-    assert pl.diagnostics.rejected_messages == {"non-finite encoder value": 1,
-                                                "stamp went backwards": 1}
+    assert pl.diagnostics.rejected_messages == {
+        "non-finite encoder value": 1,
+        "stamp went backwards": 1,
+    }
+
+
+def test_stamps_in_are_stamps_out_exactly(helix):
+    """Integer ns end to end: every pose, recorded increment and fix carries its input's
+    stamp to the nanosecond at today's epoch (a float of seconds there has ~240 ns steps)."""
+    _, track, _ = helix
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL), record=True)
+    t0 = 1_750_000_000_005_000_000
+    pl.initialise(s=50.0, sigma=0.01, stamp_ns=t0 - 1)
+    rate = float(track.right_rate(50.0))
+    ins = [t0 + k * 10_000_001 for k in range(50)]  # 10 ms + 1 ns steps
+    outs = [pl.on_joint_state(t, 0.02 * k, 0.02 * k * rate) for k, t in enumerate(ins)]
+    assert [e.stamp_ns for e in outs] == ins
+    assert all(type(e.stamp_ns) is int for e in outs)
+    assert outs[0].stamp == 1_750_000_000.005  # the float view (nearest double), for readers
+    fix = pl.on_landmark_earth(ins[-1] + 7, track.position(pl.s))
+    rec = pl.recording.freeze()
+    assert rec.init_stamp_ns == t0 - 1
+    assert rec.stamps_ns.dtype == np.int64 and rec.stamps_ns.tolist() == ins
+    assert fix.accepted and rec.fixes[-1].stamp_ns == ins[-1] + 7
+    assert pl.pose().stamp_ns == ins[-1] and pl.pose(t0 + 3).stamp_ns == t0 + 3
+    with pytest.raises(TypeError):
+        pl.on_joint_state(1.5, 0.0, 0.0)  # type: ignore[arg-type]  # float seconds: refused

@@ -99,8 +99,9 @@ def test_poses_match_analytic_truth_forward_and_back(curve_track, offset):
         worst_pos = max(worst_pos, float(np.linalg.norm(pos[k] - p_true)))
         worst_ang = max(worst_ang, angle_between(Rotation.from_quat(quat[k]).as_matrix(), R_true))
         p_fast, R_fast, _ = solver.pose(float(sk))
-        worst_fast = max(worst_fast, float(np.linalg.norm(p_fast - p_true)),
-                         angle_between(R_fast, R_true))
+        worst_fast = max(
+            worst_fast, float(np.linalg.norm(p_fast - p_true)), angle_between(R_fast, R_true)
+        )
     assert worst_pos < 1e-6, name
     assert math.degrees(worst_ang) < 0.01, name
     assert math.degrees(worst_ang) < 1e-4, name  # in fact far better on a 1 m survey
@@ -127,9 +128,16 @@ def test_pose_at_is_poses_at_and_range_is_checked(curve_track):
 def test_quaternion_from_matrix_matches_scipy():
     rng = np.random.default_rng(42)
     rots = Rotation.random(500, random_state=rng)
-    extra = Rotation.from_rotvec([[math.pi, 0, 0], [0, math.pi, 0], [0, 0, math.pi],
-                                  [math.pi / math.sqrt(2), math.pi / math.sqrt(2), 0],
-                                  [0, 0, 0], [0, 0, 1e-9]])
+    extra = Rotation.from_rotvec(
+        [
+            [math.pi, 0, 0],
+            [0, math.pi, 0],
+            [0, 0, math.pi],
+            [math.pi / math.sqrt(2), math.pi / math.sqrt(2), 0],
+            [0, 0, 0],
+            [0, 0, 1e-9],
+        ]
+    )
     for R in np.concatenate([rots.as_matrix(), extra.as_matrix()]):
         q = np.array(quaternion_from_matrix(R))
         ref = Rotation.from_matrix(R).as_quat()
@@ -165,17 +173,20 @@ def test_pose_covariance_structure_and_psd():
         assert n @ C[:3, :3] @ n == pytest.approx(0.005**2, rel=1e-9)
         np.testing.assert_allclose(C[3:, 3:], 0.002**2 * np.eye(3))
         r = rng.normal(size=3)
-        Co = pose_covariance(t, var, cross_track_sigma=0.005, orientation_sigma=0.002,
-                             offset_world=r)
+        Co = pose_covariance(
+            t, var, cross_track_sigma=0.005, orientation_sigma=0.002, offset_world=r
+        )
         assert_psd(Co)
         # lever arm: a small rotation δθ moves the offset point by δθ × r
-        J = np.hstack([np.eye(3), -np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]],
-                                              [-r[1], r[0], 0]])])
+        J = np.hstack(
+            [np.eye(3), -np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])]
+        )
         np.testing.assert_allclose(Co[:3, :3], J @ C @ J.T, atol=1e-15)
     # negative variance (rounding upstream) is clipped, batch shapes work
     assert_psd(pose_covariance([1, 0, 0], -1e-9, cross_track_sigma=0.01, orientation_sigma=0.0))
-    Cb = pose_covariance(np.eye(3), np.array([1.0, 2.0, 3.0]), cross_track_sigma=0.01,
-                         orientation_sigma=0.001)
+    Cb = pose_covariance(
+        np.eye(3), np.array([1.0, 2.0, 3.0]), cross_track_sigma=0.01, orientation_sigma=0.001
+    )
     assert Cb.shape == (3, 6, 6) and Cb[2, 2, 2] == pytest.approx(3.0)
 
 
@@ -183,14 +194,18 @@ def test_pose_covariance_structure_and_psd():
 def test_covariance_builder_matches_pose_covariance(offset):
     track = make_track(CURVES["helix"], spacing=2.0)
     solver = PoseSolver(track, wheelbase=WHEELBASE, base_link_offset=offset)
-    b = CovarianceBuilder(cross_track_sigma=0.005, orientation_sigma=0.002,
-                          base_link_offset=offset)
+    b = CovarianceBuilder(cross_track_sigma=0.005, orientation_sigma=0.002, base_link_offset=offset)
     for s in (20.0, 250.0):
         sol = solver.solve(s)
         _, R, T = solver.pose(s)
         C = b.build(sol, 0.3)
-        ref = pose_covariance(T, 0.3, cross_track_sigma=0.005, orientation_sigma=0.002,
-                              offset_world=R @ np.asarray(offset))
+        ref = pose_covariance(
+            T,
+            0.3,
+            cross_track_sigma=0.005,
+            orientation_sigma=0.002,
+            offset_world=R @ np.asarray(offset),
+        )
         np.testing.assert_allclose(C, ref, atol=1e-18)
         assert_psd(C)
 
@@ -205,8 +220,14 @@ def test_per_axis_orientation_sigma_is_rotated_into_earth(offset):
     s = np.array([20.0, 133.3, 250.0])
     batch = solver.solve_batch(s)
     off_w = batch.rotations @ np.asarray(offset) if any(offset) else None
-    Cb = pose_covariance(batch.tangents, 0.3, cross_track_sigma=0.02, orientation_sigma=sig,
-                         rotation=batch.rotations, offset_world=off_w)
+    Cb = pose_covariance(
+        batch.tangents,
+        0.3,
+        cross_track_sigma=0.02,
+        orientation_sigma=sig,
+        rotation=batch.rotations,
+        offset_world=off_w,
+    )
     for i, si in enumerate(s):
         sol = solver.solve(float(si))
         _, R, _ = solver.pose(float(si))
@@ -218,8 +239,9 @@ def test_per_axis_orientation_sigma_is_rotated_into_earth(offset):
         np.testing.assert_allclose(Rb, np.diag(np.square(sig)), rtol=0, atol=1e-15)
     # three equal σ are exactly the scalar σ
     one = pose_covariance(batch.tangents, 0.3, cross_track_sigma=0.005, orientation_sigma=0.002)
-    three = pose_covariance(batch.tangents, 0.3, cross_track_sigma=0.005,
-                            orientation_sigma=(0.002,) * 3)
+    three = pose_covariance(
+        batch.tangents, 0.3, cross_track_sigma=0.005, orientation_sigma=(0.002,) * 3
+    )
     np.testing.assert_array_equal(one, three)
 
 
@@ -236,8 +258,11 @@ def test_covariance_covers_the_model_error_of_a_simulated_survey():
     run = simulate(SimulationConfig())  # seeded; survey every 30 m per rail, 2 cm per axis
     track = track_from_points(run.survey.left, run.survey.right, survey_sigma=0.02)
     config = PipelineConfig()
-    derived = model_sigmas(track, cross_track_sigma=config.cross_track_sigma,
-                           orientation_sigma=config.orientation_sigma)
+    derived = model_sigmas(
+        track,
+        cross_track_sigma=config.cross_track_sigma,
+        orientation_sigma=config.orientation_sigma,
+    )
     a = math.sqrt(2.0) * 0.02
     assert derived.cross_track == 0.02
     assert derived.orientation[0] == pytest.approx(a / 1.5, rel=0.02)  # simulated gauge 1.5 m
@@ -260,10 +285,17 @@ def test_covariance_covers_the_model_error_of_a_simulated_survey():
     assert 0.1 < np.degrees(np.sqrt(np.mean(rot_err**2) * 3)) < 2.0
 
     def coverage(sig: ModelSigmas) -> tuple[float, float]:
-        cov = pose_covariance(est.tangents, 0.0, cross_track_sigma=sig.cross_track,
-                              orientation_sigma=sig.orientation, rotation=est.rotations)
-        return (float(np.mean(_covered(pos_err, cov[:, :3, :3]))),
-                float(np.mean(_covered(rot_err, cov[:, 3:, 3:]))))
+        cov = pose_covariance(
+            est.tangents,
+            0.0,
+            cross_track_sigma=sig.cross_track,
+            orientation_sigma=sig.orientation,
+            rotation=est.rotations,
+        )
+        return (
+            float(np.mean(_covered(pos_err, cov[:, :3, :3]))),
+            float(np.mean(_covered(rot_err, cov[:, 3:, 3:]))),
+        )
 
     pos_ok, rot_ok = coverage(derived)
     assert pos_ok >= 0.95 and rot_ok >= 0.95, (pos_ok, rot_ok)
@@ -276,13 +308,17 @@ def test_without_survey_sigma_the_configured_sigmas_are_used():
     track = make_track(CURVES["clothoid"], spacing=2.0)
     assert track.survey_sigma is None
     assert model_sigmas(track, cross_track_sigma=0.005, orientation_sigma=0.002) == ModelSigmas(
-        0.005, (0.002, 0.002, 0.002))
+        0.005, (0.002, 0.002, 0.002)
+    )
     # and a survey_sigma too small to matter keeps them as well
     noisy = track_from_points(
-        track.left.position(track.left.s_knots), track.right.position(track.right.s_knots),
-        survey_sigma=1e-4)
+        track.left.position(track.left.s_knots),
+        track.right.position(track.right.s_knots),
+        survey_sigma=1e-4,
+    )
     assert model_sigmas(noisy, cross_track_sigma=0.005, orientation_sigma=0.002) == ModelSigmas(
-        0.005, (0.002, 0.002, 0.002))
+        0.005, (0.002, 0.002, 0.002)
+    )
 
 
 @pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (0.4, -0.7, 0.3)])

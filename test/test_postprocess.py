@@ -367,19 +367,18 @@ def _reference_replay(bag: Path, track, settings):
             lj, rj = settings.left_wheel_joint, settings.right_wheel_joint
             i, j = list(msg.name).index(lj), list(msg.name).index(rj)
             st = msg.header.stamp
-            stamp = bag_io.from_time(st) if (st.sec or st.nanosec) else t_ns * 1e-9
             ns = bag_io.time_ns(msg) if (st.sec or st.nanosec) else t_ns
-            if stamp < last.get(topic, -np.inf):  # equal stamps pass, as live
+            if ns < last.get(topic, -(2**63)):  # equal stamps pass, as live
                 continue
-            last[topic] = stamp
-            e = pl.on_joint_state(stamp, float(msg.position[i]), float(msg.position[j]))
+            last[topic] = ns
+            e = pl.on_joint_state(ns, float(msg.position[i]), float(msg.position[j]))
         elif topic.endswith("/ticks"):
-            stamp, ns = t_ns * 1e-9, t_ns
+            ns = t_ns
             wheel = "left" if "left" in topic else "right"
-            if stamp < last.get(topic, -np.inf):  # equal stamps pass, as live
+            if ns < last.get(topic, -(2**63)):  # equal stamps pass, as live
                 continue
-            last[topic] = stamp
-            e = pl.on_ticks(stamp, wheel, int(msg.data))
+            last[topic] = ns
+            e = pl.on_ticks(ns, wheel, int(msg.data))
         else:
             handler = {"/landmarks": feed.landmark, "/fix": feed.navsat,
                        "/initialpose": feed.initial_pose}.get(topic)
@@ -410,6 +409,7 @@ def test_batch_replay_equals_the_per_message_pipeline(data, name, encoder_input)
     np.testing.assert_array_equal(res.filtered_sigma, [e.s_sigma for e in est])
     np.testing.assert_array_equal(res.filtered_speed, [e.speed for e in est])
     np.testing.assert_array_equal(res.stamps_ns, ns)
+    assert [e.stamp_ns for e in est] == ns.tolist()  # each pose carries its input stamp
     assert repr(res.pipeline.diagnostics) == repr(ref.diagnostics)
     # batch poses of the filter's s = the per-message poses
     methods = replay.compute_methods(res, track, settings.pipeline)

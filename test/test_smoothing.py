@@ -28,10 +28,10 @@ TRACK = _Line()
 def _recording(
     s0: float, d: np.ndarray, fixes: list[tuple[int, float]], *, var: float = SIGMA_FIX**2
 ):
-    stamps = 0.01 * np.arange(1, len(d) + 1)
+    stamps = 10_000_000 * np.arange(1, len(d) + 1)  # ns
     recs = [
         FixRecord(
-            stamp=float(stamps[i - 1]) if i > 0 else 0.0,
+            stamp_ns=int(stamps[i - 1]) if i > 0 else 0,
             index=int(i),
             s_obs=float(s),
             variance=float(var),
@@ -43,8 +43,8 @@ def _recording(
     ]
     return Recording(
         s0=float(s0),
-        init_stamp=0.0,
-        stamps=stamps,
+        init_stamp_ns=0,
+        stamps_ns=stamps,
         increments=np.asarray(d, float),
         fixes=recs,
         s0_variance=float(var),
@@ -130,7 +130,7 @@ def test_paper_smoothing_hits_every_fix_and_ignores_rejected_fixes():
     rec = _run(truth, scale=0.99, landmarks=(50, 120, 200), rng=rng, walk=1e-3, fix_sigma=0.02)
     fixes = [*rec.fixes]
     bad = FixRecord(
-        stamp=1.0,
+        stamp_ns=1_000_000_000,
         index=fixes[1].index - 500,
         s_obs=0.0,
         variance=1e-4,
@@ -140,8 +140,8 @@ def test_paper_smoothing_hits_every_fix_and_ignores_rejected_fixes():
     )
     rec2 = Recording(
         s0=rec.s0,
-        init_stamp=0.0,
-        stamps=rec.stamps,
+        init_stamp_ns=0,
+        stamps_ns=rec.stamps_ns,
         increments=rec.increments,
         fixes=[*fixes, bad],
     )
@@ -259,8 +259,8 @@ def _noisy_case(seed: int):
     rec = _run(truth, scale=scale, landmarks=landmarks, rng=rng, walk=1e-3, fix_sigma=SIGMA_FIX)
     rec = Recording(
         s0=rec.s0 + SIGMA_FIX * rng.standard_normal(),
-        init_stamp=0.0,
-        stamps=rec.stamps,
+        init_stamp_ns=0,
+        stamps_ns=rec.stamps_ns,
         increments=rec.increments,
         fixes=rec.fixes,
         s0_variance=SIGMA_FIX**2,

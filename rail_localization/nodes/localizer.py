@@ -29,7 +29,7 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState, NavSatFix
 from std_msgs.msg import Float64, Int32
 
-from rail_localization import inputs
+from rail_localization import inputs, stamps
 from rail_localization import ros_conversions as rc
 from rail_localization.params import (
     SPECS,
@@ -119,7 +119,7 @@ class LocalizerNode(Node):
         self.dropped: Counter[str] = Counter()
         self.counts: Counter[str] = Counter()
         self._last_log: dict[str, float] = {}
-        self._last_encoder_stamp: dict[str, float] = {}  # per topic, for inputs.stamp_order
+        self._last_encoder_stamp: dict[str, int] = {}  # per topic ns, for inputs.stamp_order
         self._prev: Any = None  # last published estimate, for the body rates
         self._period_counts = (0, 0, 0)  # encoder messages, rejected, published: last report
         self._joint_index: dict[tuple[str, ...], tuple[int, int] | None] = {}
@@ -174,15 +174,17 @@ class LocalizerNode(Node):
             self.get_logger().warning(
                 f"dropped message ({reason}): {detail} [{self.dropped[reason]} so far]")
 
-    def _stamp(self, stamp_msg: Any) -> float:
-        return rc.stamp_or_now(stamp_msg, self.get_clock())
+    def _stamp(self, stamp_msg: Any) -> int:
+        """The message stamp in int ns, or the clock's now when the stamp is zero."""
+        if stamps.is_zero(stamp_msg):
+            return int(self.get_clock().now().nanoseconds)
+        return stamps.of_time(stamp_msg)
 
-    def _check_order(self, key: str, stamp: float) -> bool:
-        last = self._last_encoder_stamp.get(key, -math.inf)
+    def _check_order(self, key: str, stamp: int) -> bool:
+        last = self._last_encoder_stamp.get(key, inputs.NO_STAMP)
         accepted, self._last_encoder_stamp[key] = inputs.stamp_order(stamp, last=last)
         if not accepted:
-            self._reject(inputs.STAMP_BACKWARDS,
-                         f"{key} stamp {stamp:.9f} s < last {last:.9f} s")
+            self._reject(inputs.STAMP_BACKWARDS, f"{key} stamp {stamp} ns < last {last} ns")
         return bool(accepted)
 
     def _call(self, reason: str, fn: Any, *args: Any, **kw: Any) -> Any:
@@ -258,7 +260,7 @@ class LocalizerNode(Node):
 
     def _on_ticks(self, wheel: str, msg: Any) -> None:
         self.counts["encoder_messages"] += 1
-        stamp = self.get_clock().now().nanoseconds * 1e-9  # Int32 carries no stamp
+        stamp = int(self.get_clock().now().nanoseconds)  # Int32 carries no stamp
         if not self._check_order(f"{wheel}_ticks", stamp):
             return
         est = self._call("encoder_rejected", self.pipeline.on_ticks, stamp, wheel,
@@ -271,7 +273,7 @@ class LocalizerNode(Node):
             return
         s = self.settings
         prev, self._prev = self._prev, est
-        dt = est.stamp - prev.stamp if prev is not None else 0.0
+        dt = stamps.to_seconds(est.stamp_ns - prev.stamp_ns) if prev is not None else 0.0
         angular = body_rate(prev.quaternion, est.quaternion, dt) if dt > 0 else np.zeros(3)
         speed_sigma = self.config.scale_sigma * abs(est.speed) + (
             self._resolution / dt if dt > 0 else 0.0)
