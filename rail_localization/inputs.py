@@ -11,6 +11,7 @@ the counters the localizer reports in ``/diagnostics`` (``dropped.<name>``) and 
 
 from __future__ import annotations
 
+import enum
 from collections import Counter
 from collections.abc import Sequence
 from typing import Any
@@ -29,6 +30,7 @@ MISMATCHED_LENGTHS = "joint_state_mismatched_lengths"
 MISSING_JOINT = "joint_state_missing_joint"
 NON_FINITE = "non_finite"
 STAMP_BACKWARDS = "stamp_backwards"
+STAMP_JUMP = "stamp_jump"
 NAVSAT_NO_FIX = "navsat_no_fix"
 NAVSAT_STATUS_UNKNOWN = "navsat_status_unknown"
 INITIALPOSE_WRONG_FRAME = "initialpose_wrong_frame"
@@ -43,6 +45,7 @@ REASONS = (
     NAVSAT_STATUS_UNKNOWN,
     INITIALPOSE_WRONG_FRAME,
     INITIALPOSE_BAD_QUATERNION,
+    STAMP_JUMP,
 )
 """Reason names by code (0 = usable)."""
 CODE = {name: np.int8(i) for i, name in enumerate(REASONS)}
@@ -115,28 +118,66 @@ def joint_state_reasons(
     )
 
 
-NO_STAMP = int(np.iinfo(np.int64).min)
-"""``last`` of `stamp_order` before any message (earlier than every int64 ns stamp)."""
+class StampVerdict(enum.Enum):
+    """What `StampGate.check` says of one message's stamp."""
+
+    ACCEPT = "accept"  # in order on the current time base
+    REJECT = "reject"  # an outlier (or held as a possible new time base): drop the message
+    REBASE = "rebase"  # the Nth consistent message on a new time base: use it, re-baseline
 
 
-def stamp_order(
-    stamps_ns: ArrayLike, ok: ArrayLike = True, *, last: int = NO_STAMP
-) -> tuple[BoolArray, int]:
-    """Per-topic order check of encoder stamps (int ns) in arrival order.
+class StampGate:
+    """Order check of one encoder stream's stamps (int ns) that rejects an outlier, not the
+    stream.
 
-    A message (among the ``ok`` ones) is accepted unless its stamp is earlier than the latest
-    accepted one (``last`` before the first message); equal stamps pass. Returns the accepted
-    mask (same shape as ``stamps_ns``) and the new ``last``. Rejected: `STAMP_BACKWARDS`.
+    A stamp is in order when it lies in ``[last, last + max_jump_ns]`` (``last`` = latest
+    accepted stamp; equal stamps pass). Any other stamp (backwards, or jumping more than
+    ``max_jump_ns`` ahead) is rejected and held as the start of a possible new time base;
+    each further out-of-order stamp that is itself in order after the previous held one
+    extends the candidate. On the ``rebase_after``-th consecutive such message the stream has
+    moved (a driver restarted with another clock, an NTP step): that message is accepted with
+    `StampVerdict.REBASE`, the base moves to it and `rebases` counts it. A message in order on
+    the old base drops the candidate (the held ones were outliers: one JointState stamped an
+    hour ahead costs one message, not an hour of data).
     """
-    t = np.asarray(stamps_ns, dtype=np.int64)
-    good = np.broadcast_to(np.asarray(ok, dtype=bool), t.shape)
-    if t.ndim == 0:
-        accept = bool(good) and not int(t) < last
-        return np.array(accept), max(last, int(t)) if accept else last
-    s = np.where(good, t, NO_STAMP).ravel()
-    prev = np.maximum.accumulate(np.concatenate([[last], s]))[:-1].reshape(t.shape)
-    accepted = good & ~(t < prev)
-    return accepted, int(max(last, int(np.max(s, initial=NO_STAMP))))
+
+    def __init__(self, *, max_jump_ns: int, rebase_after: int) -> None:
+        if max_jump_ns <= 0 or rebase_after < 1:
+            raise ValueError("StampGate needs max_jump_ns > 0 and rebase_after >= 1")
+        self.max_jump_ns = int(max_jump_ns)
+        self.rebase_after = int(rebase_after)
+        self.last: int | None = None
+        self.rebases = 0
+        self.last_offset_ns = 0  # new - old base of the last re-baseline
+        self._held: list[int] = []
+
+    @property
+    def held(self) -> int:
+        """Messages held (rejected) so far as a candidate new time base."""
+        return len(self._held)
+
+    def check(self, stamp_ns: int) -> tuple[StampVerdict, str]:
+        """Verdict on one stamp (int ns) and, for a rejection, its reason (`STAMP_BACKWARDS`
+        or `STAMP_JUMP`; ``""`` otherwise)."""
+        t = stamp_ns
+        last = self.last
+        if last is None or last <= t <= last + self.max_jump_ns:
+            self.last = t
+            if self._held:
+                self._held.clear()
+            return StampVerdict.ACCEPT, ""
+        held = self._held
+        if held and held[-1] <= t <= held[-1] + self.max_jump_ns:
+            held.append(t)
+        else:
+            held[:] = [t]
+        if len(held) >= self.rebase_after:
+            self.last_offset_ns = t - last
+            self.last = t
+            held.clear()
+            self.rebases += 1
+            return StampVerdict.REBASE, ""
+        return StampVerdict.REJECT, STAMP_BACKWARDS if t < last else STAMP_JUMP
 
 
 def navsat_reasons(

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from rail_localization.errors import RailLocalizationError
 from rail_localization.fusion import AlongTrackFilter, FixOutcome
 from rail_localization.geodesy import enu_basis, lla_to_ecef
+from rail_localization.inputs import StampGate, StampVerdict
 from rail_localization.odometry import StepStatus, TwoWheelCombiner, WheelDecoder
 from rail_localization.pose import (
     CovarianceBuilder,
@@ -65,6 +66,8 @@ class PipelineConfig:
     glitch_margin: float = 0.01  # m, added to max_speed × Δt before a jump is a glitch
     initial_sigma: float = 0.1  # m, 1σ of an explicit initial s or an initialpose
     slip_history: int = 10  # encoder updates averaged for the "recent speed" of slip checks
+    stamp_jump: float = 10.0  # s: an encoder stamp further ahead than this is out of order
+    rebaseline_after: int = 5  # consecutive out-of-order stamps on one new time base: rebase
 
     def __post_init__(self) -> None:
         positive = (
@@ -76,6 +79,8 @@ class PipelineConfig:
             "landmark_match_radius",
             "initial_sigma",
             "slip_history",
+            "stamp_jump",
+            "rebaseline_after",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -216,6 +221,8 @@ class PipelineDiagnostics:
     last_innovation: float = math.nan  # m
     last_nis: float = math.nan
     last_fix_reason: str = ""
+    stamp_rebaselines: int = 0  # encoder streams moved onto a new time base
+    events: list[str] = field(default_factory=list)  # notable events not yet logged
 
     def reject_message(self, reason: str) -> None:
         """Count a rejected input message."""
@@ -300,6 +307,12 @@ class Pipeline:
         self._hist_odo: deque[float] = deque(maxlen=_HISTORY)
         self._was_at_end = False
         self._was_slip = False
+        jump = round(config.stamp_jump * NS_PER_S)
+        self._gates = {
+            k: StampGate(max_jump_ns=jump, rebase_after=config.rebaseline_after)
+            for k in ("joint_states", "left", "right")
+        }
+        self._rejection: tuple[str, str] | None = None
 
     # ------------------------------------------------------------------ state
     @property
@@ -328,8 +341,7 @@ class Pipeline:
         if not (math.isfinite(left_angle) and math.isfinite(right_angle)):
             self.diagnostics.reject_message("non-finite encoder value")
             return None
-        if stamp < left.stamp_ns and left.raw is not None:
-            self.diagnostics.reject_message("stamp went backwards")
+        if not self._stamp_ok("joint_states", stamp, self._angle):
             return None
         self._right_sample(stamp, *right.update(stamp, right_angle))
         return self._left_sample(stamp, *left.update(stamp, left_angle))
@@ -340,12 +352,64 @@ class Pipeline:
         stamp = operator.index(stamp_ns)
         self.diagnostics.messages += 1
         if wheel == "right":
-            self._right_sample(stamp, *self._ticks[1].update(stamp, int(ticks)))
+            if self._stamp_ok("right", stamp, self._ticks[1:]):
+                self._right_sample(stamp, *self._ticks[1].update(stamp, int(ticks)))
             return None
         if wheel != "left":
             self.diagnostics.reject_message("unknown wheel")
             return None
+        if not self._stamp_ok("left", stamp, self._ticks[:1]):
+            return None
         return self._left_sample(stamp, *self._ticks[0].update(stamp, int(ticks)))
+
+    def take_rejection(self) -> tuple[str, str] | None:
+        """(reason code, detail) of the last encoder message this pipeline dropped, once (for
+        the caller's log); None when none since the last call."""
+        r, self._rejection = self._rejection, None
+        return r
+
+    def take_events(self) -> list[str]:
+        """Notable events since the last call (one log line each), e.g. a re-baselined stamp
+        stream; the counters stay in `diagnostics`."""
+        ev = self.diagnostics.events
+        if not ev:
+            return []
+        out = list(ev)
+        ev.clear()
+        return out
+
+    def _stamp_ok(self, stream: str, stamp: int, decoders: Sequence[WheelDecoder]) -> bool:
+        """The stream's `StampGate`: False drops the message (counted, kept for
+        `take_rejection`); on a re-baseline the stream's decoders and the wheel pairing move
+        onto the new time base."""
+        gate = self._gates[stream]
+        verdict, why = gate.check(stamp)
+        if verdict is StampVerdict.ACCEPT:
+            return True
+        if verdict is StampVerdict.REJECT:
+            self.diagnostics.reject_message(why)
+            self._rejection = (why, f"{stream} stamp {stamp} ns, last {gate.last} ns")
+            return False
+        for dec in decoders:  # the motion across the held messages is kept when plausible
+            dec.rebase(stamp, gate.rebase_after)
+        self._reset_pairing()
+        self._hist_t.clear()  # fixes are placed on the new base from here on
+        self._hist_odo.clear()
+        self._last_stamp = stamp
+        d = self.diagnostics
+        d.stamp_rebaselines += 1
+        d.events.append(
+            f"{stream}: encoder stamps stepped {gate.last_offset_ns / NS_PER_S:+.3f} s onto a "
+            f"new time base; re-baselined after {gate.rebase_after} consistent messages"
+        )
+        return True
+
+    def _reset_pairing(self) -> None:
+        """Forget the left/right pairing by stamp (after a time-base change)."""
+        self._right_t = None
+        self._slip_ref = None
+        self._fill_offset = None
+        self._left_hist.clear()
 
     def _count_status(self, status: StepStatus) -> None:
         if status is StepStatus.GLITCH:

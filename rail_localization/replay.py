@@ -462,12 +462,6 @@ def _header_stamps(sec: IntArray, nsec: IntArray, t_ns: IntArray) -> IntArray:
     return np.where(has, stamps.join_array(sec, nsec), np.asarray(t_ns, dtype=np.int64))
 
 
-def _count(counter: Counter[str], reason: str, mask: NDArray[np.bool_]) -> None:
-    n = int(np.count_nonzero(mask))
-    if n:
-        counter[reason] += n
-
-
 def replay_bag(
     path: str | Path,
     track: TrackModel,
@@ -551,9 +545,7 @@ def _encoder_calls(raw: RawBag, settings: Any, feed: _Feeder) -> tuple[_Calls, i
         drop.update(inputs.count(reason))
         ok = reason == inputs.USABLE
         stamp = _header_stamps(js.sec, js.nsec, t_ns)
-        acc, _ = inputs.stamp_order(stamp, ok)
-        _count(drop, inputs.STAMP_BACKWARDS, ok & ~acc)
-        idx = np.flatnonzero(acc)
+        idx = np.flatnonzero(ok)  # stamp order: the pipeline's StampGate, as live
         pos = np.flatnonzero(raw.order_code == k)[idx]
         args = list(zip(stamp[idx].tolist(), js.left[idx].tolist(), js.right[idx].tolist(),
                         strict=True))  # fmt: skip
@@ -568,9 +560,7 @@ def _encoder_calls(raw: RawBag, settings: Any, feed: _Feeder) -> tuple[_Calls, i
         total += len(ticks)
         t_ns = np.asarray(raw.times[k], dtype=np.int64)
         stamp = t_ns  # Int32 carries no stamp: the receive time, as live
-        acc, _ = inputs.stamp_order(stamp)
-        _count(drop, inputs.STAMP_BACKWARDS, ~acc)
-        idx = np.flatnonzero(acc)
+        idx = np.arange(len(stamp))  # stamp order: the pipeline's StampGate, as live
         orders.append(np.flatnonzero(raw.order_code == k)[idx])
         arglists.append([(t, wheel, d) for t, d in zip(stamp[idx].tolist(),
                                                        ticks[idx].tolist(), strict=True)])
@@ -620,6 +610,8 @@ def _run(pipeline: Pipeline, feed: _Feeder, raw: RawBag, calls: _Calls,
             event[1](event[2], event[3])
     if rejected:
         feed.dropped["encoder_rejected"] += rejected
+    # encoder messages the pipeline dropped (stamp outliers, ...), as the live node counts them
+    feed.dropped.update(pipeline.diagnostics.rejected_messages)
 
 
 def _truth(raw: RawBag) -> tuple[IntArray | None, tuple[FloatArray, FloatArray, FloatArray] | None]:

@@ -15,7 +15,8 @@ import pytest
 from rail_localization import bag_io, inputs, replay
 from rail_localization.geodesy import enu_basis, lla_to_ecef
 from rail_localization.params import settings_from_values
-from rail_localization.track import write_track
+from rail_localization.pipeline import Pipeline, PipelineDiagnostics
+from rail_localization.track import load_track, write_track
 
 nan, inf = math.nan, math.inf
 
@@ -72,30 +73,64 @@ def test_joint_indices_by_name():
     assert inputs.joint_indices((), "l", "r") is None
 
 
-def test_stamp_order_scalar_sequence_equals_array():
-    rng = np.random.default_rng(3)
-    # ns at today's epoch, backwards steps and ties (10 ms grid)
-    steps = np.round(rng.normal(0.01, 0.02, 400), 2)
-    stamps = 1_750_000_000_000_000_000 + np.cumsum(np.rint(steps * 1e9).astype(np.int64))
-    ok = rng.random(400) > 0.2
-    last, seq = inputs.NO_STAMP, []
-    for t, g in zip(stamps, ok, strict=True):
-        a, last = inputs.stamp_order(int(t), bool(g), last=last)
-        seq.append(bool(a))
-    acc, last_all = inputs.stamp_order(stamps, ok)
-    assert acc.tolist() == seq
-    assert last_all == last == int(np.max(stamps[ok]))
-    assert isinstance(last_all, int)
-    # the rule itself: accepted = ok and not before any earlier accepted stamp
-    for i in np.flatnonzero(acc):
-        earlier = stamps[:i][acc[:i]]
-        assert not np.any(stamps[i] < earlier)
-    assert np.any(ok & ~acc) and np.any(acc[1:] & (np.diff(stamps) == 0)[:] & acc[:-1])
-    # a state carried in from before, equal stamps passing, 1 ns differences exact
-    t0 = 1_750_000_000_005_000_000
-    acc, new_last = inputs.stamp_order(np.array([t0 - 1, t0, t0, t0 - 1, t0 + 1]), last=t0)
-    assert acc.tolist() == [False, True, True, False, True] and new_last == t0 + 1
-    assert inputs.stamp_order(np.zeros(0, dtype=np.int64))[1] == inputs.NO_STAMP
+def _verdicts(gate: inputs.StampGate, stamps_ns: list[int]) -> list[str]:
+    out = []
+    for t in stamps_ns:
+        v, why = gate.check(t)
+        out.append(why or v.value)
+    return out
+
+
+MS = 1_000_000  # ns
+T0 = 1_750_000_000_005_000_000  # ns, today's epoch
+
+
+def test_stamp_gate_in_order_ties_and_small_backward_steps():
+    gate = inputs.StampGate(max_jump_ns=10_000 * MS, rebase_after=5)
+    ts = [T0, T0 + 10 * MS, T0 + 10 * MS, T0 + 9 * MS, T0 + 20 * MS, T0 + 20 * MS - 1]
+    assert _verdicts(gate, ts) == [
+        "accept",
+        "accept",
+        "accept",
+        "stamp_backwards",
+        "accept",
+        "stamp_backwards",
+    ]
+    assert gate.last == T0 + 20 * MS and gate.rebases == 0
+
+
+def test_stamp_gate_one_stamp_an_hour_ahead_costs_one_message():
+    """18.3: one JointState stamped 1 h in the future is the outlier, not the stream."""
+    gate = inputs.StampGate(max_jump_ns=10_000 * MS, rebase_after=5)
+    ts = [T0 + k * 10 * MS for k in range(20)]
+    ts[7] += 3600 * 1000 * MS
+    v = _verdicts(gate, ts)
+    assert v[7] == "stamp_jump" and v.count("accept") == 19
+    assert gate.rebases == 0 and gate.held == 0 and gate.last == ts[-1]
+
+
+def test_stamp_gate_driver_restart_two_hours_behind_rebaselines():
+    """18.3: a driver restarting with a clock 2 h behind: after `rebase_after` consistent
+    messages on the new time base the stream continues (and the change is counted)."""
+    gate = inputs.StampGate(max_jump_ns=10_000 * MS, rebase_after=5)
+    old = [T0 + k * 10 * MS for k in range(10)]
+    new = [T0 - 7200 * 1000 * MS + k * 10 * MS for k in range(10)]
+    v = _verdicts(gate, old + new)
+    assert v[:10] == ["accept"] * 10
+    assert v[10:14] == ["stamp_backwards"] * 4  # held as a candidate new base
+    assert v[14] == "rebase" and v[15:] == ["accept"] * 5
+    assert gate.rebases == 1 and gate.last_offset_ns == new[4] - old[-1]
+    # outliers that do not agree with each other never move the base
+    gate = inputs.StampGate(max_jump_ns=10_000 * MS, rebase_after=3)
+    scattered = [T0, T0 - 3600_000 * MS, T0 + 3600_000 * MS, T0 - 7200_000 * MS, T0 + 10 * MS]
+    assert _verdicts(gate, scattered) == [
+        "accept",
+        "stamp_backwards",
+        "stamp_jump",
+        "stamp_backwards",
+        "accept",
+    ]
+    assert gate.rebases == 0
 
 
 def test_navsat_reasons_in_order():
@@ -232,10 +267,16 @@ class Recorder:
     """Stands in for the Pipeline: records every call that got past the checks."""
 
     initialised = True
-    diagnostics = None
 
     def __init__(self) -> None:
         self.calls: list[tuple[Any, ...]] = []
+        self.diagnostics = PipelineDiagnostics()
+
+    def take_rejection(self) -> None:
+        return None
+
+    def take_events(self) -> list[str]:
+        return []
 
     def __getattr__(self, name: str) -> Any:
         if not name.startswith("on_"):
@@ -291,7 +332,6 @@ def _live(node: Any, callback: Any, msgs: list[Any]) -> tuple[list[str | None], 
     """Per message the node's drop reason (None: passed on), and the pipeline calls."""
     node.pipeline = Recorder()
     node.dropped.clear()
-    node._last_encoder_stamp.clear()
     reasons: list[str | None] = []
     for m in msgs:
         before = Counter(node.dropped)
@@ -339,8 +379,12 @@ def test_joint_states_live_equals_replay(node, line):
     # and the reasons per message, from the decoded columns
     js = replay.decode_joint_states(raws, L, R)
     per_msg = [r or None for r in js.reason.tolist()]
-    per_msg = [r if r or i in passed else inputs.STAMP_BACKWARDS for i, r in enumerate(per_msg)]
     assert per_msg == live_reasons
+    # the stamp order is the pipeline's (one StampGate for node and replay)
+    pl = Pipeline(load_track(line["settings"].track_path), line["settings"].pipeline)
+    for a in calls.args:
+        pl.on_joint_state(*a)
+    assert pl.diagnostics.rejected_messages == {inputs.STAMP_BACKWARDS: 2}
     assert live_reasons == [
         None,
         "non_finite",
@@ -348,10 +392,10 @@ def test_joint_states_live_equals_replay(node, line):
         None,
         "joint_state_missing_joint",
         "joint_state_mismatched_lengths",
-        "stamp_backwards",
         None,
         None,
-        "stamp_backwards",
+        None,
+        None,
         "non_finite",
         None,
     ]

@@ -432,7 +432,7 @@ def test_non_finite_and_stale_encoder_messages(helix):
     assert est.s == pytest.approx(50.2, abs=1e-6) and not est.slip
     assert pl.diagnostics.rejected_messages == {
         "non-finite encoder value": 1,
-        "stamp went backwards": 1,
+        "stamp_backwards": 1,
     }
 
 
@@ -457,3 +457,53 @@ def test_stamps_in_are_stamps_out_exactly(helix):
     assert pl.pose().stamp_ns == ins[-1] and pl.pose(t0 + 3).stamp_ns == t0 + 3
     with pytest.raises(TypeError):
         pl.on_joint_state(1.5, 0.0, 0.0)  # type: ignore[arg-type]  # float seconds: refused
+
+
+def _drive_with_stamps(track, stamps_ns, *, speed=2.0, rate_hz=100.0):
+    """Joint states of a constant-speed drive from s = 50 m (sample k at k / rate_hz s of
+    motion) stamped ``stamps_ns``; returns the pipeline and its outputs."""
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL), record=True)
+    pl.initialise(s=50.0, sigma=0.01)
+    rate = float(track.right_rate(50.0))
+    out = []
+    for k, t in enumerate(stamps_ns):
+        d = speed * k / rate_hz
+        out.append(pl.on_joint_state(t, d / R_WHEEL, d * rate / R_WHEEL))
+    return pl, out
+
+
+def test_one_stamp_an_hour_ahead_drops_one_message_not_the_stream(helix):
+    _, track, _ = helix
+    t0 = 1_750_000_000_000_000_000
+    ts = [t0 + k * 10_000_000 for k in range(300)]
+    ts[100] += 3600 * 1_000_000_000
+    pl, out = _drive_with_stamps(track, ts)
+    assert out[100] is None and all(e is not None for i, e in enumerate(out) if i != 100)
+    assert out[-1].s == pytest.approx(50.0 + 2.0 * 2.99, abs=1e-6)  # no motion lost
+    assert out[-1].stamp_ns == ts[-1]
+    assert pl.diagnostics.rejected_messages == {"stamp_jump": 1}
+    assert pl.diagnostics.stamp_rebaselines == 0 and not pl.take_events()
+
+
+def test_driver_restart_two_hours_behind_rebaselines_and_says_so(helix):
+    _, track, _ = helix
+    t0 = 1_750_000_000_000_000_000
+    restart = t0 - 7200 * 1_000_000_000
+    ts = [t0 + k * 10_000_000 for k in range(150)]
+    ts += [restart + k * 10_000_000 for k in range(150)]
+    pl, out = _drive_with_stamps(track, ts)
+    n = pl.config.rebaseline_after
+    assert all(e is None for e in out[150 : 150 + n - 1])  # held as a candidate new base
+    assert all(e is not None for e in out[150 + n - 1 :])
+    assert pl.diagnostics.stamp_rebaselines == 1
+    assert pl.diagnostics.rejected_messages == {"stamp_backwards": n - 1}
+    events = pl.take_events()
+    step = f"{(ts[150 + n - 1] - ts[149]) / 1e9:+.3f} s"  # from the last old stamp
+    assert len(events) == 1 and "joint_states" in events[0] and step in events[0]
+    assert pl.take_events() == []
+    # the motion across the held messages is kept: s follows the drive to the end
+    assert out[-1].s == pytest.approx(50.0 + 2.0 * 2.99, abs=1e-6)
+    assert out[-1].stamp_ns == ts[-1]
+    # fixes are placed on the new time base (its stamps within the recent history)
+    fix = pl.on_landmark_earth(ts[-50], track.position(out[-50].s))
+    assert fix.accepted and abs(fix.innovation) < 1e-3

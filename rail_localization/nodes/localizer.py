@@ -119,7 +119,6 @@ class LocalizerNode(Node):
         self.dropped: Counter[str] = Counter()
         self.counts: Counter[str] = Counter()
         self._last_log: dict[str, float] = {}
-        self._last_encoder_stamp: dict[str, int] = {}  # per topic ns, for inputs.stamp_order
         self._prev: Any = None  # last published estimate, for the body rates
         self._period_counts = (0, 0, 0)  # encoder messages, rejected, published: last report
         self._joint_index: dict[tuple[str, ...], tuple[int, int] | None] = {}
@@ -180,22 +179,22 @@ class LocalizerNode(Node):
             return int(self.get_clock().now().nanoseconds)
         return stamps.of_time(stamp_msg)
 
-    def _check_order(self, key: str, stamp: int) -> bool:
-        last = self._last_encoder_stamp.get(key, inputs.NO_STAMP)
-        accepted, self._last_encoder_stamp[key] = inputs.stamp_order(stamp, last=last)
-        if not accepted:
-            self._reject(inputs.STAMP_BACKWARDS, f"{key} stamp {stamp} ns < last {last} ns")
-        return bool(accepted)
-
     def _call(self, reason: str, fn: Any, *args: Any, **kw: Any) -> Any:
         """Call the pipeline; a ValueError (bad input) or any other error drops the message."""
+        out = None
         try:
-            return fn(*args, **kw)
+            out = fn(*args, **kw)
         except ValueError as exc:
             self._reject(reason, str(exc))
         except Exception as exc:  # a trolley node keeps running; the error is logged
             self._reject("internal_error", f"{type(exc).__name__}: {exc}")
-        return None
+        p = self.pipeline
+        if out is None and (rej := p.take_rejection()) is not None:  # e.g. a stamp outlier
+            self._reject(*rej)
+        if p.diagnostics.events:  # e.g. a re-baselined stamp stream
+            for event in p.take_events():
+                self.get_logger().warning(event)
+        return out
 
     def _outcome(self, kind: str, outcome: Any) -> None:
         if outcome is None:
@@ -253,16 +252,12 @@ class LocalizerNode(Node):
             self._reject(reason, detail)
             return
         stamp = self._stamp(msg.header.stamp)
-        if not self._check_order("joint_states", stamp):
-            return
         est = self._call("encoder_rejected", self.pipeline.on_joint_state, stamp, left, right)
         self._publish(est)
 
     def _on_ticks(self, wheel: str, msg: Any) -> None:
         self.counts["encoder_messages"] += 1
         stamp = int(self.get_clock().now().nanoseconds)  # Int32 carries no stamp
-        if not self._check_order(f"{wheel}_ticks", stamp):
-            return
         est = self._call("encoder_rejected", self.pipeline.on_ticks, stamp, wheel,
                          int(msg.data))
         if wheel == "left":
