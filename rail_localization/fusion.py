@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2
 
 from rail_localization.odometry import dead_reckon_step
+from rail_localization.reasons import Reason, slug, text
 
 
 class NoiseParams(Protocol):
@@ -53,8 +54,9 @@ class FixOutcome:
     """Result of offering a fix to the filter.
 
     ``innovation`` = s_obs − s_predicted (m), ``nis`` = innovation² / its variance; both NaN
-    when the fix never reached the gate (e.g. no landmark matched). ``reason`` explains a
-    rejection ("accepted" otherwise).
+    when the fix never reached the gate (e.g. no landmark matched). ``reason`` is a reason
+    text (:mod:`rail_localization.reasons`: ``"<slug>: <detail>"``; "accepted" otherwise),
+    ``code`` its slug.
     """
 
     accepted: bool
@@ -63,6 +65,11 @@ class FixOutcome:
     reason: str
     s_obs: float = math.nan
     variance: float = math.nan
+
+    @property
+    def code(self) -> str:
+        """The reason's slug (:class:`~rail_localization.reasons.Reason` value)."""
+        return slug(self.reason)
 
     @classmethod
     def rejected(cls, reason: str) -> FixOutcome:
@@ -158,14 +165,16 @@ class AlongTrackFilter:
         S = self._pss + float(variance)
         nis = y * y / S if S > 0.0 else math.inf
         if not math.isfinite(nis) or nis > self.gate:
-            reason = f"gated: NIS {nis:.3g} > {self.gate:.3g} (innovation {y:+.3f} m)"
+            detail = f"NIS {nis:.3g} > {self.gate:.3g} (innovation {y:+.3f} m)"
+            reason = text(Reason.GATED, detail)
             return FixOutcome(False, y, nis, reason, float(s_obs), float(variance))
-        return FixOutcome(True, y, nis, "accepted", float(s_obs), float(variance))
+        return FixOutcome(True, y, nis, Reason.ACCEPTED.value, float(s_obs), float(variance))
 
     def update(self, s_obs: float, variance: float, *, apply: bool = True) -> FixOutcome:
         """Gate and (if accepted and ``apply``) apply a fix of s with ``variance`` (m²)."""
         if not variance >= 0.0 or not math.isfinite(s_obs):
-            return FixOutcome.rejected(f"invalid fix (s={s_obs}, variance={variance})")
+            detail = f"s={s_obs}, variance={variance}"
+            return FixOutcome.rejected(text(Reason.INVALID_FIX, detail))
         out = self.check(s_obs, variance)
         if not out.accepted or not apply:
             return out

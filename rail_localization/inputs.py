@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rail_localization.reasons import Reason
+
 FloatVec = NDArray[np.float64]
 
 Reasons = NDArray[np.int8]
@@ -26,15 +28,16 @@ BoolArray = NDArray[np.bool_]
 
 USABLE = 0
 
-MISMATCHED_LENGTHS = "joint_state_mismatched_lengths"
-MISSING_JOINT = "joint_state_missing_joint"
-NON_FINITE = "non_finite"
-STAMP_BACKWARDS = "stamp_backwards"
-STAMP_JUMP = "stamp_jump"
-NAVSAT_NO_FIX = "navsat_no_fix"
-NAVSAT_STATUS_UNKNOWN = "navsat_status_unknown"
-INITIALPOSE_WRONG_FRAME = "initialpose_wrong_frame"
-INITIALPOSE_BAD_QUATERNION = "initialpose_bad_quaternion"
+# the input-message reasons (`rail_localization.reasons.Reason` slugs), by their old names
+MISMATCHED_LENGTHS = Reason.JOINT_STATE_MISMATCHED_LENGTHS.value
+MISSING_JOINT = Reason.JOINT_STATE_MISSING_JOINT.value
+NON_FINITE = Reason.NON_FINITE.value
+STAMP_BACKWARDS = Reason.STAMP_BACKWARDS.value
+STAMP_JUMP = Reason.STAMP_JUMP.value
+NAVSAT_NO_FIX = Reason.NAVSAT_NO_FIX.value
+NAVSAT_STATUS_UNKNOWN = Reason.NAVSAT_STATUS_UNKNOWN.value
+INITIALPOSE_WRONG_FRAME = Reason.INITIALPOSE_WRONG_FRAME.value
+INITIALPOSE_BAD_QUATERNION = Reason.INITIALPOSE_BAD_QUATERNION.value
 REASONS = (
     "",
     MISMATCHED_LENGTHS,

@@ -31,6 +31,7 @@ from rail_localization.pose import (
     model_sigmas,
     quaternion_from_rows,
 )
+from rail_localization.reasons import Reason, slug, text
 from rail_localization.stamps import NS_PER_S
 
 if TYPE_CHECKING:
@@ -68,6 +69,7 @@ class PipelineConfig:
     slip_history: int = 10  # encoder updates averaged for the "recent speed" of slip checks
     stamp_jump: float = 10.0  # s: an encoder stamp further ahead than this is out of order
     rebaseline_after: int = 5  # consecutive out-of-order stamps on one new time base: rebase
+    initialpose_max_distance: float = 50.0  # m: an initial pose further from the track: refused
 
     def __post_init__(self) -> None:
         positive = (
@@ -81,6 +83,7 @@ class PipelineConfig:
             "slip_history",
             "stamp_jump",
             "rebaseline_after",
+            "initialpose_max_distance",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -225,12 +228,9 @@ class PipelineDiagnostics:
     events: list[str] = field(default_factory=list)  # notable events not yet logged
 
     def reject_message(self, reason: str) -> None:
-        """Count a rejected input message."""
-        self.rejected_messages[reason] = self.rejected_messages.get(reason, 0) + 1
-
-
-def _key(reason: str) -> str:
-    return reason.split(":", 1)[0].split(" (", 1)[0]
+        """Count a rejected input message (``reason``: a `Reason` slug)."""
+        key = str(reason)
+        self.rejected_messages[key] = self.rejected_messages.get(key, 0) + 1
 
 
 class Pipeline:
@@ -339,7 +339,7 @@ class Pipeline:
         self.diagnostics.messages += 1
         left, right = self._angle
         if not (math.isfinite(left_angle) and math.isfinite(right_angle)):
-            self.diagnostics.reject_message("non-finite encoder value")
+            self.diagnostics.reject_message(Reason.NON_FINITE)
             return None
         if not self._stamp_ok("joint_states", stamp, self._angle):
             return None
@@ -356,7 +356,7 @@ class Pipeline:
                 self._right_sample(stamp, *self._ticks[1].update(stamp, int(ticks)))
             return None
         if wheel != "left":
-            self.diagnostics.reject_message("unknown wheel")
+            self.diagnostics.reject_message(Reason.UNKNOWN_WHEEL)
             return None
         if not self._stamp_ok("left", stamp, self._ticks[:1]):
             return None
@@ -417,9 +417,9 @@ class Pipeline:
         elif status is StepStatus.RESET:
             self.diagnostics.resets += 1
         elif status is StepStatus.STALE:
-            self.diagnostics.reject_message("stamp went backwards")
+            self.diagnostics.reject_message(Reason.STAMP_BACKWARDS)
         elif status is StepStatus.INVALID:
-            self.diagnostics.reject_message("non-finite encoder value")
+            self.diagnostics.reject_message(Reason.NON_FINITE)
 
     def _right_sample(self, stamp: int, d: float, dt: float, status: StepStatus) -> None:
         if status is StepStatus.OK:
@@ -601,25 +601,47 @@ class Pipeline:
         """(Re)initialise from exactly one of: track distance ``s`` (m), an ECEF base_link
         ``position`` (m), ``navsat`` = (lat deg, lon deg, ellipsoidal height m), or ``pose`` =
         (ECEF position, quaternion xyzw). ``sigma``: 1σ of s (m); ``stamp_ns``: int ns (default
-        the last encoder stamp). Returns the s used."""
+        the last encoder stamp). Returns the s used. A position too far from the track (see
+        :meth:`on_initial_pose`) raises :class:`InitialPoseError`."""
         given = [x is not None for x in (s, position, navsat, pose)]
         if sum(given) != 1:
             raise RailLocalizationError("initialise needs exactly one of s, position, navsat, pose")
         cfg = self.config
         if s is not None:
             s0, sig, source = float(s), cfg.initial_sigma, "initialpose"
-        elif position is not None:
-            s0, _ = self._project_base_link(np.asarray(position, dtype=float))
+            return self._initialise(s0, cfg_sigma(sigma, sig), stamp_ns, source)
+        if position is not None:
+            p = np.asarray(position, dtype=float).reshape(3)
             sig, source = cfg.landmark_sigma, "earth"
         elif navsat is not None:
             lat, lon, h = (float(v) for v in navsat)
-            s0, _ = self._project_base_link(lla_to_ecef(lat, lon, h))
+            p = lla_to_ecef(lat, lon, h)
             sig, source = cfg.gnss_sigma, "gnss"
         else:
             assert pose is not None
-            s0, _ = self._project_base_link(np.asarray(pose[0], dtype=float))
+            p = np.asarray(pose[0], dtype=float).reshape(3)
             sig, source = cfg.initial_sigma, "initialpose"
-        return self._initialise(s0, cfg_sigma(sigma, sig), stamp_ns, source)
+        sig = cfg_sigma(sigma, sig)
+        s0, dist = self._project_base_link(p)
+        self._gate_initial_pose(dist, sig)
+        return self._initialise(s0, sig, stamp_ns, source)
+
+    def _gate_initial_pose(self, dist: float, sigma: float) -> None:
+        """Refuse a pose ``dist`` m from the track with 1σ ``sigma`` (m) as a fix would be:
+        beyond ``landmark_match_radius + 3σ``, and in any case beyond
+        ``initialpose_max_distance`` (counted in ``fix_rejections``; raises)."""
+        cfg = self.config
+        gate = cfg.landmark_match_radius + 3.0 * sigma
+        cap = cfg.initialpose_max_distance
+        if math.isfinite(dist) and dist <= min(gate, cap):
+            return
+        limit = (
+            f"beyond {min(gate, cap):.2f} m (match radius {cfg.landmark_match_radius:g} m + "
+            f"3σ {sigma:.3g} m = {gate:.2f} m; cap {cap:g} m)"
+        )
+        why = text(Reason.INITIALPOSE_FAR_FROM_TRACK, f"{dist:.1f} m from the track, {limit}")
+        self._reject(why)
+        raise InitialPoseError(f"initial pose refused: {why}")
 
     def _initialise(self, s: float, sigma: float, stamp: int | None, source: str) -> float:
         t = self._last_stamp if stamp is None else operator.index(stamp)
@@ -655,9 +677,14 @@ class Pipeline:
         covariance: ArrayLike | None = None,
     ) -> float:
         """(Re)initialise from a pose in earth at ``stamp_ns`` (int ns); ``covariance`` 6×6
-        (position block used)."""
+        (position block used). Gated like a fix: a position further from the track than
+        ``landmark_match_radius`` + 3σ (σ: the largest position σ of ``covariance``, else
+        ``initial_sigma``), or than ``initialpose_max_distance`` whatever the covariance,
+        raises :class:`InitialPoseError` (its message is the reason for the log) and
+        changes nothing."""
         p = np.asarray(position_ecef, dtype=float).reshape(3)
-        s0, _ = self._project_base_link(p)
+        s0, dist = self._project_base_link(p)
+        self._gate_initial_pose(dist, _largest_sigma(covariance, self.config.initial_sigma))
         var = self._along_variance(covariance, s0, enu=False)
         sig = math.sqrt(var) if var is not None else self.config.initial_sigma
         return self._initialise(s0, sig, stamp_ns, "initialpose")
@@ -725,9 +752,10 @@ class Pipeline:
         return self.solver.clamp(self.filter.s - (self._odo - o))
 
     def _reject(self, reason: str) -> FixOutcome:
+        reason = str(reason)
         d = self.diagnostics
         d.fixes_rejected += 1
-        k = _key(reason)
+        k = slug(reason)
         d.fix_rejections[k] = d.fix_rejections.get(k, 0) + 1
         d.last_fix_reason = reason
         return FixOutcome.rejected(reason)
@@ -758,13 +786,14 @@ class Pipeline:
         d.last_innovation, d.last_nis = out.innovation, out.nis
         d.distance_since_fix = f.distance_since_fix
         if out.accepted and not self.config.fuse:
-            out = replace(out, accepted=False, reason="fusion disabled (fix passed the gate)")
+            why = text(Reason.FUSION_DISABLED, "the fix passed the gate")
+            out = replace(out, accepted=False, reason=why)
         if out.accepted:
             d.fixes_accepted += 1
             d.last_fix_reason = out.reason
         else:
             d.fixes_rejected += 1
-            k = _key(out.reason)
+            k = slug(out.reason)
             d.fix_rejections[k] = d.fix_rejections.get(k, 0) + 1
             d.last_fix_reason = out.reason
         return out
@@ -773,9 +802,9 @@ class Pipeline:
         """A detected target at ``point_body`` (m, base_link frame) at ``stamp_ns`` (int ns)."""
         stamp = operator.index(stamp_ns)
         if not self.filter.initialised:
-            return self._reject("not initialised")
+            return self._reject(Reason.NOT_INITIALISED)
         if self._landmark_s.size == 0:
-            return self._reject("no surveyed landmarks in the track model")
+            return self._reject(text(Reason.NO_SURVEYED_LANDMARKS, "none in the track model"))
         s_then = self._s_then(stamp)
         pos, R, _ = self.solver.pose(s_then)
         w = pos + R @ np.asarray(point_body, dtype=float).reshape(3)
@@ -783,7 +812,10 @@ class Pipeline:
         j = int(np.argmin(dist))
         if dist[j] > self.config.landmark_match_radius:
             return self._reject(
-                f"no landmark near: nearest {self._landmark_ids[j]} at {dist[j]:.2f} m"
+                text(
+                    Reason.NO_LANDMARK_NEAR,
+                    f"nearest {self._landmark_ids[j]} at {dist[j]:.2f} m",
+                )
             )
         s_w = float(np.ravel(self.track.left.closest(w).s)[0])
         s_obs = s_then + (float(self._landmark_s[j]) - s_w) + (self.filter.s - s_then)
@@ -800,12 +832,12 @@ class Pipeline:
         p = np.asarray(position_ecef, dtype=float).reshape(3)
         s_p, dist = self._project_base_link(p)
         if dist > self.config.landmark_match_radius:
-            return self._reject(f"far from track: {dist:.2f} m from the left rail")
+            return self._reject(text(Reason.FAR_FROM_TRACK, f"{dist:.2f} m from the left rail"))
         var = self._along_variance(covariance, s_p, enu=False)
         var = self.config.landmark_sigma**2 if var is None else var
         if not self.filter.initialised:
             self._initialise(s_p, math.sqrt(var), stamp, "earth")
-            return FixOutcome(True, 0.0, 0.0, "initialised", s_p, var)
+            return FixOutcome(True, 0.0, 0.0, Reason.INITIALISED.value, s_p, var)
         s_obs = s_p + (self.filter.s - self._s_then(stamp))
         return self._fix(stamp, s_obs, var, "earth")
 
@@ -822,10 +854,10 @@ class Pipeline:
         ENU m² (None: unknown)."""
         stamp = operator.index(stamp_ns)
         if not valid:
-            return self._reject("invalid GNSS status")
+            return self._reject(Reason.INVALID_GNSS_STATUS)
         vals = (lat_deg, lon_deg, height_m)
         if not all(math.isfinite(v) for v in vals):
-            return self._reject("invalid GNSS fix: non-finite coordinates")
+            return self._reject(text(Reason.INVALID_GNSS_FIX, "non-finite coordinates"))
         p = lla_to_ecef(*vals)
         s_p, dist = self._project_base_link(p)
         var = self._along_variance(covariance, s_p, enu=True, point=p)
@@ -834,13 +866,34 @@ class Pipeline:
             c = np.asarray(covariance, dtype=float).reshape(3, 3)
             sigma_h = math.sqrt(max(float(c[0, 0]), float(c[1, 1]), sigma_h**2))
         if dist > self.config.landmark_match_radius + 3.0 * sigma_h:
-            return self._reject(f"far from track: {dist:.2f} m from the left rail")
+            return self._reject(text(Reason.FAR_FROM_TRACK, f"{dist:.2f} m from the left rail"))
         var = self.config.gnss_sigma**2 if var is None else var
         if not self.filter.initialised:
             self._initialise(s_p, math.sqrt(var), stamp, "gnss")
-            return FixOutcome(True, 0.0, 0.0, "initialised", s_p, var)
+            return FixOutcome(True, 0.0, 0.0, Reason.INITIALISED.value, s_p, var)
         s_obs = s_p + (self.filter.s - self._s_then(stamp))
         return self._fix(stamp, s_obs, var, "gnss")
+
+
+class InitialPoseError(RailLocalizationError):
+    """An initial pose too far from the track to be believed; the message says why."""
+
+
+def _largest_sigma(covariance: ArrayLike | None, default: float) -> float:
+    """Largest position 1σ (m) of a 6×6 (or 3×3) covariance; ``default`` when unknown."""
+    if covariance is None:
+        return default
+    C = np.asarray(covariance, dtype=float)
+    if C.size == 36:
+        C = C.reshape(6, 6)[:3, :3]
+    elif C.size == 9:
+        C = C.reshape(3, 3)
+    else:
+        return default
+    if not np.all(np.isfinite(C)) or not np.any(C != 0.0):
+        return default
+    top = float(np.max(np.linalg.eigvalsh(0.5 * (C + C.T))))
+    return math.sqrt(top) if top > 0.0 else default
 
 
 def cfg_sigma(sigma: float | None, default: float) -> float:

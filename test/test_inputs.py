@@ -517,3 +517,15 @@ def test_pose_with_covariance_arrays_reads_rclpy_and_rosbags_messages_alike() ->
         np.testing.assert_array_equal(pos, [1.0, 2.0, 3.0])
         np.testing.assert_array_equal(quat, [0.0, 0.0, 0.6, 0.8])
         np.testing.assert_array_equal(c, cov)
+
+
+def test_one_vocabulary_of_reasons():
+    """11.3: the input checks' names are `Reason` slugs, and a reason text's slug is its code."""
+    from rail_localization.reasons import Reason, slug, text
+
+    assert set(inputs.REASONS[1:]) <= {r.value for r in Reason}
+    for r in Reason:
+        assert slug(text(r, "12.5 m (detail: x)")) == r.value and slug(text(r)) == r.value
+    # free text (an exception message): its head without numbers
+    assert slug("track distance 12.5 m outside [0, 10]") == "track_distance_m_outside"
+    assert slug("") == "rejected"

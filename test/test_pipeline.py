@@ -12,7 +12,8 @@ from test_pose import CURVES, FRAME, GAUGE, WHEELBASE, angle_between, assert_psd
 
 from rail_localization.geodesy import ecef_to_lla
 from rail_localization.odometry import dead_reckon
-from rail_localization.pipeline import Pipeline, PipelineConfig, Recording
+from rail_localization.pipeline import InitialPoseError, Pipeline, PipelineConfig, Recording
+from rail_localization.reasons import Reason
 from rail_localization.stamps import from_seconds as ns
 from rail_localization.track import Landmark, TrackModel, track_from_points
 
@@ -125,7 +126,7 @@ def test_ticks_wrap_glitch_reset_and_right_lag(helix):
     assert d.slip_events == 0
     assert abs(est.s - s_true[-1]) < 0.01  # 100 m through a wrap, a glitch and a reset
     assert pl.on_ticks(ns(30.0), "middle", 5) is None
-    assert d.rejected_messages["unknown wheel"] == 1
+    assert d.rejected_messages["unknown_wheel"] == 1
 
 
 TPR_4096 = 4096
@@ -273,7 +274,7 @@ def test_fusion_estimates_scale_and_beats_dead_reckoning(helix):
     assert err_dr == pytest.approx(0.004 / 1.004 * 420.0, rel=0.01)
     assert err < 0.05 * err_dr and err < 3 * pl.filter.s_variance**0.5 + 0.01
     assert not any(o.accepted for o in out_dr)  # fuse=False: offered, never applied
-    assert "fusion disabled" in out_dr[0].reason
+    assert out_dr[0].code == Reason.FUSION_DISABLED
     # s_sigma: shrinks at each fix, grows between them
     step = np.diff(sig)
     drops = np.flatnonzero(step < 0)
@@ -306,7 +307,7 @@ def test_fix_10m_off_is_rejected(helix):
     pl, s_true, _, outcomes, _ = fuse_run(helix, fuse=True, extra_fix=(5000, bad_fix))
     bad = [o for o in outcomes if not o.accepted]
     assert len(bad) == 1 and bad[0].innovation == pytest.approx(10.0, abs=0.1)
-    assert "gated" in bad[0].reason
+    assert bad[0].code == Reason.GATED and bad[0].reason.startswith("gated: NIS ")
     assert pl.diagnostics.fixes_rejected == 1 and pl.diagnostics.fix_rejections["gated"] == 1
     assert abs(pl.s - s_true[-1]) < 0.2  # the bad fix was not applied
     assert [f.accepted for f in pl.recording.fixes].count(False) == 1
@@ -329,11 +330,12 @@ def test_delayed_and_unmatched_landmarks(helix):
     out = pl.on_landmark_body(ns(0.9), R.T @ (lm.position - p))
     assert out.accepted and abs(out.innovation) < 1e-3  # referred to its own stamp
     far = pl.on_landmark_body(ns(t[-1]), [0.0, 30.0, 0.0])
-    assert not far.accepted and far.reason.startswith("no landmark near")
+    assert not far.accepted and far.reason.startswith("no_landmark_near: nearest T")
     off_track = pl.on_landmark_earth(ns(t[-1]), track.position(60.0) + 50.0)
-    assert not off_track.accepted and "far from track" in off_track.reason
+    assert not off_track.accepted and off_track.code == Reason.FAR_FROM_TRACK
     d = pl.diagnostics
-    assert d.fix_rejections == {"not initialised": 1, "no landmark near": 1, "far from track": 1}
+    assert d.fix_rejections == {"not_initialised": 1, "no_landmark_near": 1, "far_from_track": 1}
+    assert all(k in set(Reason) for k in d.fix_rejections)  # one vocabulary
 
 
 def test_navsat_init_update_and_invalid(helix):
@@ -431,7 +433,7 @@ def test_non_finite_and_stale_encoder_messages(helix):
     est = pl.on_joint_state(ns(0.3), 2.0, 2.0 * rate)
     assert est.s == pytest.approx(50.2, abs=1e-6) and not est.slip
     assert pl.diagnostics.rejected_messages == {
-        "non-finite encoder value": 1,
+        "non_finite": 1,
         "stamp_backwards": 1,
     }
 
@@ -507,3 +509,35 @@ def test_driver_restart_two_hours_behind_rebaselines_and_says_so(helix):
     # fixes are placed on the new time base (its stamps within the recent history)
     fix = pl.on_landmark_earth(ts[-50], track.position(out[-50].s))
     assert fix.accepted and abs(fix.innovation) < 1e-3
+
+
+def test_initial_pose_far_from_the_track_is_refused_with_a_reason(helix):
+    """18.7: an initialpose 976 m off the track or 425 km away is gated like a fix (distance
+    against its covariance, plus a hard cap) and changes nothing."""
+    curve, track, _ = helix
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL), record=True)
+    pl.initialise(s=60.0, sigma=0.01)
+    p100, R100 = truth(curve, 100.0)
+    side = R100[:, 1]  # body y: across the track, horizontal
+    q = [0.0, 0.0, 0.0, 1.0]
+    cov_1m = np.diag([1.0, 1.0, 1.0, 0.1, 0.1, 0.1])  # σ 1 m: gate 2 m + 3 m
+    for offset, cov, gate in [(976.0, None, 2.3), (425e3, None, 2.3), (976.0, cov_1m, 5.0)]:
+        with pytest.raises(InitialPoseError, match="initialpose_far_from_track") as err:
+            pl.on_initial_pose(ns(1.0), p100 + offset * side, q, covariance=cov)
+        dist = float(np.ravel(track.left.closest(p100 + offset * side).distance)[0])
+        assert f"{dist:.1f} m from the track, beyond {gate:.2f} m" in str(err.value)
+        assert pl.s == 60.0 and len(pl.recording.fixes) == 0  # nothing changed
+    # a wide covariance does not open the hard cap (50 m): 100 km of σ, 60 m off
+    huge = np.diag([1e10, 1e10, 1e10, 0.1, 0.1, 0.1])
+    with pytest.raises(InitialPoseError, match="beyond 50.00 m"):
+        pl.on_initial_pose(ns(1.0), p100 + 60.0 * side, q, covariance=huge)
+    assert pl.diagnostics.fix_rejections == {"initialpose_far_from_track": 4}
+    # within its covariance: accepted (4 m off with σ 1 m: gate 5 m)
+    assert pl.on_initial_pose(ns(2.0), p100 + 4.0 * side, q, covariance=cov_1m) == pytest.approx(
+        100.0, abs=0.05
+    )
+    with pytest.raises(InitialPoseError):  # 4 m off without covariance: σ 0.1 m, gate 2.3 m
+        pl.on_initial_pose(ns(3.0), p100 + 4.0 * side, q)
+    # the same gate for initialise(position=...), a plain ValueError subclass
+    with pytest.raises(ValueError, match="initialpose_far_from_track"):
+        pl.initialise(position=p100 + 976.0 * side)

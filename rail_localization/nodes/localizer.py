@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import re
 import sys
 import time
 from collections import Counter
@@ -29,7 +28,7 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState, NavSatFix
 from std_msgs.msg import Float64, Int32
 
-from rail_localization import inputs, stamps
+from rail_localization import inputs, reasons, stamps
 from rail_localization import ros_conversions as rc
 from rail_localization.params import (
     SPECS,
@@ -77,13 +76,6 @@ def body_rate(q0: Sequence[float], q1: Sequence[float], dt: float) -> np.ndarray
         return np.zeros(3)
     angle = 2.0 * math.atan2(n, w)
     return np.array([x, y, z]) * (angle / (n * dt))
-
-
-def _slug(reason: str) -> str:
-    """Counter key of a free-text reason: its head without numbers ("gated: NIS 12" -> gated)."""
-    head = re.split(r"[:(]", reason, maxsplit=1)[0]
-    head = re.sub(r"[-+]?\d[\d.e+-]*", " ", head.lower())
-    return "_".join(re.findall(r"[a-z]+", head))[:40] or "rejected"
 
 
 def _scalars(obj: Any) -> dict[str, Any]:
@@ -208,7 +200,7 @@ class LocalizerNode(Node):
             self.counts[f"{kind}_not_fused"] += 1
         else:
             why = str(getattr(outcome, "reason", None) or "rejected")
-            self._reject(f"{kind}_{_slug(why)}", f"{kind} fix not used: {why}")
+            self._reject(f"{kind}_{reasons.slug(why)}", f"{kind} fix not used: {why}")
 
 
     # ------------------------------------------------------------ encoders
