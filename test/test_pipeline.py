@@ -529,7 +529,7 @@ def test_initial_pose_far_from_the_track_is_refused_with_a_reason(helix):
         assert pl.s == 60.0 and len(pl.recording.fixes) == 0  # nothing changed
     # a wide covariance does not open the hard cap (50 m): 100 km of σ, 60 m off
     huge = np.diag([1e10, 1e10, 1e10, 0.1, 0.1, 0.1])
-    with pytest.raises(InitialPoseError, match="beyond 50.00 m"):
+    with pytest.raises(InitialPoseError, match=r"beyond 50\.00 m"):
         pl.on_initial_pose(ns(1.0), p100 + 60.0 * side, q, covariance=huge)
     assert pl.diagnostics.fix_rejections == {"initialpose_far_from_track": 4}
     # within its covariance: accepted (4 m off with σ 1 m: gate 5 m)
