@@ -146,6 +146,21 @@ class AlongTrackFilter:
         self.distance_since_fix = 0.0
         return self.s
 
+    def set_state(self, s: float, c: float, P: ArrayLike) -> None:
+        """Replace the state (``s`` clamped) and its covariance ``P`` (2, 2; m², m, 1): a
+        re-acquisition. A NaN scale variance keeps the current one."""
+        P = np.asarray(P, dtype=float)
+        self.s, self.at_end = dead_reckon_step(float(s), 0.0, self.length, s_min=self.s_min)
+        self.c = float(c)
+        self._pss = max(float(P[0, 0]), 0.0)
+        if math.isfinite(P[1, 1]):
+            self._pcc = max(float(P[1, 1]), 0.0)
+            lim = math.sqrt(self._pss * self._pcc)
+            self._psc = min(max(float(P[0, 1]), -lim), lim)
+        else:
+            self._psc = 0.0
+        self.distance_since_fix = 0.0
+
     def predict(self, d: float) -> float:
         """Integrate one measured increment d (m); returns the new s."""
         c = self.c
@@ -193,3 +208,85 @@ class AlongTrackFilter:
         self._psc = min(max(self._psc, -lim), lim)
         self.distance_since_fix = 0.0
         return out
+
+
+@dataclass(frozen=True)
+class Reacquired:
+    """State fitted to fixes that agree with each other: ``s`` (m) and scale ``c`` at the
+    latest of them, and their covariance ``P`` (2, 2), from ``count`` fixes."""
+
+    s: float
+    c: float
+    P: NDArray[np.float64]
+    count: int
+
+
+class Reacquirer:
+    """Re-acquisition of ``[s, c]`` after consecutive gated fixes that agree with each other.
+
+    Each gated fix is offered with the measured odometer ``m`` (m: the cumulative sum of the
+    measured increments, before the scale) at the moment its ``s_obs`` refers to. Once
+    ``after`` of them are in, the line ``s = s_N + c·(m − m_N)`` is fitted by weighted least
+    squares (weights 1 / (variance + random_walk²·|m − m_N|)); when the fixes span less than
+    ``min_spread`` m of travel only ``s_N`` is fitted (``c`` kept). The fit is taken when its
+    χ² is within the ``gate_probability`` quantile and ``c`` is within ``max_scale_error`` of 1;
+    otherwise the oldest fix is dropped and the window slides. An accepted fix clears it.
+    """
+
+    def __init__(
+        self,
+        params: FilterParams,
+        *,
+        after: int,
+        min_spread: float = 10.0,
+        max_scale_error: float = 0.5,
+    ) -> None:
+        self.after = int(after)
+        self.q_s = params.random_walk**2
+        self.probability = float(params.gate_probability)
+        self.min_spread = float(min_spread)
+        self.max_scale_error = float(max_scale_error)
+        self._fixes: list[tuple[float, float, float]] = []
+
+    def clear(self) -> None:
+        """Forget the gated fixes (an accepted fix, or a re-initialisation)."""
+        self._fixes.clear()
+
+    def offer(self, m: float, s_obs: float, variance: float, c: float) -> Reacquired | None:
+        """One gated fix; ``c`` = the current scale (kept when the travel is too short)."""
+        if self.after < 1 or not (math.isfinite(s_obs) and variance >= 0.0):
+            return None
+        fixes = self._fixes
+        fixes.append((float(m), float(s_obs), float(variance)))
+        if len(fixes) < self.after:
+            return None
+        arr = np.array(fixes[-self.after :])
+        x = arr[:, 0] - arr[-1, 0]
+        y = arr[:, 1]
+        w = 1.0 / (arr[:, 2] + self.q_s * np.abs(x) + 1e-12)
+        if np.ptp(x) >= self.min_spread:
+            A = np.column_stack([np.ones_like(x), x])
+        else:
+            A = np.ones((len(x), 1))
+            y = y - c * x
+        N = A.T @ (A * w[:, None])
+        cov = np.linalg.inv(N)
+        beta = cov @ (A.T @ (w * y))
+        r = y - A @ beta
+        chi = float(np.sum(w * r * r))
+        dof = len(x) - A.shape[1]
+        c_fit = float(beta[1]) if A.shape[1] == 2 else c
+        ok = abs(c_fit - 1.0) <= self.max_scale_error and (
+            dof == 0 or chi <= float(chi2.ppf(self.probability, dof))
+        )
+        if not ok:
+            del fixes[0]  # slide: the oldest may be the one that disagrees
+            return None
+        P = np.zeros((2, 2))
+        if A.shape[1] == 2:
+            P[:] = cov
+        else:
+            P[0, 0] = cov[0, 0]
+            P[1, 1] = math.nan  # caller keeps its own scale variance
+        fixes.clear()
+        return Reacquired(float(beta[0]), c_fit, P, len(x))

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rail_localization.errors import RailLocalizationError
-from rail_localization.fusion import AlongTrackFilter, FixOutcome
+from rail_localization.fusion import AlongTrackFilter, FixOutcome, Reacquired, Reacquirer
 from rail_localization.geodesy import enu_basis, lla_to_ecef
 from rail_localization.inputs import StampGate, StampVerdict
 from rail_localization.odometry import StepStatus, TwoWheelCombiner, WheelDecoder
@@ -70,6 +70,7 @@ class PipelineConfig:
     stamp_jump: float = 10.0  # s: an encoder stamp further ahead than this is out of order
     rebaseline_after: int = 5  # consecutive out-of-order stamps on one new time base: rebase
     initialpose_max_distance: float = 50.0  # m: an initial pose further from the track: refused
+    reacquire_after: int = 3  # consecutive gated fixes that agree: re-acquire s, scale (0: off)
 
     def __post_init__(self) -> None:
         positive = (
@@ -98,7 +99,7 @@ class PipelineConfig:
             "orientation_sigma",
             "glitch_margin",
         )
-        for name in nonneg:
+        for name in (*nonneg, "reacquire_after"):
             if not getattr(self, name) >= 0:
                 raise RailLocalizationError(f"PipelineConfig.{name} must be >= 0")
         if self.right_wheel_radius is not None and not self.right_wheel_radius > 0:
@@ -225,6 +226,8 @@ class PipelineDiagnostics:
     last_nis: float = math.nan
     last_fix_reason: str = ""
     stamp_rebaselines: int = 0  # encoder streams moved onto a new time base
+    reacquisitions: int = 0  # s and scale re-acquired from gated fixes that agree
+    estimated_scale: float = 1.0  # the filter's encoder scale (true / measured distance)
     events: list[str] = field(default_factory=list)  # notable events not yet logged
 
     def reject_message(self, reason: str) -> None:
@@ -313,6 +316,8 @@ class Pipeline:
             for k in ("joint_states", "left", "right")
         }
         self._rejection: tuple[str, str] | None = None
+        self._meas = 0.0  # m, cumulative measured increments (before the scale)
+        self.reacquirer = Reacquirer(config, after=config.reacquire_after)
 
     # ------------------------------------------------------------------ state
     @property
@@ -539,6 +544,7 @@ class Pipeline:
         c = f.c
         s = f.predict(d)
         self._odo += c * d
+        self._meas += d
         if dt > 0.0:
             self._speed = c * d / dt
         at_end = f.at_end
@@ -648,6 +654,7 @@ class Pipeline:
         f = self.filter
         was = f.initialised
         s0 = f.initialise(s, sigma, keep_scale=True)
+        self.reacquirer.clear()
         self._hist_t.clear()
         self._hist_odo.clear()
         self._was_at_end = f.at_end
@@ -782,9 +789,17 @@ class Pipeline:
                     landmark_id,
                 )
             )
+        if self.config.fuse:
+            if out.accepted:
+                self.reacquirer.clear()
+            elif math.isfinite(out.innovation):  # reached the gate and failed it
+                got = self.reacquirer.offer(self._meas, s_obs, variance, f.c)
+                if got is not None:
+                    self._reacquire(got)
         d = self.diagnostics
         d.last_innovation, d.last_nis = out.innovation, out.nis
         d.distance_since_fix = f.distance_since_fix
+        d.estimated_scale = f.c
         if out.accepted and not self.config.fuse:
             why = text(Reason.FUSION_DISABLED, "the fix passed the gate")
             out = replace(out, accepted=False, reason=why)
@@ -797,6 +812,37 @@ class Pipeline:
             d.fix_rejections[k] = d.fix_rejections.get(k, 0) + 1
             d.last_fix_reason = out.reason
         return out
+
+    def _reacquire(self, got: Reacquired) -> None:
+        """Take ``s`` and the scale fitted to consecutive gated fixes that agree (issue 12:
+        a wrong wheel radius must not make every later fix fail the gate)."""
+        f = self.filter
+        before = f.s
+        f.set_state(got.s, got.c, got.P)
+        d = self.diagnostics
+        d.reacquisitions += 1
+        d.estimated_scale = f.c
+        d.events.append(
+            f"re-acquired from {got.count} consecutive rejected fixes that agree: s "
+            f"{before:.2f} -> {f.s:.2f} m, encoder scale {f.c:.4f}"
+        )
+        warning = self.scale_warning()
+        if warning is not None:
+            d.events.append(warning)
+
+    def scale_warning(self) -> str | None:
+        """A warning when the estimated encoder scale differs from 1 by more than 1 % (and
+        by more than 2σ): "wheel radius looks 10 % off: 0.110 m measured vs 0.100 m
+        configured"; None otherwise."""
+        f = self.filter
+        err = f.c - 1.0
+        if not f.initialised or abs(err) <= 0.01 or abs(err) <= 2.0 * math.sqrt(f.P[1, 1]):
+            return None
+        r = self.config.wheel_radius
+        return (
+            f"wheel radius looks {abs(err) * 100:.0f} % off: {r * f.c:.3f} m measured vs "
+            f"{r:.3f} m configured"
+        )
 
     def on_landmark_body(self, stamp_ns: int, point_body: ArrayLike) -> FixOutcome:
         """A detected target at ``point_body`` (m, base_link frame) at ``stamp_ns`` (int ns)."""

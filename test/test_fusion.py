@@ -118,3 +118,30 @@ def test_covariance_stays_psd_through_many_fixes():
             f.update(f.s + rng.normal(0, 0.01), 1e-8)
         P = f.P
         assert P[0, 0] >= 0 and P[1, 1] >= 0 and P[0, 0] * P[1, 1] >= P[0, 1] ** 2 - 1e-30
+
+
+def test_reacquirer_fits_fixes_that_agree_and_refuses_those_that_do_not():
+    from rail_localization.fusion import Reacquirer
+    from rail_localization.pipeline import PipelineConfig
+
+    cfg = PipelineConfig()
+    rq = Reacquirer(cfg, after=3)
+    # true s = 100 + 1.1 m per measured metre; fixes σ 2 cm at m = 300, 600, 900 m
+    rng = np.random.default_rng(2)
+    m = np.array([300.0, 600.0, 900.0])
+    s_obs = 100.0 + 1.1 * m + rng.normal(0.0, 0.02, 3)
+    assert rq.offer(m[0], s_obs[0], 4e-4, 1.0) is None
+    assert rq.offer(m[1], s_obs[1], 4e-4, 1.0) is None
+    got = rq.offer(m[2], s_obs[2], 4e-4, 1.0)
+    assert got is not None and got.count == 3
+    assert got.c == pytest.approx(1.1, abs=1e-4) and got.s == pytest.approx(1090.0, abs=0.05)
+    assert got.P[0, 0] > 0 and got.P[1, 1] > 0
+    # three fixes that do not lie on one line (one 5 m off): no re-acquisition
+    rq = Reacquirer(cfg, after=3)
+    for mi, si in zip(m, [430.0, 765.0, 1090.0], strict=True):
+        assert rq.offer(mi, si, 4e-4, 1.0) is None
+    # within a few metres of travel only s is fitted, the scale kept
+    rq = Reacquirer(cfg, after=3)
+    for mi in (10.0, 11.0, 12.0):
+        got = rq.offer(mi, 50.0 + 1.02 * mi, 4e-4, 1.02)
+    assert got is not None and got.c == 1.02 and got.s == pytest.approx(50.0 + 1.02 * 12.0)

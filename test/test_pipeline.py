@@ -541,3 +541,71 @@ def test_initial_pose_far_from_the_track_is_refused_with_a_reason(helix):
     # the same gate for initialise(position=...), a plain ValueError subclass
     with pytest.raises(ValueError, match="initialpose_far_from_track"):
         pl.initialise(position=p100 + 976.0 * side)
+
+
+def _wrong_radius_run(radius_error: float, *, reacquire_after: int = 3):
+    """Issue 12: the simulator's wheels are ``radius_error`` larger than the configured 0.1 m;
+    position fixes (σ 2 cm) every 300 m of travel, 1 800 m out and back at 10 m/s."""
+    from rail_localization.simulation import SimulationConfig, simulate, start_track_distance
+    from rail_localization.track import track_from_points
+
+    run = simulate(
+        SimulationConfig(
+            seed=21,
+            line_length=2000.0,
+            start_distance=20.0,
+            forward_distance=1800.0,
+            speed=10.0,
+            acceleration=1.0,
+            radius_error=radius_error,
+            slip_episodes=0,
+        )
+    )
+    track = track_from_points(run.survey.left, run.survey.right)
+    cfg = PipelineConfig(wheel_radius=0.1, wheelbase=1.0, reacquire_after=reacquire_after)
+    pl = Pipeline(track, cfg)
+    pl.initialise(s=start_track_distance(run), sigma=0.02, stamp_ns=int(run.stamps_ns[0]))
+    # a position fix (σ 2 cm per ECEF axis, seeded) every 300 m of true travel
+    rng = np.random.default_rng(4)
+    travel = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(run.truth.s)))])
+    fix_k = set(np.searchsorted(travel, np.arange(300.0, travel[-1], 300.0)).tolist())
+    cov = np.eye(3) * 0.02**2
+    enc = run.encoders
+    outcomes, est = [], None
+    for k, t in enumerate(run.stamps_ns.tolist()):
+        est = pl.on_joint_state(t, float(enc.left_angle[k]), float(enc.right_angle[k]))
+        if k in fix_k:
+            p = run.truth.positions[k] + rng.normal(0.0, 0.02, 3)
+            outcomes.append(pl.on_landmark_earth(t, p, covariance=cov))
+    err = float(np.linalg.norm(est.position - run.truth.positions[-1]))
+    return pl, outcomes, err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("radius_error", [0.1, 0.2])
+def test_wrong_wheel_radius_is_reacquired_online(radius_error):
+    pl, outcomes, err = _wrong_radius_run(radius_error)
+    true_scale = 1.0 + radius_error
+    assert len(outcomes) >= 10
+    n = pl.config.reacquire_after
+    assert [o.accepted for o in outcomes[:n]] == [False] * n  # every fix fails the gate...
+    assert all(o.accepted for o in outcomes[n:])  # ...until the fixes win
+    d = pl.diagnostics
+    assert d.reacquisitions == 1 and d.estimated_scale == pytest.approx(true_scale, rel=2e-3)
+    assert err < 0.3  # m, back at the start after 3.6 km
+    events = pl.take_events()
+    assert any(e.startswith(f"re-acquired from {n} consecutive rejected fixes") for e in events)
+    pct = round(radius_error * 100)
+    warning = f"wheel radius looks {pct} % off: {0.1 * true_scale:.3f} m measured vs 0.100 m"
+    assert pl.scale_warning() == warning + " configured"
+    assert warning in events[-1]
+
+
+@pytest.mark.slow
+def test_wrong_wheel_radius_without_reacquisition_stays_lost():
+    """The same run with re-acquisition off: every fix is gated (the failure of issue 12)
+    until the drive back cancels the scale error at the start."""
+    pl, outcomes, _ = _wrong_radius_run(0.1, reacquire_after=0)
+    assert not any(o.accepted for o in outcomes[:-1])
+    assert max(o.innovation for o in outcomes) > 150.0  # m, at the turnaround (1 800 m / 11)
+    assert pl.diagnostics.reacquisitions == 0 and pl.scale_warning() is None
