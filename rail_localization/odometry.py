@@ -280,3 +280,126 @@ def dead_reckon(
         out[i] = base
     at_end = (out <= s_min) | (out >= length)
     return out, at_end
+
+
+Check = tuple[float, float, float, int] | bool
+"""A `TwoWheelCombiner.combine` ``check``: (left m, right m, Δt s, left steps) or a bool."""
+
+
+class WheelPairing:
+    """The pairing of the two front wheels' samples by stamp (int ns), for the combiner.
+
+    The right wheel's cumulative distance (already mapped onto the left rail, m) and its
+    stamp are kept; the left's cumulative distance with a short history, so that both can
+    be compared at the right's stamp (the slip test) whatever the arrival order, and a left
+    gap (glitch, reset) can be filled from the right once a right sample covers it. A right
+    sample older than ``right_timeout_ns`` is not used. ROS-free, no filter state.
+    """
+
+    def __init__(self, *, right_timeout_ns: int = 500_000_000, history: int = 64) -> None:
+        self.right_timeout_ns = int(right_timeout_ns)
+        self.history = int(history)
+        self.right_total = 0.0  # m, cumulative right distance mapped onto the left rail
+        self.right_stamp: int | None = None  # ns of the latest right sample
+        self._right_used: float | None = None
+        self._right_broken = False
+        self.left_total = 0.0  # m, cumulative left distance
+        self._left_hist: deque[tuple[int, float, int]] = deque(maxlen=self.history)  # ns, m, k
+        self._left_count = 0  # left samples seen
+        # last paired comparison: (left total, right total, right stamp ns, left sample number)
+        self._slip_ref: tuple[float, float, int, int] | None = None
+        self._fill_offset: float | None = None  # left - right to restore after a left gap
+
+    def reset(self) -> None:
+        """Forget the pairing by stamp (the stamps moved onto another time base)."""
+        self.right_stamp = None
+        self._slip_ref = None
+        self._fill_offset = None
+        self._left_hist.clear()
+
+    def right(self, stamp: int, d_mapped: float, status: StepStatus) -> None:
+        """A right sample at ``stamp``: its increment mapped onto the left rail (m) and its
+        decoder status (OK, FIRST, or a GLITCH/RESET that breaks the increment chain; STALE
+        and INVALID samples are not given)."""
+        if status is StepStatus.OK:
+            self.right_total += d_mapped
+        elif status is not StepStatus.FIRST:
+            self._right_broken = True
+        self.right_stamp = stamp
+
+    def _left_at(self, stamp: int) -> tuple[float, int] | None:
+        """(Left cumulative distance m, sample number) of the left sample nearest in time to
+        ``stamp``: both counters are sampled together, so that is the right sample's partner
+        (None when ``stamp`` is before the history)."""
+        hist = self._left_hist
+        t1, l1, k1 = hist[-1]
+        if stamp >= t1:
+            return l1, k1
+        for i in range(len(hist) - 2, -1, -1):
+            t0, l0, k0 = hist[i]
+            if t0 <= stamp:
+                return (l0, k0) if stamp - t0 < t1 - stamp else (l1, k1)
+            t1, l1, k1 = t0, l0, k0
+        return None
+
+    def left(
+        self, stamp: int, d_left: float, status: StepStatus, *, fill_gaps: bool
+    ) -> tuple[float | None, Check, float, bool]:
+        """A left sample at ``stamp`` (increment m, decoder status OK, FIRST, GLITCH or
+        RESET). Returns the right increment since the previous left sample (None: unusable),
+        the slip check, the fill of a left gap (m) and whether this sample opened a gap
+        (``fill_gaps``: a gap may be filled, i.e. the odometry is running)."""
+        gap = False
+        if status is StepStatus.OK:
+            self.left_total += d_left
+        else:
+            if status is not StepStatus.FIRST:
+                ref = self._slip_ref
+                gap = ref is not None and fill_gaps
+                self._fill_offset = ref[0] - ref[1] if gap and ref is not None else None
+            self._left_hist.clear()  # the left total no longer follows the wheel across this
+            self._slip_ref = None
+        self._left_count += 1
+        self._left_hist.append((stamp, self.left_total, self._left_count))
+        d_right, check, fill = self._right_increment(stamp)
+        return d_right, check, fill, gap
+
+    def _right_increment(self, stamp: int) -> tuple[float | None, Check, float]:
+        """Right increment since the previous left output (the latest received total, never
+        extrapolated: telescoping keeps the totals exact whatever the arrival order), the slip
+        check (both wheels' motion between the right's last two stamps), and the fill of a
+        left gap (m: the right's motion over it, once a right sample covers it)."""
+        tr = self.right_stamp
+        if tr is None or stamp - tr > self.right_timeout_ns:
+            self._right_used = self._slip_ref = self._fill_offset = None
+            return None, False, 0.0
+        total = self.right_total
+        d_right = None
+        if self._right_used is not None and not self._right_broken:
+            d_right = total - self._right_used
+        else:
+            self._slip_ref = self._fill_offset = None
+        self._right_used = total
+        self._right_broken = False
+        paired = self._left_at(tr)
+        if paired is None:
+            self._slip_ref = None
+            return d_right, False, 0.0
+        l_at, k_at = paired
+        fill = 0.0
+        if self._fill_offset is not None:  # keep left - right across the left's gap
+            fill = self._fill_offset - (l_at - total)
+            self._fill_offset = None
+            self.left_total += fill
+            self._left_hist = deque(
+                ((t, v + fill, k) for t, v, k in self._left_hist), maxlen=self.history
+            )
+            l_at += fill
+        ref = self._slip_ref
+        if ref is not None and tr <= ref[2]:
+            return d_right, False, fill  # no new right sample: nothing new to compare
+        self._slip_ref = (l_at, total, tr, k_at)
+        if ref is None:
+            return d_right, False, fill
+        a_dt = (tr - ref[2]) / NS_PER_S
+        return d_right, (l_at - ref[0], total - ref[1], a_dt, k_at - ref[3]), fill

@@ -24,7 +24,7 @@ from rail_localization.errors import RailLocalizationError
 from rail_localization.fusion import AlongTrackFilter, FixOutcome, Reacquired, Reacquirer
 from rail_localization.geodesy import enu_basis, lla_to_ecef
 from rail_localization.inputs import StampGate, StampVerdict
-from rail_localization.odometry import StepStatus, TwoWheelCombiner, WheelDecoder
+from rail_localization.odometry import StepStatus, TwoWheelCombiner, WheelDecoder, WheelPairing
 from rail_localization.pose import (
     CovarianceBuilder,
     PoseSolver,
@@ -291,18 +291,7 @@ class Pipeline:
         self._gate_landmarks = np.array([lm.position for lm in track.landmarks], dtype=float)
         self._landmark_s = np.asarray(track.landmark_s, dtype=float).ravel()
         self._landmark_ids = [lm.id for lm in track.landmarks]
-        # right wheel: latest cumulative left-rail-mapped distance and its stamp; left wheel:
-        # cumulative distance history, to compare both at the right's stamp (slip test)
-        self._right_total = 0.0
-        self._right_t: int | None = None  # ns
-        self._right_used: float | None = None
-        self._right_broken = False
-        self._left_total = 0.0
-        self._left_hist: deque[tuple[int, float, int]] = deque(maxlen=_LEFT_HISTORY)  # ns, m, k
-        self._left_count = 0  # left samples seen
-        # last paired comparison: (left total, right total, right stamp ns, left sample number)
-        self._slip_ref: tuple[float, float, int, int] | None = None
-        self._fill_offset: float | None = None  # left - right to restore after a left gap
+        self.wheels = WheelPairing(right_timeout_ns=_RIGHT_TIMEOUT_NS, history=_LEFT_HISTORY)
         self._last_stamp = 0  # ns
         self._speed = 0.0
         self._odo = 0.0  # cumulative integrated distance (m), unaffected by fixes
@@ -397,7 +386,7 @@ class Pipeline:
             return False
         for dec in decoders:  # the motion across the held messages is kept when plausible
             dec.rebase(stamp, gate.rebase_after)
-        self._reset_pairing()
+        self.wheels.reset()  # the old stamps mean nothing on the new base
         self._hist_t.clear()  # fixes are placed on the new base from here on
         self._hist_odo.clear()
         self._last_stamp = stamp
@@ -408,13 +397,6 @@ class Pipeline:
             f"new time base; re-baselined after {gate.rebase_after} consistent messages"
         )
         return True
-
-    def _reset_pairing(self) -> None:
-        """Forget the left/right pairing by stamp (after a time-base change)."""
-        self._right_t = None
-        self._slip_ref = None
-        self._fill_offset = None
-        self._left_hist.clear()
 
     def _count_status(self, status: StepStatus) -> None:
         if status is StepStatus.GLITCH:
@@ -427,72 +409,14 @@ class Pipeline:
             self.diagnostics.reject_message(Reason.NON_FINITE)
 
     def _right_sample(self, stamp: int, d: float, dt: float, status: StepStatus) -> None:
-        if status is StepStatus.OK:
-            self._right_total += d / self.solver.right_rate(self.filter.s)
-        elif status is StepStatus.STALE or status is StepStatus.INVALID:
+        if status is StepStatus.STALE or status is StepStatus.INVALID:
             self._count_status(status)
             return
+        if status is StepStatus.OK:
+            d = d / self.solver.right_rate(self.filter.s)  # onto the left rail
         elif status is not StepStatus.FIRST:
             self._count_status(status)
-            self._right_broken = True
-        self._right_t = stamp
-
-    def _left_at(self, stamp: int) -> tuple[float, int] | None:
-        """(Left cumulative distance m, sample number) of the left sample nearest in time to
-        ``stamp``: both counters are sampled together, so that is the right sample's partner
-        (None when ``stamp`` is before the history)."""
-        hist = self._left_hist
-        t1, l1, k1 = hist[-1]
-        if stamp >= t1:
-            return l1, k1
-        for i in range(len(hist) - 2, -1, -1):
-            t0, l0, k0 = hist[i]
-            if t0 <= stamp:
-                return (l0, k0) if stamp - t0 < t1 - stamp else (l1, k1)
-            t1, l1, k1 = t0, l0, k0
-        return None
-
-    def _right_increment(
-        self, stamp: int
-    ) -> tuple[float | None, tuple[float, float, float, int] | bool, float]:
-        """Right increment since the previous left output (the latest received total, never
-        extrapolated: telescoping keeps the totals exact whatever the arrival order), the slip
-        check (both wheels' motion between the right's last two stamps), and the fill of a
-        left gap (m: the right's motion over it, once a right sample covers it)."""
-        tr = self._right_t
-        if tr is None or stamp - tr > _RIGHT_TIMEOUT_NS:
-            self._right_used = self._slip_ref = self._fill_offset = None
-            return None, False, 0.0
-        total = self._right_total
-        d_right = None
-        if self._right_used is not None and not self._right_broken:
-            d_right = total - self._right_used
-        else:
-            self._slip_ref = self._fill_offset = None
-        self._right_used = total
-        self._right_broken = False
-        paired = self._left_at(tr)
-        if paired is None:
-            self._slip_ref = None
-            return d_right, False, 0.0
-        l_at, k_at = paired
-        fill = 0.0
-        if self._fill_offset is not None:  # keep left - right across the left's gap
-            fill = self._fill_offset - (l_at - total)
-            self._fill_offset = None
-            self._left_total += fill
-            self._left_hist = deque(
-                ((t, v + fill, k) for t, v, k in self._left_hist), maxlen=_LEFT_HISTORY
-            )
-            l_at += fill
-        ref = self._slip_ref
-        if ref is not None and tr <= ref[2]:
-            return d_right, False, fill  # no new right sample: nothing new to compare
-        self._slip_ref = (l_at, total, tr, k_at)
-        if ref is None:
-            return d_right, False, fill
-        a_dt = (tr - ref[2]) / NS_PER_S
-        return d_right, (l_at - ref[0], total - ref[1], a_dt, k_at - ref[3]), fill
+        self.wheels.right(stamp, d, status)
 
     def _left_sample(
         self, stamp: int, d_left: float, dt: float, status: StepStatus
@@ -502,20 +426,11 @@ class Pipeline:
             self._count_status(status)
             return None
         left_ok = status is StepStatus.OK or status is StepStatus.FIRST
-        gap = False
-        if status is StepStatus.OK:
-            self._left_total += d_left
-        else:
-            if not left_ok:
-                self._count_status(status)
-                ref = self._slip_ref
-                gap = ref is not None and self.filter.initialised
-                self._fill_offset = ref[0] - ref[1] if gap and ref is not None else None
-            self._left_hist.clear()  # the left total no longer follows the wheel across this
-            self._slip_ref = None
-        self._left_count += 1
-        self._left_hist.append((stamp, self._left_total, self._left_count))
-        d_right, check, fill = self._right_increment(stamp)
+        if not left_ok:
+            self._count_status(status)
+        d_right, check, fill, gap = self.wheels.left(
+            stamp, d_left, status, fill_gaps=self.filter.initialised
+        )
         if not self.filter.initialised:
             self._last_stamp = stamp
             return None
