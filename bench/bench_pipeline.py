@@ -59,9 +59,10 @@ def _time_pipeline(track: TrackModel, n: int) -> tuple[list[float], list[tuple[f
         right += STEP * float(track.right_rate(s + 0.5 * STEP)) / r
         s += STEP
         t0 = clock()
-        est = pl.on_joint_state(k * 10_000_000, left, right)  # 100 Hz, int ns
+        sample = pl.on_joint_state(k * 10_000_000, left, right)  # 100 Hz, int ns
+        assert sample is not None
+        est = pl.poses.build(sample)  # the pose stage, as the live node runs it
         times.append((clock() - t0) * 1e-3)
-        assert est is not None
         out.append((est.s, *est.position, *est.quaternion))
     return times, out
 

@@ -142,6 +142,16 @@ PARAMETERS: tuple[ParamSpec, ...] = (
        0.0, 1000.0, open_low=True),
     ParamSpec("slip_history", int, 10, "updates",
               "encoder updates averaged for the recent speed of slip checks", 1, 100000),
+    _f("stamp_jump", 10.0, "s", "an encoder stamp further ahead of its stream is an outlier",
+       0.0, 1e6, open_low=True),
+    ParamSpec("rebaseline_after", int, 5, "messages",
+              "consecutive encoder stamps on one new time base before re-baselining", 1, 1000),
+    _f("initialpose_max_distance", 50.0, "m",
+       "an initialpose or initialisation further from the track is refused", 0.0, 1e7,
+       open_low=True),
+    ParamSpec("reacquire_after", int, 3, "fixes",
+              "consecutive gated fixes that agree before s and scale are re-acquired (0: off)",
+              0, 1000),
     ParamSpec("fuse", bool, True, "",
               "fuse landmark and GNSS fixes; false = pure dead reckoning after initialisation"),
     _f("diagnostics_period", 1.0, "s", "period of /diagnostics", 0.0, 3600.0, open_low=True,
@@ -155,7 +165,8 @@ _PIPELINE_FIELDS = (
     "wheel_radius", "ticks_per_revolution", "wheelbase", "max_speed", "slip_threshold",
     "scale_sigma", "scale_random_walk", "random_walk", "landmark_sigma", "gnss_sigma",
     "gate_probability", "landmark_match_radius", "cross_track_sigma", "orientation_sigma",
-    "fuse", "glitch_margin", "initial_sigma", "slip_history",
+    "fuse", "glitch_margin", "initial_sigma", "slip_history", "stamp_jump", "rebaseline_after",
+    "initialpose_max_distance", "reacquire_after",
 )
 
 

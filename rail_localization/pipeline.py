@@ -2,7 +2,9 @@
 
 Plain Python/numpy (no ROS). Feed it encoder samples (``on_joint_state`` or ``on_ticks``),
 fixes (``on_landmark_body``, ``on_landmark_earth``, ``on_navsat``) and (re)initialisations;
-it returns a :class:`PoseEstimate` per encoder update once initialised. Stamps are integer
+it returns a :class:`TrackSample` (s, its variance, speed, flags) per encoder update once
+initialised; the pose stage (:class:`PoseBuilder`, ``Pipeline.poses``) turns a sample into a
+6-DoF :class:`PoseEstimate`. Stamps are integer
 nanoseconds (``stamp_ns``, see :mod:`rail_localization.stamps`): an output carries its
 encoder message's stamp exactly. Positions ECEF (``earth``) m; the trolley faces increasing s.
 """
@@ -27,12 +29,25 @@ from rail_localization.inputs import StampGate, StampVerdict
 from rail_localization.odometry import StepStatus, TwoWheelCombiner, WheelDecoder, WheelPairing
 from rail_localization.pose import (
     CovarianceBuilder,
+    PoseBuilder,
+    PoseEstimate,
     PoseSolver,
+    TrackSample,
     model_sigmas,
-    quaternion_from_rows,
 )
 from rail_localization.reasons import Reason, slug, text
 from rail_localization.stamps import NS_PER_S
+
+__all__ = [  # PoseEstimate and TrackSample live in pose.py, re-exported here
+    "FixRecord",
+    "InitialPoseError",
+    "Pipeline",
+    "PipelineConfig",
+    "PipelineDiagnostics",
+    "PoseEstimate",
+    "Recording",
+    "TrackSample",
+]
 
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
@@ -110,26 +125,6 @@ class PipelineConfig:
             raise RailLocalizationError("PipelineConfig.base_link_offset must have 3 values")
 
 
-@dataclass(frozen=True)
-class PoseEstimate:
-    """One output pose: base_link in ``earth`` at the encoder stamp."""
-
-    stamp_ns: int  # the encoder message's stamp, exactly
-    s: float  # m, track distance of the front-left wheel
-    position: NDArray[np.float64]  # (3,) ECEF m of base_link
-    quaternion: NDArray[np.float64]  # (4,) xyzw, base_link -> earth
-    covariance: NDArray[np.float64]  # (6, 6) x, y, z, roll, pitch, yaw; position in earth
-    speed: float  # m/s along body x (negative reversing)
-    s_sigma: float  # m, 1σ of s
-    at_end: bool  # s clamped at an end of the model
-    slip: bool  # the two wheels disagreed on this update
-
-    @property
-    def stamp(self) -> float:
-        """The stamp in float seconds (for display; use ``stamp_ns`` to match stamps)."""
-        return self.stamp_ns / NS_PER_S
-
-
 @dataclass
 class FixRecord:
     """A fix as offered to the filter (for the offline smoothers).
@@ -192,21 +187,6 @@ class Recording:
 
 
 @dataclass
-class StateTrace:
-    """Per encoder update of a ``Pipeline(poses=False)``: what the pose would have carried.
-
-    Lists while running (one entry per integrated increment, as ``Recording.increments``):
-    s (m), variance of s (m²), speed (m/s along body x), at_end, slip.
-    """
-
-    s: list[float] = field(default_factory=list)
-    variance: list[float] = field(default_factory=list)
-    speed: list[float] = field(default_factory=list)
-    at_end: list[bool] = field(default_factory=list)
-    slip: list[bool] = field(default_factory=list)
-
-
-@dataclass
 class PipelineDiagnostics:
     """Counters and state for /diagnostics."""
 
@@ -239,22 +219,15 @@ class PipelineDiagnostics:
 class Pipeline:
     """Encoders → s → pose, with online fusion of fixes. One instance per trolley run."""
 
-    def __init__(
-        self,
-        track: TrackModel,
-        config: PipelineConfig,
-        *,
-        record: bool = False,
-        poses: bool = True,
-    ) -> None:
-        """``record``: keep a :class:`Recording` for the offline smoothers. ``poses=False``
-        (offline replay): encoder updates return None and append their state to ``trace``
-        instead of building a 6-DoF pose (s, its variance, fixes and the recording are the
-        same; poses then come in batch from ``pose.poses_at``)."""
+    def __init__(self, track: TrackModel, config: PipelineConfig, *, record: bool = False) -> None:
+        """``record``: keep a :class:`Recording` for the offline smoothers. Encoder updates
+        return a :class:`~rail_localization.pose.TrackSample` (the along-track state); the
+        6-DoF pose is a separate stage, ``self.poses`` (:class:`~rail_localization.pose.
+        PoseBuilder`), that the live node runs per sample; the replay builds poses in batch
+        (``pose.poses_at`` / ``PoseSolver.solve_batch``)."""
         self.track = track
         self.config = config
         self.record = record
-        self.trace: StateTrace | None = None if poses else StateTrace()
         self.solver = PoseSolver(
             track, wheelbase=config.wheelbase, base_link_offset=config.base_link_offset
         )
@@ -270,6 +243,7 @@ class Pipeline:
             orientation_sigma=self.model_sigmas.orientation,
             base_link_offset=config.base_link_offset,
         )
+        self.poses = PoseBuilder(self.solver, self._cov)  # the pose stage, per sample
         rl = config.wheel_radius
         rr = config.right_wheel_radius if config.right_wheel_radius is not None else rl
         tpr = config.ticks_per_revolution
@@ -327,7 +301,7 @@ class Pipeline:
     # ------------------------------------------------------------ encoders
     def on_joint_state(
         self, stamp_ns: int, left_angle: float, right_angle: float
-    ) -> PoseEstimate | None:
+    ) -> TrackSample | None:
         """Both front wheel angles (rad, cumulative, + forward) at one stamp (int ns)."""
         stamp = operator.index(stamp_ns)
         self.diagnostics.messages += 1
@@ -340,7 +314,7 @@ class Pipeline:
         self._right_sample(stamp, *right.update(stamp, right_angle))
         return self._left_sample(stamp, *left.update(stamp, left_angle))
 
-    def on_ticks(self, stamp_ns: int, wheel: str, ticks: int) -> PoseEstimate | None:
+    def on_ticks(self, stamp_ns: int, wheel: str, ticks: int) -> TrackSample | None:
         """A cumulative 32-bit counter of ``wheel`` ("left" | "right") at ``stamp_ns`` (int
         ns); a pose on each left."""
         stamp = operator.index(stamp_ns)
@@ -420,7 +394,7 @@ class Pipeline:
 
     def _left_sample(
         self, stamp: int, d_left: float, dt: float, status: StepStatus
-    ) -> PoseEstimate | None:
+    ) -> TrackSample | None:
         diag = self.diagnostics
         if status is StepStatus.STALE or status is StepStatus.INVALID:
             self._count_status(status)
@@ -454,7 +428,7 @@ class Pipeline:
         self._last_stamp = stamp
         return self._advance(stamp, d, dt, slip)
 
-    def _advance(self, stamp: int, d: float, dt: float, slip: bool) -> PoseEstimate | None:
+    def _advance(self, stamp: int, d: float, dt: float, slip: bool) -> TrackSample:
         f = self.filter
         c = f.c
         s = f.predict(d)
@@ -472,41 +446,23 @@ class Pipeline:
         if rec is not None:
             rec.stamps_ns.append(stamp)  # type: ignore[union-attr]
             rec.increments.append(d)  # type: ignore[union-attr]
-        tr = self.trace
-        if tr is not None:
-            self.diagnostics.distance_since_fix = f.distance_since_fix
-            tr.s.append(s)
-            tr.variance.append(f.s_variance)
-            tr.speed.append(self._speed)
-            tr.at_end.append(at_end)
-            tr.slip.append(slip)
-            return None
-        return self._estimate(stamp, s, slip)
-
-    def _estimate(self, stamp: int, s: float, slip: bool) -> PoseEstimate:
-        f = self.filter
-        p = self.solver.solve(s)
-        var = f.s_variance
         self.diagnostics.distance_since_fix = f.distance_since_fix
-        return PoseEstimate(
-            stamp,
-            s,
-            np.array(p[:3]),
-            np.array(quaternion_from_rows(*p[3:12])),
-            self._cov.build(p, var),
-            self._speed,
-            math.sqrt(var),
-            f.at_end,
-            slip,
-        )
+        return TrackSample(stamp, s, f.s_variance, self._speed, at_end, slip)
 
-    def pose(self, stamp_ns: int | None = None) -> PoseEstimate | None:
-        """The pose at the current s, stamped ``stamp_ns`` (int ns; default the last encoder
+    def sample(self, stamp_ns: int | None = None) -> TrackSample | None:
+        """The along-track state now, stamped ``stamp_ns`` (int ns; default the last encoder
         stamp); None before initialisation."""
-        if not self.filter.initialised:
+        f = self.filter
+        if not f.initialised:
             return None
         t = self._last_stamp if stamp_ns is None else operator.index(stamp_ns)
-        return self._estimate(t, self.filter.s, False)
+        return TrackSample(t, f.s, f.s_variance, self._speed, f.at_end, False)
+
+    def pose(self, stamp_ns: int | None = None) -> PoseEstimate | None:
+        """The 6-DoF pose now (:meth:`sample` through the pose stage); None before
+        initialisation."""
+        sample = self.sample(stamp_ns)
+        return None if sample is None else self.poses.build(sample)
 
     # --------------------------------------------------------- initialisation
     def initialise(

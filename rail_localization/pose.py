@@ -12,13 +12,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 
 from rail_localization.errors import RailLocalizationError, TrackRangeError
+from rail_localization.stamps import NS_PER_S
 
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
@@ -657,3 +658,60 @@ class CovarianceBuilder:
                 (ac, bc, c0 * d0 * c0 + c1 * d1 * c1 + c2 * d2 * c2),
             )
         return cov
+
+
+class TrackSample(NamedTuple):
+    """One along-track state of the pipeline, per encoder update: the pose stage's input."""
+
+    stamp_ns: int  # the encoder message's stamp, exactly
+    s: float  # m, track distance of the front-left wheel
+    variance: float  # m², of s
+    speed: float  # m/s along body x (negative reversing)
+    at_end: bool  # s clamped at an end of the model
+    slip: bool  # the two wheels disagreed on this update
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """One output pose: base_link in ``earth`` at the encoder stamp."""
+
+    stamp_ns: int  # the encoder message's stamp, exactly
+    s: float  # m, track distance of the front-left wheel
+    position: NDArray[np.float64]  # (3,) ECEF m of base_link
+    quaternion: NDArray[np.float64]  # (4,) xyzw, base_link -> earth
+    covariance: NDArray[np.float64]  # (6, 6) x, y, z, roll, pitch, yaw; position in earth
+    speed: float  # m/s along body x (negative reversing)
+    s_sigma: float  # m, 1σ of s
+    at_end: bool  # s clamped at an end of the model
+    slip: bool  # the two wheels disagreed on this update
+
+    @property
+    def stamp(self) -> float:
+        """The stamp in float seconds (for display; use ``stamp_ns`` to match stamps)."""
+        return self.stamp_ns / NS_PER_S
+
+
+class PoseBuilder:
+    """The pose stage: a :class:`TrackSample` → a :class:`PoseEstimate` (6-DoF pose of
+    base_link in earth and its covariance), one sample at a time (the live node); the
+    replay uses :meth:`PoseSolver.solve_batch` on all samples at once."""
+
+    def __init__(self, solver: PoseSolver, covariance: CovarianceBuilder) -> None:
+        self.solver = solver
+        self.covariance = covariance
+
+    def build(self, sample: TrackSample) -> PoseEstimate:
+        """The pose at ``sample.s`` with the sample's stamp, speed and flags."""
+        p = self.solver.solve(sample.s)
+        var = sample.variance
+        return PoseEstimate(
+            sample.stamp_ns,
+            sample.s,
+            np.array(p[:3]),
+            np.array(quaternion_from_rows(*p[3:12])),
+            self.covariance.build(p, var),
+            sample.speed,
+            math.sqrt(var),
+            sample.at_end,
+            sample.slip,
+        )

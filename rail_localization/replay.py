@@ -3,7 +3,7 @@
 `replay_bag` opens a bag (sqlite3 or MCAP) with rosbags' ``AnyReader``, checks it, reads the
 raw messages, decodes the encoder and ground-truth streams with numpy (`decode`: checked
 against rosbags' own deserialisation, which every other message goes through) and feeds them
-in time order to a recording ``Pipeline(poses=False)`` with the calls the live node makes.
+in time order to a recording ``Pipeline`` with the calls the live node makes.
 `compute_methods` turns the recording into the offline trajectories (`smoothing`) and batch
 poses (`pose.PoseSolver.solve_batch`); `write_outputs` writes ``DIR/<bag name>/``: a rosbag2
 (MCAP) with ``trajectory.csv`` and, with ground truth, ``summary.json`` and plots beside its
@@ -33,7 +33,7 @@ from rosbags.highlevel import AnyReader
 from rail_localization import bag_io, inputs, smoothing, stamps
 from rail_localization.errors import RailLocalizationError
 from rail_localization.pipeline import Pipeline, PipelineConfig, Recording
-from rail_localization.pose import PoseSolver, model_sigmas, pose_covariance
+from rail_localization.pose import PoseSolver, TrackSample, model_sigmas, pose_covariance
 from rail_localization.track import TrackModel, load_track
 
 FloatArray = NDArray[np.float64]
@@ -471,7 +471,7 @@ def replay_bag(
     position: int = 0,
     raw: RawBag | None = None,
 ) -> ReplayResult:
-    """Replay ``path`` through ``Pipeline(track, settings.pipeline, record=True, poses=False)``.
+    """Replay ``path`` through ``Pipeline(track, settings.pipeline, record=True)``.
 
     ``settings`` is a `params.NodeSettings`. Initialises from ``initial_track_distance``
     when set, else waits for ``/fix`` or ``/initialpose`` as the live node does. Raises
@@ -482,14 +482,14 @@ def replay_bag(
     if raw is None:
         raw = read_raw(p, settings.encoder_input, progress=progress, position=position)
     config: PipelineConfig = settings.pipeline
-    pipeline = Pipeline(track, config, record=True, poses=False)
+    pipeline = Pipeline(track, config, record=True)
     if settings.initial_track_distance is not None:
         pipeline.initialise(s=settings.initial_track_distance)
     feed = _Feeder(pipeline, settings)
     try:
         calls, encoder_messages = _encoder_calls(raw, settings, feed)
         others = _other_events(raw, feed)
-        _run(pipeline, feed, raw, calls, others)
+        samples = _run(pipeline, feed, raw, calls, others)
         truth_ns, truth = _truth(raw)
     except ReplayError:
         raise
@@ -498,9 +498,7 @@ def replay_bag(
     if encoder_messages == 0:
         names = ", ".join(sorted(ENCODER_TOPICS[settings.encoder_input]))
         raise ReplayError(f"{p}: the encoder topic(s) {names} are empty")
-    trace = pipeline.trace
-    assert trace is not None
-    if pipeline.recording is None or not trace.s:
+    if pipeline.recording is None or not samples:
         raise ReplayError(
             f"{p}: the pipeline was never initialised (no initial_track_distance, and no "
             "usable /fix or /initialpose before the encoder data ended)"
@@ -510,9 +508,9 @@ def replay_bag(
         bag=p,
         recording=rec,
         stamps_ns=np.asarray(rec.stamps_ns, dtype=np.int64),  # the encoder stamps, exact
-        filtered_s=np.asarray(trace.s, dtype=float),
-        filtered_sigma=np.sqrt(np.asarray(trace.variance, dtype=float)),
-        filtered_speed=np.asarray(trace.speed, dtype=float),
+        filtered_s=np.array([x.s for x in samples], dtype=float),
+        filtered_sigma=np.sqrt(np.array([x.variance for x in samples], dtype=float)),
+        filtered_speed=np.array([x.speed for x in samples], dtype=float),
         truth=truth,
         messages=len(raw.order_code),
         encoder_messages=encoder_messages,
@@ -593,18 +591,24 @@ def _other_events(raw: RawBag, feed: _Feeder) -> list[tuple[int, Callable[[Any, 
 
 
 def _run(pipeline: Pipeline, feed: _Feeder, raw: RawBag, calls: _Calls,
-         others: list[tuple[int, Callable[[Any, int], None], Any, int]]) -> None:
-    """Drive the pipeline message by message in the bag's order."""
+         others: list[tuple[int, Callable[[Any, int], None], Any, int]]) -> list[TrackSample]:
+    """Drive the pipeline message by message in the bag's order; returns its along-track
+    samples (one per encoder update once initialised; poses come in batch from them)."""
     fn, args = calls.fn, calls.args
+    samples: list[TrackSample] = []
+    keep = samples.append
     bounds = np.searchsorted(calls.order, [e[0] for e in others] + [len(raw.order_code)])
     start = 0
     rejected = 0
     for b, event in zip(bounds.tolist(), [*others, None], strict=True):
         for a in args[start:b]:
             try:
-                fn(*a)
+                out = fn(*a)
             except ValueError:
                 rejected += 1
+            else:
+                if out is not None:
+                    keep(out)
         start = b
         if event is not None:
             event[1](event[2], event[3])
@@ -612,6 +616,7 @@ def _run(pipeline: Pipeline, feed: _Feeder, raw: RawBag, calls: _Calls,
         feed.dropped["encoder_rejected"] += rejected
     # encoder messages the pipeline dropped (stamp outliers, ...), as the live node counts them
     feed.dropped.update(pipeline.diagnostics.rejected_messages)
+    return samples
 
 
 def _truth(raw: RawBag) -> tuple[IntArray | None, tuple[FloatArray, FloatArray, FloatArray] | None]:

@@ -209,6 +209,7 @@ def test_drive_along_helix_matches_core_pipeline(make, track_file: Path) -> None
         est = ref.on_joint_state(stamps.of_time(_time(float(t[k]))), float(left[k]),
                                  float(right[k]))
         if est is not None:
+            est = ref.poses.build(est)  # the pose stage, as the node runs it
             expected.append(est)
             n = len(expected)
             h.spin_until(lambda n=n: len(h.odom) >= n and len(h.s) >= n and len(h.pose) >= n,

@@ -12,7 +12,15 @@ from test_pose import CURVES, FRAME, GAUGE, WHEELBASE, angle_between, assert_psd
 
 from rail_localization.geodesy import ecef_to_lla
 from rail_localization.odometry import dead_reckon
-from rail_localization.pipeline import InitialPoseError, Pipeline, PipelineConfig, Recording
+from rail_localization.pipeline import (
+    InitialPoseError,
+    Pipeline,
+    PipelineConfig,
+    PoseEstimate,
+    Recording,
+    TrackSample,
+)
+from rail_localization.pose import pose_at
 from rail_localization.reasons import Reason
 from rail_localization.stamps import from_seconds as ns
 from rail_localization.track import Landmark, TrackModel, track_from_points
@@ -20,6 +28,18 @@ from rail_localization.track import Landmark, TrackModel, track_from_points
 R_WHEEL = 0.1
 TPR = 16000
 TICK = 2 * math.pi * R_WHEEL / TPR
+
+
+def js(pl: Pipeline, *args):
+    """``on_joint_state``, then the pose stage (as the live node runs them)."""
+    sample = pl.on_joint_state(*args)
+    return None if sample is None else pl.poses.build(sample)
+
+
+def tk(pl: Pipeline, *args):
+    """``on_ticks``, then the pose stage."""
+    sample = pl.on_ticks(*args)
+    return None if sample is None else pl.poses.build(sample)
 
 
 def build(curve: Curve, landmark_every: float | None = None) -> TrackModel:
@@ -60,14 +80,14 @@ def test_drive_out_and_back_matches_truth(name):
     rlen = right_length(curve)
     t, s_true = out_and_back(20.0, 220.0, 60.0, 0.02)  # paper-like: 220 m out and back
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL, wheelbase=WHEELBASE))
-    assert pl.on_joint_state(ns(0.0), 0.0, 0.0) is None  # not initialised yet
+    assert js(pl, ns(0.0), 0.0, 0.0) is None  # not initialised yet
     assert pl.initialise(s=20.0, sigma=0.0) == 20.0
     worst_s = worst_p = worst_a = 0.0
     sig = []
     r0 = float(rlen(20.0))
     for k in range(1, len(t)):
-        est = pl.on_joint_state(
-            ns(t[k]), (s_true[k] - 20.0) / R_WHEEL, (float(rlen(s_true[k])) - r0) / R_WHEEL
+        est = js(
+            pl, ns(t[k]), (s_true[k] - 20.0) / R_WHEEL, (float(rlen(s_true[k])) - r0) / R_WHEEL
         )
         assert est is not None and not est.slip and not est.at_end
         sig.append(est.s_sigma)
@@ -115,17 +135,17 @@ def test_ticks_wrap_glitch_reset_and_right_lag(helix):
         lr = to_int32(int(left_n[k]) - offset) if k >= reset_at else left_raw[k]
         # right arrives after the left on even steps, before it on odd steps
         if k % 2:
-            pl.on_ticks(ns(t[k]), "right", right_raw[k])
-            est = pl.on_ticks(ns(t[k]), "left", lr)
+            tk(pl, ns(t[k]), "right", right_raw[k])
+            est = tk(pl, ns(t[k]), "left", lr)
         else:
-            est = pl.on_ticks(ns(t[k]), "left", lr)
-            pl.on_ticks(ns(t[k]), "right", right_raw[k])
+            est = tk(pl, ns(t[k]), "left", lr)
+            tk(pl, ns(t[k]), "right", right_raw[k])
         assert est is not None
     d = pl.diagnostics
     assert d.glitches == 1 and d.resets == 1
     assert d.slip_events == 0
     assert abs(est.s - s_true[-1]) < 0.01  # 100 m through a wrap, a glitch and a reset
-    assert pl.on_ticks(ns(30.0), "middle", 5) is None
+    assert tk(pl, ns(30.0), "middle", 5) is None
     assert d.rejected_messages["unknown_wheel"] == 1
 
 
@@ -172,7 +192,7 @@ def feed_ticks(track, events):
     cfg = PipelineConfig(wheel_radius=R_WHEEL, ticks_per_revolution=TPR_4096)
     pl = Pipeline(track, cfg)
     pl.initialise(s=30.0, sigma=0.01)
-    out = [(st, est) for st, w, raw in events if (est := pl.on_ticks(ns(st), w, raw)) is not None]
+    out = [(st, est) for st, w, raw in events if (est := tk(pl, ns(st), w, raw)) is not None]
     return pl, out
 
 
@@ -221,7 +241,7 @@ def test_one_wheel_slipping(helix, slipping):
     la, ra = np.cumsum(ld) / R_WHEEL, np.cumsum(rd) / R_WHEEL
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL))
     pl.initialise(s=10.0, sigma=0.01)
-    flags = [pl.on_joint_state(ns(t[k]), la[k], ra[k]).slip for k in range(len(t))]
+    flags = [js(pl, ns(t[k]), la[k], ra[k]).slip for k in range(len(t))]
     assert np.array(flags)[slip].mean() > 0.95 and not np.array(flags)[~slip].any()
     assert pl.diagnostics.slip_events == 1
     assert abs(pl.s - s_true[-1]) < 1e-4  # the other wheel (exact here) carried the distance
@@ -250,7 +270,7 @@ def fuse_run(helix, *, fuse: bool, extra_fix=None):
     sig, outcomes = [], []
     last_fix_s = None
     for k in range(len(t)):
-        est = pl.on_joint_state(ns(t[k]), la[k], ra[k])
+        est = js(pl, ns(t[k]), la[k], ra[k])
         sig.append(est.s_sigma)
         if k % 10 == 0:
             assert_psd(est.covariance)
@@ -321,9 +341,7 @@ def test_delayed_and_unmatched_landmarks(helix):
     t = np.arange(0.0, 6.0, 0.01)
     s_true = 35.0 + 5.0 * t
     for k in range(len(t)):
-        pl.on_joint_state(
-            ns(t[k]), (s_true[k] - 35.0) / R_WHEEL, (rlen(s_true[k]) - rlen(35.0)) / R_WHEEL
-        )
+        js(pl, ns(t[k]), (s_true[k] - 35.0) / R_WHEEL, (rlen(s_true[k]) - rlen(35.0)) / R_WHEEL)
     # a detection of T0 (s = 40 m) made at t = 0.9 s (s = 39.5 m), delivered now
     lm = track.landmarks[0]
     p, R = truth(curve, 39.5)
@@ -341,14 +359,14 @@ def test_delayed_and_unmatched_landmarks(helix):
 def test_navsat_init_update_and_invalid(helix):
     curve, track, _rlen = helix
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL), record=True)
-    assert pl.on_joint_state(ns(0.0), 0.0, 0.0) is None
+    assert js(pl, ns(0.0), 0.0, 0.0) is None
     assert not pl.on_navsat(ns(0.0), 41.0, -8.0, 0.0, valid=False).accepted
     assert not pl.initialised
     lat, lon, h = ecef_to_lla(track.position(100.0))
     out = pl.on_navsat(ns(0.1), lat, lon, h, covariance=np.diag([0.04, 0.04, 0.09]).ravel())
     assert out.accepted and pl.initialised and pl.s == pytest.approx(100.0, abs=1e-6)
     assert pl.recording.s0 == pytest.approx(100.0, abs=1e-6)
-    est = pl.on_joint_state(ns(0.2), 0.0, 0.0)
+    est = js(pl, ns(0.2), 0.0, 0.0)
     # ENU σ (0.2, 0.2, 0.3) m along the tangent of a graded track
     sin2 = curve.rise**2 / (curve.radius**2 + curve.rise**2)
     assert est.s_sigma == pytest.approx(math.sqrt(0.04 * (1 - sin2) + 0.09 * sin2), rel=1e-6)
@@ -369,15 +387,12 @@ def test_end_of_model_clamps_and_flags(helix):
     pl.initialise(s=track.length - 2.0, sigma=0.01)
     c = curve
     rate = math.hypot(c.radius + GAUGE, c.rise) / math.hypot(c.radius, c.rise)  # right/left
-    ests = [
-        pl.on_joint_state(ns(0.1 * k), 0.5 * k / R_WHEEL, rate * 0.5 * k / R_WHEEL)
-        for k in range(10)
-    ]
+    ests = [js(pl, ns(0.1 * k), 0.5 * k / R_WHEEL, rate * 0.5 * k / R_WHEEL) for k in range(10)]
     assert ests[3].at_end is False and ests[5].at_end and ests[-1].at_end
     assert ests[-1].s == track.length
     assert np.all(np.isfinite(ests[-1].position))
     # reverse: leaves the end at once (no extrapolated overshoot to unwind)
-    back = pl.on_joint_state(ns(1.0), 4.0 / R_WHEEL, rate * 4.0 / R_WHEEL)
+    back = js(pl, ns(1.0), 4.0 / R_WHEEL, rate * 4.0 / R_WHEEL)
     assert back.s == pytest.approx(track.length - 0.5) and not back.at_end
     assert pl.diagnostics.end_of_model_events == 1
     # start of the model: the rear wheel must stay on it, so s stops at s_min ≈ wheelbase
@@ -403,7 +418,7 @@ def test_base_link_offset_init_and_body_landmark(helix):
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL, base_link_offset=off))
     p80, R80 = truth(curve, 80.0, off)
     assert pl.initialise(position=p80) == pytest.approx(80.0, abs=1e-6)
-    est = pl.on_joint_state(ns(0.0), 0.0, 0.0)
+    est = js(pl, ns(0.0), 0.0, 0.0)
     np.testing.assert_allclose(est.position, p80, atol=1e-6)
     # a landmark seen from base_link (not from the wheel) gives s back exactly
     lm = track.landmarks[1]  # T1 at s = 80 m, 3 m left, 1.5 m up
@@ -426,11 +441,11 @@ def test_non_finite_and_stale_encoder_messages(helix):
     pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL))
     pl.initialise(s=50.0, sigma=0.01)
     rate = float(track.right_rate(50.0))
-    assert pl.on_joint_state(ns(0.0), 0.0, 0.0) is not None
-    assert pl.on_joint_state(ns(0.1), math.nan, 1.0) is None
-    assert pl.on_joint_state(ns(0.2), 1.0, 1.0 * rate).s == pytest.approx(50.1, abs=1e-6)
-    assert pl.on_joint_state(ns(0.15), 0.5, 0.5) is None  # stamp went backwards
-    est = pl.on_joint_state(ns(0.3), 2.0, 2.0 * rate)
+    assert js(pl, ns(0.0), 0.0, 0.0) is not None
+    assert js(pl, ns(0.1), math.nan, 1.0) is None
+    assert js(pl, ns(0.2), 1.0, 1.0 * rate).s == pytest.approx(50.1, abs=1e-6)
+    assert js(pl, ns(0.15), 0.5, 0.5) is None  # stamp went backwards
+    est = js(pl, ns(0.3), 2.0, 2.0 * rate)
     assert est.s == pytest.approx(50.2, abs=1e-6) and not est.slip
     assert pl.diagnostics.rejected_messages == {
         "non_finite": 1,
@@ -447,7 +462,7 @@ def test_stamps_in_are_stamps_out_exactly(helix):
     pl.initialise(s=50.0, sigma=0.01, stamp_ns=t0 - 1)
     rate = float(track.right_rate(50.0))
     ins = [t0 + k * 10_000_001 for k in range(50)]  # 10 ms + 1 ns steps
-    outs = [pl.on_joint_state(t, 0.02 * k, 0.02 * k * rate) for k, t in enumerate(ins)]
+    outs = [js(pl, t, 0.02 * k, 0.02 * k * rate) for k, t in enumerate(ins)]
     assert [e.stamp_ns for e in outs] == ins
     assert all(type(e.stamp_ns) is int for e in outs)
     assert outs[0].stamp == 1_750_000_000.005  # the float view (nearest double), for readers
@@ -458,7 +473,7 @@ def test_stamps_in_are_stamps_out_exactly(helix):
     assert fix.accepted and rec.fixes[-1].stamp_ns == ins[-1] + 7
     assert pl.pose().stamp_ns == ins[-1] and pl.pose(t0 + 3).stamp_ns == t0 + 3
     with pytest.raises(TypeError):
-        pl.on_joint_state(1.5, 0.0, 0.0)  # type: ignore[arg-type]  # float seconds: refused
+        js(pl, 1.5, 0.0, 0.0)  # type: ignore[arg-type]  # float seconds: refused
 
 
 def _drive_with_stamps(track, stamps_ns, *, speed=2.0, rate_hz=100.0):
@@ -470,7 +485,7 @@ def _drive_with_stamps(track, stamps_ns, *, speed=2.0, rate_hz=100.0):
     out = []
     for k, t in enumerate(stamps_ns):
         d = speed * k / rate_hz
-        out.append(pl.on_joint_state(t, d / R_WHEEL, d * rate / R_WHEEL))
+        out.append(js(pl, t, d / R_WHEEL, d * rate / R_WHEEL))
     return pl, out
 
 
@@ -573,7 +588,7 @@ def _wrong_radius_run(radius_error: float, *, reacquire_after: int = 3):
     enc = run.encoders
     outcomes, est = [], None
     for k, t in enumerate(run.stamps_ns.tolist()):
-        est = pl.on_joint_state(t, float(enc.left_angle[k]), float(enc.right_angle[k]))
+        est = js(pl, t, float(enc.left_angle[k]), float(enc.right_angle[k]))
         if k in fix_k:
             p = run.truth.positions[k] + rng.normal(0.0, 0.02, 3)
             outcomes.append(pl.on_landmark_earth(t, p, covariance=cov))
@@ -609,3 +624,26 @@ def test_wrong_wheel_radius_without_reacquisition_stays_lost():
     assert not any(o.accepted for o in outcomes[:-1])
     assert max(o.innovation for o in outcomes) > 150.0  # m, at the turnaround (1 800 m / 11)
     assert pl.diagnostics.reacquisitions == 0 and pl.scale_warning() is None
+
+
+def test_the_pipeline_yields_track_samples_and_the_pose_stage_builds_poses(helix):
+    """11.4: no mode flag: encoder updates give along-track samples; poses are a stage."""
+    _, track, _ = helix
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL))
+    pl.initialise(s=50.0, sigma=0.01)
+    rate = float(track.right_rate(50.0))
+    pl.on_joint_state(0, 0.0, 0.0)
+    sample = pl.on_joint_state(ns(0.1), 1.0, rate)
+    assert isinstance(sample, TrackSample) and sample.stamp_ns == ns(0.1)
+    assert sample.s == pytest.approx(50.1, abs=1e-6) and sample.speed == pytest.approx(1.0)
+    assert sample.variance == pl.filter.s_variance
+    est = pl.poses.build(sample)
+    assert isinstance(est, PoseEstimate) and est.s == sample.s
+    assert est.s_sigma == math.sqrt(sample.variance) and est.stamp_ns == sample.stamp_ns
+    p, q = pose_at(track, sample.s, wheelbase=pl.config.wheelbase)
+    np.testing.assert_allclose(est.position, p, atol=1e-9)
+    R_est = Rotation.from_quat(est.quaternion).as_matrix()
+    assert angle_between(R_est, Rotation.from_quat(q).as_matrix()) < 1e-9
+    # the pose now = the pose stage on the state now
+    np.testing.assert_array_equal(pl.pose().position, est.position)
+    assert pl.sample() == sample

@@ -353,7 +353,7 @@ def test_output_directory_is_the_rosbag2(processed):
 
 
 def _reference_replay(bag: Path, track, settings):
-    """The per-message path: rosbags-deserialised messages, Pipeline(poses=True), the live
+    """The per-message path: rosbags-deserialised messages, Pipeline + its pose stage, the live
     node's checks (as postprocess did before its batch path)."""
     from rail_localization.pipeline import Pipeline
 
@@ -386,7 +386,7 @@ def _reference_replay(bag: Path, track, settings):
                 handler(msg, t_ns)
             continue
         if e is not None:
-            est.append(e)
+            est.append(pl.poses.build(e))
             ns_out.append(ns)
     return pl, est, np.array(ns_out)
 

@@ -255,9 +255,10 @@ class LocalizerNode(Node):
         if wheel == "left":
             self._publish(est)
 
-    def _publish(self, est: Any) -> None:
-        if est is None or not self.pipeline.initialised:
+    def _publish(self, sample: Any) -> None:
+        if sample is None or not self.pipeline.initialised:
             return
+        est = self.pipeline.poses.build(sample)  # the pose stage, per sample
         s = self.settings
         prev, self._prev = self._prev, est
         dt = stamps.to_seconds(est.stamp_ns - prev.stamp_ns) if prev is not None else 0.0
