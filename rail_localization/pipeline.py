@@ -271,6 +271,7 @@ class Pipeline:
         self._odo = 0.0  # cumulative integrated distance (m), unaffected by fixes
         self._hist_t: deque[int] = deque(maxlen=_HISTORY)  # ns
         self._hist_odo: deque[float] = deque(maxlen=_HISTORY)
+        self._hist_meas: deque[float] = deque(maxlen=_HISTORY)  # measured odometer, m
         self._was_at_end = False
         self._was_slip = False
         jump = round(config.stamp_jump * NS_PER_S)
@@ -363,6 +364,7 @@ class Pipeline:
         self.wheels.reset()  # the old stamps mean nothing on the new base
         self._hist_t.clear()  # fixes are placed on the new base from here on
         self._hist_odo.clear()
+        self._hist_meas.clear()
         self._last_stamp = stamp
         d = self.diagnostics
         d.stamp_rebaselines += 1
@@ -442,6 +444,7 @@ class Pipeline:
         self._was_at_end = at_end
         self._hist_t.append(stamp)
         self._hist_odo.append(self._odo)
+        self._hist_meas.append(self._meas)
         rec = self.recording
         if rec is not None:
             rec.stamps_ns.append(stamp)  # type: ignore[union-attr]
@@ -528,6 +531,7 @@ class Pipeline:
         self.reacquirer.clear()
         self._hist_t.clear()
         self._hist_odo.clear()
+        self._hist_meas.clear()
         self._was_at_end = f.at_end
         if f.at_end:
             self.diagnostics.end_of_model_events += 1
@@ -614,6 +618,23 @@ class Pipeline:
         v = float(t @ C @ t)
         return v if v > 0.0 else None
 
+    def _meas_then(self, stamp: int) -> float:
+        """The measured odometer (m, before the scale) at ``stamp`` within the history."""
+        ts, ms = self._hist_t, self._hist_meas
+        i = bisect.bisect_right(ts, stamp)
+        if i == 0:
+            return ms[0]
+        if i == len(ts):
+            return ms[-1]
+        t0, t1 = ts[i - 1], ts[i]
+        w = (stamp - t0) / (t1 - t0) if t1 > t0 else 1.0
+        return ms[i - 1] + w * (ms[i] - ms[i - 1])
+
+    def _within_history(self, stamp: int) -> bool:
+        """Is ``stamp`` (ns) within the encoder history (so a fix there is placed exactly)."""
+        ts = self._hist_t
+        return bool(ts) and ts[0] <= stamp <= ts[-1]
+
     def _s_then(self, stamp: int) -> float:
         """Estimated s at an earlier ``stamp`` (ns; odometry back from now)."""
         ts = self._hist_t
@@ -663,10 +684,16 @@ class Pipeline:
         if self.config.fuse:
             if out.accepted:
                 self.reacquirer.clear()
-            elif math.isfinite(out.innovation):  # reached the gate and failed it
-                got = self.reacquirer.offer(self._meas, s_obs, variance, f.c)
+            elif math.isfinite(out.innovation) and self._within_history(stamp):
+                # gated, and placed by the encoder history: evidence for a re-acquisition (a
+                # fix stamped after the latest encoder sample, e.g. a node lagging behind, is
+                # referred to "now" and its error is the lag, not the odometry's)
+                # the fix at its own moment: observed s and the measured odometer then
+                s_at = s_obs - (f.s - self._s_then(stamp))
+                m_at = self._meas_then(stamp)
+                got = self.reacquirer.offer(m_at, s_at, variance, f.c)
                 if got is not None:
-                    self._reacquire(got)
+                    self._reacquire(got, self._meas - m_at)
         d = self.diagnostics
         d.last_innovation, d.last_nis = out.innovation, out.nis
         d.distance_since_fix = f.distance_since_fix
@@ -684,12 +711,17 @@ class Pipeline:
             d.last_fix_reason = out.reason
         return out
 
-    def _reacquire(self, got: Reacquired) -> None:
+    def _reacquire(self, got: Reacquired, since: float) -> None:
         """Take ``s`` and the scale fitted to consecutive gated fixes that agree (issue 12:
-        a wrong wheel radius must not make every later fix fail the gate)."""
+        a wrong wheel radius must not make every later fix fail the gate); ``since``: the
+        measured distance (m) from the latest of them to now."""
         f = self.filter
         before = f.s
-        f.set_state(got.s, got.c, got.P)
+        P = np.array(got.P, dtype=float)
+        if math.isfinite(P[1, 1]):  # carried from the latest fix to now
+            P[0, 0] += 2.0 * since * P[0, 1] + since * since * P[1, 1]
+            P[0, 1] = P[1, 0] = P[0, 1] + since * P[1, 1]
+        f.set_state(got.s + got.c * since, got.c, P)
         d = self.diagnostics
         d.reacquisitions += 1
         d.estimated_scale = f.c

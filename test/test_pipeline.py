@@ -647,3 +647,29 @@ def test_the_pipeline_yields_track_samples_and_the_pose_stage_builds_poses(helix
     # the pose now = the pose stage on the state now
     np.testing.assert_array_equal(pl.pose().position, est.position)
     assert pl.sample() == sample
+
+
+def test_gated_fixes_stamped_after_the_encoder_history_do_not_reacquire(helix):
+    """A fix stamped after the latest encoder sample (a lagging node) is referred to "now":
+    its error is the lag, so it is no evidence for a re-acquisition; placed fixes are."""
+    _, track, _ = helix
+    pl = Pipeline(track, PipelineConfig(wheel_radius=R_WHEEL), record=True)
+    pl.initialise(s=30.0, sigma=0.01)
+    rate = float(track.right_rate(30.0))
+    t_ns, true_s = [], []
+    for k in range(3001):  # 4 m/s for 30 s, wheels 10 % larger than configured
+        d = 0.04 * k
+        t_ns.append(k * 10_000_000)
+        true_s.append(30.0 + d)
+        pl.on_joint_state(t_ns[-1], d / 1.1 / R_WHEEL, d * rate / 1.1 / R_WHEEL)
+    cov = np.eye(3) * 1e-4
+    for j in range(4):  # future-stamped: gated, never re-acquired
+        out = pl.on_landmark_earth(t_ns[-1] + 1 + j, track.position(true_s[-1]), cov)
+        assert not out.accepted
+    assert pl.diagnostics.reacquisitions == 0
+    for k in (2500, 2750, 3000):  # the same kind, placed within the (512-update) history
+        out = pl.on_landmark_earth(t_ns[k], track.position(true_s[k]), cov)
+        assert not out.accepted
+    assert pl.diagnostics.reacquisitions == 1
+    assert pl.s == pytest.approx(true_s[-1], abs=0.05)
+    assert pl.diagnostics.estimated_scale == pytest.approx(1.1, rel=1e-3)
