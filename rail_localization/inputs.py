@@ -11,13 +11,15 @@ the counters the localizer reports in ``/diagnostics`` (``dropped.<name>``) and 
 
 from __future__ import annotations
 
-import math
+import enum
 from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from rail_localization.reasons import Reason
 
 FloatVec = NDArray[np.float64]
 
@@ -26,16 +28,28 @@ BoolArray = NDArray[np.bool_]
 
 USABLE = 0
 
-MISMATCHED_LENGTHS = "joint_state_mismatched_lengths"
-MISSING_JOINT = "joint_state_missing_joint"
-NON_FINITE = "non_finite"
-STAMP_BACKWARDS = "stamp_backwards"
-NAVSAT_NO_FIX = "navsat_no_fix"
-NAVSAT_STATUS_UNKNOWN = "navsat_status_unknown"
-INITIALPOSE_WRONG_FRAME = "initialpose_wrong_frame"
-INITIALPOSE_BAD_QUATERNION = "initialpose_bad_quaternion"
-REASONS = ("", MISMATCHED_LENGTHS, MISSING_JOINT, NON_FINITE, STAMP_BACKWARDS, NAVSAT_NO_FIX,
-           NAVSAT_STATUS_UNKNOWN, INITIALPOSE_WRONG_FRAME, INITIALPOSE_BAD_QUATERNION)
+# the input-message reasons (`rail_localization.reasons.Reason` slugs), by their old names
+MISMATCHED_LENGTHS = Reason.JOINT_STATE_MISMATCHED_LENGTHS.value
+MISSING_JOINT = Reason.JOINT_STATE_MISSING_JOINT.value
+NON_FINITE = Reason.NON_FINITE.value
+STAMP_BACKWARDS = Reason.STAMP_BACKWARDS.value
+STAMP_JUMP = Reason.STAMP_JUMP.value
+NAVSAT_NO_FIX = Reason.NAVSAT_NO_FIX.value
+NAVSAT_STATUS_UNKNOWN = Reason.NAVSAT_STATUS_UNKNOWN.value
+INITIALPOSE_WRONG_FRAME = Reason.INITIALPOSE_WRONG_FRAME.value
+INITIALPOSE_BAD_QUATERNION = Reason.INITIALPOSE_BAD_QUATERNION.value
+REASONS = (
+    "",
+    MISMATCHED_LENGTHS,
+    MISSING_JOINT,
+    NON_FINITE,
+    STAMP_BACKWARDS,
+    NAVSAT_NO_FIX,
+    NAVSAT_STATUS_UNKNOWN,
+    INITIALPOSE_WRONG_FRAME,
+    INITIALPOSE_BAD_QUATERNION,
+    STAMP_JUMP,
+)
 """Reason names by code (0 = usable)."""
 CODE = {name: np.int8(i) for i, name in enumerate(REASONS)}
 _NAMES = np.array(REASONS)
@@ -53,8 +67,9 @@ def _pick(conditions: Sequence[ArrayLike], names: Sequence[str]) -> Reasons:
     conds = [np.asarray(c, dtype=bool) for c in conditions]
     codes = [CODE[n] for n in names]
     if all(c.ndim == 0 for c in conds):  # one message: skip np.select's overhead
-        return np.array(next((k for c, k in zip(conds, codes, strict=True) if c), USABLE),
-                        dtype=np.int8)
+        return np.array(
+            next((k for c, k in zip(conds, codes, strict=True) if c), USABLE), dtype=np.int8
+        )
     return np.select(np.broadcast_arrays(*conds), codes, default=USABLE).astype(np.int8)
 
 
@@ -88,7 +103,10 @@ def joint_indices(names: Sequence[str], left: str, right: str) -> tuple[int, int
 
 
 def joint_state_reasons(
-    n_names: ArrayLike, n_positions: ArrayLike, found: ArrayLike, left: ArrayLike,
+    n_names: ArrayLike,
+    n_positions: ArrayLike,
+    found: ArrayLike,
+    left: ArrayLike,
     right: ArrayLike,
 ) -> Reasons:
     """JointState checks, in order: as many positions as names, both wheel joints named
@@ -103,29 +121,75 @@ def joint_state_reasons(
     )
 
 
-def stamp_order(
-    stamps: ArrayLike, ok: ArrayLike = True, *, last: float = -math.inf
-) -> tuple[BoolArray, float]:
-    """Per-topic order check of encoder stamps (s) in arrival order.
+class StampVerdict(enum.Enum):
+    """What `StampGate.check` says of one message's stamp."""
 
-    A message (among the ``ok`` ones) is accepted unless its stamp is earlier than the latest
-    accepted one (``last`` before the first message); equal stamps pass. Returns the accepted
-    mask (same shape as ``stamps``) and the new ``last``. Rejected: `STAMP_BACKWARDS`.
+    ACCEPT = "accept"  # in order on the current time base
+    REJECT = "reject"  # an outlier (or held as a possible new time base): drop the message
+    REBASE = "rebase"  # the Nth consistent message on a new time base: use it, re-baseline
+
+
+class StampGate:
+    """Order check of one encoder stream's stamps (int ns) that rejects an outlier, not the
+    stream.
+
+    A stamp is in order when it lies in ``[last, last + max_jump_ns]`` (``last`` = latest
+    accepted stamp; equal stamps pass). Any other stamp (backwards, or jumping more than
+    ``max_jump_ns`` ahead) is rejected and held as the start of a possible new time base;
+    each further out-of-order stamp that is itself in order after the previous held one
+    extends the candidate. On the ``rebase_after``-th consecutive such message the stream has
+    moved (a driver restarted with another clock, an NTP step): that message is accepted with
+    `StampVerdict.REBASE`, the base moves to it and `rebases` counts it. A message in order on
+    the old base drops the candidate (the held ones were outliers: one JointState stamped an
+    hour ahead costs one message, not an hour of data).
     """
-    t = np.asarray(stamps, dtype=float)
-    good = np.broadcast_to(np.asarray(ok, dtype=bool), t.shape)
-    if t.ndim == 0:
-        accept = bool(good) and not float(t) < last
-        return np.array(accept), max(last, float(t)) if accept else last
-    s = np.where(good, t, -np.inf).ravel()
-    prev = np.maximum.accumulate(np.concatenate([[last], s]))[:-1].reshape(t.shape)
-    accepted = good & ~(t < prev)
-    return accepted, float(max(last, np.max(s, initial=-np.inf)))
+
+    def __init__(self, *, max_jump_ns: int, rebase_after: int) -> None:
+        if max_jump_ns <= 0 or rebase_after < 1:
+            raise ValueError("StampGate needs max_jump_ns > 0 and rebase_after >= 1")
+        self.max_jump_ns = int(max_jump_ns)
+        self.rebase_after = int(rebase_after)
+        self.last: int | None = None
+        self.rebases = 0
+        self.last_offset_ns = 0  # new - old base of the last re-baseline
+        self._held: list[int] = []
+
+    @property
+    def held(self) -> int:
+        """Messages held (rejected) so far as a candidate new time base."""
+        return len(self._held)
+
+    def check(self, stamp_ns: int) -> tuple[StampVerdict, str]:
+        """Verdict on one stamp (int ns) and, for a rejection, its reason (`STAMP_BACKWARDS`
+        or `STAMP_JUMP`; ``""`` otherwise)."""
+        t = stamp_ns
+        last = self.last
+        if last is None or last <= t <= last + self.max_jump_ns:
+            self.last = t
+            if self._held:
+                self._held.clear()
+            return StampVerdict.ACCEPT, ""
+        held = self._held
+        if held and held[-1] <= t <= held[-1] + self.max_jump_ns:
+            held.append(t)
+        else:
+            held[:] = [t]
+        if len(held) >= self.rebase_after:
+            self.last_offset_ns = t - last
+            self.last = t
+            held.clear()
+            self.rebases += 1
+            return StampVerdict.REBASE, ""
+        return StampVerdict.REJECT, STAMP_BACKWARDS if t < last else STAMP_JUMP
 
 
 def navsat_reasons(
-    status: ArrayLike, latitude: ArrayLike, longitude: ArrayLike, altitude: ArrayLike,
-    covariance_type: ArrayLike = COVARIANCE_TYPE_UNKNOWN, covariance: ArrayLike | None = None,
+    status: ArrayLike,
+    latitude: ArrayLike,
+    longitude: ArrayLike,
+    altitude: ArrayLike,
+    covariance_type: ArrayLike = COVARIANCE_TYPE_UNKNOWN,
+    covariance: ArrayLike | None = None,
 ) -> Reasons:
     """NavSatFix checks, in order: a fix (status >= STATUS_FIX; STATUS_NO_FIX and anything
     below, e.g. STATUS_UNKNOWN, the message default, are told apart), finite lat/lon (deg) and
@@ -162,7 +226,10 @@ def pose_with_covariance_arrays(msg: Any) -> tuple[FloatVec, FloatVec, FloatVec]
 
 
 def initial_pose_reasons(
-    frame_id: ArrayLike, frame: str, position: ArrayLike, quaternion: ArrayLike,
+    frame_id: ArrayLike,
+    frame: str,
+    position: ArrayLike,
+    quaternion: ArrayLike,
     covariance: ArrayLike,
 ) -> Reasons:
     """PoseWithCovarianceStamped checks, in order: header frame empty or ``frame`` (the

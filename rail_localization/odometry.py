@@ -16,6 +16,8 @@ from collections import deque
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rail_localization.stamps import NS_PER_S
+
 TICKS_MODULUS = 1 << 32
 _HALF_MODULUS = 1 << 31
 
@@ -87,9 +89,9 @@ class WheelDecoder:
             else 2.0 * math.pi * self.radius / ticks_per_revolution
         )
         self.raw: float | int | None = None
-        self.stamp = 0.0
+        self.stamp_ns = 0  # stamp of the baseline sample, ns
         self._period = 0.0  # s, running mean of the sample interval (0 = unknown)
-        self._pending: tuple[float | int, float] | None = None
+        self._pending: tuple[float | int, int] | None = None  # (raw, stamp ns)
 
     @property
     def resolution(self) -> float:
@@ -106,40 +108,50 @@ class WheelDecoder:
             return (float(cur) - float(prev)) * self._scale
         return unwrap_int32(int(cur) - int(prev)) * self._scale
 
-    def update(self, stamp: float, raw: float | int) -> tuple[float, float, StepStatus]:
-        """Feed one sample; returns (distance increment m, time it covers s, status)."""
-        if not (math.isfinite(raw) and math.isfinite(stamp)):
+    def rebase(self, stamp_ns: int, steps: int = 1) -> None:
+        """Move the baseline onto a new time base: the next sample, stamped ``stamp_ns``, is
+        taken to come ``steps`` typical intervals after the baseline (its motion is kept when
+        plausible; the old stamps mean nothing on the new clock)."""
+        self.stamp_ns = int(stamp_ns) - round(self._period * max(int(steps), 1) * NS_PER_S)
+        self._pending = None
+
+    def update(self, stamp_ns: int, raw: float | int) -> tuple[float, float, StepStatus]:
+        """Feed one sample stamped ``stamp_ns`` (int ns); returns (distance increment m, time
+        it covers s, status)."""
+        if not math.isfinite(raw):
             return 0.0, 0.0, StepStatus.INVALID
         if self.raw is None:
-            self.raw, self.stamp = raw, stamp
+            self.raw, self.stamp_ns = raw, stamp_ns
             return 0.0, 0.0, StepStatus.FIRST
-        dt = stamp - self.stamp
-        if dt < 0.0:
+        dt_ns = stamp_ns - self.stamp_ns
+        if dt_ns < 0:
             return 0.0, 0.0, StepStatus.STALE
+        dt = dt_ns / NS_PER_S
         d = self._distance(self.raw, raw)
         # receive-time stamps come in bursts (Δt ≈ 0): allow at least one typical interval
         if abs(d) <= self.max_speed * max(dt, self._period) + self.margin:
-            self.raw, self.stamp, self._pending = raw, stamp, None
+            self.raw, self.stamp_ns, self._pending = raw, stamp_ns, None
             self._period += 0.1 * (min(dt, self.pending_timeout) - self._period)
             return d, dt, StepStatus.OK
         pending = self._pending
+        timeout_ns = self.pending_timeout * NS_PER_S
         if pending is not None:
             p_raw, p_stamp = pending
-            dt2 = stamp - p_stamp
+            dt2 = (stamp_ns - p_stamp) / NS_PER_S
             d2 = self._distance(p_raw, raw)
             if dt2 <= self.pending_timeout and abs(d2) <= self.max_speed * dt2 + self.margin:
                 # the glitch was a spike: keep only this interval's share (the glitched interval
                 # stays unintegrated, as the glitch itself was)
-                self.raw, self.stamp, self._pending = raw, stamp, None
+                self.raw, self.stamp_ns, self._pending = raw, stamp_ns, None
                 return (d2 * dt / dt2 if dt2 > 0.0 else 0.0), dt, StepStatus.OK
         if raw == 0:
             self._pending = None
             status = StepStatus.RESET
         else:
-            if pending is None or stamp - pending[1] > self.pending_timeout:
-                self._pending = (self.raw, self.stamp)
+            if pending is None or stamp_ns - pending[1] > timeout_ns:
+                self._pending = (self.raw, self.stamp_ns)
             status = StepStatus.GLITCH
-        self.raw, self.stamp = raw, stamp
+        self.raw, self.stamp_ns = raw, stamp_ns
         return 0.0, dt, status
 
 
@@ -268,3 +280,126 @@ def dead_reckon(
         out[i] = base
     at_end = (out <= s_min) | (out >= length)
     return out, at_end
+
+
+Check = tuple[float, float, float, int] | bool
+"""A `TwoWheelCombiner.combine` ``check``: (left m, right m, Δt s, left steps) or a bool."""
+
+
+class WheelPairing:
+    """The pairing of the two front wheels' samples by stamp (int ns), for the combiner.
+
+    The right wheel's cumulative distance (already mapped onto the left rail, m) and its
+    stamp are kept; the left's cumulative distance with a short history, so that both can
+    be compared at the right's stamp (the slip test) whatever the arrival order, and a left
+    gap (glitch, reset) can be filled from the right once a right sample covers it. A right
+    sample older than ``right_timeout_ns`` is not used. ROS-free, no filter state.
+    """
+
+    def __init__(self, *, right_timeout_ns: int = 500_000_000, history: int = 64) -> None:
+        self.right_timeout_ns = int(right_timeout_ns)
+        self.history = int(history)
+        self.right_total = 0.0  # m, cumulative right distance mapped onto the left rail
+        self.right_stamp: int | None = None  # ns of the latest right sample
+        self._right_used: float | None = None
+        self._right_broken = False
+        self.left_total = 0.0  # m, cumulative left distance
+        self._left_hist: deque[tuple[int, float, int]] = deque(maxlen=self.history)  # ns, m, k
+        self._left_count = 0  # left samples seen
+        # last paired comparison: (left total, right total, right stamp ns, left sample number)
+        self._slip_ref: tuple[float, float, int, int] | None = None
+        self._fill_offset: float | None = None  # left - right to restore after a left gap
+
+    def reset(self) -> None:
+        """Forget the pairing by stamp (the stamps moved onto another time base)."""
+        self.right_stamp = None
+        self._slip_ref = None
+        self._fill_offset = None
+        self._left_hist.clear()
+
+    def right(self, stamp: int, d_mapped: float, status: StepStatus) -> None:
+        """A right sample at ``stamp``: its increment mapped onto the left rail (m) and its
+        decoder status (OK, FIRST, or a GLITCH/RESET that breaks the increment chain; STALE
+        and INVALID samples are not given)."""
+        if status is StepStatus.OK:
+            self.right_total += d_mapped
+        elif status is not StepStatus.FIRST:
+            self._right_broken = True
+        self.right_stamp = stamp
+
+    def _left_at(self, stamp: int) -> tuple[float, int] | None:
+        """(Left cumulative distance m, sample number) of the left sample nearest in time to
+        ``stamp``: both counters are sampled together, so that is the right sample's partner
+        (None when ``stamp`` is before the history)."""
+        hist = self._left_hist
+        t1, l1, k1 = hist[-1]
+        if stamp >= t1:
+            return l1, k1
+        for i in range(len(hist) - 2, -1, -1):
+            t0, l0, k0 = hist[i]
+            if t0 <= stamp:
+                return (l0, k0) if stamp - t0 < t1 - stamp else (l1, k1)
+            t1, l1, k1 = t0, l0, k0
+        return None
+
+    def left(
+        self, stamp: int, d_left: float, status: StepStatus, *, fill_gaps: bool
+    ) -> tuple[float | None, Check, float, bool]:
+        """A left sample at ``stamp`` (increment m, decoder status OK, FIRST, GLITCH or
+        RESET). Returns the right increment since the previous left sample (None: unusable),
+        the slip check, the fill of a left gap (m) and whether this sample opened a gap
+        (``fill_gaps``: a gap may be filled, i.e. the odometry is running)."""
+        gap = False
+        if status is StepStatus.OK:
+            self.left_total += d_left
+        else:
+            if status is not StepStatus.FIRST:
+                ref = self._slip_ref
+                gap = ref is not None and fill_gaps
+                self._fill_offset = ref[0] - ref[1] if gap and ref is not None else None
+            self._left_hist.clear()  # the left total no longer follows the wheel across this
+            self._slip_ref = None
+        self._left_count += 1
+        self._left_hist.append((stamp, self.left_total, self._left_count))
+        d_right, check, fill = self._right_increment(stamp)
+        return d_right, check, fill, gap
+
+    def _right_increment(self, stamp: int) -> tuple[float | None, Check, float]:
+        """Right increment since the previous left output (the latest received total, never
+        extrapolated: telescoping keeps the totals exact whatever the arrival order), the slip
+        check (both wheels' motion between the right's last two stamps), and the fill of a
+        left gap (m: the right's motion over it, once a right sample covers it)."""
+        tr = self.right_stamp
+        if tr is None or stamp - tr > self.right_timeout_ns:
+            self._right_used = self._slip_ref = self._fill_offset = None
+            return None, False, 0.0
+        total = self.right_total
+        d_right = None
+        if self._right_used is not None and not self._right_broken:
+            d_right = total - self._right_used
+        else:
+            self._slip_ref = self._fill_offset = None
+        self._right_used = total
+        self._right_broken = False
+        paired = self._left_at(tr)
+        if paired is None:
+            self._slip_ref = None
+            return d_right, False, 0.0
+        l_at, k_at = paired
+        fill = 0.0
+        if self._fill_offset is not None:  # keep left - right across the left's gap
+            fill = self._fill_offset - (l_at - total)
+            self._fill_offset = None
+            self.left_total += fill
+            self._left_hist = deque(
+                ((t, v + fill, k) for t, v, k in self._left_hist), maxlen=self.history
+            )
+            l_at += fill
+        ref = self._slip_ref
+        if ref is not None and tr <= ref[2]:
+            return d_right, False, fill  # no new right sample: nothing new to compare
+        self._slip_ref = (l_at, total, tr, k_at)
+        if ref is None:
+            return d_right, False, fill
+        a_dt = (tr - ref[2]) / NS_PER_S
+        return d_right, (l_at - ref[0], total - ref[1], a_dt, k_at - ref[3]), fill

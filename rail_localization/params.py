@@ -256,6 +256,42 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         1,
         100000,
     ),
+    _f(
+        "stamp_jump",
+        10.0,
+        "s",
+        "an encoder stamp further ahead of its stream is an outlier",
+        0.0,
+        1e6,
+        open_low=True,
+    ),
+    ParamSpec(
+        "rebaseline_after",
+        int,
+        5,
+        "messages",
+        "consecutive encoder stamps on one new time base before re-baselining",
+        1,
+        1000,
+    ),
+    _f(
+        "initialpose_max_distance",
+        50.0,
+        "m",
+        "an initialpose or initialisation further from the track is refused",
+        0.0,
+        1e7,
+        open_low=True,
+    ),
+    ParamSpec(
+        "reacquire_after",
+        int,
+        3,
+        "fixes",
+        "consecutive gated fixes that agree before s and scale are re-acquired (0: off)",
+        0,
+        1000,
+    ),
     ParamSpec(
         "fuse",
         bool,
@@ -297,6 +333,10 @@ _PIPELINE_FIELDS = (
     "glitch_margin",
     "initial_sigma",
     "slip_history",
+    "stamp_jump",
+    "rebaseline_after",
+    "initialpose_max_distance",
+    "reacquire_after",
 )
 
 

@@ -2,14 +2,18 @@
 
 Plain Python/numpy (no ROS). Feed it encoder samples (``on_joint_state`` or ``on_ticks``),
 fixes (``on_landmark_body``, ``on_landmark_earth``, ``on_navsat``) and (re)initialisations;
-it returns a :class:`PoseEstimate` per encoder update once initialised. Stamps are float
-seconds; positions ECEF (``earth``) m; the trolley faces increasing s.
+it returns a :class:`TrackSample` (s, its variance, speed, flags) per encoder update once
+initialised; the pose stage (:class:`PoseBuilder`, ``Pipeline.poses``) turns a sample into a
+6-DoF :class:`PoseEstimate`. Stamps are integer
+nanoseconds (``stamp_ns``, see :mod:`rail_localization.stamps`): an output carries its
+encoder message's stamp exactly. Positions ECEF (``earth``) m; the trolley faces increasing s.
 """
 
 from __future__ import annotations
 
 import bisect
 import math
+import operator
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -19,23 +23,39 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rail_localization.errors import RailLocalizationError
-from rail_localization.fusion import AlongTrackFilter, FixOutcome
+from rail_localization.fusion import AlongTrackFilter, FixOutcome, Reacquired, Reacquirer
 from rail_localization.geodesy import enu_basis, lla_to_ecef
-from rail_localization.odometry import StepStatus, TwoWheelCombiner, WheelDecoder
+from rail_localization.inputs import StampGate, StampVerdict
+from rail_localization.odometry import StepStatus, TwoWheelCombiner, WheelDecoder, WheelPairing
 from rail_localization.pose import (
     CovarianceBuilder,
+    PoseBuilder,
+    PoseEstimate,
     PoseSolver,
+    TrackSample,
     model_sigmas,
-    quaternion_from_rows,
 )
+from rail_localization.reasons import Reason, slug, text
+from rail_localization.stamps import NS_PER_S
+
+__all__ = [  # PoseEstimate and TrackSample live in pose.py, re-exported here
+    "FixRecord",
+    "InitialPoseError",
+    "Pipeline",
+    "PipelineConfig",
+    "PipelineDiagnostics",
+    "PoseEstimate",
+    "Recording",
+    "TrackSample",
+]
 
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
 
-_RIGHT_TIMEOUT = 0.5  # s: a right-wheel counter older than this is not used (left alone)
+_RIGHT_TIMEOUT_NS = 500_000_000  # a right-wheel counter older than this is not used
 _LEFT_HISTORY = 64  # left samples kept to compare the wheels at the right's stamp
 _HISTORY = 512  # encoder updates kept to place delayed fixes
-_CLOCK_MISMATCH = 1.0  # s: a fix stamped this much before the history is taken as "now"
+_CLOCK_MISMATCH_NS = NS_PER_S  # a fix stamped this much before the history is taken as "now"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -62,20 +82,39 @@ class PipelineConfig:
     glitch_margin: float = 0.01  # m, added to max_speed × Δt before a jump is a glitch
     initial_sigma: float = 0.1  # m, 1σ of an explicit initial s or an initialpose
     slip_history: int = 10  # encoder updates averaged for the "recent speed" of slip checks
+    stamp_jump: float = 10.0  # s: an encoder stamp further ahead than this is out of order
+    rebaseline_after: int = 5  # consecutive out-of-order stamps on one new time base: rebase
+    initialpose_max_distance: float = 50.0  # m: an initial pose further from the track: refused
+    reacquire_after: int = 3  # consecutive gated fixes that agree: re-acquire s, scale (0: off)
 
     def __post_init__(self) -> None:
         positive = (
-            "wheel_radius", "ticks_per_revolution", "max_speed", "landmark_sigma",
-            "gnss_sigma", "landmark_match_radius", "initial_sigma", "slip_history",
+            "wheel_radius",
+            "ticks_per_revolution",
+            "max_speed",
+            "landmark_sigma",
+            "gnss_sigma",
+            "landmark_match_radius",
+            "initial_sigma",
+            "slip_history",
+            "stamp_jump",
+            "rebaseline_after",
+            "initialpose_max_distance",
         )
         for name in positive:
             if not getattr(self, name) > 0:
                 raise RailLocalizationError(f"PipelineConfig.{name} must be > 0")
         nonneg = (
-            "wheelbase", "slip_threshold", "scale_sigma", "scale_random_walk", "random_walk",
-            "cross_track_sigma", "orientation_sigma", "glitch_margin",
+            "wheelbase",
+            "slip_threshold",
+            "scale_sigma",
+            "scale_random_walk",
+            "random_walk",
+            "cross_track_sigma",
+            "orientation_sigma",
+            "glitch_margin",
         )
-        for name in nonneg:
+        for name in (*nonneg, "reacquire_after"):
             if not getattr(self, name) >= 0:
                 raise RailLocalizationError(f"PipelineConfig.{name} must be >= 0")
         if self.right_wheel_radius is not None and not self.right_wheel_radius > 0:
@@ -86,21 +125,6 @@ class PipelineConfig:
             raise RailLocalizationError("PipelineConfig.base_link_offset must have 3 values")
 
 
-@dataclass(frozen=True)
-class PoseEstimate:
-    """One output pose: base_link in ``earth`` at the encoder stamp."""
-
-    stamp: float  # s
-    s: float  # m, track distance of the front-left wheel
-    position: NDArray[np.float64]  # (3,) ECEF m of base_link
-    quaternion: NDArray[np.float64]  # (4,) xyzw, base_link -> earth
-    covariance: NDArray[np.float64]  # (6, 6) x, y, z, roll, pitch, yaw; position in earth
-    speed: float  # m/s along body x (negative reversing)
-    s_sigma: float  # m, 1σ of s
-    at_end: bool  # s clamped at an end of the model
-    slip: bool  # the two wheels disagreed on this update
-
-
 @dataclass
 class FixRecord:
     """A fix as offered to the filter (for the offline smoothers).
@@ -109,7 +133,7 @@ class FixRecord:
     moment (m); ``accepted``: passed the innovation gate (applied online unless fuse=False).
     """
 
-    stamp: float
+    stamp_ns: int
     index: int
     s_obs: float
     variance: float  # m²
@@ -117,48 +141,49 @@ class FixRecord:
     accepted: bool
     landmark_id: str | None = None
 
+    @property
+    def stamp(self) -> float:
+        """The stamp in float seconds."""
+        return self.stamp_ns / NS_PER_S
+
 
 @dataclass
 class Recording:
     """What the offline smoothers need: s0, every integrated increment, every fix.
 
-    While recording, ``stamps`` and ``increments`` are lists; :meth:`freeze` returns a copy
-    with float arrays. ``increments`` are the combined measured along-track increments (m,
-    signed, before the scale estimate), one per pose output, stamped with the encoder stamp.
+    While recording, ``stamps_ns`` and ``increments`` are lists; :meth:`freeze` returns a
+    copy with arrays (int64 ns, float m). ``increments`` are the combined measured
+    along-track increments (m, signed, before the scale estimate), one per pose output,
+    stamped with the encoder message's stamp (int ns, exact).
     """
 
     s0: float
-    init_stamp: float
-    stamps: NDArray[np.float64] | list[float] = field(default_factory=list)
+    init_stamp_ns: int
+    stamps_ns: NDArray[np.int64] | list[int] = field(default_factory=list)
     increments: NDArray[np.float64] | list[float] = field(default_factory=list)
     fixes: list[FixRecord] = field(default_factory=list)
     s0_variance: float = 0.0  # m²
     s_min: float = 0.0  # m, lowest s of a pose (rear wheel on the model)
     length: float = math.inf  # m, model length
 
+    @property
+    def init_stamp(self) -> float:
+        """The initialisation stamp in float seconds."""
+        return self.init_stamp_ns / NS_PER_S
+
+    @property
+    def stamps(self) -> NDArray[np.float64]:
+        """The increments' stamps in float seconds (N,)."""
+        return np.asarray(self.stamps_ns, dtype=np.int64).astype(np.float64) / NS_PER_S
+
     def freeze(self) -> Recording:
-        """Copy with ``stamps``/``increments`` as float arrays (N,)."""
+        """Copy with ``stamps_ns`` (int64) / ``increments`` (float) as arrays (N,)."""
         return replace(
             self,
-            stamps=np.asarray(self.stamps, dtype=float),
+            stamps_ns=np.asarray(self.stamps_ns, dtype=np.int64),
             increments=np.asarray(self.increments, dtype=float),
             fixes=list(self.fixes),
         )
-
-
-@dataclass
-class StateTrace:
-    """Per encoder update of a ``Pipeline(poses=False)``: what the pose would have carried.
-
-    Lists while running (one entry per integrated increment, as ``Recording.increments``):
-    s (m), variance of s (m²), speed (m/s along body x), at_end, slip.
-    """
-
-    s: list[float] = field(default_factory=list)
-    variance: list[float] = field(default_factory=list)
-    speed: list[float] = field(default_factory=list)
-    at_end: list[bool] = field(default_factory=list)
-    slip: list[bool] = field(default_factory=list)
 
 
 @dataclass
@@ -180,38 +205,37 @@ class PipelineDiagnostics:
     last_innovation: float = math.nan  # m
     last_nis: float = math.nan
     last_fix_reason: str = ""
+    stamp_rebaselines: int = 0  # encoder streams moved onto a new time base
+    reacquisitions: int = 0  # s and scale re-acquired from gated fixes that agree
+    estimated_scale: float = 1.0  # the filter's encoder scale (true / measured distance)
+    events: list[str] = field(default_factory=list)  # notable events not yet logged
 
     def reject_message(self, reason: str) -> None:
-        """Count a rejected input message."""
-        self.rejected_messages[reason] = self.rejected_messages.get(reason, 0) + 1
-
-
-def _key(reason: str) -> str:
-    return reason.split(":", 1)[0].split(" (", 1)[0]
+        """Count a rejected input message (``reason``: a `Reason` slug)."""
+        key = str(reason)
+        self.rejected_messages[key] = self.rejected_messages.get(key, 0) + 1
 
 
 class Pipeline:
     """Encoders → s → pose, with online fusion of fixes. One instance per trolley run."""
 
-    def __init__(
-        self, track: TrackModel, config: PipelineConfig, *, record: bool = False,
-        poses: bool = True,
-    ) -> None:
-        """``record``: keep a :class:`Recording` for the offline smoothers. ``poses=False``
-        (offline replay): encoder updates return None and append their state to ``trace``
-        instead of building a 6-DoF pose (s, its variance, fixes and the recording are the
-        same; poses then come in batch from ``pose.poses_at``)."""
+    def __init__(self, track: TrackModel, config: PipelineConfig, *, record: bool = False) -> None:
+        """``record``: keep a :class:`Recording` for the offline smoothers. Encoder updates
+        return a :class:`~rail_localization.pose.TrackSample` (the along-track state); the
+        6-DoF pose is a separate stage, ``self.poses`` (:class:`~rail_localization.pose.
+        PoseBuilder`), that the live node runs per sample; the replay builds poses in batch
+        (``pose.poses_at`` / ``PoseSolver.solve_batch``)."""
         self.track = track
         self.config = config
         self.record = record
-        self.trace: StateTrace | None = None if poses else StateTrace()
         self.solver = PoseSolver(
             track, wheelbase=config.wheelbase, base_link_offset=config.base_link_offset
         )
         self.filter = AlongTrackFilter(config, length=self.solver.length, s_min=self.solver.s_min)
         # the configured model σ, raised to what the track's survey_sigma allows (if given)
         self.model_sigmas = model_sigmas(
-            track, cross_track_sigma=config.cross_track_sigma,
+            track,
+            cross_track_sigma=config.cross_track_sigma,
             orientation_sigma=config.orientation_sigma,
         )
         self._cov = CovarianceBuilder(
@@ -219,6 +243,7 @@ class Pipeline:
             orientation_sigma=self.model_sigmas.orientation,
             base_link_offset=config.base_link_offset,
         )
+        self.poses = PoseBuilder(self.solver, self._cov)  # the pose stage, per sample
         rl = config.wheel_radius
         rr = config.right_wheel_radius if config.right_wheel_radius is not None else rl
         tpr = config.ticks_per_revolution
@@ -240,25 +265,23 @@ class Pipeline:
         self._gate_landmarks = np.array([lm.position for lm in track.landmarks], dtype=float)
         self._landmark_s = np.asarray(track.landmark_s, dtype=float).ravel()
         self._landmark_ids = [lm.id for lm in track.landmarks]
-        # right wheel: latest cumulative left-rail-mapped distance and its stamp; left wheel:
-        # cumulative distance history, to compare both at the right's stamp (slip test)
-        self._right_total = 0.0
-        self._right_t: float | None = None
-        self._right_used: float | None = None
-        self._right_broken = False
-        self._left_total = 0.0
-        self._left_hist: deque[tuple[float, float, int]] = deque(maxlen=_LEFT_HISTORY)
-        self._left_count = 0  # left samples seen
-        # last paired comparison: (left total, right total, right stamp, left sample number)
-        self._slip_ref: tuple[float, float, float, int] | None = None
-        self._fill_offset: float | None = None  # left - right to restore after a left gap
-        self._last_stamp = 0.0
+        self.wheels = WheelPairing(right_timeout_ns=_RIGHT_TIMEOUT_NS, history=_LEFT_HISTORY)
+        self._last_stamp = 0  # ns
         self._speed = 0.0
         self._odo = 0.0  # cumulative integrated distance (m), unaffected by fixes
-        self._hist_t: deque[float] = deque(maxlen=_HISTORY)
+        self._hist_t: deque[int] = deque(maxlen=_HISTORY)  # ns
         self._hist_odo: deque[float] = deque(maxlen=_HISTORY)
+        self._hist_meas: deque[float] = deque(maxlen=_HISTORY)  # measured odometer, m
         self._was_at_end = False
         self._was_slip = False
+        jump = round(config.stamp_jump * NS_PER_S)
+        self._gates = {
+            k: StampGate(max_jump_ns=jump, rebase_after=config.rebaseline_after)
+            for k in ("joint_states", "left", "right")
+        }
+        self._rejection: tuple[str, str] | None = None
+        self._meas = 0.0  # m, cumulative measured increments (before the scale)
+        self.reacquirer = Reacquirer(config, after=config.reacquire_after)
 
     # ------------------------------------------------------------------ state
     @property
@@ -278,30 +301,78 @@ class Pipeline:
 
     # ------------------------------------------------------------ encoders
     def on_joint_state(
-        self, stamp: float, left_angle: float, right_angle: float
-    ) -> PoseEstimate | None:
-        """Both front wheel angles (rad, cumulative, + forward) at one stamp (s)."""
+        self, stamp_ns: int, left_angle: float, right_angle: float
+    ) -> TrackSample | None:
+        """Both front wheel angles (rad, cumulative, + forward) at one stamp (int ns)."""
+        stamp = operator.index(stamp_ns)
         self.diagnostics.messages += 1
         left, right = self._angle
         if not (math.isfinite(left_angle) and math.isfinite(right_angle)):
-            self.diagnostics.reject_message("non-finite encoder value")
+            self.diagnostics.reject_message(Reason.NON_FINITE)
             return None
-        if stamp < left.stamp and left.raw is not None:
-            self.diagnostics.reject_message("stamp went backwards")
+        if not self._stamp_ok("joint_states", stamp, self._angle):
             return None
         self._right_sample(stamp, *right.update(stamp, right_angle))
         return self._left_sample(stamp, *left.update(stamp, left_angle))
 
-    def on_ticks(self, stamp: float, wheel: str, ticks: int) -> PoseEstimate | None:
-        """A cumulative 32-bit counter of ``wheel`` ("left" | "right"); a pose on each left."""
+    def on_ticks(self, stamp_ns: int, wheel: str, ticks: int) -> TrackSample | None:
+        """A cumulative 32-bit counter of ``wheel`` ("left" | "right") at ``stamp_ns`` (int
+        ns); a pose on each left."""
+        stamp = operator.index(stamp_ns)
         self.diagnostics.messages += 1
         if wheel == "right":
-            self._right_sample(stamp, *self._ticks[1].update(stamp, int(ticks)))
+            if self._stamp_ok("right", stamp, self._ticks[1:]):
+                self._right_sample(stamp, *self._ticks[1].update(stamp, int(ticks)))
             return None
         if wheel != "left":
-            self.diagnostics.reject_message("unknown wheel")
+            self.diagnostics.reject_message(Reason.UNKNOWN_WHEEL)
+            return None
+        if not self._stamp_ok("left", stamp, self._ticks[:1]):
             return None
         return self._left_sample(stamp, *self._ticks[0].update(stamp, int(ticks)))
+
+    def take_rejection(self) -> tuple[str, str] | None:
+        """(reason code, detail) of the last encoder message this pipeline dropped, once (for
+        the caller's log); None when none since the last call."""
+        r, self._rejection = self._rejection, None
+        return r
+
+    def take_events(self) -> list[str]:
+        """Notable events since the last call (one log line each), e.g. a re-baselined stamp
+        stream; the counters stay in `diagnostics`."""
+        ev = self.diagnostics.events
+        if not ev:
+            return []
+        out = list(ev)
+        ev.clear()
+        return out
+
+    def _stamp_ok(self, stream: str, stamp: int, decoders: Sequence[WheelDecoder]) -> bool:
+        """The stream's `StampGate`: False drops the message (counted, kept for
+        `take_rejection`); on a re-baseline the stream's decoders and the wheel pairing move
+        onto the new time base."""
+        gate = self._gates[stream]
+        verdict, why = gate.check(stamp)
+        if verdict is StampVerdict.ACCEPT:
+            return True
+        if verdict is StampVerdict.REJECT:
+            self.diagnostics.reject_message(why)
+            self._rejection = (why, f"{stream} stamp {stamp} ns, last {gate.last} ns")
+            return False
+        for dec in decoders:  # the motion across the held messages is kept when plausible
+            dec.rebase(stamp, gate.rebase_after)
+        self.wheels.reset()  # the old stamps mean nothing on the new base
+        self._hist_t.clear()  # fixes are placed on the new base from here on
+        self._hist_odo.clear()
+        self._hist_meas.clear()
+        self._last_stamp = stamp
+        d = self.diagnostics
+        d.stamp_rebaselines += 1
+        d.events.append(
+            f"{stream}: encoder stamps stepped {gate.last_offset_ns / NS_PER_S:+.3f} s onto a "
+            f"new time base; re-baselined after {gate.rebase_after} consistent messages"
+        )
+        return True
 
     def _count_status(self, status: StepStatus) -> None:
         if status is StepStatus.GLITCH:
@@ -309,98 +380,33 @@ class Pipeline:
         elif status is StepStatus.RESET:
             self.diagnostics.resets += 1
         elif status is StepStatus.STALE:
-            self.diagnostics.reject_message("stamp went backwards")
+            self.diagnostics.reject_message(Reason.STAMP_BACKWARDS)
         elif status is StepStatus.INVALID:
-            self.diagnostics.reject_message("non-finite encoder value")
+            self.diagnostics.reject_message(Reason.NON_FINITE)
 
-    def _right_sample(self, stamp: float, d: float, dt: float, status: StepStatus) -> None:
-        if status is StepStatus.OK:
-            self._right_total += d / self.solver.right_rate(self.filter.s)
-        elif status is StepStatus.STALE or status is StepStatus.INVALID:
+    def _right_sample(self, stamp: int, d: float, dt: float, status: StepStatus) -> None:
+        if status is StepStatus.STALE or status is StepStatus.INVALID:
             self._count_status(status)
             return
+        if status is StepStatus.OK:
+            d = d / self.solver.right_rate(self.filter.s)  # onto the left rail
         elif status is not StepStatus.FIRST:
             self._count_status(status)
-            self._right_broken = True
-        self._right_t = stamp
-
-    def _left_at(self, stamp: float) -> tuple[float, int] | None:
-        """(Left cumulative distance m, sample number) of the left sample nearest in time to
-        ``stamp``: both counters are sampled together, so that is the right sample's partner
-        (None when ``stamp`` is before the history)."""
-        hist = self._left_hist
-        t1, l1, k1 = hist[-1]
-        if stamp >= t1:
-            return l1, k1
-        for i in range(len(hist) - 2, -1, -1):
-            t0, l0, k0 = hist[i]
-            if t0 <= stamp:
-                return (l0, k0) if stamp - t0 < t1 - stamp else (l1, k1)
-            t1, l1, k1 = t0, l0, k0
-        return None
-
-    def _right_increment(
-        self, stamp: float
-    ) -> tuple[float | None, tuple[float, float, float, int] | bool, float]:
-        """Right increment since the previous left output (the latest received total, never
-        extrapolated: telescoping keeps the totals exact whatever the arrival order), the slip
-        check (both wheels' motion between the right's last two stamps), and the fill of a
-        left gap (m: the right's motion over it, once a right sample covers it)."""
-        tr = self._right_t
-        if tr is None or stamp - tr > _RIGHT_TIMEOUT:
-            self._right_used = self._slip_ref = self._fill_offset = None
-            return None, False, 0.0
-        total = self._right_total
-        d_right = None
-        if self._right_used is not None and not self._right_broken:
-            d_right = total - self._right_used
-        else:
-            self._slip_ref = self._fill_offset = None
-        self._right_used = total
-        self._right_broken = False
-        paired = self._left_at(tr)
-        if paired is None:
-            self._slip_ref = None
-            return d_right, False, 0.0
-        l_at, k_at = paired
-        fill = 0.0
-        if self._fill_offset is not None:  # keep left - right across the left's gap
-            fill = self._fill_offset - (l_at - total)
-            self._fill_offset = None
-            self._left_total += fill
-            self._left_hist = deque(((t, v + fill, k) for t, v, k in self._left_hist),
-                                    maxlen=_LEFT_HISTORY)
-            l_at += fill
-        ref = self._slip_ref
-        if ref is not None and tr <= ref[2]:
-            return d_right, False, fill  # no new right sample: nothing new to compare
-        self._slip_ref = (l_at, total, tr, k_at)
-        if ref is None:
-            return d_right, False, fill
-        return d_right, (l_at - ref[0], total - ref[1], tr - ref[2], k_at - ref[3]), fill
+        self.wheels.right(stamp, d, status)
 
     def _left_sample(
-        self, stamp: float, d_left: float, dt: float, status: StepStatus
-    ) -> PoseEstimate | None:
+        self, stamp: int, d_left: float, dt: float, status: StepStatus
+    ) -> TrackSample | None:
         diag = self.diagnostics
         if status is StepStatus.STALE or status is StepStatus.INVALID:
             self._count_status(status)
             return None
         left_ok = status is StepStatus.OK or status is StepStatus.FIRST
-        gap = False
-        if status is StepStatus.OK:
-            self._left_total += d_left
-        else:
-            if not left_ok:
-                self._count_status(status)
-                ref = self._slip_ref
-                gap = ref is not None and self.filter.initialised
-                self._fill_offset = ref[0] - ref[1] if gap and ref is not None else None
-            self._left_hist.clear()  # the left total no longer follows the wheel across this
-            self._slip_ref = None
-        self._left_count += 1
-        self._left_hist.append((stamp, self._left_total, self._left_count))
-        d_right, check, fill = self._right_increment(stamp)
+        if not left_ok:
+            self._count_status(status)
+        d_right, check, fill, gap = self.wheels.left(
+            stamp, d_left, status, fill_gaps=self.filter.initialised
+        )
         if not self.filter.initialised:
             self._last_stamp = stamp
             return None
@@ -408,7 +414,7 @@ class Pipeline:
             d_left, dt = 0.0, 0.0
             d_right = None
         elif dt <= 0.0:
-            dt = stamp - self._last_stamp if stamp > self._last_stamp else 0.0
+            dt = (stamp - self._last_stamp) / NS_PER_S if stamp > self._last_stamp else 0.0
         if gap and d_right is not None:  # the lost left motion is filled from the right
             d_l: float | None = fill  # 0 until a right sample covers the gap
         elif not left_ok:
@@ -424,11 +430,12 @@ class Pipeline:
         self._last_stamp = stamp
         return self._advance(stamp, d, dt, slip)
 
-    def _advance(self, stamp: float, d: float, dt: float, slip: bool) -> PoseEstimate | None:
+    def _advance(self, stamp: int, d: float, dt: float, slip: bool) -> TrackSample:
         f = self.filter
         c = f.c
         s = f.predict(d)
         self._odo += c * d
+        self._meas += d
         if dt > 0.0:
             self._speed = c * d / dt
         at_end = f.at_end
@@ -437,36 +444,28 @@ class Pipeline:
         self._was_at_end = at_end
         self._hist_t.append(stamp)
         self._hist_odo.append(self._odo)
+        self._hist_meas.append(self._meas)
         rec = self.recording
         if rec is not None:
-            rec.stamps.append(stamp)  # type: ignore[union-attr]
+            rec.stamps_ns.append(stamp)  # type: ignore[union-attr]
             rec.increments.append(d)  # type: ignore[union-attr]
-        tr = self.trace
-        if tr is not None:
-            self.diagnostics.distance_since_fix = f.distance_since_fix
-            tr.s.append(s)
-            tr.variance.append(f.s_variance)
-            tr.speed.append(self._speed)
-            tr.at_end.append(at_end)
-            tr.slip.append(slip)
-            return None
-        return self._estimate(stamp, s, slip)
-
-    def _estimate(self, stamp: float, s: float, slip: bool) -> PoseEstimate:
-        f = self.filter
-        p = self.solver.solve(s)
-        var = f.s_variance
         self.diagnostics.distance_since_fix = f.distance_since_fix
-        return PoseEstimate(
-            stamp, s, np.array(p[:3]), np.array(quaternion_from_rows(*p[3:12])),
-            self._cov.build(p, var), self._speed, math.sqrt(var), f.at_end, slip,
-        )
+        return TrackSample(stamp, s, f.s_variance, self._speed, at_end, slip)
 
-    def pose(self, stamp: float | None = None) -> PoseEstimate | None:
-        """The pose at the current s (None before initialisation)."""
-        if not self.filter.initialised:
+    def sample(self, stamp_ns: int | None = None) -> TrackSample | None:
+        """The along-track state now, stamped ``stamp_ns`` (int ns; default the last encoder
+        stamp); None before initialisation."""
+        f = self.filter
+        if not f.initialised:
             return None
-        return self._estimate(self._last_stamp if stamp is None else stamp, self.filter.s, False)
+        t = self._last_stamp if stamp_ns is None else operator.index(stamp_ns)
+        return TrackSample(t, f.s, f.s_variance, self._speed, f.at_end, False)
+
+    def pose(self, stamp_ns: int | None = None) -> PoseEstimate | None:
+        """The 6-DoF pose now (:meth:`sample` through the pose stage); None before
+        initialisation."""
+        sample = self.sample(stamp_ns)
+        return None if sample is None else self.poses.build(sample)
 
     # --------------------------------------------------------- initialisation
     def initialise(
@@ -477,37 +476,62 @@ class Pipeline:
         navsat: Sequence[float] | None = None,
         pose: tuple[ArrayLike, ArrayLike] | None = None,
         sigma: float | None = None,
-        stamp: float | None = None,
+        stamp_ns: int | None = None,
     ) -> float:
         """(Re)initialise from exactly one of: track distance ``s`` (m), an ECEF base_link
         ``position`` (m), ``navsat`` = (lat deg, lon deg, ellipsoidal height m), or ``pose`` =
-        (ECEF position, quaternion xyzw). ``sigma``: 1σ of s (m). Returns the s used."""
+        (ECEF position, quaternion xyzw). ``sigma``: 1σ of s (m); ``stamp_ns``: int ns (default
+        the last encoder stamp). Returns the s used. A position too far from the track (see
+        :meth:`on_initial_pose`) raises :class:`InitialPoseError`."""
         given = [x is not None for x in (s, position, navsat, pose)]
         if sum(given) != 1:
             raise RailLocalizationError("initialise needs exactly one of s, position, navsat, pose")
         cfg = self.config
         if s is not None:
             s0, sig, source = float(s), cfg.initial_sigma, "initialpose"
-        elif position is not None:
-            s0, _ = self._project_base_link(np.asarray(position, dtype=float))
+            return self._initialise(s0, cfg_sigma(sigma, sig), stamp_ns, source)
+        if position is not None:
+            p = np.asarray(position, dtype=float).reshape(3)
             sig, source = cfg.landmark_sigma, "earth"
         elif navsat is not None:
             lat, lon, h = (float(v) for v in navsat)
-            s0, _ = self._project_base_link(lla_to_ecef(lat, lon, h))
+            p = lla_to_ecef(lat, lon, h)
             sig, source = cfg.gnss_sigma, "gnss"
         else:
             assert pose is not None
-            s0, _ = self._project_base_link(np.asarray(pose[0], dtype=float))
+            p = np.asarray(pose[0], dtype=float).reshape(3)
             sig, source = cfg.initial_sigma, "initialpose"
-        return self._initialise(s0, cfg_sigma(sigma, sig), stamp, source)
+        sig = cfg_sigma(sigma, sig)
+        s0, dist = self._project_base_link(p)
+        self._gate_initial_pose(dist, sig)
+        return self._initialise(s0, sig, stamp_ns, source)
 
-    def _initialise(self, s: float, sigma: float, stamp: float | None, source: str) -> float:
-        t = self._last_stamp if stamp is None else float(stamp)
+    def _gate_initial_pose(self, dist: float, sigma: float) -> None:
+        """Refuse a pose ``dist`` m from the track with 1σ ``sigma`` (m) as a fix would be:
+        beyond ``landmark_match_radius + 3σ``, and in any case beyond
+        ``initialpose_max_distance`` (counted in ``fix_rejections``; raises)."""
+        cfg = self.config
+        gate = cfg.landmark_match_radius + 3.0 * sigma
+        cap = cfg.initialpose_max_distance
+        if math.isfinite(dist) and dist <= min(gate, cap):
+            return
+        limit = (
+            f"beyond {min(gate, cap):.2f} m (match radius {cfg.landmark_match_radius:g} m + "
+            f"3σ {sigma:.3g} m = {gate:.2f} m; cap {cap:g} m)"
+        )
+        why = text(Reason.INITIALPOSE_FAR_FROM_TRACK, f"{dist:.1f} m from the track, {limit}")
+        self._reject(why)
+        raise InitialPoseError(f"initial pose refused: {why}")
+
+    def _initialise(self, s: float, sigma: float, stamp: int | None, source: str) -> float:
+        t = self._last_stamp if stamp is None else operator.index(stamp)
         f = self.filter
         was = f.initialised
         s0 = f.initialise(s, sigma, keep_scale=True)
+        self.reacquirer.clear()
         self._hist_t.clear()
         self._hist_odo.clear()
+        self._hist_meas.clear()
         self._was_at_end = f.at_end
         if f.at_end:
             self.diagnostics.end_of_model_events += 1
@@ -515,29 +539,37 @@ class Pipeline:
         if self.record:
             if not was or self.recording is None:
                 self.recording = Recording(
-                    s0=s0, init_stamp=t, s0_variance=sigma**2, s_min=self.solver.s_min,
+                    s0=s0,
+                    init_stamp_ns=t,
+                    s0_variance=sigma**2,
+                    s_min=self.solver.s_min,
                     length=self.solver.length,
                 )
             else:
                 self.recording.fixes.append(
-                    FixRecord(t, len(self.recording.increments), s0, sigma**2, "initialpose",
-                              True)
+                    FixRecord(t, len(self.recording.increments), s0, sigma**2, "initialpose", True)
                 )
         return s0
 
     def on_initial_pose(
         self,
-        stamp: float,
+        stamp_ns: int,
         position_ecef: ArrayLike,
         quaternion: ArrayLike,
         covariance: ArrayLike | None = None,
     ) -> float:
-        """(Re)initialise from a pose in earth; ``covariance`` 6×6 (position block used)."""
+        """(Re)initialise from a pose in earth at ``stamp_ns`` (int ns); ``covariance`` 6×6
+        (position block used). Gated like a fix: a position further from the track than
+        ``landmark_match_radius`` + 3σ (σ: the largest position σ of ``covariance``, else
+        ``initial_sigma``), or than ``initialpose_max_distance`` whatever the covariance,
+        raises :class:`InitialPoseError` (its message is the reason for the log) and
+        changes nothing."""
         p = np.asarray(position_ecef, dtype=float).reshape(3)
-        s0, _ = self._project_base_link(p)
+        s0, dist = self._project_base_link(p)
+        self._gate_initial_pose(dist, _largest_sigma(covariance, self.config.initial_sigma))
         var = self._along_variance(covariance, s0, enu=False)
         sig = math.sqrt(var) if var is not None else self.config.initial_sigma
-        return self._initialise(s0, sig, stamp, "initialpose")
+        return self._initialise(s0, sig, stamp_ns, "initialpose")
 
     # ------------------------------------------------------------------ fixes
     def _project_base_link(self, p: NDArray[np.float64]) -> tuple[float, float]:
@@ -559,7 +591,11 @@ class Pipeline:
         return s, dist
 
     def _along_variance(
-        self, covariance: ArrayLike | None, s: float, *, enu: bool,
+        self,
+        covariance: ArrayLike | None,
+        s: float,
+        *,
+        enu: bool,
         point: NDArray[np.float64] | None = None,
     ) -> float | None:
         """Variance along the tangent at s (m²) from a 3×3 covariance or a 6×6 one's position
@@ -582,10 +618,27 @@ class Pipeline:
         v = float(t @ C @ t)
         return v if v > 0.0 else None
 
-    def _s_then(self, stamp: float) -> float:
-        """Estimated s at an earlier ``stamp`` (odometry back from now)."""
+    def _meas_then(self, stamp: int) -> float:
+        """The measured odometer (m, before the scale) at ``stamp`` within the history."""
+        ts, ms = self._hist_t, self._hist_meas
+        i = bisect.bisect_right(ts, stamp)
+        if i == 0:
+            return ms[0]
+        if i == len(ts):
+            return ms[-1]
+        t0, t1 = ts[i - 1], ts[i]
+        w = (stamp - t0) / (t1 - t0) if t1 > t0 else 1.0
+        return ms[i - 1] + w * (ms[i] - ms[i - 1])
+
+    def _within_history(self, stamp: int) -> bool:
+        """Is ``stamp`` (ns) within the encoder history (so a fix there is placed exactly)."""
         ts = self._hist_t
-        if not ts or stamp <= 0.0 or stamp >= ts[-1] or stamp < ts[0] - _CLOCK_MISMATCH:
+        return bool(ts) and ts[0] <= stamp <= ts[-1]
+
+    def _s_then(self, stamp: int) -> float:
+        """Estimated s at an earlier ``stamp`` (ns; odometry back from now)."""
+        ts = self._hist_t
+        if not ts or stamp <= 0 or stamp >= ts[-1] or stamp < ts[0] - _CLOCK_MISMATCH_NS:
             return self.filter.s  # current, future, unknown or another clock's stamp: now
         odo = self._hist_odo
         i = bisect.bisect_right(ts, stamp)
@@ -598,45 +651,109 @@ class Pipeline:
         return self.solver.clamp(self.filter.s - (self._odo - o))
 
     def _reject(self, reason: str) -> FixOutcome:
+        reason = str(reason)
         d = self.diagnostics
         d.fixes_rejected += 1
-        k = _key(reason)
+        k = slug(reason)
         d.fix_rejections[k] = d.fix_rejections.get(k, 0) + 1
         d.last_fix_reason = reason
         return FixOutcome.rejected(reason)
 
     def _fix(
-        self, stamp: float, s_obs: float, variance: float, source: str,
+        self,
+        stamp: int,
+        s_obs: float,
+        variance: float,
+        source: str,
         landmark_id: str | None = None,
     ) -> FixOutcome:
         f = self.filter
         out = f.update(s_obs, variance, apply=self.config.fuse)
         if self.recording is not None:
             self.recording.fixes.append(
-                FixRecord(stamp, len(self.recording.increments), s_obs, variance, source,
-                          out.accepted, landmark_id)
+                FixRecord(
+                    stamp,
+                    len(self.recording.increments),
+                    s_obs,
+                    variance,
+                    source,
+                    out.accepted,
+                    landmark_id,
+                )
             )
+        if self.config.fuse:
+            if out.accepted:
+                self.reacquirer.clear()
+            elif math.isfinite(out.innovation) and self._within_history(stamp):
+                # gated, and placed by the encoder history: evidence for a re-acquisition (a
+                # fix stamped after the latest encoder sample, e.g. a node lagging behind, is
+                # referred to "now" and its error is the lag, not the odometry's)
+                # the fix at its own moment: observed s and the measured odometer then
+                s_at = s_obs - (f.s - self._s_then(stamp))
+                m_at = self._meas_then(stamp)
+                got = self.reacquirer.offer(m_at, s_at, variance, f.c)
+                if got is not None:
+                    self._reacquire(got, self._meas - m_at)
         d = self.diagnostics
         d.last_innovation, d.last_nis = out.innovation, out.nis
         d.distance_since_fix = f.distance_since_fix
+        d.estimated_scale = f.c
         if out.accepted and not self.config.fuse:
-            out = replace(out, accepted=False, reason="fusion disabled (fix passed the gate)")
+            why = text(Reason.FUSION_DISABLED, "the fix passed the gate")
+            out = replace(out, accepted=False, reason=why)
         if out.accepted:
             d.fixes_accepted += 1
             d.last_fix_reason = out.reason
         else:
             d.fixes_rejected += 1
-            k = _key(out.reason)
+            k = slug(out.reason)
             d.fix_rejections[k] = d.fix_rejections.get(k, 0) + 1
             d.last_fix_reason = out.reason
         return out
 
-    def on_landmark_body(self, stamp: float, point_body: ArrayLike) -> FixOutcome:
-        """A detected target at ``point_body`` (m, base_link frame) at ``stamp`` (s)."""
+    def _reacquire(self, got: Reacquired, since: float) -> None:
+        """Take ``s`` and the scale fitted to consecutive gated fixes that agree (issue 12:
+        a wrong wheel radius must not make every later fix fail the gate); ``since``: the
+        measured distance (m) from the latest of them to now."""
+        f = self.filter
+        before = f.s
+        P = np.array(got.P, dtype=float)
+        if math.isfinite(P[1, 1]):  # carried from the latest fix to now
+            P[0, 0] += 2.0 * since * P[0, 1] + since * since * P[1, 1]
+            P[0, 1] = P[1, 0] = P[0, 1] + since * P[1, 1]
+        f.set_state(got.s + got.c * since, got.c, P)
+        d = self.diagnostics
+        d.reacquisitions += 1
+        d.estimated_scale = f.c
+        d.events.append(
+            f"re-acquired from {got.count} consecutive rejected fixes that agree: s "
+            f"{before:.2f} -> {f.s:.2f} m, encoder scale {f.c:.4f}"
+        )
+        warning = self.scale_warning()
+        if warning is not None:
+            d.events.append(warning)
+
+    def scale_warning(self) -> str | None:
+        """A warning when the estimated encoder scale differs from 1 by more than 1 % (and
+        by more than 2σ): "wheel radius looks 10 % off: 0.110 m measured vs 0.100 m
+        configured"; None otherwise."""
+        f = self.filter
+        err = f.c - 1.0
+        if not f.initialised or abs(err) <= 0.01 or abs(err) <= 2.0 * math.sqrt(f.P[1, 1]):
+            return None
+        r = self.config.wheel_radius
+        return (
+            f"wheel radius looks {abs(err) * 100:.0f} % off: {r * f.c:.3f} m measured vs "
+            f"{r:.3f} m configured"
+        )
+
+    def on_landmark_body(self, stamp_ns: int, point_body: ArrayLike) -> FixOutcome:
+        """A detected target at ``point_body`` (m, base_link frame) at ``stamp_ns`` (int ns)."""
+        stamp = operator.index(stamp_ns)
         if not self.filter.initialised:
-            return self._reject("not initialised")
+            return self._reject(Reason.NOT_INITIALISED)
         if self._landmark_s.size == 0:
-            return self._reject("no surveyed landmarks in the track model")
+            return self._reject(text(Reason.NO_SURVEYED_LANDMARKS, "none in the track model"))
         s_then = self._s_then(stamp)
         pos, R, _ = self.solver.pose(s_then)
         w = pos + R @ np.asarray(point_body, dtype=float).reshape(3)
@@ -644,44 +761,52 @@ class Pipeline:
         j = int(np.argmin(dist))
         if dist[j] > self.config.landmark_match_radius:
             return self._reject(
-                f"no landmark near: nearest {self._landmark_ids[j]} at {dist[j]:.2f} m"
+                text(
+                    Reason.NO_LANDMARK_NEAR,
+                    f"nearest {self._landmark_ids[j]} at {dist[j]:.2f} m",
+                )
             )
         s_w = float(np.ravel(self.track.left.closest(w).s)[0])
         s_obs = s_then + (float(self._landmark_s[j]) - s_w) + (self.filter.s - s_then)
-        return self._fix(stamp, s_obs, self.config.landmark_sigma**2, "landmark",
-                         self._landmark_ids[j])
+        return self._fix(
+            stamp, s_obs, self.config.landmark_sigma**2, "landmark", self._landmark_ids[j]
+        )
 
     def on_landmark_earth(
-        self, stamp: float, position_ecef: ArrayLike, covariance: ArrayLike | None = None
+        self, stamp_ns: int, position_ecef: ArrayLike, covariance: ArrayLike | None = None
     ) -> FixOutcome:
-        """An observed base_link position in earth (m); ``covariance`` 3×3 ECEF m² or None."""
+        """An observed base_link position in earth (m) at ``stamp_ns`` (int ns);
+        ``covariance`` 3×3 ECEF m² or None."""
+        stamp = operator.index(stamp_ns)
         p = np.asarray(position_ecef, dtype=float).reshape(3)
         s_p, dist = self._project_base_link(p)
         if dist > self.config.landmark_match_radius:
-            return self._reject(f"far from track: {dist:.2f} m from the left rail")
+            return self._reject(text(Reason.FAR_FROM_TRACK, f"{dist:.2f} m from the left rail"))
         var = self._along_variance(covariance, s_p, enu=False)
         var = self.config.landmark_sigma**2 if var is None else var
         if not self.filter.initialised:
             self._initialise(s_p, math.sqrt(var), stamp, "earth")
-            return FixOutcome(True, 0.0, 0.0, "initialised", s_p, var)
+            return FixOutcome(True, 0.0, 0.0, Reason.INITIALISED.value, s_p, var)
         s_obs = s_p + (self.filter.s - self._s_then(stamp))
         return self._fix(stamp, s_obs, var, "earth")
 
     def on_navsat(
         self,
-        stamp: float,
+        stamp_ns: int,
         lat_deg: float,
         lon_deg: float,
         height_m: float,
         covariance: ArrayLike | None = None,
         valid: bool = True,
     ) -> FixOutcome:
-        """A GNSS fix (WGS84 deg, ellipsoidal m); ``covariance`` 3×3 ENU m² (None: unknown)."""
+        """A GNSS fix (WGS84 deg, ellipsoidal m) at ``stamp_ns`` (int ns); ``covariance`` 3×3
+        ENU m² (None: unknown)."""
+        stamp = operator.index(stamp_ns)
         if not valid:
-            return self._reject("invalid GNSS status")
+            return self._reject(Reason.INVALID_GNSS_STATUS)
         vals = (lat_deg, lon_deg, height_m)
         if not all(math.isfinite(v) for v in vals):
-            return self._reject("invalid GNSS fix: non-finite coordinates")
+            return self._reject(text(Reason.INVALID_GNSS_FIX, "non-finite coordinates"))
         p = lla_to_ecef(*vals)
         s_p, dist = self._project_base_link(p)
         var = self._along_variance(covariance, s_p, enu=True, point=p)
@@ -690,13 +815,34 @@ class Pipeline:
             c = np.asarray(covariance, dtype=float).reshape(3, 3)
             sigma_h = math.sqrt(max(float(c[0, 0]), float(c[1, 1]), sigma_h**2))
         if dist > self.config.landmark_match_radius + 3.0 * sigma_h:
-            return self._reject(f"far from track: {dist:.2f} m from the left rail")
+            return self._reject(text(Reason.FAR_FROM_TRACK, f"{dist:.2f} m from the left rail"))
         var = self.config.gnss_sigma**2 if var is None else var
         if not self.filter.initialised:
             self._initialise(s_p, math.sqrt(var), stamp, "gnss")
-            return FixOutcome(True, 0.0, 0.0, "initialised", s_p, var)
+            return FixOutcome(True, 0.0, 0.0, Reason.INITIALISED.value, s_p, var)
         s_obs = s_p + (self.filter.s - self._s_then(stamp))
         return self._fix(stamp, s_obs, var, "gnss")
+
+
+class InitialPoseError(RailLocalizationError):
+    """An initial pose too far from the track to be believed; the message says why."""
+
+
+def _largest_sigma(covariance: ArrayLike | None, default: float) -> float:
+    """Largest position 1σ (m) of a 6×6 (or 3×3) covariance; ``default`` when unknown."""
+    if covariance is None:
+        return default
+    C = np.asarray(covariance, dtype=float)
+    if C.size == 36:
+        C = C.reshape(6, 6)[:3, :3]
+    elif C.size == 9:
+        C = C.reshape(3, 3)
+    else:
+        return default
+    if not np.all(np.isfinite(C)) or not np.any(C != 0.0):
+        return default
+    top = float(np.max(np.linalg.eigvalsh(0.5 * (C + C.T))))
+    return math.sqrt(top) if top > 0.0 else default
 
 
 def cfg_sigma(sigma: float | None, default: float) -> float:

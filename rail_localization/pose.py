@@ -12,13 +12,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 
 from rail_localization.errors import RailLocalizationError, TrackRangeError
+from rail_localization.stamps import NS_PER_S
 
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
@@ -160,8 +161,11 @@ def _rotate_diagonal(R: Vec, d: tuple[float, ...], out: Vec) -> None:
     in order: the arithmetic of :meth:`CovarianceBuilder.build`."""
     for i in range(3):
         for j in range(i, 3):
-            v = (R[..., i, 0] * d[0] * R[..., j, 0] + R[..., i, 1] * d[1] * R[..., j, 1]
-                 + R[..., i, 2] * d[2] * R[..., j, 2])  # fmt: skip
+            v = (
+                R[..., i, 0] * d[0] * R[..., j, 0]
+                + R[..., i, 1] * d[1] * R[..., j, 1]
+                + R[..., i, 2] * d[2] * R[..., j, 2]
+            )
             out[..., i, j] = v
             out[..., j, i] = v
 
@@ -530,15 +534,27 @@ def _quaternions(
     b2 = ~b0 & ~b1 & (m11 >= m22)
     q = np.empty((4, len(tr)))
     branches = (  # Shepperd: divide by the largest of 4w, 4x, 4y, 4z
-        (b0, lambda: 1.0 + tr, lambda k: ((m21 - m12) / k, (m02 - m20) / k, (m10 - m01) / k,
-                                          0.25 * k)),
-        (b1, lambda: 1.0 + m00 - m11 - m22, lambda k: (0.25 * k, (m01 + m10) / k,
-                                                       (m02 + m20) / k, (m21 - m12) / k)),
-        (b2, lambda: 1.0 - m00 + m11 - m22, lambda k: ((m01 + m10) / k, 0.25 * k,
-                                                       (m12 + m21) / k, (m02 - m20) / k)),
-        (~(b0 | b1 | b2), lambda: 1.0 - m00 - m11 + m22,
-         lambda k: ((m02 + m20) / k, (m12 + m21) / k, 0.25 * k, (m10 - m01) / k)),
-    )  # fmt: skip
+        (
+            b0,
+            lambda: 1.0 + tr,
+            lambda k: ((m21 - m12) / k, (m02 - m20) / k, (m10 - m01) / k, 0.25 * k),
+        ),
+        (
+            b1,
+            lambda: 1.0 + m00 - m11 - m22,
+            lambda k: (0.25 * k, (m01 + m10) / k, (m02 + m20) / k, (m21 - m12) / k),
+        ),
+        (
+            b2,
+            lambda: 1.0 - m00 + m11 - m22,
+            lambda k: ((m01 + m10) / k, 0.25 * k, (m12 + m21) / k, (m02 - m20) / k),
+        ),
+        (
+            ~(b0 | b1 | b2),
+            lambda: 1.0 - m00 - m11 + m22,
+            lambda k: ((m02 + m20) / k, (m12 + m21) / k, 0.25 * k, (m10 - m01) / k),
+        ),
+    )
     for sel, arg, comps in branches:
         if sel.all():
             q[:] = comps(2.0 * np.sqrt(np.maximum(arg(), 0.0)))
@@ -553,8 +569,15 @@ def _quaternions(
 
 
 def quaternion_from_rows(
-    m00: float, m01: float, m02: float, m10: float, m11: float, m12: float,
-    m20: float, m21: float, m22: float,
+    m00: float,
+    m01: float,
+    m02: float,
+    m10: float,
+    m11: float,
+    m12: float,
+    m20: float,
+    m21: float,
+    m22: float,
 ) -> tuple[float, float, float, float]:
     """Unit quaternion (x, y, z, w), w ≥ 0, of a rotation matrix given row by row."""
     tr = m00 + m11 + m22
@@ -584,7 +607,10 @@ class CovarianceBuilder:
     """
 
     def __init__(
-        self, *, cross_track_sigma: float, orientation_sigma: float | Sequence[float],
+        self,
+        *,
+        cross_track_sigma: float,
+        orientation_sigma: float | Sequence[float],
         base_link_offset: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> None:
         self.ct2 = cross_track_sigma**2
@@ -604,8 +630,11 @@ class CovarianceBuilder:
         if self.has_offset:
             R = np.array(pose[3:12]).reshape(3, 3)
             return pose_covariance(
-                np.array(pose[12:15]), s_variance, cross_track_sigma=math.sqrt(self.ct2),
-                orientation_sigma=self.orientation_sigma, rotation=R,
+                np.array(pose[12:15]),
+                s_variance,
+                cross_track_sigma=math.sqrt(self.ct2),
+                orientation_sigma=self.orientation_sigma,
+                rotation=R,
                 offset_world=R @ self.offset,
             )
         tx, ty, tz = pose[12], pose[13], pose[14]
@@ -629,3 +658,60 @@ class CovarianceBuilder:
                 (ac, bc, c0 * d0 * c0 + c1 * d1 * c1 + c2 * d2 * c2),
             )
         return cov
+
+
+class TrackSample(NamedTuple):
+    """One along-track state of the pipeline, per encoder update: the pose stage's input."""
+
+    stamp_ns: int  # the encoder message's stamp, exactly
+    s: float  # m, track distance of the front-left wheel
+    variance: float  # m², of s
+    speed: float  # m/s along body x (negative reversing)
+    at_end: bool  # s clamped at an end of the model
+    slip: bool  # the two wheels disagreed on this update
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """One output pose: base_link in ``earth`` at the encoder stamp."""
+
+    stamp_ns: int  # the encoder message's stamp, exactly
+    s: float  # m, track distance of the front-left wheel
+    position: NDArray[np.float64]  # (3,) ECEF m of base_link
+    quaternion: NDArray[np.float64]  # (4,) xyzw, base_link -> earth
+    covariance: NDArray[np.float64]  # (6, 6) x, y, z, roll, pitch, yaw; position in earth
+    speed: float  # m/s along body x (negative reversing)
+    s_sigma: float  # m, 1σ of s
+    at_end: bool  # s clamped at an end of the model
+    slip: bool  # the two wheels disagreed on this update
+
+    @property
+    def stamp(self) -> float:
+        """The stamp in float seconds (for display; use ``stamp_ns`` to match stamps)."""
+        return self.stamp_ns / NS_PER_S
+
+
+class PoseBuilder:
+    """The pose stage: a :class:`TrackSample` → a :class:`PoseEstimate` (6-DoF pose of
+    base_link in earth and its covariance), one sample at a time (the live node); the
+    replay uses :meth:`PoseSolver.solve_batch` on all samples at once."""
+
+    def __init__(self, solver: PoseSolver, covariance: CovarianceBuilder) -> None:
+        self.solver = solver
+        self.covariance = covariance
+
+    def build(self, sample: TrackSample) -> PoseEstimate:
+        """The pose at ``sample.s`` with the sample's stamp, speed and flags."""
+        p = self.solver.solve(sample.s)
+        var = sample.variance
+        return PoseEstimate(
+            sample.stamp_ns,
+            sample.s,
+            np.array(p[:3]),
+            np.array(quaternion_from_rows(*p[3:12])),
+            self.covariance.build(p, var),
+            sample.speed,
+            math.sqrt(var),
+            sample.at_end,
+            sample.slip,
+        )

@@ -3,7 +3,7 @@
 `replay_bag` opens a bag (sqlite3 or MCAP) with rosbags' ``AnyReader``, checks it, reads the
 raw messages, decodes the encoder and ground-truth streams with numpy (`decode`: checked
 against rosbags' own deserialisation, which every other message goes through) and feeds them
-in time order to a recording ``Pipeline(poses=False)`` with the calls the live node makes.
+in time order to a recording ``Pipeline`` with the calls the live node makes.
 `compute_methods` turns the recording into the offline trajectories (`smoothing`) and batch
 poses (`pose.PoseSolver.solve_batch`); `write_outputs` writes ``DIR/<bag name>/``: a rosbag2
 (MCAP) with ``trajectory.csv`` and, with ground truth, ``summary.json`` and plots beside its
@@ -30,10 +30,10 @@ import numpy as np
 from numpy.typing import NDArray
 from rosbags.highlevel import AnyReader
 
-from rail_localization import bag_io, inputs, smoothing
+from rail_localization import bag_io, inputs, smoothing, stamps
 from rail_localization.errors import RailLocalizationError
 from rail_localization.pipeline import Pipeline, PipelineConfig, Recording
-from rail_localization.pose import PoseSolver, model_sigmas, pose_covariance
+from rail_localization.pose import PoseSolver, TrackSample, model_sigmas, pose_covariance
 from rail_localization.track import TrackModel, load_track
 
 FloatArray = NDArray[np.float64]
@@ -322,9 +322,9 @@ class _Feeder:
             self.dropped[reason] += 1
         return None
 
-    def _stamp(self, msg: Any, t_ns: int) -> float:
+    def _stamp(self, msg: Any, t_ns: int) -> int:
         st = msg.header.stamp
-        return bag_io.from_time(st) if (st.sec or st.nanosec) else t_ns * 1e-9
+        return t_ns if stamps.is_zero(st) else stamps.of_time(st)
 
     def landmark(self, msg: Any, t_ns: int) -> None:
         pt = np.array([msg.point.x, msg.point.y, msg.point.z], dtype=float)
@@ -456,18 +456,10 @@ def read_raw(path: str | Path, encoder_input: str, *, progress: bool = False,
     return RawBag(p, topics, times, raws, code, index)
 
 
-def _float_stamps(sec: IntArray, nsec: IntArray, t_ns: IntArray) -> tuple[FloatArray, IntArray]:
-    """The live node's float stamps (header stamp, or the receive time where it is zero) and
-    the exact ns of the same choice."""
+def _header_stamps(sec: IntArray, nsec: IntArray, t_ns: IntArray) -> IntArray:
+    """The live node's stamps, int ns: the header stamp, or the receive time where it is 0."""
     has = (sec != 0) | (nsec != 0)
-    stamp = np.where(has, sec.astype(float) + nsec.astype(float) * 1e-9, t_ns.astype(float) * 1e-9)
-    return stamp, np.where(has, sec * 1_000_000_000 + nsec, t_ns)
-
-
-def _count(counter: Counter[str], reason: str, mask: NDArray[np.bool_]) -> None:
-    n = int(np.count_nonzero(mask))
-    if n:
-        counter[reason] += n
+    return np.where(has, stamps.join_array(sec, nsec), np.asarray(t_ns, dtype=np.int64))
 
 
 def replay_bag(
@@ -479,7 +471,7 @@ def replay_bag(
     position: int = 0,
     raw: RawBag | None = None,
 ) -> ReplayResult:
-    """Replay ``path`` through ``Pipeline(track, settings.pipeline, record=True, poses=False)``.
+    """Replay ``path`` through ``Pipeline(track, settings.pipeline, record=True)``.
 
     ``settings`` is a `params.NodeSettings`. Initialises from ``initial_track_distance``
     when set, else waits for ``/fix`` or ``/initialpose`` as the live node does. Raises
@@ -490,14 +482,14 @@ def replay_bag(
     if raw is None:
         raw = read_raw(p, settings.encoder_input, progress=progress, position=position)
     config: PipelineConfig = settings.pipeline
-    pipeline = Pipeline(track, config, record=True, poses=False)
+    pipeline = Pipeline(track, config, record=True)
     if settings.initial_track_distance is not None:
         pipeline.initialise(s=settings.initial_track_distance)
     feed = _Feeder(pipeline, settings)
     try:
-        calls, out_stamps, out_ns, encoder_messages = _encoder_calls(raw, settings, feed)
+        calls, encoder_messages = _encoder_calls(raw, settings, feed)
         others = _other_events(raw, feed)
-        _run(pipeline, feed, raw, calls, others)
+        samples = _run(pipeline, feed, raw, calls, others)
         truth_ns, truth = _truth(raw)
     except ReplayError:
         raise
@@ -506,27 +498,19 @@ def replay_bag(
     if encoder_messages == 0:
         names = ", ".join(sorted(ENCODER_TOPICS[settings.encoder_input]))
         raise ReplayError(f"{p}: the encoder topic(s) {names} are empty")
-    trace = pipeline.trace
-    assert trace is not None
-    if pipeline.recording is None or not trace.s:
+    if pipeline.recording is None or not samples:
         raise ReplayError(
             f"{p}: the pipeline was never initialised (no initial_track_distance, and no "
             "usable /fix or /initialpose before the encoder data ended)"
         )
     rec = pipeline.recording.freeze()
-    stamps = np.asarray(rec.stamps, dtype=float)
-    # each increment carries its encoder message's stamp: exact ns from the accepted messages
-    k = np.clip(np.searchsorted(out_stamps, stamps), 0, max(len(out_stamps) - 1, 0))
-    hit = out_stamps[k] == stamps if len(out_stamps) else np.zeros(len(stamps), dtype=bool)
-    stamps_ns = np.rint(stamps * 1e9).astype(np.int64)  # (only if a stamp is not found)
-    stamps_ns[hit] = out_ns[k[hit]]
     return ReplayResult(
         bag=p,
         recording=rec,
-        stamps_ns=stamps_ns.astype(np.int64),
-        filtered_s=np.asarray(trace.s, dtype=float),
-        filtered_sigma=np.sqrt(np.asarray(trace.variance, dtype=float)),
-        filtered_speed=np.asarray(trace.speed, dtype=float),
+        stamps_ns=np.asarray(rec.stamps_ns, dtype=np.int64),  # the encoder stamps, exact
+        filtered_s=np.array([x.s for x in samples], dtype=float),
+        filtered_sigma=np.sqrt(np.array([x.variance for x in samples], dtype=float)),
+        filtered_speed=np.array([x.speed for x in samples], dtype=float),
         truth=truth,
         messages=len(raw.order_code),
         encoder_messages=encoder_messages,
@@ -545,11 +529,9 @@ class _Calls:
     args: list[tuple[Any, ...]]
 
 
-def _encoder_calls(
-    raw: RawBag, settings: Any, feed: _Feeder
-) -> tuple[_Calls, FloatArray, IntArray, int]:
+def _encoder_calls(raw: RawBag, settings: Any, feed: _Feeder) -> tuple[_Calls, int]:
     """Decode the encoder stream and apply the live node's message checks (vectorised);
-    returns the calls, and the float stamps / exact ns of the messages that yield an output."""
+    returns the calls (stamps int ns) and the number of encoder messages."""
     drop = feed.dropped
     if settings.encoder_input == "joint_state":
         k = raw.topic("/joint_states")
@@ -560,16 +542,14 @@ def _encoder_calls(
         reason = js.reason_codes
         drop.update(inputs.count(reason))
         ok = reason == inputs.USABLE
-        stamp, ns = _float_stamps(js.sec, js.nsec, t_ns)
-        acc, _ = inputs.stamp_order(stamp, ok)
-        _count(drop, inputs.STAMP_BACKWARDS, ok & ~acc)
-        idx = np.flatnonzero(acc)
+        stamp = _header_stamps(js.sec, js.nsec, t_ns)
+        idx = np.flatnonzero(ok)  # stamp order: the pipeline's StampGate, as live
         pos = np.flatnonzero(raw.order_code == k)[idx]
         args = list(zip(stamp[idx].tolist(), js.left[idx].tolist(), js.right[idx].tolist(),
                         strict=True))  # fmt: skip
         calls = _Calls(pos, feed.p.on_joint_state, args)
-        return calls, stamp[idx], ns[idx], n
-    orders, arglists, out = [], [], (np.zeros(0), np.zeros(0, dtype=np.int64))
+        return calls, n
+    orders, arglists = [], []
     total = 0
     for wheel, topic in (("left", "/front_left/ticks"), ("right", "/front_right/ticks")):
         k = raw.topic(topic)
@@ -577,20 +557,16 @@ def _encoder_calls(
         ticks = decode_int32(raw.raws[k])
         total += len(ticks)
         t_ns = np.asarray(raw.times[k], dtype=np.int64)
-        stamp = t_ns.astype(float) * 1e-9  # Int32 carries no stamp: the receive time, as live
-        acc, _ = inputs.stamp_order(stamp)
-        _count(drop, inputs.STAMP_BACKWARDS, ~acc)
-        idx = np.flatnonzero(acc)
+        stamp = t_ns  # Int32 carries no stamp: the receive time, as live
+        idx = np.arange(len(stamp))  # stamp order: the pipeline's StampGate, as live
         orders.append(np.flatnonzero(raw.order_code == k)[idx])
         arglists.append([(t, wheel, d) for t, d in zip(stamp[idx].tolist(),
                                                        ticks[idx].tolist(), strict=True)])
-        if wheel == "left":
-            out = (stamp[idx], t_ns[idx])
     order = np.concatenate(orders)
     merged = np.argsort(order, kind="stable")
     args_all = arglists[0] + arglists[1]
     calls = _Calls(order[merged], feed.p.on_ticks, [args_all[i] for i in merged])
-    return calls, out[0], out[1], total
+    return calls, total
 
 
 def _other_events(raw: RawBag, feed: _Feeder) -> list[tuple[int, Callable[[Any, int], None],
@@ -615,23 +591,32 @@ def _other_events(raw: RawBag, feed: _Feeder) -> list[tuple[int, Callable[[Any, 
 
 
 def _run(pipeline: Pipeline, feed: _Feeder, raw: RawBag, calls: _Calls,
-         others: list[tuple[int, Callable[[Any, int], None], Any, int]]) -> None:
-    """Drive the pipeline message by message in the bag's order."""
+         others: list[tuple[int, Callable[[Any, int], None], Any, int]]) -> list[TrackSample]:
+    """Drive the pipeline message by message in the bag's order; returns its along-track
+    samples (one per encoder update once initialised; poses come in batch from them)."""
     fn, args = calls.fn, calls.args
+    samples: list[TrackSample] = []
+    keep = samples.append
     bounds = np.searchsorted(calls.order, [e[0] for e in others] + [len(raw.order_code)])
     start = 0
     rejected = 0
     for b, event in zip(bounds.tolist(), [*others, None], strict=True):
         for a in args[start:b]:
             try:
-                fn(*a)
+                out = fn(*a)
             except ValueError:
                 rejected += 1
+            else:
+                if out is not None:
+                    keep(out)
         start = b
         if event is not None:
             event[1](event[2], event[3])
     if rejected:
         feed.dropped["encoder_rejected"] += rejected
+    # encoder messages the pipeline dropped (stamp outliers, ...), as the live node counts them
+    feed.dropped.update(pipeline.diagnostics.rejected_messages)
+    return samples
 
 
 def _truth(raw: RawBag) -> tuple[IntArray | None, tuple[FloatArray, FloatArray, FloatArray] | None]:

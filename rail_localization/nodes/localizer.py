@@ -28,7 +28,7 @@ if Path(sys.argv[0]).name == "localizer":
 import argparse
 import dataclasses
 import math
-import re
+import sys
 import threading
 import time
 from collections import Counter, deque
@@ -48,7 +48,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState, NavSatFix
 from std_msgs.msg import Float64, Int32
 
-from rail_localization import inputs
+from rail_localization import inputs, reasons, stamps
 from rail_localization import ros_conversions as rc
 from rail_localization.geodesy import ecef_to_lla
 from rail_localization.params import (
@@ -89,7 +89,9 @@ MAX_HELD = 32  # fixes held at most
 SPIN_TIMEOUT = 0.1  # s, executor wake-up: Ctrl-C / SIGTERM are seen within this
 
 
-def body_rate(q0: Sequence[float], q1: Sequence[float], dt: float) -> np.ndarray:
+def body_rate(
+    q0: Sequence[float] | np.ndarray, q1: Sequence[float] | np.ndarray, dt: float
+) -> np.ndarray:
     """Body angular velocity (rad/s, in the frame of q1's body) rotating xyzw q0 into q1 in dt s."""
     x0, y0, z0, w0 = (-q0[0], -q0[1], -q0[2], q0[3])  # conjugate of q0
     x1, y1, z1, w1 = q1
@@ -105,13 +107,6 @@ def body_rate(q0: Sequence[float], q1: Sequence[float], dt: float) -> np.ndarray
         return np.zeros(3)
     angle = 2.0 * math.atan2(n, w)
     return np.array([x, y, z]) * (angle / (n * dt))
-
-
-def _slug(reason: str) -> str:
-    """Counter key of a free-text reason: its head without numbers ("gated: NIS 12" -> gated)."""
-    head = re.split(r"[:(]", reason, maxsplit=1)[0]
-    head = re.sub(r"[-+]?\d[\d.e+-]*", " ", head.lower())
-    return "_".join(re.findall(r"[a-z]+", head))[:40] or "rejected"
 
 
 def _short(name: str) -> str:
@@ -163,7 +158,6 @@ class LocalizerNode(Node):
         self.dropped: Counter[str] = Counter()
         self.counts: Counter[str] = Counter()
         self._last_log: dict[str, float] = {}
-        self._last_encoder_stamp: dict[str, float] = {}  # per topic, for inputs.stamp_order
         self._prev: Any = None  # last published estimate, for the body rates
         self._period_counts = (0, 0, 0)  # encoder messages, rejected, published: last report
         self._joint_index: dict[tuple[str, ...], tuple[int, int] | None] = {}
@@ -171,7 +165,8 @@ class LocalizerNode(Node):
         self._started = time.monotonic()
         self._last_usable = {key: math.nan for key in self._encoder_keys()}
         self._encoder_alarm = ""  # level of the last logged encoder alarm, "" = none
-        self._held: deque[tuple[float, float, Any, Any]] = deque()  # see _hold
+        self._last_encoder_stamp: dict[str, int] = {}  # ns of the newest taken encoder message
+        self._held: deque[tuple[int, float, Any, Any]] = deque()  # see _hold
         radius = max(self.config.wheel_radius, self.config.right_wheel_radius or 0.0)
         self._resolution = 2.0 * math.pi * radius / self.config.ticks_per_revolution
 
@@ -271,31 +266,35 @@ class LocalizerNode(Node):
                 f"dropped message ({reason}): {detail} [{self.dropped[reason]} so far]"
             )
 
-    def _stamp(self, stamp_msg: Any) -> float:
-        return rc.stamp_or_now(stamp_msg, self.get_clock())
+    def _stamp(self, stamp_msg: Any) -> int:
+        """The message stamp in int ns, or the clock's now when the stamp is zero."""
+        if stamps.is_zero(stamp_msg):
+            return int(self.get_clock().now().nanoseconds)
+        return stamps.of_time(stamp_msg)
 
-    def _stamps(self, stamp_msg: Any) -> tuple[float, Any]:
-        """(float s for the pipeline, the exact builtin_interfaces/Time for the outputs)."""
-        # the received message's own stamp field (rclpy does not reuse it), or now when 0
-        exact = self.get_clock().now().to_msg() if rc.is_zero(stamp_msg) else stamp_msg
-        return rc.from_time(exact), exact
-
-    def _check_order(self, key: str, stamp: float) -> bool:
-        last = self._last_encoder_stamp.get(key, -math.inf)
-        accepted, self._last_encoder_stamp[key] = inputs.stamp_order(stamp, last=last)
-        if not accepted:
-            self._reject(inputs.STAMP_BACKWARDS, f"{key} stamp {stamp:.9f} s < last {last:.9f} s")
-        return bool(accepted)
+    def _encoder_seen(self, key: str, stamp_ns: int, sample: Any) -> None:
+        """Note an encoder message the pipeline took (for the watchdog and held fixes)."""
+        self._last_usable[key] = time.monotonic()
+        if sample is not None:
+            prev = self._last_encoder_stamp.get(key, stamp_ns)
+            self._last_encoder_stamp[key] = max(prev, stamp_ns)
 
     def _call(self, reason: str, fn: Any, *args: Any, **kw: Any) -> Any:
         """Call the pipeline; a ValueError (bad input) or any other error drops the message."""
+        out = None
         try:
-            return fn(*args, **kw)
+            out = fn(*args, **kw)
         except ValueError as exc:
             self._reject(reason, str(exc))
         except Exception as exc:  # a trolley node keeps running; the error is logged
             self._reject("internal_error", f"{type(exc).__name__}: {exc}")
-        return None
+        p = self.pipeline
+        if out is None and (rej := p.take_rejection()) is not None:  # e.g. a stamp outlier
+            self._reject(*rej)
+        if p.diagnostics.events:  # e.g. a re-baselined stamp stream
+            for event in p.take_events():
+                self.get_logger().warning(event)
+        return out
 
     def _outcome(self, kind: str, outcome: Any) -> None:
         if outcome is None:
@@ -309,7 +308,7 @@ class LocalizerNode(Node):
             self.counts[f"{kind}_not_fused"] += 1
         else:
             why = str(getattr(outcome, "reason", None) or "rejected")
-            self._reject(f"{kind}_{_slug(why)}", f"{kind} fix not used: {why}")
+            self._reject(f"{kind}_{reasons.slug(why)}", f"{kind} fix not used: {why}")
 
     # ------------------------------------------------------------ encoders
 
@@ -340,14 +339,12 @@ class LocalizerNode(Node):
             }.get(reason, f"wheel angles {left}, {right}")
             self._reject(reason, detail)
             return
-        stamp, exact = self._stamps(msg.header.stamp)
-        if not self._check_order("joint_states", stamp):
-            return
-        self._last_usable["joint_states"] = time.monotonic()
+        stamp = self._stamp(msg.header.stamp)
         est = self._call("encoder_rejected", self.pipeline.on_joint_state, stamp, left, right)
+        self._encoder_seen("joint_states", stamp, est)
         if self._held:
             self._release()
-        self._publish(est, exact if est is not None and est.stamp == stamp else None)
+        self._publish(est)
 
     def _remember_names(self, names: Sequence[str]) -> None:
         """Keep a few joint names seen (bounded however many a message carries)."""
@@ -358,25 +355,23 @@ class LocalizerNode(Node):
 
     def _on_ticks(self, wheel: str, msg: Any) -> None:
         self.counts["encoder_messages"] += 1
-        exact = self.get_clock().now().to_msg()  # Int32 carries no stamp
-        stamp = rc.from_time(exact)
-        if not self._check_order(f"{wheel}_ticks", stamp):
-            return
-        self._last_usable[f"{wheel}_ticks"] = time.monotonic()
+        stamp = int(self.get_clock().now().nanoseconds)  # Int32 carries no stamp
         est = self._call("encoder_rejected", self.pipeline.on_ticks, stamp, wheel, int(msg.data))
+        self._encoder_seen(f"{wheel}_ticks", stamp, est)
         if self._held:
             self._release()
         if wheel == "left":
-            self._publish(est, exact if est is not None and est.stamp == stamp else None)
+            self._publish(est)
 
-    def _publish(self, est: Any, stamp: Any = None) -> None:
-        """Publish odom (and pose, track_distance when heard) of ``est``, stamped ``stamp``
-        (the encoder message's exact builtin_interfaces/Time) or else ``est.stamp``."""
-        if est is None or not self.pipeline.initialised:
+    def _publish(self, sample: Any) -> None:
+        """Publish odom (and pose, track_distance when heard) of a track-distance sample,
+        stamped exactly with its encoder message's stamp."""
+        if sample is None or not self.pipeline.initialised:
             return
+        est = self.pipeline.poses.build(sample)  # the pose stage, per sample
         s = self.settings
         prev, self._prev = self._prev, est
-        dt = est.stamp - prev.stamp if prev is not None else 0.0
+        dt = stamps.to_seconds(est.stamp_ns - prev.stamp_ns) if prev is not None else 0.0
         angular = body_rate(prev.quaternion, est.quaternion, dt) if dt > 0 else np.zeros(3)
         speed_sigma = self.config.scale_sigma * abs(est.speed) + (
             self._resolution / dt if dt > 0 else 0.0
@@ -394,13 +389,12 @@ class LocalizerNode(Node):
                 child_frame_id=s.child_frame_id,
                 angular=angular,
                 twist_cov=twist_cov,
-                stamp=stamp,
                 out=self._odom_msg,
             )
         )
         # Building a message costs tens of µs at 1 kHz: the derived topics only when heard.
         if self.pub_pose.get_subscription_count():
-            self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id, stamp=stamp))
+            self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id))
         if self.pub_s.get_subscription_count():
             self.pub_s.publish(rc.float64_msg(est.s))
         self.counts["published"] += 1
@@ -417,8 +411,8 @@ class LocalizerNode(Node):
         fix handled before the encoder samples of its time would be placed at an old s."""
         if not self.pipeline.initialised or rc.is_zero(msg.header.stamp):
             return False
-        latest = max(self._last_encoder_stamp.values(), default=-math.inf)
-        if not math.isfinite(latest) or rc.from_time(msg.header.stamp) <= latest:
+        latest = max(self._last_encoder_stamp.values(), default=None)
+        if latest is None or stamps.of_time(msg.header.stamp) <= latest:
             return False
         last_rx = max((t for t in self._last_usable.values() if math.isfinite(t)), default=None)
         now = time.monotonic()
@@ -426,16 +420,17 @@ class LocalizerNode(Node):
             return False  # no encoder stream to wait for
         if len(self._held) >= MAX_HELD:
             self._release(force_one=True)
-        self._held.append((rc.from_time(msg.header.stamp), now, msg, handler))
+        self._held.append((stamps.of_time(msg.header.stamp), now, msg, handler))
         return True
 
     def _release(self, force_one: bool = False) -> None:
         """Handle the held fixes the encoders have reached (or that waited FIX_HOLD s)."""
-        latest = max(self._last_encoder_stamp.values(), default=-math.inf)
+        latest = max(self._last_encoder_stamp.values(), default=None)
         now = time.monotonic()
         while self._held:
             stamp, held_at, msg, handler = self._held[0]
-            if not (force_one or stamp <= latest or now - held_at > FIX_HOLD):
+            reached = latest is not None and stamp <= latest
+            if not (force_one or reached or now - held_at > FIX_HOLD):
                 return
             self._held.popleft()
             force_one = False
