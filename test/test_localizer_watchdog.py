@@ -208,9 +208,10 @@ def test_fix_ahead_of_the_encoders_waits_for_them(make, track_file: Path) -> Non
     travel = speed * (stamps - t0)
     est_at = {}
     for t, d in zip(stamps, travel, strict=True):
-        est = ref.on_joint_state(float(t), d / WHEEL_RADIUS, d * RIGHT_RATE / WHEEL_RADIUS)
-        if est is not None:
-            est_at[round(float(t), 3)] = est
+        t_ns = round(float(t) * 1e9)
+        sample = ref.on_joint_state(t_ns, d / WHEEL_RADIUS, d * RIGHT_RATE / WHEEL_RADIUS)
+        if sample is not None:
+            est_at[round(float(t), 3)] = ref.poses.build(sample)
     seen = est_at[round(t0 + 0.5, 3)]  # base_link where the landmark sees the trolley
     msg = PointStamped()
     msg.header.frame_id = "earth"
