@@ -7,9 +7,9 @@ paper's out-and-back simulator is not made for a 4 km one-way drive at 50 Hz):
 * the true per-wheel distances are the left and right rail arc lengths (the right wheel on
   the right-rail point closest to the left contact, as ``TrackModel.right_s`` models it);
 * each wheel has its own radius error; readings are quantised to whole ticks;
-* a bounded, correlated *differential* error (wheelset hunting, gauge and wear variation:
-  an Ornstein–Uhlenbeck process in the right wheel's distance, ``differential_sigma`` m,
-  correlation ``differential_length`` m of travel);
+* a bounded, smooth *differential* error (wheelset hunting, gauge and wear variation:
+  Gaussian-correlated noise in the right wheel's distance, ``differential_sigma`` m,
+  correlation scale ``differential_length`` m of travel);
 * slip episodes on one wheel (sin² profile, as in the simulator);
 * GNSS: along-track fixes (a noisy position projected on the model) while standing before
   the tunnel and after it; no landmark anywhere;
@@ -22,12 +22,12 @@ Track distances are given both as the true left-rail arc length and on the surve
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
-from scipy.signal import lfilter
+from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
 from rail_localization.alignment import (
@@ -40,6 +40,7 @@ from rail_localization.alignment import (
 )
 from rail_localization.errors import RailLocalizationError
 from rail_localization.imu import GyroModel, simulate_gyro
+from rail_localization.shape_matching import ImuIncrement, ShapeConfig, ShapeMatcher
 from rail_localization.simulation import move_duration, trolley_frames
 from rail_localization.track import TrackModel, track_from_points
 
@@ -133,7 +134,7 @@ class TunnelConfig:
     ticks_per_revolution: int = 16000
     radius_error: float = 0.003  # left
     right_radius_error: float = 0.002
-    differential_sigma: float = 0.002  # m, stationary σ of the OU differential error
+    differential_sigma: float = 0.002  # m, σ of the smooth differential error
     differential_length: float = 5.0  # m of travel, its correlation length
     slip_episodes: int = 6
     slip_max: float = 0.05
@@ -212,12 +213,16 @@ def _motion(c: TunnelConfig, s0: float, s1: float) -> tuple[FloatArray, FloatArr
     return t, s0 + x, vel
 
 
-def _ou(n: int, step: float, sigma: float, length: float, rng: np.random.Generator) -> FloatArray:
-    """Stationary OU samples (n,) every ``step`` m: σ ``sigma``, correlation ``length``."""
-    rho = math.exp(-step / length)
-    e = rng.normal(0.0, sigma * math.sqrt(1.0 - rho * rho), n)
-    e[0] = rng.normal(0.0, sigma)
-    return np.asarray(lfilter([1.0], [1.0, -rho], e), dtype=float)
+def _smooth_noise(
+    n: int, step: float, sigma: float, length: float, rng: np.random.Generator
+) -> FloatArray:
+    """Smooth stationary noise (n,) every ``step`` m: σ ``sigma``, Gaussian correlation of
+    scale ``length`` m (white noise through a Gaussian filter, rescaled to σ)."""
+    w = length / step
+    pad = int(4 * w) + 1
+    x = gaussian_filter1d(rng.normal(0.0, 1.0, n + 2 * pad), w / math.sqrt(2.0))[pad:-pad]
+    # the filter's output σ for unit white input: (2 √π σ_f)^(-1/2)
+    return np.asarray(x * sigma * math.sqrt(2.0 * math.sqrt(math.pi) * w / math.sqrt(2.0)), dtype=float)
 
 
 def simulate_tunnel(config: TunnelConfig | None = None, *, alignment: Alignment | None = None) -> TunnelRun:
@@ -260,7 +265,7 @@ def simulate_tunnel(config: TunnelConfig | None = None, *, alignment: Alignment 
     n_ou = int(travel[-1] / ou_step) + 2
     diff_err = np.interp(
         travel, np.arange(n_ou) * ou_step,
-        _ou(n_ou, ou_step, c.differential_sigma, c.differential_length, rng_enc)
+        _smooth_noise(n_ou, ou_step, c.differential_sigma, c.differential_length, rng_enc)
         if c.differential_sigma > 0 else np.zeros(n_ou),
     )  # fmt: skip
     right_rail = right_rail + diff_err - diff_err[0]
@@ -313,3 +318,90 @@ def simulate_tunnel(config: TunnelConfig | None = None, *, alignment: Alignment 
         gnss_s=gnss_s, gnss_sigma=c.gnss_sigma,
         tunnel_model=(tunnel_model[0], tunnel_model[1]),
     )  # fmt: skip
+
+
+# ---------------------------------------------------------------- a harness for the bench
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """``fusion.AlongTrackFilter`` parameters (the localizer's defaults)."""
+
+    random_walk: float = 1e-3
+    scale_random_walk: float = 1e-5
+    scale_sigma: float = 0.01
+    gate_probability: float = 0.999
+
+
+@dataclass(frozen=True)
+class Localized:
+    """Along-track estimate per sample of a tunnel run and the shape fixes offered."""
+
+    s: FloatArray  # (K,) m (NaN before initialisation)
+    sigma: FloatArray  # (K,) m
+    fixes: tuple[tuple[int, float, float, bool], ...]  # (sample, s, sigma, accepted)
+
+
+def localize_tunnel(
+    run: TunnelRun,
+    mode: str = "encoders",
+    *,
+    shape: ShapeConfig | None = None,
+    params: FilterParams | None = None,
+    slip_threshold: float = 0.01,
+) -> Localized:
+    """Drive ``fusion.AlongTrackFilter`` through the run: GNSS fixes, and shape fixes.
+
+    ``mode``: ``"dead_reckoning"`` (GNSS only), ``"encoders"`` (shape fixes from the
+    encoders) or ``"imu"`` (encoders and gyro). The combination of the two wheels and the
+    slip test are the pipeline's (``odometry.TwoWheelCombiner``).
+    """
+    from rail_localization.fusion import AlongTrackFilter
+    from rail_localization.odometry import TwoWheelCombiner
+
+    if mode not in ("dead_reckoning", "encoders", "imu"):
+        raise TunnelError(f"mode must be dead_reckoning, encoders or imu, got {mode!r}")
+    if mode == "imu" and run.gyro is None:
+        raise TunnelError("mode 'imu' needs a run simulated with a gyro")
+    c = run.config
+    track = run.track
+    flt = AlongTrackFilter(params or FilterParams(), length=track.length, s_min=c.wheelbase)
+    res = TWO_PI * c.wheel_radius / c.ticks_per_revolution
+    comb = TwoWheelCombiner(slip_threshold=slip_threshold, quantisation=2 * res)
+    matcher = None
+    if mode != "dead_reckoning":
+        cfg = shape or ShapeConfig()
+        cfg = replace(cfg, use_imu=(mode == "imu"))
+        matcher = ShapeMatcher(track, cfg, wheelbase=c.wheelbase)
+    dl, dr = run.increments
+    dts = np.diff(run.stamps, prepend=run.stamps[0])
+    gnss = dict(zip(run.gnss_index.tolist(), run.gnss_s.tolist(), strict=True))
+    n = len(run.stamps)
+    s_out = np.full(n, np.nan)
+    sig_out = np.full(n, np.nan)
+    fixes: list[tuple[int, float, float, bool]] = []
+    var_g = run.gnss_sigma**2
+    for k in range(n):
+        if k and flt.initialised:
+            d, slip = comb.combine(float(dl[k]), float(dr[k]) / track.right_rate(flt.s), float(dts[k]))
+            flt.predict(d)
+            if matcher is not None:
+                imu = None
+                if run.gyro is not None and mode == "imu":
+                    imu = ImuIncrement(float(run.gyro[k] * dts[k]), float(dts[k]))
+                fix = matcher.update(
+                    flt.s, math.sqrt(flt.s_variance), float(dl[k]), float(dr[k]), slip, imu,
+                    d=d, scale=flt.c, sigma_scale=math.sqrt(flt.P[1, 1]),
+                )  # fmt: skip
+                if fix is not None:
+                    out = flt.update(fix.s, fix.variance)
+                    fixes.append((k, fix.s, fix.sigma, out.accepted))
+        if k in gnss:
+            if not flt.initialised:
+                flt.initialise(gnss[k], run.gnss_sigma)
+            else:
+                flt.update(gnss[k], var_g)
+        if flt.initialised:
+            s_out[k] = flt.s
+            sig_out[k] = math.sqrt(flt.s_variance)
+    return Localized(s_out, sig_out, tuple(fixes))
