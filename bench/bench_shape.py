@@ -1,0 +1,97 @@
+"""Issue 17: along-track fixes from the track's shape in long tunnels without landmarks.
+
+A 3570 m curved tunnel (straights, clothoids, arcs of 300–2000 m, an S-curve) and a
+straight one of the same length, 150 m of open line at each end, one GNSS fix while
+standing before the tunnel (and one after it), no landmark. ``fusion.AlongTrackFilter``
+is driven by ``tunnel.localize_tunnel`` in three modes: dead reckoning (GNSS only),
+encoders-only shape matching, encoders + MEMS gyro. Reported: the along-track error
+2 km into the tunnel (mean |error| over seeds), the RMS inside the tunnel, and the share
+of samples inside the tunnel with |error| ≤ 3σ. Targets: curved tunnel ≥ 3× (encoders)
+and ≥ 5× (gyro) below dead reckoning at 2 km; straight tunnel no worse than dead
+reckoning; ≥ 95 % inside 3σ. Quick mode: one seed (instead of four).
+
+    python -m bench.bench_shape [--quick]
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from rail_localization.tunnel import TunnelConfig, localize_tunnel, simulate_tunnel
+
+MODES = ("dead_reckoning", "encoders", "imu")
+
+
+def run(*, quick: bool = False) -> dict[str, float]:
+    """Figures per line and mode, the targets as ``*_met`` flags."""
+    seeds = (0,) if quick else (0, 1, 2, 3)
+    out: dict[str, float] = {}
+    inside_all: list[float] = []
+    for kind in ("curved", "straight"):
+        err2: dict[str, list[float]] = {m: [] for m in MODES}
+        sq: dict[str, list[float]] = {m: [] for m in MODES}
+        ins: dict[str, list[float]] = {m: [] for m in MODES}
+        nfix: dict[str, int] = {m: 0 for m in MODES}
+        for seed in seeds:
+            r = simulate_tunnel(TunnelConfig(seed=seed, kind=kind))
+            entry, exit_ = r.tunnel_model
+            k2 = int(np.searchsorted(r.s_model, entry + 2000.0))
+            inside = (r.s_model >= entry) & (r.s_model <= exit_)
+            for mode in MODES:
+                loc = localize_tunnel(r, mode)
+                e = loc.s - r.s_model
+                err2[mode].append(abs(float(e[k2])))
+                sq[mode] += list(e[inside] ** 2)
+                ins[mode] += list(np.abs(e[inside]) <= 3.0 * loc.sigma[inside])
+                nfix[mode] += sum(1 for f in loc.fixes if f[3])
+        for mode in MODES:
+            p = f"shape_{kind}_{mode}"
+            out[f"{p}_error_2km_m"] = float(np.mean(err2[mode]))
+            out[f"{p}_rms_m"] = float(np.sqrt(np.mean(sq[mode])))
+            out[f"{p}_inside_3sigma"] = float(np.mean(ins[mode]))
+            out[f"{p}_fixes_per_run"] = nfix[mode] / len(seeds)
+            inside_all += ins[mode]
+        dr = out[f"shape_{kind}_dead_reckoning_error_2km_m"]
+        for mode in ("encoders", "imu"):
+            out[f"shape_{kind}_{mode}_gain_2km"] = dr / max(out[f"shape_{kind}_{mode}_error_2km_m"], 1e-9)
+    out["shape_curved_encoders_3x_met"] = float(out["shape_curved_encoders_gain_2km"] >= 3.0)
+    out["shape_curved_imu_5x_met"] = float(out["shape_curved_imu_gain_2km"] >= 5.0)
+    out["shape_straight_no_worse_met"] = float(
+        min(out["shape_straight_encoders_gain_2km"], out["shape_straight_imu_gain_2km"]) >= 0.99
+    )
+    out["shape_inside_3sigma_95_met"] = float(
+        min(v for k, v in out.items() if k.endswith("_inside_3sigma")) >= 0.95
+    )
+    out["shape_seeds"] = float(len(seeds))
+    return out
+
+
+def _table(res: dict[str, float]) -> str:
+    lines = [
+        "| tunnel | method | error 2 km in (mean over seeds) | vs dead reckoning | RMS in tunnel | "
+        "inside 3σ | shape fixes per run |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    names = {"dead_reckoning": "dead reckoning", "encoders": "encoders-only matching",
+             "imu": "encoders + gyro"}  # fmt: skip
+    for kind in ("curved", "straight"):
+        dr = res[f"shape_{kind}_dead_reckoning_error_2km_m"]
+        for mode in MODES:
+            p = f"shape_{kind}_{mode}"
+            gain = dr / max(res[f"{p}_error_2km_m"], 1e-9)
+            lines.append(
+                f"| {kind} | {names[mode]} | {res[f'{p}_error_2km_m']:.3f} m | {gain:.1f}× | "
+                f"{res[f'{p}_rms_m']:.3f} m | {100 * res[f'{p}_inside_3sigma']:.1f} % | "
+                f"{res[f'{p}_fixes_per_run']:.1f} |"
+            )
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    results = run(quick="--quick" in sys.argv)
+    print(_table(results))
+    for k, v in sorted(results.items()):
+        if k.endswith("_met"):
+            print(f"{k:40s} {v:.0f}")
