@@ -17,9 +17,11 @@ least squares on a grid of offsets within ``search_sigmas`` × the current σ of
   the gyro bias ``β`` (prior from standstill and a recursive estimate), white ``e_k`` of
   variance ``arw²·Δt + yaw_model_sigma²``.
 
-The cost ``J(δ)`` is −2 log-likelihood with the nuisances profiled out. A fix is emitted
-only where the signature is unambiguous: a clear minimum (not flat: ``max J − min J ≥
-gap``), away from the search edges, no second local minimum within ``gap`` of the best,
+The cost ``J(δ)`` is −2 log-likelihood with the nuisances profiled out; its differences are
+divided by ``variance_inflation`` (the noise of neighbouring nodes is correlated, J assumes
+it white). A fix is emitted only where the signature is unambiguous: a clear minimum (not
+flat: ``max J − min J ≥ gap``), away from the search edges, no second local minimum within
+``gap`` of the best,
 and a σ below ``max_sigma_fraction`` × the current σ. Its variance is the likelihood's
 second moment around the best offset (× ``variance_inflation``) plus the scale
 uncertainty carried from the window's information centroid to the current position. After
@@ -67,8 +69,8 @@ class ShapeConfig:
     gyro_arw: float = 4.4e-5  # rad/√s
     gyro_bias_sigma: float = 2e-4  # rad/s, prior 1σ of the bias
     gyro_bias_walk: float = 1e-7  # rad/s/√s
-    yaw_model_sigma: float = 1e-4  # rad per node interval: model yaw error
-    gap: float = 25.0  # J units: flatness and second-minimum margin
+    yaw_model_sigma: float = 3e-4  # rad per node interval: model yaw error
+    gap: float = 25.0  # flatness and second-minimum margin, in J / variance_inflation
     variance_inflation: float = 2.0  # neighbouring nodes' noise is correlated
     max_sigma_fraction: float = 0.7  # a fix must be this much sharper than the prior
     use_encoders: bool = True
@@ -107,11 +109,12 @@ class ShapeFix:
     s: float
     variance: float
     offset: float  # m, s − the estimate it was matched around
-    gap: float  # J of the second-best minimum (or the search edge) − J of the best
+    gap: float  # (J of the second-best minimum − J of the best) / variance_inflation
     nodes: int  # encoder nodes used
     intervals_imu: int  # gyro intervals used
     distance: float  # m from the window's information centroid to now
     sigma_match: float = math.nan  # m, 1σ of the match alone (without the scale term)
+    cost_per_dof: float = math.nan  # best J / (rows − parameters): ≈ 1 if the noise model fits
 
     @property
     def sigma(self) -> float:
@@ -466,7 +469,8 @@ class ShapeMatcher:
         J = cost(deltas)
         i_best = int(np.argmin(J))
         j_best = float(J[i_best])
-        if float(np.max(J)) - j_best < c.gap:
+        temper = c.variance_inflation  # J assumes white noise: temper the likelihood ratios
+        if (float(np.max(J)) - j_best) / temper < c.gap:
             self.last_reason = "flat signature"
             return None
         edge = 2
@@ -490,7 +494,7 @@ class ShapeMatcher:
         far = np.abs(deltas - mean) > width
         others = J[minima & far]
         second = float(np.min(others)) if others.size else math.inf
-        gap = second - min(j_best, jf_best)
+        gap = (second - min(j_best, jf_best)) / temper
         if gap < c.gap:
             self.last_reason = f"ambiguous: second minimum {gap:.1f} above the best"
             return None
@@ -508,6 +512,7 @@ class ShapeMatcher:
         return ShapeFix(
             s_est + mean, variance, mean, gap, n_enc, n_imu, dist,
             math.sqrt(c.variance_inflation * var),
+            min(j_best, jf_best) / max(n_enc + n_imu - n_par, 1),
         )  # fmt: skip
 
     def _sensitivity(

@@ -340,6 +340,7 @@ class Localized:
     s: FloatArray  # (K,) m (NaN before initialisation)
     sigma: FloatArray  # (K,) m
     fixes: tuple[tuple[int, float, float, bool], ...]  # (sample, s, sigma, accepted)
+    matcher: ShapeMatcher | None = None  # its ratio / bias estimates and last reason
 
 
 def localize_tunnel(
@@ -349,6 +350,7 @@ def localize_tunnel(
     shape: ShapeConfig | None = None,
     params: FilterParams | None = None,
     slip_threshold: float = 0.01,
+    exclude_slip: bool = True,
 ) -> Localized:
     """Drive ``fusion.AlongTrackFilter`` through the run: GNSS fixes, and shape fixes.
 
@@ -390,7 +392,8 @@ def localize_tunnel(
                 if run.gyro is not None and mode == "imu":
                     imu = ImuIncrement(float(run.gyro[k] * dts[k]), float(dts[k]))
                 fix = matcher.update(
-                    flt.s, math.sqrt(flt.s_variance), float(dl[k]), float(dr[k]), slip, imu,
+                    flt.s, math.sqrt(flt.s_variance), float(dl[k]), float(dr[k]),
+                    slip and exclude_slip, imu,
                     d=d, scale=flt.c, sigma_scale=math.sqrt(flt.P[1, 1]),
                 )  # fmt: skip
                 if fix is not None:
@@ -404,4 +407,4 @@ def localize_tunnel(
         if flt.initialised:
             s_out[k] = flt.s
             sig_out[k] = math.sqrt(flt.s_variance)
-    return Localized(s_out, sig_out, tuple(fixes))
+    return Localized(s_out, sig_out, tuple(fixes), matcher)

@@ -1,0 +1,164 @@
+"""Shape matching: the ambiguity rule, slip exclusion, fixes within their σ, consistency."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from rail_localization.alignment import Alignment, Arc, Clothoid, Straight
+from rail_localization.shape_matching import (
+    ShapeConfig,
+    ShapeMatcher,
+    ShapeMatchingError,
+    shape_fixes,
+)
+from rail_localization.tunnel import TunnelConfig, TunnelRun, localize_tunnel, simulate_tunnel
+
+S_CURVE = [
+    Straight(150.0), Clothoid(60.0, 0.0, 1 / 500), Arc(80.0, 500.0, 0.08),
+    Clothoid(120.0, 1 / 500, -1 / 500), Arc(80.0, -500.0, 0.08), Clothoid(60.0, -1 / 500, 0.0),
+    Straight(250.0),
+]  # fmt: skip
+
+
+def _cfg(**kw: object) -> TunnelConfig:
+    base = dict(rate=20.0, speed=2.0, start_distance=20.0, tunnel=(100.0, 700.0))
+    base.update(kw)
+    return TunnelConfig(**base)  # type: ignore[arg-type]
+
+
+def _run(elements: list, **kw: object) -> TunnelRun:
+    return simulate_tunnel(_cfg(**kw), alignment=Alignment(elements))
+
+
+def _fix_errors(run: TunnelRun, fixes: tuple) -> list[tuple[float, float]]:
+    return [(s - run.s_model[k], sig) for k, s, sig, _ in fixes]
+
+
+@pytest.fixture(scope="module")
+def s_curve_clean() -> TunnelRun:
+    return _run(S_CURVE, seed=1, slip_episodes=0, end_distance=720.0)
+
+
+def test_no_fix_on_a_straight():
+    run = _run([Straight(900.0)], seed=0, end_distance=850.0)
+    for mode in ("encoders", "imu"):
+        loc = localize_tunnel(run, mode)
+        assert loc.fixes == ()
+        assert loc.matcher is not None and loc.matcher.last_reason == "flat signature"
+        assert loc.matcher.attempts > 50
+    dr = localize_tunnel(run, "dead_reckoning")
+    np.testing.assert_array_equal(loc.s, dr.s)  # knows when it knows nothing
+
+
+def test_no_fix_inside_a_long_constant_radius_arc():
+    line = [Straight(60.0), Clothoid(40.0, 0.0, 1 / 700), Arc(1400.0, 700.0, 0.06),
+            Clothoid(40.0, 1 / 700, 0.0), Straight(60.0)]  # fmt: skip
+    # start 200 m into the arc, stop 100 m before its end: the signature is flat
+    run = _run(line, seed=2, start_distance=300.0, end_distance=1400.0, tunnel=(300.0, 1400.0))
+    for mode in ("encoders", "imu"):
+        loc = localize_tunnel(run, mode)
+        assert loc.fixes == (), mode
+        assert loc.matcher is not None and loc.matcher.attempts > 50
+
+
+def test_ambiguous_periodic_signature_gives_no_fix():
+    period = [Clothoid(30.0, 0.0, 1 / 400), Clothoid(30.0, 1 / 400, 0.0), Straight(40.0)]
+    line = [Straight(100.0), *period * 9, Straight(100.0)]
+    # starting inside the periodic part with a wide prior, the search spans several
+    # identical curves: no fix, and it says why
+    kw = dict(seed=4, slip_episodes=0, start_distance=400.0, end_distance=950.0)
+    wide = _run(line, gnss_sigma=40.0, **kw)
+    seen: list[str] = []
+    orig = ShapeMatcher.match
+
+    def spy(self: ShapeMatcher, *a: float, **k: float) -> object:
+        out = orig(self, *a, **k)
+        seen.append(self.last_reason)
+        return out
+
+    ShapeMatcher.match = spy  # type: ignore[method-assign]
+    try:
+        loc = localize_tunnel(wide, "imu")
+    finally:
+        ShapeMatcher.match = orig  # type: ignore[method-assign]
+    assert loc.fixes == ()
+    assert any(r.startswith("ambiguous") for r in seen)
+    # the same signature with a tight prior is unambiguous: fixes, within 3σ
+    tight = _run(line, gnss_sigma=0.03, **kw)
+    loc = localize_tunnel(tight, "imu")
+    errs = _fix_errors(tight, loc.fixes)
+    assert errs and all(abs(e) <= 3 * s for e, s in errs)
+
+
+def test_fix_on_an_s_curve_within_its_sigma(s_curve_clean):
+    run = s_curve_clean
+    for mode in ("encoders", "imu"):
+        loc = localize_tunnel(run, mode)
+        errs = _fix_errors(run, loc.fixes)
+        assert errs, mode
+        assert all(abs(e) <= 3 * s for e, s in errs), (mode, errs)
+        assert all(acc for *_, acc in loc.fixes)
+        k = loc.fixes[0][0]
+        assert loc.fixes[0][2] < 0.7 * localize_tunnel(run, "dead_reckoning").sigma[k]
+    # the wheel-ratio estimate: (1 + e_left) / (1 + e_right) − 1
+    m = localize_tunnel(run, "encoders").matcher
+    assert m is not None
+    c = run.config
+    true_alpha = (1 + c.radius_error) / (1 + c.right_radius_error) - 1
+    assert abs(m.ratio.alpha - true_alpha) < max(3 * m.ratio.variance**0.5, 2e-5)
+
+
+def test_slip_inside_the_window_is_excluded(s_curve_clean):
+    run = s_curve_clean
+    clean = _fix_errors(run, localize_tunnel(run, "encoders").fixes)
+    # 5 cm of right-wheel slip over ~1.5 m at s ≈ 310 m (inside the first window)
+    extra = 0.05 * np.clip((run.s_true - 310.0) / 1.5, 0.0, 1.0)
+    slipped = dataclasses.replace(run, right_distance=run.right_distance + extra)
+    excl = localize_tunnel(slipped, "encoders")
+    errs = _fix_errors(slipped, excl.fixes)
+    assert errs and all(abs(e) <= 3 * s for e, s in errs)
+    assert abs(errs[0][0] - clean[0][0]) < 0.5 * errs[0][1]  # no bias from the slip
+    # told nothing about the slip, the matcher is fooled (or finds nothing): exclusion matters
+    blind = _fix_errors(slipped, localize_tunnel(slipped, "encoders", exclude_slip=False).fixes)
+    first = [(e, s) for e, s in blind if True][:1]
+    assert not first or abs(first[0][0]) > 3 * first[0][1] or abs(first[0][0] - clean[0][0]) > 1.0
+
+
+def test_covariance_consistency_on_short_runs():
+    inside: list[bool] = []
+    fixes = 0
+    for seed in range(3):
+        run = _run(S_CURVE, seed=10 + seed, end_distance=720.0)
+        for mode in ("encoders", "imu"):
+            loc = localize_tunnel(run, mode)
+            e = loc.s - run.s_model
+            ok = np.isfinite(loc.s)
+            inside += list(np.abs(e[ok]) <= 3 * loc.sigma[ok])
+            fixes += len(loc.fixes)
+    assert fixes >= 6
+    assert np.mean(inside) >= 0.95
+
+
+def test_offline_form_matches_around_a_given_trajectory(s_curve_clean):
+    run = s_curve_clean
+    dr = localize_tunnel(run, "dead_reckoning")
+    dl, dr_inc = run.increments
+    ok = np.isfinite(dr.s)
+    out = shape_fixes(run.track, np.where(ok, dr.s, 0.0), np.where(ok, dr.sigma, 1.0),
+                      np.where(ok, dl, 0.0), np.where(ok, dr_inc, 0.0), np.zeros(len(dl), bool),
+                      sigma_scale=0.01)  # fmt: skip
+    assert out
+    for k, fix in out:
+        assert abs(fix.s - run.s_model[k]) <= 3 * fix.sigma
+    with pytest.raises(ShapeMatchingError, match="d_right"):
+        shape_fixes(run.track, [1.0, 2.0], [1.0, 1.0], [0.1, 0.1], [0.1], [False, False])
+
+
+def test_config_validation():
+    with pytest.raises(ShapeMatchingError, match="window"):
+        ShapeConfig(window=50.0, min_window=100.0).validate()
+    with pytest.raises(ShapeMatchingError, match="gap"):
+        ShapeConfig(gap=0.0).validate()
