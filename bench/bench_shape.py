@@ -55,7 +55,9 @@ def run(*, quick: bool = False) -> dict[str, float]:
             inside_all += ins[mode]
         dr = out[f"shape_{kind}_dead_reckoning_error_2km_m"]
         for mode in ("encoders", "imu"):
-            out[f"shape_{kind}_{mode}_gain_2km"] = dr / max(out[f"shape_{kind}_{mode}_error_2km_m"], 1e-9)
+            out[f"shape_{kind}_{mode}_gain_2km"] = dr / max(
+                out[f"shape_{kind}_{mode}_error_2km_m"], 1e-9
+            )
     out["shape_curved_encoders_3x_met"] = float(out["shape_curved_encoders_gain_2km"] >= 3.0)
     out["shape_curved_imu_5x_met"] = float(out["shape_curved_imu_gain_2km"] >= 5.0)
     out["shape_straight_no_worse_met"] = float(

@@ -326,10 +326,10 @@ class ShapeMatcher:
         self._acc_slip = False
         self._acc_imu = True
         self._recursive_estimates(iv, s_est, sigma_s, scale)
-        keep = int(round(c.window / c.node_spacing))
+        keep = round(c.window / c.node_spacing)
         if len(self._intervals) > keep:
             del self._intervals[: len(self._intervals) - keep]
-        if len(self._intervals) < int(round(c.min_window / c.node_spacing)):
+        if len(self._intervals) < round(c.min_window / c.node_spacing):
             self.last_reason = "collecting"
             return None
         fix = self.match(s_est, sigma_s, scale=scale, sigma_scale=sigma_scale)
@@ -348,7 +348,9 @@ class ShapeMatcher:
         self.fixes += 1
         return fix
 
-    def _recursive_estimates(self, iv: _Interval, s_est: float, sigma_s: float, scale: float) -> None:
+    def _recursive_estimates(
+        self, iv: _Interval, s_est: float, sigma_s: float, scale: float
+    ) -> None:
         """RLS of the wheel ratio α and the gyro bias β on this interval, the model at s_est."""
         c = self.config
         s1 = s_est
@@ -530,9 +532,9 @@ class ShapeMatcher:
             s0 = s_est + delta - scale * (d_now - d0)
             s1 = s_est + delta - scale * (d_now - d1)
             rate = np.gradient(self._psi_table(), self._grid)
-            rows[n_enc : n_enc + n_imu] = -(
-                np.interp(s1, self._grid, rate) - np.interp(s0, self._grid, rate)
-            ) * w_imu
+            rows[n_enc : n_enc + n_imu] = (
+                -(np.interp(s1, self._grid, rate) - np.interp(s0, self._grid, rate)) * w_imu
+            )
         v = rows - q @ (q.T @ rows)
         return np.asarray((v * v)[: n_enc + n_imu], dtype=float)
 
@@ -565,12 +567,19 @@ def shape_fixes(
     dd = np.asarray(d if d is not None else arrays[2], dtype=float).ravel()
     sc = np.broadcast_to(np.asarray(scale, dtype=float), (n,))
     ss = np.broadcast_to(np.asarray(sigma_scale, dtype=float), (n,))
-    for name, v in (("sigma_s", arrays[1]), ("d_left", arrays[2]), ("d_right", arrays[3]), ("d", dd)):
+    for name, v in (
+        ("sigma_s", arrays[1]),
+        ("d_left", arrays[2]),
+        ("d_right", arrays[3]),
+        ("d", dd),
+    ):
         if len(v) != n:
             raise ShapeMatchingError(f"shape_fixes: {name} has {len(v)} elements, expected {n}")
     yw = None if yaw is None else np.asarray(yaw, dtype=float).ravel()
     tt = None if dt is None else np.asarray(dt, dtype=float).ravel()
-    if (yw is None) != (tt is None) or (yw is not None and (len(yw) != n or len(tt) != n)):  # type: ignore[arg-type]
+    if (yw is None) != (tt is None) or (
+        yw is not None and tt is not None and (len(yw) != n or len(tt) != n)
+    ):
         raise ShapeMatchingError(f"shape_fixes: yaw and dt must both be given with {n} elements")
     m = ShapeMatcher(track, config, wheelbase=wheelbase)
     out: list[tuple[int, ShapeFix]] = []

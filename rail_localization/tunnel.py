@@ -160,7 +160,9 @@ class TunnelConfig:
         if self.gnss_fixes > 0 and self.gnss_fixes > self.wait:
             raise TunnelError("GNSS fixes (one per second) must fall within the wait")
         if self.start_distance < self.wheelbase + 2.0:
-            raise TunnelError(f"start_distance must be >= wheelbase + 2 m, got {self.start_distance}")
+            raise TunnelError(
+                f"start_distance must be >= wheelbase + 2 m, got {self.start_distance}"
+            )
 
 
 @dataclass(frozen=True)
@@ -222,10 +224,14 @@ def _smooth_noise(
     pad = int(4 * w) + 1
     x = gaussian_filter1d(rng.normal(0.0, 1.0, n + 2 * pad), w / math.sqrt(2.0))[pad:-pad]
     # the filter's output σ for unit white input: (2 √π σ_f)^(-1/2)
-    return np.asarray(x * sigma * math.sqrt(2.0 * math.sqrt(math.pi) * w / math.sqrt(2.0)), dtype=float)
+    return np.asarray(
+        x * sigma * math.sqrt(2.0 * math.sqrt(math.pi) * w / math.sqrt(2.0)), dtype=float
+    )
 
 
-def simulate_tunnel(config: TunnelConfig | None = None, *, alignment: Alignment | None = None) -> TunnelRun:
+def simulate_tunnel(
+    config: TunnelConfig | None = None, *, alignment: Alignment | None = None
+) -> TunnelRun:
     """Simulate the survey and one forward run through the tunnel (see the module doc)."""
     c = config if config is not None else TunnelConfig()
     c.validate()
@@ -302,7 +308,7 @@ def simulate_tunnel(config: TunnelConfig | None = None, *, alignment: Alignment 
     idx: list[int] = []
     for start in (0.0, c.wait + move_duration(s1 - s0, c.speed, c.acceleration)):
         for j in range(c.gnss_fixes):
-            idx.append(int(min(np.searchsorted(t, start + 0.5 + j), len(t) - 1)))
+            idx.append(min(int(np.searchsorted(t, start + 0.5 + j)), len(t) - 1))
     gnss_index = np.asarray(idx, dtype=np.int64)
     s_model = np.interp(s, grid, model_grid)
     gnss_s = s_model[gnss_index] + rng_gnss.normal(0.0, c.gnss_sigma, len(gnss_index))
@@ -385,7 +391,9 @@ def localize_tunnel(
     var_g = run.gnss_sigma**2
     for k in range(n):
         if k and flt.initialised:
-            d, slip = comb.combine(float(dl[k]), float(dr[k]) / track.right_rate(flt.s), float(dts[k]))
+            d, slip = comb.combine(
+                float(dl[k]), float(dr[k]) / track.right_rate(flt.s), float(dts[k])
+            )
             flt.predict(d)
             if matcher is not None:
                 imu = None

@@ -113,18 +113,19 @@ def test_fix_on_an_s_curve_within_its_sigma(s_curve_clean):
 
 def test_slip_inside_the_window_is_excluded(s_curve_clean):
     run = s_curve_clean
-    clean = _fix_errors(run, localize_tunnel(run, "encoders").fixes)
-    # 5 cm of right-wheel slip over ~1.5 m at s ≈ 310 m (inside the first window)
-    extra = 0.05 * np.clip((run.s_true - 310.0) / 1.5, 0.0, 1.0)
+    # 5 cm of right-wheel slip over ~1.5 m at s ≈ 200 m: at the first curve's entry,
+    # inside the window of the first fix (at 252 m without the slip)
+    extra = 0.05 * np.clip((run.s_true - 200.0) / 1.5, 0.0, 1.0)
     slipped = dataclasses.replace(run, right_distance=run.right_distance + extra)
     excl = localize_tunnel(slipped, "encoders")
     errs = _fix_errors(slipped, excl.fixes)
     assert errs and all(abs(e) <= 3 * s for e, s in errs)
-    assert abs(errs[0][0] - clean[0][0]) < 0.5 * errs[0][1]  # no bias from the slip
-    # told nothing about the slip, the matcher is fooled (or finds nothing): exclusion matters
+    assert excl.matcher is not None and excl.matcher.fixes == len(errs)
+    # told nothing about the slip, the matcher takes the 5 cm for curvature: a fix metres
+    # off and outside its 3σ; excluding the slip is what prevents it
     blind = _fix_errors(slipped, localize_tunnel(slipped, "encoders", exclude_slip=False).fixes)
-    first = [(e, s) for e, s in blind if True][:1]
-    assert not first or abs(first[0][0]) > 3 * first[0][1] or abs(first[0][0] - clean[0][0]) > 1.0
+    assert blind and abs(blind[0][0]) > 3 * blind[0][1]
+    assert abs(errs[0][0]) < 0.2 * abs(blind[0][0])
 
 
 def test_covariance_consistency_on_short_runs():

@@ -19,7 +19,13 @@ from rail_localization.tunnel import (
 )
 
 R = 600.0
-ARC_LINE = [Straight(80.0), Clothoid(40.0, 0.0, 1 / R), Arc(300.0, R, 0.06), Clothoid(40.0, 1 / R, 0.0), Straight(80.0)]
+ARC_LINE = [
+    Straight(80.0),
+    Clothoid(40.0, 0.0, 1 / R),
+    Arc(300.0, R, 0.06),
+    Clothoid(40.0, 1 / R, 0.0),
+    Straight(80.0),
+]
 
 
 def test_curved_tunnel_line_is_long_and_mixed():
@@ -65,7 +71,7 @@ def test_wheel_distances_are_the_rail_arc_lengths(arc_run):
 
 def test_gyro_integrates_to_the_heading_change(arc_run):
     r = arc_run
-    yaw, dt = yaw_increments(r.stamps, r.gyro)
+    yaw, _dt = yaw_increments(r.stamps, r.gyro)
     i0, i1 = np.searchsorted(r.s_true, [200.0, 400.0])
     turned = float(np.sum(yaw[i0 + 1 : i1 + 1]))
     # body yaw about the canted normal: Δheading × cos(cant angle)
