@@ -128,6 +128,7 @@ def test_slip_inside_the_window_is_excluded(s_curve_clean):
     assert abs(errs[0][0]) < 0.2 * abs(blind[0][0])
 
 
+@pytest.mark.slow
 def test_covariance_consistency_on_short_runs():
     inside: list[bool] = []
     fixes = 0
