@@ -33,6 +33,8 @@ def run(*, quick: bool = False) -> dict[str, float]:
         err2: dict[str, list[float]] = {m: [] for m in MODES}
         sq: dict[str, list[float]] = {m: [] for m in MODES}
         ins: dict[str, list[float]] = {m: [] for m in MODES}
+        ins1: dict[str, list[float]] = {m: [] for m in MODES}
+        fix_in: dict[str, list[float]] = {m: [] for m in MODES}
         nfix: dict[str, int] = {m: 0 for m in MODES}
         for seed in seeds:
             r = simulate_tunnel(TunnelConfig(seed=seed, kind=kind))
@@ -45,12 +47,17 @@ def run(*, quick: bool = False) -> dict[str, float]:
                 err2[mode].append(abs(float(e[k2])))
                 sq[mode] += list(e[inside] ** 2)
                 ins[mode] += list(np.abs(e[inside]) <= 3.0 * loc.sigma[inside])
+                ins1[mode] += list(np.abs(e[inside]) <= loc.sigma[inside])
+                fix_in[mode] += [abs(s - r.s_model[k]) <= 3.0 * sg for k, s, sg, _ in loc.fixes]
                 nfix[mode] += sum(1 for f in loc.fixes if f[3])
         for mode in MODES:
             p = f"shape_{kind}_{mode}"
             out[f"{p}_error_2km_m"] = float(np.mean(err2[mode]))
             out[f"{p}_rms_m"] = float(np.sqrt(np.mean(sq[mode])))
             out[f"{p}_inside_3sigma"] = float(np.mean(ins[mode]))
+            out[f"{p}_inside_1sigma"] = float(np.mean(ins1[mode]))
+            if fix_in[mode]:
+                out[f"{p}_fixes_inside_3sigma"] = float(np.mean(fix_in[mode]))
             out[f"{p}_fixes_per_run"] = nfix[mode] / len(seeds)
             inside_all += ins[mode]
         dr = out[f"shape_{kind}_dead_reckoning_error_2km_m"]
@@ -73,7 +80,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
 def _table(res: dict[str, float]) -> str:
     lines = [
         "| tunnel | method | error 2 km in (mean over seeds) | vs dead reckoning | RMS in tunnel | "
-        "inside 3σ | shape fixes per run |",
+        "inside 3σ (1σ) | shape fixes per run (inside their 3σ) |",
         "|---|---|---|---|---|---|---|",
     ]
     names = {"dead_reckoning": "dead reckoning", "encoders": "encoders-only matching",
@@ -83,10 +90,12 @@ def _table(res: dict[str, float]) -> str:
         for mode in MODES:
             p = f"shape_{kind}_{mode}"
             gain = dr / max(res[f"{p}_error_2km_m"], 1e-9)
+            fin = res.get(f"{p}_fixes_inside_3sigma")
+            fixes = f"{res[f'{p}_fixes_per_run']:.1f}" + (f" ({100 * fin:.0f} %)" if fin else "")
             lines.append(
                 f"| {kind} | {names[mode]} | {res[f'{p}_error_2km_m']:.3f} m | {gain:.1f}× | "
-                f"{res[f'{p}_rms_m']:.3f} m | {100 * res[f'{p}_inside_3sigma']:.1f} % | "
-                f"{res[f'{p}_fixes_per_run']:.1f} |"
+                f"{res[f'{p}_rms_m']:.3f} m | {100 * res[f'{p}_inside_3sigma']:.1f} % "
+                f"({100 * res[f'{p}_inside_1sigma']:.0f} %) | {fixes} |"
             )
     return "\n".join(lines)
 
