@@ -222,6 +222,10 @@ class ShapeMatcher:
         self._invalidate_next = False
         self._zupt = [0.0, 0.0]
         self._pending: ShapeFix | None = None
+        # right/left rail-length ratio − 1 (≈ gauge × κ) measured over the last node
+        # interval, the wheel ratio removed; NaN after a slip
+        self.measured_rate = math.nan
+        self.intervals = 0  # node intervals closed so far
         self.last_reason = "collecting"
         self.attempts = 0
         self.fixes = 0
@@ -318,6 +322,8 @@ class ShapeMatcher:
             a[2], a[3], self._acc_imu and a[3] > 0.0,
         )  # fmt: skip
         self._invalidate_next = self._acc_slip
+        self.measured_rate = iv.diff / (iv.d1 - iv.d0) - self.ratio.alpha if iv.enc_ok else math.nan
+        self.intervals += 1
         if self._acc_slip and self._intervals:
             self._intervals[-1].enc_ok = False  # a slip's onset may predate its flag
         self._intervals.append(iv)

@@ -164,3 +164,24 @@ def test_config_validation():
         ShapeConfig(window=50.0, min_window=100.0).validate()
     with pytest.raises(ShapeMatchingError, match="gap"):
         ShapeConfig(gap=0.0).validate()
+
+
+def test_encoder_curvature_follows_the_model(s_curve_clean):
+    run = s_curve_clean
+    m = ShapeMatcher(run.track, ShapeConfig(use_imu=False, min_window=1000.0, window=1000.0))
+    dl, dr = run.increments
+    rates: list[tuple[float, float]] = []
+    for k in range(1, len(dl)):
+        before = m.intervals
+        m.update(float(run.s_model[k]), 0.05, float(dl[k]), float(dr[k]))
+        if m.intervals > before and np.isfinite(m.measured_rate):
+            s = float(run.s_model[k])
+            # the interval's mean model rate − 1 over the last 10 m
+            g = m.model_difference([s - 10.0, s])
+            rates.append((m.measured_rate, (g[1] - g[0]) / 10.0))
+    meas, model = np.array(rates).T
+    on_curve = np.abs(model) > 1e-3  # arcs of 500 m: b·κ = 3e-3
+    assert on_curve.sum() > 10
+    # 2 mm differential noise over 10 m nodes: ≈ 3e-4 per node
+    assert np.sqrt(np.mean((meas - model) ** 2)) < 6e-4
+    assert np.all(np.sign(meas[on_curve]) == np.sign(model[on_curve]))
