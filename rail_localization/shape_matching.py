@@ -21,11 +21,12 @@ The cost ``J(δ)`` is −2 log-likelihood with the nuisances profiled out; its d
 divided by ``variance_inflation`` (the noise of neighbouring nodes is correlated, J assumes
 it white). A fix is emitted only where the signature is unambiguous: a clear minimum (not
 flat: ``max J − min J ≥ gap``), away from the search edges, no second local minimum within
-``gap`` of the best,
-and a σ below ``max_sigma_fraction`` × the current σ. Its variance is the likelihood's
-second moment around the best offset (× ``variance_inflation``) plus the scale
-uncertainty carried from the window's information centroid to the current position. After
-a fix the window restarts, so successive fixes use disjoint data (independent errors).
+``gap`` of the best, a σ below ``max_sigma_fraction`` × the current σ, and a best cost per
+degree of freedom below ``max_cost_per_dof`` (above it the noise is larger than modelled
+and the σ would lie). Its variance is the likelihood's second moment around the best
+offset (× ``variance_inflation``) plus the scale uncertainty carried from the window's
+information centroid to the current position. After a fix the window restarts, so
+successive fixes use disjoint data (independent errors).
 
 Units: m, rad, s. ROS-free.
 """
@@ -73,6 +74,7 @@ class ShapeConfig:
     gap: float = 25.0  # flatness and second-minimum margin, in J / variance_inflation
     variance_inflation: float = 2.0  # neighbouring nodes' noise is correlated
     max_sigma_fraction: float = 0.7  # a fix must be this much sharper than the prior
+    max_cost_per_dof: float = 1.5  # best J per degree of freedom: above, the noise is larger
     use_encoders: bool = True
     use_imu: bool = True  # use gyro increments when given
 
@@ -82,6 +84,7 @@ class ShapeConfig:
             "window", "node_spacing", "search_sigmas", "min_search", "coarse_step",
             "differential_sigma", "ratio_sigma", "gyro_arw", "gyro_bias_sigma",
             "yaw_model_sigma", "gap", "variance_inflation", "max_sigma_fraction",
+            "max_cost_per_dof",
         ):  # fmt: skip
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
@@ -513,6 +516,10 @@ class ShapeMatcher:
         pos = np.concatenate([nd, 0.5 * (imu_d0 + imu_d1)]) if n_imu else nd
         dist = float(np.sum(sens * (d_now - pos)) / np.sum(sens)) if np.sum(sens) > 0 else 0.0
         variance = c.variance_inflation * var + (sigma_scale * dist) ** 2
+        cost_per_dof = min(j_best, jf_best) / max(n_enc + n_imu - n_par, 1)
+        if cost_per_dof > c.max_cost_per_dof:
+            self.last_reason = f"noise model does not fit: cost per dof {cost_per_dof:.2f}"
+            return None
         if math.sqrt(variance) > c.max_sigma_fraction * sigma_s:
             self.last_reason = "no gain over the current estimate"
             return None
@@ -520,7 +527,7 @@ class ShapeMatcher:
         return ShapeFix(
             s_est + mean, variance, mean, gap, n_enc, n_imu, dist,
             math.sqrt(c.variance_inflation * var),
-            min(j_best, jf_best) / max(n_enc + n_imu - n_par, 1),
+            cost_per_dof,
         )  # fmt: skip
 
     def _sensitivity(

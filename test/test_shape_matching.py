@@ -121,11 +121,17 @@ def test_slip_inside_the_window_is_excluded(s_curve_clean):
     errs = _fix_errors(slipped, excl.fixes)
     assert errs and all(abs(e) <= 3 * s for e, s in errs)
     assert excl.matcher is not None and excl.matcher.fixes == len(errs)
-    # told nothing about the slip, the matcher takes the 5 cm for curvature: a fix metres
-    # off and outside its 3σ; excluding the slip is what prevents it
-    blind = _fix_errors(slipped, localize_tunnel(slipped, "encoders", exclude_slip=False).fixes)
-    assert blind and abs(blind[0][0]) > 3 * blind[0][1]
-    assert abs(errs[0][0]) < 0.2 * abs(blind[0][0])
+
+    # told nothing about the slip, the matcher would take the 5 cm for curvature: without
+    # the cost-per-dof check a fix metres off and outside its 3σ; with it, no bad fix
+    def blind(cfg: ShapeConfig) -> list[tuple[float, float]]:
+        loc = localize_tunnel(slipped, "encoders", shape=cfg, exclude_slip=False)
+        return _fix_errors(slipped, loc.fixes)
+
+    fooled = blind(ShapeConfig(max_cost_per_dof=1e9))
+    assert fooled and abs(fooled[0][0]) > 3 * fooled[0][1]
+    assert abs(errs[0][0]) < 0.2 * abs(fooled[0][0])
+    assert all(abs(e) <= 3 * s for e, s in blind(ShapeConfig()))
 
 
 @pytest.mark.slow
