@@ -24,7 +24,8 @@ setup(
         "pyproj>=3.5",
         "matplotlib>=3.6",
         "tqdm>=4.60",
-        "rosbags>=0.11,<0.12",
+        "rosbags>=0.10",
+        "zstandard>=0.22",
     ],
     extras_require={
         "test": [
@@ -36,6 +37,8 @@ setup(
             "types-PyYAML",
             "psutil>=5",
             "colcon-common-extensions>=0.3",
+            "mcap>=1.2",
+            "mcap-ros2-support>=0.5",
         ],
     },
     zip_safe=True,

@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-from collections import defaultdict
 from collections.abc import Iterable, Iterator, Sequence
-from io import BytesIO
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -20,12 +18,6 @@ from numpy.typing import ArrayLike, NDArray
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
-from rosbags.rosbag2.storage_mcap import McapWriter
-
-try:  # the zstd module rosbags itself uses
-    from compression import zstd  # type: ignore[import-not-found,unused-ignore]
-except ImportError:  # Python < 3.14
-    from backports import zstd  # type: ignore[import-not-found,no-redef,unused-ignore]
 from rosbags.typesys import Stores, get_typestore
 
 from rail_localization.errors import RailLocalizationError
@@ -357,44 +349,6 @@ class BagWriter:
         writer, conn = self._open_connection(topic)
         writer.write(conn, int(t_ns), data)
 
-    def write_raw_columns(
-        self, topics: Sequence[str], t_ns: ArrayLike, blobs: Sequence[ArrayLike]
-    ) -> None:
-        """Many serialised messages at once: for each stamp ``t_ns[i]`` (ns, in order),
-        ``blobs[k][i]`` on ``topics[k]`` for every k. ``blobs[k]`` is (N, L_k) uint8: fixed-size
-        messages (e.g. `nav_msgs/Odometry` with fixed frame ids).
-
-        MCAP: whole chunks (message records, message indexes, chunk index) are built with numpy,
-        in the format rosbags' MCAP writer produces; other storages: `write_raw` per message.
-        """
-        pairs = [self._open_connection(t) for t in topics]
-        writer = pairs[0][0] if pairs else self._writer
-        conns = [c for _, c in pairs]
-        t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
-        n = len(t)
-        mats = [np.ascontiguousarray(np.asarray(b, dtype=np.uint8).reshape(n, -1)) for b in blobs]
-        if writer is None or n == 0 or not conns:
-            return
-        storage = writer.storage
-        bulk = (
-            isinstance(storage, McapWriter)
-            and writer.compression_mode in (CompressionMode.NONE, CompressionMode.STORAGE)
-            and bool(np.all(t[1:] >= t[:-1]))
-            and int(t[0]) >= 0
-        )
-        if not bulk:
-            for i in range(n):
-                ti = int(t[i])
-                for conn, m in zip(conns, mats, strict=True):
-                    writer.write(conn, ti, m[i].tobytes())
-            return
-        assert isinstance(storage, McapWriter)
-        _mcap_write_columns(storage, [c.id for c in conns], t, mats)
-        for conn in conns:
-            writer.counts[conn.id] += n
-        writer.min_timestamp = min(writer.min_timestamp, int(t[0]))
-        writer.max_timestamp = max(writer.max_timestamp, int(t[-1]))
-
     def __exit__(
         self,
         exc_type: type[BaseException] | None,
@@ -420,87 +374,6 @@ class BagWriter:
                 (tmpdir / self.path.name).rename(self.path)
         finally:
             shutil.rmtree(tmpdir, ignore_errors=True)
-
-
-_MSG_HEADER = np.dtype(
-    [("op", "u1"), ("len", "<u8"), ("cid", "<u2"), ("seq", "<u4"), ("log", "<u8"),
-     ("pub", "<u8")]
-)  # fmt: skip
-_CHUNK_BYTES = 1 << 20  # as rosbags: a chunk is closed after 1 MiB of records
-
-
-def _u64(v: int) -> bytes:
-    return int(v).to_bytes(8, "little")
-
-
-def _mcap_write_columns(
-    storage: McapWriter, cids: list[int], t: NDArray[np.int64], mats: list[NDArray[np.uint8]]
-) -> None:
-    """Write rows of messages (row i: mats[k][i] on channel cids[k], log time t[i]) as MCAP
-    chunks straight to ``storage``'s file, updating its statistics and chunk indexes."""
-    pending = storage.chunk
-    prefix = b""
-    if pending.bio.tell():
-        if any(pending.msgs.values()):
-            storage.close_chunk()  # messages written one by one before: close their chunk
-        else:  # only schema / channel records: they open the first chunk, as rosbags does
-            prefix = pending.bio.getvalue()
-            storage.chunk = type(pending)(2**63 - 1, 0, BytesIO(), defaultdict(list))
-    rec_len = [_MSG_HEADER.itemsize + m.shape[1] for m in mats]
-    row_len = sum(rec_len)
-    rows = max(1, _CHUNK_BYTES // row_len)
-    n = len(t)
-    bio = storage.bio
-    for a in range(0, n, rows):
-        b = min(n, a + rows)
-        m = b - a
-        ts = t[a:b]
-        buf = np.empty((m, row_len), dtype=np.uint8)
-        col = 0
-        offsets = []
-        for cid, mat, length in zip(cids, mats, rec_len, strict=True):
-            head = np.zeros(m, dtype=_MSG_HEADER)
-            head["op"], head["len"], head["cid"] = 0x05, length - 9, cid
-            head["log"] = head["pub"] = ts
-            buf[:, col : col + _MSG_HEADER.itemsize] = head.view(np.uint8).reshape(m, -1)
-            buf[:, col + _MSG_HEADER.itemsize : col + length] = mat[a:b]
-            offsets.append(len(prefix) + col + np.arange(m, dtype=np.uint64) * row_len)
-            col += length
-        records: Any = memoryview(buf.data).cast("B") if not prefix else prefix + buf.tobytes()
-        prefix = b""
-        size = len(records)
-        if storage.compression == "zstd":
-            records = zstd.compress(records, 1)  # level 1: ~1.5 GB/s, 10-20x on odometry
-        start, end = int(ts[0]), int(ts[-1])
-        comp = storage.compression.encode()
-        chunk_head = b"".join(
-            [_u64(start), _u64(end), _u64(size), b"\0\0\0\0",
-             len(comp).to_bytes(4, "little"), comp, _u64(len(records))]
-        )  # fmt: skip
-        chunk_start = bio.tell()
-        bio.write(b"\x06" + _u64(len(chunk_head) + len(records)) + chunk_head)
-        bio.write(records)
-        chunk_end = bio.tell()
-        index_offsets = []
-        for cid, off in zip(cids, offsets, strict=True):
-            entries = np.empty((m, 2), dtype="<u8")
-            entries[:, 0] = ts
-            entries[:, 1] = off
-            rec = cid.to_bytes(2, "little") + (16 * m).to_bytes(4, "little") + entries.tobytes()
-            index_offsets.append((cid, bio.tell()))
-            bio.write(b"\x07" + _u64(len(rec)) + rec)
-        idx = BytesIO()
-        idx.write(_u64(start) + _u64(end) + _u64(chunk_start) + _u64(chunk_end - chunk_start))
-        idx.write((10 * len(index_offsets)).to_bytes(4, "little"))
-        for cid, off_ in index_offsets:
-            idx.write(cid.to_bytes(2, "little") + _u64(off_))
-        idx.write(_u64(bio.tell() - chunk_end) + len(comp).to_bytes(4, "little") + comp)
-        idx.write(_u64(len(records)) + _u64(size))
-        storage.chunks.append(idx)
-        storage.message_start_time = min(storage.message_start_time, start)
-        storage.message_end_time = max(storage.message_end_time, end)
-        for cid in cids:
-            storage.channel_stats[cid] += m
 
 
 # ---------------------------------------------------------------- reading

@@ -234,3 +234,35 @@ def format_table(summary: Mapping[str, Any]) -> str:
     if floor is not None:
         rows.append(f"{'model floor':<16} {floor:>10.3f}")
     return "\n".join(rows)
+
+
+def method_errors(methods: Mapping[str, Any], ref: Trajectory) -> dict[str, TrajectoryErrors]:
+    """`trajectory_errors` of every method (`methods.MethodTrajectory`) against the truth
+    ``ref``; the truth is interpolated once, as all methods share the encoder stamps."""
+    out: dict[str, TrajectoryErrors] = {}
+    shared: tuple[FloatArray, NDArray[np.bool_], Any, int] | None = None
+    for name, m in methods.items():
+        est = Trajectory.from_arrays(m.stamps, m.positions, m.quaternions, name=name)
+        if shared is None or not np.array_equal(est.stamps, shared[0]):
+            inside = (est.stamps >= ref.stamps[0]) & (est.stamps <= ref.stamps[-1])
+            _, ref_at, dropped = align(est, ref)
+            shared = (est.stamps, inside, ref_at, dropped)
+        _, inside, ref_at, dropped = shared
+        dp = est.positions[inside] - ref_at.positions
+        rpy, ang = rotation_errors(ref_at.quaternions, est.quaternions[inside])
+        out[name] = TrajectoryErrors(
+            est.stamps[inside], dp, np.linalg.norm(dp, axis=1), rpy, ang, dropped
+        )
+    return out
+
+
+def model_floor_rms(
+    truth: tuple[FloatArray, FloatArray, FloatArray], track: TrackModel, config: Any
+) -> float:
+    """`model_floor` position RMS (m) of the ground truth (stamps s, positions, quaternions) on
+    ``track`` for a `pipeline.PipelineConfig` (wheelbase, base_link_offset)."""
+    ref = Trajectory.from_arrays(*truth, name="ground truth")
+    floor = model_floor(
+        track, ref, wheelbase=config.wheelbase, base_link_offset=config.base_link_offset
+    )
+    return float(floor.stats()["position_rms_m"])

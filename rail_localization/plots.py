@@ -7,11 +7,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from numpy.typing import NDArray
 
 from rail_localization.evaluation import Trajectory, TrajectoryErrors
 from rail_localization.geodesy import enu_basis
@@ -70,10 +71,13 @@ def plot_position_errors(
 ) -> Path:
     """Fig. 6: x, y, z (ECEF) and Euclidean position errors (m) over time, one line per method."""
     return _error_panels(
-        errors, path, t0=t0, title=title,
+        errors,
+        path,
+        t0=t0,
+        title=title,
         series=lambda e: [e.position[:, 0], e.position[:, 1], e.position[:, 2], e.euclidean],
         labels=("x error [m]", "y error [m]", "z error [m]", "Euclidean [m]"),
-    )  # fmt: skip
+    )
 
 
 def plot_orientation_errors(
@@ -85,10 +89,13 @@ def plot_orientation_errors(
 ) -> Path:
     """Fig. 7: roll, pitch, yaw errors (deg) of R_truthᵀ R_est over time, one line per method."""
     return _error_panels(
-        errors, path, t0=t0, title=title,
+        errors,
+        path,
+        t0=t0,
+        title=title,
         series=lambda e: [e.rpy_deg[:, 0], e.rpy_deg[:, 1], e.rpy_deg[:, 2]],
         labels=("roll [deg]", "pitch [deg]", "yaw [deg]"),
-    )  # fmt: skip
+    )
 
 
 def plot_trajectory(
@@ -164,3 +171,66 @@ def write_plots(
             plot_trajectory(d / "trajectory.png", truth=truth, estimates=estimates, track=track)
         )
     return out
+
+
+PLOT_BINS = 3000  # time bins of the error plots (min and max of every series kept per bin)
+
+
+def _plot_subset(e: TrajectoryErrors, bins: int) -> TrajectoryErrors:
+    """The samples of an errors series that a plot at ~``bins`` pixels shows: per time bin,
+    the first, last, smallest and largest of every plotted component."""
+    n = len(e.stamps)
+    if n <= 4 * bins:
+        return e
+    series = np.column_stack([e.position, e.euclidean, e.rpy_deg])
+    b = np.minimum(
+        ((e.stamps - e.stamps[0]) / max(e.stamps[-1] - e.stamps[0], 1e-300) * bins).astype(
+            np.int64
+        ),
+        bins - 1,
+    )
+    starts = np.flatnonzero(np.concatenate([[True], b[1:] != b[:-1]]))
+    counts = np.diff(np.append(starts, n))
+    keep = [starts, np.append(starts[1:] - 1, n - 1)]
+    for col in series.T:
+        for extreme in (np.minimum, np.maximum):
+            keep.append(np.flatnonzero(col == np.repeat(extreme.reduceat(col, starts), counts)))
+    idx = np.unique(np.concatenate(keep))
+    return TrajectoryErrors(
+        e.stamps[idx],
+        e.position[idx],
+        e.euclidean[idx],
+        e.rpy_deg[idx],
+        e.angle_deg[idx],
+        e.dropped,
+    )
+
+
+def evaluate_and_plot(
+    directory: Path,
+    methods: Mapping[str, Any],
+    truth: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
+    track: TrackModel,
+) -> dict[str, dict[str, float]]:
+    """Errors of every method (`methods.MethodTrajectory`) against the truth (stamps s,
+    positions, quaternions): the statistics per method; the plots written to ``directory``."""
+    from rail_localization import evaluation
+    from rail_localization.methods import decimate
+
+    ref = evaluation.Trajectory.from_arrays(*truth, name="ground truth")
+    errors = evaluation.method_errors(methods, ref)
+    stats = {name: e.stats() for name, e in errors.items()}
+    shown = {name: _plot_subset(e, PLOT_BINS) for name, e in errors.items()}
+    est = {}
+    for name, m in methods.items():
+        keep = decimate(m.s, 0.02)  # the plan view: a point every 2 cm of travel
+        est[name] = evaluation.Trajectory.from_arrays(
+            m.stamps[keep], m.positions[keep], m.quaternions[keep], name=name
+        )
+    tk = decimate(track.project(truth[1][:: max(1, len(truth[0]) // 200_000)]), 0.02)
+    step = max(1, len(truth[0]) // 200_000)
+    ref_shown = evaluation.Trajectory(
+        ref.stamps[::step][tk], ref.positions[::step][tk], ref.quaternions[::step][tk]
+    )
+    write_plots(directory, shown, truth=ref_shown, estimates=est, track=track)
+    return stats

@@ -179,6 +179,11 @@ def test_smoothing_beats_dead_reckoning_tenfold_and_calibration_lies_between(pro
         assert (processed["out"] / "run" / png).stat().st_size > 1000
 
 
+def _raw_messages(bag: Path) -> list[tuple[str, int, bytes]]:
+    with replay.open_bag(bag) as reader:
+        return [(c.topic, t, raw) for c, t, raw in reader.messages()]
+
+
 def _read(bag: Path) -> dict[str, list[tuple[int, object]]]:
     out: dict[str, list[tuple[int, object]]] = {}
     for topic, _, t_ns, msg in bag_io.read_bag(bag):
@@ -312,20 +317,40 @@ def _no_init(d: Path, track, settings) -> None:
     replay.replay_bag(d / "js_only", track, settings)
 
 
-def test_odometry_encoder_gives_rosbags_bytes():
+def _random_trajectory(rng, n, stamps=None, covariances=True):
+    from rail_localization.methods import MethodTrajectory
+
+    if stamps is None:
+        stamps = (1_700_000_000 * 10**9 + np.cumsum(rng.integers(1, 10**7, n))).astype(np.int64)
+    return MethodTrajectory(
+        "rts",
+        np.asarray(stamps, dtype=np.int64),
+        rng.normal(size=n),
+        rng.random(n),
+        rng.normal(size=(n, 3)) * 1e6,
+        rng.normal(size=(n, 4)),
+        rng.normal(size=(n, 6, 6)) if covariances else None,
+        rng.normal(size=n),
+    )
+
+
+@pytest.mark.parametrize("covariances", [True, False])
+def test_odometry_encoder_gives_rosbags_bytes(covariances):
     rng = np.random.default_rng(0)
     enc = replay.OdometryEncoder("earth", "base_link")
-    values = rng.normal(size=(5, 85))
     stamps = np.array([0, 1, 1_700_000_000_123_456_789, 2**31 * 10**9 - 1, 42], dtype=np.int64)
-    blobs = enc.encode(stamps, values)
+    m = _random_trajectory(rng, 5, stamps, covariances)
+    blobs = enc.encode_trajectory(m)
     for i in range(5):
-        v = values[i]
         msg = bag_io.odometry_msg(
-            stamp=0.0, frame_id="earth", child_frame_id="base_link", position=v[:3],
-            quaternion=v[3:7], pose_covariance=v[7:43], linear_velocity=v[43:46],
-            angular_velocity=v[46:49], twist_covariance=v[49:],
-        )  # fmt: skip
-        msg.header.stamp = bag_io.time_from_ns(int(stamps[i]))
+            stamp=bag_io.time_from_ns(int(stamps[i])),
+            frame_id="earth",
+            child_frame_id="base_link",
+            position=m.positions[i],
+            quaternion=m.quaternions[i],
+            pose_covariance=None if m.covariances is None else m.covariances[i],
+            linear_velocity=[m.speed[i], 0.0, 0.0],
+        )
         assert blobs[i].tobytes() == bytes(bag_io.TYPESTORE.serialize_cdr(msg, bag_io.ODOMETRY))
 
 
@@ -341,8 +366,17 @@ def test_path_decimation_keeps_ends_and_spacing():
 def test_output_directory_is_the_rosbag2(processed):
     d = processed["out"] / "run_sqlite"  # an sqlite3 input gives an MCAP output
     names = sorted(p.name for p in d.iterdir())
-    assert names == sorted(["metadata.yaml", "run_sqlite.mcap", "trajectory.csv", "summary.json",
-                            "position_errors.png", "orientation_errors.png", "trajectory.png"])
+    assert names == sorted(
+        [
+            "metadata.yaml",
+            "run_sqlite.mcap",
+            "trajectory.csv",
+            "summary.json",
+            "position_errors.png",
+            "orientation_errors.png",
+            "trajectory.png",
+        ]
+    )
     from rosbags.highlevel import AnyReader
 
     with AnyReader([d], default_typestore=bag_io.TYPESTORE) as reader:
@@ -381,8 +415,11 @@ def _reference_replay(bag: Path, track, settings):
             last[topic] = stamp
             e = pl.on_ticks(stamp, wheel, int(msg.data))
         else:
-            handler = {"/landmarks": feed.landmark, "/fix": feed.navsat,
-                       "/initialpose": feed.initial_pose}.get(topic)
+            handler = {
+                "/landmarks": feed.landmark,
+                "/fix": feed.navsat,
+                "/initialpose": feed.initial_pose,
+            }.get(topic)
             if handler is not None:
                 handler(msg, t_ns)
             continue
@@ -405,7 +442,12 @@ def test_batch_replay_equals_the_per_message_pipeline(data, name, encoder_input)
     np.testing.assert_array_equal(rec.increments, ref_rec.increments)
     assert rec.fixes == ref_rec.fixes
     assert (rec.s0, rec.init_stamp, rec.s0_variance, rec.s_min, rec.length) == (
-        ref_rec.s0, ref_rec.init_stamp, ref_rec.s0_variance, ref_rec.s_min, ref_rec.length)
+        ref_rec.s0,
+        ref_rec.init_stamp,
+        ref_rec.s0_variance,
+        ref_rec.s_min,
+        ref_rec.length,
+    )
     np.testing.assert_array_equal(res.filtered_s, [e.s for e in est])
     np.testing.assert_array_equal(res.filtered_sigma, [e.s_sigma for e in est])
     np.testing.assert_array_equal(res.filtered_speed, [e.speed for e in est])
@@ -428,19 +470,20 @@ def _odd_joint_states(settings) -> list[bytes]:
     lj, rj = settings.left_wheel_joint, settings.right_wheel_joint
     msgs = [
         bag_io.joint_state_msg(stamp=5.0, names=[rj, lj], positions=[1.0, 2.0]),
-        bag_io.joint_state_msg(stamp=6.0, names=[lj, "x", rj], positions=[3.0, 4.0, 5.0],
-                               velocities=[1.0, 1.0, 1.0]),
+        bag_io.joint_state_msg(
+            stamp=6.0, names=[lj, "x", rj], positions=[3.0, 4.0, 5.0], velocities=[1.0, 1.0, 1.0]
+        ),
         bag_io.joint_state_msg(stamp=7.0, names=[lj, "y"], positions=[3.0, 4.0]),
-        bag_io.joint_state_msg(stamp=8.0, names=[lj, rj], positions=[np.nan, 4.0],
-                               frame_id="other"),
+        bag_io.joint_state_msg(
+            stamp=8.0, names=[lj, rj], positions=[np.nan, 4.0], frame_id="other"
+        ),
     ]
     out = [bytes(bag_io.TYPESTORE.serialize_cdr(m, bag_io.JOINT_STATE)) for m in msgs]
     bad = bag_io.joint_state_msg(stamp=9.0, names=[lj, rj], positions=[1.0, 2.0])
     bad.position = np.array([1.0])  # mismatched lengths
     out.append(bytes(bag_io.TYPESTORE.serialize_cdr(bad, bag_io.JOINT_STATE)))
     big = bag_io.joint_state_msg(stamp=10.0, names=[lj, rj], positions=[6.0, 7.0])
-    out.append(bytes(bag_io.TYPESTORE.serialize_cdr(big, bag_io.JOINT_STATE,
-                                                     little_endian=False)))
+    out.append(bytes(bag_io.TYPESTORE.serialize_cdr(big, bag_io.JOINT_STATE, little_endian=False)))
     return out
 
 
@@ -448,13 +491,16 @@ def test_fast_decoding_equals_rosbags_and_falls_back(data):
     settings = _settings(data)
     lj, rj = settings.left_wheel_joint, settings.right_wheel_joint
     raw = replay.read_raw(data["dir"] / "run_ticks", "ticks")
-    for topic, decode in (("/front_left/ticks", replay.decode_int32),
-                          ("/front_right/ticks", replay.decode_int32)):
+    for topic, decode in (
+        ("/front_left/ticks", replay.decode_int32),
+        ("/front_right/ticks", replay.decode_int32),
+    ):
         raws = raw.raws[raw.topic(topic)]
         ref = [int(bag_io.TYPESTORE.deserialize_cdr(r, bag_io.INT32).data) for r in raws]
         np.testing.assert_array_equal(decode(raws), ref)
-    big = bytes(bag_io.TYPESTORE.serialize_cdr(bag_io.int32_msg(-5), bag_io.INT32,
-                                               little_endian=False))
+    big = bytes(
+        bag_io.TYPESTORE.serialize_cdr(bag_io.int32_msg(-5), bag_io.INT32, little_endian=False)
+    )
     np.testing.assert_array_equal(replay.decode_int32([big, *raws[:3]]), [-5, *ref[:3]])
     raw = replay.read_raw(data["dir"] / "run", "joint_state")
     for variant in ("plain", "odd"):
@@ -475,9 +521,12 @@ def test_fast_decoding_equals_rosbags_and_falls_back(data):
                 want = (m.position[names.index(lj)], m.position[names.index(rj)])
                 np.testing.assert_array_equal(got, want)
                 assert js.reason[i] == ("" if np.all(np.isfinite(want)) else "non_finite")
-    truth_raws = raw.raws[raw.topic(replay.GROUND_TRUTH)]
-    extra = bag_io.odometry_msg(stamp=3.5, frame_id="map", child_frame_id="b",
-                                position=[1, 2, 3], quaternion=[0, 0, 0, 1])
+    truth_raws = [
+        r for topic, _, r in _raw_messages(data["dir"] / "run") if topic == replay.GROUND_TRUTH
+    ]
+    extra = bag_io.odometry_msg(
+        stamp=3.5, frame_id="map", child_frame_id="b", position=[1, 2, 3], quaternion=[0, 0, 0, 1]
+    )
     odd = bytes(bag_io.TYPESTORE.serialize_cdr(extra, bag_io.ODOMETRY))
     for raws in (truth_raws, [*truth_raws[:20], odd]):
         ns, pos, quat = replay.decode_odometry(raws)
@@ -489,49 +538,67 @@ def test_fast_decoding_equals_rosbags_and_falls_back(data):
             np.testing.assert_array_equal(quat[i], q)
 
 
-def test_write_raw_columns_and_path_bytes_read_back(tmp_path):
+def test_mcap_writer_and_path_bytes_read_back(tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    from rail_localization.mcap_bag import McapBagError, McapBagWriter
+
     rng = np.random.default_rng(4)
     enc = replay.OdometryEncoder("earth", "base_link")
     n = 4000  # several chunks
-    t = (1_700_000_000 * 10**9 + np.cumsum(rng.integers(1, 10**7, n))).astype(np.int64)
-    values = [rng.normal(size=(n, 85)) for _ in range(2)]
+    trajs = [_random_trajectory(rng, n) for _ in range(2)]
+    t = trajs[0].stamps_ns
+    trajs[1] = dataclasses.replace(trajs[1], stamps_ns=t)
     st = t[::400]
     p, q = rng.normal(size=(len(st), 3)), rng.normal(size=(len(st), 4))
     path = replay.path_bytes("earth", st, p, q, stamp_ns=int(t[-1]))
     ref_path = bag_io.TYPESTORE.serialize_cdr(
-        replay._path_msg("earth", st, p, q, int(t[-1])), bag_io.PATH)
+        replay._path_msg("earth", st, p, q, int(t[-1])), bag_io.PATH
+    )
     assert path == bytes(ref_path)
-    for storage, comp in (("mcap", "zstd"), ("mcap", None), ("sqlite3", None)):
-        out = tmp_path / f"{storage}_{comp}"
-        with bag_io.BagWriter(out, storage=storage, compression=comp) as w:
-            w.add_topic("/first", bag_io.ODOMETRY)
-            w.write("/first", int(t[0]) - 1, bag_io.odometry_msg(
-                stamp=0.0, frame_id="earth", child_frame_id="base_link", position=[1, 2, 3],
-                quaternion=[0, 0, 0, 1]))  # fmt: skip
-            w.add_topic("/a", bag_io.ODOMETRY)
-            w.add_topic("/b", bag_io.ODOMETRY)
-            w.add_topic("/path", bag_io.PATH)
-            w.write_raw_columns(["/a", "/b"], t, [enc.encode(t, v) for v in values])
-            w.write_raw("/path", int(t[-1]), path)
-        msgs = _read(out)
-        assert len(msgs["/first"]) == 1 and len(msgs["/path"]) == 1
-        for topic, v in (("/a", values[0]), ("/b", values[1])):
-            assert [ti for ti, _ in msgs[topic]] == t.tolist()
-            for k in (0, 1234, n - 1):
-                m = msgs[topic][k][1]
-                assert bag_io.time_ns(m) == t[k]
-                np.testing.assert_array_equal(m.pose.covariance, v[k, 7:43])
-                assert m.twist.twist.linear.x == v[k, 43]
-        # a time window goes through the chunk indexes
-        from rosbags.highlevel import AnyReader
-
-        with AnyReader([out], default_typestore=bag_io.TYPESTORE) as reader:
-            conns = [c for c in reader.connections if c.topic == "/b"]
-            got = [ti for _, ti, _ in reader.messages(connections=conns, start=int(t[1000]),
-                                                       stop=int(t[3000]))]  # fmt: skip
-        assert got == t[1000:3000].tolist()
-        meta = (out / "metadata.yaml").read_text()
-        assert f"message_count: {2 * n + 2}" in meta
+    out = tmp_path / "bag"
+    first = bag_io.odometry_msg(
+        stamp=0.0,
+        frame_id="earth",
+        child_frame_id="base_link",
+        position=[1, 2, 3],
+        quaternion=[0, 0, 0, 1],
+    )
+    with McapBagWriter(out, bag_io.TYPESTORE) as w:
+        w.add_topic("/first", bag_io.ODOMETRY)
+        w.write("/first", int(t[0]) - 1, bag_io.TYPESTORE.serialize_cdr(first, bag_io.ODOMETRY))
+        w.add_topic("/a", bag_io.ODOMETRY)
+        w.add_topic("/b", bag_io.ODOMETRY)
+        w.add_topic("/path", bag_io.PATH)
+        w.write_columns(["/a", "/b"], t, [enc.encode_trajectory(m) for m in trajs])
+        with pytest.raises(McapBagError, match="non-decreasing"):
+            w.write("/path", int(t[0]), path)
+        with pytest.raises(McapBagError, match="not added"):
+            w.write("/nothing", int(t[-1]), path)
+        w.write("/path", int(t[-1]), path)
+    msgs = _read(out)
+    assert len(msgs["/first"]) == 1 and len(msgs["/path"]) == 1
+    for topic, m in (("/a", trajs[0]), ("/b", trajs[1])):
+        assert [ti for ti, _ in msgs[topic]] == t.tolist()
+        for k in (0, 1234, n - 1):
+            msg = msgs[topic][k][1]
+            assert bag_io.time_ns(msg) == t[k]
+            np.testing.assert_array_equal(msg.pose.covariance, m.covariances[k].ravel())
+            assert msg.twist.twist.linear.x == m.speed[k]
+    # a time window goes through the chunk indexes
+    with AnyReader([out], default_typestore=bag_io.TYPESTORE) as reader:
+        conns = [c for c in reader.connections if c.topic == "/b"]
+        got = [
+            ti
+            for _, ti, _ in reader.messages(
+                connections=conns, start=int(t[1000]), stop=int(t[3000])
+            )
+        ]
+    assert got == t[1000:3000].tolist()
+    meta = (out / "metadata.yaml").read_text()
+    assert f"message_count: {2 * n + 2}" in meta
+    with pytest.raises(McapBagError, match="exists already"), McapBagWriter(out, bag_io.TYPESTORE):
+        pass
 
 
 def test_csv_numbers_are_python_fixed_point():
@@ -569,7 +636,7 @@ def test_method_errors_are_evaluation_trajectory_errors(data):
     track = load_track(data["track"])
     res = replay.replay_bag(data["dir"] / "run", track, settings)
     methods = replay.compute_methods(res, track, settings.pipeline)
-    ref = evaluation.Trajectory.from_arrays(*res.truth)
+    ref = evaluation.Trajectory.from_arrays(*replay.read_ground_truth(data["dir"] / "run").arrays())
     mine = replay.method_errors(methods, ref)
     for name, m in methods.items():
         est = evaluation.Trajectory.from_arrays(m.stamps, m.positions, m.quaternions)

@@ -8,8 +8,10 @@ shut down and the bags are processed without it, several at once in spawned proc
 from __future__ import annotations
 
 import argparse
+import contextlib
 import multiprocessing
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -24,7 +26,9 @@ metadata.yaml + <bag name>.mcap) with /dead_reckoning/odom, /smoothed/odom, /rts
 /filtered/odom, /calibrated/odom (with --calibration-bag) as nav_msgs/Odometry and
 /smoothed/path (nav_msgs/Path); beside its files in the same directory:
   trajectory.csv     method,stamp,s,x,y,z,qx,qy,qz,qw,s_sigma (one row per method and stamp)
-  summary.json, *.png   when the bag holds /ground_truth/odom
+  summary.json       the replay's diagnostics ("replay": dropped and repaired messages,
+                     fixes rejected and why, the measured encoder scale, warnings); with
+                     /ground_truth/odom also every method's errors, and the *.png plots
 Inputs are only read. Parameters as for `localizer` (track_file, wheel_radius, ...)."""
 
 EPILOG = """\
@@ -104,7 +108,7 @@ def _worker(
     position: int,
 ) -> tuple[bool, str, Any]:
     """One bag in a (spawned) process: (ok, one-line message or '', report)."""
-    from rail_localization.replay import process_bag
+    from rail_localization.offline import process_bag
 
     try:
         report = process_bag(
@@ -146,7 +150,7 @@ def run(argv: Sequence[str]) -> int:
     if not ros_args:
         parser().error("parameters are required: --ros-args --params-file LINE.yaml")
 
-    from rail_localization import replay
+    from rail_localization import outputs, replay
     from rail_localization.params import check_initial_track_distance
     from rail_localization.track import load_track
 
@@ -170,14 +174,14 @@ def run(argv: Sequence[str]) -> int:
     todo: list[tuple[int, str]] = []
     seen: dict[str, str] = {}
     for k, bag in enumerate(args.bags):
-        out = replay.output_dir(args.output, bag)
         try:
+            out = outputs.output_dir(args.output, bag)
             if str(out) in seen:
                 raise replay.ReplayError(
                     f"{bag}: same output {out} as {seen[str(out)]} (bags need distinct names)"
                 )
             seen[str(out)] = bag
-            replay.check_output(bag, out, overwrite=args.overwrite)
+            outputs.check_output(bag, out, overwrite=args.overwrite)
         except (ValueError, OSError) as exc:
             print(f"{NODE_NAME}: error: {_line(exc)}", file=sys.stderr)
             failed += 1
@@ -192,8 +196,12 @@ def run(argv: Sequence[str]) -> int:
             )
             _report(results[-1])
     else:
+        from rail_localization.background import die_with_parent
+
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        with ProcessPoolExecutor(
+            max_workers=jobs, mp_context=ctx, initializer=die_with_parent
+        ) as pool:
             futures = [
                 pool.submit(
                     _worker,
@@ -220,18 +228,36 @@ def run(argv: Sequence[str]) -> int:
 def _report(result: tuple[bool, str, Any]) -> None:
     ok, message, report = result
     if ok:
+        for w in report.warnings:
+            print(f"{NODE_NAME}: warning: {report.bag}: {w}", file=sys.stderr, flush=True)
         print(_describe(report), flush=True)
     else:
         print(f"{NODE_NAME}: error: {message}", file=sys.stderr, flush=True)
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that it cleans up as SIGINT does."""
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    raise _Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script `postprocess`."""
+    signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return run(sys.argv[1:] if argv is None else argv)
+    except _Terminated:
+        print(f"{NODE_NAME}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"{NODE_NAME}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # stdout closed (e.g. `| head`): nothing left to report to
+        with contextlib.suppress(OSError):
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115
+        return 1
 
 
 if __name__ == "__main__":

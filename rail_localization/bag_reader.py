@@ -1,0 +1,227 @@
+"""Reading rosbag2 bags for the replay (rosbags ``AnyReader``; sqlite3 or MCAP, no rclpy).
+
+`open_bag` opens and checks a bag, `read_raw` reads the raw CDR bytes of the topics the
+post-processor uses in the bag's (receive time) order, `read_ground_truth` reads and decodes
+``/ground_truth/odom`` on its own. Every failure is a `ReplayError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from rosbags.highlevel import AnyReader, AnyReaderError
+
+from rail_localization import bag_io, cdr
+from rail_localization.errors import RailLocalizationError
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
+INPUT_TYPES = {
+    "/joint_states": bag_io.JOINT_STATE,
+    "/front_left/ticks": bag_io.INT32,
+    "/front_right/ticks": bag_io.INT32,
+    "/landmarks": bag_io.POINT_STAMPED,
+    "/fix": bag_io.NAVSAT_FIX,
+    "/initialpose": POSE_COV,
+    "/ground_truth/odom": bag_io.ODOMETRY,
+}
+ENCODER_TOPICS = {
+    "joint_state": ("/joint_states",),
+    "ticks": ("/front_left/ticks", "/front_right/ticks"),
+}
+GROUND_TRUTH = "/ground_truth/odom"
+
+
+class ReplayError(RailLocalizationError):
+    """A bag cannot be replayed or its outputs cannot be written; one-line message."""
+
+
+def _line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+BAD_NAMES = ("", ".", "..")
+
+
+def bag_name(path: str | Path) -> str:
+    """Name of a bag from its resolved path: its directory name, or a storage file's stem.
+
+    ReplayError for a name that cannot name an output directory ("", ".", ".." or one with
+    a path separator), e.g. a bag file named ``..mcap``.
+    """
+    p = Path(path).resolve()
+    name = p.stem if p.is_file() else p.name
+    if name in BAD_NAMES or "/" in name or "\\" in name:
+        raise ReplayError(f"{path}: bag name {name!r} cannot name an output directory")
+    return name
+
+
+@contextlib.contextmanager
+def open_bag(path: str | Path) -> Iterator[AnyReader]:
+    """An open ``AnyReader`` on a rosbag2 directory or storage file; ReplayError if unreadable."""
+    p = Path(path)
+    if not p.exists():
+        raise ReplayError(f"{p}: no such bag")
+    reader = AnyReader([p], default_typestore=bag_io.TYPESTORE)
+    try:
+        reader.open()
+    except (AnyReaderError, OSError) as exc:  # rosbags' documented error for unreadable bags
+        raise ReplayError(f"{p}: cannot read bag ({_line(exc)})") from None
+    try:
+        yield reader
+    finally:
+        with contextlib.suppress(AnyReaderError, OSError):
+            reader.close()
+
+
+def check_topics(path: str | Path, topics: Mapping[str, str], encoder_input: str) -> None:
+    """Refuse a bag without the encoder topic(s) or with a known topic of the wrong type."""
+    needed = ENCODER_TOPICS[encoder_input]
+    missing = [t for t in needed if t not in topics]
+    if missing:
+        have = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items())) or "no topics"
+        raise ReplayError(
+            f"{path}: no encoder topic {', '.join(missing)} (encoder_input: {encoder_input}); "
+            f"the bag has: {have}"
+        )
+    for topic, msgtype in sorted(topics.items()):
+        want = INPUT_TYPES.get(topic)
+        if want is not None and msgtype != want:
+            raise ReplayError(f"{path}: topic {topic} has type {msgtype}, expected {want}")
+
+
+@dataclass
+class RawBag:
+    """A bag's messages as read: per topic the receive times (ns) and raw CDR bytes, and the
+    read (time) order of all messages as (topic code, index within the topic)."""
+
+    path: Path
+    topics: list[str]
+    times: list[list[int]]
+    raws: list[list[bytes]]
+    order_code: NDArray[np.int8]
+    order_index: NDArray[np.int64]
+
+    def topic(self, name: str) -> int | None:
+        """Code of ``name`` (None when the bag has no such topic to replay)."""
+        return self.topics.index(name) if name in self.topics else None
+
+
+def read_raw(
+    path: str | Path, encoder_input: str, *, progress: bool = False, position: int = 0
+) -> RawBag:
+    """Read every message of the topics the replay uses (not the ground truth: see
+    `read_ground_truth`), undecoded, in the bag's order."""
+    p = Path(path)
+    with open_bag(p) as reader:
+        have = {c.topic: c.msgtype for c in reader.connections}
+        check_topics(p, have, encoder_input)
+        wanted = [*ENCODER_TOPICS[encoder_input], "/landmarks", "/fix", "/initialpose"]
+        topics = [t for t in wanted if t in have]
+        conns = [c for c in reader.connections if c.topic in topics]
+        code_of = {c.id: topics.index(c.topic) for c in conns}
+        total = sum(int(c.msgcount) for c in conns)
+        times: list[list[int]] = [[] for _ in topics]
+        raws: list[list[bytes]] = [[] for _ in topics]
+        codes: list[int] = []
+        bar = _progress(total, bag_name(p), progress, position)
+        count = 0
+        try:
+            for conn, t_ns, raw in reader.messages(connections=conns):
+                k = code_of[conn.id]
+                codes.append(k)
+                times[k].append(t_ns)
+                raws[k].append(raw)
+                count += 1
+                if bar is not None and count % 20000 == 0:
+                    bar.update(20000)
+        except (AnyReaderError, OSError) as exc:  # truncated or corrupt storage
+            raise ReplayError(
+                f"{p}: truncated or corrupt bag after {count} messages ({_line(exc)})"
+            ) from None
+        finally:
+            if bar is not None:
+                bar.update(count % 20000)
+                bar.close()
+    code = np.asarray(codes, dtype=np.int8)
+    index = np.zeros(len(code), dtype=np.int64)
+    for k in range(len(topics)):
+        sel = code == k
+        index[sel] = np.arange(int(np.count_nonzero(sel)))
+    return RawBag(p, topics, times, raws, code, index)
+
+
+def _progress(total: int, name: str, enabled: bool, position: int) -> Any:
+    if not enabled or total < 20_000:  # a bar only on long bags
+        return None
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        desc=name,
+        unit="msg",
+        unit_scale=True,
+        position=position,
+        leave=False,
+        mininterval=0.5,
+        dynamic_ncols=True,
+    )
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """``/ground_truth/odom`` sorted by header stamp, exact duplicates of a stamp dropped."""
+
+    stamps_ns: IntArray  # (M,) exact header stamps
+    positions: FloatArray  # (M, 3) ECEF m
+    quaternions: FloatArray  # (M, 4) xyzw
+    duplicates: int  # samples dropped for repeating an earlier stamp
+
+    @property
+    def stamps(self) -> FloatArray:
+        """Stamps in float seconds (as `bag_io.from_time`)."""
+        sec, nsec = np.divmod(self.stamps_ns, 1_000_000_000)
+        return np.asarray(sec.astype(float) + nsec.astype(float) * 1e-9, dtype=np.float64)
+
+    def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(stamps s, positions, quaternions), the form `evaluation.Trajectory` takes."""
+        return self.stamps, self.positions, self.quaternions
+
+
+def decode_ground_truth(raws: list[bytes]) -> GroundTruth | None:
+    """Decode Odometry CDR messages into a `GroundTruth` (None when there are none)."""
+    if not raws:
+        return None
+    ns, pos, quat = cdr.decode_odometry(raws)
+    order = np.argsort(ns, kind="stable")
+    ns, pos, quat = ns[order], pos[order], quat[order]
+    keep = np.concatenate([[True], ns[1:] != ns[:-1]])
+    return GroundTruth(ns[keep], pos[keep], quat[keep], int(np.count_nonzero(~keep)))
+
+
+def read_ground_truth(path: str | Path) -> GroundTruth | None:
+    """The bag's ``/ground_truth/odom`` (None without one); ReplayError on a corrupt bag."""
+    p = Path(path)
+    with open_bag(p) as reader:
+        conns = [c for c in reader.connections if c.topic == GROUND_TRUTH]
+        if conns and conns[0].msgtype != bag_io.ODOMETRY:
+            raise ReplayError(
+                f"{p}: topic {GROUND_TRUTH} has type {conns[0].msgtype}, expected {bag_io.ODOMETRY}"
+            )
+        try:
+            raws = [raw for _, _, raw in reader.messages(connections=conns)]
+        except (AnyReaderError, OSError) as exc:  # truncated or corrupt storage
+            raise ReplayError(f"{p}: truncated or corrupt bag ({_line(exc)})") from None
+    try:
+        return decode_ground_truth(raws)
+    except cdr.CdrError as exc:
+        raise ReplayError(f"{p}: {GROUND_TRUTH}: {exc}") from None

@@ -1,0 +1,143 @@
+"""The offline methods of a replayed bag: s per method and their batch poses (no rclpy).
+
+`compute_methods` turns a `replay.ReplayResult` into one `MethodTrajectory` per method:
+dead reckoning, the paper's smoothing and the RTS smoother (`smoothing`), the live filter,
+and with a calibration scale the calibrated dead reckoning; poses come from
+`pose.PoseSolver.solve_batch` (the methods without covariances on the second core).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rail_localization import smoothing
+from rail_localization.background import Background
+from rail_localization.pipeline import PipelineConfig
+from rail_localization.pose import PoseSolver, model_sigmas, pose_covariance
+from rail_localization.track import TrackModel
+
+if TYPE_CHECKING:
+    from rail_localization.replay import ReplayResult
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+METHODS = ("dead_reckoning", "smoothed", "rts", "filtered", "calibrated")
+
+
+@dataclass(frozen=True)
+class MethodTrajectory:
+    """One method's trajectory at the encoder stamps (N,): s (m), poses in earth."""
+
+    method: str
+    stamps_ns: NDArray[np.int64]
+    s: FloatArray
+    s_sigma: FloatArray | None  # m, 1σ (None: the method has no variance)
+    positions: FloatArray  # (N, 3) ECEF m
+    quaternions: FloatArray  # (N, 4) xyzw, base_link -> earth
+    covariances: FloatArray | None  # (N, 6, 6) or None
+    speed: FloatArray  # (N,) m/s along body x
+
+    @property
+    def stamps(self) -> FloatArray:
+        """Stamps in float seconds."""
+        return np.asarray(self.stamps_ns, dtype=np.float64) * 1e-9
+
+
+def _speed(s: FloatArray, t_ns: NDArray[np.int64]) -> FloatArray:
+    if len(s) < 2:
+        return np.zeros(len(s))
+    t = (t_ns - t_ns[0]).astype(np.float64) * 1e-9
+    return np.asarray(np.gradient(s, t), dtype=np.float64)
+
+
+def compute_methods(
+    result: ReplayResult,
+    track: TrackModel,
+    config: PipelineConfig,
+    *,
+    calibration_scale: float | None = None,
+) -> dict[str, MethodTrajectory]:
+    """Every method's trajectory: dead_reckoning, smoothed, rts, filtered (+ calibrated)."""
+    rec = result.recording
+    s_arrays: dict[str, tuple[FloatArray, FloatArray | None, FloatArray | None]] = {
+        "dead_reckoning": (smoothing.dead_reckoning(rec, track), None, None),
+        "smoothed": (smoothing.paper_smoothing(rec, track), None, None),
+    }
+    s_rts, var_rts = smoothing.rts_smoother(rec, track, config)
+    s_arrays["rts"] = (s_rts, np.sqrt(np.maximum(var_rts, 0.0)), None)
+    s_arrays["filtered"] = (result.filtered_s, result.filtered_sigma, result.filtered_speed)
+    if calibration_scale is not None:
+        s_arrays["calibrated"] = (smoothing.calibrated(rec, track, calibration_scale), None, None)
+    off = tuple(float(v) for v in config.base_link_offset)
+    solver = PoseSolver(track, wheelbase=config.wheelbase, base_link_offset=off)
+    # the second core takes the methods without covariances (nothing big to send back)
+    mine = [k for k, v in s_arrays.items() if v[1] is not None]
+    theirs = [k for k in s_arrays if k not in mine]
+    child = Background(_method_poses, solver, config, {k: s_arrays[k][:2] for k in theirs})
+    try:
+        poses = _method_poses(solver, config, {k: s_arrays[k][:2] for k in mine})
+        poses.update(child.result())
+    finally:
+        child.cancel()
+    out: dict[str, MethodTrajectory] = {}
+    for name, (s, sigma, speed) in s_arrays.items():
+        pos, quat, cov = poses[name]
+        out[name] = MethodTrajectory(
+            name,
+            result.stamps_ns,
+            s,
+            sigma,
+            pos,
+            quat,
+            cov,
+            _speed(s, result.stamps_ns) if speed is None else speed,
+        )
+    return {m: out[m] for m in METHODS if m in out}
+
+
+def _method_poses(
+    solver: PoseSolver,
+    config: PipelineConfig,
+    items: Mapping[str, tuple[FloatArray, FloatArray | None]],
+) -> dict[str, tuple[FloatArray, FloatArray, FloatArray | None]]:
+    """Per method (s, 1σ or None): positions, quaternions and (with σ) pose covariances."""
+    off = np.asarray(solver.offset, dtype=float)
+    # The model's sigmas as the live pipeline uses them (derived from survey_sigma if given).
+    ms = model_sigmas(
+        solver.track,
+        cross_track_sigma=config.cross_track_sigma,
+        orientation_sigma=config.orientation_sigma,
+    )
+    out: dict[str, tuple[FloatArray, FloatArray, FloatArray | None]] = {}
+    for name, (s, sigma) in items.items():
+        poses = solver.solve_batch(s, clamp=True)
+        cov = None
+        if sigma is not None:
+            cov = pose_covariance(
+                poses.tangents,
+                sigma**2,
+                cross_track_sigma=ms.cross_track,
+                orientation_sigma=ms.orientation,
+                rotation=poses.rotations,
+                offset_world=poses.rotations @ off if solver.has_offset else None,
+            )
+        out[name] = (poses.positions, poses.quaternions, cov)
+    return out
+
+
+def decimate(s: FloatArray, spacing: float) -> NDArray[np.intp]:
+    """Indices of samples at least ``spacing`` m of travel apart (first and last kept)."""
+    if len(s) == 0:
+        return np.zeros(0, dtype=np.intp)
+    travel = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(s)))])
+    bins = np.floor(travel / spacing).astype(np.int64)
+    keep = np.flatnonzero(np.concatenate([[True], bins[1:] != bins[:-1]]))
+    if keep[-1] != len(s) - 1:
+        keep = np.append(keep, len(s) - 1)
+    return keep
