@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from rail_localization import evaluation, params, replay
+from rail_localization import evaluation, offline, outputs, params, replay
 from rail_localization.nodes import simulate as sim_cli
 from rail_localization.simulation import SimulationConfig, simulate
 from rail_localization.track import TrackModel, load_track
@@ -69,8 +69,9 @@ def _accuracy(d: Path, quick: bool) -> dict[str, float]:
     bag, settings, track = _prepare(d, config, "default")
     res = replay.replay_bag(bag, track, settings)
     methods = replay.compute_methods(res, track, settings.pipeline)
-    assert res.truth is not None
-    ref = evaluation.Trajectory.from_arrays(*res.truth)
+    truth = replay.read_ground_truth(bag)
+    assert truth is not None
+    ref = evaluation.Trajectory.from_arrays(*truth.arrays())
     rms = {}
     for name in ("dead_reckoning", "smoothed", "rts", "filtered"):
         m = methods[name]
@@ -107,7 +108,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
         bag, settings, track = _prepare(d, config, "hour")
         read_rate, n_msgs = _read_rate(bag)
         t0 = time.perf_counter()
-        report = replay.process_bag(bag, d / "e2e", settings, track=track)
+        report = offline.process_bag(bag, d / "e2e", settings, track=track)
         total = time.perf_counter() - t0
         # the stages one after the other (the end-to-end run overlaps some of them)
         t0 = time.perf_counter()
@@ -119,7 +120,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
         methods = replay.compute_methods(res, track, settings.pipeline)
         t3 = time.perf_counter()
         if not quick:  # (quick: the end-to-end run above wrote the same outputs)
-            replay.write_outputs(d / "out" / "hour", res, methods, track, settings)
+            outputs.write_outputs(d / "out" / "hour", methods, settings, replay_report=res.report())
         t4 = time.perf_counter()
         rate = n_msgs / total
         out.update(

@@ -334,8 +334,9 @@ def _encoder_calls(
     window_ns: int = 0,
 ) -> tuple[_Calls, FloatArray, IntArray, int]:
     """Decode the encoder stream, apply the live node's message checks (vectorised), reorder
-    within ``window_ns`` (0: drop what goes back, as live) and drop exact duplicates; returns the calls, the float and exact ns
-    stamps of the fed messages (sorted) and the number of encoder messages."""
+    within ``window_ns`` (0: drop what goes back, as live) and drop exact duplicates; returns
+    the calls, the float and exact ns stamps of the fed messages (sorted) and the number of
+    encoder messages."""
     drop = feed.dropped
     repaired = Counter() if repaired is None else repaired
     warnings = [] if warnings is None else warnings

@@ -643,3 +643,88 @@ def test_method_errors_are_evaluation_trajectory_errors(data):
         want = evaluation.trajectory_errors(est, ref)
         for f in dataclasses.fields(want):
             np.testing.assert_array_equal(getattr(mine[name], f.name), getattr(want, f.name))
+
+
+def _odom_fields(m) -> tuple:
+    p, q = m.pose.pose.position, m.pose.pose.orientation
+    lin, ang = m.twist.twist.linear, m.twist.twist.angular
+    return (
+        m.header.stamp.sec,
+        m.header.stamp.nanosec,
+        m.header.frame_id,
+        m.child_frame_id,
+        p.x,
+        p.y,
+        p.z,
+        q.x,
+        q.y,
+        q.z,
+        q.w,
+        tuple(float(c) for c in m.pose.covariance),
+        lin.x,
+        lin.y,
+        lin.z,
+        ang.x,
+        ang.y,
+        ang.z,
+        tuple(float(c) for c in m.twist.covariance),
+    )
+
+
+def _path_fields(m) -> tuple:
+    poses = tuple(
+        (
+            ps.header.stamp.sec,
+            ps.header.stamp.nanosec,
+            ps.header.frame_id,
+            ps.pose.position.x,
+            ps.pose.position.y,
+            ps.pose.position.z,
+            ps.pose.orientation.x,
+            ps.pose.orientation.y,
+            ps.pose.orientation.z,
+            ps.pose.orientation.w,
+        )
+        for ps in m.poses
+    )
+    return (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id, poses)
+
+
+def test_output_bag_reads_the_same_with_rosbags_and_the_mcap_library(processed):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+
+    bag = processed["out"] / "run"
+    fields = {bag_io.ODOMETRY: _odom_fields, bag_io.PATH: _path_fields}
+    ours = []
+    with AnyReader([bag], default_typestore=bag_io.TYPESTORE) as reader:
+        for conn, t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            ours.append((conn.topic, t, fields[conn.msgtype](msg)))
+    theirs = []
+    with (bag / "run.mcap").open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count == len(ours)
+        for schema, channel, message, msg in reader.iter_decoded_messages(log_time_order=True):
+            assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
+            theirs.append((channel.topic, message.log_time, fields[schema.name](msg)))
+    assert len(ours) > 1000
+    key = lambda m: (m[1], m[0])  # noqa: E731  (same time: any topic order)
+    assert sorted(ours, key=key) == sorted(theirs, key=key)
+
+
+def test_output_stamps_are_the_encoder_stamps_exactly(processed, data):
+    """Issue 18.10: every output header stamp (and receive time) is an input encoder stamp."""
+    inputs_ns = {
+        bag_io.time_ns(m)
+        for topic, _, _, m in bag_io.read_bag(data["dir"] / "run")
+        if topic == "/joint_states"
+    }
+    out = _read(processed["out"] / "run")
+    for topic in METHOD_TOPICS:
+        stamps = [bag_io.time_ns(m) for _, m in out[topic]]
+        assert len(stamps) > 1000
+        assert set(stamps) <= inputs_ns, topic
+        assert [t for t, _ in out[topic]] == stamps
