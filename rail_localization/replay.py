@@ -275,6 +275,10 @@ def replay_bag(
     stamps_ns[hit] = out_ns[k[hit]]
     if not hit.all():
         warnings.append(f"{int(np.count_nonzero(~hit))} output stamps matched no input stamp")
+    if repaired["reordered"]:
+        warnings.append(f"{repaired['reordered']} encoder messages put back in stamp order")
+    if repaired["duplicate"]:
+        warnings.append(f"{repaired['duplicate']} exact duplicates dropped")
     for reason, n in sorted(feed.dropped.items()):
         warnings.append(f"{n} messages dropped: {reason}")
     rejected = dict(pipeline.diagnostics.fix_rejections)

@@ -124,9 +124,16 @@ def processed(data: dict[str, Path]) -> dict[str, object]:
     before = {name: _tree_digest(d / name) for name in inputs}
     bags = ["run", "run_sqlite", "missing_bag", "truncated", "noenc", "wrongtype"]
     out = _postprocess(
-        *bags, "--output", "out", "--calibration-bag", "cal", "--jobs", "2",
-        cwd=d, params=data["params"],
-    )  # fmt: skip
+        *bags,
+        "--output",
+        "out",
+        "--calibration-bag",
+        "cal",
+        "--jobs",
+        "2",
+        cwd=d,
+        params=data["params"],
+    )
     after = {name: _tree_digest(d / name) for name in inputs}
     return {"proc": out, "before": before, "after": after, "out": d / "out"}
 
@@ -266,10 +273,21 @@ def test_existing_output_kept_unless_overwrite(processed, data):
 
 def test_bad_parameters_are_one_line(data, tmp_path):
     proc = subprocess.run(
-        [str(EXE), str(data["dir"] / "run"), "--output", str(tmp_path), "--ros-args",
-         "--params-file", str(data["params"]), "-p", "wheel_radius:=-1.0"],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        [
+            str(EXE),
+            str(data["dir"] / "run"),
+            "--output",
+            str(tmp_path),
+            "--ros-args",
+            "--params-file",
+            str(data["params"]),
+            "-p",
+            "wheel_radius:=-1.0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "wheel_radius" in proc.stderr
     assert not any(tmp_path.iterdir())

@@ -126,17 +126,39 @@ def test_dot_from_inside_a_bag_directory_with_the_executable(short):
     d = short["dir"]
     res = _results(d)
     proc = subprocess.run(
-        [str(EXE), ".", "--output", "../../results", "--overwrite", "--ros-args",
-         "--params-file", str(short["params"])],
-        cwd=short["bag"], capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            str(EXE),
+            ".",
+            "--output",
+            "../../results",
+            "--overwrite",
+            "--ros-args",
+            "--params-file",
+            str(short["params"]),
+        ],
+        cwd=short["bag"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     assert _survived(res) and (res / "run" / "metadata.yaml").is_file()
     proc = subprocess.run(
-        [str(EXE), "..mcap", "--output", "../results", "--overwrite", "--ros-args",
-         "--params-file", str(short["params"])],
-        cwd=d / "bags", capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            str(EXE),
+            "..mcap",
+            "--output",
+            "../results",
+            "--overwrite",
+            "--ros-args",
+            "--params-file",
+            str(short["params"]),
+        ],
+        cwd=d / "bags",
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 1 and _survived(res)
     assert proc.stderr.count("\n") == 1 and "cannot name an output directory" in proc.stderr
 
@@ -171,13 +193,25 @@ def long(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 def _start(data: dict[str, Path], out: Path, *, pipe: bool = False) -> subprocess.Popen[bytes]:
-    cmd = [str(EXE), str(data["bag"]), "--output", str(out), "--overwrite", "--no-progress",
-           "--ros-args", "--params-file", str(data["params"])]  # fmt: skip
+    cmd = [
+        str(EXE),
+        str(data["bag"]),
+        "--output",
+        str(out),
+        "--overwrite",
+        "--no-progress",
+        "--ros-args",
+        "--params-file",
+        str(data["params"]),
+    ]
     if pipe:
         return subprocess.Popen(
-            " ".join(f"'{c}'" for c in cmd) + " | cat", shell=True,
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
-        )  # fmt: skip
+            " ".join(f"'{c}'" for c in cmd) + " | cat",
+            shell=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+        )
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
