@@ -254,3 +254,53 @@ def test_fuzzed_bag_contents_give_results_or_one_documented_line(line, data):
         assert "\n" not in str(exc) and str(exc)
         return
     assert report.summary is not None and "replay" in report.summary
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("radius_error", [0.2, -0.2, 0.1])
+def test_a_wrong_wheel_radius_is_measured_from_the_fixes(tmp_path, radius_error):
+    """Issue 12: fixes every ~300 m, wheel radius 10-20 % off: the smoothed result stays at
+    the model floor and the measured radius is reported."""
+    from rail_localization import evaluation
+
+    config = SimulationConfig(
+        seed=21,
+        line_length=1000.0,
+        forward_distance=900.0,
+        speed=3.0,
+        rate=20.0,
+        landmarks=4,
+        survey_spacing=20.0,
+        radius_error=radius_error,
+        slip_episodes=0,
+        stop_duration=2.0,
+    )
+    run = simulate(config)
+    track_path = sim_cli.write_track_file(run, tmp_path / "track.yaml")
+    s0 = sim_cli.initial_track_distance(run, track_path)
+    sim_cli.write_bag(run, tmp_path / "bag", encoder_input="joint_state")
+    settings = params.settings_from_values(
+        {
+            "track_file": str(track_path),
+            "wheel_radius": 0.1,
+            "encoder_input": "joint_state",
+            "left_wheel_joint": sim_cli.LEFT_JOINT,
+            "right_wheel_joint": sim_cli.RIGHT_JOINT,
+            "wheelbase": config.wheelbase,
+            "initial_track_distance": s0,
+        }
+    )
+    track = load_track(track_path)
+    res, est = replay.replay_checked(tmp_path / "bag", track, settings)
+    assert est is not None and est.scale == pytest.approx(1.0 + radius_error, abs=2e-3)
+    pct = round(abs(radius_error) * 100)
+    want = f"wheel radius looks {pct} % off: {0.1 * (1 + radius_error):.3f} m measured vs 0.100 m"
+    assert res.warnings[0].startswith(want), res.warnings
+    assert res.report()["encoder_scale_applied"] == pytest.approx(est.scale)
+    methods = replay.compute_methods(res, track, settings.pipeline)
+    truth = replay.read_ground_truth(tmp_path / "bag")
+    ref = evaluation.Trajectory.from_arrays(*truth.arrays())
+    errors = evaluation.method_errors(methods, ref)
+    floor = evaluation.model_floor_rms(truth.arrays(), track, settings.pipeline)
+    assert errors["smoothed"].stats()["position_rms_m"] <= floor + 0.01
+    assert errors["rts"].stats()["position_rms_m"] <= floor + 0.01
