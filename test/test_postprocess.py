@@ -150,6 +150,7 @@ def test_help_starts_no_ros():
     assert "exit 0" in out.stdout and "no rclpy" in out.stdout
 
 
+@pytest.mark.slow
 def test_bad_bags_fail_one_line_each_and_the_good_ones_finish(processed):
     proc = processed["proc"]
     assert proc.returncode == 1, proc.stderr
@@ -169,10 +170,12 @@ def test_bad_bags_fail_one_line_each_and_the_good_ones_finish(processed):
     assert not [p for p in processed["out"].iterdir() if p.name.startswith(".")]  # no temp left
 
 
+@pytest.mark.slow
 def test_inputs_are_byte_identical_afterwards(processed):
     assert processed["before"] == processed["after"]
 
 
+@pytest.mark.slow
 def test_smoothing_beats_dead_reckoning_tenfold_and_calibration_lies_between(processed):
     for name in ("run", "run_sqlite"):
         summary = json.loads((processed["out"] / name / "summary.json").read_text())
@@ -198,6 +201,7 @@ def _read(bag: Path) -> dict[str, list[tuple[int, object]]]:
     return out
 
 
+@pytest.mark.slow
 def test_output_bag_types_frames_and_stamps(processed, data):
     bag = processed["out"] / "run"
     types = bag_io.bag_topics(bag)
@@ -224,6 +228,7 @@ def test_output_bag_types_frames_and_stamps(processed, data):
     assert all(p.header.frame_id == "earth" for p in path.poses)
 
 
+@pytest.mark.slow
 def test_csv_matches_the_bag(processed):
     d = processed["out"] / "run"
     with (d / "trajectory.csv").open() as fh:
@@ -251,6 +256,7 @@ def test_csv_matches_the_bag(processed):
                 assert r["s_sigma"] == "nan"
 
 
+@pytest.mark.slow
 def test_existing_output_kept_unless_overwrite(processed, data):
     d = data["dir"]
     target = processed["out"] / "run"
@@ -271,6 +277,7 @@ def test_existing_output_kept_unless_overwrite(processed, data):
     assert (d / "run" / "metadata.yaml").is_file()
 
 
+@pytest.mark.slow
 def test_bad_parameters_are_one_line(data, tmp_path):
     proc = subprocess.run(
         [
@@ -381,6 +388,7 @@ def test_path_decimation_keeps_ends_and_spacing():
     assert 25 <= len(keep) <= 33
 
 
+@pytest.mark.slow
 def test_output_directory_is_the_rosbag2(processed):
     d = processed["out"] / "run_sqlite"  # an sqlite3 input gives an MCAP output
     names = sorted(p.name for p in d.iterdir())
@@ -447,6 +455,7 @@ def _reference_replay(bag: Path, track, settings):
     return pl, est, np.array(ns_out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,encoder_input", [("run", "joint_state"), ("run_ticks", "ticks")])
 def test_batch_replay_equals_the_per_message_pipeline(data, name, encoder_input):
     settings = dataclasses.replace(_settings(data), encoder_input=encoder_input)
@@ -708,6 +717,7 @@ def _path_fields(m) -> tuple:
     return (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id, poses)
 
 
+@pytest.mark.slow
 def test_output_bag_reads_the_same_with_rosbags_and_the_mcap_library(processed):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -733,6 +743,7 @@ def test_output_bag_reads_the_same_with_rosbags_and_the_mcap_library(processed):
     assert sorted(ours, key=key) == sorted(theirs, key=key)
 
 
+@pytest.mark.slow
 def test_output_stamps_are_the_encoder_stamps_exactly(processed, data):
     """Issue 18.10: every output header stamp (and receive time) is an input encoder stamp."""
     inputs_ns = {
