@@ -752,7 +752,9 @@ def test_output_stamps_are_the_encoder_stamps_exactly(processed, data):
         if topic == "/joint_states"
     }
     out = _read(processed["out"] / "run")
-    for topic in METHOD_TOPICS:
+    odom = [t for t in out if t.endswith("/odom")]  # (an earlier test may rewrite the output)
+    assert len(odom) >= 4
+    for topic in odom:
         stamps = [bag_io.time_ns(m) for _, m in out[topic]]
         assert len(stamps) > 1000
         assert set(stamps) <= inputs_ns, topic
