@@ -273,3 +273,46 @@ def test_kill_9_leaves_no_child_and_the_rerun_removes_its_temporary(long):
     assert not any(p.exists() for p in leftovers)
     assert not list(out.glob(".long.*"))
     assert (out / "long" / "long.mcap").is_file()
+
+
+@pytest.mark.slow
+def test_sigterm_with_parallel_workers_cleans_up(long):
+    out = long["dir"] / "out_jobs"
+    second = long["dir"] / "bags" / "long2"
+    if not second.exists():
+        shutil.copytree(long["bag"], second)
+        for f in second.glob("long.*"):
+            f.rename(second / f"long2{f.suffix}")
+        meta = second / "metadata.yaml"
+        meta.write_text(meta.read_text().replace("long.mcap", "long2.mcap"))
+    cmd = [
+        str(EXE),
+        str(long["bag"]),
+        str(second),
+        "--output",
+        str(out),
+        "--jobs",
+        "2",
+        "--overwrite",
+        "--no-progress",
+        "--ros-args",
+        "--params-file",
+        str(long["params"]),
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    end = time.monotonic() + 120  # both bag workers started
+    kids: list[psutil.Process] = []
+    while time.monotonic() < end:
+        kids = [
+            k for k in psutil.Process(proc.pid).children() if "spawn_main" in " ".join(k.cmdline())
+        ]
+        if len(kids) >= 2:
+            break
+        time.sleep(0.05)
+    time.sleep(5.0)  # inside their bags
+    kids = psutil.Process(proc.pid).children(recursive=True)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err.decode()
+    assert _all_gone(kids, timeout=30)
+    assert not list(out.glob(".long*")) if out.exists() else True

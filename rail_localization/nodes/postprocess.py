@@ -126,6 +126,14 @@ def _worker(
     return True, "", report
 
 
+def _init_worker(pids: Any) -> None:
+    """A bag worker: dies with the parent (also after kill -9); its pid goes to ``pids``."""
+    from rail_localization.background import die_with_parent
+
+    die_with_parent()
+    pids.put(os.getpid())
+
+
 def _describe(report: Any) -> str:
     text = (
         f"{report.bag}: {report.increments} poses, {report.fixes_accepted} fixes used "
@@ -196,22 +204,15 @@ def run(argv: Sequence[str]) -> int:
             )
             _report(results[-1])
     else:
-        from rail_localization.background import die_with_parent
-
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(
-            max_workers=jobs, mp_context=ctx, initializer=die_with_parent
-        ) as pool:
+        pids = ctx.SimpleQueue()
+        pool = ProcessPoolExecutor(
+            max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(pids,)
+        )
+        try:
             futures = [
                 pool.submit(
-                    _worker,
-                    bag,
-                    args.output,
-                    settings,
-                    scale,
-                    args.overwrite,
-                    progress,
-                    pos,
+                    _worker, bag, args.output, settings, scale, args.overwrite, progress, pos
                 )
                 for pos, (_, bag) in enumerate(todo)
             ]
@@ -221,6 +222,13 @@ def run(argv: Sequence[str]) -> int:
                 except Exception as exc:  # a worker that died (killed, out of memory)
                     results.append((False, f"worker failed: {_line(exc)}", None))
                 _report(results[-1])
+        except KeyboardInterrupt:  # SIGINT or SIGTERM: the workers clean up as on Ctrl-C
+            while not pids.empty():
+                with contextlib.suppress(OSError):
+                    os.kill(pids.get(), signal.SIGINT)
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
     failed += sum(1 for ok, _, _ in results if not ok)
     return 1 if failed else 0
 
