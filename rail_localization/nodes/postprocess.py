@@ -13,6 +13,7 @@ import multiprocessing
 import os
 import signal
 import sys
+import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, NoReturn
@@ -126,12 +127,11 @@ def _worker(
     return True, "", report
 
 
-def _init_worker(pids: Any) -> None:
-    """A bag worker: dies with the parent (also after kill -9); its pid goes to ``pids``."""
+def _init_worker() -> None:
+    """A bag worker: dies with the parent (also after kill -9)."""
     from rail_localization.background import die_with_parent
 
     die_with_parent()
-    pids.put(os.getpid())
 
 
 def _describe(report: Any) -> str:
@@ -205,10 +205,7 @@ def run(argv: Sequence[str]) -> int:
             _report(results[-1])
     else:
         ctx = multiprocessing.get_context("spawn")
-        pids = ctx.SimpleQueue()
-        pool = ProcessPoolExecutor(
-            max_workers=jobs, mp_context=ctx, initializer=_init_worker, initargs=(pids,)
-        )
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker)
         try:
             futures = [
                 pool.submit(
@@ -223,10 +220,18 @@ def run(argv: Sequence[str]) -> int:
                     results.append((False, f"worker failed: {_line(exc)}", None))
                 _report(results[-1])
         except KeyboardInterrupt:  # SIGINT or SIGTERM: the workers clean up as on Ctrl-C
-            while not pids.empty():
+            workers = multiprocessing.active_children()
+            for w in workers:
                 with contextlib.suppress(OSError):
-                    os.kill(pids.get(), signal.SIGINT)
-            pool.shutdown(wait=True, cancel_futures=True)
+                    os.kill(w.pid or 0, signal.SIGINT)
+            deadline = time.monotonic() + 10.0
+            for w in workers:
+                w.join(max(0.0, deadline - time.monotonic()))
+            for w in workers:  # stuck: killed (a rerun removes its temporary output)
+                if w.is_alive():
+                    w.kill()
+                    w.join(1.0)
+            pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown(wait=True)
     failed += sum(1 for ok, _, _ in results if not ok)
