@@ -169,7 +169,7 @@ def test_rejected_fixes_are_counted_with_their_reason(line, tmp_path):
     res = _replay(line, _variant(line, "far", far_landmarks))
     rep = res.report()
     assert sum(rep["fixes_rejected"].values()) >= 1
-    assert any("fixes rejected" in w and "no landmark near" in w for w in res.warnings)
+    assert any("fixes rejected" in w and "no_landmark_near" in w for w in res.warnings)
 
 
 def test_estimate_encoder_scale_on_a_recording():
