@@ -50,7 +50,7 @@ def test_plan_view_of_a_simulated_run(tmp_path: Path, run: SimulatedRun, track: 
     err = np.linalg.norm(est - truth, axis=1)
     fixes = [
         FixRecord(
-            stamp=0.0,
+            stamp_ns=0,
             index=0,
             s_obs=float(s),
             variance=1e-4,
