@@ -178,7 +178,7 @@ def test_estimate_encoder_scale_on_a_recording():
     inc = np.full(3000, 0.1)  # 300 m measured
     travel = np.concatenate([[0.0], np.cumsum(inc)])
     fixes = [
-        FixRecord(float(i), i, 10.0 + 1.1 * travel[i], 1e-4, "landmark", False)
+        FixRecord(i, i, 10.0 + 1.1 * travel[i], 1e-4, "landmark", False)
         for i in range(0, 3001, 300)
     ]
     fixes[3] = dataclasses.replace(fixes[3], s_obs=fixes[3].s_obs + 40.0)  # an outlier
