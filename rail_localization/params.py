@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 import os
 import sys
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Collection, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +56,7 @@ class ParamSpec:
     choices: tuple[str, ...] = ()
     length: int | None = None
     required: bool = False
+    allow_empty: bool = False  # "" (str) or [] (array) means "not set"
 
     @property
     def has_default(self) -> bool:
@@ -68,7 +69,7 @@ class ParamSpec:
             bool: "a bool",
             int: "an integer",
             float: "a finite double",
-            str: "a non-empty string",
+            str: "a string ('' = not set)" if self.allow_empty else "a non-empty string",
             tuple: f"an array of {self.length} finite doubles",
         }[self.type]
         if self.choices:
@@ -292,6 +293,73 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         0,
         1000,
     ),
+    # ---- design alignments, map frame, networks (docs/pending/node2.md)
+    *(
+        ParamSpec(
+            "alignment",
+            str,
+            "",
+            "",
+            "design alignment (name or id) in a .xml/.ifc track file; '' = the file's only one",
+            allow_empty=True,
+        ),
+        ParamSpec(
+            "crs",
+            str,
+            "",
+            "",
+            "CRS of a design alignment that names none (e.g. EPSG:2056+5728); '' = the file's",
+            allow_empty=True,
+        ),
+        _f(
+            "geoid_undulation",
+            NO_DEFAULT,
+            "m",
+            "constant geoid undulation N of a design (ellipsoidal = orthometric + N); "
+            "leave out = the CRS's geoid grid",
+            -200.0,
+            200.0,
+        ),
+        _f(
+            "rail_head_distance",
+            1.5,
+            "m",
+            "rail-head centre-line distance of a design that gives none (passed to the design "
+            "loader when set, or when the track file is a .xml/.ifc design)",
+            0.5,
+            3.0,
+        ),
+        ParamSpec(
+            "cant_pivot",
+            str,
+            "",
+            "",
+            "cant pivot of a design: low_rail or centreline; '' = the file's (else low_rail)",
+            choices=("low_rail", "centreline"),
+            allow_empty=True,
+        ),
+        ParamSpec(
+            "map_datum",
+            tuple,
+            NO_DEFAULT,
+            "deg, deg, m",
+            "[lat, lon, ellipsoidal h] (WGS84) of the local ENU map frame; leave out (or []) "
+            "= no map-frame outputs",
+            -1.0e5,
+            1.0e5,
+            length=3,
+            allow_empty=True,
+        ),
+        ParamSpec("map_frame_id", str, "map", "", "frame id of the local ENU map frame"),
+        ParamSpec(
+            "initial_track",
+            str,
+            "",
+            "",
+            "track id to start on in a track network (with initial_track_distance); '' = unset",
+            allow_empty=True,
+        ),
+    ),
     ParamSpec(
         "fuse",
         bool,
@@ -353,6 +421,12 @@ class NodeSettings:
     frame_id: str
     child_frame_id: str
     diagnostics_period: float
+    # ---- design alignments, map frame, networks (see `load_track_for`)
+    track_options: Mapping[str, Any] = field(default_factory=dict)
+    rail_head_distance: float = 1.5
+    map_datum: tuple[float, float, float] | None = None
+    map_frame_id: str = "map"
+    initial_track: str | None = None
 
 
 def _fail(spec: ParamSpec, value: Any, why: str | None = None) -> ParameterError:
@@ -385,6 +459,8 @@ def validate_value(spec: ParamSpec, value: Any) -> Any:
             raise _fail(spec, value)
         return value
     if spec.type is str:
+        if spec.allow_empty and value == "":
+            return value
         if not isinstance(value, str) or not value.strip():
             raise _fail(spec, value)
         if spec.choices and value not in spec.choices:
@@ -394,6 +470,8 @@ def validate_value(spec: ParamSpec, value: Any) -> Any:
         if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
             raise _fail(spec, value)
         items = list(value)
+        if spec.allow_empty and not items:
+            return None
         if len(items) != spec.length or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) for v in items
         ):
@@ -467,13 +545,22 @@ def resolve_track_file(value: str, base_dirs: Sequence[Path] = ()) -> Path:
     raise ParameterError(f"parameter track_file = {value!r}: no such file (looked in {looked})")
 
 
+# Parameters passed to `load_track` (design alignments) when set; see `load_track_for`.
+TRACK_OPTIONS = ("alignment", "crs", "geoid_undulation", "rail_head_distance", "cant_pivot")
+
+
 def settings_from_values(
-    values: Mapping[str, Any], *, base_dirs: Sequence[Path] = ()
+    values: Mapping[str, Any],
+    *,
+    base_dirs: Sequence[Path] = (),
+    explicit: Collection[str] | None = None,
 ) -> NodeSettings:
     """Validate plain parameter values (name -> value; missing or None = not set).
 
     Unknown names raise ParameterError; the track file is resolved (not loaded), a relative
-    one against ``base_dirs`` first (see `track_file_candidates`).
+    one against ``base_dirs`` first (see `track_file_candidates`). ``explicit``: the names
+    the user set (default: those of ``values`` that are not None); only those of
+    `TRACK_OPTIONS` go into ``track_options``.
     """
     from rail_localization.pipeline import PipelineConfig
 
@@ -487,6 +574,21 @@ def settings_from_values(
         right_wheel_radius=v["right_wheel_radius"] or None,
         base_link_offset=v["base_link_offset"],
     )
+    if explicit is None:
+        explicit = {k for k, val in values.items() if val is not None}
+    options = {
+        name: v[name]
+        for name in TRACK_OPTIONS
+        if name in explicit and v[name] is not None and v[name] != ""
+    }
+    datum = None
+    if v["map_datum"] is not None:
+        from rail_localization.mapframe import MapDatumError, parse_datum
+
+        try:
+            datum = parse_datum(v["map_datum"], source="parameter map_datum")
+        except MapDatumError as exc:
+            raise ParameterError(str(exc)) from None
     return NodeSettings(
         track_path=track_path,
         pipeline=config,
@@ -497,7 +599,70 @@ def settings_from_values(
         frame_id=v["frame_id"],
         child_frame_id=v["child_frame_id"],
         diagnostics_period=v["diagnostics_period"],
+        track_options=options,
+        rail_head_distance=v["rail_head_distance"],
+        map_datum=datum,
+        map_frame_id=v["map_frame_id"],
+        initial_track=v["initial_track"] or None,
     )
+
+
+def load_track_for(settings: NodeSettings) -> Any:
+    """The track of ``settings``: a `TrackModel`, or a `network.TrackNetwork` when
+    ``track_path`` is a network file (`network.is_network_file`). Design options
+    (`TRACK_OPTIONS`) go to `load_track` when the user set them; ``rail_head_distance``
+    also (its default) when the file is a ``.xml``/``.ifc`` design. A surveyed-rails YAML
+    refuses options (one-line TrackFileError); so does a network here (ParameterError).
+    Raises ParameterError when ``initial_track`` does not fit the track (`check_start`)."""
+    from rail_localization.network import is_network_file, load_network
+
+    path = settings.track_path
+    options = dict(settings.track_options)
+    if is_network_file(path):
+        if options:
+            raise ParameterError(
+                f"parameter {sorted(options)[0]}: applies to a design alignment, but track_file "
+                f"{path} is a track network"
+            )
+        track: Any = load_network(path)
+    else:
+        from rail_localization.design import is_design_file
+        from rail_localization.track import load_track
+
+        if is_design_file(path):
+            options.setdefault("rail_head_distance", settings.rail_head_distance)
+        track = load_track(path, **options)
+    check_start(settings, track)
+    return track
+
+
+def check_start(settings: NodeSettings, track: Any) -> None:
+    """Raise ParameterError when ``initial_track`` / ``initial_track_distance`` do not fit
+    ``track`` (a TrackModel: no ``initial_track``; a network: a known id, and s within it)."""
+    s, tid = settings.initial_track_distance, settings.initial_track
+    if not hasattr(track, "tracks"):  # a single track
+        if tid is not None:
+            raise ParameterError(
+                f"parameter initial_track = {tid!r}: only a track network has track ids "
+                f"({settings.track_path} is a single track)"
+            )
+        check_initial_track_distance(s, track.length)
+        return
+    if tid is None:
+        if s is not None:
+            raise ParameterError(
+                f"parameter initial_track_distance = {s!r}: on a track network it needs "
+                "initial_track (the id of the track s is on)"
+            )
+        return
+    ids = [t.id for t in track.tracks]
+    if tid not in ids:
+        few = ", ".join(ids[:8]) + (f", … ({len(ids)} tracks)" if len(ids) > 8 else "")
+        raise ParameterError(
+            f"parameter initial_track = {tid!r}: no such track in {settings.track_path} "
+            f"(expected one of {few})"
+        )
+    check_initial_track_distance(s, track.tracks[ids.index(tid)].length)
 
 
 def check_initial_track_distance(s: float | None, length: float) -> None:
@@ -796,4 +961,5 @@ def declare_parameters(node: Any, argv: Sequence[str] | None = None) -> NodeSett
         values[spec.name] = _declare_one(node, spec, given[spec.name])
         if spec.type is tuple and values[spec.name] is not None:
             values[spec.name] = list(values[spec.name])
-    return settings_from_values(values, base_dirs=base_dirs)
+    explicit = {name for name, raw in given.items() if raw is not None}
+    return settings_from_values(values, base_dirs=base_dirs, explicit=explicit)

@@ -26,6 +26,7 @@ if Path(sys.argv[0]).name == "localizer":
         signal.signal(_sig, _quiet_exit)
 
 import argparse
+import contextlib
 import dataclasses
 import math
 import sys
@@ -46,19 +47,19 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState, NavSatFix
-from std_msgs.msg import Float64, Int32
+from std_msgs.msg import Float64, Int32, String
 
 from rail_localization import inputs, reasons, stamps
 from rail_localization import ros_conversions as rc
 from rail_localization.geodesy import ecef_to_lla
+from rail_localization.mapframe import MapFrame, datum_hint
 from rail_localization.params import (
     SPECS,
-    check_initial_track_distance,
     declare_parameters,
+    load_track_for,
     validate_value,
 )
 from rail_localization.pipeline import Pipeline
-from rail_localization.track import load_track
 
 USAGE = """\
 localizer: live rail localization on a georeferenced track model (ROS 2 node `localizer`).
@@ -71,7 +72,9 @@ publishes odom, pose, track_distance and /diagnostics. Parameters (see README): 
 right_wheel_joint, wheelbase, initial_track_distance, frame_id, child_frame_id, base_link_offset,
 max_speed, slip_threshold, scale_sigma, scale_random_walk, random_walk, landmark_sigma,
 gnss_sigma, gate_probability, landmark_match_radius, cross_track_sigma, orientation_sigma, fuse,
-diagnostics_period.
+diagnostics_period; design alignments: alignment, crs, geoid_undulation, rail_head_distance,
+cant_pivot; map frame: map_datum, map_frame_id (map/odom, rails); networks: initial_track
+(a network track_file publishes track_id).
 """
 
 NODE_NAME = "localizer"
@@ -87,6 +90,7 @@ MAX_NAME_CHARS = 64  # of one joint name, in diagnostics and log lines
 FIX_HOLD = 0.5  # s, longest a fix waits for the encoders to reach its stamp
 MAX_HELD = 32  # fixes held at most
 SPIN_TIMEOUT = 0.1  # s, executor wake-up: Ctrl-C / SIGTERM are seen within this
+TRACK_ID_PERIOD = 1.0  # s, track_id is also published on every change (network mode)
 
 
 def body_rate(
@@ -151,9 +155,14 @@ class LocalizerNode(Node):
         super().__init__(node_name, **kwargs)
         self.settings = declare_parameters(self, argv)
         s = self.settings
-        self.track = load_track(s.track_path)
-        check_initial_track_distance(s.initial_track_distance, self.track.length)
+        self.track = load_track_for(s)  # a TrackModel, or a TrackNetwork
         self.config = s.pipeline
+        self.map: Any = None  # ros_map.MapPublishers when map_datum is set
+        self.network: Any = None  # network.TrackNetwork in network mode
+        self._scale_warning: str | None = None  # last logged Pipeline.scale_warning()
+        if hasattr(self.track, "tracks"):
+            self._start_network()
+            return
         self.pipeline = Pipeline(self.track, self.config)
         self.dropped: Counter[str] = Counter()
         self.counts: Counter[str] = Counter()
@@ -202,10 +211,11 @@ class LocalizerNode(Node):
             PoseWithCovarianceStamped, "initialpose", self._on_initial_pose, 10
         )
 
-        self._diag_timer = self.create_timer(s.diagnostics_period, self.publish_diagnostics)
+        self._diag_timer = self.create_timer(s.diagnostics_period, self._diag_callback())
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._log_startup()
+        self._start_map()
         if s.initial_track_distance is not None:
             self.pipeline.initialise(s=s.initial_track_distance)
             self.get_logger().info(
@@ -222,6 +232,8 @@ class LocalizerNode(Node):
     def startup_lines(self) -> list[str]:
         """What the start-up log says: track file, CRS, length, first point, landmarks,
         encoder mode and topics (one item per line)."""
+        if self.network is not None:
+            return self._network_lines()
         s, track = self.settings, self.track
         lat, lon, h = (float(v) for v in ecef_to_lla(track.position(0.0)))
         crs = getattr(track, "crs", None) or "not reported by the track model"
@@ -232,6 +244,7 @@ class LocalizerNode(Node):
             f"{len(track.landmarks)} landmarks",
         ]
         lines += [f"track warning: {w}" for w in getattr(track, "warnings", ()) or ()]
+        lines += self._station_lines()
         if s.encoder_input == "joint_state":
             sub = self._encoder_subs["joint_states"]
             lines.append(
@@ -292,11 +305,15 @@ class LocalizerNode(Node):
         if out is None and (rej := p.take_rejection()) is not None:  # e.g. a stamp outlier
             self._reject(*rej)
         if p.diagnostics.events:  # e.g. a re-baselined stamp stream
+            warning = p.scale_warning()
             for event in p.take_events():
                 self.get_logger().warning(event)
+                if event == warning:
+                    self._scale_warning = warning  # logged: not again by _check_scale
         return out
 
     def _outcome(self, kind: str, outcome: Any) -> None:
+        self._check_scale()
         if outcome is None:
             return
         accepted = getattr(outcome, "accepted", None)
@@ -392,6 +409,8 @@ class LocalizerNode(Node):
                 out=self._odom_msg,
             )
         )
+        if self.map is not None:
+            self.map.publish_odom(self._odom_msg)
         # Building a message costs tens of µs at 1 kHz: the derived topics only when heard.
         if self.pub_pose.get_subscription_count():
             self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id))
@@ -537,6 +556,7 @@ class LocalizerNode(Node):
         values.update(self.counts)
         values["dropped_messages"] = sum(self.dropped.values())
         values.update({f"dropped.{k}": v for k, v in sorted(self.dropped.items())})
+        values.update(self._feature_values())
         return values
 
     def encoder_alarm(self, now: float | None = None) -> tuple[str, str] | None:
@@ -618,6 +638,270 @@ class LocalizerNode(Node):
             )
         )
 
+    # ------------------------------------------------------------ stationing, map frame,
+    # scale warning (single track); network mode. See docs/pending/node2.md.
+
+    def _diag_callback(self) -> Any:
+        """The /diagnostics timer callback of this node's mode."""
+        if self.network is not None:
+            return self.publish_network_diagnostics
+        return self.publish_diagnostics
+
+    def _station_lines(self) -> list[str]:
+        """Start-up line with the design station range (tracks with stationing only)."""
+        track = self.track
+        if not getattr(track, "has_stationing", False):
+            return []
+        first, last = (float(v) for v in track.station(np.array([0.0, track.length])))
+        n_eq = len(getattr(track.stationing, "equations", ()) or ())
+        return [
+            f"stationing: station {first:.3f} m at s = 0 m to {last:.3f} m at s = "
+            f"{track.length:.3f} m ({n_eq} station equation{'s' if n_eq != 1 else ''})"
+        ]
+
+    def _feature_values(self) -> dict[str, Any]:
+        """/diagnostics keys of the single-track features: ``station`` (m, design station of
+        the last published pose; tracks with stationing only) and ``scale_warning``."""
+        out: dict[str, Any] = {}
+        if getattr(self.track, "has_stationing", False):
+            station: Any = "none"
+            if self._prev is not None:
+                # TrackRangeError (a ValueError): s outside the stationed range
+                with contextlib.suppress(ValueError):
+                    station = float(self.track.station(self._prev.s))
+            out["station"] = station
+        out["scale_warning"] = self._scale_warning or "none"
+        return out
+
+    def _check_scale(self) -> None:
+        """Log `Pipeline.scale_warning()` when its text changes (and when it clears)."""
+        warning = self.pipeline.scale_warning()
+        if warning == self._scale_warning:
+            return
+        if warning is not None:
+            self.get_logger().warning(warning)
+        else:
+            self.get_logger().info("encoder scale back within 1 % of the configured wheel radius")
+        self._scale_warning = warning
+
+    def _map_tracks(self) -> Any:
+        """The rails to draw: the TrackModel, or (id, left, right) per network track (a 2-D
+        track's centreline, at ellipsoidal height 0, as its only rail)."""
+        if self.network is None:
+            return self.track
+        net = self.network
+        items: list[tuple[str, Any, Any]] = []
+        for k, t in enumerate(net.tracks):
+            if t.model is not None:
+                items.append((t.id, t.model.left, t.model.right))
+            else:
+                items.append((t.id, net.ecef(k, t.s), None))
+        return items
+
+    def _datum_hint(self) -> str:
+        if self.network is None:
+            return datum_hint(self.track)
+        lat, lon, h = (float(v) for v in ecef_to_lla(self.network.ecef(0, 0.0)[0]))
+        return f"map_datum not set; e.g. map_datum: [{lat:.7f}, {lon:.7f}, {h:.3f}]"
+
+    def _start_map(self) -> None:
+        """With ``map_datum``: the map-frame publishers (``map/odom``, latched ``rails``,
+        ``/tf_static`` where tf2_msgs is importable). Without: one line suggesting a datum."""
+        s, log = self.settings, self.get_logger()
+        if s.map_datum is None:
+            log.info(self._datum_hint())
+            return
+        from rail_localization.ros_map import MapPublishers
+
+        landmarks = self.network.landmarks if self.network is not None else None
+        self.map = MapPublishers(
+            self,
+            MapFrame(s.map_datum),
+            tracks=self._map_tracks(),
+            landmarks=landmarks,
+            map_frame_id=s.map_frame_id,
+            earth_frame_id=s.frame_id,
+        )
+        self.map.publish_static()
+        lat, lon, h = s.map_datum
+        log.info(
+            f"map frame {s.map_frame_id!r}: ENU at lat {lat:.7f} deg, lon {lon:.7f} deg, "
+            f"h {h:.3f} m; publishing {self.map.odom_pub.topic_name}"
+            + (" (not on a network)" if self.network is not None else "")
+            + f" and latched {self.map.rails_pub.topic_name} ({len(self.map.polylines)} rails, "
+            f"{len(self.map.landmarks)} landmarks)"
+        )
+        if self.map.tf_available:
+            log.info(f"publishing /tf_static {s.frame_id} -> {s.map_frame_id}")
+        else:
+            log.info(
+                f"tf2_msgs is not importable (PyPI set-up): /tf_static {s.frame_id} -> "
+                f"{s.map_frame_id} is not published; map/odom and rails are in "
+                f"{s.map_frame_id} already"
+            )
+
+    # ---- network mode: which track from GNSS fixes (NetworkFilter); no encoder pose
+
+    def _start_network(self) -> None:
+        """Network mode: ``fix`` → `network.NetworkFilter` → ``track_id``; /diagnostics."""
+        from rail_localization.network import NetworkFilter
+
+        s, log = self.settings, self.get_logger()
+        self.network = self.track
+        self.dropped = Counter()
+        self.counts = Counter()
+        self._last_log = {}
+        self._period_rejected = 0
+        self._net_est: Any = None  # network.FilterEstimate of the last fix
+        self._track_sent: str | None = None
+        self.pub_track = self.create_publisher(String, "track_id", 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(NavSatFix, "fix", self._on_network_fix, 10)
+        for line in self.startup_lines():
+            log.info(line)
+        t0 = time.monotonic()
+        self.network_filter = NetworkFilter(self.network)
+        lat_ = self.network_filter.lattice
+        log.info(
+            f"track filter: {lat_.n_states} states ({lat_.n_cells} cells x 2 directions), "
+            f"built in {time.monotonic() - t0:.2f} s"
+        )
+        if s.initial_track is not None:
+            self._network_prior(s.initial_track, s.initial_track_distance)
+            where = (
+                "anywhere on it"
+                if s.initial_track_distance is None
+                else f"at s = {s.initial_track_distance:.3f} m"
+            )
+            log.info(f"starting on track {s.initial_track} {where}")
+        else:
+            log.info("waiting for fix (no initial_track: every track equally likely)")
+        self._diag_timer = self.create_timer(s.diagnostics_period, self._diag_callback())
+        self._track_timer = self.create_timer(TRACK_ID_PERIOD, self._publish_track_id)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._start_map()
+
+    def _network_lines(self) -> list[str]:
+        net = self.network
+        length = sum(t.length for t in net.tracks)
+        kind = (
+            "3-D rails" if net.is_3d else "2-D centrelines (GeoJSON: fixes compared horizontally)"
+        )
+        return [
+            f"track file {self.settings.track_path}",
+            f"track network: {len(net.tracks)} tracks, {len(net.connections)} connections, "
+            f"{length / 1000.0:.3f} km of track, {kind}; {len(net.landmarks)} landmarks",
+            "network mode: the track from GNSS fixes on fix (sensor_msgs/msg/NavSatFix) -> "
+            "track_id (std_msgs/msg/String); encoders and landmarks are not used and odom, "
+            "pose, track_distance are not published on a network (not built yet)",
+        ]
+
+    def _network_prior(self, track_id: str, s: float | None) -> None:
+        """Start the filter on ``track_id`` (near ``s`` m when given, both directions): 99 %
+        of the probability there, 1 % spread over the network so a wrong start recovers."""
+        f, net = self.network_filter, self.network
+        lat_ = f.lattice
+        k = net.index(track_id)
+        lo, hi = int(lat_.track_first[k]), int(lat_.track_first[k + 1])
+        if s is None:
+            cells = np.arange(lo, hi)
+        else:
+            cells = np.array([lo + int(np.argmin(np.abs(lat_.cell_s[lo:hi] - s)))])
+        prior = np.full(lat_.n_states, 0.01 / lat_.n_states)
+        share = 0.99 / (2 * len(cells))
+        prior[2 * cells] += share
+        prior[2 * cells + 1] += share
+        f.alpha = prior / prior.sum()
+
+    def _on_network_fix(self, msg: Any) -> None:
+        self.counts["fix_messages"] += 1
+        cov9 = np.asarray(msg.position_covariance, dtype=float)
+        status = int(msg.status.status)
+        reason = inputs.first(
+            inputs.navsat_reasons(
+                status,
+                msg.latitude,
+                msg.longitude,
+                msg.altitude,
+                msg.position_covariance_type,
+                cov9,
+            )
+        )
+        if reason is not None and reason != inputs.NAVSAT_NO_FIX:
+            self._reject(
+                reason,
+                f"NavSatFix status {status}, {msg.latitude}, {msg.longitude}, {msg.altitude}",
+            )
+            return
+        sigma_h = self.config.gnss_sigma
+        if msg.position_covariance_type != NavSatFix.COVARIANCE_TYPE_UNKNOWN:
+            var = max(float(cov9[0]), float(cov9[4]))
+            if math.isfinite(var) and var > 0.0:
+                sigma_h = math.sqrt(var)
+        stamp = self._stamp(msg.header.stamp)
+        try:  # a NO_FIX still advances the motion model (status < 0: no position)
+            est = self.network_filter.update(
+                stamp, msg.latitude, msg.longitude, sigma_h, status if reason is None else -1
+            )
+        except ValueError as exc:  # e.g. a stamp not after the last one
+            self._reject("fix_rejected", str(exc))
+            return
+        self.counts["fix_used" if reason is None else "fix_without_position"] += 1
+        self._net_est = est
+        if est.track != self._track_sent:
+            if self._track_sent is not None:
+                self.counts["track_changes"] += 1
+            self.get_logger().info(
+                f"on track {est.track} (probability {est.probability:.3f}, "
+                f"{est.hypotheses} hypotheses)"
+            )
+            self._publish_track_id()
+
+    def _publish_track_id(self) -> None:
+        """Publish the current best track on ``track_id`` (on change and at 1 Hz)."""
+        if self._net_est is None:
+            return
+        self.pub_track.publish(String(data=self._net_est.track))
+        self._track_sent = self._net_est.track
+
+    def network_diagnostics_values(self) -> dict[str, Any]:
+        """/diagnostics of network mode: ``track``, ``hypotheses``, ``track_probability``,
+        ``track_distance`` (m), the fix counters and drops."""
+        est = self._net_est
+        values: dict[str, Any] = {
+            "initialised": est is not None,
+            "track": est.track if est is not None else "none",
+            "hypotheses": est.hypotheses if est is not None else 0,
+            "track_probability": float(est.probability) if est is not None else 0.0,
+            "track_distance": float(est.s) if est is not None else "none",
+        }
+        values.update(self.counts)
+        values["dropped_messages"] = sum(self.dropped.values())
+        values.update({f"dropped.{k}": v for k, v in sorted(self.dropped.items())})
+        return values
+
+    def publish_network_diagnostics(self) -> None:
+        """Publish one DiagnosticArray on /diagnostics (network mode)."""
+        values = self.network_diagnostics_values()
+        rejected = sum(self.dropped.values())
+        d_rej, self._period_rejected = rejected - self._period_rejected, rejected
+        est = self._net_est
+        level, message = "OK", f"on track {est.track}" if est is not None else ""
+        if est is None:
+            level, message = "WARN", "waiting for a fix (network mode)"
+        elif d_rej > 0:
+            level, message = "WARN", f"{message}; {d_rej} messages dropped in the last period"
+        self.pub_diag.publish(
+            rc.diagnostics_msg(
+                stamp=self.get_clock().now().nanoseconds * 1e-9,
+                name=DIAGNOSTIC_NAME,
+                level=level,
+                message=message,
+                values=values,
+                hardware_id=self.get_name(),
+            )
+        )
+
     def _on_set_parameters(self, params: list[Any]) -> Any:
         for p in params:
             if p.name == "diagnostics_period":
@@ -627,7 +911,7 @@ class LocalizerNode(Node):
                     return SetParametersResult(successful=False, reason=str(exc))
                 self._diag_timer.cancel()
                 self.destroy_timer(self._diag_timer)
-                self._diag_timer = self.create_timer(period, self.publish_diagnostics)
+                self._diag_timer = self.create_timer(period, self._diag_callback())
         return SetParametersResult(successful=True)
 
 
