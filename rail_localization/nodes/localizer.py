@@ -307,9 +307,11 @@ class LocalizerNode(Node):
         if p.diagnostics.events:  # e.g. a re-baselined stamp stream
             warning = p.scale_warning()
             for event in p.take_events():
+                if event == warning:  # the scale warning: once per change (`_check_scale`)
+                    if event == self._scale_warning:
+                        continue
+                    self._scale_warning = warning
                 self.get_logger().warning(event)
-                if event == warning:
-                    self._scale_warning = warning  # logged: not again by _check_scale
         return out
 
     def _outcome(self, kind: str, outcome: Any) -> None:
