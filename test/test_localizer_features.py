@@ -83,9 +83,11 @@ class Driver:
         t.create_subscription(Float64, "track_distance", lambda m: self.s.append(m.data), 100)
         t.create_subscription(DiagnosticArray, "/diagnostics", self.diag.append, 10)
         self.spin_until(
-            lambda: self.pub_js.get_subscription_count() > 0
-            and self.test.count_publishers("/diagnostics") > 0
-            and self.node.pub_s.get_subscription_count() > 0,
+            lambda: (
+                self.pub_js.get_subscription_count() > 0
+                and self.test.count_publishers("/diagnostics") > 0
+                and self.node.pub_s.get_subscription_count() > 0
+            ),
             "discovery",
         )
         self.spin_for(0.1)
@@ -174,7 +176,9 @@ def test_design_wrapper_runs_and_diagnostics_carry_the_station(make) -> None:
     values = d.diagnostics_after_now()
     s = d.s[-1]
     assert s == pytest.approx(s0 + 20.0, abs=0.05)  # both wheels rolled 20 m
-    assert float(values["station"]) == pytest.approx(float(track.station(s)), abs=1e-4)  # printed to 0.1 mm
+    assert float(values["station"]) == pytest.approx(
+        float(track.station(s)), abs=1e-4
+    )  # printed to 0.1 mm
     # past the equation: ~10 m beyond 12 050 (a rail's length differs from the centreline's
     # by < 0.1 % here)
     assert float(values["station"]) == pytest.approx(12060.0, abs=0.1)
@@ -188,7 +192,9 @@ def test_survey_point_track_has_no_station_key(make) -> None:
 
 def test_design_xml_with_parameters_loads_the_same_model(make) -> None:
     xml = CONFIG / "design_line.xml"
-    d = make(track_file=str(xml), alignment="DL1", geoid_undulation=55.0, initial_track_distance=5.0)
+    d = make(
+        track_file=str(xml), alignment="DL1", geoid_undulation=55.0, initial_track_distance=5.0
+    )
     assert dict(d.node.settings.track_options) == {"alignment": "DL1", "geoid_undulation": 55.0}
     ref = load_track(xml, alignment="DL1", geoid_undulation=55.0, rail_head_distance=1.5)
     s = np.linspace(0.0, ref.length, 50)

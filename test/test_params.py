@@ -406,3 +406,120 @@ def test_declare_with_argv_detects_a_rule_that_did_not_reach_the_node(
         assert s.pipeline.wheel_radius == 0.3
     finally:
         node.destroy_node()
+
+
+# ---------------------------------------------------------------- design, map, network
+
+
+REPO_CONFIG = Path(__file__).resolve().parents[1] / "config"
+
+
+def test_empty_means_unset_for_design_map_and_network_parameters() -> None:
+    for name in ("alignment", "crs", "cant_pivot", "initial_track"):
+        assert P.validate_value(P.SPECS[name], "") == ""
+        assert P.validate_value(P.SPECS[name], None) == ""
+    assert P.validate_value(P.SPECS["map_datum"], []) is None
+    assert P.validate_value(P.SPECS["map_datum"], None) is None
+    assert P.validate_value(P.SPECS["geoid_undulation"], None) is None
+    assert P.validate_value(P.SPECS["geoid_undulation"], 55) == 55.0
+    assert P.validate_value(P.SPECS["cant_pivot"], "centreline") == "centreline"
+    with pytest.raises(ParameterError, match="parameter cant_pivot = 'middle': expected"):
+        P.validate_value(P.SPECS["cant_pivot"], "middle")
+    with pytest.raises(ParameterError, match=r"parameter geoid_undulation = 250\.0"):
+        P.validate_value(P.SPECS["geoid_undulation"], 250.0)
+    with pytest.raises(ParameterError, match="parameter map_datum"):
+        P.validate_value(P.SPECS["map_datum"], [1.0, 2.0])
+    assert P.SPECS["rail_head_distance"].default == 1.5
+    assert P.SPECS["map_frame_id"].default == "map"
+
+
+def test_track_options_only_when_set(tmp_path: Path) -> None:
+    xml = REPO_CONFIG / "design_line.xml"
+    s = P.settings_from_values({"track_file": str(xml), "alignment": "DL1", "crs": ""})
+    assert dict(s.track_options) == {"alignment": "DL1"}
+    assert s.rail_head_distance == 1.5 and s.map_datum is None and s.initial_track is None
+    # values filled with defaults (as declare_parameters passes them): only the explicit ones
+    s = P.settings_from_values(
+        {"track_file": str(xml), "rail_head_distance": 1.5, "geoid_undulation": 55.0},
+        explicit={"track_file", "geoid_undulation"},
+    )
+    assert dict(s.track_options) == {"geoid_undulation": 55.0}
+    s = P.settings_from_values(
+        {"track_file": str(xml), "map_datum": [41.0, -8.6, 50], "map_frame_id": "site"}
+    )
+    assert s.map_datum == (41.0, -8.6, 50.0) and s.map_frame_id == "site"
+    with pytest.raises(ParameterError, match=r"map_datum\[0\] \(latitude\) = 91.0"):
+        P.settings_from_values({"track_file": str(xml), "map_datum": [91.0, 0.0, 0.0]})
+
+
+def test_load_track_for_designs_and_surveyed_rails() -> None:
+    from rail_localization.track import load_track
+
+    xml = REPO_CONFIG / "design_line.xml"
+    s = P.settings_from_values(
+        {"track_file": str(xml), "geoid_undulation": 55.0, "rail_head_distance": 1.435}
+    )
+    track = P.load_track_for(s)
+    ref = load_track(xml, geoid_undulation=55.0, rail_head_distance=1.435)
+    assert track.length == ref.length and track.has_stationing
+    wrapper = P.settings_from_values({"track_file": str(REPO_CONFIG / "design_line_track.yaml")})
+    assert P.load_track_for(wrapper).length == pytest.approx(ref.length, rel=1e-3)
+    clash = P.settings_from_values(
+        {"track_file": str(REPO_CONFIG / "design_line_track.yaml"), "geoid_undulation": 40.0}
+    )
+    with pytest.raises(ValueError, match=r"alignment\.geoid_undulation"):
+        P.load_track_for(clash)
+    survey = P.settings_from_values(
+        {"track_file": str(REPO_CONFIG / "demo_line_track.yaml"), "cant_pivot": "centreline"}
+    )
+    with pytest.raises(ValueError, match="options cant_pivot apply to design alignments"):
+        P.load_track_for(survey)
+    single = P.settings_from_values(
+        {"track_file": str(REPO_CONFIG / "demo_line_track.yaml"), "initial_track": "main"}
+    )
+    with pytest.raises(ParameterError, match="initial_track = 'main': only a track network"):
+        P.load_track_for(single)
+
+
+def test_load_track_for_networks_checks_initial_track(tmp_path: Path) -> None:
+    import json
+
+    from rail_localization.network.simulate import demo_network_geojson
+
+    path = tmp_path / "net.geojson"
+    path.write_text(json.dumps(demo_network_geojson()))
+    net = P.load_track_for(P.settings_from_values({"track_file": str(path)}))
+    first = net.tracks[0]
+    ok = P.settings_from_values(
+        {"track_file": str(path), "initial_track": first.id, "initial_track_distance": 1.0}
+    )
+    assert P.load_track_for(ok).ids == net.ids
+    cases = [
+        ({"initial_track": "nope"}, "initial_track = 'nope': no such track"),
+        ({"initial_track_distance": 1.0}, "on a track network it needs initial_track"),
+        (
+            {"initial_track": first.id, "initial_track_distance": first.length + 10.0},
+            "initial_track_distance",
+        ),
+        ({"alignment": "A"}, "parameter alignment: applies to a design alignment"),
+    ]
+    for extra, message in cases:
+        s = P.settings_from_values({"track_file": str(path), **extra})
+        with pytest.raises(ParameterError, match=message):
+            P.load_track_for(s)
+
+
+def test_declared_map_datum_and_geoid_without_value(context, tmp_path: Path) -> None:
+    from rcl_interfaces.msg import ParameterType
+
+    node = _node(context, {"track_file": str(_track(tmp_path))})
+    try:
+        s = P.declare_parameters(node)
+        assert s.map_datum is None and dict(s.track_options) == {}
+        d = node.describe_parameter("map_datum")
+        assert d.type == ParameterType.PARAMETER_DOUBLE_ARRAY
+        assert node.describe_parameter("geoid_undulation").type == ParameterType.PARAMETER_DOUBLE
+        assert node.get_parameter("alignment").value == ""
+        assert node.get_parameter("rail_head_distance").value == 1.5
+    finally:
+        node.destroy_node()
