@@ -485,3 +485,71 @@ def test_live_node_on_the_shared_network_publishes_track_id(tmp_path: Path) -> N
     assert values["fix_used"] == str(N_FIXES)
     assert "network mode: the track from GNSS fixes" in out
     assert "odom, pose, track_distance are not published on a network" in out
+
+
+def _network_driver(context: Any, path: Path, **params: Any) -> tuple[Any, Any, list, list]:
+    """A network-mode node, a test node with a fix publisher and track_id / diagnostics
+    recorders, one executor."""
+    node = LocalizerNode(
+        context=context,
+        parameter_overrides=[
+            Parameter(k, value=v)
+            for k, v in {"track_file": str(path), "diagnostics_period": 0.1, **params}.items()
+        ],
+    )
+    test = rclpy.create_node("network_test_driver", context=context)
+    ex = SingleThreadedExecutor(context=context)
+    ex.add_node(node)
+    ex.add_node(test)
+    ids: list[str] = []
+    diag: list[DiagnosticArray] = []
+    pub = test.create_publisher(NavSatFix, "fix", 10)
+    test.create_subscription(String, "track_id", lambda m: ids.append(m.data), 10)
+    test.create_subscription(DiagnosticArray, "/diagnostics", diag.append, 10)
+    return node, test, ex, pub, ids, diag
+
+
+def _spin_until(ex: Any, cond: Callable[[], bool], what: str) -> None:
+    end = time.monotonic() + TIMEOUT
+    while not cond():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        ex.spin_once(timeout_sec=0.01)
+
+
+@pytest.mark.parametrize("initial", [None, "crossover", "branch"])
+def test_network_mode_starts_on_initial_track(context: Any, tmp_path: Path, initial) -> None:
+    """A fix without a position (NO_FIX) only predicts: the best track is then the prior's,
+    so initial_track decides it; without it the prior is uniform over the network's cells
+    (the longest track wins)."""
+    from rail_localization.network.simulate import demo_network_geojson
+
+    path = tmp_path / "net.geojson"
+    path.write_text(json.dumps(demo_network_geojson()))
+    extra = {} if initial is None else {"initial_track": initial, "initial_track_distance": 20.0}
+    node, test, ex, pub, ids, diag = _network_driver(context, path, **extra)
+    try:
+        assert not hasattr(node, "pipeline") and node.network is not None
+        assert test.count_publishers("odom") == 0  # no encoder pose on a network
+        _spin_until(ex, lambda: pub.get_subscription_count() > 0, "discovery")
+        _spin_until(ex, lambda: bool(diag), "diagnostics")
+        assert diagnostics_values(diag[-1])["track"] == "none"
+        msg = NavSatFix()
+        msg.status.status = -1  # NO_FIX: no position
+        msg.latitude = msg.longitude = math.nan
+        msg.header.stamp = _time(1_750_000_000_000_000_000)
+        pub.publish(msg)
+        _spin_until(ex, lambda: bool(ids), "track_id")
+        longest = max(node.network.tracks, key=lambda t: t.length).id
+        assert ids[0] == (initial or longest)
+        n = len(diag)
+        _spin_until(ex, lambda: len(diag) > n + 1, "diagnostics after the fix")
+        values = diagnostics_values(diag[-1])
+        assert values["track"] == ids[0]
+        assert values["fix_without_position"] == "1"
+        p = float(values["track_probability"])
+        if initial is not None:
+            assert p > 0.95  # 99 % of the prior on it, a 0.4 s prediction step later
+    finally:
+        ex.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        test.destroy_node()

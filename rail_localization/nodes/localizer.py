@@ -841,10 +841,13 @@ class LocalizerNode(Node):
             if math.isfinite(var) and var > 0.0:
                 sigma_h = math.sqrt(var)
         stamp = self._stamp(msg.header.stamp)
-        try:  # a NO_FIX still advances the motion model (status < 0: no position)
-            est = self.network_filter.update(
-                stamp, msg.latitude, msg.longitude, sigma_h, status if reason is None else -1
-            )
+        lat, lon = float(msg.latitude), float(msg.longitude)
+        if reason is not None:  # NO_FIX: no position, but the motion model still advances
+            status = -1
+            if not (math.isfinite(lat) and math.isfinite(lon)):  # a placeholder, not used
+                lon, lat = (float(v) for v in self.network.lonlat(0, 0.0).reshape(-1)[:2])
+        try:
+            est = self.network_filter.update(stamp, lat, lon, sigma_h, status)
         except ValueError as exc:  # e.g. a stamp not after the last one
             self._reject("fix_rejected", str(exc))
             return
