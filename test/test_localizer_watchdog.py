@@ -195,12 +195,17 @@ def test_odom_and_pose_carry_the_input_stamp_exactly(make) -> None:
     assert np.all(np.diff(h.s) > 0)
 
 
-def test_fix_ahead_of_the_encoders_waits_for_them(make, track_file: Path) -> None:
+def test_fix_ahead_of_the_encoders_waits_for_them(make, track_file: Path, monkeypatch) -> None:
     """A landmark stamped 0.5 s after the newest encoder sample (the encoder queue lags
     under load) is held until the encoders reach its stamp, then placed right."""
     from geometry_msgs.msg import PointStamped
     from test_localizer_node import _reference
 
+    from rail_localization.nodes import localizer
+
+    # the wall-clock bound of the hold, raised so that a loaded machine publishing the 50
+    # encoder samples slowly does not release the fix early (the rule is what is tested)
+    monkeypatch.setattr(localizer, "FIX_HOLD", 10.0)
     h = make(initial_track_distance=30.0)
     ref = _reference(track_file, h.params)
     t0, speed = 500.0, 1.0  # s, m/s
