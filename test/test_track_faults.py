@@ -36,7 +36,8 @@ def one_line_error(fn, *needles: str) -> str:
 def test_the_good_pair_loads_and_records_the_rail_head_distance():
     left, right = rails()
     tr = track_from_points(left, right)
-    assert tr.rail_head_distance == 1.5 and tr.warnings == () and tr.crs == "EPSG:4978"
+    assert tr.rail_head_distance == pytest.approx(1.5, abs=1e-6)  # measured: the median
+    assert tr.warnings == () and tr.crs == "EPSG:4978"
 
 
 # ----------------------------------------------------------------- item 6: nonsense geometry
@@ -60,7 +61,10 @@ def test_right_rail_far_to_the_side_does_not_load(offset: float):
     c = Straight(length=400.0)
     s, p = c.samples(5.0)
     left, right = FRAME.to_ecef(p), FRAME.to_ecef(c.offset(s, -offset))
-    one_line_error(lambda: track_from_points(left, right), "gauge check", "1.5")
+    one_line_error(lambda: track_from_points(left, right), "gauge check", "0.5 to 2 m")
+    one_line_error(
+        lambda: track_from_points(left, right, rail_head_distance=1.5), "gauge check", "1.5"
+    )
 
 
 @pytest.mark.parametrize("sigma", [None, 0.01])
@@ -71,12 +75,23 @@ def test_left_equal_to_right_gauge_zero_does_not_load(sigma):
 
 def test_rail_head_distance_key_sets_the_checked_gauge(tmp_path: Path):
     left, right = rails(gauge=1.74)
-    one_line_error(lambda: track_from_points(left, right), "gauge check", "1.74")
+    # without the key a real gauge loads (the median separation is checked along the line)
+    assert track_from_points(left, right).rail_head_distance == pytest.approx(1.74, abs=1e-6)
+    one_line_error(
+        lambda: track_from_points(left, right, rail_head_distance=1.5), "gauge check", "1.74"
+    )
     f = tmp_path / "iberian.yaml"
     write_track(f, left=left, right=right)
     with f.open("a") as fh:
         fh.write("rail_head_distance: 1.74\n")
     assert load_track(f).rail_head_distance == 1.74
+
+
+def test_one_right_point_off_gauge_fails_against_the_median():
+    left, right = rails()
+    bad = right.copy()
+    bad[30] = left[30] + 0.5 * (right[30] - left[30])  # 0.75 m from the left rail
+    one_line_error(lambda: track_from_points(left, bad), "gauge check", "median separation")
 
 
 def test_a_backtracking_survey_fails_the_progress_check():

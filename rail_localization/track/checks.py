@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 from rail_localization.errors import TrackFileError
 from rail_localization.geodesy import geodetic_up
 from rail_localization.track.constants import (
+    GAUGE_RANGE,
     GAUGE_TOLERANCE,
     MAX_COORDINATE,
     MAX_POINT_SPACING,
@@ -88,8 +89,10 @@ def check_progress(p: FloatArray, source: str, key: str) -> None:
         )
 
 
-def check_pair(left: RailSpline, right: RailSpline, gauge: float, source: str) -> None:
-    """Gauge, relative order and handedness of the rails, and no closed loop.
+def check_pair(left: RailSpline, right: RailSpline, gauge: float | None, source: str) -> float:
+    """Gauge, relative order and handedness of the rails, and no closed loop; returns the
+    rail separation checked against (m): ``gauge``, or when it is None (the file gives no
+    ``rail_head_distance``) the median separation, which must lie within `GAUGE_RANGE`.
 
     At up to `_PAIR_SAMPLES` left-rail knots whose closest right-rail point is not one of the
     right rail's ends: the distance to the right rail must be ``gauge`` ± `GAUGE_TOLERANCE`,
@@ -109,12 +112,24 @@ def check_pair(left: RailSpline, right: RailSpline, gauge: float, source: str) -
             " across from the right rail (are the rails from the same track?)"
         )
     dist = np.asarray(proj.distance, dtype=float)
+    if gauge is None:
+        median = float(np.median(dist[inner]))
+        lo, hi = GAUGE_RANGE
+        if not lo <= median <= hi:
+            raise TrackFileError(
+                f"{source}: keys 'left_rail' and 'right_rail': gauge check: the rails are"
+                f" {median:.6g} m apart (median), expected {lo:g} to {hi:g} m for a railway"
+                " (give rail_head_distance if the line really is so)"
+            )
+        gauge, what = median, "their median separation"
+    else:
+        what = "rail_head_distance"
     bad = inner & (np.abs(dist - gauge) > GAUGE_TOLERANCE)
     if bad.any():
         j = int(np.argmax(bad))
         raise TrackFileError(
             f"{source}: key 'right_rail', across left_rail point {int(idx[j])}: gauge check:"
-            f" expected the rails {gauge:g} ± {GAUGE_TOLERANCE:g} m apart (rail_head_distance),"
+            f" expected the rails {gauge:.6g} ± {GAUGE_TOLERANCE:g} m apart ({what}),"
             f" got {dist[j]:.6g} m"
         )
     t_left = np.asarray(left.tangent(left.s_knots[idx]), dtype=float)
@@ -146,6 +161,7 @@ def check_pair(left: RailSpline, right: RailSpline, gauge: float, source: str) -
                 " left (left_rail and right_rail swapped?)"
             )
     _check_no_loop(left, gauge, source)
+    return gauge
 
 
 def _check_no_loop(left: RailSpline, gauge: float, source: str) -> None:

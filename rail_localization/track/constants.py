@@ -14,6 +14,7 @@ MAX_POINTS = 2_000_000  # points per rail
 MAX_POINT_SPACING = 1000.0  # m between consecutive surveyed points
 MAX_COORDINATE = 1e8  # m: largest ECEF coordinate magnitude (the Moon is at 3.8e8 m)
 DEFAULT_RAIL_HEAD_DISTANCE = 1.5  # m between the rails' running lines (track-file key)
+GAUGE_RANGE = (0.5, 2.0)  # m: rail separation accepted without rail_head_distance (narrow to broad)
 GAUGE_TOLERANCE = 0.1  # m: allowed |rail separation − rail_head_distance| anywhere
 MAX_TABLE = 200_001  # right-rail table entries beyond one per knot (bounds cost of long lines)
 MAX_SAMPLES = 200_001  # k-d tree samples beyond two per knot

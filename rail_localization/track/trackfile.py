@@ -32,7 +32,6 @@ from rail_localization.geodesy import (
 )
 from rail_localization.track.checks import check_pair, check_points, check_progress
 from rail_localization.track.constants import (
-    DEFAULT_RAIL_HEAD_DISTANCE,
     MAX_FILE_BYTES,
     MAX_LENGTH_MISMATCH,
     MAX_POINTS,
@@ -304,7 +303,8 @@ def track_from_points(
 
     ``survey_sigma`` (m, 1σ per coordinate): fit smoothing splines that honour that survey noise
     (and smooth the cant) instead of interpolating the points exactly. ``rail_head_distance``
-    (m, default 1.5): the rails' separation, checked ± GAUGE_TOLERANCE along the line. ``crs``
+    (m; default: the median separation, which must lie within GAUGE_RANGE): the rails'
+    separation, checked ± GAUGE_TOLERANCE along the line. ``crs``
     and ``warnings`` are only recorded on the model (a loader passes the file's). Every check
     (`checks`) raises a one-line TrackFileError naming the check, the key and the index.
     """
@@ -322,7 +322,7 @@ def track_from_points(
         pts[key] = p
     sigma = None if survey_sigma is None else _positive(survey_sigma, source, "survey_sigma")
     gauge = (
-        DEFAULT_RAIL_HEAD_DISTANCE
+        None
         if rail_head_distance is None
         else _positive(rail_head_distance, source, "rail_head_distance")
     )
@@ -334,7 +334,7 @@ def track_from_points(
         lp, rp = smooth_survey(lp, rp, sigma)
         for key, p in (("left_rail", lp), ("right_rail", rp)):
             check_points(p, f"{source} (after survey_sigma smoothing)", key, spacing=True)
-    lrail, rrail = _checked_pair(lp, rp, gauge, source)
+    lrail, rrail, gauge = _checked_pair(lp, rp, gauge, source)
     return TrackModel(
         lrail,
         rrail,
@@ -348,9 +348,10 @@ def track_from_points(
 
 
 def _checked_pair(
-    lp: FloatArray, rp: FloatArray, gauge: float, source: str
-) -> tuple[RailSpline, RailSpline]:
-    """Both rail splines (the right one in the left one's local frame), after the checks."""
+    lp: FloatArray, rp: FloatArray, gauge: float | None, source: str
+) -> tuple[RailSpline, RailSpline, float]:
+    """Both rail splines (the right one in the left one's local frame), after the checks, and
+    the rail separation checked against (m; see `check_pair`)."""
     lrail = RailSpline(lp, name=f"{source}: left_rail")
     rrail = RailSpline(rp, name=f"{source}: right_rail", origin=lrail.origin)
     if abs(rrail.length - lrail.length) > MAX_LENGTH_MISMATCH * lrail.length:
@@ -359,8 +360,7 @@ def _checked_pair(
             f" {MAX_LENGTH_MISMATCH:.0%} of each other, got {lrail.length:.3f} m and"
             f" {rrail.length:.3f} m"
         )
-    check_pair(lrail, rrail, gauge, source)
-    return lrail, rrail
+    return lrail, rrail, check_pair(lrail, rrail, gauge, source)
 
 
 TrackLoader = Callable[..., TrackModel]
