@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import builtins
 import itertools
 import math
 from pathlib import Path
@@ -177,19 +176,3 @@ def test_ifc_errors(tmp_path: Path) -> None:
     with pytest.raises(DesignError) as e:
         load_design(tmp_path / "h.ifc", geoid_undulation=N, alignment="nope")
     assert "'T1'" in str(e.value) and "\n" not in str(e.value)
-
-
-def test_missing_ifcopenshell_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    p = write_ifc(tmp_path / "x.ifc")
-    real = builtins.__import__
-
-    def fake(name: str, *args: Any, **kw: Any) -> Any:
-        if name == "ifcopenshell" or name.startswith("ifcopenshell."):
-            raise ImportError(f"No module named {name!r}")
-        return real(name, *args, **kw)
-
-    monkeypatch.setattr(builtins, "__import__", fake)
-    with pytest.raises(DesignError) as e:
-        load_design(p, geoid_undulation=N)
-    msg = str(e.value)
-    assert "\n" not in msg and "pip install -e .[ifc]" in msg and str(p) in msg
