@@ -134,6 +134,11 @@ class AlongTrackFilter:
         """Variance of s, m²."""
         return self._pss
 
+    @property
+    def scale_variance(self) -> float:
+        """Variance of the encoder scale c (dimensionless)."""
+        return self._pcc
+
     def initialise(self, s: float, sigma: float, *, keep_scale: bool = False) -> float:
         """Set ``s`` (clamped) with 1σ ``sigma`` (m); scale reset to 1 unless ``keep_scale``."""
         self.s, self.at_end = dead_reckon_step(float(s), 0.0, self.length, s_min=self.s_min)

@@ -36,6 +36,7 @@ from rail_localization.pose import (
     model_sigmas,
 )
 from rail_localization.reasons import Reason, slug, text
+from rail_localization.shape_matching import ImuIncrement, ShapeConfig, ShapeFix, ShapeMatcher
 from rail_localization.stamps import NS_PER_S
 
 __all__ = [  # PoseEstimate and TrackSample live in pose.py, re-exported here
@@ -56,6 +57,8 @@ _RIGHT_TIMEOUT_NS = 500_000_000  # a right-wheel counter older than this is not 
 _LEFT_HISTORY = 64  # left samples kept to compare the wheels at the right's stamp
 _HISTORY = 512  # encoder updates kept to place delayed fixes
 _CLOCK_MISMATCH_NS = NS_PER_S  # a fix stamped this much before the history is taken as "now"
+_SHAPE_MIN_WINDOW = 100.0  # m, the matcher's shortest window (ShapeConfig.min_window)
+_IMU_GAP_NS = 500_000_000  # gyro readings further apart than this leave a hole (no yaw)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -86,6 +89,13 @@ class PipelineConfig:
     rebaseline_after: int = 5  # consecutive out-of-order stamps on one new time base: rebase
     initialpose_max_distance: float = 50.0  # m: an initial pose further from the track: refused
     reacquire_after: int = 3  # consecutive gated fixes that agree: re-acquire s, scale (0: off)
+    # shape matching (issue 17): along-track fixes from the track's curvature signature
+    shape_matching: bool = False  # the noise model is simulator-calibrated: opt in
+    use_imu: bool = False  # also match the z gyro's yaw (Pipeline.on_imu)
+    shape_window: float = 500.0  # m, longest window of travel matched at once
+    shape_differential_sigma: float = 0.003  # m, bounded noise of the right − left distance
+    gyro_arw: float = 4.4e-5  # rad/√s, angle random walk of the z gyro
+    gyro_bias_sigma: float = 2e-4  # rad/s, prior 1σ of the gyro bias
 
     def __post_init__(self) -> None:
         positive = (
@@ -100,6 +110,9 @@ class PipelineConfig:
             "stamp_jump",
             "rebaseline_after",
             "initialpose_max_distance",
+            "shape_differential_sigma",
+            "gyro_arw",
+            "gyro_bias_sigma",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -123,6 +136,10 @@ class PipelineConfig:
             raise RailLocalizationError("PipelineConfig.gate_probability must be in (0, 1)")
         if len(self.base_link_offset) != 3:
             raise RailLocalizationError("PipelineConfig.base_link_offset must have 3 values")
+        if not (math.isfinite(self.shape_window) and self.shape_window >= _SHAPE_MIN_WINDOW):
+            raise RailLocalizationError(
+                f"PipelineConfig.shape_window must be >= {_SHAPE_MIN_WINDOW:g} m"
+            )
 
 
 @dataclass
@@ -137,7 +154,7 @@ class FixRecord:
     index: int
     s_obs: float
     variance: float  # m²
-    source: str  # "landmark" | "earth" | "gnss" | "initialpose"
+    source: str  # "landmark" | "earth" | "gnss" | "initialpose" | "shape"
     accepted: bool
     landmark_id: str | None = None
 
@@ -208,6 +225,14 @@ class PipelineDiagnostics:
     stamp_rebaselines: int = 0  # encoder streams moved onto a new time base
     reacquisitions: int = 0  # s and scale re-acquired from gated fixes that agree
     estimated_scale: float = 1.0  # the filter's encoder scale (true / measured distance)
+    # shape matching (config.shape_matching; the fixes also count in fixes_accepted/rejected)
+    shape_attempts: int = 0  # windows matched
+    shape_fixes_accepted: int = 0
+    shape_fixes_rejected: int = 0
+    shape_last_reason: str = ""  # the matcher's last verdict ("flat signature", "fix", …)
+    wheel_ratio: float = 0.0  # estimated right/left wheel scale ratio − 1
+    gyro_bias: float = 0.0  # rad/s, estimated z gyro bias (Earth rate included)
+    imu_messages: int = 0  # gyro readings taken by on_imu
     events: list[str] = field(default_factory=list)  # notable events not yet logged
 
     def reject_message(self, reason: str) -> None:
@@ -282,6 +307,28 @@ class Pipeline:
         self._rejection: tuple[str, str] | None = None
         self._meas = 0.0  # m, cumulative measured increments (before the scale)
         self.reacquirer = Reacquirer(config, after=config.reacquire_after)
+        # ---- shape matching (issue 17); None when off: the encoder path is unchanged
+        self.shape: ShapeMatcher | None = None
+        if config.shape_matching:
+            self.shape = ShapeMatcher(
+                track,
+                ShapeConfig(
+                    window=config.shape_window,
+                    differential_sigma=config.shape_differential_sigma,
+                    gyro_arw=config.gyro_arw,
+                    gyro_bias_sigma=config.gyro_bias_sigma,
+                    use_imu=config.use_imu,
+                ),
+                wheelbase=config.wheelbase,
+            )
+        self._right_raw = 0.0  # m, cumulative right distance on its own rail (shape only)
+        self._right_raw_used = 0.0  # its value at the last left output
+        self._shape_in: tuple[float, float, bool] = (0.0, 0.0, True)  # raw d_l, d_r, unusable
+        # gyro z integration between encoder updates (on_imu; use_imu)
+        self._imu_last: int | None = None  # ns of the latest reading
+        self._imu_cut: int | None = None  # ns up to which the yaw was handed on
+        self._imu_buf: deque[tuple[int, int, float]] = deque()  # (t0, t1] ns, rate rad/s
+        self._imu_hole = -1  # ns: yaw unknown up to this stamp (a gap in the readings)
 
     # ------------------------------------------------------------------ state
     @property
@@ -366,6 +413,8 @@ class Pipeline:
         self._hist_odo.clear()
         self._hist_meas.clear()
         self._last_stamp = stamp
+        if self.shape is not None:
+            self._imu_reset()
         d = self.diagnostics
         d.stamp_rebaselines += 1
         d.events.append(
@@ -389,6 +438,8 @@ class Pipeline:
             self._count_status(status)
             return
         if status is StepStatus.OK:
+            if self.shape is not None:
+                self._right_raw += d  # on its own rail, for the shape matcher
             d = d / self.solver.right_rate(self.filter.s)  # onto the left rail
         elif status is not StepStatus.FIRST:
             self._count_status(status)
@@ -407,8 +458,13 @@ class Pipeline:
         d_right, check, fill, gap = self.wheels.left(
             stamp, d_left, status, fill_gaps=self.filter.initialised
         )
+        if self.shape is not None:  # the raw right increment over the same output interval
+            raw_right = self._right_raw - self._right_raw_used
+            self._right_raw_used = self._right_raw
         if not self.filter.initialised:
             self._last_stamp = stamp
+            if self.shape is not None and self.config.use_imu:
+                self._take_imu(stamp)  # the yaw before initialisation is not used
             return None
         if status is StepStatus.FIRST:
             d_left, dt = 0.0, 0.0
@@ -422,6 +478,9 @@ class Pipeline:
         else:
             d_l = d_left + fill
         d, slip = self.combiner.combine(d_l, d_right, dt, check=check)
+        if self.shape is not None:  # raw per-wheel increments; a wheel unusable: excluded
+            unusable = d_right is None or not left_ok or gap or fill != 0.0
+            self._shape_in = (d_left if left_ok else 0.0, raw_right, unusable)
         if slip:
             diag.slip_updates += 1
             if not self._was_slip:
@@ -449,8 +508,120 @@ class Pipeline:
         if rec is not None:
             rec.stamps_ns.append(stamp)  # type: ignore[union-attr]
             rec.increments.append(d)  # type: ignore[union-attr]
+        if self.shape is not None:  # after the prediction (and the recorded increment)
+            self._shape_step(stamp, d, slip)
+            s, at_end = f.s, f.at_end
         self.diagnostics.distance_since_fix = f.distance_since_fix
         return TrackSample(stamp, s, f.s_variance, self._speed, at_end, slip)
+
+    # ------------------------------------------------------- shape matching
+    def _shape_step(self, stamp: int, d: float, slip: bool) -> None:
+        """One encoder update through the shape matcher; a :class:`ShapeFix` is fused and
+        recorded like a landmark fix (source ``"shape"``, at this update's stamp)."""
+        m = self.shape
+        assert m is not None
+        f = self.filter
+        d_left, d_right, unusable = self._shape_in
+        self._shape_in = (0.0, 0.0, True)
+        if unusable:  # no right − left difference over this update: excluded like a slip
+            d_left = d_right = d
+        imu = self._take_imu(stamp) if self.config.use_imu else None
+        fix = m.update(
+            f.s,
+            math.sqrt(f.s_variance),
+            d_left,
+            d_right,
+            slip or unusable,
+            imu,
+            d=d,
+            scale=f.c,
+            sigma_scale=math.sqrt(f.scale_variance),
+        )
+        diag = self.diagnostics
+        diag.shape_attempts = m.attempts
+        diag.shape_last_reason = m.last_reason
+        diag.wheel_ratio = m.ratio.alpha
+        diag.gyro_bias = m.bias.x
+        if fix is not None:
+            self._shape_fix(stamp, fix)
+
+    def _shape_fix(self, stamp: int, fix: ShapeFix) -> FixOutcome:
+        out = self._fix(stamp, fix.s, fix.variance, "shape", evidence=False)
+        if out.accepted:
+            self.diagnostics.shape_fixes_accepted += 1
+        else:
+            self.diagnostics.shape_fixes_rejected += 1
+        return out
+
+    def on_imu(self, stamp_ns: int, yaw_rate: float) -> bool | None:
+        """A z gyro reading (rad/s about ``base_link`` z, REP 103: up) at ``stamp_ns`` (int
+        ns), taken as the mean rate since the previous reading (rectangle rule). The yaw is
+        integrated in the core and handed to the shape matcher per encoder update, over the
+        gyro time up to that update's stamp (a gyro lagging the encoders shifts the cut by
+        its lag); readings more than 0.5 s apart leave a hole (no gyro over it). Returns
+        True when taken, False when not used (``shape_matching`` or ``use_imu`` off), None
+        when dropped (non-finite rate, stamp not after the previous one; the reason is in
+        :meth:`take_rejection` and ``diagnostics.rejected_messages``)."""
+        stamp = operator.index(stamp_ns)
+        if self.shape is None or not self.config.use_imu:
+            return False
+        diag = self.diagnostics
+        last = self._imu_last
+        if not math.isfinite(yaw_rate):
+            why = "imu_non_finite"
+            detail = f"imu yaw rate {yaw_rate}"
+        elif last is not None and stamp <= last:
+            why = "imu_stamp_backwards"
+            detail = f"imu stamp {stamp} ns, last {last} ns"
+        else:
+            diag.imu_messages += 1
+            if last is None or stamp - last > _IMU_GAP_NS:
+                self._imu_hole = stamp  # the yaw before this reading is unknown
+            else:
+                self._imu_buf.append((last, stamp, float(yaw_rate)))
+            self._imu_last = stamp
+            return True
+        diag.reject_message(why)
+        self._rejection = (why, detail)
+        return None
+
+    def _take_imu(self, stamp: int) -> ImuIncrement | None:
+        """The gyro yaw (rad) over (the previous cut, min(stamp, latest reading)] ns; None
+        without a gyro, with a stale one (> 0.5 s behind) or across a hole."""
+        last = self._imu_last
+        if last is None:
+            return None
+        cut = self._imu_cut
+        new = min(stamp, last)
+        buf = self._imu_buf
+        if cut is None or stamp - last > _IMU_GAP_NS:
+            self._imu_cut = new if cut is None else max(cut, new)
+            while buf and buf[0][1] <= self._imu_cut:
+                buf.popleft()
+            return None
+        if new <= cut:
+            return ImuIncrement(0.0, 0.0)
+        yaw = 0.0
+        for t0, t1, rate in buf:
+            if t0 >= new:
+                break
+            a = t0 if t0 > cut else cut
+            b = t1 if t1 < new else new
+            if b > a:
+                yaw += rate * (b - a)
+        while buf and buf[0][1] <= new:
+            buf.popleft()
+        hole = self._imu_hole > cut
+        self._imu_cut = new
+        if hole:
+            return None
+        return ImuIncrement(yaw / NS_PER_S, (new - cut) / NS_PER_S)
+
+    def _imu_reset(self) -> None:
+        """Forget the gyro integration (the encoder stamps moved onto another time base)."""
+        self._imu_last = self._imu_cut = None
+        self._imu_buf.clear()
+        self._imu_hole = -1
 
     def sample(self, stamp_ns: int | None = None) -> TrackSample | None:
         """The along-track state now, stamped ``stamp_ns`` (int ns; default the last encoder
@@ -529,6 +700,8 @@ class Pipeline:
         was = f.initialised
         s0 = f.initialise(s, sigma, keep_scale=True)
         self.reacquirer.clear()
+        if self.shape is not None:
+            self.shape.reset()  # the window was matched around the old s
         self._hist_t.clear()
         self._hist_odo.clear()
         self._hist_meas.clear()
@@ -666,7 +839,12 @@ class Pipeline:
         variance: float,
         source: str,
         landmark_id: str | None = None,
+        *,
+        evidence: bool = True,
     ) -> FixOutcome:
+        """Gate and apply (``fuse``) one fix, record it, count it; ``evidence``: a gated fix
+        may count towards a re-acquisition (not a shape fix: it is searched within ±3σ of the
+        estimate, so it cannot testify to a larger error)."""
         f = self.filter
         out = f.update(s_obs, variance, apply=self.config.fuse)
         if self.recording is not None:
@@ -684,7 +862,7 @@ class Pipeline:
         if self.config.fuse:
             if out.accepted:
                 self.reacquirer.clear()
-            elif math.isfinite(out.innovation) and self._within_history(stamp):
+            elif evidence and math.isfinite(out.innovation) and self._within_history(stamp):
                 # gated, and placed by the encoder history: evidence for a re-acquisition (a
                 # fix stamped after the latest encoder sample, e.g. a node lagging behind, is
                 # referred to "now" and its error is the lag, not the odometry's)
@@ -722,6 +900,8 @@ class Pipeline:
             P[0, 0] += 2.0 * since * P[0, 1] + since * since * P[1, 1]
             P[0, 1] = P[1, 0] = P[0, 1] + since * P[1, 1]
         f.set_state(got.s + got.c * since, got.c, P)
+        if self.shape is not None:
+            self.shape.reset()
         d = self.diagnostics
         d.reacquisitions += 1
         d.estimated_scale = f.c

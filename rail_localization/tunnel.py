@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -416,3 +417,92 @@ def localize_tunnel(
             s_out[k] = flt.s
             sig_out[k] = math.sqrt(flt.s_variance)
     return Localized(s_out, sig_out, tuple(fixes), matcher)
+
+
+# ------------------------------------------------ the same run through the one Pipeline
+
+
+@dataclass
+class PipelineRun:
+    """A tunnel run driven through :class:`~rail_localization.pipeline.Pipeline`: the
+    along-track estimate per sample, the shape fixes it fused and the pipeline itself (its
+    ``recording`` for the offline smoothers, its ``diagnostics``)."""
+
+    s: FloatArray  # (K,) m (NaN before initialisation)
+    sigma: FloatArray  # (K,) m
+    fixes: tuple[tuple[int, float, float, bool], ...]  # shape fixes: (sample, s, sigma, accepted)
+    pipeline: Any  # rail_localization.pipeline.Pipeline
+    stamps_ns: NDArray[np.int64]  # (K,) the encoder stamps fed, int ns
+
+
+def stamps_ns(run: TunnelRun) -> NDArray[np.int64]:
+    """The run's stamps as int ns (exact offsets from the first stamp's whole second)."""
+    t0 = math.floor(float(run.stamps[0]))
+    return np.round((run.stamps - t0) * 1e9).astype(np.int64) + np.int64(t0) * 1_000_000_000
+
+
+def pipeline_config(run: TunnelRun, mode: str = "encoders", **overrides: Any) -> Any:
+    """The `PipelineConfig` of a run (localizer defaults; nominal wheel radius and ticks);
+    ``mode`` as in :func:`localize_tunnel` sets ``shape_matching`` / ``use_imu``."""
+    from rail_localization.pipeline import PipelineConfig
+
+    if mode not in ("dead_reckoning", "encoders", "imu"):
+        raise TunnelError(f"mode must be dead_reckoning, encoders or imu, got {mode!r}")
+    c = run.config
+    kw: dict[str, Any] = dict(
+        wheel_radius=c.wheel_radius,
+        ticks_per_revolution=c.ticks_per_revolution,
+        wheelbase=c.wheelbase,
+        shape_matching=mode != "dead_reckoning",
+        use_imu=mode == "imu",
+    )
+    kw.update(overrides)
+    return PipelineConfig(**kw)
+
+
+def run_pipeline(
+    run: TunnelRun, mode: str = "encoders", *, config: Any = None, record: bool = True
+) -> PipelineRun:
+    """Drive the run through ``Pipeline.on_joint_state`` (wheel angles, int-ns stamps),
+    ``Pipeline.on_imu`` before each encoder message in ``"imu"`` mode, the first GNSS fix as
+    the initialisation and the later ones through ``on_landmark_earth`` (the model point at
+    the observed s, 1σ ``gnss_sigma``). ``config``: a `PipelineConfig` (default
+    :func:`pipeline_config`)."""
+    from rail_localization.pipeline import Pipeline
+
+    cfg = config if config is not None else pipeline_config(run, mode)
+    if cfg.use_imu and run.gyro is None:
+        raise TunnelError("use_imu needs a run simulated with a gyro")
+    pipe = Pipeline(run.track, cfg, record=record)
+    ns = stamps_ns(run)
+    r = run.config.wheel_radius
+    left = (run.left_distance / r).tolist()
+    right = (run.right_distance / r).tolist()
+    gyro = run.gyro.tolist() if (cfg.use_imu and run.gyro is not None) else None
+    gnss = dict(zip(run.gnss_index.tolist(), run.gnss_s.tolist(), strict=True))
+    cov = np.eye(3) * run.gnss_sigma**2
+    n = len(ns)
+    s_out = np.full(n, np.nan)
+    sig_out = np.full(n, np.nan)
+    fixes: list[tuple[int, float, float, bool]] = []
+    seen = 0
+    for k in range(n):
+        t = int(ns[k])
+        if gyro is not None:
+            pipe.on_imu(t, gyro[k])
+        pipe.on_joint_state(t, left[k], right[k])
+        if k in gnss:
+            if not pipe.initialised:
+                pipe.initialise(s=gnss[k], sigma=run.gnss_sigma, stamp_ns=t)
+            else:
+                pipe.on_landmark_earth(t, run.track.position(gnss[k]), cov)
+        if pipe.initialised:
+            s_out[k] = pipe.filter.s
+            sig_out[k] = math.sqrt(pipe.filter.s_variance)
+        rec = pipe.recording
+        if rec is not None and len(rec.fixes) > seen:
+            for fx in rec.fixes[seen:]:
+                if fx.source == "shape":
+                    fixes.append((k, fx.s_obs, math.sqrt(fx.variance), fx.accepted))
+            seen = len(rec.fixes)
+    return PipelineRun(s_out, sig_out, tuple(fixes), pipe, ns)
