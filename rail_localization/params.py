@@ -292,6 +292,58 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         0,
         1000,
     ),
+    # ---- shape matching and the optional gyro (issue 17; helper shape2)
+    ParamSpec(
+        "shape_matching",
+        bool,
+        False,
+        "",
+        "along-track fixes from the track's curvature signature (wheel-distance "
+        "difference, and the gyro with use_imu); noise settings are simulator-calibrated",
+    ),
+    ParamSpec(
+        "use_imu",
+        bool,
+        False,
+        "",
+        "subscribe imu (sensor_msgs/Imu) and match the z gyro's yaw too (with shape_matching)",
+    ),
+    _f(
+        "shape_window",
+        500.0,
+        "m",
+        "longest window of travel matched at once",
+        100.0,
+        1e5,
+    ),
+    _f(
+        "shape_differential_sigma",
+        0.003,
+        "m",
+        "1-sigma bounded noise of the cumulative right - left wheel distance",
+        0.0,
+        1.0,
+        open_low=True,
+    ),
+    _f(
+        "gyro_arw",
+        4.4e-5,
+        "rad/sqrt(s)",
+        "angle random walk of the z gyro",
+        0.0,
+        1.0,
+        open_low=True,
+    ),
+    _f(
+        "gyro_bias_sigma",
+        2e-4,
+        "rad/s",
+        "1-sigma prior of the z gyro bias",
+        0.0,
+        1.0,
+        open_low=True,
+    ),
+    # ---- end of shape matching
     ParamSpec(
         "fuse",
         bool,
@@ -337,6 +389,13 @@ _PIPELINE_FIELDS = (
     "rebaseline_after",
     "initialpose_max_distance",
     "reacquire_after",
+    # shape matching (issue 17)
+    "shape_matching",
+    "use_imu",
+    "shape_window",
+    "shape_differential_sigma",
+    "gyro_arw",
+    "gyro_bias_sigma",
 )
 
 

@@ -45,7 +45,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
-from sensor_msgs.msg import JointState, NavSatFix
+from sensor_msgs.msg import Imu, JointState, NavSatFix
 from std_msgs.msg import Float64, Int32
 
 from rail_localization import inputs, reasons, stamps
@@ -201,6 +201,11 @@ class LocalizerNode(Node):
         self.create_subscription(
             PoseWithCovarianceStamped, "initialpose", self._on_initial_pose, 10
         )
+        # ---- shape matching: the optional z gyro (issue 17), forwarded to the pipeline
+        self._imu_sub = None
+        if self.config.shape_matching and self.config.use_imu:
+            self._imu_sub = self.create_subscription(Imu, "imu", self._on_imu, sensor)
+        # ---- end of the gyro
 
         self._diag_timer = self.create_timer(s.diagnostics_period, self.publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -402,6 +407,15 @@ class LocalizerNode(Node):
             self.counts["end_of_model"] += 1
         if est.slip:
             self.counts["slip_events"] += 1
+
+    # ------------------------------------------------------------ gyro (shape matching)
+
+    def _on_imu(self, msg: Any) -> None:
+        """sensor_msgs/Imu: ``angular_velocity.z`` (rad/s about base_link z) to the pipeline,
+        which integrates it between encoder updates (`Pipeline.on_imu`)."""
+        self.counts["imu_messages"] += 1
+        stamp = self._stamp(msg.header.stamp)
+        self._call("imu_rejected", self.pipeline.on_imu, stamp, float(msg.angular_velocity.z))
 
     # ------------------------------------------------------------ fixes
 
