@@ -81,11 +81,21 @@ class ShapeConfig:
     def validate(self) -> None:
         """Raise ShapeMatchingError naming the first bad parameter."""
         for name in (
-            "window", "node_spacing", "search_sigmas", "min_search", "coarse_step",
-            "differential_sigma", "ratio_sigma", "gyro_arw", "gyro_bias_sigma",
-            "yaw_model_sigma", "gap", "variance_inflation", "max_sigma_fraction",
+            "window",
+            "node_spacing",
+            "search_sigmas",
+            "min_search",
+            "coarse_step",
+            "differential_sigma",
+            "ratio_sigma",
+            "gyro_arw",
+            "gyro_bias_sigma",
+            "yaw_model_sigma",
+            "gap",
+            "variance_inflation",
+            "max_sigma_fraction",
             "max_cost_per_dof",
-        ):  # fmt: skip
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ShapeMatchingError(f"shape matching: {name} must be > 0, got {v}")
@@ -321,9 +331,14 @@ class ShapeMatcher:
         c = self.config
         a = self._acc
         iv = _Interval(
-            self._acc_d0, self._D, a[1], not self._acc_slip and not self._invalidate_next,
-            a[2], a[3], self._acc_imu and a[3] > 0.0,
-        )  # fmt: skip
+            self._acc_d0,
+            self._D,
+            a[1],
+            not self._acc_slip and not self._invalidate_next,
+            a[2],
+            a[3],
+            self._acc_imu and a[3] > 0.0,
+        )
         self._invalidate_next = self._acc_slip
         self.measured_rate = iv.diff / (iv.d1 - iv.d0) - self.ratio.alpha if iv.enc_ok else math.nan
         self.intervals += 1
@@ -511,8 +526,9 @@ class ShapeMatcher:
             return None
         # information centroid: sensitivity to δ after the nuisances are profiled out
         eps = max(1e-3, 0.1 * math.sqrt(var))
-        sens = self._sensitivity(mean, eps, s_est, scale, d_now, nd, w_enc, imu_d0, imu_d1,
-                                 imu_w, n_enc, n_imu, n_par, q)  # fmt: skip
+        sens = self._sensitivity(
+            mean, eps, s_est, scale, d_now, nd, w_enc, imu_d0, imu_d1, imu_w, n_enc, n_imu, n_par, q
+        )
         pos = np.concatenate([nd, 0.5 * (imu_d0 + imu_d1)]) if n_imu else nd
         dist = float(np.sum(sens * (d_now - pos)) / np.sum(sens)) if np.sum(sens) > 0 else 0.0
         variance = c.variance_inflation * var + (sigma_scale * dist) ** 2
@@ -525,16 +541,34 @@ class ShapeMatcher:
             return None
         self.last_reason = "fix"
         return ShapeFix(
-            s_est + mean, variance, mean, gap, n_enc, n_imu, dist,
+            s_est + mean,
+            variance,
+            mean,
+            gap,
+            n_enc,
+            n_imu,
+            dist,
             math.sqrt(c.variance_inflation * var),
             cost_per_dof,
-        )  # fmt: skip
+        )
 
     def _sensitivity(
-        self, delta: float, eps: float, s_est: float, scale: float, d_now: float,
-        nd: FloatArray, w_enc: float, d0: FloatArray, d1: FloatArray, w_imu: FloatArray,
-        n_enc: int, n_imu: int, n_par: int, q: FloatArray,
-    ) -> FloatArray:  # fmt: skip
+        self,
+        delta: float,
+        eps: float,
+        s_est: float,
+        scale: float,
+        d_now: float,
+        nd: FloatArray,
+        w_enc: float,
+        d0: FloatArray,
+        d1: FloatArray,
+        w_imu: FloatArray,
+        n_enc: int,
+        n_imu: int,
+        n_par: int,
+        q: FloatArray,
+    ) -> FloatArray:
         """Per-row squared sensitivity of the profiled residual to δ (encoder nodes, gyro rows)."""
         rows = np.zeros(n_enc + n_imu + n_par)
         if n_enc:
@@ -599,9 +633,16 @@ def shape_fixes(
     for k in range(n):
         imu = None if yw is None or tt is None else ImuIncrement(float(yw[k]), float(tt[k]))
         fix = m.update(
-            float(arrays[0][k]), float(arrays[1][k]), float(arrays[2][k]), float(arrays[3][k]),
-            bool(sl[k]), imu, d=float(dd[k]), scale=float(sc[k]), sigma_scale=float(ss[k]),
-        )  # fmt: skip
+            float(arrays[0][k]),
+            float(arrays[1][k]),
+            float(arrays[2][k]),
+            float(arrays[3][k]),
+            bool(sl[k]),
+            imu,
+            d=float(dd[k]),
+            scale=float(sc[k]),
+            sigma_scale=float(ss[k]),
+        )
         if fix is not None:
             out.append((k, fix))
     return out

@@ -246,9 +246,11 @@ def simulate_tunnel(
     left = lt + rng_survey.normal(0.0, c.survey_sigma, lt.shape)
     right = rt + rng_survey.normal(0.0, c.survey_sigma, rt.shape)
     track = track_from_points(
-        left, right, survey_sigma=c.survey_sigma if c.survey_sigma > 0 else None,
+        left,
+        right,
+        survey_sigma=c.survey_sigma if c.survey_sigma > 0 else None,
         source="<tunnel survey>",
-    )  # fmt: skip
+    )
     s0 = c.start_distance
     s1 = c.end_distance if c.end_distance is not None else s_pts[-1] - 60.0
     if not (s0 + 10.0 < s1 <= s_pts[-1] - 2.0):
@@ -271,10 +273,12 @@ def simulate_tunnel(
     ou_step = 0.1
     n_ou = int(travel[-1] / ou_step) + 2
     diff_err = np.interp(
-        travel, np.arange(n_ou) * ou_step,
+        travel,
+        np.arange(n_ou) * ou_step,
         _smooth_noise(n_ou, ou_step, c.differential_sigma, c.differential_length, rng_enc)
-        if c.differential_sigma > 0 else np.zeros(n_ou),
-    )  # fmt: skip
+        if c.differential_sigma > 0
+        else np.zeros(n_ou),
+    )
     right_rail = right_rail + diff_err - diff_err[0]
     extra = [np.zeros(len(t)), np.zeros(len(t))]
     slipping = np.zeros(len(t), dtype=bool)
@@ -319,12 +323,23 @@ def simulate_tunnel(
         entry, exit_ = OPEN_AIR, a.left_length - OPEN_AIR
     tunnel_model = tuple(float(v) for v in track.project(a.left_rail(np.array([entry, exit_]))))
     return TunnelRun(
-        config=c, alignment=a, track=track, stamps=t + 1_700_000_000.0, s_true=s,
-        s_model=s_model, speed=vel, left_distance=left_m, right_distance=right_m,
-        slipping=slipping, gyro=gyro, gyro_bias=bias, gnss_index=gnss_index,
-        gnss_s=gnss_s, gnss_sigma=c.gnss_sigma,
+        config=c,
+        alignment=a,
+        track=track,
+        stamps=t + 1_700_000_000.0,
+        s_true=s,
+        s_model=s_model,
+        speed=vel,
+        left_distance=left_m,
+        right_distance=right_m,
+        slipping=slipping,
+        gyro=gyro,
+        gyro_bias=bias,
+        gnss_index=gnss_index,
+        gnss_s=gnss_s,
+        gnss_sigma=c.gnss_sigma,
         tunnel_model=(tunnel_model[0], tunnel_model[1]),
-    )  # fmt: skip
+    )
 
 
 # ---------------------------------------------------------------- a harness for the bench
@@ -401,10 +416,16 @@ def localize_tunnel(
                 if run.gyro is not None and mode == "imu":
                     imu = ImuIncrement(float(run.gyro[k] * dts[k]), float(dts[k]))
                 fix = matcher.update(
-                    flt.s, math.sqrt(flt.s_variance), float(dl[k]), float(dr[k]),
-                    slip and exclude_slip, imu,
-                    d=d, scale=flt.c, sigma_scale=math.sqrt(flt.P[1, 1]),
-                )  # fmt: skip
+                    flt.s,
+                    math.sqrt(flt.s_variance),
+                    float(dl[k]),
+                    float(dr[k]),
+                    slip and exclude_slip,
+                    imu,
+                    d=d,
+                    scale=flt.c,
+                    sigma_scale=math.sqrt(flt.P[1, 1]),
+                )
                 if fix is not None:
                     out = flt.update(fix.s, fix.variance)
                     fixes.append((k, fix.s, fix.sigma, out.accepted))

@@ -9,11 +9,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import rclpy
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 from test_localizer_node import BASE, Harness, _time, write_helix_track
-
-import rclpy
 
 
 @pytest.fixture(scope="module")

@@ -17,10 +17,14 @@ from rail_localization.shape_matching import (
 from rail_localization.tunnel import TunnelConfig, TunnelRun, localize_tunnel, simulate_tunnel
 
 S_CURVE = [
-    Straight(150.0), Clothoid(60.0, 0.0, 1 / 500), Arc(80.0, 500.0, 0.08),
-    Clothoid(120.0, 1 / 500, -1 / 500), Arc(80.0, -500.0, 0.08), Clothoid(60.0, -1 / 500, 0.0),
+    Straight(150.0),
+    Clothoid(60.0, 0.0, 1 / 500),
+    Arc(80.0, 500.0, 0.08),
+    Clothoid(120.0, 1 / 500, -1 / 500),
+    Arc(80.0, -500.0, 0.08),
+    Clothoid(60.0, -1 / 500, 0.0),
     Straight(250.0),
-]  # fmt: skip
+]
 
 
 def _cfg(**kw: object) -> TunnelConfig:
@@ -54,8 +58,13 @@ def test_no_fix_on_a_straight():
 
 
 def test_no_fix_inside_a_long_constant_radius_arc():
-    line = [Straight(60.0), Clothoid(40.0, 0.0, 1 / 700), Arc(1400.0, 700.0, 0.06),
-            Clothoid(40.0, 1 / 700, 0.0), Straight(60.0)]  # fmt: skip
+    line = [
+        Straight(60.0),
+        Clothoid(40.0, 0.0, 1 / 700),
+        Arc(1400.0, 700.0, 0.06),
+        Clothoid(40.0, 1 / 700, 0.0),
+        Straight(60.0),
+    ]
     # start 200 m into the arc, stop 100 m before its end: the signature is flat
     run = _run(line, seed=2, start_distance=300.0, end_distance=1400.0, tunnel=(300.0, 1400.0))
     for mode in ("encoders", "imu"):
@@ -155,9 +164,15 @@ def test_offline_form_matches_around_a_given_trajectory(s_curve_clean):
     dr = localize_tunnel(run, "dead_reckoning")
     dl, dr_inc = run.increments
     ok = np.isfinite(dr.s)
-    out = shape_fixes(run.track, np.where(ok, dr.s, 0.0), np.where(ok, dr.sigma, 1.0),
-                      np.where(ok, dl, 0.0), np.where(ok, dr_inc, 0.0), np.zeros(len(dl), bool),
-                      sigma_scale=0.01)  # fmt: skip
+    out = shape_fixes(
+        run.track,
+        np.where(ok, dr.s, 0.0),
+        np.where(ok, dr.sigma, 1.0),
+        np.where(ok, dl, 0.0),
+        np.where(ok, dr_inc, 0.0),
+        np.zeros(len(dl), bool),
+        sigma_scale=0.01,
+    )
     assert out
     for k, fix in out:
         assert abs(fix.s - run.s_model[k]) <= 3 * fix.sigma

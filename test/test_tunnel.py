@@ -43,10 +43,17 @@ def test_curved_tunnel_line_is_long_and_mixed():
 @pytest.fixture(scope="module")
 def arc_run():
     cfg = TunnelConfig(
-        seed=3, rate=20.0, speed=2.0, slip_episodes=0, differential_sigma=0.0,
-        start_distance=20.0, end_distance=500.0, survey_sigma=0.0, tunnel=(100.0, 400.0),
+        seed=3,
+        rate=20.0,
+        speed=2.0,
+        slip_episodes=0,
+        differential_sigma=0.0,
+        start_distance=20.0,
+        end_distance=500.0,
+        survey_sigma=0.0,
+        tunnel=(100.0, 400.0),
         gyro=GyroModel(arw=0.0, bias_sigma=0.0, bias_walk=0.0, earth_rate=False),
-    )  # fmt: skip
+    )
     return simulate_tunnel(cfg, alignment=Alignment(ARC_LINE))
 
 
