@@ -191,3 +191,30 @@ def test_straight_tunnel_through_the_pipeline_no_worse_than_dead_reckoning() -> 
         got = run_pipeline(run, mode, record=False)
         assert got.pipeline.diagnostics.shape_fixes_accepted == 0
         assert _error_2km(run, got.s) <= _error_2km(run, dr.s)
+
+
+def test_ticks_input_gives_the_same_shape_fixes(s_curve: TunnelRun) -> None:
+    run = s_curve
+    cfg = pipeline_config(run, "encoders")
+    ref = run_pipeline(run, "encoders", config=cfg)
+    per_tick = 2 * math.pi * cfg.wheel_radius / cfg.ticks_per_revolution
+    left = np.round(run.left_distance / per_tick).astype(int).tolist()
+    right = np.round(run.right_distance / per_tick).astype(int).tolist()
+    pipe = Pipeline(run.track, cfg, record=True)
+    ns = stamps_ns(run)
+    s = np.full(len(ns), np.nan)
+    for k in range(len(ns)):
+        t = int(ns[k])
+        pipe.on_ticks(t, "right", right[k])  # the right counter first, as the node takes them
+        pipe.on_ticks(t, "left", left[k])
+        if k == run.gnss_index[0]:
+            pipe.initialise(s=run.gnss_s[0], sigma=run.gnss_sigma, stamp_ns=t)
+        if pipe.initialised:
+            s[k] = pipe.filter.s
+    assert pipe.recording is not None
+    shape = [f for f in pipe.recording.fixes if f.source == "shape"]
+    assert len(shape) == len(ref.fixes) >= 1
+    for fx, (_, s_ref, _, _) in zip(shape, ref.fixes, strict=True):
+        assert fx.s_obs == pytest.approx(s_ref, abs=1e-4)
+    ok = np.isfinite(ref.s) & (np.arange(len(ns)) < run.gnss_index[-1])  # (no exit GNSS here)
+    np.testing.assert_allclose(s[ok], ref.s[ok], rtol=0, atol=1e-4)
