@@ -230,6 +230,8 @@ class PipelineDiagnostics:
     shape_fixes_accepted: int = 0
     shape_fixes_rejected: int = 0
     shape_last_reason: str = ""  # the matcher's last verdict ("flat signature", "fix", …)
+    shape_last_sigma: float = math.nan  # m, 1σ of the last shape fix
+    shape_last_cost_per_dof: float = math.nan  # of the last shape fix: ≈ 1 if the noise fits
     wheel_ratio: float = 0.0  # estimated right/left wheel scale ratio − 1
     gyro_bias: float = 0.0  # rad/s, estimated z gyro bias (Earth rate included)
     imu_messages: int = 0  # gyro readings taken by on_imu
@@ -547,6 +549,8 @@ class Pipeline:
 
     def _shape_fix(self, stamp: int, fix: ShapeFix) -> FixOutcome:
         out = self._fix(stamp, fix.s, fix.variance, "shape", evidence=False)
+        self.diagnostics.shape_last_sigma = fix.sigma
+        self.diagnostics.shape_last_cost_per_dof = fix.cost_per_dof
         if out.accepted:
             self.diagnostics.shape_fixes_accepted += 1
         else:

@@ -59,6 +59,8 @@ def test_pipeline_matches_the_harness_and_records_shape_fixes(s_curve: TunnelRun
         assert d.shape_fixes_accepted == sum(f[3] for f in got.fixes) >= 1
         assert d.fixes_accepted >= d.shape_fixes_accepted
         assert d.shape_attempts > 0 and d.shape_last_reason
+        assert d.shape_last_sigma == pytest.approx(got.fixes[-1][2])
+        assert 0.0 < d.shape_last_cost_per_dof <= 1.5  # the matcher's own guard
         rec = pipe.recording.freeze()
         shape = [f for f in rec.fixes if f.source == "shape"]
         assert len(shape) == len(got.fixes)
