@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -245,9 +246,11 @@ def simulate_tunnel(
     left = lt + rng_survey.normal(0.0, c.survey_sigma, lt.shape)
     right = rt + rng_survey.normal(0.0, c.survey_sigma, rt.shape)
     track = track_from_points(
-        left, right, survey_sigma=c.survey_sigma if c.survey_sigma > 0 else None,
+        left,
+        right,
+        survey_sigma=c.survey_sigma if c.survey_sigma > 0 else None,
         source="<tunnel survey>",
-    )  # fmt: skip
+    )
     s0 = c.start_distance
     s1 = c.end_distance if c.end_distance is not None else s_pts[-1] - 60.0
     if not (s0 + 10.0 < s1 <= s_pts[-1] - 2.0):
@@ -270,10 +273,12 @@ def simulate_tunnel(
     ou_step = 0.1
     n_ou = int(travel[-1] / ou_step) + 2
     diff_err = np.interp(
-        travel, np.arange(n_ou) * ou_step,
+        travel,
+        np.arange(n_ou) * ou_step,
         _smooth_noise(n_ou, ou_step, c.differential_sigma, c.differential_length, rng_enc)
-        if c.differential_sigma > 0 else np.zeros(n_ou),
-    )  # fmt: skip
+        if c.differential_sigma > 0
+        else np.zeros(n_ou),
+    )
     right_rail = right_rail + diff_err - diff_err[0]
     extra = [np.zeros(len(t)), np.zeros(len(t))]
     slipping = np.zeros(len(t), dtype=bool)
@@ -318,12 +323,23 @@ def simulate_tunnel(
         entry, exit_ = OPEN_AIR, a.left_length - OPEN_AIR
     tunnel_model = tuple(float(v) for v in track.project(a.left_rail(np.array([entry, exit_]))))
     return TunnelRun(
-        config=c, alignment=a, track=track, stamps=t + 1_700_000_000.0, s_true=s,
-        s_model=s_model, speed=vel, left_distance=left_m, right_distance=right_m,
-        slipping=slipping, gyro=gyro, gyro_bias=bias, gnss_index=gnss_index,
-        gnss_s=gnss_s, gnss_sigma=c.gnss_sigma,
+        config=c,
+        alignment=a,
+        track=track,
+        stamps=t + 1_700_000_000.0,
+        s_true=s,
+        s_model=s_model,
+        speed=vel,
+        left_distance=left_m,
+        right_distance=right_m,
+        slipping=slipping,
+        gyro=gyro,
+        gyro_bias=bias,
+        gnss_index=gnss_index,
+        gnss_s=gnss_s,
+        gnss_sigma=c.gnss_sigma,
         tunnel_model=(tunnel_model[0], tunnel_model[1]),
-    )  # fmt: skip
+    )
 
 
 # ---------------------------------------------------------------- a harness for the bench
@@ -400,10 +416,16 @@ def localize_tunnel(
                 if run.gyro is not None and mode == "imu":
                     imu = ImuIncrement(float(run.gyro[k] * dts[k]), float(dts[k]))
                 fix = matcher.update(
-                    flt.s, math.sqrt(flt.s_variance), float(dl[k]), float(dr[k]),
-                    slip and exclude_slip, imu,
-                    d=d, scale=flt.c, sigma_scale=math.sqrt(flt.P[1, 1]),
-                )  # fmt: skip
+                    flt.s,
+                    math.sqrt(flt.s_variance),
+                    float(dl[k]),
+                    float(dr[k]),
+                    slip and exclude_slip,
+                    imu,
+                    d=d,
+                    scale=flt.c,
+                    sigma_scale=math.sqrt(flt.P[1, 1]),
+                )
                 if fix is not None:
                     out = flt.update(fix.s, fix.variance)
                     fixes.append((k, fix.s, fix.sigma, out.accepted))
@@ -416,3 +438,92 @@ def localize_tunnel(
             s_out[k] = flt.s
             sig_out[k] = math.sqrt(flt.s_variance)
     return Localized(s_out, sig_out, tuple(fixes), matcher)
+
+
+# ------------------------------------------------ the same run through the one Pipeline
+
+
+@dataclass
+class PipelineRun:
+    """A tunnel run driven through :class:`~rail_localization.pipeline.Pipeline`: the
+    along-track estimate per sample, the shape fixes it fused and the pipeline itself (its
+    ``recording`` for the offline smoothers, its ``diagnostics``)."""
+
+    s: FloatArray  # (K,) m (NaN before initialisation)
+    sigma: FloatArray  # (K,) m
+    fixes: tuple[tuple[int, float, float, bool], ...]  # shape fixes: (sample, s, sigma, accepted)
+    pipeline: Any  # rail_localization.pipeline.Pipeline
+    stamps_ns: NDArray[np.int64]  # (K,) the encoder stamps fed, int ns
+
+
+def stamps_ns(run: TunnelRun) -> NDArray[np.int64]:
+    """The run's stamps as int ns (exact offsets from the first stamp's whole second)."""
+    t0 = math.floor(float(run.stamps[0]))
+    return np.round((run.stamps - t0) * 1e9).astype(np.int64) + np.int64(t0) * 1_000_000_000
+
+
+def pipeline_config(run: TunnelRun, mode: str = "encoders", **overrides: Any) -> Any:
+    """The `PipelineConfig` of a run (localizer defaults; nominal wheel radius and ticks);
+    ``mode`` as in :func:`localize_tunnel` sets ``shape_matching`` / ``use_imu``."""
+    from rail_localization.pipeline import PipelineConfig
+
+    if mode not in ("dead_reckoning", "encoders", "imu"):
+        raise TunnelError(f"mode must be dead_reckoning, encoders or imu, got {mode!r}")
+    c = run.config
+    kw: dict[str, Any] = dict(
+        wheel_radius=c.wheel_radius,
+        ticks_per_revolution=c.ticks_per_revolution,
+        wheelbase=c.wheelbase,
+        shape_matching=mode != "dead_reckoning",
+        use_imu=mode == "imu",
+    )
+    kw.update(overrides)
+    return PipelineConfig(**kw)
+
+
+def run_pipeline(
+    run: TunnelRun, mode: str = "encoders", *, config: Any = None, record: bool = True
+) -> PipelineRun:
+    """Drive the run through ``Pipeline.on_joint_state`` (wheel angles, int-ns stamps),
+    ``Pipeline.on_imu`` before each encoder message in ``"imu"`` mode, the first GNSS fix as
+    the initialisation and the later ones through ``on_landmark_earth`` (the model point at
+    the observed s, 1σ ``gnss_sigma``). ``config``: a `PipelineConfig` (default
+    :func:`pipeline_config`)."""
+    from rail_localization.pipeline import Pipeline
+
+    cfg = config if config is not None else pipeline_config(run, mode)
+    if cfg.use_imu and run.gyro is None:
+        raise TunnelError("use_imu needs a run simulated with a gyro")
+    pipe = Pipeline(run.track, cfg, record=record)
+    ns = stamps_ns(run)
+    r = run.config.wheel_radius
+    left = (run.left_distance / r).tolist()
+    right = (run.right_distance / r).tolist()
+    gyro = run.gyro.tolist() if (cfg.use_imu and run.gyro is not None) else None
+    gnss = dict(zip(run.gnss_index.tolist(), run.gnss_s.tolist(), strict=True))
+    cov = np.eye(3) * run.gnss_sigma**2
+    n = len(ns)
+    s_out = np.full(n, np.nan)
+    sig_out = np.full(n, np.nan)
+    fixes: list[tuple[int, float, float, bool]] = []
+    seen = 0
+    for k in range(n):
+        t = int(ns[k])
+        if gyro is not None:
+            pipe.on_imu(t, gyro[k])
+        pipe.on_joint_state(t, left[k], right[k])
+        if k in gnss:
+            if not pipe.initialised:
+                pipe.initialise(s=gnss[k], sigma=run.gnss_sigma, stamp_ns=t)
+            else:
+                pipe.on_landmark_earth(t, run.track.position(gnss[k]), cov)
+        if pipe.initialised:
+            s_out[k] = pipe.filter.s
+            sig_out[k] = math.sqrt(pipe.filter.s_variance)
+        rec = pipe.recording
+        if rec is not None and len(rec.fixes) > seen:
+            for fx in rec.fixes[seen:]:
+                if fx.source == "shape":
+                    fixes.append((k, fx.s_obs, math.sqrt(fx.variance), fx.accepted))
+            seen = len(rec.fixes)
+    return PipelineRun(s_out, sig_out, tuple(fixes), pipe, ns)
