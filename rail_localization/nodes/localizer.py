@@ -49,7 +49,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Imu, JointState, NavSatFix
 from std_msgs.msg import Float64, Int32, String
 
-from rail_localization import inputs, reasons, stamps
+from rail_localization import adapter, inputs, reasons, stamps
 from rail_localization import ros_conversions as rc
 from rail_localization.geodesy import ecef_to_lla
 from rail_localization.mapframe import MapFrame, datum_hint
@@ -435,8 +435,7 @@ class LocalizerNode(Node):
         """sensor_msgs/Imu: ``angular_velocity.z`` (rad/s about base_link z) to the pipeline,
         which integrates it between encoder updates (`Pipeline.on_imu`)."""
         self.counts["imu_messages"] += 1
-        stamp = self._stamp(msg.header.stamp)
-        self._call("imu_rejected", self.pipeline.on_imu, stamp, float(msg.angular_velocity.z))
+        self._apply(adapter.imu(msg, self._stamp_of(msg)))
 
     # ------------------------------------------------------------ fixes
 
@@ -477,18 +476,24 @@ class LocalizerNode(Node):
 
     def _handle_landmark(self, msg: Any) -> None:
         self.counts["landmark_messages"] += 1
-        p = msg.point
-        point = np.array([p.x, p.y, p.z])
-        reason = inputs.first(inputs.landmark_reasons(point))
-        if reason is not None:
-            self._reject(reason, f"landmark point {p.x}, {p.y}, {p.z}")
-            return
-        stamp = self._stamp(msg.header.stamp)
-        if inputs.landmark_in_earth(msg.header.frame_id, self.settings.frame_id):
-            out = self._call("landmark_rejected", self.pipeline.on_landmark_earth, stamp, point)
-        else:
-            out = self._call("landmark_rejected", self.pipeline.on_landmark_body, stamp, point)
+        out = self._apply(
+            adapter.landmark(msg, self._stamp_of(msg), frame_id=self.settings.frame_id)
+        )
         self._outcome("landmark", out)
+
+    def _apply(self, decision: adapter.Rejected | adapter.Call) -> Any:
+        """Make the adapter's pipeline call, or count and log its rejection (None)."""
+        if isinstance(decision, adapter.Rejected):
+            self._reject(decision.reason, decision.detail)
+            return None
+        call = decision
+        return self._call(
+            call.refused, getattr(self.pipeline, call.method), *call.args, **call.kwargs
+        )
+
+    def _stamp_of(self, msg: Any) -> int:
+        """A message's header stamp in int ns, or the receive time where it is zero."""
+        return adapter.stamp_ns(msg, int(self.get_clock().now().nanoseconds))
 
     def _on_fix(self, msg: Any) -> None:
         if not self._hold(msg, self._handle_fix):
@@ -496,68 +501,15 @@ class LocalizerNode(Node):
 
     def _handle_fix(self, msg: Any) -> None:
         self.counts["fix_messages"] += 1
-        cov9 = np.asarray(msg.position_covariance, dtype=float)
-        reason = inputs.first(
-            inputs.navsat_reasons(
-                msg.status.status,
-                msg.latitude,
-                msg.longitude,
-                msg.altitude,
-                msg.position_covariance_type,
-                cov9,
-            )
-        )
-        if reason is not None:
-            self._reject(
-                reason,
-                f"NavSatFix status {msg.status.status}, {msg.latitude}, "
-                f"{msg.longitude}, {msg.altitude}",
-            )
-            return
-        cov = (
-            None
-            if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN
-            else cov9.reshape(3, 3)
-        )
-        stamp = self._stamp(msg.header.stamp)
         was = self.pipeline.initialised
-        out = self._call(
-            "fix_rejected",
-            self.pipeline.on_navsat,
-            stamp,
-            msg.latitude,
-            msg.longitude,
-            msg.altitude,
-            covariance=cov,
-            valid=True,
-        )
-        self._outcome("fix", out)
+        self._outcome("fix", self._apply(adapter.navsat(msg, self._stamp_of(msg))))
         if not was and self.pipeline.initialised:
             self.get_logger().info("initialised from fix")
 
     def _on_initial_pose(self, msg: Any) -> None:
         self.counts["initialpose_messages"] += 1
-        pos, qv, cov = inputs.pose_with_covariance_arrays(msg)
-        reason = inputs.first(
-            inputs.initial_pose_reasons(msg.header.frame_id, self.settings.frame_id, pos, qv, cov)
-        )
-        if reason is not None:
-            self._reject(
-                reason,
-                f"initialpose in frame {msg.header.frame_id!r} (expected "
-                f"{self.settings.frame_id!r}), position {pos}, quaternion {qv}",
-            )
-            return
-        cov = cov.reshape(6, 6)
-        stamp = self._stamp(msg.header.stamp)
-        s = self._call(
-            "initialpose_rejected",
-            self.pipeline.on_initial_pose,
-            stamp,
-            pos,
-            qv / float(np.linalg.norm(qv)),
-            covariance=cov if np.any(cov) else None,
-        )
+        call = adapter.initial_pose(msg, self._stamp_of(msg), frame_id=self.settings.frame_id)
+        s = self._apply(call)
         if s is not None:
             self._prev = None
             self.counts["initialisations"] += 1
