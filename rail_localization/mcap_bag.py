@@ -63,8 +63,10 @@ class McapBagWriter:
     """Context manager writing a rosbag2 (MCAP storage, zstd chunks) into directory ``path``.
 
     ``path`` must not exist (the caller writes into a temporary directory and renames it).
-    ``typestore``: a rosbags typestore (message definitions, RIHS01 hashes). Messages must be
-    written in non-decreasing receive time (ns), as rosbag2 records them.
+    ``typestore``: a rosbags typestore (message definitions, RIHS01 hashes). The messages of
+    one call are in non-decreasing receive time (ns); separate calls may overlap in time
+    (each call makes its own chunks, each sorted, and MCAP readers merge the chunks by time
+    through the chunk index, as rosbags' reader and ``ros2 bag play`` do).
     """
 
     def __init__(self, path: str | Path, typestore: Any) -> None:
@@ -75,7 +77,6 @@ class McapBagWriter:
         self._schemas: dict[str, int] = {}
         self._summary_records: list[bytes] = []  # schemas then channels, repeated in the summary
         self._chunk_index: list[bytes] = []
-        self._last = -1
         self._start: int | None = None
         self._end = 0
         self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
@@ -127,6 +128,16 @@ class McapBagWriter:
         row = np.frombuffer(bytes(data), dtype=np.uint8)[None, :]
         self.write_columns([topic], np.array([int(t_ns)], dtype=np.int64), [row])
 
+    def write_raw(self, topic: str, t_ns: int, data: bytes) -> None:
+        """`write` under the name `bag_io.BagWriter` uses (for `map_messages`)."""
+        self.write(topic, t_ns, data)
+
+    def write_raw_columns(
+        self, topics: Sequence[str], t_ns: ArrayLike, rows: Sequence[ArrayLike]
+    ) -> None:
+        """`write_columns` under the name `bag_io.BagWriter` uses (for `map_messages`)."""
+        self.write_columns(topics, t_ns, rows)
+
     def write_columns(
         self, topics: Sequence[str], t_ns: ArrayLike, rows: Sequence[ArrayLike]
     ) -> None:
@@ -143,7 +154,7 @@ class McapBagWriter:
         mats = [np.ascontiguousarray(np.asarray(r, dtype=np.uint8).reshape(n, -1)) for r in rows]
         if n == 0 or not chans:
             return
-        if int(t[0]) < max(self._last, 0) or bool(np.any(t[1:] < t[:-1])):
+        if int(t.min()) < 0 or bool(np.any(t[1:] < t[:-1])):
             raise McapBagError("message receive times must be non-negative and non-decreasing")
         rec_len = [_MSG_HEADER.itemsize + m.shape[1] for m in mats]
         row_len = sum(rec_len)
@@ -152,9 +163,8 @@ class McapBagWriter:
             self._chunk(chans, t[a : a + per_chunk], [m[a : a + per_chunk] for m in mats], rec_len)
         for c in chans:
             c.count += n
-        self._last = int(t[-1])
-        self._start = int(t[0]) if self._start is None else self._start
-        self._end = int(t[-1])
+        self._start = int(t[0]) if self._start is None else min(self._start, int(t[0]))
+        self._end = max(self._end, int(t[-1]))
 
     def _chunk(
         self,

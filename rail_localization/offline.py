@@ -11,6 +11,8 @@ failure is a `bag_reader.ReplayError` with a one-line message.
 from __future__ import annotations
 
 import shutil
+from collections.abc import Sequence
+from functools import partial
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,8 +31,11 @@ from rail_localization.outputs import (
     temporary_output,
     write_outputs,
 )
-from rail_localization.plots import evaluate_and_plot
+from rail_localization.plots import evaluate_and_plot, evaluate_plot_errors, write_plan_view
 from rail_localization.replay import read_raw, replay_checked
+from rail_localization.mapframe import default_datum
+from rail_localization.network import TrackNetwork
+from rail_localization.plan_view import fix_positions
 from rail_localization.track import TrackModel, load_track
 
 
@@ -68,8 +73,25 @@ def process_bag(
     overwrite: bool = False,
     progress: bool = False,
     position: int = 0,
+    map_datum: Sequence[float] | None = None,
+    map_frame_id: str = "map",
 ) -> BagReport:
-    """Replay one bag and write ``output/<bag name>/``; ReplayError on any failure."""
+    """Replay one bag and write ``output/<bag name>/``; ReplayError on any failure.
+
+    ``track``: a `TrackModel` (default: ``settings.track_path``) or a `network.TrackNetwork`
+    (GNSS-only bags: `process_network_bag`). ``map_datum`` ([lat deg, lon deg, h m]): also
+    write the map-frame topics (`outputs.write_bag`); ``plan_view.png`` is written always
+    (in the frame at ``map_datum``, else at `mapframe.default_datum`)."""
+    if track is not None and isinstance(track, TrackNetwork):
+        return process_network_bag(
+            bag,
+            output,
+            settings,
+            track,
+            overwrite=overwrite,
+            map_datum=map_datum,
+            map_frame_id=map_frame_id,
+        )
     out = output_dir(output, bag)
     check_output(bag, out, overwrite=overwrite)
     if track is None:
@@ -98,12 +120,30 @@ def process_bag(
         tmp = temporary_output(out)
         work.append(tmp.parent)
         evaluation_job = None
-        if truth is not None and len(truth.stamps_ns) >= 2:
+        has_truth = truth is not None and len(truth.stamps_ns) >= 2
+        if truth is not None and has_truth:
+            evaluate = evaluate_plot_errors if map_datum is not None else evaluate_and_plot
             evaluation_job = Background(
-                evaluate_and_plot, tmp.parent / "plots", methods, truth.arrays(), track
+                evaluate, tmp.parent / "plots", methods, truth.arrays(), track
             )
             jobs.append(evaluation_job)
-        elif truth is not None:
+        acc, rej = fix_positions(track, result.recording.fixes)
+        plan = partial(
+            write_plan_view,
+            truth=truth.arrays() if truth is not None and has_truth else None,
+            others={"dead reckoning": methods["dead_reckoning"].positions},
+            fixes_accepted=acc,
+            fixes_rejected=rej,
+        )
+        plan_job = Background(
+            plan,
+            tmp.parent / "plots" / "plan_view.png",
+            track,
+            map_datum if map_datum is not None else default_datum(track),
+            methods["smoothed"],
+        )
+        jobs.append(plan_job)
+        if truth is not None and not has_truth:
             result.warnings.append("fewer than two ground-truth samples: no evaluation")
             report["warnings"] = list(result.warnings)
         summary = write_outputs(
@@ -115,6 +155,10 @@ def process_bag(
             evaluation_job=evaluation_job,
             floor=floor,
             overwrite=overwrite,
+            track=track,
+            map_datum=map_datum,
+            map_frame_id=map_frame_id,
+            plan_view_job=plan_job,
         )
     except ReplayError:
         raise

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ IntArray = NDArray[np.int64]
 PATH_SPACING = 0.1  # m of travel between the poses of /smoothed/path
 CSV_HEADER = "method,stamp,s,x,y,z,qx,qy,qz,qw,s_sigma"
 CSV_DECIMALS = (6, 4, 4, 4, 9, 9, 9, 9, 9)  # s, x, y, z, qx, qy, qz, qw, s_sigma
+STATION_DECIMALS = 6  # m, as s
 
 
 _PAD = 0  # byte dropped from the formatted text (left padding of numbers)
@@ -83,30 +84,75 @@ def _stamp_chars(t_ns: IntArray) -> NDArray[np.uint8]:
     )
 
 
-def csv_bytes(m: MethodTrajectory) -> bytes:
-    """The CSV rows (no header) of one method: ``CSV_HEADER`` columns."""
+def csv_bytes(
+    m: MethodTrajectory,
+    *,
+    station: FloatArray | None = None,
+    track_ids: Sequence[str] | None = None,
+) -> bytes:
+    """The CSV rows (no header) of one method: ``CSV_HEADER`` columns, then ``station`` (m,
+    the design chainage at s; nan off the track) and ``track`` (the track id) when given."""
     n = len(m.s)
     sigma = m.s_sigma if m.s_sigma is not None else np.full(n, np.nan)
     cols = [m.s, *m.positions.T, *m.quaternions.T, sigma]
+    decimals = list(CSV_DECIMALS)
+    if station is not None:
+        cols.append(station)
+        decimals.append(STATION_DECIMALS)
     comma = np.full((n, 1), 44, dtype=np.uint8)
     parts = [
         np.frombuffer(m.method.encode() + b",", np.uint8)[None, :].repeat(n, 0),
         _stamp_chars(m.stamps_ns),
     ]
-    for c, d in zip(cols, CSV_DECIMALS, strict=True):
+    for c, d in zip(cols, decimals, strict=True):
         parts += [comma, _fixed(np.asarray(c, dtype=float), d)]
+    if track_ids is not None:
+        ids = np.asarray([str(i).encode() for i in track_ids], dtype=bytes)
+        if n:
+            width = max(1, ids.dtype.itemsize)
+            text = np.frombuffer(ids.astype(f"S{width}").tobytes(), np.uint8).reshape(n, width)
+            parts += [comma, text]  # zero padding bytes are dropped below
     parts.append(np.full((n, 1), 10, dtype=np.uint8))
     text = np.concatenate(parts, axis=1).ravel()
     return text[text != _PAD].tobytes()
 
 
-def write_csv(path: Path, methods: Mapping[str, MethodTrajectory]) -> None:
-    """Long-format CSV: one row per method and stamp (``s_sigma`` nan without a variance)."""
+def stations(track: Any, s: FloatArray) -> FloatArray:
+    """Design station (m) at every s (m) of a track with stationing; nan outside [0, L]."""
+    s = np.asarray(s, dtype=float)
+    out = np.full(len(s), np.nan)
+    inside = np.isfinite(s) & (s >= 0.0) & (s <= track.length)
+    if inside.any():
+        out[inside] = track.station(s[inside])
+    return out
+
+
+def write_csv(
+    path: Path,
+    methods: Mapping[str, MethodTrajectory],
+    *,
+    track: Any = None,
+    track_ids: Mapping[str, Sequence[str]] | None = None,
+) -> None:
+    """Long-format CSV: one row per method and stamp (``s_sigma`` nan without a variance).
+
+    With a ``track`` that has stationing (a design alignment) a ``station`` column follows;
+    with ``track_ids`` (method -> the track id of every row, a network) a ``track`` column."""
+    with_station = track is not None and bool(getattr(track, "has_stationing", False))
+    header = CSV_HEADER + (",station" if with_station else "") + (",track" if track_ids else "")
     with path.open("wb") as fh:
-        fh.write((CSV_HEADER + "\n").encode())
+        fh.write((header + "\n").encode())
         for m in methods.values():
+            ids = None if not track_ids else list(track_ids[m.method])
             for a in range(0, len(m.s), 100_000):  # bounded temporaries
-                fh.write(csv_bytes(_slice(m, a, a + 100_000)))
+                part = _slice(m, a, a + 100_000)
+                fh.write(
+                    csv_bytes(
+                        part,
+                        station=stations(track, part.s) if with_station else None,
+                        track_ids=None if ids is None else ids[a : a + 100_000],
+                    )
+                )
 
 
 def _slice(m: MethodTrajectory, a: int, b: int) -> MethodTrajectory:
@@ -124,12 +170,27 @@ def _slice(m: MethodTrajectory, a: int, b: int) -> MethodTrajectory:
     )
 
 
-def write_bag(path: Path, methods: Mapping[str, MethodTrajectory], settings: Any) -> None:
+def write_bag(
+    path: Path,
+    methods: Mapping[str, MethodTrajectory],
+    settings: Any,
+    *,
+    track: Any = None,
+    map_datum: Sequence[float] | None = None,
+    map_frame_id: str = "map",
+    errors: Mapping[str, tuple[IntArray, FloatArray]] | None = None,
+) -> None:
     """The output rosbag2 (MCAP, zstd) in the new directory ``path``: ``/<method>/odom`` per
-    method and ``/smoothed/path``.
+    method (earth) and ``/smoothed/path``.
 
-    Messages are written in stamp order (all methods of one stamp together); receive time =
-    header stamp = the encoder message's stamp, exact ns.
+    With ``map_datum`` ([lat deg, lon deg, h m]) also the map-frame topics of
+    `map_messages.write_map_topics` (``/tf_static`` earth → map, ``/rails`` from ``track``,
+    ``/map/<method>/odom``, ``/<method>/navsat``, ``/<method>/track_distance`` and, with
+    ``errors`` (method -> (stamps ns, Euclidean error m)), ``/<method>/position_error``);
+    ``/smoothed/path`` is then in ``map_frame_id`` (and not also in earth).
+
+    Each write is in stamp order (the earth odometry of all methods of one stamp together);
+    receive time = header stamp = the encoder message's stamp, exact ns.
     """
     frame, child = settings.frame_id, settings.child_frame_id
     enc = OdometryEncoder(frame, child)
@@ -137,13 +198,29 @@ def write_bag(path: Path, methods: Mapping[str, MethodTrajectory], settings: Any
         topics = [f"/{name}/odom" for name in methods]
         for topic in topics:
             w.add_topic(topic, bag_io.ODOMETRY)
-        w.add_topic("/smoothed/path", bag_io.PATH)
         first = next(iter(methods.values()))
         n = len(first.stamps_ns)
         for a in range(0, n, 20_000):  # bounded memory: ~15 MB of messages per method
             parts = [_slice(m, a, a + 20_000) for m in methods.values()]
             blobs = [enc.encode_trajectory(m) for m in parts]
             w.write_columns(topics, parts[0].stamps_ns, blobs)
+        if map_datum is not None:
+            from rail_localization.map_messages import write_map_topics
+            from rail_localization.mapframe import MapFrame
+
+            write_map_topics(
+                w,
+                MapFrame(map_datum),
+                methods,
+                tracks=_rail_tracks(track),
+                errors=errors,
+                earth_frame_id=frame,
+                map_frame_id=map_frame_id,
+                child_frame_id=child,
+                path_spacing=PATH_SPACING,
+            )
+            return
+        w.add_topic("/smoothed/path", bag_io.PATH)
         sm = methods["smoothed"]
         keep = decimate(sm.s, PATH_SPACING)
         data = path_bytes(
@@ -154,6 +231,22 @@ def write_bag(path: Path, methods: Mapping[str, MethodTrajectory], settings: Any
             stamp_ns=int(sm.stamps_ns[-1]),
         )
         w.write("/smoothed/path", int(sm.stamps_ns[-1]), data)
+
+
+def _rail_tracks(track: Any) -> Any:
+    """``track`` as `visualization.rail_polylines` takes it: a `TrackModel` as is; a
+    network as {track id: model} (3-D) or (id, centreline ECEF, None) tuples; None."""
+    if track is None or not hasattr(track, "tracks"):
+        return track
+    out = []
+    for k, tr in enumerate(track.tracks):
+        model = getattr(tr, "model", None)
+        if model is not None:
+            out.append((tr.id, model.left, model.right))
+        else:
+            s = np.linspace(0.0, tr.length, max(2, int(np.ceil(tr.length / 1.0)) + 1))
+            out.append((tr.id, np.asarray(track.ecef(k, s), dtype=float), None))
+    return out
 
 
 # ---------------------------------------------------------------- the output directory
@@ -241,6 +334,12 @@ def write_outputs(
     evaluation_job: Background | None = None,
     floor: float | None = None,
     overwrite: bool = False,
+    track: Any = None,
+    map_datum: Sequence[float] | None = None,
+    map_frame_id: str = "map",
+    plan_view_job: Background | None = None,
+    track_ids: Mapping[str, Sequence[str]] | None = None,
+    extra_files: Mapping[str, bytes] | None = None,
 ) -> dict[str, Any]:
     """Write ``out`` (the bag, with the CSV, summary.json and plots beside its files) via a
     temporary directory; returns the summary.
@@ -248,7 +347,13 @@ def write_outputs(
     ``tmp``: from `temporary_output` (made here if None); ``evaluation_job``: a `Background`
     of `plots.evaluate_and_plot` into ``tmp.parent / "plots"`` giving the statistics per
     method (None without ground truth); ``floor``: the model floor RMS (m);
-    ``replay_report``: the replay's diagnostics (summary key "replay").
+    ``replay_report``: the replay's diagnostics (summary key "replay"); ``track``: for the
+    CSV's ``station`` column (with stationing) and the ``/rails`` of the map topics;
+    ``map_datum`` / ``map_frame_id``: see `write_bag` (with ground truth the evaluation's
+    errors go into ``/<method>/position_error``, so the bag is written after it);
+    ``plan_view_job``: a `Background` writing ``tmp.parent / "plots" / "plan_view.png"``;
+    ``track_ids``: the CSV's ``track`` column (a network); ``extra_files``: name -> bytes
+    written beside the bag (e.g. ``track_path.json``).
     """
     import json
 
@@ -258,16 +363,34 @@ def write_outputs(
         tmp = temporary_output(out)
     work = tmp.parent
     try:
-        write_bag(tmp, methods, settings)
+        stats: dict[str, Any] = {}
+        errors = None
+        # With map topics and ground truth the bag waits for the evaluation's errors: the
+        # CSV is written first (beside the temporary output), meanwhile.
+        late = map_datum is not None and evaluation_job is not None
+        bag_args: dict[str, Any] = {
+            "track": track,
+            "map_datum": map_datum,
+            "map_frame_id": map_frame_id,
+        }
+        if not late:
+            write_bag(tmp, methods, settings, **bag_args)
+        csv = (work if late else tmp) / "trajectory.csv"
+        write_csv(csv, methods, track=track, track_ids=track_ids)
+        if evaluation_job is not None:
+            stats, errors = _stats_and_errors(evaluation_job.result())
+        if late:
+            write_bag(tmp, methods, settings, errors=errors, **bag_args)
+            os.replace(csv, tmp / "trajectory.csv")
         umask = os.umask(0)
         os.umask(umask)
         tmp.chmod(0o777 & ~umask)  # an ordinary directory, whatever the temporary one was
-        write_csv(tmp / "trajectory.csv", methods)
-        stats: dict[str, Any] = {}
-        if evaluation_job is not None:
-            stats = evaluation_job.result()
-            for png in sorted((work / "plots").glob("*.png")):
-                os.replace(png, tmp / png.name)
+        for name, data in (extra_files or {}).items():
+            (tmp / name).write_bytes(data)
+        if plan_view_job is not None:
+            plan_view_job.result()
+        for png in sorted((work / "plots").glob("*.png")):
+            os.replace(png, tmp / png.name)
         summary = evaluation.summary_dict(stats, floor)
         summary["replay"] = dict(replay_report)
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -275,8 +398,17 @@ def write_outputs(
     finally:
         if evaluation_job is not None:
             evaluation_job.cancel()
+        if plan_view_job is not None:
+            plan_view_job.cancel()
         shutil.rmtree(work, ignore_errors=True)
     return summary
+
+
+def _stats_and_errors(result: Any) -> tuple[dict[str, Any], Any]:
+    """The evaluation job's (statistics, errors) (`plots.evaluate_plot_errors`) or statistics."""
+    if isinstance(result, tuple):
+        return result[0], result[1]
+    return result, None
 
 
 def temporary_output(out: Path) -> Path:

@@ -214,6 +214,17 @@ def evaluate_and_plot(
 ) -> dict[str, dict[str, float]]:
     """Errors of every method (`methods.MethodTrajectory`) against the truth (stamps s,
     positions, quaternions): the statistics per method; the plots written to ``directory``."""
+    return evaluate_plot_errors(directory, methods, truth, track)[0]
+
+
+def evaluate_plot_errors(
+    directory: Path,
+    methods: Mapping[str, Any],
+    truth: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
+    track: TrackModel,
+) -> tuple[dict[str, dict[str, float]], dict[str, tuple[NDArray[np.int64], NDArray[np.float64]]]]:
+    """`evaluate_and_plot`, also returning every method's Euclidean position error:
+    name -> (stamps ns, error m), for the output bag's ``/<method>/position_error``."""
     from rail_localization import evaluation
     from rail_localization.methods import decimate
 
@@ -233,4 +244,56 @@ def evaluate_and_plot(
         ref.stamps[::step][tk], ref.positions[::step][tk], ref.quaternions[::step][tk]
     )
     write_plots(directory, shown, truth=ref_shown, estimates=est, track=track)
-    return stats
+    euclid = {
+        name: (np.round(e.stamps * 1e9).astype(np.int64), np.asarray(e.euclidean, dtype=float))
+        for name, e in errors.items()
+    }
+    return stats, euclid
+
+
+def write_plan_view(
+    path: Path,
+    tracks: Any,
+    datum: Any,
+    smoothed: Any,
+    *,
+    truth: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None = None,
+    others: Mapping[str, NDArray[np.float64]] | None = None,
+    fixes_accepted: NDArray[np.float64] | None = None,
+    fixes_rejected: NDArray[np.float64] | None = None,
+    track_path: list[str] | None = None,
+) -> Path:
+    """``plan_view.png`` (`plan_view.plan_view`) in the local ENU frame at ``datum`` ([lat
+    deg, lon deg, h m]): the rails (``tracks`` as `visualization.rail_polylines` takes
+    them), ``smoothed`` (a `methods.MethodTrajectory`) coloured by its position error where
+    ``truth`` (stamps s, ECEF positions, quaternions) covers it, the truth, ``others``
+    (label -> ECEF (N, 3)) and the fixes accepted / rejected (ECEF points)."""
+    from rail_localization import evaluation
+    from rail_localization.mapframe import MapFrame
+    from rail_localization.plan_view import plan_view
+
+    pos = smoothed.positions
+    err = None
+    ref_pos = None
+    if truth is not None and len(truth[0]) >= 2:
+        ref = evaluation.Trajectory.from_arrays(*truth, name="ground truth")
+        e = evaluation.method_errors({"smoothed": smoothed}, ref)["smoothed"]
+        inside = (smoothed.stamps >= ref.stamps[0]) & (smoothed.stamps <= ref.stamps[-1])
+        pos, err, ref_pos = smoothed.positions[inside], e.euclidean, ref.positions
+    frame = MapFrame(datum)
+    plan_view(
+        frame,
+        tracks=tracks,
+        positions=pos,
+        errors=err,
+        label="smoothed",
+        truth=ref_pos,
+        others=others,
+        fixes_accepted=fixes_accepted,
+        fixes_rejected=fixes_rejected,
+        track_path=track_path,
+        zoom=2.0 if err is not None else None,
+        path=path,
+        title="Plan view, map frame at %.7f, %.7f, %.3f m" % tuple(frame.datum),
+    )
+    return path

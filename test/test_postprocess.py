@@ -599,7 +599,12 @@ def test_mcap_writer_and_path_bytes_read_back(tmp_path):
         w.add_topic("/path", bag_io.PATH)
         w.write_columns(["/a", "/b"], t, [enc.encode_trajectory(m) for m in trajs])
         with pytest.raises(McapBagError, match="non-decreasing"):
-            w.write("/path", int(t[0]), path)
+            w.write_columns(["/path"], t[:2][::-1], [np.zeros((2, 4), np.uint8)])
+        with pytest.raises(McapBagError, match="non-decreasing"):
+            w.write("/path", -1, path)
+        # a later call may go back in time: readers merge the chunks by time
+        w.add_topic("/late", bag_io.ODOMETRY)
+        w.write("/late", int(t[5]), bag_io.TYPESTORE.serialize_cdr(first, bag_io.ODOMETRY))
         with pytest.raises(McapBagError, match="not added"):
             w.write("/nothing", int(t[-1]), path)
         w.write("/path", int(t[-1]), path)
@@ -622,8 +627,11 @@ def test_mcap_writer_and_path_bytes_read_back(tmp_path):
             )
         ]
     assert got == t[1000:3000].tolist()
+    with AnyReader([out], default_typestore=bag_io.TYPESTORE) as reader:
+        order = [ti for _, ti, _ in reader.messages()]
+    assert order == sorted(order) and int(t[5]) in order and order[0] == int(t[0]) - 1
     meta = (out / "metadata.yaml").read_text()
-    assert f"message_count: {2 * n + 2}" in meta
+    assert f"message_count: {2 * n + 3}" in meta
     with pytest.raises(McapBagError, match="exists already"), McapBagWriter(out, bag_io.TYPESTORE):
         pass
 
