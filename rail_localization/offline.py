@@ -12,18 +12,21 @@ from __future__ import annotations
 
 import shutil
 from collections.abc import Sequence
-from functools import partial
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rail_localization import evaluation
 from rail_localization.background import Background, BackgroundError
 from rail_localization.bag_reader import GroundTruth, ReplayError, _line, read_ground_truth
 from rail_localization.errors import RailLocalizationError
-from rail_localization.methods import compute_methods
+from rail_localization.mapframe import default_datum
+from rail_localization.methods import MethodTrajectory, compute_methods
+from rail_localization.network import TrackNetwork, is_network_file, load_network
 from rail_localization.outputs import (
     check_output,
     output_dir,
@@ -31,11 +34,9 @@ from rail_localization.outputs import (
     temporary_output,
     write_outputs,
 )
+from rail_localization.plan_view import fix_positions
 from rail_localization.plots import evaluate_and_plot, evaluate_plot_errors, write_plan_view
 from rail_localization.replay import read_raw, replay_checked
-from rail_localization.mapframe import default_datum
-from rail_localization.network import TrackNetwork
-from rail_localization.plan_view import fix_positions
 from rail_localization.track import TrackModel, load_track
 
 
@@ -68,7 +69,7 @@ def process_bag(
     output: str | Path,
     settings: Any,
     *,
-    track: TrackModel | None = None,
+    track: TrackModel | TrackNetwork | None = None,
     calibration_scale: float | None = None,
     overwrite: bool = False,
     progress: bool = False,
@@ -82,7 +83,9 @@ def process_bag(
     (GNSS-only bags: `process_network_bag`). ``map_datum`` ([lat deg, lon deg, h m]): also
     write the map-frame topics (`outputs.write_bag`); ``plan_view.png`` is written always
     (in the frame at ``map_datum``, else at `mapframe.default_datum`)."""
-    if track is not None and isinstance(track, TrackNetwork):
+    if track is None and is_network_file(settings.track_path):
+        track = load_network(settings.track_path)
+    if isinstance(track, TrackNetwork):
         return process_network_bag(
             bag,
             output,
@@ -179,4 +182,215 @@ def process_bag(
         fixes_accepted=sum(1 for f in rec.fixes if f.accepted),
         summary=summary,
         warnings=tuple(result.warnings),
+    )
+
+
+# ---------------------------------------------------------------- networks, GNSS only
+
+NETWORK_ENCODER_ERROR = (
+    "encoder localisation on a network is not supported yet; use a GNSS-only bag (/fix) "
+    "with the network, or a single-track track_file with this bag"
+)
+
+
+@dataclass(frozen=True)
+class FixLog:
+    """The ``/fix`` messages of a bag: header stamps (ns, strictly increasing), WGS84 lat /
+    lon (deg), horizontal 1σ (m) and NavSatStatus status (-1: no fix)."""
+
+    stamp_ns: NDArray[np.int64]
+    latitude: NDArray[np.float64]
+    longitude: NDArray[np.float64]
+    sigma_h: NDArray[np.float64]
+    status: NDArray[np.int64]
+    duplicates: int = 0
+
+
+def read_fixes(bag: str | Path, default_sigma: float) -> FixLog:
+    """The bag's ``/fix`` (sensor_msgs/NavSatFix). σ_h = √max(cov[0], cov[4]) where the
+    covariance type is known (> 0), else ``default_sigma`` (m, the ``gnss_sigma`` parameter).
+    Messages are put in header-stamp order; a repeated stamp keeps its first message."""
+    from rail_localization import bag_io
+
+    rows: list[tuple[int, float, float, float, int]] = []
+    for _, _, _, msg in bag_io.read_bag(bag, ["/fix"]):
+        cov = np.asarray(msg.position_covariance, dtype=float)
+        known = int(msg.position_covariance_type) > 0
+        sig = float(np.sqrt(max(cov[0], cov[4]))) if known else float(default_sigma)
+        rows.append(
+            (
+                bag_io.time_ns(msg),
+                float(msg.latitude),
+                float(msg.longitude),
+                sig,
+                int(msg.status.status),
+            )
+        )
+    if not rows:
+        raise ReplayError(f"{bag}: no /fix messages (a network needs a GNSS-only bag)")
+    rows.sort(key=lambda r: r[0])
+    t = np.array([r[0] for r in rows], dtype=np.int64)
+    keep = np.concatenate([[True], t[1:] != t[:-1]])
+    a = np.array([r[1:] for r in rows], dtype=float)[keep]
+    return FixLog(t[keep], a[:, 0], a[:, 1], a[:, 2], a[:, 3].astype(np.int64), int(np.sum(~keep)))
+
+
+def _orientation(positions: NDArray[np.float64], heading: NDArray[np.float64]) -> Any:
+    """Quaternions (N, 4) xyzw base_link → earth: x along ``heading`` (ECEF unit vectors)
+    made horizontal, z up along the WGS84 ellipsoid normal (roll = pitch = 0)."""
+    from scipy.spatial.transform import Rotation
+
+    from rail_localization.geodesy import ecef_to_lla
+
+    lla = np.atleast_2d(ecef_to_lla(positions))
+    lat, lon = np.radians(lla[:, 0]), np.radians(lla[:, 1])
+    up = np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], axis=1)
+    x = heading - np.sum(heading * up, axis=1, keepdims=True) * up
+    norm = np.linalg.norm(x, axis=1, keepdims=True)
+    east = np.stack([-np.sin(lon), np.cos(lon), np.zeros(len(lon))], axis=1)
+    x = np.where(norm > 1e-9, x / np.maximum(norm, 1e-12), east)  # no heading: face east
+    y = np.cross(up, x)
+    return Rotation.from_matrix(np.stack([x, y, up], axis=2)).as_quat()
+
+
+def network_methods(
+    network: TrackNetwork, fixes: FixLog, config: Any = None
+) -> tuple[dict[str, MethodTrajectory], dict[str, Any]]:
+    """The ``filtered`` and ``smoothed`` methods of `network.match_gnss` at the fix stamps:
+    `MethodTrajectory`s in earth (`network.trajectory_ecef`, roll = pitch = 0, speed from
+    the travelled distance; no covariance: the matcher gives no σ of s), and the
+    `NetworkTrajectory`s themselves."""
+    from rail_localization.network import match_gnss, trajectory_ecef
+
+    res = match_gnss(
+        network,
+        fixes.stamp_ns,
+        fixes.latitude,
+        fixes.longitude,
+        fixes.sigma_h,
+        fixes.status,
+        config=config,
+    )
+    out: dict[str, MethodTrajectory] = {}
+    for name in ("filtered", "smoothed"):
+        traj = res[name]
+        pos, head = trajectory_ecef(network, traj)
+        travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
+        t = (traj.stamps_ns - traj.stamps_ns[0]).astype(float) * 1e-9
+        speed = np.gradient(travel, t) if len(t) >= 2 else np.zeros(len(t))
+        out[name] = MethodTrajectory(
+            name,
+            np.asarray(traj.stamps_ns, dtype=np.int64),
+            np.asarray(traj.s, dtype=float),
+            None,
+            pos,
+            _orientation(pos, head),
+            None,
+            np.asarray(speed, dtype=float),
+        )
+    return out, res
+
+
+def process_network_bag(
+    bag: str | Path,
+    output: str | Path,
+    settings: Any,
+    network: TrackNetwork,
+    *,
+    overwrite: bool = False,
+    map_datum: Sequence[float] | None = None,
+    map_frame_id: str = "map",
+) -> BagReport:
+    """A GNSS-only bag on a track network: ``output/<bag name>/`` with ``/filtered/odom`` and
+    ``/smoothed/odom`` (`network_methods`), trajectory.csv with a ``track`` column,
+    ``track_path.json`` (the contract's shape), summary.json and plan_view.png.
+
+    ReplayError on any failure, and for a bag with encoder topics (`NETWORK_ENCODER_ERROR`).
+    """
+    import json
+
+    from rail_localization import bag_io
+    from rail_localization.bag_reader import ENCODER_TOPICS
+    from rail_localization.network import track_path_json
+    from rail_localization.outputs import _rail_tracks
+
+    out = output_dir(output, bag)
+    check_output(bag, out, overwrite=overwrite)
+    work: list[Path] = []
+    jobs: list[Background] = []
+    try:
+        topics = bag_io.bag_topics(bag)
+        encoders = sorted(t for ts in ENCODER_TOPICS.values() for t in ts if t in topics)
+        if encoders:
+            raise ReplayError(f"{bag}: {', '.join(encoders)}: {NETWORK_ENCODER_ERROR}")
+        remove_stale_temporaries(out)
+        fixes = read_fixes(bag, float(getattr(settings.pipeline, "gnss_sigma", 5.0)))
+        methods, res = network_methods(network, fixes)
+        warnings: list[str] = []
+        if fixes.duplicates:
+            warnings.append(f"{fixes.duplicates} /fix messages repeat a stamp; the first is used")
+        tmp = temporary_output(out)
+        work.append(tmp.parent)
+        valid = fixes.status >= 0
+        from rail_localization.geodesy import lla_to_ecef
+
+        fix_ecef = np.atleast_2d(
+            lla_to_ecef(fixes.latitude, fixes.longitude, np.zeros(len(fixes.latitude)))
+        )
+        sm = methods["smoothed"]
+        datum = map_datum
+        if datum is None:
+            first = int(np.flatnonzero(valid)[0]) if valid.any() else 0
+            datum = (float(fixes.latitude[first]), float(fixes.longitude[first]), 0.0)
+        tracks = _rail_tracks(network)
+        plan = partial(
+            write_plan_view,
+            others={"filtered": methods["filtered"].positions},
+            fixes_accepted=fix_ecef[valid],
+            fixes_rejected=fix_ecef[~valid],
+            track_path=res["smoothed"].sequence(),
+        )
+        plan_job = Background(plan, tmp.parent / "plots" / "plan_view.png", tracks, datum, sm)
+        jobs.append(plan_job)
+        report = {
+            "mode": "network_gnss",
+            "network": str(network.source),
+            "fixes": len(fixes.stamp_ns),
+            "fixes_without_position": int(np.sum(~valid)),
+            "track_path_smoothed": res["smoothed"].sequence(),
+            "warnings": warnings,
+        }
+        doc = track_path_json(res)
+        summary = write_outputs(
+            out,
+            methods,
+            settings,
+            replay_report=report,
+            tmp=tmp,
+            overwrite=overwrite,
+            track=network,
+            map_datum=map_datum,
+            map_frame_id=map_frame_id,
+            plan_view_job=plan_job,
+            track_ids={name: res[name].track for name in methods},
+            extra_files={"track_path.json": (json.dumps(doc, indent=1) + "\n").encode()},
+        )
+    except ReplayError:
+        raise
+    except (RailLocalizationError, BackgroundError, OSError, ValueError) as exc:
+        raise ReplayError(f"{bag}: {_line(exc)}") from None
+    finally:
+        for job in jobs:
+            job.cancel()
+        for w in work:
+            shutil.rmtree(w, ignore_errors=True)
+    return BagReport(
+        bag=str(bag),
+        output=str(out),
+        messages=len(fixes.stamp_ns),
+        encoder_messages=0,
+        increments=len(sm.s),
+        fixes_accepted=int(np.sum(valid)),
+        summary=summary,
+        warnings=tuple(warnings),
     )

@@ -401,6 +401,7 @@ def test_output_directory_is_the_rosbag2(processed):
             "position_errors.png",
             "orientation_errors.png",
             "trajectory.png",
+            "plan_view.png",
         ]
     )
     from rosbags.highlevel import AnyReader

@@ -14,7 +14,7 @@ import pytest
 from rail_localization import bag_io, params
 from rail_localization.design import load_design_alignment
 from rail_localization.design.truth import DesignTruth
-from rail_localization.mapframe import MapFrame, default_datum
+from rail_localization.mapframe import MapFrame
 from rail_localization.nodes import simulate as sim_cli
 from rail_localization.offline import process_bag
 from rail_localization.simulation import SimulationConfig, simulate

@@ -27,9 +27,15 @@ metadata.yaml + <bag name>.mcap) with /dead_reckoning/odom, /smoothed/odom, /rts
 /filtered/odom, /calibrated/odom (with --calibration-bag) as nav_msgs/Odometry and
 /smoothed/path (nav_msgs/Path); beside its files in the same directory:
   trajectory.csv     method,stamp,s,x,y,z,qx,qy,qz,qw,s_sigma (one row per method and stamp)
+  plan_view.png      the rails, the smoothed trajectory (coloured by its error with
+                     ground truth) and the fixes, in a local ENU frame
   summary.json       the replay's diagnostics ("replay": dropped and repaired messages,
                      fixes rejected and why, the measured encoder scale, warnings); with
                      /ground_truth/odom also every method's errors, and the *.png plots
+A track_file with a network (GeoJSON, or YAML with `tracks:`) takes GNSS-only bags
+(/fix): /filtered/odom and /smoothed/odom from the track-path matcher, a `track` column
+in trajectory.csv and track_path.json. With a design alignment as track_file,
+trajectory.csv has a `station` column (the design chainage).
 Inputs are only read. Parameters as for `localizer` (track_file, wheel_radius, ...)."""
 
 EPILOG = """\
@@ -139,9 +145,12 @@ def _describe(report: Any) -> str:
         f"{report.bag}: {report.increments} poses, {report.fixes_accepted} fixes used "
         f"-> {report.output}"
     )
-    if report.summary:
+    if report.summary and report.summary.get("methods"):
         rms = {k: v["position_rms_m"] for k, v in report.summary["methods"].items()}
         text += " (position RMS " + ", ".join(f"{k} {v:.3f} m" for k, v in rms.items()) + ")"
+    path = report.summary.get("replay", {}).get("track_path_smoothed") if report.summary else None
+    if path:
+        text += " (track path " + " ".join(path) + ")"
     return text
 
 
@@ -162,16 +171,28 @@ def run(argv: Sequence[str]) -> int:
     from rail_localization.params import check_initial_track_distance
     from rail_localization.track import load_track
 
+    from rail_localization.network import is_network_file, load_network
+
+    network = False
     try:
         settings = read_settings(ros_args)
-        track = load_track(settings.track_path)
-        check_initial_track_distance(settings.initial_track_distance, track.length)
+        network = is_network_file(settings.track_path)
+        if network:  # GNSS-only bags on a track network (offline.process_network_bag)
+            load_network(settings.track_path)  # bad network files fail here, once
+            if args.calibration_bag:
+                raise ValueError(
+                    "--calibration-bag: encoder localisation on a network is not supported "
+                    "yet; leave it out for GNSS-only bags"
+                )
+        else:
+            track = load_track(settings.track_path)
+            check_initial_track_distance(settings.initial_track_distance, track.length)
     except (ValueError, OSError) as exc:
         print(f"{NODE_NAME}: error: {_line(exc)}", file=sys.stderr)
         return 2
     progress = not args.no_progress and sys.stderr.isatty()
     scale = None
-    if args.calibration_bag:
+    if args.calibration_bag and not network:
         try:
             scale = replay.calibration_from_bag(args.calibration_bag, track, settings)
         except (ValueError, OSError) as exc:
