@@ -10,12 +10,24 @@ the replay through the pipeline (decoding, per-message Pipeline without poses), 
 (smoothers and batch poses), the writing (bag, CSV, summary and plots; the evaluation in a
 child process). Also: on the default simulated run (the paper's 220 m out and back), the
 position RMS of the paper's smoothing and of the RTS smoother (and whether RTS beats it).
+
+Issue 19 (whole processes, `_whole_process`): the ``postprocess`` executable run as a
+subprocess (Python start-up, imports, reading the parameters through rclpy, the job and
+every output) against a plain rosbags read + deserialise of the same bag, also as a whole
+``python`` process; input-bag messages per second of each and their ratio; and the peak
+RSS of the process tree (psutil, sampled every 20 ms: the sum over the process and its
+children, so pages a forked child shares are counted twice, and the largest single
+process), for a 10-minute and a 40-minute simulated bag, with the growth per minute of
+run between them. Quick mode: one ~1-minute bag.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -88,6 +100,119 @@ def _accuracy(d: Path, quick: bool) -> dict[str, float]:
     }
 
 
+READ_SCRIPT = """
+import sys
+from rosbags.highlevel import AnyReader
+from rail_localization import bag_io
+n = 0
+with AnyReader([__import__("pathlib").Path(sys.argv[1])], default_typestore=bag_io.TYPESTORE) as r:
+    for conn, _, raw in r.messages():
+        r.deserialize(raw, conn.msgtype)
+        n += 1
+print(n)
+"""
+
+
+def _measure(cmd: list[str]) -> tuple[float, float, float, str]:
+    """Wall time (s), peak RSS of the process tree (MB, summed) and of its largest single
+    process (MB) of ``cmd`` run to completion; its stdout. RuntimeError if it fails."""
+    import psutil
+
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ps = psutil.Process(proc.pid)
+    peak_sum = peak_one = 0.0
+    while proc.poll() is None:
+        try:
+            rss = [ps.memory_info().rss]
+            for c in ps.children(recursive=True):
+                with contextlib.suppress(psutil.Error):
+                    rss.append(c.memory_info().rss)
+        except psutil.Error:
+            break
+        peak_sum, peak_one = max(peak_sum, sum(rss)), max(peak_one, max(rss))
+        time.sleep(0.02)
+    stdout, stderr = proc.communicate()
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{cmd[:3]} failed: {stderr.strip().splitlines()[-1:]}")
+    return wall, peak_sum / 1e6, peak_one / 1e6, stdout
+
+
+def _minutes_config(minutes: float) -> SimulationConfig:
+    """A run of about ``minutes`` at 1 m/s: out and back on a line 60 m longer than the way."""
+    forward = 0.5 * (60.0 * minutes - 20.0)
+    return SimulationConfig(
+        seed=19,
+        line_length=max(forward + 60.0, 150.0),
+        forward_distance=forward,
+        speed=1.0,
+        stop_duration=10.0,
+        landmarks=max(5, int(forward / 50)),
+        slip_episodes=max(2, int(minutes)),
+    )
+
+
+def _whole_process(d: Path, quick: bool) -> dict[str, float]:
+    """Issue 19: the executables as whole processes (see the module docstring)."""
+    out: dict[str, float] = {}
+    sizes = {"quick": 0.5} if quick else {"10min": 10.0, "40min": 40.0}
+    peaks: dict[str, tuple[float, float]] = {}
+    for label, minutes in sizes.items():
+        config = _minutes_config(minutes)
+        if quick:  # a few hundred messages: the start-up and outputs are what is measured
+            config = dataclasses.replace(config, forward_distance=10.0, stop_duration=2.0)
+        run = simulate(config)
+        name = f"run_{label}"
+        track_path = sim_cli.write_track_file(run, d / f"{name}_track.yaml")
+        s0 = sim_cli.initial_track_distance(run, track_path)
+        sim_cli.write_bag(run, d / name, encoder_input="joint_state")
+        params_path = sim_cli.write_params_file(
+            d / f"{name}_params.yaml",
+            track_file=str(track_path),
+            initial_track_distance=s0,
+            config=config,
+        )
+        duration_min = float(run.info["duration_s"]) / 60.0
+        del run
+        read_wall, _, read_one, text = _measure([sys.executable, "-c", READ_SCRIPT, str(d / name)])
+        n = int(text.split()[-1])
+        pp_wall, pp_sum, pp_one, _ = _measure(
+            [
+                sys.executable,
+                "-m",
+                "rail_localization.nodes.postprocess",
+                str(d / name),
+                "--output",
+                str(d / f"out_{label}"),
+                "--no-progress",
+                "--ros-args",
+                "--params-file",
+                str(params_path),
+            ]
+        )
+        key = f"postprocess_process_{label}"
+        out.update(
+            {
+                f"{key}_run_minutes": duration_min,
+                f"{key}_bag_messages": float(n),
+                f"{key}_wall_s": pp_wall,
+                f"{key}_msgs_per_s": n / pp_wall,
+                f"{key}_read_process_wall_s": read_wall,
+                f"{key}_read_process_msgs_per_s": n / read_wall,
+                f"{key}_ratio_to_read_process": read_wall / pp_wall,
+                f"{key}_peak_rss_tree_mb": pp_sum,
+                f"{key}_peak_rss_largest_mb": pp_one,
+                f"{key}_read_process_peak_rss_mb": read_one,
+            }
+        )
+        peaks[label] = (duration_min, pp_sum)
+    if len(peaks) == 2:
+        (m1, r1), (m2, r2) = peaks["10min"], peaks["40min"]
+        out["postprocess_process_peak_rss_growth_mb_per_min"] = (r2 - r1) / (m2 - m1)
+    return out
+
+
 def run(*, quick: bool = False) -> dict[str, float]:
     """Metric name -> value (rates in messages/s, times in s, errors in m)."""
     out: dict[str, float] = {}
@@ -147,6 +272,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
         )
         del res, methods
         out.update(_accuracy(d, quick))
+        out.update(_whole_process(d, quick))
     return out
 
 

@@ -85,8 +85,9 @@ def test_shared_log_end_to_end(tmp_path: Path) -> None:
     odom = msgs["/smoothed/odom"]
     assert [t for t, _ in odom] == log.stamp_ns.tolist()  # one pose per fix, exact ns
     assert {m.header.frame_id for _, m in odom} == {"earth"}
-    pos = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]
-                    for _, m in odom])
+    pos = np.array(
+        [[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z] for _, m in odom]
+    )
     lla = ecef_to_lla(pos)
     np.testing.assert_allclose(lla[:, 2], 0.0, atol=1e-3)  # GeoJSON: no heights
     # on the track the fix was matched to: near the fix (the logs are good RTK), and
@@ -109,16 +110,23 @@ def test_shared_log_end_to_end(tmp_path: Path) -> None:
     compact = [t for k, t in enumerate(seq) if k == 0 or t != seq[k - 1]]
     assert [t for t in compact if t in expected] == [t for t in compact]  # the path's tracks
     # headings: body x along the direction of travel (successive positions)
-    q = np.array([[m.pose.pose.orientation.x, m.pose.pose.orientation.y,
-                   m.pose.pose.orientation.z, m.pose.pose.orientation.w] for _, m in odom])
+    q = np.array(
+        [
+            [
+                m.pose.pose.orientation.x,
+                m.pose.pose.orientation.y,
+                m.pose.pose.orientation.z,
+                m.pose.pose.orientation.w,
+            ]
+            for _, m in odom
+        ]
+    )
     from scipy.spatial.transform import Rotation
 
     x_axis = Rotation.from_quat(q).apply([1.0, 0.0, 0.0])
     step = np.diff(pos, axis=0)
     moving = np.linalg.norm(step, axis=1) > 0.5
-    cos = np.sum(x_axis[:-1][moving] * step[moving], axis=1) / np.linalg.norm(
-        step[moving], axis=1
-    )
+    cos = np.sum(x_axis[:-1][moving] * step[moving], axis=1) / np.linalg.norm(step[moving], axis=1)
     assert np.median(cos) > 0.99
     assert (d / "plan_view.png").read_bytes()[:4] == b"\x89PNG"
     summary = json.loads((d / "summary.json").read_text())
@@ -127,10 +135,9 @@ def test_shared_log_end_to_end(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_encoder_bag_on_a_network_is_refused(tmp_path: Path) -> None:
+    from rail_localization.geodesy import lla_to_ecef
     from rail_localization.nodes import simulate as sim_cli
     from rail_localization.simulation import SimulationConfig, simulate
-
-    from rail_localization.geodesy import lla_to_ecef
 
     pts = np.atleast_2d(lla_to_ecef(np.linspace(41.0, 41.001, 5), np.full(5, -8.0), np.zeros(5)))
     net = tmp_path / "net.yaml"

@@ -168,10 +168,9 @@ def run(argv: Sequence[str]) -> int:
         parser().error("parameters are required: --ros-args --params-file LINE.yaml")
 
     from rail_localization import outputs, replay
+    from rail_localization.network import is_network_file, load_network
     from rail_localization.params import check_initial_track_distance
     from rail_localization.track import load_track
-
-    from rail_localization.network import is_network_file, load_network
 
     network = False
     try:
