@@ -14,7 +14,7 @@ import shutil
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -110,8 +110,8 @@ def csv_bytes(
         ids = np.asarray([str(i).encode() for i in track_ids], dtype=bytes)
         if n:
             width = max(1, ids.dtype.itemsize)
-            text = np.frombuffer(ids.astype(f"S{width}").tobytes(), np.uint8).reshape(n, width)
-            parts += [comma, text]  # zero padding bytes are dropped below
+            chars = np.frombuffer(ids.astype(f"S{width}").tobytes(), np.uint8).reshape(n, width)
+            parts += [comma, chars]  # zero padding bytes are dropped below
     parts.append(np.full((n, 1), 10, dtype=np.uint8))
     text = np.concatenate(parts, axis=1).ravel()
     return text[text != _PAD].tobytes()
@@ -211,7 +211,7 @@ def write_bag(
             write_map_topics(
                 w,
                 MapFrame(map_datum),
-                methods,
+                cast(Any, methods),  # frozen dataclasses fit its (read-only) protocol
                 tracks=_rail_tracks(track),
                 errors=errors,
                 earth_frame_id=frame,
