@@ -294,6 +294,6 @@ def write_plan_view(
         track_path=track_path,
         zoom=2.0 if err is not None else None,
         path=path,
-        title="Plan view, map frame at {:.7f}, {:.7f}, {:.3f} m".format(*frame.datum),
+        title="Plan view (map frame), smoothed",
     )
     return path
