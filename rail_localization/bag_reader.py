@@ -24,6 +24,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
+IMU = "sensor_msgs/msg/Imu"
 INPUT_TYPES = {
     "/joint_states": bag_io.JOINT_STATE,
     "/front_left/ticks": bag_io.INT32,
@@ -31,6 +32,7 @@ INPUT_TYPES = {
     "/landmarks": bag_io.POINT_STAMPED,
     "/fix": bag_io.NAVSAT_FIX,
     "/initialpose": POSE_COV,
+    "/imu": IMU,
     "/ground_truth/odom": bag_io.ODOMETRY,
 }
 ENCODER_TOPICS = {
@@ -125,7 +127,7 @@ def read_raw(
     with open_bag(p) as reader:
         have = {c.topic: c.msgtype for c in reader.connections}
         check_topics(p, have, encoder_input)
-        wanted = [*ENCODER_TOPICS[encoder_input], "/landmarks", "/fix", "/initialpose"]
+        wanted = [*ENCODER_TOPICS[encoder_input], "/landmarks", "/fix", "/initialpose", "/imu"]
         topics = [t for t in wanted if t in have]
         conns = [c for c in reader.connections if c.topic in topics]
         code_of = {c.id: topics.index(c.topic) for c in conns}

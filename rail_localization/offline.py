@@ -26,7 +26,7 @@ from rail_localization.bag_reader import GroundTruth, ReplayError, _line, read_g
 from rail_localization.errors import RailLocalizationError
 from rail_localization.mapframe import default_datum
 from rail_localization.methods import MethodTrajectory, compute_methods
-from rail_localization.network import TrackNetwork, is_network_file, load_network
+from rail_localization.network import TrackNetwork
 from rail_localization.outputs import (
     check_output,
     output_dir,
@@ -37,7 +37,7 @@ from rail_localization.outputs import (
 from rail_localization.plan_view import fix_positions
 from rail_localization.plots import evaluate_and_plot, evaluate_plot_errors, write_plan_view
 from rail_localization.replay import read_raw, replay_checked
-from rail_localization.track import TrackModel, load_track
+from rail_localization.track import TrackModel
 
 
 @dataclass(frozen=True)
@@ -83,8 +83,10 @@ def process_bag(
     (GNSS-only bags: `process_network_bag`). ``map_datum`` ([lat deg, lon deg, h m]): also
     write the map-frame topics (`outputs.write_bag`); ``plan_view.png`` is written always
     (in the frame at ``map_datum``, else at `mapframe.default_datum`)."""
-    if track is None and is_network_file(settings.track_path):
-        track = load_network(settings.track_path)
+    if track is None:
+        from rail_localization.params import load_track_for
+
+        track = load_track_for(settings)  # the design options of the parameters included
     if isinstance(track, TrackNetwork):
         return process_network_bag(
             bag,
@@ -97,8 +99,6 @@ def process_bag(
         )
     out = output_dir(output, bag)
     check_output(bag, out, overwrite=overwrite)
-    if track is None:
-        track = load_track(settings.track_path)
     jobs: list[Background] = []
     work: list[Path] = []
     try:

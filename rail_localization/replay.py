@@ -24,10 +24,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rail_localization import bag_io, inputs, smoothing, stamps
+from rail_localization import adapter, bag_io, inputs, smoothing, stamps
 from rail_localization.bag_reader import (  # noqa: F401  (re-exported)
     ENCODER_TOPICS,
     GROUND_TRUTH,
+    IMU,
     INPUT_TYPES,
     POSE_COV,
     GroundTruth,
@@ -67,76 +68,41 @@ SCALE_MIN_BASE_M = 20.0  # fix pairs closer than this in travel give no scale sl
 
 
 class _Feeder:
-    """The live node's message → pipeline calls for fixes and initial poses (rosbags
-    messages), and the counts of dropped messages."""
+    """The bag's fix, landmark, initial-pose and IMU messages (rosbags messages) → pipeline
+    calls through `adapter`, exactly as the live node makes them, and the counts of dropped
+    messages."""
 
     def __init__(self, pipeline: Pipeline, settings: Any) -> None:
         self.p = pipeline
         self.s = settings
         self.dropped: Counter[str] = Counter()
 
-    def _call(self, reason: str, fn: Callable[..., Any], *args: Any, **kw: Any) -> Any:
+    def _apply(self, decision: adapter.Rejected | adapter.Call) -> Any:
+        if isinstance(decision, adapter.Rejected):
+            self.dropped[decision.reason] += 1
+            return None
         try:
-            return fn(*args, **kw)
+            return adapter.apply(self.p, decision)
         except RailLocalizationError:  # the pipeline refused the message
-            self.dropped[reason] += 1
+            self.dropped[decision.refused] += 1
         return None
 
-    def _stamp(self, msg: Any, t_ns: int) -> int:
-        """The message's header stamp in int ns, or its receive time where the stamp is 0."""
-        st = msg.header.stamp
-        return int(t_ns) if stamps.is_zero(st) else stamps.of_time(st)
-
     def landmark(self, msg: Any, t_ns: int) -> None:
-        pt = np.array([msg.point.x, msg.point.y, msg.point.z], dtype=float)
-        reason = inputs.first(inputs.landmark_reasons(pt))
-        if reason is not None:
-            self.dropped[reason] += 1
-            return
-        stamp = self._stamp(msg, t_ns)
-        if inputs.landmark_in_earth(msg.header.frame_id, self.s.frame_id):
-            self._call("landmark_rejected", self.p.on_landmark_earth, stamp, pt)
-        else:
-            self._call("landmark_rejected", self.p.on_landmark_body, stamp, pt)
+        stamp = adapter.stamp_ns(msg, t_ns)
+        self._apply(adapter.landmark(msg, stamp, frame_id=self.s.frame_id))
 
     def navsat(self, msg: Any, t_ns: int) -> None:
-        vals = (msg.latitude, msg.longitude, msg.altitude)
-        cov9 = np.asarray(msg.position_covariance, dtype=float)
-        reason = inputs.first(
-            inputs.navsat_reasons(msg.status.status, *vals, msg.position_covariance_type, cov9)
-        )
-        if reason is not None:
-            self.dropped[reason] += 1
-            return
-        unknown = msg.position_covariance_type == inputs.COVARIANCE_TYPE_UNKNOWN
-        cov = None if unknown else cov9.reshape(3, 3)
-        self._call(
-            "fix_rejected",
-            self.p.on_navsat,
-            self._stamp(msg, t_ns),
-            *vals,
-            covariance=cov,
-            valid=True,
-        )
+        self._apply(adapter.navsat(msg, adapter.stamp_ns(msg, t_ns)))
 
     def initial_pose(self, msg: Any, t_ns: int) -> None:
-        pos, quat, cov = inputs.pose_with_covariance_arrays(msg)
-        reason = inputs.first(
-            inputs.initial_pose_reasons(msg.header.frame_id, self.s.frame_id, pos, quat, cov)
-        )
-        if reason is not None:
-            self.dropped[reason] += 1
-            return
-        cov = cov.reshape(6, 6)
-        qn = float(np.linalg.norm(quat))
-        self._call(
-            "initialpose_rejected",
-            self.p.on_initial_pose,
-            self._stamp(msg, t_ns),
-            pos,
-            quat / qn,
-            covariance=cov if np.any(cov) else None,
-        )
+        stamp = adapter.stamp_ns(msg, t_ns)
+        self._apply(adapter.initial_pose(msg, stamp, frame_id=self.s.frame_id))
+
+    def imu(self, msg: Any, t_ns: int) -> None:
+        if self._apply(adapter.imu(msg, adapter.stamp_ns(msg, t_ns))) is None:
+            rejection = self.p.take_rejection()  # e.g. a non-finite rate, counted as live
+            if rejection is not None:
+                self.dropped[rejection[0]] += 1
 
 
 @dataclass
@@ -405,11 +371,12 @@ def _ticks_spans(spans: dict[str, tuple[int, int]], warnings: list[str]) -> None
 def _other_events(
     raw: RawBag, feed: _Feeder
 ) -> list[tuple[int, Callable[[Any, int], None], Any, int]]:
-    """The fix / landmark / initialpose messages (rosbags-deserialised), in read order."""
+    """The fix / landmark / initialpose / imu messages (rosbags-deserialised), in read order."""
     handlers: dict[str, tuple[str, Callable[[Any, int], None]]] = {
         "/landmarks": (bag_io.POINT_STAMPED, feed.landmark),
         "/fix": (bag_io.NAVSAT_FIX, feed.navsat),
         "/initialpose": (POSE_COV, feed.initial_pose),
+        "/imu": (IMU, feed.imu),
     }
     events = []
     for topic, (msgtype, fn) in handlers.items():

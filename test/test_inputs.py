@@ -278,6 +278,9 @@ class Recorder:
     def take_events(self) -> list[str]:
         return []
 
+    def scale_warning(self) -> None:
+        return None
+
     def __getattr__(self, name: str) -> Any:
         if not name.startswith("on_"):
             raise AttributeError(name)
@@ -487,6 +490,49 @@ def test_fixes_live_equal_replay(node, line, kind):
             "on_landmark_body",
             "on_landmark_body",
         ]
+
+
+def test_imu_live_equals_replay(node, line):
+    """sensor_msgs/Imu: the node's callback and the replay make the same on_imu call."""
+    from sensor_msgs.msg import Imu
+
+    rates = [0.01, -0.2, 0.0]
+    live = []
+    for k, z in enumerate(rates):
+        m = Imu()
+        m.header.stamp = _time(7.0 + 0.01 * k)
+        m.angular_velocity.z = z
+        live.append(m)
+    _, live_calls = _live(node, node._on_imu, live)
+    rec = Recorder()
+    feed = replay._Feeder(rec, line["settings"])
+    typ = bag_io.TYPESTORE.types["sensor_msgs/msg/Imu"]
+    for m in live:
+        b = bag_io.TYPESTORE.deserialize_cdr(
+            bag_io.TYPESTORE.serialize_cdr(
+                typ(
+                    header=bag_io.header(7.0, "base_link"),
+                    orientation=bag_io.TYPESTORE.types["geometry_msgs/msg/Quaternion"](
+                        x=0.0, y=0.0, z=0.0, w=1.0
+                    ),
+                    orientation_covariance=np.zeros(9),
+                    angular_velocity=bag_io.TYPESTORE.types["geometry_msgs/msg/Vector3"](
+                        x=0.0, y=0.0, z=m.angular_velocity.z
+                    ),
+                    angular_velocity_covariance=np.zeros(9),
+                    linear_acceleration=bag_io.TYPESTORE.types["geometry_msgs/msg/Vector3"](
+                        x=0.0, y=0.0, z=0.0
+                    ),
+                    linear_acceleration_covariance=np.zeros(9),
+                ),
+                "sensor_msgs/msg/Imu",
+            ),
+            "sensor_msgs/msg/Imu",
+        )
+        b.header.stamp.sec, b.header.stamp.nanosec = m.header.stamp.sec, m.header.stamp.nanosec
+        feed.imu(b, 0)
+    assert rec.calls == live_calls
+    assert [c[0] for c in live_calls] == ["on_imu"] * 3
 
 
 def test_pose_with_covariance_arrays_reads_rclpy_and_rosbags_messages_alike() -> None:

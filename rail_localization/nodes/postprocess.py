@@ -126,6 +126,8 @@ def _worker(
             overwrite=overwrite,
             progress=progress,
             position=position,
+            map_datum=settings.map_datum,
+            map_frame_id=settings.map_frame_id,
         )
     except Exception as exc:  # every failure of a bag is one line; the others go on
         text = _line(exc)
@@ -168,24 +170,19 @@ def run(argv: Sequence[str]) -> int:
         parser().error("parameters are required: --ros-args --params-file LINE.yaml")
 
     from rail_localization import outputs, replay
-    from rail_localization.network import is_network_file, load_network
-    from rail_localization.params import check_initial_track_distance
-    from rail_localization.track import load_track
+    from rail_localization.network import TrackNetwork
+    from rail_localization.params import load_track_for
 
     network = False
     try:
         settings = read_settings(ros_args)
-        network = is_network_file(settings.track_path)
-        if network:  # GNSS-only bags on a track network (offline.process_network_bag)
-            load_network(settings.track_path)  # bad network files fail here, once
-            if args.calibration_bag:
-                raise ValueError(
-                    "--calibration-bag: encoder localisation on a network is not supported "
-                    "yet; leave it out for GNSS-only bags"
-                )
-        else:
-            track = load_track(settings.track_path)
-            check_initial_track_distance(settings.initial_track_distance, track.length)
+        track = load_track_for(settings)  # bad track files fail here, once
+        network = isinstance(track, TrackNetwork)
+        if network and args.calibration_bag:  # GNSS-only bags (offline.process_network_bag)
+            raise ValueError(
+                "--calibration-bag: encoder localisation on a network is not supported "
+                "yet; leave it out for GNSS-only bags"
+            )
     except (ValueError, OSError) as exc:
         print(f"{NODE_NAME}: error: {_line(exc)}", file=sys.stderr)
         return 2
