@@ -20,6 +20,7 @@ from scipy.interpolate import CubicSpline
 
 from rail_localization.errors import RailLocalizationError, TrackRangeError
 from rail_localization.stamps import NS_PER_S
+from rail_localization.track.constants import S_TOLERANCE
 
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
@@ -60,7 +61,7 @@ def body_axes(front_left: ArrayLike, front_right: ArrayLike, rear_left: ArrayLik
 def _check_range(s: NDArray[np.float64], lo: float, hi: float, clamp: bool) -> Vec:
     if clamp:
         return np.clip(s, lo, hi)
-    bad = (s < lo - 1e-9) | (s > hi + 1e-9) | ~np.isfinite(s)
+    bad = (s < lo - S_TOLERANCE) | (s > hi + S_TOLERANCE) | ~np.isfinite(s)
     if bad.any():
         raise TrackRangeError(
             f"track distance {s[bad][0]!r} m outside [{lo:.6g}, {hi:.6g}] where the pose is "
