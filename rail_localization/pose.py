@@ -64,7 +64,7 @@ def _check_range(s: NDArray[np.float64], lo: float, hi: float, clamp: bool) -> V
     bad = (s < lo - S_TOLERANCE) | (s > hi + S_TOLERANCE) | ~np.isfinite(s)
     if bad.any():
         raise TrackRangeError(
-            f"track distance {s[bad][0]!r} m outside [{lo:.6g}, {hi:.6g}] where the pose is "
+            f"track distance {float(s[bad][0])!r} m outside [{lo:.6g}, {hi:.6g}] where the pose is "
             "defined (rear wheel on the model)"
         )
     return np.clip(s, lo, hi)
