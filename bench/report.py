@@ -41,56 +41,176 @@ class Speed:
     target: str = ""
     met: str | None = None
     scale: float = 1.0
-    faster: bool = True  # the ratio shown is baseline / measured ("× faster"), else measured / baseline
+    faster: bool = (
+        True  # the ratio shown is baseline / measured ("× faster"), else measured / baseline
+    )
 
 
 SPEED: tuple[Speed, ...] = (
-    Speed("scalar `position(s)` + tangent", "scalar_position_tangent_us", "µs",
-          "reference_position_tangent_us", "the paper's way (λ iteration with `quad`)",
-          "≥ 20× faster", "scalar_speedup_met"),
-    Speed("single-point projection", "projection_single_us", "µs",
-          "reference_projection_single_us", "the paper's quintic with `np.roots`"),
-    Speed("batch `project`, 100 000-point line", "projection_points_per_s_long_line",
-          "M points/s", None, "", "≥ 0.5 M/s", "projection_points_per_s_met", 1e-6),
+    Speed(
+        "scalar `position(s)` + tangent",
+        "scalar_position_tangent_us",
+        "µs",
+        "reference_position_tangent_us",
+        "the paper's way (λ iteration with `quad`)",
+        "≥ 20× faster",
+        "scalar_speedup_met",
+    ),
+    Speed(
+        "single-point projection",
+        "projection_single_us",
+        "µs",
+        "reference_projection_single_us",
+        "the paper's quintic with `np.roots`",
+    ),
+    Speed(
+        "batch `project`, 100 000-point line",
+        "projection_points_per_s_long_line",
+        "M points/s",
+        None,
+        "",
+        "≥ 0.5 M/s",
+        "projection_points_per_s_met",
+        1e-6,
+    ),
     Speed("load a 100 000-point line", "load_s", "s", None, "", "< 2 s", "load_met"),
-    Speed("load a 10⁶-point line", "track_1e6_load_s", "s", None, "", "≤ 5 s",
-          "track_1e6_load_met"),
-    Speed("peak memory loading 10⁶ points", "track_1e6_peak_bytes_per_point", "B/point",
-          None, "", "≤ 500 B/point", "track_1e6_bytes_per_point_met"),
-    Speed("one full update: increment → `s` → pose + covariance", "pose_update_us", "µs",
-          "reference_pose_update_us", "the paper's Algorithm 2 literally",
-          "< 50 µs", "pose_update_under_50us_met"),
-    Speed("`localizer` at 1 kHz, latency p99 (median over runs)", "node_latency_p99_ms",
-          "ms", "node_baseline_relay_latency_p99_ms", "bare rclpy relay",
-          "≤ 1.5× relay", "node_latency_p99_within_1p5x_relay_met", faster=False),
-    Speed("`localizer` at 1 kHz, latency p50", "node_latency_p50_ms", "ms",
-          "node_baseline_relay_latency_p50_ms", "bare rclpy relay", "p99 < 2 ms",
-          "node_latency_p99_under_2ms_met", faster=False),
-    Speed("`localizer` at 200 Hz, latency p99", "node_200hz_latency_p99_ms", "ms",
-          "node_baseline_relay_200hz_latency_p99_ms", "bare rclpy relay",
-          "every message answered", "node_all_answered_200hz_met", faster=False),
-    Speed("`localizer` resident memory at the end", "node_rss_end_mb", "MB",
-          "node_rss_start_mb", "at the start", "no growth", "node_rss_no_growth_met", faster=False),
-    Speed("`postprocess`, a one-hour run, end to end", "postprocess_msgs_per_s", "k msg/s",
-          "bag_read_msgs_per_s", "rosbags read + deserialise", "≥ 0.6× the baseline",
-          "postprocess_read_ratio_met", 1e-3, faster=False),
-    Speed("`simulate`, bag writing per message", "simulation_write_us_per_msg", "µs",
-          "simulation_baseline_int32_us_per_msg", "bare rosbags Int32 writing", faster=False),
-    Speed("`simulate`, the default run", "simulation_total_s", "s", None, "",
-          "within the generation target", "simulation_generation_target_met"),
-    Speed("design alignment: load a 22 km LandXML line", "design_load_s", "s", None, "",
-          "≤ 2 s", "design_load_met"),
-    Speed("design model: scalar position + tangent", "design_position_tangent_us", "µs",
-          "survey_position_tangent_us", "a 5 m survey-point model of the same line",
-          "≤ 1.5×", "design_update_cost_met", faster=False),
-    Speed("design model: single-point projection", "design_project_us", "µs",
-          "survey_project_us", "a 5 m survey-point model of the same line", faster=False),
-    Speed("network: load the 74-track airport network", "network_load_s", "s",
-          "reference_json_parse_s", "`json.loads` of the file", "≤ 1 s", "network_load_met", faster=False),
-    Speed("network: nearest-track projection", "network_projection_points_per_s",
-          "k points/s", "reference_network_vertex_query_points_per_s",
-          "a bare nearest-vertex k-d tree query", "≥ 200 k/s",
-          "network_projection_rate_met", 1e-3, faster=False),
+    Speed(
+        "load a 10⁶-point line", "track_1e6_load_s", "s", None, "", "≤ 5 s", "track_1e6_load_met"
+    ),
+    Speed(
+        "peak memory loading 10⁶ points",
+        "track_1e6_peak_bytes_per_point",
+        "B/point",
+        None,
+        "",
+        "≤ 500 B/point",
+        "track_1e6_bytes_per_point_met",
+    ),
+    Speed(
+        "one full update: increment → `s` → pose + covariance",
+        "pose_update_us",
+        "µs",
+        "reference_pose_update_us",
+        "the paper's Algorithm 2 literally",
+        "< 50 µs",
+        "pose_update_under_50us_met",
+    ),
+    Speed(
+        "`localizer` at 1 kHz, latency p99 (median over runs)",
+        "node_latency_p99_ms",
+        "ms",
+        "node_baseline_relay_latency_p99_ms",
+        "bare rclpy relay",
+        "≤ 1.5× relay",
+        "node_latency_p99_within_1p5x_relay_met",
+        faster=False,
+    ),
+    Speed(
+        "`localizer` at 1 kHz, latency p50",
+        "node_latency_p50_ms",
+        "ms",
+        "node_baseline_relay_latency_p50_ms",
+        "bare rclpy relay",
+        "p99 < 2 ms",
+        "node_latency_p99_under_2ms_met",
+        faster=False,
+    ),
+    Speed(
+        "`localizer` at 200 Hz, latency p99",
+        "node_200hz_latency_p99_ms",
+        "ms",
+        "node_baseline_relay_200hz_latency_p99_ms",
+        "bare rclpy relay",
+        "every message answered",
+        "node_all_answered_200hz_met",
+        faster=False,
+    ),
+    Speed(
+        "`localizer` resident memory at the end",
+        "node_rss_end_mb",
+        "MB",
+        "node_rss_start_mb",
+        "at the start",
+        "no growth",
+        "node_rss_no_growth_met",
+        faster=False,
+    ),
+    Speed(
+        "`postprocess`, a one-hour run, end to end",
+        "postprocess_msgs_per_s",
+        "k msg/s",
+        "bag_read_msgs_per_s",
+        "rosbags read + deserialise",
+        "≥ 0.6× the baseline",
+        "postprocess_read_ratio_met",
+        1e-3,
+        faster=False,
+    ),
+    Speed(
+        "`simulate`, bag writing per message",
+        "simulation_write_us_per_msg",
+        "µs",
+        "simulation_baseline_int32_us_per_msg",
+        "bare rosbags Int32 writing",
+        faster=False,
+    ),
+    Speed(
+        "`simulate`, the default run",
+        "simulation_total_s",
+        "s",
+        None,
+        "",
+        "within the generation target",
+        "simulation_generation_target_met",
+    ),
+    Speed(
+        "design alignment: load a 22 km LandXML line",
+        "design_load_s",
+        "s",
+        None,
+        "",
+        "≤ 2 s",
+        "design_load_met",
+    ),
+    Speed(
+        "design model: scalar position + tangent",
+        "design_position_tangent_us",
+        "µs",
+        "survey_position_tangent_us",
+        "a 5 m survey-point model of the same line",
+        "≤ 1.5×",
+        "design_update_cost_met",
+        faster=False,
+    ),
+    Speed(
+        "design model: single-point projection",
+        "design_project_us",
+        "µs",
+        "survey_project_us",
+        "a 5 m survey-point model of the same line",
+        faster=False,
+    ),
+    Speed(
+        "network: load the 74-track airport network",
+        "network_load_s",
+        "s",
+        "reference_json_parse_s",
+        "`json.loads` of the file",
+        "≤ 1 s",
+        "network_load_met",
+        faster=False,
+    ),
+    Speed(
+        "network: nearest-track projection",
+        "network_projection_points_per_s",
+        "k points/s",
+        "reference_network_vertex_query_points_per_s",
+        "a bare nearest-vertex k-d tree query",
+        "≥ 200 k/s",
+        "network_projection_rate_met",
+        1e-3,
+        faster=False,
+    ),
 )
 
 METHOD_LABELS = (
@@ -110,7 +230,7 @@ def _num(value: Any, digits: int = 3) -> str:
     x = float(value)
     if not math.isfinite(x):
         return "–"
-    if abs(x) >= 10 ** digits:
+    if abs(x) >= 10**digits:
         return f"{x:,.0f}".replace(",", " ")
     if x != 0 and abs(x) < 10 ** -(digits + 1):
         return f"{x:.{digits}g}"
@@ -141,10 +261,19 @@ def speed_table(results: Results) -> list[str]:
             b = float(results[row.baseline])
             base = f"{_num(b * row.scale)} {row.unit} ({row.baseline_label})"
             if b > 0 and value > 0 and math.isfinite(b) and math.isfinite(value):
-                ratio = (f"{b / value:.1f}× faster" if row.faster
-                         else f"{value / b:.2f}× the baseline")
-        rows.append([row.label, f"{_num(value * row.scale)} {row.unit}", base, ratio,
-                     row.target or "–", _met(results, row.met) or "–"])
+                ratio = (
+                    f"{b / value:.1f}× faster" if row.faster else f"{value / b:.2f}× the baseline"
+                )
+        rows.append(
+            [
+                row.label,
+                f"{_num(value * row.scale)} {row.unit}",
+                base,
+                ratio,
+                row.target or "–",
+                _met(results, row.met) or "–",
+            ]
+        )
     if not rows:
         return []
     return _table(["benchmark", "measured", "baseline, same run", "ratio", "target", ""], rows)
@@ -158,51 +287,90 @@ def accuracy_table(results: Results) -> list[str]:
             p = f"accuracy_{survey}_{variant}"
             if f"{p}_best_gain" not in results:
                 continue
-            targets = [("smoothing ≥ 10×", f"{p}_smoothing_10x_met"),
-                       ("best ≥ 20×", f"{p}_best_20x_met"),
-                       ("best ≤ 1.5× floor", f"{p}_best_within_1_5_floor_met"),
-                       (f"orientation < {limit.replace('_', '.')}°",
-                        f"{p}_orientation_under_{limit}_deg_met")]
-            rows.append([
-                f"{survey} ({survey_label})", f"`{variant}`",
-                f"{_num(results.get(f'{p}_dead_reckoning_position_rms_m'))} m",
-                f"{_num(results.get(f'{p}_model_floor_rms_m'))} m",
-                f"{_num(results[f'{p}_smoothing_gain'])}×",
-                f"{_num(results[f'{p}_best_gain'])}×",
-                f"{_num(results.get(f'{p}_best_over_floor'))}",
-                f"{_num(results.get(f'{p}_orientation_max_deg'))}°",
-                ", ".join(f"{t} {_met(results, k)}" for t, k in targets if k in results),
-            ])
+            targets = [
+                ("smoothing ≥ 10×", f"{p}_smoothing_10x_met"),
+                ("best ≥ 20×", f"{p}_best_20x_met"),
+                ("best ≤ 1.5× floor", f"{p}_best_within_1_5_floor_met"),
+                (
+                    f"orientation < {limit.replace('_', '.')}°",
+                    f"{p}_orientation_under_{limit}_deg_met",
+                ),
+            ]
+            rows.append(
+                [
+                    f"{survey} ({survey_label})",
+                    f"`{variant}`",
+                    f"{_num(results.get(f'{p}_dead_reckoning_position_rms_m'))} m",
+                    f"{_num(results.get(f'{p}_model_floor_rms_m'))} m",
+                    f"{_num(results[f'{p}_smoothing_gain'])}×",
+                    f"{_num(results[f'{p}_best_gain'])}×",
+                    f"{_num(results.get(f'{p}_best_over_floor'))}",
+                    f"{_num(results.get(f'{p}_orientation_max_deg'))}°",
+                    ", ".join(f"{t} {_met(results, k)}" for t, k in targets if k in results),
+                ]
+            )
     if not rows:
         return []
-    return _table(["survey", "model", "dead reckoning RMS", "model floor RMS",
-                   "paper's smoothing / DR", "best / DR", "best / floor",
-                   "orientation max (best)", "targets"], rows)
+    return _table(
+        [
+            "survey",
+            "model",
+            "dead reckoning RMS",
+            "model floor RMS",
+            "paper's smoothing / DR",
+            "best / DR",
+            "best / floor",
+            "orientation max (best)",
+            "targets",
+        ],
+        rows,
+    )
 
 
 def shape_table(results: Results) -> list[str]:
     """`bench_shape`: along-track error 2 km into a tunnel without landmarks."""
     rows = []
     for kind in ("curved", "straight"):
-        for mode, label in (("dead_reckoning", "dead reckoning"),
-                            ("encoders", "encoders-only shape matching"),
-                            ("imu", "encoders + gyro")):
+        for mode, label in (
+            ("dead_reckoning", "dead reckoning"),
+            ("encoders", "encoders-only shape matching"),
+            ("imu", "encoders + gyro"),
+        ):
             p = f"shape_{kind}_{mode}"
             if f"{p}_error_2km_m" not in results:
                 continue
             gain = results.get(f"{p}_gain_2km", 1.0 if mode == "dead_reckoning" else None)
-            rows.append([kind, label, f"{_num(results[f'{p}_error_2km_m'])} m",
-                         f"{_num(gain)}×", f"{_num(results.get(f'{p}_rms_m'))} m",
-                         f"{_num(100 * float(results.get(f'{p}_inside_3sigma', math.nan)))} %",
-                         _num(results.get(f"{p}_fixes_per_run"))])
+            rows.append(
+                [
+                    kind,
+                    label,
+                    f"{_num(results[f'{p}_error_2km_m'])} m",
+                    f"{_num(gain)}×",
+                    f"{_num(results.get(f'{p}_rms_m'))} m",
+                    f"{_num(100 * float(results.get(f'{p}_inside_3sigma', math.nan)))} %",
+                    _num(results.get(f"{p}_fixes_per_run")),
+                ]
+            )
     if not rows:
         return []
-    lines = _table(["tunnel", "method", "error 2 km in", "vs dead reckoning",
-                    "RMS in tunnel", "inside 3σ", "shape fixes per run"], rows)
-    targets = [("encoders-only ≥ 3×", "shape_curved_encoders_3x_met"),
-               ("with gyro ≥ 5×", "shape_curved_imu_5x_met"),
-               ("straight tunnel no worse", "shape_straight_no_worse_met"),
-               ("≥ 95 % inside 3σ", "shape_inside_3sigma_95_met")]
+    lines = _table(
+        [
+            "tunnel",
+            "method",
+            "error 2 km in",
+            "vs dead reckoning",
+            "RMS in tunnel",
+            "inside 3σ",
+            "shape fixes per run",
+        ],
+        rows,
+    )
+    targets = [
+        ("encoders-only ≥ 3×", "shape_curved_encoders_3x_met"),
+        ("with gyro ≥ 5×", "shape_curved_imu_5x_met"),
+        ("straight tunnel no worse", "shape_straight_no_worse_met"),
+        ("≥ 95 % inside 3σ", "shape_inside_3sigma_95_met"),
+    ]
     seeds = results.get("shape_seeds")
     lines += ["", f"Mean over {_num(seeds)} seeds. Targets: " if seeds else "Targets: "]
     lines[-1] += "; ".join(f"{t} {_met(results, k)}" for t, k in targets if k in results) + "."
@@ -211,45 +379,83 @@ def shape_table(results: Results) -> list[str]:
 
 def design_lines(results: Results) -> list[str]:
     """`bench_design`: the bundled design line end to end."""
-    keys = ("design_e2e_floor_mm", "design_e2e_best_mm", "design_e2e_survey_point_floor_mm",
-            "design_e2e_best_precise_landmarks_mm", "design_rail_max_error_mm")
+    keys = (
+        "design_e2e_floor_mm",
+        "design_e2e_best_mm",
+        "design_e2e_survey_point_floor_mm",
+        "design_e2e_best_precise_landmarks_mm",
+        "design_rail_max_error_mm",
+    )
     if not any(k in results for k in keys):
         return []
-    rows = [
-        ["model rails vs the design (max)", "design_rail_max_error_mm", "design_rails_1mm_met"],
-        ["model floor, design model", "design_e2e_floor_mm", "design_e2e_floor_met"],
-        ["best method, design model", "design_e2e_best_mm", None],
-        ["model floor, 30 m survey-point model of the same run",
-         "design_e2e_survey_point_floor_mm", None],
-        ["best method, 10× more precise landmarks", "design_e2e_best_precise_landmarks_mm",
-         None],
+    rows: list[tuple[str, str, str | None]] = [
+        ("model rails vs the design (max)", "design_rail_max_error_mm", "design_rails_1mm_met"),
+        ("model floor, design model", "design_e2e_floor_mm", "design_e2e_floor_met"),
+        ("best method, design model", "design_e2e_best_mm", None),
+        (
+            "model floor, 30 m survey-point model of the same run",
+            "design_e2e_survey_point_floor_mm",
+            None,
+        ),
+        ("best method, 10× more precise landmarks", "design_e2e_best_precise_landmarks_mm", None),
     ]
-    return _table(["design line (simulated trolley-survey run)", "mm", ""],
-                  [[label, _num(results[k]), _met(results, m) or "–"]
-                   for label, k, m in rows if k in results])
+    return _table(
+        ["design line (simulated trolley-survey run)", "mm", ""],
+        [
+            [label, _num(results[k]), _met(results, m) or "–"]
+            for label, k, m in rows
+            if k in results
+        ],
+    )
 
 
 def network_lines(results: Results) -> list[str]:
     """`bench_network`: the GNSS logs matched on the airport network."""
-    logs = sorted({k[len("log_"):-len("_sequence_equal")] for k in results
-                   if k.startswith("log_") and k.endswith("_sequence_equal")
-                   and not k.endswith("_filtered_sequence_equal")})
+    logs = sorted(
+        {
+            k[len("log_") : -len("_sequence_equal")]
+            for k in results
+            if k.startswith("log_")
+            and k.endswith("_sequence_equal")
+            and not k.endswith("_filtered_sequence_equal")
+        }
+    )
     if not logs:
         return []
     rows = []
     for log in logs:
         p = f"log_{log}"
-        rows.append([log, "yes" if float(results[f"{p}_sequence_equal"]) >= 1 else "**no**",
-                     f"{_num(100 * float(results.get(f'{p}_rtk_within_2m', math.nan)))} %",
-                     f"{_num(100 * float(results.get(f'{p}_rtk_within_2m_of_any_track', math.nan)))} %",
-                     f"{_num(results.get(f'{p}_rtk_median_distance_m'))} m",
-                     f"{_num(results.get(f'{p}_match_s'))} s"])
-    lines = _table(["GNSS log", "track sequence = expected", "RTK fixes within 2 m of the path",
-                    "… of any track (upper bound)", "RTK median distance", "matching time"],
-                   rows)
-    targets = [("every sequence", "logs_sequence_met"), ("95 % within 2 m", "logs_rtk_within_2m_met")]
-    lines += ["", "Targets: " + "; ".join(f"{t} {_met(results, k)}" for t, k in targets
-                                          if k in results) + "."]
+        rows.append(
+            [
+                log,
+                "yes" if float(results[f"{p}_sequence_equal"]) >= 1 else "**no**",
+                f"{_num(100 * float(results.get(f'{p}_rtk_within_2m', math.nan)))} %",
+                f"{_num(100 * float(results.get(f'{p}_rtk_within_2m_of_any_track', math.nan)))} %",
+                f"{_num(results.get(f'{p}_rtk_median_distance_m'))} m",
+                f"{_num(results.get(f'{p}_match_s'))} s",
+            ]
+        )
+    lines = _table(
+        [
+            "GNSS log",
+            "track sequence = expected",
+            "RTK fixes within 2 m of the path",
+            "… of any track (upper bound)",
+            "RTK median distance",
+            "matching time",
+        ],
+        rows,
+    )
+    targets = [
+        ("every sequence", "logs_sequence_met"),
+        ("95 % within 2 m", "logs_rtk_within_2m_met"),
+    ]
+    lines += [
+        "",
+        "Targets: "
+        + "; ".join(f"{t} {_met(results, k)}" for t, k in targets if k in results)
+        + ".",
+    ]
     return lines
 
 
@@ -264,14 +470,24 @@ def summary_table(summary: Mapping[str, Any]) -> list[str]:
             continue
         rms = float(st["position_rms_m"])
         gain = f"{dr / rms:.1f}×" if dr and rms > 0 else "–"
-        rows.append([label, f"{rms:.4f}", f"{float(st['position_max_m']):.4f}",
-                     f"{float(st['orientation_max_deg']):.2f}", gain])
+        rows.append(
+            [
+                label,
+                f"{rms:.4f}",
+                f"{float(st['position_max_m']):.4f}",
+                f"{float(st['orientation_max_deg']):.2f}",
+                gain,
+            ]
+        )
     floor = summary.get("model_floor_rms_m")
     if floor is not None:
-        rows.append(["model floor (a perfect `s` on this model)", f"{float(floor):.4f}", "",
-                     "", ""])
-    return _table(["method", "position RMS m", "position max m", "orientation max °",
-                   "vs dead reckoning"], rows)
+        rows.append(
+            ["model floor (a perfect `s` on this model)", f"{float(floor):.4f}", "", "", ""]
+        )
+    return _table(
+        ["method", "position RMS m", "position max m", "orientation max °", "vs dead reckoning"],
+        rows,
+    )
 
 
 def targets_line(results: Results) -> list[str]:
@@ -284,22 +500,30 @@ def targets_line(results: Results) -> list[str]:
     return [text + (f"; missed: {', '.join(f'`{k}`' for k in missed)}." if missed else ".")]
 
 
-def render(results: Results | None, demo: Mapping[str, Any] | None = None,
-           design_demo: Mapping[str, Any] | None = None) -> str:
+def render(
+    results: Results | None,
+    demo: Mapping[str, Any] | None = None,
+    design_demo: Mapping[str, Any] | None = None,
+) -> str:
     """The whole results section as markdown (without the markers)."""
     out: list[str] = []
     if demo:
         out += ["### Accuracy on the bundled line (`make demo`)", "", *summary_table(demo), ""]
     if design_demo:
-        out += ["### Accuracy on the bundled design line (`make demo`)", "",
-                *summary_table(design_demo), ""]
+        out += [
+            "### Accuracy on the bundled design line (`make demo`)",
+            "",
+            *summary_table(design_demo),
+            "",
+        ]
     if results:
         meta = []
         if results.get("quick"):
             meta.append("**quick smoke run** (`--quick`): not representative")
         if "node_load_average_1min" in results:
-            meta.append(f"load average during the node bench "
-                        f"{_num(results['node_load_average_1min'])}")
+            meta.append(
+                f"load average during the node bench {_num(results['node_load_average_1min'])}"
+            )
         if results.get("failed_parts"):
             meta.append("failed parts: " + ", ".join(results["failed_parts"]))
         if meta:
@@ -315,8 +539,10 @@ def render(results: Results | None, demo: Mapping[str, Any] | None = None,
                 out += [title, "", *lines, ""]
         out += targets_line(results)
     if not out:
-        out = ["No results yet: run `make demo` and `make bench`, then "
-               "`python -m bench.report --readme README.md`."]
+        out = [
+            "No results yet: run `make demo` and `make bench`, then "
+            "`python -m bench.report --readme README.md`."
+        ]
     return "\n".join(out).rstrip() + "\n"
 
 
@@ -341,10 +567,19 @@ def params_table() -> str:
             kind = f"double[{p.length}]"
         unit = p.unit if p.unit not in ("", "1") else "–"
         ro = "" if p.read_only else " (changeable at run time)"
-        rows.append([f"`{p.name}`", str(kind), unit, f"`{default}`" if default not in (
-            "required", "unset") else default, f"{p.description}; {p.expected()}{ro}"])
-    return "\n".join(_table(["name", "type", "unit", "default", "meaning (valid values)"],
-                            rows)) + "\n"
+        rows.append(
+            [
+                f"`{p.name}`",
+                str(kind),
+                unit,
+                f"`{default}`" if default not in ("required", "unset") else default,
+                f"{p.description}; {p.expected()}{ro}",
+            ]
+        )
+    return (
+        "\n".join(_table(["name", "type", "unit", "default", "meaning (valid values)"], rows))
+        + "\n"
+    )
 
 
 def _plain(value: Any) -> str:
@@ -366,19 +601,29 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.report", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m bench.report",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--results", type=Path, default=Path("bench_results.json"))
-    ap.add_argument("--demo", type=Path, default=Path("demo_output"),
-                    help="directory with summary.json and design_summary.json")
+    ap.add_argument(
+        "--demo",
+        type=Path,
+        default=Path("demo_output"),
+        help="directory with summary.json and design_summary.json",
+    )
     ap.add_argument("--readme", type=Path, help="replace the marked sections of this file")
     ap.add_argument("--params", action="store_true", help="print the parameter table only")
     args = ap.parse_args(argv)
     if args.params:
         sys.stdout.write(params_table())
         return 0
-    body = render(_read_json(args.results), _read_json(args.demo / "summary.json"),
-                  _read_json(args.demo / "design_summary.json"))
+    body = render(
+        _read_json(args.results),
+        _read_json(args.demo / "summary.json"),
+        _read_json(args.demo / "design_summary.json"),
+    )
     if args.readme is None:
         sys.stdout.write(body)
         return 0

@@ -39,17 +39,26 @@ def test_report_renders_ratios_and_targets_from_a_minimal_json() -> None:
     assert "30 k msg/s" in text and "60 k msg/s" in text
     assert "best ≥ 20× **missed**" in text
     assert "Targets met: 1 of 3" in text
-    assert "`postprocess_read_ratio_met`" in text and "`accuracy_default_survey_sigma_best_20x_met`" in text
+    assert (
+        "`postprocess_read_ratio_met`" in text
+        and "`accuracy_default_survey_sigma_best_20x_met`" in text
+    )
     # absent keys give no row
     assert "localizer" not in text
 
 
 def test_report_renders_a_demo_summary() -> None:
-    summary = {"methods": {"dead_reckoning": {"position_rms_m": 0.4, "position_max_m": 0.6,
-                                              "orientation_max_deg": 0.9},
-                           "rts": {"position_rms_m": 0.02, "position_max_m": 0.05,
-                                   "orientation_max_deg": 0.8}},
-               "model_floor_rms_m": 0.019}
+    summary = {
+        "methods": {
+            "dead_reckoning": {
+                "position_rms_m": 0.4,
+                "position_max_m": 0.6,
+                "orientation_max_deg": 0.9,
+            },
+            "rts": {"position_rms_m": 0.02, "position_max_m": 0.05, "orientation_max_deg": 0.8},
+        },
+        "model_floor_rms_m": 0.019,
+    }
     text = report.render(None, summary)
     assert "| RTS smoother | 0.0200 | 0.0500 | 0.80 | 20.0× |" in text
     assert "0.0190" in text
@@ -57,15 +66,21 @@ def test_report_renders_a_demo_summary() -> None:
 
 def test_readme_replacement_keeps_the_rest(tmp_path: Path) -> None:
     readme = tmp_path / "README.md"
-    readme.write_text(f"top\n{report.RESULTS_BEGIN}\nold\n{report.RESULTS_END}\nmiddle\n"
-                      f"{report.PARAMS_BEGIN}\nold table\n{report.PARAMS_END}\nbottom\n")
+    readme.write_text(
+        f"top\n{report.RESULTS_BEGIN}\nOLD-RESULTS\n{report.RESULTS_END}\nmiddle\n"
+        f"{report.PARAMS_BEGIN}\nOLD-TABLE\n{report.PARAMS_END}\nbottom\n"
+    )
     results = tmp_path / "bench_results.json"
     results.write_text(json.dumps(_minimal()))
-    assert report.main(["--results", str(results), "--demo", str(tmp_path / "none"),
-                        "--readme", str(readme)]) == 0
+    assert (
+        report.main(
+            ["--results", str(results), "--demo", str(tmp_path / "none"), "--readme", str(readme)]
+        )
+        == 0
+    )
     text = readme.read_text()
     assert text.startswith("top\n") and "\nmiddle\n" in text and text.endswith("bottom\n")
-    assert "old" not in text
+    assert "OLD-RESULTS" not in text and "OLD-TABLE" not in text
     assert "24.0× faster" in text and "| `wheel_radius` |" in text
     with pytest.raises(ValueError):
         report.replace_between("no markers", report.RESULTS_BEGIN, report.RESULTS_END, "x")
@@ -73,8 +88,12 @@ def test_readme_replacement_keeps_the_rest(tmp_path: Path) -> None:
 
 def test_readme_has_the_markers() -> None:
     text = README.read_text()
-    for marker in (report.RESULTS_BEGIN, report.RESULTS_END, report.PARAMS_BEGIN,
-                   report.PARAMS_END):
+    for marker in (
+        report.RESULTS_BEGIN,
+        report.RESULTS_END,
+        report.PARAMS_BEGIN,
+        report.PARAMS_END,
+    ):
         assert text.count(marker) == 1, marker
     assert text.index(report.RESULTS_BEGIN) < text.index(report.RESULTS_END)
 
@@ -83,7 +102,7 @@ def test_readme_parameter_table_is_the_one_params_py_declares() -> None:
     """Regenerate with `python -m bench.report --readme README.md` when params.py changes."""
     text = README.read_text()
     i = text.index(report.PARAMS_BEGIN) + len(report.PARAMS_BEGIN)
-    table = text[i:text.index(report.PARAMS_END)].strip()
+    table = text[i : text.index(report.PARAMS_END)].strip()
     assert table == report.params_table().strip()
     for p in params.PARAMETERS:
         assert f"| `{p.name}` |" in table
