@@ -79,3 +79,14 @@ def test_readme_command_exits_0(command: str) -> None:
     assert "Traceback" not in proc.stderr
     if command.startswith("track-info") and "--lla" in command:
         assert re.search(r"s = \d+\.\d+ m", proc.stdout), proc.stdout
+
+
+def test_where_each_thing_lives_names_every_module() -> None:
+    text = README.read_text()
+    section = text[text.index("## Where each thing lives") :]
+    package = ROOT / "rail_localization"
+    names = [p.stem for p in package.iterdir() if p.suffix == ".py" and p.stem != "__init__"]
+    names += [p.name for p in package.iterdir() if p.is_dir() and (p / "__init__.py").exists()]
+    names += [p.stem for p in (package / "nodes").glob("*.py") if p.stem != "__init__"]
+    missing = [n for n in names if not re.search(rf"\b{re.escape(n)}\b", section)]
+    assert not missing, f"README 'Where each thing lives' does not name: {missing}"
