@@ -87,6 +87,21 @@ SPEED: tuple[Speed, ...] = (
         "track_1e6_bytes_per_point_met",
     ),
     Speed(
+        "retained memory of a 10⁶-point model",
+        "track_1e6_retained_bytes_per_point",
+        "B/point",
+    ),
+    Speed(
+        "single-point projection on a 10⁶-point line",
+        "track_1e6_projection_us",
+        "µs",
+        "track_1e3_projection_us",
+        "the same on a 10³-point line",
+        "≤ 1.5× (every per-update call)",
+        "track_per_update_independent_of_length_met",
+        faster=False,
+    ),
+    Speed(
         "one full update: increment → `s` → pose + covariance",
         "pose_update_us",
         "µs",
@@ -94,6 +109,22 @@ SPEED: tuple[Speed, ...] = (
         "the paper's Algorithm 2 literally",
         "< 50 µs",
         "pose_update_under_50us_met",
+    ),
+    Speed(
+        "speed-up of one full update over the paper's Algorithm 2",
+        "pose_update_speedup",
+        "×",
+        target="≥ 20×",
+        met="pose_update_20x_reference_met",
+    ),
+    Speed(
+        "`localizer` at 1 kHz, messages answered",
+        "node_processed_ratio",
+        "%",
+        "node_baseline_relay_processed_ratio",
+        "bare rclpy relay",
+        scale=100.0,
+        faster=False,
     ),
     Speed(
         "`localizer` at 1 kHz, latency p99 (median over runs)",
@@ -160,7 +191,7 @@ SPEED: tuple[Speed, ...] = (
         "s",
         None,
         "",
-        "within the generation target",
+        "≤ 10 s",
         "simulation_generation_target_met",
     ),
     Speed(
@@ -237,6 +268,10 @@ def _num(value: Any, digits: int = 3) -> str:
     return f"{x:.{digits}g}" if abs(x) >= 1 else f"{x:.{digits}f}".rstrip("0").rstrip(".")
 
 
+def _unit(number: str, unit: str) -> str:
+    return f"{number}{unit}" if unit in ("×", "%") else f"{number} {unit}"
+
+
 def _met(results: Results, key: str | None) -> str:
     if key is None or key not in results:
         return ""
@@ -259,7 +294,7 @@ def speed_table(results: Results) -> list[str]:
         base = ratio = "–"
         if row.baseline and row.baseline in results:
             b = float(results[row.baseline])
-            base = f"{_num(b * row.scale)} {row.unit} ({row.baseline_label})"
+            base = f"{_unit(_num(b * row.scale), row.unit)}: {row.baseline_label}"
             if b > 0 and value > 0 and math.isfinite(b) and math.isfinite(value):
                 ratio = (
                     f"{b / value:.1f}× faster" if row.faster else f"{value / b:.2f}× the baseline"
@@ -267,7 +302,7 @@ def speed_table(results: Results) -> list[str]:
         rows.append(
             [
                 row.label,
-                f"{_num(value * row.scale)} {row.unit}",
+                _unit(_num(value * row.scale), row.unit),
                 base,
                 ratio,
                 row.target or "–",
