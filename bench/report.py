@@ -178,6 +178,45 @@ SPEED: tuple[Speed, ...] = (
         faster=False,
     ),
     Speed(
+        "`postprocess` as a whole process, a 10-minute run",
+        "postprocess_process_10min_msgs_per_s",
+        "k msg/s",
+        "postprocess_process_10min_read_process_msgs_per_s",
+        "a process that only reads the bag with rosbags",
+        scale=1e-3,
+        faster=False,
+    ),
+    Speed(
+        "`postprocess` peak memory (process tree), a 10-minute run",
+        "postprocess_process_10min_peak_rss_tree_mb",
+        "MB",
+        "postprocess_process_10min_read_process_peak_rss_mb",
+        "the rosbags read process",
+        faster=False,
+    ),
+    Speed(
+        "`postprocess` as a whole process, a 40-minute run",
+        "postprocess_process_40min_msgs_per_s",
+        "k msg/s",
+        "postprocess_process_40min_read_process_msgs_per_s",
+        "a process that only reads the bag with rosbags",
+        scale=1e-3,
+        faster=False,
+    ),
+    Speed(
+        "`postprocess` peak memory (process tree), a 40-minute run",
+        "postprocess_process_40min_peak_rss_tree_mb",
+        "MB",
+        "postprocess_process_40min_read_process_peak_rss_mb",
+        "the rosbags read process",
+        faster=False,
+    ),
+    Speed(
+        "`postprocess` peak memory growth with run length",
+        "postprocess_process_peak_rss_growth_mb_per_min",
+        "MB/min",
+    ),
+    Speed(
         "`simulate`, bag writing per message",
         "simulation_write_us_per_msg",
         "µs",
@@ -525,6 +564,38 @@ def summary_table(summary: Mapping[str, Any]) -> list[str]:
     )
 
 
+def design_demo_table(summary: Mapping[str, Any]) -> list[str]:
+    """`demo_output/design_summary.json`: one run, post-processed with the design and with
+    its survey points (or, in the `summary.json` shape, as `summary_table`)."""
+    tracks = summary.get("tracks")
+    if not isinstance(tracks, Mapping):
+        return summary_table(summary)
+    labels = {"design": "design alignment", "survey_points": "survey points"}
+    run = summary.get("run", {})
+    lines = []
+    if run:
+        text = f"One run on `{summary.get('design_file', 'the design')}`"
+        if "forward_distance" in run:
+            text += f", {_num(run['forward_distance'])} m out and back"
+        if "speed" in run:
+            text += f" at {_num(run['speed'])} m/s"
+        lines += [text + ", survey-trolley errors, post-processed with each track model:", ""]
+    rows = []
+    for key, t in tracks.items():
+        rows.append(
+            [
+                labels.get(str(key), str(key)),
+                f"{1e3 * float(t['model_floor_rms_m']):.4f}",
+                f"`{t.get('best_method', '–')}`",
+                f"{1e3 * float(t['best_position_rms_m']):.1f}",
+                f"{1e3 * float(t['best_position_max_m']):.1f}",
+            ]
+        )
+    return lines + _table(
+        ["track model", "model floor RMS mm", "best method", "RMS mm", "max mm"], rows
+    )
+
+
 def targets_line(results: Results) -> list[str]:
     """The count of targets met, and every missed one by its key."""
     targets = sorted(k for k in results if k.endswith("_met"))
@@ -548,7 +619,7 @@ def render(
         out += [
             "### Accuracy on the bundled design line (`make demo`)",
             "",
-            *summary_table(design_demo),
+            *design_demo_table(design_demo),
             "",
         ]
     if results:

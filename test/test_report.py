@@ -106,3 +106,28 @@ def test_readme_parameter_table_is_the_one_params_py_declares() -> None:
     assert table == report.params_table().strip()
     for p in params.PARAMETERS:
         assert f"| `{p.name}` |" in table
+
+
+def test_report_renders_the_design_demo_summary() -> None:
+    design = {
+        "design_file": "config/design_line.xml",
+        "run": {"forward_distance": 300.0, "speed": 1.0},
+        "tracks": {
+            "design": {
+                "model_floor_rms_m": 1e-7,
+                "best_method": "smoothed",
+                "best_position_rms_m": 0.00415,
+                "best_position_max_m": 0.012,
+            },
+            "survey_points": {
+                "model_floor_rms_m": 0.0157,
+                "best_method": "rts",
+                "best_position_rms_m": 0.0167,
+                "best_position_max_m": 0.05,
+            },
+        },
+    }
+    text = report.render(None, None, design)
+    assert "| design alignment | 0.0001 | `smoothed` | 4.2 | 12.0 |" in text
+    assert "| survey points | 15.7000 | `rts` | 16.7 | 50.0 |" in text
+    assert "300 m out and back at 1 m/s" in text
