@@ -90,3 +90,20 @@ def test_where_each_thing_lives_names_every_module() -> None:
     names += [p.stem for p in (package / "nodes").glob("*.py") if p.stem != "__init__"]
     missing = [n for n in names if not re.search(rf"\b{re.escape(n)}\b", section)]
     assert not missing, f"README 'Where each thing lives' does not name: {missing}"
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a markdown heading."""
+    text = heading.strip().lower().replace("`", "")
+    text = re.sub(r"[^\w\- ]", "", text)
+    return text.replace(" ", "-")
+
+
+def test_readme_links_resolve() -> None:
+    text = README.read_text()
+    anchors = {_slug(h) for h in re.findall(r"^#+ (.+)$", text, flags=re.M)}
+    for anchor in re.findall(r"\]\(#([^)]+)\)", text):
+        assert anchor in anchors, anchor
+    for target in re.findall(r"\]\((?!https?:|#)([^)]+)\)", text):
+        assert (ROOT / target).exists(), target
+    assert "../shared" not in text  # nothing outside the repository
