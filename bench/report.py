@@ -597,13 +597,18 @@ def design_demo_table(summary: Mapping[str, Any]) -> list[str]:
 
 
 def targets_line(results: Results) -> list[str]:
-    """The count of targets met, and every missed one by its key."""
+    """Every target (`*_met` key) of the run, missed ones first, by its key."""
     targets = sorted(k for k in results if k.endswith("_met"))
     if not targets:
         return []
     missed = [k for k in targets if float(results[k]) < 1.0]
-    text = f"Targets met: {len(targets) - len(missed)} of {len(targets)}"
-    return [text + (f"; missed: {', '.join(f'`{k}`' for k in missed)}." if missed else ".")]
+    met = [k for k in targets if k not in missed]
+    lines = [f"Targets met: {len(met)} of {len(targets)}."]
+    if missed:
+        lines.append("Missed: " + ", ".join(f"`{k}`" for k in missed) + ".")
+    if met:
+        lines.append("Met: " + ", ".join(f"`{k}`" for k in met) + ".")
+    return [" ".join(lines)]
 
 
 def render(

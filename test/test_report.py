@@ -38,7 +38,7 @@ def test_report_renders_ratios_and_targets_from_a_minimal_json() -> None:
     assert "0.50× the baseline" in text  # 30 k / 60 k msg/s
     assert "30 k msg/s" in text and "60 k msg/s" in text
     assert "best ≥ 20× **missed**" in text
-    assert "Targets met: 1 of 3" in text
+    assert "Targets met: 1 of 3. Missed: " in text and "Met: `pose_update_under_50us_met`." in text
     assert (
         "`postprocess_read_ratio_met`" in text
         and "`accuracy_default_survey_sigma_best_20x_met`" in text
