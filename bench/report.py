@@ -671,6 +671,8 @@ def params_table() -> str:
             default = "[" + ", ".join(_plain(v) for v in p.default) + "]"
         elif p.type is bool:
             default = "true" if p.default else "false"
+        elif p.default == "":
+            default = '""'
         else:
             default = _plain(p.default)
         kind = {bool: "bool", int: "int", float: "double", str: "string"}.get(p.type)
