@@ -401,30 +401,48 @@ def accuracy_table(results: Results) -> list[str]:
     )
 
 
+def _shape_row(results: Results, kind: str, label: str, p: str, dr: float | None) -> list[str]:
+    err = results[f"{p}_error_2km_m"]
+    gain = results.get(f"{p}_gain_2km")
+    if gain is None and dr:
+        gain = dr / max(float(err), 1e-9)
+    inside = results.get(f"{p}_inside_3sigma")
+    return [
+        kind,
+        label,
+        f"{_num(err)} m",
+        f"{_num(gain)}×",
+        f"{_num(results.get(f'{p}_rms_m'))} m",
+        f"{_num(100 * float(inside))} %" if inside is not None else "–",
+        _num(results.get(f"{p}_fixes_per_run")),
+    ]
+
+
 def shape_table(results: Results) -> list[str]:
-    """`bench_shape`: along-track error 2 km into a tunnel without landmarks."""
+    """`bench_shape`: along-track error 2 km into a tunnel without landmarks, by the
+    stand-alone harness and through the `Pipeline` (with RTS over its recording)."""
     rows = []
     for kind in ("curved", "straight"):
+        dr_key = f"shape_{kind}_dead_reckoning_error_2km_m"
+        dr = float(results[dr_key]) if dr_key in results else None
         for mode, label in (
             ("dead_reckoning", "dead reckoning"),
             ("encoders", "encoders-only shape matching"),
             ("imu", "encoders + gyro"),
         ):
             p = f"shape_{kind}_{mode}"
-            if f"{p}_error_2km_m" not in results:
-                continue
-            gain = results.get(f"{p}_gain_2km", 1.0 if mode == "dead_reckoning" else None)
-            rows.append(
-                [
-                    kind,
-                    label,
-                    f"{_num(results[f'{p}_error_2km_m'])} m",
-                    f"{_num(gain)}×",
-                    f"{_num(results.get(f'{p}_rms_m'))} m",
-                    f"{_num(100 * float(results.get(f'{p}_inside_3sigma', math.nan)))} %",
-                    _num(results.get(f"{p}_fixes_per_run")),
-                ]
-            )
+            if f"{p}_error_2km_m" in results:
+                rows.append(_shape_row(results, kind, label, p, dr))
+        for mode, label in (("encoders", "encoders only"), ("imu", "encoders + gyro")):
+            p = f"shape_pipeline_{kind}_{mode}"
+            if f"{p}_error_2km_m" in results:
+                rows.append(_shape_row(results, kind, f"`Pipeline`, {label}", p, dr))
+            if f"{p}_rts_error_2km_m" in results:
+                rts = {
+                    f"{p}_rts_error_2km_m": results[f"{p}_rts_error_2km_m"],
+                    f"{p}_rts_rms_m": results.get(f"{p}_rts_rms_m"),
+                }
+                rows.append(_shape_row(rts, kind, "RTS over that recording", f"{p}_rts", dr))
     if not rows:
         return []
     lines = _table(
@@ -442,6 +460,9 @@ def shape_table(results: Results) -> list[str]:
     targets = [
         ("encoders-only ≥ 3×", "shape_curved_encoders_3x_met"),
         ("with gyro ≥ 5×", "shape_curved_imu_5x_met"),
+        ("`Pipeline` encoders-only ≥ 3×", "shape_pipeline_curved_encoders_3x_met"),
+        ("`Pipeline` with gyro ≥ 5×", "shape_pipeline_curved_imu_5x_met"),
+        ("RTS no worse", "shape_pipeline_rts_no_worse_met"),
         ("straight tunnel no worse", "shape_straight_no_worse_met"),
         ("≥ 95 % inside 3σ", "shape_inside_3sigma_95_met"),
     ]

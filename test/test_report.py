@@ -131,3 +131,21 @@ def test_report_renders_the_design_demo_summary() -> None:
     assert "| design alignment | 0.0001 | `smoothed` | 4.2 | 12.0 |" in text
     assert "| survey points | 15.7000 | `rts` | 16.7 | 50.0 |" in text
     assert "300 m out and back at 1 m/s" in text
+
+
+def test_report_renders_the_shape_rows_with_their_dead_reckoning_baseline() -> None:
+    results = {
+        "shape_curved_dead_reckoning_error_2km_m": 5.0,
+        "shape_curved_dead_reckoning_rms_m": 5.1,
+        "shape_pipeline_curved_encoders_error_2km_m": 0.25,
+        "shape_pipeline_curved_encoders_gain_2km": 20.0,
+        "shape_pipeline_curved_encoders_rts_error_2km_m": 0.1,
+        "shape_pipeline_curved_encoders_rts_rms_m": 0.2,
+        "shape_pipeline_curved_encoders_3x_met": 1.0,
+        "shape_seeds": 4.0,
+    }
+    text = report.render(results)
+    assert "| curved | dead reckoning | 5 m | 1× |" in text
+    assert "| curved | `Pipeline`, encoders only | 0.25 m | 20× |" in text
+    assert "| curved | RTS over that recording | 0.1 m | 50× | 0.2 m | – |" in text
+    assert "Mean over 4 seeds" in text and "`Pipeline` encoders-only ≥ 3× met" in text
