@@ -17,7 +17,7 @@ from pathlib import Path
 
 from rail_localization.isolation import claim_ros_domain
 
-PARTS = ("track", "pipeline", "simulation", "node", "postprocess", "accuracy", "network")
+PARTS = ("track", "pipeline", "simulation", "node", "postprocess", "accuracy", "network", "design")
 
 
 def _format(value: float) -> str:
@@ -59,8 +59,12 @@ def main(argv: list[str] | None = None) -> int:
     missed = [k for k in targets if results[k] < 1.0]
     line = f"\ntargets met: {len(targets) - len(missed)}/{len(targets)}"
     print(line + (f"; missed: {', '.join(missed)}" if missed else ""))
-    args.output.write_text(json.dumps({**results, "quick": args.quick,
-                                       "failed_parts": failed}, indent=2, sort_keys=True) + "\n")
+    args.output.write_text(
+        json.dumps(
+            {**results, "quick": args.quick, "failed_parts": failed}, indent=2, sort_keys=True
+        )
+        + "\n"
+    )
     print(f"wrote {args.output}")
     return 1 if failed else 0
 

@@ -9,16 +9,25 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 REQUIRED = (
-    "pose_update_us", "reference_pose_update_us", "projection_points_per_s",
-    "postprocess_msgs_per_s", "bag_read_msgs_per_s", "node_latency_p99_ms",
-)  # fmt: skip
+    "pose_update_us",
+    "reference_pose_update_us",
+    "projection_points_per_s",
+    "postprocess_msgs_per_s",
+    "bag_read_msgs_per_s",
+    "node_latency_p99_ms",
+    "design_load_s",
+    "design_position_tangent_us",
+)
 
 
 def test_quick_bench_writes_every_required_metric(tmp_path: Path) -> None:
     out = tmp_path / "bench_results.json"
     result = subprocess.run(
         [sys.executable, "-m", "bench.run", "--quick", "--output", str(out)],
-        cwd=REPO, capture_output=True, text=True, timeout=540,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=540,
     )
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     data = json.loads(out.read_text())
