@@ -6,7 +6,13 @@
    the bag replayed in time order by :mod:`rail_localization.bag_player`, the
    node's ``odom`` recorded;
 3. run ``postprocess`` on the bag (with the calibration bag);
-4. print one accuracy table and write ``demo_output/`` (summary.json, plots).
+4. print one accuracy table and write ``demo_output/`` (summary.json, plots);
+5. the design line beside its survey points: a short run ``simulate``d on the bundled
+   design alignment (config/design_line.xml, survey-trolley errors), post-processed twice,
+   once with the design as ``track_file`` and once with the run's survey-point track file;
+   prints both model floors and best methods side by side and writes
+   ``demo_output/design_summary.json`` and both output bags;
+6. says what to open in Foxglove.
 """
 
 from __future__ import annotations
@@ -31,6 +37,17 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 CONFIG_DIR = PACKAGE_DIR.parent / "config"
 SEED = 2013  # the bundled line's seed (config/demo_line*.yaml)
 CALIBRATION_SEED = 2014
+DESIGN_FILE = CONFIG_DIR / "design_line.xml"
+DESIGN_GEOID_UNDULATION = 55.0  # m, as config/design_line_track.yaml
+LAYOUT_FILE = CONFIG_DIR / "foxglove_layout.json"
+# The design run: over the first curve of the bundled line (straight, clothoid with a cant
+# ramp, R 600 m arc) and back, at a trolley's brisk walk; short, to keep the demo quick.
+DESIGN_RUN = {"start_distance": 100.0, "forward_distance": 200.0, "speed": 2.0}
+DESIGN_BAG = "design_run"
+DESIGN_TRACKS = (  # (summary key, output subdirectory, label)
+    ("design", "design_track", "design alignment"),
+    ("survey_points", "survey_point_track", "survey points (30 m)"),
+)
 ROWS = (
     ("dead_reckoning", "dead reckoning"),
     ("live_filter", "live filter (DDS)"),
@@ -58,17 +75,165 @@ def _say(msg: str) -> None:
 def simulate(work: Path) -> tuple[Path, Path, Path]:
     """The demo run, the calibration run and the params file of the bundled line."""
     bag = work / "paper_run"
-    _run([_bin("simulate"), "--output", str(bag),
-          "--track-output", str(work / "paper_run_track.yaml"),
-          "--seed", str(SEED), "--encoder-input", "joint_state", "--quiet"], "simulate")
+    _run(
+        [
+            _bin("simulate"),
+            "--output",
+            str(bag),
+            "--track-output",
+            str(work / "paper_run_track.yaml"),
+            "--seed",
+            str(SEED),
+            "--encoder-input",
+            "joint_state",
+            "--quiet",
+        ],
+        "simulate",
+    )
     calibration = work / "calibration_run"
-    _run([_bin("simulate"), "--output", str(calibration),
-          "--track-output", str(work / "calibration_run_track.yaml"),
-          "--seed", str(SEED), "--run-seed", str(CALIBRATION_SEED), "--forward-distance", "40",
-          "--landmark-span", "20", "240", "--encoder-input",
-          "joint_state", "--quiet"], "simulate (calibration run)")
+    _run(
+        [
+            _bin("simulate"),
+            "--output",
+            str(calibration),
+            "--track-output",
+            str(work / "calibration_run_track.yaml"),
+            "--seed",
+            str(SEED),
+            "--run-seed",
+            str(CALIBRATION_SEED),
+            "--forward-distance",
+            "40",
+            "--landmark-span",
+            "20",
+            "240",
+            "--encoder-input",
+            "joint_state",
+            "--quiet",
+        ],
+        "simulate (calibration run)",
+    )
     params = CONFIG_DIR / "demo_line.yaml"
     return bag, calibration, params
+
+
+def _run_all(cmds: list[tuple[list[str], str]]) -> None:
+    """Run the commands at the same time (one per core on a free machine); fail on any."""
+    procs = [
+        (subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), w)
+        for c, w in cmds
+    ]
+    failures = []
+    for proc, what in procs:
+        out, err = proc.communicate()
+        if proc.returncode != 0:
+            tail = (err or out).strip().splitlines()[-5:]
+            failures.append(f"{what} failed (exit {proc.returncode}): " + " | ".join(tail))
+    if failures:
+        raise SystemExit("demo: " + "; ".join(failures))
+
+
+def design_part(work: Path) -> dict[str, Any]:
+    """Simulate a short run on the bundled design line and post-process it with the design and
+    with its survey points; return design_summary.json (output bags under work/design_line)."""
+    from rail_localization.bag_io import read_odometry
+    from rail_localization.track import load_track
+
+    bag = work / DESIGN_BAG
+    params = work / f"{DESIGN_BAG}_params.yaml"
+    track_files = {
+        "design": work / f"{DESIGN_BAG}_design_track.yaml",
+        "survey_points": work / f"{DESIGN_BAG}_track.yaml",
+    }
+    cmd = [
+        _bin("simulate"),
+        "--output",
+        str(bag),
+        "--params-output",
+        str(params),
+        "--design",
+        str(DESIGN_FILE),
+        "--geoid-undulation",
+        str(DESIGN_GEOID_UNDULATION),
+        "--survey-model",
+        "trolley",
+        "--seed",
+        str(SEED),
+        "--encoder-input",
+        "joint_state",
+        "--quiet",
+    ]
+    for key, value in DESIGN_RUN.items():
+        cmd += [f"--{key.replace('_', '-')}", f"{value:g}"]
+    _run(cmd, "simulate --design")
+    # Both tracks start from the true start position, projected on each model (its own s).
+    truth_start = read_odometry(bag, "/ground_truth/odom")[1][0]
+    out_root = work / "design_line"
+    cmds = []
+    for key, subdir, label in DESIGN_TRACKS:
+        s0 = float(load_track(track_files[key]).project(truth_start))
+        cmds.append(
+            (
+                [
+                    _bin("postprocess"),
+                    str(bag),
+                    "--output",
+                    str(out_root / subdir),
+                    "--no-progress",
+                    "--ros-args",
+                    "--params-file",
+                    str(params),
+                    "-p",
+                    f"track_file:={track_files[key]}",
+                    "-p",
+                    f"initial_track_distance:={s0:.6f}",
+                ],
+                f"postprocess with the {label}",
+            )
+        )
+    _run_all(cmds)
+    tracks: dict[str, Any] = {}
+    for key, subdir, _label in DESIGN_TRACKS:
+        post = json.loads((out_root / subdir / DESIGN_BAG / "summary.json").read_text())
+        methods = {
+            name: {
+                k: float(st[k]) for k in ("position_rms_m", "position_max_m", "orientation_max_deg")
+            }
+            for name, st in post["methods"].items()
+        }
+        best = min(methods, key=lambda name: methods[name]["position_rms_m"])
+        tracks[key] = {
+            "track_file": track_files[key].name,
+            "output_bag": f"design_line/{subdir}/{DESIGN_BAG}",
+            "model_floor_rms_m": float(post["model_floor_rms_m"]),
+            "best_method": best,
+            "best_position_rms_m": methods[best]["position_rms_m"],
+            "best_position_max_m": methods[best]["position_max_m"],
+            "methods": methods,
+        }
+    return {
+        "design_file": f"config/{DESIGN_FILE.name}",
+        "run": {**DESIGN_RUN, "survey_model": "trolley", "seed": SEED},
+        "tracks": tracks,
+    }
+
+
+def _design_table(summary: dict[str, Any]) -> str:
+    run = summary["run"]
+    head = f"{'track model':<22} {'floor mm':>9}  {'best method':<16} {'RMS mm':>7} {'max mm':>7}"
+    lines = [
+        f"design line {summary['design_file']}: {run['forward_distance']:g} m forward and back"
+        f" at {run['speed']:g} m/s, survey-trolley errors",
+        head,
+        "-" * len(head),
+    ]
+    labels = dict((key, label) for key, _subdir, label in DESIGN_TRACKS)
+    for key, t in summary["tracks"].items():
+        lines.append(
+            f"{labels[key]:<22} {t['model_floor_rms_m'] * 1e3:>9.4f}  {t['best_method']:<16}"
+            f" {t['best_position_rms_m'] * 1e3:>7.1f} {t['best_position_max_m'] * 1e3:>7.1f}"
+        )
+    return "\n".join(lines)
 
 
 def run_live(bag: Path, params: Path, track: Path, rate: float) -> dict[str, np.ndarray]:
@@ -80,9 +245,17 @@ def run_live(bag: Path, params: Path, track: Path, rate: float) -> dict[str, np.
     from rail_localization.bag_player import Recorder, SpinThread, play
 
     node_proc = subprocess.Popen(
-        [_bin("localizer"), "--ros-args", "--params-file", str(params),
-         "-p", f"track_file:={track}"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        [
+            _bin("localizer"),
+            "--ros-args",
+            "--params-file",
+            str(params),
+            "-p",
+            f"track_file:={track}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -115,10 +288,20 @@ def run_live(bag: Path, params: Path, track: Path, rate: float) -> dict[str, np.
     if not msgs:
         raise SystemExit("demo: the live localizer published no odom")
     stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in msgs])
-    pos = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]
-                    for m in msgs])
-    quat = np.array([[m.pose.pose.orientation.x, m.pose.pose.orientation.y,
-                      m.pose.pose.orientation.z, m.pose.pose.orientation.w] for m in msgs])
+    pos = np.array(
+        [[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z] for m in msgs]
+    )
+    quat = np.array(
+        [
+            [
+                m.pose.pose.orientation.x,
+                m.pose.pose.orientation.y,
+                m.pose.pose.orientation.z,
+                m.pose.pose.orientation.w,
+            ]
+            for m in msgs
+        ]
+    )
     order = np.argsort(stamps, kind="stable")
     return {"stamps": stamps[order], "positions": pos[order], "quaternions": quat[order]}
 
@@ -141,12 +324,18 @@ def _read_csv_methods(path: Path) -> dict[str, dict[str, np.ndarray]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="make demo", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--output", type=Path, default=Path("demo_output"),
-                        help="output directory (replaced as a whole when the demo succeeds)")
-    parser.add_argument("--rate", type=float, default=20.0,
-                        help="live replay speed, × real time (default 20)")
+    parser = argparse.ArgumentParser(
+        prog="make demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--output",
+        type=Path,
+        default=Path("demo_output"),
+        help="output directory (replaced as a whole when the demo succeeds)",
+    )
+    parser.add_argument(
+        "--rate", type=float, default=20.0, help="live replay speed, × real time (default 20)"
+    )
     args = parser.parse_args(argv)
     started = time.monotonic()
     domain = claim_ros_domain()
@@ -159,27 +348,46 @@ def main(argv: list[str] | None = None) -> int:
     args.output.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=".demo_output.", dir=args.output.parent))
     try:
-        _say("1/4 simulating the paper-like run and a 40 m calibration run")
+        _say("1/5 simulating the paper-like run and a 40 m calibration run")
         bag, calibration, params = simulate(work)
         track_path = CONFIG_DIR / "demo_line_track.yaml"
         sim_track = load_track(work / "paper_run_track.yaml")
         track = load_track(track_path)
-        if not np.allclose(sim_track.left.position(sim_track.left.s_knots),
-                           track.left.position(track.left.s_knots), atol=1e-6):
-            _say("warning: the simulated survey differs from config/demo_line_track.yaml "
-                 "(regenerate it with: python -m rail_localization.nodes.simulate "
-                 "--regenerate-config config)")
+        if not np.allclose(
+            sim_track.left.position(sim_track.left.s_knots),
+            track.left.position(track.left.s_knots),
+            atol=1e-6,
+        ):
+            _say(
+                "warning: the simulated survey differs from config/demo_line_track.yaml "
+                "(regenerate it with: python -m rail_localization.nodes.simulate "
+                "--regenerate-config config)"
+            )
 
-        _say(f"2/4 live localizer over DDS (bag replayed at {args.rate:g}x real time)")
+        _say(f"2/5 live localizer over DDS (bag replayed at {args.rate:g}x real time)")
         live = run_live(bag, params, track_path, args.rate)
 
-        _say("3/4 postprocess (dead reckoning, calibration, paper's smoothing, RTS)")
+        _say("3/5 postprocess (dead reckoning, calibration, paper's smoothing, RTS)")
         post_dir = work / "postprocess"
-        _run([_bin("postprocess"), str(bag), "--output", str(post_dir), "--calibration-bag",
-              str(calibration), "--no-progress", "--ros-args", "--params-file", str(params),
-              "-p", f"track_file:={track_path}"], "postprocess")
+        _run(
+            [
+                _bin("postprocess"),
+                str(bag),
+                "--output",
+                str(post_dir),
+                "--calibration-bag",
+                str(calibration),
+                "--no-progress",
+                "--ros-args",
+                "--params-file",
+                str(params),
+                "-p",
+                f"track_file:={track_path}",
+            ],
+            "postprocess",
+        )
 
-        _say("4/4 scoring against the ground truth")
+        _say("4/5 scoring against the ground truth")
         stamps, positions, quaternions = read_odometry(bag, "/ground_truth/odom")
         truth = evaluation.Trajectory.from_arrays(stamps, positions, quaternions, name="truth")
         offline = _read_csv_methods(post_dir / bag.name / "trajectory.csv")
@@ -190,19 +398,31 @@ def main(argv: list[str] | None = None) -> int:
             if key not in trajectories:
                 continue
             t = trajectories[key]
-            est = evaluation.Trajectory.from_arrays(t["stamps"], t["positions"],
-                                                    t["quaternions"], name=key)
+            est = evaluation.Trajectory.from_arrays(
+                t["stamps"], t["positions"], t["quaternions"], name=key
+            )
             estimates[key] = est
             errors[key] = evaluation.trajectory_errors(est, truth)
-        floor = evaluation.model_floor(track, truth, wheelbase=1.0,
-                                       base_link_offset=(0.0, 0.0, 0.0))
+        floor = evaluation.model_floor(
+            track, truth, wheelbase=1.0, base_link_offset=(0.0, 0.0, 0.0)
+        )
         summary = evaluation.summary_dict(errors, floor)
+        main_done = time.monotonic()
+
+        _say(
+            "5/5 the design line: a short run post-processed with the design alignment and"
+            " with its survey points"
+        )
+        design_summary = design_part(work)
+        design_seconds = time.monotonic() - main_done
 
         final = work / "final"
         final.mkdir()
         (final / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         plots.write_plots(final, errors, truth=truth, estimates=estimates, track=track)
         shutil.copytree(post_dir / bag.name, final / "postprocess" / bag.name)
+        (final / "design_summary.json").write_text(json.dumps(design_summary, indent=2) + "\n")
+        shutil.copytree(work / "design_line", final / "design_line")
 
         if args.output.exists():
             shutil.rmtree(args.output)
@@ -210,24 +430,38 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
+    out = args.output.resolve()
     print()
     print(_table(summary))
-    print(f"\nwrote {args.output}/summary.json and plots in {time.monotonic() - started:.0f} s")
+    print()
+    print(_design_table(design_summary))
+    print(
+        f"\nwrote {out}/summary.json, design_summary.json and plots in"
+        f" {time.monotonic() - started:.0f} s (the design line: {design_seconds:.0f} s)"
+    )
+    bags = [out / "postprocess" / bag.name] + [
+        out / t["output_bag"] for t in design_summary["tracks"].values()
+    ]
+    print("\nOpen in Foxglove: drag the bag folder and the layout into Foxglove:")
+    for b in bags:
+        print(f"  bag folder: {b}")
+    print(f"  layout:     {LAYOUT_FILE}")
     return 0
 
 
 def _table(summary: dict[str, Any]) -> str:
     dr = summary["methods"].get("dead_reckoning", {}).get("position_rms_m")
-    head = (f"{'method':<22} {'pos RMS m':>10} {'pos max m':>10} {'orient max °':>13}"
-            f" {'vs DR':>7}")
+    head = f"{'method':<22} {'pos RMS m':>10} {'pos max m':>10} {'orient max °':>13} {'vs DR':>7}"
     lines = [head, "-" * len(head)]
     for key, label in ROWS:
         st = summary["methods"].get(key)
         if st is None:
             continue
         gain = f"{dr / st['position_rms_m']:.1f}x" if dr and st["position_rms_m"] > 0 else ""
-        lines.append(f"{label:<22} {st['position_rms_m']:>10.4f} {st['position_max_m']:>10.4f}"
-                     f" {st['orientation_max_deg']:>13.2f} {gain:>7}")
+        lines.append(
+            f"{label:<22} {st['position_rms_m']:>10.4f} {st['position_max_m']:>10.4f}"
+            f" {st['orientation_max_deg']:>13.2f} {gain:>7}"
+        )
     floor = summary.get("model_floor_rms_m")
     if floor is not None:
         lines.append(f"{'model floor':<22} {floor:>10.4f}")
