@@ -42,7 +42,7 @@ DESIGN_GEOID_UNDULATION = 55.0  # m, as config/design_line_track.yaml
 LAYOUT_FILE = CONFIG_DIR / "foxglove_layout.json"
 # The design run: over the first curve of the bundled line (straight, clothoid with a cant
 # ramp, R 600 m arc) and back, at a trolley's brisk walk; short, to keep the demo quick.
-DESIGN_RUN = {"start_distance": 100.0, "forward_distance": 200.0, "speed": 2.0}
+DESIGN_RUN = {"start_distance": 140.0, "forward_distance": 150.0, "speed": 2.0}
 DESIGN_BAG = "design_run"
 DESIGN_TRACKS = (  # (summary key, output subdirectory, label)
     ("design", "design_track", "design alignment"),
@@ -117,81 +117,59 @@ def simulate(work: Path) -> tuple[Path, Path, Path]:
     return bag, calibration, params
 
 
-def _run_all(cmds: list[tuple[list[str], str]]) -> None:
-    """Run the commands at the same time (one per core on a free machine); fail on any."""
-    procs = [
-        (subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), w)
-        for c, w in cmds
-    ]
-    failures = []
-    for proc, what in procs:
-        out, err = proc.communicate()
-        if proc.returncode != 0:
-            tail = (err or out).strip().splitlines()[-5:]
-            failures.append(f"{what} failed (exit {proc.returncode}): " + " | ".join(tail))
-    if failures:
-        raise SystemExit("demo: " + "; ".join(failures))
+def _finish(proc: subprocess.Popen[str], what: str) -> str | None:
+    """Wait for ``proc``; None when it succeeded, else a one-line failure."""
+    out, err = proc.communicate()
+    if proc.returncode == 0:
+        return None
+    tail = (err or out).strip().splitlines()[-5:]
+    return f"{what} failed (exit {proc.returncode}): " + " | ".join(tail)
 
 
-def design_part(work: Path) -> dict[str, Any]:
-    """Simulate a short run on the bundled design line and post-process it with the design and
-    with its survey points; return design_summary.json (output bags under work/design_line)."""
+def _start(cmd: list[str]) -> subprocess.Popen[str]:
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def start_design_simulation(work: Path) -> subprocess.Popen[str]:
+    """Start ``simulate --design`` of the design run into ``work`` (it runs beside the main
+    run's steps; `design_part` waits for it)."""
+    cmd = [_bin("simulate"), "--output", str(work / DESIGN_BAG)]
+    cmd += ["--params-output", str(work / f"{DESIGN_BAG}_params.yaml")]
+    cmd += ["--design", str(DESIGN_FILE), "--geoid-undulation", f"{DESIGN_GEOID_UNDULATION:g}"]
+    cmd += ["--survey-model", "trolley", "--seed", str(SEED), "--encoder-input", "joint_state"]
+    for key, value in DESIGN_RUN.items():
+        cmd += [f"--{key.replace('_', '-')}", f"{value:g}"]
+    return _start([*cmd, "--quiet"])
+
+
+def design_part(work: Path, simulation: subprocess.Popen[str]) -> dict[str, Any]:
+    """Post-process the design run (`start_design_simulation`) with the design and with its
+    survey points, at the same time; return design_summary.json (bags in work/design_line)."""
     from rail_localization.bag_io import read_odometry
     from rail_localization.track import load_track
 
+    failure = _finish(simulation, "simulate --design")
+    if failure:
+        raise SystemExit(f"demo: {failure}")
     bag = work / DESIGN_BAG
     params = work / f"{DESIGN_BAG}_params.yaml"
     track_files = {
         "design": work / f"{DESIGN_BAG}_design_track.yaml",
         "survey_points": work / f"{DESIGN_BAG}_track.yaml",
     }
-    cmd = [
-        _bin("simulate"),
-        "--output",
-        str(bag),
-        "--params-output",
-        str(params),
-        "--design",
-        str(DESIGN_FILE),
-        "--geoid-undulation",
-        str(DESIGN_GEOID_UNDULATION),
-        "--survey-model",
-        "trolley",
-        "--seed",
-        str(SEED),
-        "--encoder-input",
-        "joint_state",
-        "--quiet",
-    ]
-    for key, value in DESIGN_RUN.items():
-        cmd += [f"--{key.replace('_', '-')}", f"{value:g}"]
-    _run(cmd, "simulate --design")
     # Both tracks start from the true start position, projected on each model (its own s).
     truth_start = read_odometry(bag, "/ground_truth/odom")[1][0]
     out_root = work / "design_line"
-    cmds = []
+    procs = []
     for key, subdir, label in DESIGN_TRACKS:
         s0 = float(load_track(track_files[key]).project(truth_start))
-        cmds.append(
-            (
-                [
-                    _bin("postprocess"),
-                    str(bag),
-                    "--output",
-                    str(out_root / subdir),
-                    "--no-progress",
-                    "--ros-args",
-                    "--params-file",
-                    str(params),
-                    "-p",
-                    f"track_file:={track_files[key]}",
-                    "-p",
-                    f"initial_track_distance:={s0:.6f}",
-                ],
-                f"postprocess with the {label}",
-            )
-        )
-    _run_all(cmds)
+        cmd = [_bin("postprocess"), str(bag), "--output", str(out_root / subdir), "--no-progress"]
+        cmd += ["--ros-args", "--params-file", str(params), "-p", f"track_file:={track_files[key]}"]
+        cmd += ["-p", f"initial_track_distance:={s0:.6f}"]
+        procs.append((_start(cmd), f"postprocess with the {label}"))
+    failures = [f for f in (_finish(p, what) for p, what in procs) if f]
+    if failures:
+        raise SystemExit("demo: " + "; ".join(failures))
     tracks: dict[str, Any] = {}
     for key, subdir, _label in DESIGN_TRACKS:
         post = json.loads((out_root / subdir / DESIGN_BAG / "summary.json").read_text())
@@ -347,8 +325,13 @@ def main(argv: list[str] | None = None) -> int:
 
     args.output.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=".demo_output.", dir=args.output.parent))
+    design_simulation = None
     try:
-        _say("1/5 simulating the paper-like run and a 40 m calibration run")
+        _say(
+            "1/5 simulating the paper-like run and a 40 m calibration run (and, beside them,"
+            " the design-line run of step 5)"
+        )
+        design_simulation = start_design_simulation(work)
         bag, calibration, params = simulate(work)
         track_path = CONFIG_DIR / "demo_line_track.yaml"
         sim_track = load_track(work / "paper_run_track.yaml")
@@ -413,7 +396,7 @@ def main(argv: list[str] | None = None) -> int:
             "5/5 the design line: a short run post-processed with the design alignment and"
             " with its survey points"
         )
-        design_summary = design_part(work)
+        design_summary = design_part(work, design_simulation)
         design_seconds = time.monotonic() - main_done
 
         final = work / "final"
@@ -428,6 +411,9 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(args.output)
         os.replace(final, args.output)
     finally:
+        if design_simulation is not None and design_simulation.poll() is None:
+            design_simulation.kill()  # the demo failed before step 5
+            design_simulation.wait()
         shutil.rmtree(work, ignore_errors=True)
 
     out = args.output.resolve()
@@ -437,7 +423,8 @@ def main(argv: list[str] | None = None) -> int:
     print(_design_table(design_summary))
     print(
         f"\nwrote {out}/summary.json, design_summary.json and plots in"
-        f" {time.monotonic() - started:.0f} s (the design line: {design_seconds:.0f} s)"
+        f" {time.monotonic() - started:.0f} s (step 5: {design_seconds:.0f} s; the design run's"
+        " simulation ran beside steps 1-2)"
     )
     bags = [out / "postprocess" / bag.name] + [
         out / t["output_bag"] for t in design_summary["tracks"].values()

@@ -64,8 +64,9 @@ def test_demo_writes_summary_plots_and_prints_the_table(tmp_path: Path) -> None:
     assert "design alignment" in result.stdout and "survey points" in result.stdout
 
     # The last lines tell the user what to open, with real paths.
-    tail = result.stdout.strip().splitlines()[-4:]
-    assert "Foxglove" in tail[0]
+    lines = result.stdout.strip().splitlines()
+    tail = lines[max(i for i, line in enumerate(lines) if "Foxglove" in line) :]
+    assert len(tail) == 5, tail  # the heading, three bag folders, the layout
     opened = [Path(line.split(":", 1)[1].strip()) for line in tail[1:]]
     assert opened[-1].name == "foxglove_layout.json" and opened[-1].is_file()
     assert {p.resolve() for p in opened[:-1]} == {
