@@ -57,6 +57,16 @@ ROWS = (
 )
 
 
+def _datum_arg(track: Any) -> str:
+    """``map_datum:=[lat, lon, h]`` at the track's first point, so that the output bags carry
+    the map-frame topics Foxglove's 3-D panel shows (the demo states its datum; a user's
+    params file sets its own)."""
+    from rail_localization.mapframe import default_datum
+
+    lat, lon, h = default_datum(track)
+    return f"map_datum:=[{lat:.9f}, {lon:.9f}, {h:.3f}]"
+
+
 def _bin(name: str) -> str:
     return str(Path(sys.executable).parent / name)
 
@@ -162,10 +172,11 @@ def design_part(work: Path, simulation: subprocess.Popen[str]) -> dict[str, Any]
     out_root = work / "design_line"
     procs = []
     for key, subdir, label in DESIGN_TRACKS:
-        s0 = float(load_track(track_files[key]).project(truth_start))
+        model = load_track(track_files[key])
+        s0 = float(model.project(truth_start))
         cmd = [_bin("postprocess"), str(bag), "--output", str(out_root / subdir), "--no-progress"]
         cmd += ["--ros-args", "--params-file", str(params), "-p", f"track_file:={track_files[key]}"]
-        cmd += ["-p", f"initial_track_distance:={s0:.6f}"]
+        cmd += ["-p", f"initial_track_distance:={s0:.6f}", "-p", _datum_arg(model)]
         procs.append((_start(cmd), f"postprocess with the {label}"))
     failures = [f for f in (_finish(p, what) for p, what in procs) if f]
     if failures:
@@ -366,6 +377,8 @@ def main(argv: list[str] | None = None) -> int:
                 str(params),
                 "-p",
                 f"track_file:={track_path}",
+                "-p",
+                _datum_arg(track),
             ],
             "postprocess",
         )
