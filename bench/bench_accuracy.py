@@ -40,9 +40,22 @@ def _check(cmd: list[str]) -> None:
 
 
 def _postprocess(bag: Path, calibration: Path, params: Path, track: Path, out: Path) -> dict:
-    _check([_bin("postprocess"), str(bag), "--output", str(out), "--calibration-bag",
-            str(calibration), "--no-progress", "--ros-args", "--params-file", str(params),
-            "-p", f"track_file:={track}"])
+    _check(
+        [
+            _bin("postprocess"),
+            str(bag),
+            "--output",
+            str(out),
+            "--calibration-bag",
+            str(calibration),
+            "--no-progress",
+            "--ros-args",
+            "--params-file",
+            str(params),
+            "-p",
+            f"track_file:={track}",
+        ]
+    )
     return json.loads((out / bag.name / "summary.json").read_text())
 
 
@@ -72,24 +85,66 @@ def _survey_run(survey: str, options: list[str], *, quick: bool) -> dict[str, fl
         params = d / "line.yaml"
         # The targets stand where the full run puts them, also in quick mode.
         forward = ["--forward-distance", "60", "--landmark-span", "20", "240"] if quick else []
-        _check([_bin("simulate"), "--output", str(bag), "--track-output", str(track_smooth),
-                "--params-output", str(params), "--seed", str(SEED),
-                "--encoder-input", "joint_state", "--quiet", *options, *forward])
-        _check([_bin("simulate"), "--output", str(cal), "--track-output", str(d / "cal.yaml"),
-                "--seed", str(SEED), "--run-seed", str(SEED + 1), "--forward-distance", "40",
-                "--landmark-span", "20", "240", "--encoder-input", "joint_state", "--quiet",
-                *options])
+        _check(
+            [
+                _bin("simulate"),
+                "--output",
+                str(bag),
+                "--track-output",
+                str(track_smooth),
+                "--params-output",
+                str(params),
+                "--seed",
+                str(SEED),
+                "--encoder-input",
+                "joint_state",
+                "--quiet",
+                *options,
+                *forward,
+            ]
+        )
+        _check(
+            [
+                _bin("simulate"),
+                "--output",
+                str(cal),
+                "--track-output",
+                str(d / "cal.yaml"),
+                "--seed",
+                str(SEED),
+                "--run-seed",
+                str(SEED + 1),
+                "--forward-distance",
+                "40",
+                "--landmark-span",
+                "20",
+                "240",
+                "--encoder-input",
+                "joint_state",
+                "--quiet",
+                *options,
+            ]
+        )
         model = load_track(track_smooth)
         if model.survey_sigma is None:
             raise RuntimeError("simulate wrote a track file without survey_sigma")
         track_interp = d / "run_track_interpolating.yaml"
-        write_track(track_interp, left=_raw(track_smooth, "left_rail"),
-                    right=_raw(track_smooth, "right_rail"), landmarks=model.landmarks)
+        write_track(
+            track_interp,
+            left=_raw(track_smooth, "left_rail"),
+            right=_raw(track_smooth, "right_rail"),
+            landmarks=model.landmarks,
+        )
         results: dict[str, float] = {}
         for variant, track in (("interpolating", track_interp), ("survey_sigma", track_smooth)):
             summary = _postprocess(bag, cal, params, track, d / f"out_{variant}")
-            results.update(_score(f"accuracy_{survey}_{variant}", summary,
-                                  orientation_limit=1.0 if variant == "interpolating" else 0.5))
+            results.update(
+                _score(
+                    f"accuracy_{survey}_{variant}",
+                    summary,
+                    orientation_limit=1.0 if variant == "interpolating" else 0.5,
+                )
+            )
     return results
 
 
@@ -102,8 +157,10 @@ def _score(prefix: str, summary: dict, *, orientation_limit: float) -> dict[str,
             for key in ("position_rms_m", "position_max_m", "orientation_max_deg"):
                 out[f"{prefix}_{name}_{key}"] = float(methods[name][key])
     dr = methods["dead_reckoning"]["position_rms_m"]
-    best_name = min((m for m in METHODS if m in methods and m != "dead_reckoning"),
-                    key=lambda m: methods[m]["position_rms_m"])
+    best_name = min(
+        (m for m in METHODS if m in methods and m != "dead_reckoning"),
+        key=lambda m: methods[m]["position_rms_m"],
+    )
     best = methods[best_name]
     out[f"{prefix}_best_is_rts"] = float(best_name == "rts")
     out[f"{prefix}_smoothing_gain"] = dr / methods["smoothed"]["position_rms_m"]
@@ -115,7 +172,8 @@ def _score(prefix: str, summary: dict, *, orientation_limit: float) -> dict[str,
     out[f"{prefix}_best_within_1_5_floor_met"] = float(out[f"{prefix}_best_over_floor"] <= 1.5)
     limit = str(orientation_limit).replace(".", "_")
     out[f"{prefix}_orientation_under_{limit}_deg_met"] = float(
-        best["orientation_max_deg"] < orientation_limit)
+        best["orientation_max_deg"] < orientation_limit
+    )
     return out
 
 

@@ -56,11 +56,18 @@ class PaperRail:
                 continue
             a, b, c, d = (self.spline.c[k, i] for k in range(4))
             e = d - x
-            coeffs = [3 * a @ a, 5 * a @ b, 4 * a @ c + 2 * b @ b, 3 * a @ e + 3 * b @ c,
-                      2 * b @ e + c @ c, c @ e]
+            coeffs = [
+                3 * a @ a,
+                5 * a @ b,
+                4 * a @ c + 2 * b @ b,
+                3 * a @ e + 3 * b @ c,
+                2 * b @ e + c @ c,
+                c @ e,
+            ]
             h = self.knots[i + 1] - self.knots[i]
-            cands = [0.0, h] + [z.real for z in np.roots(coeffs) if abs(z.imag) < 1e-9
-                                and 0.0 <= z.real <= h]
+            cands = [0.0, h] + [
+                z.real for z in np.roots(coeffs) if abs(z.imag) < 1e-9 and 0.0 <= z.real <= h
+            ]
             for t in cands:
                 q = ((a * t + b) * t + c) * t + e
                 if q @ q < best[0]:

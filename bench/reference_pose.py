@@ -63,8 +63,15 @@ class ReferencePose:
     """Dead reckoning and pose exactly as the paper describes (slow by design)."""
 
     def __init__(
-        self, left: ArrayLike, right: ArrayLike, *, wheelbase: float, s0: float,
-        gain: float = 1.0, cross_track_sigma: float = 0.005, orientation_sigma: float = 0.002,
+        self,
+        left: ArrayLike,
+        right: ArrayLike,
+        *,
+        wheelbase: float,
+        s0: float,
+        gain: float = 1.0,
+        cross_track_sigma: float = 0.005,
+        orientation_sigma: float = 0.002,
     ) -> None:
         lp = np.asarray(left, dtype=float)
         self.origin = lp[0].copy()
@@ -113,7 +120,9 @@ class ReferencePose:
         R = np.column_stack([x, np.cross(n, x), n])
         tangent = self.left.dS(self.lam)
         cov = pose_covariance(
-            tangent / np.linalg.norm(tangent), s_variance, cross_track_sigma=self.ct,
+            tangent / np.linalg.norm(tangent),
+            s_variance,
+            cross_track_sigma=self.ct,
             orientation_sigma=self.os,
         )
         return self.ds, fl + self.origin, Rotation.from_matrix(R).as_quat(), cov

@@ -24,7 +24,11 @@ def test_concurrent_run_gets_another_domain() -> None:
     )
     env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
     out = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
+        [sys.executable, "-c", code],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
         timeout=60,
     ).stdout.split()
     assert out[1] == "LOCALHOST"
@@ -38,8 +42,16 @@ def test_domain_is_released_when_a_run_ends() -> None:
 
     code = "from rail_localization.isolation import claim_ros_domain; print(claim_ros_domain())"
     env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
-    domain = int(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                                text=True, check=True, timeout=60).stdout)
+    domain = int(
+        subprocess.run(
+            [sys.executable, "-c", code],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=60,
+        ).stdout
+    )
     with open(_LOCK_DIR / f"{domain}.lock", "w") as handle:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)  # raises if still held
         fcntl.flock(handle, fcntl.LOCK_UN)

@@ -222,8 +222,9 @@ def test_drive_along_helix_matches_core_pipeline(make, track_file: Path) -> None
     expected = []
     for k in range(len(t)):
         h.pub_js.publish(h.joint_state(float(t[k]), float(left[k]), float(right[k])))
-        est = ref.on_joint_state(stamps.of_time(_time(float(t[k]))), float(left[k]),
-                                 float(right[k]))
+        est = ref.on_joint_state(
+            stamps.of_time(_time(float(t[k]))), float(left[k]), float(right[k])
+        )
         if est is not None:
             est = ref.poses.build(est)  # the pose stage, as the node runs it
             expected.append(est)

@@ -17,7 +17,10 @@ EXECUTABLES = ("localizer", "postprocess", "simulate")
 def _tracked_files() -> list[str]:
     out = subprocess.run(
         ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
-        cwd=REPO, check=True, capture_output=True, text=True,
+        cwd=REPO,
+        check=True,
+        capture_output=True,
+        text=True,
     ).stdout
     return [line for line in out.splitlines() if line and (REPO / line).is_file()]
 
@@ -36,10 +39,25 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> Path:
     env = dict(os.environ)
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     result = subprocess.run(
-        [str(colcon), "--log-base", str(ws / "log"), "build",
-         "--packages-select", "rail_localization", "--base-paths", str(ws / "src"),
-         "--build-base", str(ws / "build"), "--install-base", str(ws / "install")],
-        cwd=ws, env=env, capture_output=True, text=True, timeout=300,
+        [
+            str(colcon),
+            "--log-base",
+            str(ws / "log"),
+            "build",
+            "--packages-select",
+            "rail_localization",
+            "--base-paths",
+            str(ws / "src"),
+            "--build-base",
+            str(ws / "build"),
+            "--install-base",
+            str(ws / "install"),
+        ],
+        cwd=ws,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert result.returncode == 0, result.stdout + result.stderr
     return ws / "install" / "rail_localization"
@@ -69,7 +87,10 @@ def test_installed_executable_answers_help(colcon_install: Path) -> None:
     for name in EXECUTABLES:
         result = subprocess.run(
             [sys.executable, str(colcon_install / "lib" / "rail_localization" / name), "--help"],
-            env=env, capture_output=True, text=True, timeout=60,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
         )
         assert result.returncode == 0, f"{name}: {result.stderr}"
         assert "usage" in result.stdout.lower()

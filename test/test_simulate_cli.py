@@ -168,9 +168,17 @@ def test_params_and_track_files_follow_the_contract(short_bag):
     doc = yaml.safe_load((short_bag / "line.yaml").read_text())
     p = doc["/**"]["ros__parameters"]
     assert set(p) == {
-        "track_file", "wheel_radius", "ticks_per_revolution", "encoder_input", "left_wheel_joint",
-        "right_wheel_joint", "wheelbase", "initial_track_distance", "frame_id", "child_frame_id",
-    }  # fmt: skip
+        "track_file",
+        "wheel_radius",
+        "ticks_per_revolution",
+        "encoder_input",
+        "left_wheel_joint",
+        "right_wheel_joint",
+        "wheelbase",
+        "initial_track_distance",
+        "frame_id",
+        "child_frame_id",
+    }
     assert (
         Path(p["track_file"]).is_absolute()
         and Path(p["track_file"]) == (short_bag / "run_track.yaml").resolve()
