@@ -10,6 +10,7 @@ setup:
 
 lint: setup
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check rail_localization test bench
 	$(VENV)/bin/mypy
 
 test: lint
