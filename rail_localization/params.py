@@ -293,7 +293,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
         0,
         1000,
     ),
-    # ---- design alignments, map frame, networks (docs/pending/node2.md)
+    # ---- design alignments, map frame, networks
     *(
         ParamSpec(
             "alignment",

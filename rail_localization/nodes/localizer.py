@@ -607,7 +607,7 @@ class LocalizerNode(Node):
         )
 
     # ------------------------------------------------------------ stationing, map frame,
-    # scale warning (single track); network mode. See docs/pending/node2.md.
+    # scale warning (single track); network mode. See README "Track networks".
 
     def _diag_callback(self) -> Any:
         """The /diagnostics timer callback of this node's mode."""

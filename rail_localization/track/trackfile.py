@@ -406,7 +406,7 @@ def _read_text(path: str | Path) -> str:
 
 def load_yaml_track(path: str | Path, **options: Any) -> TrackModel:
     """The YAML track file (keys: crs, left_rail, right_rail, landmarks, survey_sigma,
-    rail_head_distance, geoid_undulation); see ../shared/INTERFACE.md and docs/pending."""
+    rail_head_distance, geoid_undulation); see README "Track files"."""
     src = str(path)
     doc = _parse_yaml(_read_text(path), src)
     if not isinstance(doc, dict):
