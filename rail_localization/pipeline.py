@@ -777,16 +777,8 @@ class Pipeline:
     ) -> float | None:
         """Variance along the tangent at s (m²) from a 3×3 covariance or a 6×6 one's position
         block (ECEF, or ENU at ``point`` when ``enu``); None when unknown (absent, zero)."""
-        if covariance is None:
-            return None
-        C = np.asarray(covariance, dtype=float)
-        if C.size == 36:
-            C = C.reshape(6, 6)[:3, :3]
-        elif C.size == 9:
-            C = C.reshape(3, 3)
-        else:
-            return None
-        if not np.all(np.isfinite(C)) or not np.any(C != 0.0):
+        C = _position_block(covariance)
+        if C is None:
             return None
         t = np.asarray(self.track.left.tangent(self.solver.clamp(s)), dtype=float).reshape(3)
         if enu:
@@ -1012,18 +1004,27 @@ class InitialPoseError(RailLocalizationError):
     """An initial pose too far from the track to be believed; the message says why."""
 
 
-def _largest_sigma(covariance: ArrayLike | None, default: float) -> float:
-    """Largest position 1σ (m) of a 6×6 (or 3×3) covariance; ``default`` when unknown."""
+def _position_block(covariance: ArrayLike | None) -> NDArray[np.float64] | None:
+    """The 3×3 position block of a 3×3 or 6×6 covariance (m²); None when it is absent, of
+    another size, not finite or all zero (unknown)."""
     if covariance is None:
-        return default
+        return None
     C = np.asarray(covariance, dtype=float)
     if C.size == 36:
         C = C.reshape(6, 6)[:3, :3]
     elif C.size == 9:
         C = C.reshape(3, 3)
     else:
-        return default
+        return None
     if not np.all(np.isfinite(C)) or not np.any(C != 0.0):
+        return None
+    return C
+
+
+def _largest_sigma(covariance: ArrayLike | None, default: float) -> float:
+    """Largest position 1σ (m) of a 6×6 (or 3×3) covariance; ``default`` when unknown."""
+    C = _position_block(covariance)
+    if C is None:
         return default
     top = float(np.max(np.linalg.eigvalsh(0.5 * (C + C.T))))
     return math.sqrt(top) if top > 0.0 else default
