@@ -452,7 +452,9 @@ def test_live_node_on_the_shared_network_publishes_track_id(tmp_path: Path) -> N
                 assert time.monotonic() < end, "the node did not come up"
                 time.sleep(0.1)
             time.sleep(0.5)
-            assert bag_player.play(node, bag, rate=20.0) == N_FIXES
+            # 5x real time (12.5 fixes/s): at 20x one clean-clone run took fewer than all the
+            # fixes within 30 s (the network filter costs ms per fix; depth-10 fix queue)
+            assert bag_player.play(node, bag, rate=5.0) == N_FIXES
 
             def fixes_done() -> bool:
                 msgs = list(diag.messages)
