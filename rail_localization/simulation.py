@@ -451,7 +451,7 @@ def _slip(
     return np.cumsum(extra[0]), np.cumsum(extra[1]), tuple(windows)
 
 
-def _encoders(
+def encoder_readings(
     stamps: FloatArray,
     s: FloatArray,
     s_right: FloatArray,
@@ -459,6 +459,8 @@ def _encoders(
     c: SimulationConfig,
     rng: np.random.Generator,
 ) -> Encoders:
+    """Wheel encoders rolling the true left/right rail distances ``s``/``s_right`` (m) with
+    the config's radius errors, slip episodes and tick quantisation."""
     left_true = s - s[0]
     right_true = s_right - s_right[0]
     slip_l, slip_r, windows = _slip(stamps, np.diff(left_true), np.diff(right_true), speed, c, rng)
@@ -484,7 +486,7 @@ def _encoders(
     )
 
 
-def _detections(
+def landmark_detections(
     truth: GroundTruth, survey: Survey, c: SimulationConfig, rng: np.random.Generator
 ) -> Detections:
     """One detection per target per pass: at the first sample after it comes abeam."""
@@ -565,8 +567,8 @@ def simulate(
     survey = _survey(a, c, rng_survey)
     stamps, s, speed = trolley_motion(c)
     truth, s_right = ground_truth(a, stamps, s, speed, wheelbase=c.wheelbase)
-    enc = _encoders(stamps, s, s_right, speed, c, rng_enc)
-    det = _detections(truth, survey, c, rng_det)
+    enc = encoder_readings(stamps, s, s_right, speed, c, rng_enc)
+    det = landmark_detections(truth, survey, c, rng_det)
     fixes = _fixes(a, truth, c, rng_fix)
     info = {
         "duration_s": float(stamps[-1] - stamps[0]),
