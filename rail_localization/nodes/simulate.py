@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -20,6 +20,7 @@ import yaml
 from rail_localization import bag_io
 from rail_localization.alignment import DEFAULT_ORIGIN
 from rail_localization.errors import RailLocalizationError
+from rail_localization.network import sim_cli
 from rail_localization.simulation import (
     DEMO_SEED,
     SURVEY_MODELS,
@@ -75,8 +76,10 @@ def write_params_file(
     config: SimulationConfig,
     encoder_input: str = "joint_state",
     note: str = "",
+    extra: dict[str, Any] | None = None,
 ) -> Path:
-    """Per-line params YAML in the contract's form (``/**: ros__parameters:``)."""
+    """Per-line params YAML in the contract's form (``/**: ros__parameters:``); ``extra``
+    parameters (e.g. ``initial_track``) are added after the others."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     params = {
@@ -90,6 +93,7 @@ def write_params_file(
         "initial_track_distance": round(float(initial_track_distance), 6),
         "frame_id": "earth",
         "child_frame_id": "base_link",
+        **(extra or {}),
     }
     head = (
         "# rail_localization per-line parameters, written by `simulate` "
@@ -111,8 +115,11 @@ def write_bag(
     storage: str = "mcap",
     encoder_input: str = "both",
     overwrite: bool = False,
+    extra: Sequence[tuple[str, str, np.ndarray, Callable[[int], Any]]] = (),
 ) -> dict[str, int]:
-    """Write the run's messages, in time order, to a rosbag2 at ``output``; counts per topic."""
+    """Write the run's messages, in time order, to a rosbag2 at ``output``; counts per topic.
+
+    ``extra``: more streams (topic, message type, receive stamps ns, message of index i)."""
     if encoder_input not in ENCODER_INPUTS:
         raise bag_io.BagError(
             f"encoder_input must be one of {ENCODER_INPUTS}, got {encoder_input!r}"
@@ -134,6 +141,8 @@ def write_bag(
     streams.append(("/landmarks", bag_io.POINT_STAMPED, ns_of(det.stamps)))
     streams.append(("/fix", bag_io.NAVSAT_FIX, ns_of(fx.stamps)))
     streams.append(("/ground_truth/odom", bag_io.ODOMETRY, t_ns))
+    streams += [(name, msgtype, ts) for name, msgtype, ts, _ in extra]
+    makers = {name: fn for name, _, _, fn in extra}
 
     times = np.concatenate([s[2] for s in streams])
     prio = np.concatenate([np.full(len(s[2]), i) for i, s in enumerate(streams)])
@@ -143,6 +152,8 @@ def write_bag(
 
     def message(topic: str, i: int, ns: int) -> Any:
         stamp = bag_io.time_from_ns(ns)
+        if topic in makers:
+            return makers[topic](i)
         if topic == "/joint_states":
             return bag_io.joint_state_msg(
                 stamp=stamp,
@@ -355,9 +366,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--forward-distance",
         type=float,
-        default=d.forward_distance,
+        default=None,
         metavar="M",
-        help="distance driven forward before returning",
+        help=f"distance driven forward before returning (default {d.forward_distance:g}; "
+        "network runs: to 20 m before the route's end)",
     )
     r.add_argument("--speed", type=float, default=d.speed, metavar="M/S", help="cruise speed")
     r.add_argument(
@@ -421,6 +433,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="N",
         help="tick counter value at zero angle (exercise 32-bit wrap)",
     )
+    sim_cli.add_network_arguments(p)
     p.add_argument(
         "--regenerate-config",
         metavar="DIR",
@@ -449,7 +462,9 @@ def config_from_args(a: argparse.Namespace) -> SimulationConfig:
         landmark_span=None if a.landmark_span is None else tuple(a.landmark_span),
         run_seed=a.run_seed,
         start_distance=a.start_distance,
-        forward_distance=a.forward_distance,
+        forward_distance=SimulationConfig.forward_distance
+        if a.forward_distance is None
+        else a.forward_distance,
         speed=a.speed,
         stop_duration=a.stop,
         rate=a.rate,
@@ -513,7 +528,7 @@ def regenerate_config(directory: str | Path) -> tuple[Path, Path]:
     return track, params
 
 
-def _refuse_existing(path: Path, overwrite: bool) -> None:
+def refuse_existing(path: Path, overwrite: bool) -> None:
     if path.exists() and not overwrite:
         raise bag_io.BagError(f"{path} exists already (use --overwrite to replace it)")
 
@@ -534,8 +549,10 @@ def run_cli(argv: Sequence[str]) -> int:
     )
     params_path = Path(args.params_output) if args.params_output else None
     for p in (out, track_path, *([params_path] if params_path else [])):
-        _refuse_existing(p, args.overwrite)
+        refuse_existing(p, args.overwrite)
     config = config_from_args(args)
+    if args.network:
+        return sim_cli.run(args, config, out, track_path, params_path)
     design_path = None
     if args.design:
         from rail_localization.design import load_design_alignment
@@ -551,7 +568,7 @@ def run_cli(argv: Sequence[str]) -> int:
             if args.design_track_output
             else out.parent / f"{out.name}_design_track.yaml"
         )
-        _refuse_existing(design_path, args.overwrite)
+        refuse_existing(design_path, args.overwrite)
         run = simulate(config, alignment=truth_line)
     else:
         run = simulate(config)
