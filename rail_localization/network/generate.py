@@ -199,11 +199,13 @@ def double_track(
     down = _line([*s_curve, Straight(length)], gauge, origin, azimuth_deg)
     xover = _line([Straight(crossover_at), *s_curve, Straight(length)], gauge, origin, azimuth_deg)
     join = crossover_at + ls  # on ``down`` and on ``crossover``: the same point
+    along = float(_line(s_curve, gauge, origin, 90.0).centerline_enu(np.array([ls]))[0, 0])
+    end = length + ls - along  # down_2 ends abeam of up_2's end
     tracks = [
         TrackPiece("up_1", up, 0.0, crossover_at, -1),
         TrackPiece("up_2", up, crossover_at, length, -1),
         TrackPiece("down_1", down, ls, join, +1),
-        TrackPiece("down_2", down, join, ls + length, +1),
+        TrackPiece("down_2", down, join, end, +1),
         TrackPiece("crossover", xover, crossover_at, join, None),
     ]
     conns = [
