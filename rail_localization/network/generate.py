@@ -15,9 +15,8 @@ connections are explicit, so a train cannot pass between the two legs of a switc
 cross-section at a joint is surveyed once and shared by every track meeting there, so the
 file's rails are continuous at the joints too. Landmarks stand along the whole network.
 
-A generator takes any list of tracks with the ``TrackPiece`` methods (``id``, ``ulen``,
-``length``, ``rails_ecef``, ``centreline_ecef``, ``normal_ecef``, ``s_left``,
-``u_of_s_left``, ``joints``), so other true track geometries can be plugged in.
+``GeneratedNetwork`` takes any list of tracks with the ``TrueTrack`` methods (``TrackPiece``
+is one), so other true track geometries (turnouts) can be plugged in.
 """
 
 from __future__ import annotations
@@ -26,7 +25,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import yaml
@@ -41,7 +40,7 @@ from rail_localization.alignment import (
     Element,
     Straight,
 )
-from rail_localization.geodesy import ecef_to_lla
+from rail_localization.geodesy import ecef_to_lla, geodetic_up
 from rail_localization.network.model import Connection
 from rail_localization.simulation import SURVEY_MODELS, SimulationError
 
@@ -52,6 +51,27 @@ CRS_CHOICES = ("EPSG:4978", "EPSG:4979")
 TRACK_SPACING = 4.0  # m between the centrelines of parallel tracks
 SWITCH_RADIUS = 300.0  # m, the arcs of crossovers, sidings and the diverging leg
 TRANSITION = 10.0  # m, the clothoids around them
+
+
+class TrueTrack(Protocol):
+    """What the survey and the route chain read of a true track (``TrackPiece`` is one; a
+    turnout's legs can be another): local centreline parameter ``v`` in [0, ulen] (m), the
+    first point at 0, ECEF metres."""
+
+    @property
+    def id(self) -> str: ...
+    @property
+    def ulen(self) -> float: ...
+    @property
+    def length(self) -> float: ...
+    @property
+    def landmark_side(self) -> int | None: ...
+    def rails_ecef(self, v: ArrayLike) -> tuple[FloatArray, FloatArray]: ...
+    def centreline_ecef(self, v: ArrayLike) -> FloatArray: ...
+    def normal_ecef(self, v: ArrayLike) -> FloatArray: ...
+    def s_left(self, v: ArrayLike) -> FloatArray: ...
+    def u_of_s_left(self, s: ArrayLike) -> FloatArray: ...
+    def joints(self) -> FloatArray: ...
 
 
 @dataclass(frozen=True)
@@ -113,13 +133,13 @@ class GeneratedNetwork:
     """A generated network: true tracks, explicit connections, a default route."""
 
     kind: str
-    tracks: list[TrackPiece]
+    tracks: Sequence[TrueTrack]
     connections: list[Connection]
     default_route: list[tuple[str, int]]
     gauge: float
     info: dict[str, float] = field(default_factory=dict)
 
-    def track(self, track_id: str) -> TrackPiece:
+    def track(self, track_id: str) -> TrueTrack:
         """The track with id ``track_id``; SimulationError naming the known ids if unknown."""
         for t in self.tracks:
             if t.id == track_id:
@@ -412,11 +432,11 @@ def survey_network(
                 else np.full(len(k), float(t.landmark_side))
             )
             lateral = 0.5 * net.gauge + opts.landmark_offset
-            up = np.asarray(t.line.enu_to_ecef_rotation)[:, 2]
+            c = t.centreline_ecef(v)
             p = (
-                t.centreline_ecef(v)
+                c
                 + t.normal_ecef(v) * (sides * lateral)[:, None]
-                + opts.landmark_height * up
+                + opts.landmark_height * geodetic_up(c)
             )
             true.append(p)
             ids += [f"{t.id}_T{i + 1}" for i in k]

@@ -29,7 +29,7 @@ from rail_localization.network.generate import (
     GeneratedNetwork,
     NetworkSurvey,
     SurveyOptions,
-    TrackPiece,
+    TrueTrack,
     survey_network,
 )
 from rail_localization.simulation import (
@@ -80,7 +80,7 @@ class RouteChain:
     """The route's true rails as one line, parameter ``u`` (m): the legs' centreline
     lengths end to end. Provides what ``DesignTruth`` reads of a design."""
 
-    def __init__(self, legs: Sequence[tuple[TrackPiece, int]], gauge: float) -> None:
+    def __init__(self, legs: Sequence[tuple[TrueTrack, int]], gauge: float) -> None:
         self.legs = list(legs)
         self.u_start = np.concatenate([[0.0], np.cumsum([t.ulen for t, _ in self.legs])])
         self.length = float(self.u_start[-1])
