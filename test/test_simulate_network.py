@@ -16,6 +16,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from rail_localization import bag_io
+from rail_localization.geodesy import enu_basis, lla_to_ecef
 from rail_localization.network import load_network, score_path
 from rail_localization.network.generate import generate, junction
 from rail_localization.network.sim_run import (
@@ -91,6 +92,7 @@ def test_reversed_route_s_on_each_track(small_junction) -> None:  # type: ignore
         assert np.max(np.linalg.norm(right - truth.positions[k], axis=1)) < 1e-6
 
 
+@pytest.mark.slow
 def test_ground_truth_track_messages_and_truth_files(tmp_path: Path) -> None:
     out = tmp_path / "st"
     params = tmp_path / "params.yaml"
@@ -105,6 +107,8 @@ def test_ground_truth_track_messages_and_truth_files(tmp_path: Path) -> None:
         "2",
         "--params-output",
         str(params),
+        "--gnss-noise",
+        "0.5",
         "--network-crs",
         "EPSG:4979",
         "--quiet",
@@ -134,6 +138,18 @@ def test_ground_truth_track_messages_and_truth_files(tmp_path: Path) -> None:
         k = int(np.searchsorted(stamps_ns, t))
         assert tracks[k] == tid
     assert score_path(truth, truth).sequence_equal
+    # GNSS with --gnss-noise 0.5: the noise of the fixes about the true antenna (base_link)
+    odom = {t: m.pose.pose.position for _, _, t, m in bag_io.read_bag(out, ["/ground_truth/odom"])}
+    err = []
+    for _, _, t, m in bag_io.read_bag(out, ["/fix"]):
+        assert m.position_covariance[0] == pytest.approx(0.25)
+        p = odom[t]
+        fix = lla_to_ecef(m.latitude, m.longitude, m.altitude)
+        err.append((fix - np.array([p.x, p.y, p.z])) @ enu_basis(fix).T)
+    e = np.array(err)
+    assert len(e) > 100
+    assert np.sqrt(np.mean(e[:, :2] ** 2)) == pytest.approx(0.5, rel=0.15)
+    assert np.sqrt(np.mean(e[:, 2] ** 2)) == pytest.approx(1.0, rel=0.2)
     # the network track file loads, and the params start on the route's first track
     net = load_network(tmp_path / "st_track.yaml")
     assert net.ids == ["main_1", "main_2", "main_3", "siding"]
@@ -151,8 +167,6 @@ def test_gnss_tunnel_and_landmark_detections(small_junction) -> None:  # type: i
     assert not np.any((s_fix >= tunnel[0]) & (s_fix <= tunnel[1]))
     assert np.any(s_fix < tunnel[0]) and np.any(s_fix > tunnel[1])  # fixes on both sides
     assert np.diff(fx.stamps[:10]) == pytest.approx(np.full(9, 0.5), abs=1e-6)  # 2 Hz
-    from rail_localization.geodesy import lla_to_ecef
-
     err = lla_to_ecef(fx.lla[:, 0], fx.lla[:, 1], fx.lla[:, 2]) - truth.positions[k]
     assert 0.01 < float(np.sqrt(np.mean(err**2))) < 0.05  # 2 cm / 4 cm per axis
     # every target within 5 m of the path is detected once per pass, in base_link
@@ -207,6 +221,7 @@ def test_help_documents_network_runs() -> None:
         assert word in r.stdout
 
 
+@pytest.mark.slow
 def test_every_kind_default_route_passes_a_switch_each_way() -> None:
     for kind in ("double_track", "station", "junction"):
         net = generate(kind)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ from rail_localization.network.generate import (
     write_network_file,
 )
 from rail_localization.network.sim_run import NetworkRun, parse_route, simulate_network
-from rail_localization.simulation import SimulationConfig
+from rail_localization.simulation import SimulationConfig, SimulationError
 
 STRING = "std_msgs/msg/String"
 TRACK_TOPIC = "/ground_truth/track"
@@ -79,6 +80,13 @@ def add_network_arguments(p: argparse.ArgumentParser) -> None:
         metavar=("FROM", "TO"),
         help="no GNSS between these route distances (m, repeatable)",
     )
+    g.add_argument(
+        "--gnss-noise",
+        type=float,
+        default=SimulationConfig.fix_sigma_horizontal,
+        metavar="M",
+        help="1σ horizontal GNSS noise per axis (vertical: twice it)",
+    )
     g.add_argument("--network-crs", choices=CRS_CHOICES, default="EPSG:4978")
 
 
@@ -91,6 +99,11 @@ def network_run(args: argparse.Namespace, config: SimulationConfig) -> NetworkRu
     else:
         opts.update(main_length=args.main_length, branch_length=args.branch_length)
     net = generate(args.network, **opts)
+    if not (args.gnss_noise >= 0.0):
+        raise SimulationError(f"--gnss-noise must be >= 0 m, got {args.gnss_noise}")
+    config = dataclasses.replace(
+        config, fix_sigma_horizontal=args.gnss_noise, fix_sigma_vertical=2.0 * args.gnss_noise
+    )
     survey = SurveyOptions(
         spacing=config.survey_spacing,
         model=config.survey_model,
