@@ -39,7 +39,9 @@ def add_network_arguments(p: argparse.ArgumentParser) -> None:
     """The ``track network`` option group of ``simulate``."""
     g = p.add_argument_group(
         "track network (drive a route through a generated network; the track file is then "
-        "the network YAML; --length, --landmarks, --landmark-span and --fixes do not apply)"
+        "the network YAML; also written: /ground_truth/track in the bag, "
+        "<BAG_DIR>_track_path.json and <BAG_DIR>_truth.csv (stamp, track, s) beside it; "
+        "--length, --landmarks, --landmark-span and --fixes do not apply)"
     )
     g.add_argument(
         "--network",
@@ -54,7 +56,13 @@ def add_network_arguments(p: argparse.ArgumentParser) -> None:
         help="tracks driven, in order, ':-' against their direction (default: the network's "
         "route above); the run goes forward along it, stops and comes back",
     )
-    g.add_argument("--track-spacing", type=float, default=TRACK_SPACING, metavar="M")
+    g.add_argument(
+        "--track-spacing",
+        type=float,
+        default=TRACK_SPACING,
+        metavar="M",
+        help="double_track, station: distance between the parallel tracks' centrelines",
+    )
     g.add_argument(
         "--main-length", type=float, default=250.0, metavar="M", help="junction: the main leg"
     )
@@ -87,7 +95,12 @@ def add_network_arguments(p: argparse.ArgumentParser) -> None:
         metavar="M",
         help="1σ horizontal GNSS noise per axis (vertical: twice it)",
     )
-    g.add_argument("--network-crs", choices=CRS_CHOICES, default="EPSG:4978")
+    g.add_argument(
+        "--network-crs",
+        choices=CRS_CHOICES,
+        default="EPSG:4978",
+        help="CRS of the network file (ECEF, or lon/lat/ellipsoidal height)",
+    )
 
 
 def network_run(args: argparse.Namespace, config: SimulationConfig) -> NetworkRun:

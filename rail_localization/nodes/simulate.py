@@ -2,7 +2,8 @@
 
 No ROS runtime is needed (bags are written with rosbags). Topics (contract names):
 ``/joint_states``, ``/front_left/ticks``, ``/front_right/ticks``, ``/landmarks``, ``/fix``,
-``/ground_truth/odom``.
+``/ground_truth/odom``; with ``--network KIND`` a run through a generated track network
+(``network/sim_cli.py``) with ``/ground_truth/track`` too.
 """
 
 from __future__ import annotations
