@@ -237,3 +237,27 @@ def test_default_single_track_run_byte_identical_to_main(tmp_path: Path) -> None
     assert r.returncode == 0, r.stderr
     for name, digest in MAIN_HASHES.items():
         assert hashlib.sha256((tmp_path / name).read_bytes()).hexdigest() == digest, name
+
+
+def test_double_track_reversed_through_the_crossover() -> None:
+    net = generate("double_track")
+    route = parse_route("down_2:-,crossover:-,up_1:-")
+    run = simulate_network(net, route, FAST, gnss_rate=0.0)
+    seq = [e["track"] for e in run.truth_path()]
+    assert seq == ["down_2", "crossover", "up_1", "crossover", "down_2"]
+    ids, s, truth = np.asarray(run.track_ids), run.track_s, run.run.truth
+    for tid in ("down_2", "crossover", "up_1"):
+        t, k = net.track(tid), np.flatnonzero(ids == tid)[::100]
+        right = t.rails_ecef(t.u_of_s_left(s[k]))[1]
+        assert np.max(np.linalg.norm(right - truth.positions[k], axis=1)) < 1e-6
+    # s is continuous across each joint on its track pair: the end of one, the start/end of
+    # the next (one 100 Hz sample apart at <= 4 m/s)
+    k = np.flatnonzero(ids[1:] != ids[:-1])
+    lengths = {t.id: t.length for t in net.tracks}
+    for j in k[:2]:  # forward: down_2 first end -> crossover last end -> up_1 last end
+        assert s[j] < 0.05 and abs(s[j + 1] - lengths[ids[j + 1]]) < 0.05
+    # targets beside the route's tracks are seen; those beside the other track (7 m away)
+    # only near the crossover's ends, where it runs close to them
+    seen = set(run.run.detections.ids)
+    assert {"up_1_T1", "up_1_T4", "down_2_T1", "down_2_T4"} <= seen
+    assert {"down_1_T1", "down_1_T2", "up_2_T3", "up_2_T6"}.isdisjoint(seen)
