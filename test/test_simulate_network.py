@@ -25,7 +25,7 @@ from rail_localization.network.sim_run import (
     parse_route,
     simulate_network,
 )
-from rail_localization.simulation import SimulationConfig
+from rail_localization.simulation import SimulationConfig, SimulationError
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = SimulationConfig(speed=4.0, acceleration=0.5, stop_duration=2.0, initial_wait=2.0)
@@ -261,3 +261,34 @@ def test_double_track_reversed_through_the_crossover() -> None:
     seen = set(run.run.detections.ids)
     assert {"up_1_T1", "up_1_T4", "down_2_T1", "down_2_T4"} <= seen
     assert {"down_1_T1", "down_1_T2", "up_2_T3", "up_2_T6"}.isdisjoint(seen)
+
+
+def test_gnss_jumps_are_the_given_share_and_size(small_junction) -> None:  # type: ignore[no-untyped-def]
+    plain = simulate_network(small_junction, None, FAST, gnss_rate=1.0)
+    run = simulate_network(small_junction, None, FAST, gnss_rate=1.0, gnss_jumps=0.1)
+    fx, truth = run.run.fixes, run.run.truth
+    k = np.searchsorted(truth.stamps, fx.stamps)
+    err = lla_to_ecef(fx.lla[:, 0], fx.lla[:, 1], fx.lla[:, 2]) - truth.positions[k]
+    off = np.linalg.norm(err, axis=1)
+    assert len(run.fix_jumps) == round(0.1 * len(fx.stamps)) > 0
+    assert np.all(np.abs(off[run.fix_jumps] - 200.0) < 0.2)
+    others = np.setdiff1d(np.arange(len(off)), run.fix_jumps)
+    assert np.max(off[others]) < 0.3 and len(plain.fix_jumps) == 0
+    # the same fixes as without jumps, apart from the jumped ones
+    np.testing.assert_array_equal(plain.run.fixes.stamps, fx.stamps)
+    with pytest.raises(SimulationError, match="gnss_jumps"):
+        simulate_network(small_junction, None, FAST, gnss_jumps=1.5)
+
+
+def test_write_outputs_api(small_junction, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    from rail_localization.network.sim_cli import write_outputs
+
+    run = simulate_network(small_junction, None, FAST, gnss_rate=0.5)
+    counts, s0, files = write_outputs(
+        run, tmp_path / "b", tmp_path / "net.yaml", tmp_path / "p.yaml", encoder_input="ticks"
+    )
+    assert counts["/ground_truth/track"] == len(run.track_message_indices())
+    assert "/joint_states" not in counts and counts["/front_left/ticks"] == len(run.track_ids)
+    assert s0 == pytest.approx(20.0, abs=0.1) and all(f.exists() for f in files)
+    with pytest.raises(bag_io.BagError, match="exists already"):
+        write_outputs(run, tmp_path / "b2", tmp_path / "net.yaml")

@@ -89,6 +89,13 @@ def add_network_arguments(p: argparse.ArgumentParser) -> None:
         help="no GNSS between these route distances (m, repeatable)",
     )
     g.add_argument(
+        "--gnss-jumps",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="share of the fixes 200 m off in a random horizontal direction (outliers)",
+    )
+    g.add_argument(
         "--gnss-noise",
         type=float,
         default=SimulationConfig.fix_sigma_horizontal,
@@ -133,6 +140,7 @@ def network_run(args: argparse.Namespace, config: SimulationConfig) -> NetworkRu
         survey=survey,
         gnss_rate=args.gnss_rate,
         tunnels=[(float(a), float(b)) for a, b in args.tunnel],
+        gnss_jumps=args.gnss_jumps,
         forward_distance=args.forward_distance,
     )
 
@@ -172,25 +180,35 @@ def write_network_track(nrun: NetworkRun, path: Path, crs: str) -> float:
     return float(model.project(nrun.run.truth.positions[0]))
 
 
-def run(
-    args: argparse.Namespace, config: SimulationConfig, out: Path, track: Path, params: Path | None
-) -> int:
-    """``simulate --network``: the bag, the network track file and the truth files."""
+def write_outputs(
+    nrun: NetworkRun,
+    out: Path,
+    track: Path,
+    params: Path | None = None,
+    *,
+    storage: str = "mcap",
+    encoder_input: str = "both",
+    overwrite: bool = False,
+    crs: str = "EPSG:4978",
+) -> tuple[dict[str, int], float, tuple[Path, Path]]:
+    """Write a network run: the bag ``out`` (with ``/ground_truth/track``), the network
+    YAML ``track``, the truth files beside the bag and, optionally, the params file.
+    Returns (messages per topic, the start's s on the surveyed first track, truth files).
+    An existing output is refused (BagError) unless ``overwrite``."""
     from rail_localization.nodes.simulate import refuse_existing, write_bag, write_params_file
 
-    for p in (out.parent / f"{out.name}_track_path.json", out.parent / f"{out.name}_truth.csv"):
-        refuse_existing(p, args.overwrite)
-    nrun = network_run(args, config)
-    extra = [track_stream(nrun)]
+    truth = (out.parent / f"{out.name}_track_path.json", out.parent / f"{out.name}_truth.csv")
+    for p in (out, track, *truth, *([params] if params else [])):
+        refuse_existing(p, overwrite)
     counts = write_bag(
         nrun.run,
         out,
-        storage=args.storage,
-        encoder_input=args.encoder_input,
-        overwrite=args.overwrite,
-        extra=extra,
+        storage=storage,
+        encoder_input=encoder_input,
+        overwrite=overwrite,
+        extra=[track_stream(nrun)],
     )
-    s0 = write_network_track(nrun, track, args.network_crs)
+    s0 = write_network_track(nrun, track, crs)
     truth_files = write_truth_files(nrun, out)
     if params is not None:
         write_params_file(
@@ -198,9 +216,31 @@ def run(
             track_file=str(track.resolve()),
             initial_track_distance=s0,
             config=nrun.run.config,
-            encoder_input=args.encoder_input,
+            encoder_input=encoder_input,
             extra={"initial_track": nrun.route[0][0]},
         )
+    return counts, s0, truth_files
+
+
+def run(
+    args: argparse.Namespace, config: SimulationConfig, out: Path, track: Path, params: Path | None
+) -> int:
+    """``simulate --network``: the bag, the network track file and the truth files."""
+    from rail_localization.nodes.simulate import refuse_existing
+
+    for p in (out.parent / f"{out.name}_track_path.json", out.parent / f"{out.name}_truth.csv"):
+        refuse_existing(p, args.overwrite)
+    nrun = network_run(args, config)
+    counts, _, truth_files = write_outputs(
+        nrun,
+        out,
+        track,
+        params,
+        storage=args.storage,
+        encoder_input=args.encoder_input,
+        overwrite=args.overwrite,
+        crs=args.network_crs,
+    )
     if not args.quiet:
         route = ",".join(t + (":-" if d < 0 else "") for t, d in nrun.route)
         print(

@@ -145,6 +145,7 @@ class NetworkRun:
     chain: RouteChain
     track_ids: list[str]  # (K,) current track id per sample
     track_s: FloatArray  # (K,) s on the current track, m
+    fix_jumps: NDArray[np.int64]  # indices of the fixes moved by a jump
 
     def truth_path(self) -> list[dict[str, Any]]:
         """``track_path.json`` entries of the truth: one per stretch on one track (stamps s)."""
@@ -175,12 +176,16 @@ def _fixes(
     rate: float,
     tunnels: Sequence[tuple[float, float]],
     rng: np.random.Generator,
-) -> Fixes:
+    jumps: tuple[float, float] = (0.0, 0.0),
+) -> tuple[Fixes, NDArray[np.int64]]:
     """Fixes of the antenna (``base_link`` origin) every 1/rate s from ``fix_time``, none
-    while the trolley's chain distance is inside a tunnel; ENU Gaussian noise."""
+    while the trolley's chain distance is inside a tunnel; ENU Gaussian noise; a share
+    ``jumps[0]`` of them moved ``jumps[1]`` m horizontally in a random direction (their
+    indices are returned; the message covariance stays the nominal one)."""
     cov = np.diag([c.fix_sigma_horizontal**2, c.fix_sigma_horizontal**2, c.fix_sigma_vertical**2])
+    none = np.zeros(0, dtype=np.int64)
     if rate <= 0.0:
-        return Fixes(stamps=np.zeros(0), lla=np.zeros((0, 3)), covariance=cov)
+        return Fixes(stamps=np.zeros(0), lla=np.zeros((0, 3)), covariance=cov), none
     t = (
         stamps[0]
         + c.fix_time
@@ -192,11 +197,16 @@ def _fixes(
         keep &= ~((chain_s[idx] >= lo) & (chain_s[idx] <= hi))
     idx = np.unique(idx[keep])
     noise = rng.normal(0.0, 1.0, (len(idx), 3)) * np.sqrt(np.diag(cov))
+    jumped = none
+    if jumps[0] > 0.0 and len(idx):
+        jumped = np.sort(rng.choice(len(idx), size=round(jumps[0] * len(idx)), replace=False))
+        ang = rng.uniform(0.0, 2.0 * np.pi, len(jumped))
+        noise[jumped, 0] += jumps[1] * np.cos(ang)
+        noise[jumped, 1] += jumps[1] * np.sin(ang)
     basis = enu_basis(positions[idx[0]]) if len(idx) else np.eye(3)
     noisy = positions[idx] + noise @ basis  # ENU offsets (the frame varies < 1e-4 rad here)
-    return Fixes(
-        stamps=stamps[idx], lla=np.atleast_2d(ecef_to_lla(noisy)).reshape(-1, 3), covariance=cov
-    )
+    lla = np.atleast_2d(ecef_to_lla(noisy)).reshape(-1, 3)
+    return Fixes(stamps=stamps[idx], lla=lla, covariance=cov), jumped.astype(np.int64)
 
 
 def simulate_network(
@@ -207,6 +217,8 @@ def simulate_network(
     survey: SurveyOptions | None = None,
     gnss_rate: float = 1.0,
     tunnels: Sequence[tuple[float, float]] = (),
+    gnss_jumps: float = 0.0,
+    gnss_jump_m: float = 200.0,
     forward_distance: float | None = None,
     detection_range: float = DETECTION_RANGE,
 ) -> NetworkRun:
@@ -215,7 +227,8 @@ def simulate_network(
     ``config``: the single-track simulator's run, encoder, slip, LIDAR and GNSS-noise
     options (``start_distance`` and ``forward_distance`` along the chain, m; its ``fixes``
     is replaced by ``gnss_rate`` Hz fixes, none inside ``tunnels`` = (from, to) chain
-    distances in m). ``forward_distance`` None: to 20 m before the route's end.
+    distances in m; a share ``gnss_jumps`` of them off by ``gnss_jump_m`` m horizontally).
+    ``forward_distance`` None: to 20 m before the route's end.
     """
     route = list(route if route is not None else net.default_route)
     check_route(net, route)
@@ -260,7 +273,14 @@ def simulate_network(
         sigma=nsv.sigma,
     )
     det = landmark_detections(truth, sv, c, rng_det)
-    fixes = _fixes(truth.positions, stamps, s, c, gnss_rate, tunnels, rng_fix)
+    if not (0.0 <= gnss_jumps <= 1.0 and gnss_jump_m >= 0.0):
+        raise SimulationError(
+            f"gnss_jumps must be within [0, 1] and gnss_jump_m >= 0, "
+            f"got {gnss_jumps} and {gnss_jump_m}"
+        )
+    fixes, jumped = _fixes(
+        truth.positions, stamps, s, c, gnss_rate, tunnels, rng_fix, (gnss_jumps, gnss_jump_m)
+    )
     s_u, inv = np.unique(s, return_inverse=True)
     leg, ts = chain.track_distance(line.u_of_s_left(s_u))
     info = {
@@ -287,6 +307,7 @@ def simulate_network(
         chain=chain,
         track_ids=[route[int(k)][0] for k in leg[inv]],
         track_s=ts[inv],
+        fix_jumps=jumped,
     )
 
 
