@@ -198,6 +198,7 @@ def test_route_checks(small_junction) -> None:  # type: ignore[no-untyped-def]
         (["--network", "junction", "--route", "approach,up_2"], "unknown track id 'up_2'"),
         (["--network", "station", "--route", "main_1,main_3"], "is not connected to track"),
         (["--network", "junction", "--forward-distance", "900"], "runs beyond the route"),
+        (["--network", "junction", "--design", "x.xml"], "give one of them, not both"),
     ],
 )
 def test_cli_one_line_errors(args: list[str], message: str, tmp_path: Path) -> None:

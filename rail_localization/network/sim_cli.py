@@ -228,6 +228,8 @@ def run(
     """``simulate --network``: the bag, the network track file and the truth files."""
     from rail_localization.nodes.simulate import refuse_existing
 
+    if args.design:
+        raise SimulationError("--network and --design: give one of them, not both")
     for p in (out.parent / f"{out.name}_track_path.json", out.parent / f"{out.name}_truth.csv"):
         refuse_existing(p, args.overwrite)
     nrun = network_run(args, config)

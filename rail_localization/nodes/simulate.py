@@ -530,6 +530,7 @@ def regenerate_config(directory: str | Path) -> tuple[Path, Path]:
 
 
 def refuse_existing(path: Path, overwrite: bool) -> None:
+    """BagError if ``path`` exists and ``overwrite`` is not set (nothing is ever replaced)."""
     if path.exists() and not overwrite:
         raise bag_io.BagError(f"{path} exists already (use --overwrite to replace it)")
 
