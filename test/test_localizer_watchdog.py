@@ -25,7 +25,7 @@ from test_localizer_node import (
     write_helix_track,
 )
 
-from rail_localization.nodes import localizer as L  # noqa: N812
+from rail_localization.nodes import localizer_diagnostics as L  # noqa: N812
 from rail_localization.ros_conversions import diagnostics_values
 from rail_localization.track import load_track
 
