@@ -2,17 +2,28 @@
 
 Two processes answer JointState with an Odometry carrying the same stamp: the `localizer`
 executable (``--ros-args --params-file``, namespace ``/node``) and a bare relay that
-computes nothing (namespace ``/relay``), both on the same executor (`localizer.spin`: a
-SingleThreadedExecutor driven by ``spin_once``). This process publishes and receives in one
+computes nothing (namespace ``/relay``), both on the same executor (`localizer.spin`:
+rclpy's EventsExecutor driven by ``spin_once``). This process publishes and receives in one
 rclpy context whose EventsExecutor (cheap: the receiver must not be what the node competes
-with) runs in a thread of its own; each message is stamped with the
-wall clock (ns) when it is published, and the latency of an answer is its receive time
-minus that stamp. Answers are matched to the stamps sent in the batch, so a stray
-publisher on the domain cannot inflate the counts (unmatched answers are counted apart).
+with) runs in a thread of its own; the publisher paces itself with ``time.sleep`` only, so
+the receiving thread gets the GIL at once. Each message is stamped with the wall clock (ns)
+when it is published; answers are matched to the stamps sent, so a stray publisher on the
+domain cannot inflate the counts (unmatched answers are counted apart).
 
-Batches alternate relay and node, so that both see the same machine load: ``RUNS`` runs at
-1 kHz, then one batch each at 200 Hz (every message answered?). Resident memory of the
-localizer (psutil) is sampled before its first measured batch and after its last.
+Two latencies per message: *answered*, receive time of the answer carrying its stamp; and
+*reflected*, receive time of the first answer carrying its stamp or a later one. The node
+coalesces encoder messages in a backlog (`localizer_inbox`): a skipped message is never
+answered, but its reading (cumulative wheel angles) is in the next answer. The reflected
+latency is the one compared with the relay's (for which both are the same unless it loses
+messages); the answered share is reported next to it.
+
+A run alternates node and relay in SLICE-s slices (the order flips each slice), so that
+both see the same machine load without competing with each other: on a shared 2-core
+machine the load swings from one second to the next, and 4-s batches one after the other
+compared luck more than executors. (`Bench.run_batch` with both prefixes sends every
+message to both at once instead.) ``RUNS`` runs at 1 kHz, then one at 200 Hz (every
+message answered?). Resident memory of the localizer (psutil) is sampled before its first
+measured run and after its last.
 
 Run as a script with ``--relay`` for the relay process; without it, the benchmark
 (``--quick`` for the smoke run).
@@ -33,8 +44,11 @@ from typing import Any
 
 import numpy as np
 
-WARMUP = 0.5  # s of messages before the measured window of a batch
-DRAIN = 1.0  # s to wait for the last answers of a batch
+WARMUP = 0.5  # s of messages before the first measured run
+LEAD = 0.1  # s of messages before each measured slice (not measured)
+DURATION = 4.0  # s measured per run at 1 kHz (per answerer)
+SLICE = 0.25  # s: a run alternates node and relay slices of this length
+DRAIN = 1.0  # s to wait for the last answers of a run
 RSS_GROWTH_TOLERANCE_MB = 2.0  # allocator noise; a leak of one object per message is > 10 MB
 RATIO_TARGET = 1.5  # node p99 <= 1.5 x relay p99, in every run
 LATENCY_TARGET_MS = 2.0  # absolute p99 at 1 kHz (informative; the relay floor varies)
@@ -108,28 +122,46 @@ def _relay() -> None:
 
 @dataclass
 class Batch:
-    """What one batch sent and what came back (stamps in wall-clock ns)."""
+    """What was sent to one answerer and what came back (stamps in wall-clock ns)."""
 
     sent: list[int] = field(default_factory=list)
-    window_start: int = 0  # first stamp of the measured window
+    measured: set[int] = field(default_factory=set)  # the stamps measured
     received: list[tuple[int, int]] = field(default_factory=list)  # (stamp, receive time)
 
     def figures(self) -> dict[str, float]:
-        """answered ratio, p50/p99 latency (ms) over the window, unmatched answers."""
+        """Over the measured stamps: answered and reflected ratios, p50/p99 of both
+        latencies (ms), and answers matching no stamp sent."""
         sent = set(self.sent)
-        window = {s for s in sent if s >= self.window_start}
         first: dict[int, int] = {}
         stray = 0
         for stamp, rx in self.received:
-            if stamp not in window:
-                stray += stamp not in sent
+            if stamp not in sent:
+                stray += 1
                 continue
             first.setdefault(stamp, rx)  # a duplicate answer does not count twice
-        latency = np.array([rx - s for s, rx in first.items()], dtype=float) * 1e-6
+        measured = np.array(sorted(self.measured), dtype=np.int64)
+        answered = np.array(sorted(first), dtype=np.int64)
+        rx = np.array([first[s] for s in answered.tolist()], dtype=np.int64)
+        exact = np.array([first[s] - s for s in measured.tolist() if s in first], dtype=float)
+        # reflected: the earliest receive time over the answers stamped at or after s
+        reflected = np.array([], dtype=float)
+        if answered.size:
+            earliest = np.minimum.accumulate(rx[::-1])[::-1]
+            k = np.searchsorted(answered, measured, side="left")
+            ok = k < answered.size
+            reflected = (earliest[k[ok]] - measured[ok]).astype(float)
+        n = max(int(measured.size), 1)
+
+        def pct(x: np.ndarray, q: float) -> float:
+            return float(np.percentile(x * 1e-6, q)) if x.size else math.nan
+
         return {
-            "processed_ratio": len(first) / max(len(window), 1),
-            "latency_p50_ms": float(np.percentile(latency, 50)) if latency.size else math.nan,
-            "latency_p99_ms": float(np.percentile(latency, 99)) if latency.size else math.nan,
+            "processed_ratio": exact.size / n,
+            "reflected_ratio": reflected.size / n,
+            "latency_p50_ms": pct(reflected, 50),
+            "latency_p99_ms": pct(reflected, 99),
+            "answered_latency_p50_ms": pct(exact, 50),
+            "answered_latency_p99_ms": pct(exact, 99),
             "stray": float(stray),
         }
 
@@ -153,9 +185,11 @@ class Bench:
             p: self.node.create_publisher(JointState, f"{p}/joint_states", qos_profile_sensor_data)
             for p in prefixes
         }
-        self.batch: Batch | None = None
+        self.batches: dict[str, Batch] | None = None
         for p in prefixes:
-            self.node.create_subscription(Odometry, f"{p}/odom", self._on_odom, 1000)
+            self.node.create_subscription(
+                Odometry, f"{p}/odom", lambda m, p=p: self._on_odom(p, m), 1000
+            )
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
@@ -166,11 +200,11 @@ class Bench:
         while not self._stop.is_set() and self.ctx.ok():
             self.executor.spin_once(timeout_sec=0.1)
 
-    def _on_odom(self, msg: Any) -> None:
+    def _on_odom(self, prefix: str, msg: Any) -> None:
         rx = time.time_ns()
-        batch = self.batch
-        if batch is not None:
-            batch.received.append(
+        batches = self.batches
+        if batches is not None:
+            batches[prefix].received.append(
                 (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, rx)
             )
 
@@ -181,35 +215,55 @@ class Bench:
             and self.node.count_publishers(f"{prefix}/odom") > 0
         )
 
-    def run_batch(self, prefix: str, rate: float, duration: float) -> Batch:
-        """Publish at ``rate`` Hz on ``prefix``: WARMUP s, then ``duration`` s measured."""
+    def run_batch(
+        self, prefixes: tuple[str, ...], rate: float, duration: float, lead: float = LEAD
+    ) -> dict[str, Batch]:
+        """Publish each message on every prefix at ``rate`` Hz (the order flips with each
+        message): ``lead`` s, then ``duration`` s measured; wait up to DRAIN s for the
+        answers. One Batch per prefix."""
         from builtin_interfaces.msg import Time
 
-        batch = Batch()
-        self.batch = batch
-        pub, msg = self.pubs[prefix], self.msg
+        batches = {p: Batch() for p in prefixes}
+        self.batches = batches
+        msg = self.msg
         period = 1.0 / rate
-        n_warm, n = int(WARMUP * rate), int(duration * rate)
+        n_lead, n = int(lead * rate), int(duration * rate)
         t_start = time.perf_counter()
-        for k in range(n_warm + n):
-            target = t_start + k * period
-            while (left := target - time.perf_counter()) > 0:
-                if left > 0.0003:
-                    time.sleep(left - 0.0002)
+        for k in range(n_lead + n):
+            left = t_start + k * period - time.perf_counter()
+            if left > 0:
+                time.sleep(left)  # releases the GIL: the receiving thread is never kept waiting
             self.angle += SPEED * period / WHEEL_RADIUS
             msg.position = [self.angle, self.angle * 1.00287]
-            now = time.time_ns()
-            if k == n_warm:
-                batch.window_start = now
-            msg.header.stamp = Time(sec=now // 1_000_000_000, nanosec=now % 1_000_000_000)
-            batch.sent.append(now)
-            pub.publish(msg)
-        window = {s for s in batch.sent if s >= batch.window_start}
+            for p in prefixes if k % 2 == 0 else prefixes[::-1]:
+                now = time.time_ns()
+                msg.header.stamp = Time(sec=now // 1_000_000_000, nanosec=now % 1_000_000_000)
+                batches[p].sent.append(now)
+                if k >= n_lead:
+                    batches[p].measured.add(now)
+                self.pubs[p].publish(msg)
         end = time.monotonic() + DRAIN
-        while time.monotonic() < end and len({s for s, _ in batch.received} & window) < n:
+        while time.monotonic() < end and not all(
+            any(s >= b.sent[-1] for s, _ in b.received[-50:]) for b in batches.values()
+        ):
             time.sleep(0.01)
-        self.batch = None
-        return batch
+        time.sleep(0.02)  # answers still on their way for stamps before the last
+        self.batches = None
+        return batches
+
+    def run_slices(
+        self, prefixes: tuple[str, ...], rate: float, slices: int, duration: float
+    ) -> dict[str, Batch]:
+        """``slices`` slices of ``duration`` s per prefix, one prefix at a time, alternating
+        (the order flips each slice); one merged Batch per prefix."""
+        out = {p: Batch() for p in prefixes}
+        for k in range(slices):
+            for p in prefixes if k % 2 == 0 else prefixes[::-1]:
+                b = self.run_batch((p,), rate, duration)[p]
+                out[p].sent += b.sent
+                out[p].measured |= b.measured
+                out[p].received += b.received
+        return out
 
     def close(self) -> None:
         import rclpy
@@ -238,8 +292,8 @@ def _stop(proc: subprocess.Popen[str]) -> None:
 
 
 def run(*, quick: bool = False) -> dict[str, float]:
-    """Localizer against the bare relay: RUNS alternating batches at 1 kHz (4 s measured
-    each) and one at 200 Hz (3 s); quick: one run at 200 Hz (1 s) for the smoke test."""
+    """Localizer against the bare relay in alternating slices: RUNS runs at 1 kHz (DURATION
+    s measured per answerer) and one at 200 Hz (3 s); quick: one run at 200 Hz (1 s)."""
     import psutil
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -247,7 +301,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
         from rail_localization.isolation import claim_ros_domain
 
         claim_ros_domain()
-    runs, rate, duration = (1, 200.0, 1.0) if quick else (RUNS, 1000.0, 4.0)
+    runs, rate, duration = (1, 200.0, 1.0) if quick else (RUNS, 1000.0, DURATION)
     slow_rate, slow_duration = 200.0, (1.0 if quick else 3.0)
     exe = Path(sys.executable).parent / "localizer"
     with tempfile.TemporaryDirectory() as tmp:
@@ -273,19 +327,18 @@ def run(*, quick: bool = False) -> dict[str, float]:
                 time.sleep(0.05)
             time.sleep(0.5)  # the odom subscriptions match in both directions
             node_proc = psutil.Process(procs["/node"].pid)
+            both = ("/node", "/relay")
+            bench.run_batch(both, rate, WARMUP)  # the allocator settles first
+            rss_start = node_proc.memory_info().rss / 2**20
             relay_runs: list[dict[str, float]] = []
             node_runs: list[dict[str, float]] = []
-            rss_start = math.nan
             for k in range(runs):
-                order = ("/relay", "/node") if k % 2 == 0 else ("/node", "/relay")
-                for p in order:
-                    if p == "/node" and math.isnan(rss_start):
-                        bench.run_batch(p, rate, WARMUP)  # the allocator settles first
-                        rss_start = node_proc.memory_info().rss / 2**20
-                    figures = bench.run_batch(p, rate, duration).figures()
-                    (node_runs if p == "/node" else relay_runs).append(figures)
-            slow_node = bench.run_batch("/node", slow_rate, slow_duration).figures()
-            slow_relay = bench.run_batch("/relay", slow_rate, slow_duration).figures()
+                order = both if k % 2 == 0 else both[::-1]
+                batches = bench.run_slices(order, rate, round(duration / SLICE), SLICE)
+                node_runs.append(batches["/node"].figures())
+                relay_runs.append(batches["/relay"].figures())
+            slow = bench.run_slices(both, slow_rate, round(slow_duration / SLICE), SLICE)
+            slow_node, slow_relay = slow["/node"].figures(), slow["/relay"].figures()
             rss_end = node_proc.memory_info().rss / 2**20
         finally:
             bench.close()
@@ -311,6 +364,11 @@ def run(*, quick: bool = False) -> dict[str, float]:
         "node_baseline_relay_latency_p99_ms": stat(relay_runs, "latency_p99_ms", np.median),
         "node_baseline_relay_latency_p99_max_ms": stat(relay_runs, "latency_p99_ms", np.max),
         "node_baseline_relay_processed_ratio": stat(relay_runs, "processed_ratio", np.min),
+        "node_reflected_ratio": stat(node_runs, "reflected_ratio", np.min),
+        "node_answered_latency_p99_ms": stat(node_runs, "answered_latency_p99_ms", np.median),
+        "node_baseline_relay_answered_latency_p99_ms": stat(
+            relay_runs, "answered_latency_p99_ms", np.median
+        ),
         "node_latency_p99_vs_relay_ratio": float(max(ratios)),
         "node_latency_p99_vs_relay_ratio_median": float(np.median(ratios)),
         "node_runs_within_1p5x_relay": float(within),
@@ -326,6 +384,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
     for k, (n, r) in enumerate(zip(node_runs, relay_runs, strict=True)):
         out[f"node_run{k}_latency_p99_ms"] = n["latency_p99_ms"]
         out[f"node_run{k}_baseline_relay_latency_p99_ms"] = r["latency_p99_ms"]
+        out[f"node_run{k}_processed_ratio"] = n["processed_ratio"]
     out["node_latency_p99_within_1p5x_relay_met"] = float(within == runs)
     out["node_all_answered_200hz_met"] = float(slow_node["processed_ratio"] >= 1.0)
     out["node_latency_p99_under_2ms_met"] = float(

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import pytest
 
 from rail_localization.nodes.localizer_inbox import COALESCED, Inbox
 
@@ -16,10 +17,10 @@ from rail_localization.nodes.localizer_inbox import COALESCED, Inbox
 class Queue:
     """A FIFO of callbacks, like the events executor's; ``schedule`` appends the wake-up."""
 
-    def __init__(self) -> None:
+    def __init__(self, keep: int = 1) -> None:
         self.events: list[Callable[[], None]] = []
         self.counts: Counter[str] = Counter()
-        self.inbox = Inbox(self.schedule, self.counts)
+        self.inbox = Inbox(self.schedule, self.counts, keep=keep)
         self.scheduled = 0
 
     def schedule(self) -> None:
@@ -72,12 +73,31 @@ def test_two_encoder_topics_coalesce_apart_in_arrival_order() -> None:
     assert q.counts[COALESCED] == 1
 
 
-def test_no_reading_is_lost_and_work_is_bounded_per_round() -> None:
+def test_a_short_backlog_loses_nothing_a_long_one_keeps_the_newest() -> None:
+    """keep = 3: a backlog of 3 after the round's first is handled whole; of 10, the newest
+    3 (7, 8, 9 of 1..9 queued behind 0), six skipped."""
+    for n, handled in ((4, [0, 1, 2, 3]), (10, [0, 7, 8, 9])):
+        q = Queue(keep=3)
+        log: list[int] = []
+        inbox, put = q.inbox, log.append
+        q.events += [lambda k=k: inbox.encoder("js", put, k) for k in range(n)]  # noqa: B023
+        q.run()
+        assert log == handled
+        assert q.counts[COALESCED] == n - len(handled)
+
+
+def test_keep_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="keep = 0"):
+        Inbox(lambda: None, Counter(), keep=0)
+
+
+@pytest.mark.parametrize("keep", [1, 8])
+def test_no_reading_is_lost_and_work_is_bounded_per_round(keep: int) -> None:
     """A random burst of encoder messages and fixes (seeded): the last encoder reading is
-    always handled, every fix is handled, and between two non-encoder messages at most two
-    encoder messages are handled per round."""
+    always handled, every fix is handled, and per stretch between two fixes at most
+    ``keep`` + 1 encoder messages are handled (one round: the wake-up is behind all)."""
     rng = np.random.default_rng(7)
-    q = Queue()
+    q = Queue(keep=keep)
     log: list[Any] = []
     kinds = rng.choice(["enc", "fix"], size=400, p=[0.95, 0.05])
     for k, kind in enumerate(kinds):
@@ -94,5 +114,5 @@ def test_no_reading_is_lost_and_work_is_bounded_per_round() -> None:
     handled = [x for x in log if not isinstance(x, str)]
     assert handled == sorted(handled)  # arrival order
     n_fix = int(np.sum(kinds == "fix"))
-    assert len(handled) <= 2 + n_fix  # one round (one wake-up queued behind all 400)
+    assert len(handled) <= 1 + keep * (n_fix + 1)  # one round: one wake-up behind all 400
     assert q.counts[COALESCED] + len(handled) == int(np.sum(kinds == "enc"))

@@ -11,23 +11,26 @@ never skipped.
 A "round" starts when an encoder message finds the node idle: that message is handled at
 once (no added latency) and a wake-up is scheduled behind the messages already waiting
 (`schedule`: a zero-period timer, whose event the executor queues after them). Encoder
-messages arriving before the wake-up are the backlog: only the newest per topic is kept,
-and handled at the wake-up, or before any other message so that arrival order holds for
-what is handled. Per round, at most two messages per encoder topic reach the pipeline, and
-the queue drains at the cost of a callback that stores a reference.
+messages arriving before the wake-up are the backlog: the newest ``keep`` per topic are
+kept (older ones are skipped and counted), and handled at the wake-up, or before any other
+message so that arrival order holds for what is handled. A short stall (the process not
+scheduled for a few ms on a loaded machine) loses nothing; per round at most ``keep`` + 1
+messages per encoder topic reach the pipeline, and the queue drains at the cost of a
+callback that stores a reference.
 
 ROS-free: the node passes its handlers and the scheduling function.
 """
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
 
 Handler = Callable[[Any], None]
 
 COALESCED = "encoder_coalesced"  # counts key: encoder messages superseded, never handled
+KEEP = 8  # encoder messages kept per topic in a backlog (8 ms at 1 kHz, 40 ms at 200 Hz)
 
 
 class Inbox:
@@ -35,22 +38,34 @@ class Inbox:
     backlog (see the module docstring). ``schedule()`` must make `wake` run once, after the
     messages already waiting; ``counts[COALESCED]`` counts the skipped encoder messages."""
 
-    def __init__(self, schedule: Callable[[], None], counts: Counter[str]) -> None:
+    def __init__(
+        self, schedule: Callable[[], None], counts: Counter[str], keep: int = KEEP
+    ) -> None:
+        if keep < 1:
+            raise ValueError(f"Inbox: keep = {keep}: expected >= 1")
         self._schedule = schedule
         self.counts = counts
+        self.keep = keep
         self._round = False  # a wake-up is scheduled: encoder messages now are backlog
-        self._pending: dict[str, tuple[Handler, Any]] = {}  # newest per key, arrival order
+        self._pending: deque[tuple[str, Handler, Any]] = deque()  # arrival order
+        self._per_key: Counter[str] = Counter()  # kept messages per key
 
     def encoder(self, key: str, handler: Handler, msg: Any) -> None:
-        """An encoder message of topic ``key`` (cumulative reading: the newest supersedes)."""
+        """An encoder message of topic ``key`` (cumulative reading: newer ones supersede)."""
         if not self._round:
             self._round = True
             self._schedule()
             handler(msg)
             return
-        if self._pending.pop(key, None) is not None:
+        if self._per_key[key] >= self.keep:  # skip the oldest kept of this topic
+            for i, item in enumerate(self._pending):
+                if item[0] == key:
+                    del self._pending[i]
+                    break
+            self._per_key[key] -= 1
             self.counts[COALESCED] += 1
-        self._pending[key] = (handler, msg)  # re-inserted: the dict keeps arrival order
+        self._pending.append((key, handler, msg))
+        self._per_key[key] += 1
 
     def other(self, handler: Handler, msg: Any) -> None:
         """A message never skipped: the encoder messages kept before it first, then it."""
@@ -69,6 +84,6 @@ class Inbox:
 
     def _handle_pending(self) -> None:
         while self._pending:
-            key = next(iter(self._pending))
-            handler, msg = self._pending.pop(key)
+            key, handler, msg = self._pending.popleft()
+            self._per_key[key] -= 1
             handler(msg)
