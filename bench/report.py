@@ -118,7 +118,7 @@ SPEED: tuple[Speed, ...] = (
         met="pose_update_20x_reference_met",
     ),
     Speed(
-        "`localizer` at 1 kHz, messages answered",
+        "`localizer` at 1 kHz, messages answered (min over runs; the rest coalesced)",
         "node_processed_ratio",
         "%",
         "node_baseline_relay_processed_ratio",
@@ -127,13 +127,31 @@ SPEED: tuple[Speed, ...] = (
         faster=False,
     ),
     Speed(
-        "`localizer` at 1 kHz, latency p99 (median over runs)",
+        "`localizer` at 1 kHz, latency p99 to the first answer reflecting a message "
+        "(median over runs)",
         "node_latency_p99_ms",
         "ms",
         "node_baseline_relay_latency_p99_ms",
         "bare rclpy relay",
         "≤ 1.5× relay",
         "node_latency_p99_within_1p5x_relay_met",
+        faster=False,
+    ),
+    Speed(
+        "`localizer` at 1 kHz, runs with p99 ≤ 1.5× the relay's",
+        "node_runs_within_1p5x_relay",
+        "runs",
+        "node_runs",
+        "runs measured",
+        "every run",
+        faster=False,
+    ),
+    Speed(
+        "`localizer` at 1 kHz, latency p99 of the answered messages (median over runs)",
+        "node_answered_latency_p99_ms",
+        "ms",
+        "node_baseline_relay_answered_latency_p99_ms",
+        "bare rclpy relay",
         faster=False,
     ),
     Speed(
