@@ -104,13 +104,16 @@ BASE = {"wheel_radius": WHEEL_RADIUS, "wheelbase": 1.2, "diagnostics_period": 0.
 class Harness:
     """The node under test, a test node with publishers and recorders, one executor."""
 
-    def __init__(self, context: Any, params: dict[str, Any]) -> None:
+    def __init__(
+        self, context: Any, params: dict[str, Any], executor: Any = SingleThreadedExecutor
+    ) -> None:
+        """``executor``: the executor class both nodes run on."""
         self.params = params
         self.node = LocalizerNode(
             context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]
         )
         self.test = rclpy.create_node("localizer_test_driver", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
+        self.executor = executor(context=context)
         self.executor.add_node(self.node)
         self.executor.add_node(self.test)
         t = self.test
