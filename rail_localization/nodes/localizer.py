@@ -55,7 +55,7 @@ from std_msgs.msg import Float64, Int32
 from rail_localization import adapter, inputs, reasons, stamps
 from rail_localization import ros_conversions as rc
 from rail_localization.geodesy import ecef_to_lla
-from rail_localization.nodes.localizer_base import NODE_NAME
+from rail_localization.nodes.localizer_base import FIX_DEPTH, NODE_NAME
 from rail_localization.nodes.localizer_diagnostics import DiagnosticsMixin, names_text
 from rail_localization.nodes.localizer_inbox import Inbox
 from rail_localization.nodes.localizer_map import MapMode
@@ -169,8 +169,9 @@ class LocalizerNode(DiagnosticsMixin, MapMode, NetworkMode):
                 sensor,
             )
         else:
-            # right first: when both counters are waiting, the executor takes them in this
-            # order, and the core combines a left sample best once the right one is in
+            # right first: a wait-set executor (the tests') takes ready subscriptions in this
+            # order, and the core combines a left sample best once the right one is in; the
+            # events executor and the inbox keep arrival order
             self._encoder_subs["right_ticks"] = self.create_subscription(
                 Int32,
                 "front_right/ticks",
@@ -181,14 +182,14 @@ class LocalizerNode(DiagnosticsMixin, MapMode, NetworkMode):
                 Int32, "front_left/ticks", lambda m: box.encoder("left", self._on_left, m), sensor
             )
         self.create_subscription(
-            PointStamped, "landmarks", lambda m: box.other(self._on_landmark, m), 10
+            PointStamped, "landmarks", lambda m: box.other(self._on_landmark, m), FIX_DEPTH
         )
-        self.create_subscription(NavSatFix, "fix", lambda m: box.other(self._on_fix, m), 10)
+        self.create_subscription(NavSatFix, "fix", lambda m: box.other(self._on_fix, m), FIX_DEPTH)
         self.create_subscription(
             PoseWithCovarianceStamped,
             "initialpose",
             lambda m: box.other(self._on_initial_pose, m),
-            10,
+            FIX_DEPTH,
         )
         # ---- shape matching: the optional z gyro (issue 17), forwarded to the pipeline
         self._imu_sub = None

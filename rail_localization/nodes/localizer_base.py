@@ -24,6 +24,7 @@ from rail_localization.params import SPECS, NodeSettings, validate_value
 NODE_NAME = "localizer"
 DIAGNOSTIC_NAME = "rail_localization: localizer"
 LOG_PERIOD = 1.0  # s, at most one log line per rejection reason per period
+FIX_DEPTH = 100  # reliable queue of fix, landmarks, initialpose: none lost while busy
 
 
 class LocalizerBase(Node):

@@ -21,7 +21,7 @@ from std_msgs.msg import String
 
 from rail_localization import inputs
 from rail_localization import ros_conversions as rc
-from rail_localization.nodes.localizer_base import DIAGNOSTIC_NAME, LocalizerBase
+from rail_localization.nodes.localizer_base import DIAGNOSTIC_NAME, FIX_DEPTH, LocalizerBase
 
 TRACK_ID_PERIOD = 1.0  # s, track_id is also published on every change
 
@@ -123,7 +123,7 @@ class NetworkMode(LocalizerBase):
         self._net_est: NetworkEstimate | None = None  # estimate after the last fix
         self._track_sent: str | None = None
         self.pub_track = self.create_publisher(String, "track_id", 10)
-        self.create_subscription(NavSatFix, "fix", self._on_network_fix, 10)
+        self.create_subscription(NavSatFix, "fix", self._on_network_fix, FIX_DEPTH)
         for line in self._network_lines():
             log.info(line)
         self.estimator = make_network_estimator(self.network, s)
