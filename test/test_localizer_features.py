@@ -27,7 +27,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from scipy.spatial.transform import Rotation
-from sensor_msgs.msg import JointState, NavSatFix
+from sensor_msgs.msg import JointState, NavSatFix, NavSatStatus
 from std_msgs.msg import Float64, String
 from visualization_msgs.msg import MarkerArray
 
@@ -551,6 +551,70 @@ def test_network_mode_starts_on_initial_track(context: Any, tmp_path: Path, init
         p = float(values["track_probability"])
         if initial is not None:
             assert p > 0.95  # 99 % of the prior on it, a 0.4 s prediction step later
+    finally:
+        ex.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        test.destroy_node()
+
+
+def test_network_mode_drives_any_network_estimator(
+    context: Any, tmp_path: Path, monkeypatch
+) -> None:
+    """The seam for an encoder-based network core: `make_network_estimator` is the one
+    place the node gets its estimator from, and the node uses only the `NetworkEstimator`
+    protocol (describe, start_on, on_fix). A recording stand-in gets the prior, each fix's
+    stamp, WGS84 position, horizontal sigma (from the covariance) and status; its estimate
+    is what track_id and /diagnostics say."""
+    from rail_localization.network.matching import FilterEstimate
+    from rail_localization.network.simulate import demo_network_geojson
+    from rail_localization.nodes import localizer_network
+
+    class Recording:
+        def __init__(self) -> None:
+            self.calls: list[tuple[Any, ...]] = []
+
+        def describe(self) -> str:
+            return "recording estimator"
+
+        def start_on(self, track_id: str, s: float | None) -> None:
+            self.calls.append(("start_on", track_id, s))
+
+        def on_fix(self, stamp_ns: int, lat: float, lon: float, sigma_h: float, status: int):
+            self.calls.append(("on_fix", stamp_ns, lat, lon, sigma_h, status))
+            return FilterEstimate("branch", 1, 12.5, 0.75, 2)
+
+    made: list[Recording] = []
+
+    def make(network: Any, settings: Any) -> Recording:
+        made.append(Recording())
+        return made[-1]
+
+    monkeypatch.setattr(localizer_network, "make_network_estimator", make)
+    path = tmp_path / "net.geojson"
+    path.write_text(json.dumps(demo_network_geojson()))
+    node, test, ex, pub, ids, diag = _network_driver(
+        context, path, initial_track="crossover", initial_track_distance=20.0
+    )
+    try:
+        (est,) = made
+        assert est.calls == [("start_on", "crossover", 20.0)]
+        _spin_until(ex, lambda: pub.get_subscription_count() > 0, "discovery")
+        msg = NavSatFix()
+        msg.status.status = NavSatStatus.STATUS_FIX
+        msg.latitude, msg.longitude, msg.altitude = 41.25, -8.68, 70.0
+        msg.position_covariance = [4.0, 0, 0, 0, 9.0, 0, 0, 0, 16.0]
+        msg.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
+        msg.header.stamp = _time(1_750_000_000_000_000_000)
+        pub.publish(msg)
+        _spin_until(ex, lambda: bool(ids), "track_id")
+        assert ids[0] == "branch"
+        assert est.calls[1] == ("on_fix", 1_750_000_000_000_000_000, 41.25, -8.68, 3.0, 0)
+        n = len(diag)
+        _spin_until(ex, lambda: len(diag) > n + 1, "diagnostics after the fix")
+        values = diagnostics_values(diag[-1])
+        assert values["track"] == "branch" and values["hypotheses"] == "2"
+        assert float(values["track_distance"]) == 12.5
+        assert float(values["track_probability"]) == 0.75
     finally:
         ex.shutdown(timeout_sec=1.0)
         node.destroy_node()
