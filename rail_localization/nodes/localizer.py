@@ -32,6 +32,7 @@ if Path(sys.argv[0]).name == "localizer":
         signal.signal(_sig, _quiet_exit)
 
 import argparse
+import gc
 import math
 import threading
 import time
@@ -572,6 +573,10 @@ def main(args: Sequence[str] | None = None) -> int:
     try:
         rclpy.init(args=["localizer", *argv], signal_handler_options=SignalHandlerOptions.NO)
         node = LocalizerNode(argv=argv)
+        # The ~120 k objects of start-up (numpy, scipy, pyproj, rclpy, the track model) out
+        # of the collector: a full collection scanning them took 0.19 s on a loaded machine,
+        # a stall of the message stream; what the node allocates later is collected as usual.
+        gc.freeze()
         stop.spinning = True
         if not stop.requested.is_set():
             spin(node, stop.requested)
