@@ -1,0 +1,89 @@
+"""The `localizer` node's input policy under load: a bounded backlog, encoders coalesced.
+
+rclpy's EventsExecutor (the node's executor, `localizer.spin`) runs one callback per message
+in arrival order, from a queue without bound. When messages arrive faster than the node
+handles them, that queue grows, and a landmark or fix waits behind the encoder messages
+(measured: 3.6 s behind a 4 kHz flood). Encoder messages carry cumulative readings (wheel
+angles, tick counters), so the newest one of a topic holds what the skipped ones held: the
+pipeline can take only the newest. Fixes, landmarks, initial poses and gyro samples are
+never skipped.
+
+A "round" starts when an encoder message finds the node idle: that message is handled at
+once (no added latency) and a wake-up is scheduled behind the messages already waiting
+(`schedule`: a zero-period timer, whose event the executor queues after them). Encoder
+messages arriving before the wake-up are the backlog: the newest ``keep`` per topic are
+kept (older ones are skipped and counted), and handled at the wake-up, or before any other
+message so that arrival order holds for what is handled. A short stall (the process not
+scheduled for a few ms on a loaded machine) loses nothing; per round at most ``keep`` + 1
+messages per encoder topic reach the pipeline, and the queue drains at the cost of a
+callback that stores a reference.
+
+ROS-free: the node passes its handlers and the scheduling function.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from collections.abc import Callable
+from typing import Any
+
+Handler = Callable[[Any], None]
+
+COALESCED = "encoder_coalesced"  # counts key: encoder messages superseded, never handled
+KEEP = 8  # encoder messages kept per topic in a backlog (8 ms at 1 kHz, 40 ms at 200 Hz)
+
+
+class Inbox:
+    """Arrival-ordered hand-over of messages to their handlers, encoders coalesced in a
+    backlog (see the module docstring). ``schedule()`` must make `wake` run once, after the
+    messages already waiting; ``counts[COALESCED]`` counts the skipped encoder messages."""
+
+    def __init__(
+        self, schedule: Callable[[], None], counts: Counter[str], keep: int = KEEP
+    ) -> None:
+        if keep < 1:
+            raise ValueError(f"Inbox: keep = {keep}: expected >= 1")
+        self._schedule = schedule
+        self.counts = counts
+        self.keep = keep
+        self._round = False  # a wake-up is scheduled: encoder messages now are backlog
+        self._pending: deque[tuple[str, Handler, Any]] = deque()  # arrival order
+        self._per_key: Counter[str] = Counter()  # kept messages per key
+
+    def encoder(self, key: str, handler: Handler, msg: Any) -> None:
+        """An encoder message of topic ``key`` (cumulative reading: newer ones supersede)."""
+        if not self._round:
+            self._round = True
+            self._schedule()
+            handler(msg)
+            return
+        if self._per_key[key] >= self.keep:  # skip the oldest kept of this topic
+            for i, item in enumerate(self._pending):
+                if item[0] == key:
+                    del self._pending[i]
+                    break
+            self._per_key[key] -= 1
+            self.counts[COALESCED] += 1
+        self._pending.append((key, handler, msg))
+        self._per_key[key] += 1
+
+    def other(self, handler: Handler, msg: Any) -> None:
+        """A message never skipped: the encoder messages kept before it first, then it."""
+        self._handle_pending()
+        handler(msg)
+
+    def wake(self) -> None:
+        """The scheduled wake-up: handle the kept encoder messages; the round ends."""
+        self._round = False
+        self._handle_pending()
+
+    @property
+    def backlog(self) -> int:
+        """Encoder messages kept, waiting for the wake-up."""
+        return len(self._pending)
+
+    def _handle_pending(self) -> None:
+        while self._pending:
+            key, handler, msg = self._pending.popleft()
+            self._per_key[key] -= 1
+            handler(msg)
