@@ -1,0 +1,339 @@
+"""The branch at a facing turnout from the two front-wheel encoders (issue 15), ROS-free.
+
+The two rails of a diverging leg differ in length (``b·Δs/R`` on an arc of radius ``R``,
+``b`` the gauge), those of the straight leg do not: the right − left wheel difference since
+the switch toe tells the legs apart, once the right/left encoder scale ratio is known much
+better than the uncalibrated wheel radii give it (0.3 % over 25 m is 7.5 cm, as large as the
+signal).
+
+* :class:`WheelScaleEstimator`: the right/left encoder scale ratio ``q`` online, from
+  stretches where the geometry is known (straight untilted track: the rails are equally
+  long; curves: the model's ``right_rate``): ``d_right = q · expected_ratio · d_left``.
+* :class:`BranchEvidence`: per hypothesis (a leg), the cumulative residual
+  ``E = Σ (d_right − q̂ · predicted_right)`` over slip-free steps since the toe and its
+  variance (quantisation, rail-path noise, scale-ratio uncertainty, toe-position
+  uncertainty, a floor), as a log-likelihood with a broad outlier component (a slip the
+  detector missed cannot make a leg impossible).
+* :class:`BranchSlipCheck`: slip verdicts from one :class:`odometry.TwoWheelCombiner` per
+  leg (each maps the right wheel with its own leg's ``right_rate``): a step is slip only when
+  no leg explains it; a slipping wheel carries no evidence (the step is left out for every
+  leg, and breaks the quantisation chain).
+* :func:`posterior` and :class:`BranchDecision`: the legs' posterior, a decision at
+  ``p ≥ threshold`` (0.999) with the distance to the decision; a later reversal is a
+  correction.
+
+Trailing moves (two legs merging into one) need none of this: the topology gives a single
+successor (``turnout.facing_legs``), the move is certain.
+Units: m; ratios dimensionless.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+from rail_localization.errors import RailLocalizationError
+from rail_localization.odometry import TwoWheelCombiner
+
+QUANTISATION_SIGMA2 = 1.0 / 3.0  # × resolution²: two wheels, two quantised ends each (U(0, res))
+DEFAULT_RESOLUTION = 2.0 * math.pi * 0.1 / 16000  # m per count: the simulator's wheel and encoder
+
+
+class BranchError(RailLocalizationError):
+    """A branch-evidence parameter or call outside what is defined (names it)."""
+
+
+def _finite(name: str, v: float, *, positive: bool = False) -> float:
+    x = float(v)
+    if not math.isfinite(x) or (positive and x <= 0.0) or x < 0.0:
+        raise BranchError(
+            f"{name}: expected a finite number {'> 0' if positive else '>= 0'}, got {v!r}"
+        )
+    return x
+
+
+class WheelScaleEstimator:
+    """The right/left encoder scale ratio ``q`` (dimensionless, ≈ 1) online.
+
+    Each slip-free stretch of known geometry (``usable``) is one measurement
+    ``z = Σ d_right / Σ (expected_ratio · d_left)`` whose variance is
+    ``(res²/3 + path_sigma² · |Δs|) / (Σ expected·d_left)²``: the encoder counters are
+    cumulative, so quantisation does not grow with the stretch, while the rail-path noise
+    (contact-point wander, rail irregularity, survey) grows as a random walk. A non-usable
+    step (slip, unknown geometry, e.g. inside an undecided turnout) closes the stretch; the
+    stretches are fused by a scalar Kalman filter from a prior ``1 ± prior_sigma``; a
+    reversal of the direction of travel also closes the stretch (the signed sums of an
+    out-and-back run cancel).
+    """
+
+    def __init__(
+        self,
+        *,
+        prior_sigma: float = 0.005,
+        resolution: float = DEFAULT_RESOLUTION,
+        path_sigma: float = 5e-4,
+        min_stretch: float = 1.0,
+    ) -> None:
+        """``prior_sigma``: 1σ of q before any data; ``resolution`` m per count (the coarser
+        wheel's); ``path_sigma`` m/√m; stretches shorter than ``min_stretch`` m are dropped."""
+        self._x = 1.0
+        self._p = _finite("prior_sigma", prior_sigma, positive=True) ** 2
+        self._q2 = QUANTISATION_SIGMA2 * _finite("resolution", resolution) ** 2
+        self._w2 = _finite("path_sigma", path_sigma) ** 2
+        self.min_stretch = _finite("min_stretch", min_stretch)
+        self._sl = self._sr = self._dist = 0.0
+        self.distance = 0.0  # m of usable travel so far
+
+    def _stretch(self) -> tuple[float, float] | None:
+        if self._dist < self.min_stretch or abs(self._sl) < self.min_stretch:
+            return None
+        var = (self._q2 + self._w2 * self._dist) / (self._sl * self._sl)
+        return self._sr / self._sl, var
+
+    def _fuse(self, z: float, var: float) -> tuple[float, float]:
+        k = self._p / (self._p + var)
+        return self._x + k * (z - self._x), self._p * (1.0 - k)
+
+    def update(self, d_left: float, d_right: float, expected_ratio: float, *, usable: bool) -> None:
+        """One step: raw wheel distances (m, each on its own rail), the model's right/left
+        rail-length ratio there (``right_rate``), and whether the step is usable (no slip,
+        both wheels valid, the geometry known)."""
+        if not usable or not all(math.isfinite(v) for v in (d_left, d_right, expected_ratio)):
+            self.close()
+            return
+        if self._sl * d_left < 0.0:  # reversal: the signed sums would cancel the information
+            self.close()
+        self._sl += expected_ratio * d_left
+        self._sr += d_right
+        self._dist += abs(d_left)
+        self.distance += abs(d_left)
+
+    def close(self) -> None:
+        """End the current stretch (a break in the cumulative counters: slip, a gap)."""
+        st = self._stretch()
+        if st is not None:
+            self._x, self._p = self._fuse(*st)
+        self._sl = self._sr = self._dist = 0.0
+
+    @property
+    def ratio(self) -> float:
+        """Current estimate of q = right scale / left scale (includes the open stretch)."""
+        st = self._stretch()
+        return self._x if st is None else self._fuse(*st)[0]
+
+    @property
+    def ratio_sigma(self) -> float:
+        """1σ of :attr:`ratio`."""
+        st = self._stretch()
+        return math.sqrt(self._p if st is None else self._fuse(*st)[1])
+
+
+@dataclass
+class _Leg:
+    residual: float = 0.0  # m, Σ (d_right − q̂ · predicted_right)
+    predicted: float = 0.0  # m, Σ predicted_right over the evidence steps
+    distance: float = 0.0  # m, Σ |d_left| over the evidence steps
+    chains: int = 1  # slip-free stretches (each adds one quantisation term)
+    in_chain: bool = True
+    curvature: float = 0.0  # largest |predicted/d_left − 1| seen (≈ b/R)
+    s_sigma: float = 0.0
+
+
+class BranchEvidence:
+    """Per hypothesis (an int key: a tracker hypothesis id): the measured right − left
+    difference since the toe against that hypothesis' leg, as a log-likelihood.
+
+    ``E = Σ (d_right − q̂·predicted_right)`` over slip-free steps, variance
+    ``V = floor² + (res²/3)·chains + path_sigma²·Δs + (σ_q·Σ predicted)² + (b/R · s_sigma)²``
+    (``σ_q`` the scale estimator's, ``s_sigma`` the toe-position 1σ given to :meth:`start`);
+    the log-likelihood is ``log((1 − ε)·N(E; 0, V) + ε·N(E; 0, V + outlier_sigma²))``.
+    Only differences of log-likelihoods between hypotheses fed the same steps mean anything.
+    """
+
+    def __init__(
+        self,
+        scale: WheelScaleEstimator | None = None,
+        *,
+        resolution: float = DEFAULT_RESOLUTION,
+        path_sigma: float = 5e-4,
+        floor_sigma: float = 2e-3,
+        outlier_share: float = 0.01,
+        outlier_sigma: float = 0.1,
+    ) -> None:
+        """``scale``: the shared ratio estimator (None: q = 1 ± 0); sigmas in m (path: m/√m)."""
+        self.scale = scale
+        self._q2 = QUANTISATION_SIGMA2 * _finite("resolution", resolution) ** 2
+        self._w2 = _finite("path_sigma", path_sigma) ** 2
+        self._f2 = _finite("floor_sigma", floor_sigma, positive=True) ** 2
+        self.outlier_share = _finite("outlier_share", outlier_share)
+        if self.outlier_share >= 1.0:
+            raise BranchError(f"outlier_share: expected < 1, got {outlier_share!r}")
+        self._o2 = _finite("outlier_sigma", outlier_sigma) ** 2
+        self._legs: dict[int, _Leg] = {}
+
+    def start(self, key: int, *, s_sigma: float = 0.0) -> None:
+        """Start (or restart) hypothesis ``key`` at its toe; ``s_sigma``: its 1σ along-track
+        position there (m: a toe passed early or late shifts the predicted difference)."""
+        self._legs[key] = _Leg(s_sigma=_finite("s_sigma", s_sigma))
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._legs
+
+    @property
+    def keys(self) -> tuple[int, ...]:
+        """Hypotheses being scored."""
+        return tuple(self._legs)
+
+    def add(
+        self, key: int, d_left: float, d_right: float, predicted_right: float, *, slip: bool
+    ) -> None:
+        """One step of hypothesis ``key``: raw wheel distances (m, each on its own rail), the
+        right-rail distance its leg gives for ``d_left`` (``right_rate(s) · d_left``), and the
+        slip verdict (pass the same one to every key: :class:`BranchSlipCheck`)."""
+        leg = self._legs.get(key)
+        if leg is None:
+            raise BranchError(f"branch evidence: unknown key {key!r} (call start first)")
+        if slip or not all(math.isfinite(v) for v in (d_left, d_right, predicted_right)):
+            leg.in_chain = False
+            return
+        if not leg.in_chain:
+            leg.chains += 1
+            leg.in_chain = True
+        q = self.scale.ratio if self.scale is not None else 1.0
+        leg.residual += d_right - q * predicted_right
+        leg.predicted += predicted_right
+        leg.distance += abs(d_left)
+        if abs(d_left) > 1e-6:
+            leg.curvature = max(leg.curvature, abs(predicted_right / d_left - 1.0))
+
+    def residual(self, key: int) -> float:
+        """E (m) of ``key``."""
+        return self._legs[key].residual
+
+    def variance(self, key: int) -> float:
+        """V (m²) of ``key``'s residual."""
+        leg = self._legs[key]
+        sq = self.scale.ratio_sigma if self.scale is not None else 0.0
+        return (
+            self._f2
+            + self._q2 * leg.chains
+            + self._w2 * leg.distance
+            + (sq * leg.predicted) ** 2
+            + (leg.curvature * leg.s_sigma) ** 2
+        )
+
+    def log_likelihood(self, key: int) -> float:
+        """log p(steps since the toe | leg of ``key``) (nats, up to a constant common to keys)."""
+        e = self._legs[key].residual
+        v = self.variance(key)
+        v_out = v + self._o2
+        eps = self.outlier_share
+        a = math.log1p(-eps) - 0.5 * (e * e / v + math.log(v))
+        if eps == 0.0:
+            return a - 0.5 * math.log(2.0 * math.pi)
+        b = math.log(eps) - 0.5 * (e * e / v_out + math.log(v_out))
+        hi = max(a, b)
+        return hi + math.log(math.exp(a - hi) + math.exp(b - hi)) - 0.5 * math.log(2.0 * math.pi)
+
+    def drop(self, key: int) -> None:
+        """Forget ``key`` (hypothesis pruned, or the turnout left behind)."""
+        self._legs.pop(key, None)
+
+
+class BranchSlipCheck:
+    """Slip verdicts for the steps of a facing turnout: one TwoWheelCombiner per leg key,
+    each fed the right wheel mapped onto the left rail by its own leg's rate; the step is slip
+    only if every leg's combiner flags it (a wrong leg's rate alone must not hide the data).
+    ``slip_threshold`` m/s and ``quantisation`` m as the pipeline's combiner."""
+
+    def __init__(self, *, slip_threshold: float, quantisation: float, history: int = 10) -> None:
+        self.slip_threshold = float(slip_threshold)
+        self.quantisation = float(quantisation)
+        self.history = int(history)
+        self._comb: dict[int, TwoWheelCombiner] = {}
+
+    def verdict(self, d_left: float, d_right: float, rates: Mapping[int, float], dt: float) -> bool:
+        """One step (raw wheel distances m, Δt s); ``rates``: key → its leg's right_rate."""
+        flags = []
+        for key, rate in rates.items():
+            comb = self._comb.get(key)
+            if comb is None:
+                comb = self._comb[key] = TwoWheelCombiner(
+                    slip_threshold=self.slip_threshold,
+                    quantisation=self.quantisation,
+                    history=self.history,
+                )
+            flags.append(comb.combine(d_left, d_right / rate, dt)[1])
+        return bool(flags) and all(flags)
+
+    def drop(self, key: int) -> None:
+        """Forget ``key``'s combiner."""
+        self._comb.pop(key, None)
+
+
+def posterior(
+    log_likelihood: Mapping[int, float], log_prior: Mapping[int, float] | None = None
+) -> dict[int, float]:
+    """Normalised posterior probabilities of the keys (uniform prior unless given)."""
+    if not log_likelihood:
+        return {}
+    lp = {k: v + (log_prior.get(k, 0.0) if log_prior else 0.0) for k, v in log_likelihood.items()}
+    hi = max(lp.values())
+    w = {k: math.exp(v - hi) for k, v in lp.items()}
+    total = sum(w.values())
+    return {k: v / total for k, v in w.items()}
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A decision (or a correction): the key, its probability, the distance since the toe (m)."""
+
+    key: int
+    probability: float
+    distance: float
+
+
+class BranchDecision:
+    """Decide among a turnout's legs at ``p ≥ threshold``; record every change of decision
+    (a change after the first is a correction) with the distance since the toe."""
+
+    def __init__(
+        self,
+        keys: Iterable[int],
+        *,
+        threshold: float = 0.999,
+        log_prior: Mapping[int, float] | None = None,
+    ) -> None:
+        self.keys = tuple(keys)
+        if len(self.keys) < 2:
+            raise BranchError("branch decision: expected >= 2 legs (one leg is certain)")
+        if not 0.5 < threshold < 1.0:
+            raise BranchError(f"threshold: expected within (0.5, 1), got {threshold!r}")
+        self.threshold = float(threshold)
+        self.log_prior = dict(log_prior or {})
+        self.probabilities: dict[int, float] = {k: 1.0 / len(self.keys) for k in self.keys}
+        self.decisions: list[Decision] = []
+
+    @property
+    def decided(self) -> int | None:
+        """The key decided last (None: undecided so far)."""
+        return self.decisions[-1].key if self.decisions else None
+
+    @property
+    def best(self) -> int:
+        """The most probable key now."""
+        return max(self.probabilities, key=lambda k: self.probabilities[k])
+
+    def update(self, evidence: BranchEvidence, distance: float) -> Decision | None:
+        """Posterior from ``evidence`` at ``distance`` m past the toe; the new Decision when
+        one is made or changed, else None."""
+        ll = {k: evidence.log_likelihood(k) for k in self.keys}
+        self.probabilities = posterior(ll, self.log_prior)
+        k = self.best
+        p = self.probabilities[k]
+        if p >= self.threshold and k != self.decided:
+            d = Decision(k, p, float(distance))
+            self.decisions.append(d)
+            return d
+        return None
