@@ -30,8 +30,9 @@ Units: m; ratios dimensionless.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from rail_localization.errors import RailLocalizationError
 from rail_localization.odometry import TwoWheelCombiner
@@ -58,13 +59,15 @@ class WheelScaleEstimator:
 
     Each slip-free stretch of known geometry (``usable``) is one measurement
     ``z = Σ d_right / Σ (expected_ratio · d_left)`` whose variance is
-    ``(res²/3 + path_sigma² · |Δs|) / (Σ expected·d_left)²``: the encoder counters are
-    cumulative, so quantisation does not grow with the stretch, while the rail-path noise
-    (contact-point wander, rail irregularity, survey) grows as a random walk. A non-usable
-    step (slip, unknown geometry, e.g. inside an undecided turnout) closes the stretch; the
-    stretches are fused by a scalar Kalman filter from a prior ``1 ± prior_sigma``; a
-    reversal of the direction of travel also closes the stretch (the signed sums of an
-    out-and-back run cancel).
+    ``(floor² + res²/3 + path_sigma² · |Δs|) / (Σ expected·d_left)²``: the encoder counters
+    are cumulative, so quantisation does not grow with the stretch, while the rail-path noise
+    (contact-point wander, rail irregularity, survey) grows as a random walk, and the floor
+    bounds the heading-like errors of the geometry. A non-usable step (slip, unknown
+    geometry, e.g. inside an undecided turnout) or a reversal of the direction of travel
+    (the signed sums of an out-and-back run cancel) closes the stretch. The slip detector
+    flags only the core of a slip episode, so the ``guard`` m of travel before a flagged step
+    are discarded and the ``guard`` m after it skipped. Stretches are fused by a scalar
+    Kalman filter from a prior ``1 ± prior_sigma``.
     """
 
     def __init__(
@@ -73,17 +76,25 @@ class WheelScaleEstimator:
         prior_sigma: float = 0.005,
         resolution: float = DEFAULT_RESOLUTION,
         path_sigma: float = 5e-4,
+        floor_sigma: float = 1e-3,
         min_stretch: float = 1.0,
+        guard: float = 3.0,
     ) -> None:
         """``prior_sigma``: 1σ of q before any data; ``resolution`` m per count (the coarser
-        wheel's); ``path_sigma`` m/√m; stretches shorter than ``min_stretch`` m are dropped."""
+        wheel's); ``path_sigma`` m/√m; ``floor_sigma`` m; stretches shorter than
+        ``min_stretch`` m are dropped; ``guard`` m around a slip (see the class)."""
         self._x = 1.0
         self._p = _finite("prior_sigma", prior_sigma, positive=True) ** 2
         self._q2 = QUANTISATION_SIGMA2 * _finite("resolution", resolution) ** 2
+        self._q2 += _finite("floor_sigma", floor_sigma) ** 2
         self._w2 = _finite("path_sigma", path_sigma) ** 2
         self.min_stretch = _finite("min_stretch", min_stretch)
+        self.guard = _finite("guard", guard)
         self._sl = self._sr = self._dist = 0.0
-        self.distance = 0.0  # m of usable travel so far
+        self._pending: deque[tuple[float, float, float]] = deque()  # (expected·dl, dr, |dl|)
+        self._pending_dist = 0.0
+        self._skip = 0.0  # m still to skip after a slip
+        self.distance = 0.0  # m of travel in fused or open stretches
 
     def _stretch(self) -> tuple[float, float] | None:
         if self._dist < self.min_stretch or abs(self._sl) < self.min_stretch:
@@ -100,17 +111,41 @@ class WheelScaleEstimator:
         rail-length ratio there (``right_rate``), and whether the step is usable (no slip,
         both wheels valid, the geometry known)."""
         if not usable or not all(math.isfinite(v) for v in (d_left, d_right, expected_ratio)):
+            self._pending.clear()  # the slip's leading edge
+            self._pending_dist = 0.0
+            self._skip = self.guard
             self.close()
             return
-        if self._sl * d_left < 0.0:  # reversal: the signed sums would cancel the information
+        if self._skip > 1e-9:  # the slip's trailing edge
+            self._skip -= abs(d_left)
+            return
+        if self._pending and self._pending[-1][0] * d_left < 0.0:
+            self._commit_all()
             self.close()
-        self._sl += expected_ratio * d_left
-        self._sr += d_right
-        self._dist += abs(d_left)
-        self.distance += abs(d_left)
+        elif not self._pending and self._sl * d_left < 0.0:
+            self.close()
+        self._pending.append((expected_ratio * d_left, d_right, abs(d_left)))
+        self._pending_dist += abs(d_left)
+        while self._pending and self._pending_dist - self._pending[0][2] >= self.guard - 1e-9:
+            self._commit(self._pending.popleft())
+
+    def _commit(self, item: tuple[float, float, float]) -> None:
+        el, dr, a = item
+        self._pending_dist -= a
+        self._sl += el
+        self._sr += dr
+        self._dist += a
+        self.distance += a
+
+    def _commit_all(self) -> None:
+        while self._pending:
+            self._commit(self._pending.popleft())
 
     def close(self) -> None:
-        """End the current stretch (a break in the cumulative counters: slip, a gap)."""
+        """End the current stretch (a break in the cumulative counters: slip, a gap); the
+        guarded steps are kept (call after the last step of a run)."""
+        if self._skip <= 1e-9:
+            self._commit_all()
         st = self._stretch()
         if st is not None:
             self._x, self._p = self._fuse(*st)
@@ -138,13 +173,17 @@ class _Leg:
     in_chain: bool = True
     curvature: float = 0.0  # largest |predicted/d_left − 1| seen (≈ b/R)
     s_sigma: float = 0.0
+    pending: deque[tuple[float, float, float]] = field(default_factory=deque)  # e, pred, |dl|
+    pending_dist: float = 0.0
+    skip: float = 0.0  # m still to skip after a slip
 
 
 class BranchEvidence:
     """Per hypothesis (an int key: a tracker hypothesis id): the measured right − left
     difference since the toe against that hypothesis' leg, as a log-likelihood.
 
-    ``E = Σ (d_right − q̂·predicted_right)`` over slip-free steps, variance
+    ``E = Σ (d_right − q̂·predicted_right)`` over slip-free steps (each counted once ``guard``
+    m of travel follow it: the evidence lags by ``guard``), variance
     ``V = floor² + (res²/3)·chains + path_sigma²·Δs + (σ_q·Σ predicted)² + (b/R · s_sigma)²``
     (``σ_q`` the scale estimator's, ``s_sigma`` the toe-position 1σ given to :meth:`start`);
     the log-likelihood is ``log((1 − ε)·N(E; 0, V) + ε·N(E; 0, V + outlier_sigma²))``.
@@ -158,10 +197,14 @@ class BranchEvidence:
         resolution: float = DEFAULT_RESOLUTION,
         path_sigma: float = 5e-4,
         floor_sigma: float = 2e-3,
-        outlier_share: float = 0.01,
+        outlier_share: float = 1e-3,
         outlier_sigma: float = 0.1,
+        guard: float = 1.0,
     ) -> None:
-        """``scale``: the shared ratio estimator (None: q = 1 ± 0); sigmas in m (path: m/√m)."""
+        """``scale``: the shared ratio estimator (None: q = 1 ± 0); sigmas in m (path: m/√m);
+        ``guard`` m: a step counts once ``guard`` m of slip-free travel follow it, and the
+        ``guard`` m after a slip are skipped (the detector flags only a slip's core)."""
+        self.guard = _finite("guard", guard)
         self.scale = scale
         self._q2 = QUANTISATION_SIGMA2 * _finite("resolution", resolution) ** 2
         self._w2 = _finite("path_sigma", path_sigma) ** 2
@@ -196,16 +239,27 @@ class BranchEvidence:
             raise BranchError(f"branch evidence: unknown key {key!r} (call start first)")
         if slip or not all(math.isfinite(v) for v in (d_left, d_right, predicted_right)):
             leg.in_chain = False
+            leg.pending.clear()  # the slip's leading edge, below the detector's threshold
+            leg.pending_dist = 0.0
+            leg.skip = self.guard
+            return
+        if leg.skip > 1e-9:  # its trailing edge
+            leg.skip -= abs(d_left)
             return
         if not leg.in_chain:
             leg.chains += 1
             leg.in_chain = True
         q = self.scale.ratio if self.scale is not None else 1.0
-        leg.residual += d_right - q * predicted_right
-        leg.predicted += predicted_right
-        leg.distance += abs(d_left)
+        leg.pending.append((d_right - q * predicted_right, predicted_right, abs(d_left)))
+        leg.pending_dist += abs(d_left)
         if abs(d_left) > 1e-6:
             leg.curvature = max(leg.curvature, abs(predicted_right / d_left - 1.0))
+        while leg.pending and leg.pending_dist - leg.pending[0][2] >= self.guard - 1e-9:
+            e, pred, a = leg.pending.popleft()
+            leg.pending_dist -= a
+            leg.residual += e
+            leg.predicted += pred
+            leg.distance += a
 
     def residual(self, key: int) -> float:
         """E (m) of ``key``."""

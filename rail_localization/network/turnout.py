@@ -342,7 +342,7 @@ def crossover_layout(
         {"a": "crossover", "a_end": "last", "b": "b_after", "b_end": "first"},
         {"a": "b_before", "a_end": "last", "b": "b_after", "b_end": "first"},
     ]
-    toes = {
+    toes: dict[str, tuple[str, ...]] = {
         "toe_a": ("a_before", "a_after", "crossover"),
         "toe_b": ("b_after", "b_before", "crossover"),
     }

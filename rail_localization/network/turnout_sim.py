@@ -13,8 +13,9 @@ Error sources, as ``simulation.py``'s (its ``SimulationConfig`` defaults): wheel
 arbitrary start angle), slip episodes (the same model as ``simulation._slip``: one wheel
 turns ``ratio × sin²`` more, ratio ±U(0.25, 1)·``slip_max``, duration U(``slip_duration``)),
 here a Poisson number of them at ``slip_per_m`` per metre (default: the simulator's 4
-episodes over its 440 m run), plus a rail-path noise (random walk of the right − left path,
-``path_sigma`` m/√m: contact-point wander and rail irregularity the geometry does not hold).
+episodes over its 440 m run), plus a rail-path noise (a smooth random walk of the
+right − left path, ``path_sigma`` m/√m, knots every metre: contact-point wander and rail
+irregularity the geometry does not hold).
 Every random number from ``numpy.random.default_rng(seed)``. ROS-free.
 """
 
@@ -124,8 +125,8 @@ def _slips(
         )
         for _ in range(n)
     ]
-    for at_m, dur, wheel, ratio in c.forced_slips:
-        episodes.append((at_m / t_of_route, float(dur), ("left", "right").index(wheel), ratio))
+    for at_m, dur, side, ratio in c.forced_slips:
+        episodes.append((at_m / t_of_route, float(dur), ("left", "right").index(side), ratio))
     for t0, dur, wheel, ratio in episodes:
         phase = (t_mid - t0) / dur
         on = (phase > 0.0) & (phase < 1.0)
@@ -172,9 +173,14 @@ def simulate_passage(
     true_l = np.diff(left_all)
     true_r = np.diff(right_all)
     dt = 1.0 / c.rate
-    t_mid = (np.arange(n) + 0.5) * dt
+    t_mid = np.asarray((np.arange(n) + 0.5) * dt, dtype=np.float64)
     sl, sr, active, windows = _slips(t_mid, (true_l, true_r), total, c, rng, c.speed)
-    path = rng.normal(0.0, c.path_sigma * np.sqrt(np.abs(true_r)))
+    # rail-path noise: a random walk over travel, knots every metre, linear between (smooth:
+    # contact-point wander is not white per sample)
+    travel = np.r_[0.0, np.cumsum(np.abs(true_r))]
+    knots = np.arange(0.0, travel[-1] + 2.0)
+    walk = np.cumsum(np.r_[0.0, rng.normal(0.0, c.path_sigma, len(knots) - 1)])
+    path = np.diff(np.interp(travel, knots, walk))
     r_err_r = c.radius_error if c.right_radius_error is None else c.right_radius_error
     r_l = c.wheel_radius * (1.0 + c.radius_error)
     r_r = c.wheel_radius * (1.0 + r_err_r)
