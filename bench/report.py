@@ -472,6 +472,70 @@ def shape_table(results: Results) -> list[str]:
     return lines
 
 
+TURNOUT_TYPES = (
+    ("190_1_9", "190-1:9", 15),
+    ("300_1_9", "300-1:9", 15),
+    ("500_1_12", "500-1:12", 30),
+    ("760_1_14", "760-1:14", 30),
+)
+
+
+def _share(results: Results, key: str) -> str:
+    return f"{_num(100 * float(results[key]))} %" if key in results else "–"
+
+
+def turnout_table(results: Results) -> list[str]:
+    """`bench_turnout`: the branch at a facing turnout from the two encoders alone."""
+    if "turnout_correct_within_d_share" not in results:
+        return []
+    rows = []
+    for tag, name, d in TURNOUT_TYPES:
+        p = f"turnout_{tag}"
+        if f"{p}_correct_share" in results:
+            rows.append(
+                [
+                    f"R {name}",
+                    f"{d} m",
+                    _share(results, f"{p}_correct_share"),
+                    f"{_num(results.get(f'{p}_decision_median_m'))} m",
+                    f"{_num(results.get(f'{p}_decision_max_m'))} m",
+                ]
+            )
+    lines = _table(
+        ["turnout", "D", "correct leg within D", "median distance to decision", "max"], rows
+    )
+    r = results
+    lines += [
+        "",
+        f"{_num(r.get('turnout_passages'))} facing passages, half diverging, left and right"
+        " hand, 1–4 m/s, default radius error and slip, a ±0.3 % right/left mismatch"
+        " calibrated online (largest ratio error after calibration"
+        f" {_num(1e2 * float(r.get('turnout_calibration_ratio_error_max', math.nan)))} %)."
+        f" Wrong decisions {_num(r.get('turnout_wrong_decisions'))}"
+        f" (uncorrected {_num(r.get('turnout_uncorrected'))}, largest distance to correction"
+        f" {_num(r.get('turnout_correction_distance_max_m'))} m); distance on a wrong track"
+        f" past the turnout {_share(r, 'turnout_wrong_track_share_outside')}; undecided"
+        f" {_num(r.get('turnout_undecided'))}. Trailing moves certain from the topology:"
+        f" {_share(r, 'turnout_trailing_certain_share')}. Without the per-wheel calibration"
+        f" (same run): {_share(r, 'turnout_uncalibrated_correct_within_d_share')} correct"
+        f" within D, {_num(r.get('turnout_uncalibrated_wrong_decisions'))} wrong decisions.",
+    ]
+    targets = [
+        ("R ≤ 300 m ≥ 99.5 % within 15 m", "turnout_r_le_300_15m_met"),
+        ("R ≥ 500 m ≥ 99.5 % within 30 m", "turnout_r_ge_500_30m_met"),
+        ("wrong decisions corrected within 50 m", "turnout_corrected_50m_met"),
+        ("wrong track ≤ 0.1 %", "turnout_wrong_track_met"),
+        ("calibration ≤ 0.05 %", "turnout_calibration_met"),
+    ]
+    lines += [
+        "",
+        "Targets: "
+        + "; ".join(f"{t} {_met(results, k)}" for t, k in targets if k in results)
+        + ".",
+    ]
+    return lines
+
+
 def design_lines(results: Results) -> list[str]:
     """`bench_design`: the bundled design line end to end."""
     keys = (
@@ -666,6 +730,10 @@ def render(
             ("### Tunnels without landmarks (`bench_shape`)", shape_table(results)),
             ("### Design alignment (`bench_design`)", design_lines(results)),
             ("### GNSS logs on a track network (`bench_network`)", network_lines(results)),
+            (
+                "### Turnouts: the branch from the two encoders (`bench_turnout`)",
+                turnout_table(results),
+            ),
         ):
             if lines:
                 out += [title, "", *lines, ""]

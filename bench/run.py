@@ -27,6 +27,7 @@ PARTS = (
     "network",
     "design",
     "shape",
+    "turnout",
 )
 
 

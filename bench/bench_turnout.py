@@ -1,0 +1,178 @@
+"""Issue 15 benchmark: the branch at a facing turnout from the two wheel encoders alone.
+
+``run(quick=False)`` simulates passages (``network.turnout_sim``) through every standard
+turnout (``network.turnout``: 190-1:9, 300-1:9, 500-1:12, 760-1:14, left and right), half of
+them on the diverging leg, with the simulator's default radius error (0.3 %) and a
+right/left mismatch drawn per trolley within ±0.3 %, its slip episodes (4 per 440 m), encoder
+quantisation and rail-path noise, speeds U(1, 4) m/s at 50 Hz, and a toe position error of
+N(0, 0.3 m). Each of ``TROLLEYS`` trolleys first calibrates its scale ratio
+(``branch.WheelScaleEstimator``) over 2 × 90 m out and back; every passage starts from that
+calibration and goes on learning on its 20 m approach. Scores as Heirich's track
+selectivity: the share of passages whose first decision (``p ≥ 0.999``) is the true leg
+within D m after the toe (15 m for R ≤ 300 m, 30 m for R ≥ 500 m), the distance to the
+decision, the share of distance on a wrong track (the most probable leg wrong) past the
+turnout's own length, every wrong decision's distance to its correction (≤ 50 m). Baseline
+in the same run: every second passage again without the per-wheel calibration (ratio
+fixed at 1, ``turnout_uncalibrated_*``).
+Trailing moves are certain from the topology (one successor): checked on every layout.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import sys
+import time
+
+import numpy as np
+
+from rail_localization.network.branch import WheelScaleEstimator
+from rail_localization.network.turnout import STANDARD_TURNOUTS, facing_legs, turnout_layout
+from rail_localization.network.turnout_sim import (
+    BranchOutcome,
+    PassageConfig,
+    facing_route,
+    run_facing,
+    simulate_passage,
+)
+from rail_localization.odometry import TwoWheelCombiner
+
+BEFORE, AFTER = 20.0, 75.0  # m of the passage before / after the toe
+TOE_SIGMA = 0.3  # m, 1σ of the dead-reckoned position at the toe
+TROLLEYS = 20
+MISMATCH = 0.003  # right/left radius mismatch drawn within ±0.3 %
+CORRECTION_LIMIT = 50.0  # m
+
+
+def _limit(radius: float) -> float:
+    return 15.0 if radius <= 300.0 else 30.0
+
+
+def _calibrate(models, cfg: PassageConfig, seed: int) -> WheelScaleEstimator:  # type: ignore[no-untyped-def]
+    sc = WheelScaleEstimator()
+    route = [("straight", 0.0, 90.0), ("straight", 90.0, 0.0)] * 2
+    p = simulate_passage(models, route, cfg, seed=seed)
+    comb = TwoWheelCombiner(slip_threshold=0.01, quantisation=2.0 * cfg.resolution)
+    for dl, dr in zip(p.d_left.tolist(), p.d_right.tolist(), strict=True):
+        sc.update(dl, dr, 1.0, usable=not comb.combine(dl, dr, p.dt)[1])
+    sc.close()
+    return sc
+
+
+def run(*, quick: bool = False) -> dict[str, float]:
+    n_pass = 200 if quick else 1000
+    trolleys = 5 if quick else TROLLEYS
+    rng = np.random.default_rng(15)
+    layouts = {
+        (n, h): turnout_layout(n, h, approach=40.0, leg=100.0)
+        for n in STANDARD_TURNOUTS
+        for h in ("left", "right")
+    }
+    models = {k: v.models() for k, v in layouts.items()}
+    keys = sorted(layouts)
+    # trolleys: their radius errors and calibrations
+    fleet = []
+    for t in range(trolleys):
+        mism = float(rng.uniform(-MISMATCH, MISMATCH))
+        base = PassageConfig(right_radius_error=PassageConfig().radius_error + mism)
+        fleet.append((base, _calibrate(models[keys[0]], base, seed=1000 + t)))
+    cal_err = [
+        abs(sc.ratio - (1 + base.radius_error) / (1 + float(base.right_radius_error or 0.0)))
+        for base, sc in fleet
+    ]
+    out: dict[str, float] = {
+        "turnout_passages": float(n_pass),
+        "turnout_calibration_ratio_error_max": float(max(cal_err)),
+        "turnout_calibration_met": float(max(cal_err) <= 5e-4),
+    }
+    rows: dict[str, list[tuple[BranchOutcome, float]]] = {"cal": [], "raw": []}
+    by_type: dict[str, list[BranchOutcome]] = {n: [] for n in STANDARD_TURNOUTS}
+    t0 = time.perf_counter()
+    for i in range(n_pass):
+        key = keys[i % len(keys)]
+        lay, ms = layouts[key], models[key]
+        truth = "diverging" if (i // len(keys)) % 2 else "straight"
+        base, sc = fleet[int(rng.integers(trolleys))]
+        speed = float(rng.uniform(1.0, 4.0))
+        cfg = PassageConfig(
+            speed=speed,
+            radius_error=base.radius_error,
+            right_radius_error=base.right_radius_error,
+        )
+        p = simulate_passage(ms, facing_route(ms, truth, before=BEFORE, after=AFTER), cfg, seed=i)
+        toe_error = float(rng.normal(0.0, TOE_SIGMA))
+        modes = [("cal", copy.deepcopy(sc))] + ([("raw", None)] if i % 2 == 0 else [])
+        for mode, scale in modes:
+            o = run_facing(
+                p,
+                ms,
+                truth,
+                toe_route=BEFORE,
+                turnout_length=lay.kind.length,
+                toe_error=toe_error,
+                s_sigma=TOE_SIGMA,
+                scale=scale,
+                quantisation=2.0 * cfg.resolution,
+            )
+            rows[mode].append((o, lay.kind.radius))
+            if mode == "cal":
+                by_type[lay.kind.name].append(o)
+    out["turnout_run_s"] = time.perf_counter() - t0
+    for mode, prefix in (("cal", "turnout"), ("raw", "turnout_uncalibrated")):
+        res = rows[mode]
+        ok = [o.correct_within(_limit(r)) for o, r in res]
+        small = [o.correct_within(15.0) for o, r in res if r <= 300.0]
+        large = [o.correct_within(30.0) for o, r in res if r >= 500.0]
+        out[f"{prefix}_correct_within_d_share"] = float(np.mean(ok))
+        out[f"{prefix}_r_le_300_correct_15m_share"] = float(np.mean(small))
+        out[f"{prefix}_r_ge_500_correct_30m_share"] = float(np.mean(large))
+        dist = [o.first[2] for o, _ in res if o.first is not None]
+        out[f"{prefix}_undecided"] = float(sum(o.first is None for o, _ in res))
+        out[f"{prefix}_decision_distance_median_m"] = float(np.median(dist)) if dist else math.nan
+        out[f"{prefix}_decision_distance_p95_m"] = (
+            float(np.percentile(dist, 95)) if dist else math.nan
+        )
+        wrong = [w for o, _ in res for w in o.wrong_decisions]
+        out[f"{prefix}_wrong_decisions"] = float(len(wrong))
+        corr = [c for _, c in wrong]
+        out[f"{prefix}_uncorrected"] = float(sum(not math.isfinite(c) for c in corr))
+        finite = [c for c in corr if math.isfinite(c)]
+        out[f"{prefix}_correction_distance_max_m"] = max(finite) if finite else 0.0
+        outside = sum(o.outside for o, _ in res)
+        out[f"{prefix}_wrong_track_share_outside"] = (
+            sum(o.wrong_outside for o, _ in res) / outside if outside else 0.0
+        )
+    out["turnout_r_le_300_15m_met"] = float(out["turnout_r_le_300_correct_15m_share"] >= 0.995)
+    out["turnout_r_ge_500_30m_met"] = float(out["turnout_r_ge_500_correct_30m_share"] >= 0.995)
+    out["turnout_corrected_50m_met"] = float(
+        out["turnout_uncorrected"] == 0
+        and out["turnout_correction_distance_max_m"] <= CORRECTION_LIMIT
+    )
+    out["turnout_wrong_track_met"] = float(out["turnout_wrong_track_share_outside"] <= 1e-3)
+    for name, res2 in by_type.items():
+        tag = name.replace("-1:", "_1_")
+        limit = _limit(STANDARD_TURNOUTS[name].radius)
+        out[f"turnout_{tag}_correct_share"] = float(
+            np.mean([o.correct_within(limit) for o in res2])
+        )
+        d = [o.first[2] for o in res2 if o.first is not None]
+        out[f"turnout_{tag}_decision_median_m"] = float(np.median(d)) if d else math.nan
+        out[f"turnout_{tag}_decision_max_m"] = float(np.max(d)) if d else math.nan
+    # trailing: leaving either leg through the toe has one successor on every layout
+    trailing = [
+        facing_legs(lay.network(), leg, "first") == ["approach"]
+        for lay in layouts.values()
+        for leg in ("straight", "diverging")
+    ]
+    out["turnout_trailing_certain_share"] = float(np.mean(trailing))
+    print(
+        f"[bench turnout] {n_pass} passages (+ {len(rows['raw'])} uncalibrated)"
+        f" in {out['turnout_run_s']:.1f} s",
+        file=sys.stderr,
+    )
+    return out
+
+
+if __name__ == "__main__":
+    for k, v in sorted(run(quick="--quick" in sys.argv).items()):
+        print(f"{k:52s} {v:.4g}")
