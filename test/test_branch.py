@@ -72,7 +72,8 @@ def test_calibration_from_a_03_percent_mismatch() -> None:
 
 def test_evidence_exact_increments_favour_the_true_leg() -> None:
     """Noise-free increments along the diverging arc: its residual is 0, the straight leg's
-    is the rail-length difference (b/R·L, analytic), and the posterior picks the arc."""
+    is the rail-length difference (b/R·L, analytic), and the posterior picks the arc; a
+    slip closes the chain (a new one starts)."""
     r, b = 190.0, 1.5
     rate = (r - b / 2) / (r + b / 2)  # right-hand arc: right rail inner
     ev = BranchEvidence(floor_sigma=1e-3, path_sigma=0.0, guard=0.0)
@@ -92,11 +93,35 @@ def test_evidence_exact_increments_favour_the_true_leg() -> None:
     ev.add(0, 0.1, 0.2, 0.1, slip=True)
     ev.add(0, 0.1, 0.1, 0.1, slip=False)
     assert ev.residual(0) == pytest.approx(before)
-    assert ev.variance(0) == pytest.approx(1e-6 + 2 * RES**2 / 3, rel=1e-9)
+    assert ev.variance(0) == pytest.approx(1e-6 + RES**2 / 3, rel=1e-9)  # the new chain's
+    # the closed chain keeps its score: leg 1 (no residual anywhere) still wins
+    ev.add(1, 0.1, 0.2, 0.1, slip=True)
+    ev.add(1, 0.1, 0.1, 0.1, slip=False)
+    assert posterior({k: ev.log_likelihood(k) for k in (0, 1)})[1] > 0.999
     with pytest.raises(BranchError, match="unknown key 7"):
         ev.add(7, 0.1, 0.1, 0.1, slip=False)
     ev.drop(0)
     assert 0 not in ev and ev.keys == (1,)
+
+
+def test_a_spoilt_chain_does_not_decide_the_passage() -> None:
+    """Chain 1: a 5 cm undetected slip against leg 0's prediction; chains 2–3: clean 6σ for
+    leg 0. Summed per chain with the outlier component, leg 0 wins; one cumulative residual
+    would have kept the 5 cm and lost it."""
+    ev = BranchEvidence(floor_sigma=1e-3, path_sigma=0.0, guard=0.0)
+    for k in (0, 1):
+        ev.start(k)
+    ev.add(0, 1.0, 1.05, 1.0, slip=False)  # leg 0 off by 5 cm (a missed slip)
+    ev.add(1, 1.0, 1.05, 1.006, slip=False)  # leg 1 off by 4.4 cm
+    for _ in range(2):
+        ev.add(0, 0.1, 0.1, 0.1, slip=True)
+        ev.add(1, 0.1, 0.1, 0.1, slip=True)
+        ev.add(0, 1.0, 1.0, 1.0, slip=False)  # leg 0 exact
+        ev.add(1, 1.0, 1.0, 1.006, slip=False)  # leg 1 6σ off
+    p = posterior({k: ev.log_likelihood(k) for k in (0, 1)})
+    assert p[0] > 0.999
+    assert ev.residual(0) == pytest.approx(0.05)
+    assert ev.residual(1) == pytest.approx(0.044 - 2 * 0.006)
 
 
 def test_outlier_component_bounds_the_evidence() -> None:

@@ -9,11 +9,11 @@ signal).
 * :class:`WheelScaleEstimator`: the right/left encoder scale ratio ``q`` online, from
   stretches where the geometry is known (straight untilted track: the rails are equally
   long; curves: the model's ``right_rate``): ``d_right = q · expected_ratio · d_left``.
-* :class:`BranchEvidence`: per hypothesis (a leg), the cumulative residual
-  ``E = Σ (d_right − q̂ · predicted_right)`` over slip-free steps since the toe and its
+* :class:`BranchEvidence`: per hypothesis (a leg), the residual
+  ``E = Σ (d_right − q̂ · predicted_right)`` of each slip-free chain since the toe and its
   variance (quantisation, rail-path noise, scale-ratio uncertainty, toe-position
-  uncertainty, a floor), as a log-likelihood with a broad outlier component (a slip the
-  detector missed cannot make a leg impossible).
+  uncertainty, a floor), as a log-likelihood summed over the chains, each with a broad
+  outlier component (a slip the detector missed cannot make a leg impossible).
 * :class:`BranchSlipCheck`: slip verdicts from one :class:`odometry.TwoWheelCombiner` per
   leg (each maps the right wheel with its own leg's ``right_rate``): a step is slip only when
   no leg explains it; a slipping wheel carries no evidence (the step is left out for every
@@ -166,14 +166,16 @@ class WheelScaleEstimator:
 
 @dataclass
 class _Leg:
-    residual: float = 0.0  # m, Σ (d_right − q̂ · predicted_right)
-    predicted: float = 0.0  # m, Σ predicted_right over the evidence steps
-    distance: float = 0.0  # m, Σ |d_left| over the evidence steps
-    chains: int = 1  # slip-free stretches (each adds one quantisation term)
-    in_chain: bool = True
-    curvature: float = 0.0  # largest |predicted/d_left − 1| seen (≈ b/R)
+    residual: float = 0.0  # m, Σ (d_right − q̂ · predicted_right) over every chain
+    chain_residual: float = 0.0  # m, the same over the open chain
+    chain_predicted: float = 0.0  # m, Σ predicted_right over the open chain
+    chain_distance: float = 0.0  # m, Σ |d_left| over the open chain
+    closed: float = 0.0  # log-likelihood of the closed chains
+    rate_first: float | None = None  # predicted/d_left at the open chain's start
+    rate_last: float | None = None  # … at its latest step
     s_sigma: float = 0.0
-    pending: deque[tuple[float, float, float]] = field(default_factory=deque)  # e, pred, |dl|
+    pending: deque[tuple[float, float, float, float]] = field(default_factory=deque)
+    # ^ (residual, predicted, |d_left|, rate) of the steps within the guard
     pending_dist: float = 0.0
     skip: float = 0.0  # m still to skip after a slip
 
@@ -182,12 +184,20 @@ class BranchEvidence:
     """Per hypothesis (an int key: a tracker hypothesis id): the measured right − left
     difference since the toe against that hypothesis' leg, as a log-likelihood.
 
-    ``E = Σ (d_right − q̂·predicted_right)`` over slip-free steps (each counted once ``guard``
-    m of travel follow it: the evidence lags by ``guard``), variance
-    ``V = floor² + (res²/3)·chains + path_sigma²·Δs + (σ_q·Σ predicted)² + (b/R · s_sigma)²``
-    (``σ_q`` the scale estimator's, ``s_sigma`` the toe-position 1σ given to :meth:`start`);
-    the log-likelihood is ``log((1 − ε)·N(E; 0, V) + ε·N(E; 0, V + outlier_sigma²))``.
-    Only differences of log-likelihoods between hypotheses fed the same steps mean anything.
+    The steps since the toe fall into *chains* (slip-free stretches of at most
+    ``chain_length`` m, split by every slip verdict). Each step counts once ``guard`` m of
+    slip-free travel follow it (the evidence lags by ``guard``: the detector flags only a
+    slip's core, its edges are dropped). Per chain, ``E = Σ (d_right − q̂·predicted_right)``
+    with variance ``V = floor² + res²/3 + path_sigma²·Δs + (σ_q·Σ predicted)² +
+    (s_sigma·Δrate)²`` (``Δrate``: the change of ``right_rate`` over the chain, b/R where
+    it holds the toe or the arc's end; ``σ_q``: the scale estimator's; ``s_sigma``: the
+    toe-position 1σ given to :meth:`start`), scored
+    ``log((1 − ε)·N(E; 0, V) + ε·N(E; 0, V + outlier_sigma²))``. The log-likelihood is the
+    sum over the chains, so a slip the detector missed (one that mimics the other leg
+    escapes the every-leg slip check) spoils one chain, not the passage. The floor is taken
+    as independent per chain; the scale-ratio term, common to the chains, is counted per
+    chain (an approximation, small once calibrated). Only differences of log-likelihoods
+    between hypotheses fed the same steps mean anything.
     """
 
     def __init__(
@@ -200,11 +210,13 @@ class BranchEvidence:
         outlier_share: float = 1e-3,
         outlier_sigma: float = 0.1,
         guard: float = 1.0,
+        chain_length: float = 5.0,
     ) -> None:
         """``scale``: the shared ratio estimator (None: q = 1 ± 0); sigmas in m (path: m/√m);
         ``guard`` m: a step counts once ``guard`` m of slip-free travel follow it, and the
-        ``guard`` m after a slip are skipped (the detector flags only a slip's core)."""
+        ``guard`` m after a slip are skipped; ``chain_length`` m: the longest chain."""
         self.guard = _finite("guard", guard)
+        self.chain_length = _finite("chain_length", chain_length, positive=True)
         self.scale = scale
         self._q2 = QUANTISATION_SIGMA2 * _finite("resolution", resolution) ** 2
         self._w2 = _finite("path_sigma", path_sigma) ** 2
@@ -215,10 +227,12 @@ class BranchEvidence:
         self._o2 = _finite("outlier_sigma", outlier_sigma) ** 2
         self._legs: dict[int, _Leg] = {}
 
-    def start(self, key: int, *, s_sigma: float = 0.0) -> None:
+    def start(self, key: int, *, s_sigma: float = 0.0, rate_before: float | None = None) -> None:
         """Start (or restart) hypothesis ``key`` at its toe; ``s_sigma``: its 1σ along-track
-        position there (m: a toe passed early or late shifts the predicted difference)."""
-        self._legs[key] = _Leg(s_sigma=_finite("s_sigma", s_sigma))
+        position there (m: a toe passed early or late shifts the predicted difference by
+        ``s_sigma × Δrate`` over a chain where the rate changes); ``rate_before``: the
+        ``right_rate`` just before the toe (the stem's; None: the leg's first)."""
+        self._legs[key] = _Leg(s_sigma=_finite("s_sigma", s_sigma), rate_first=rate_before)
 
     def __contains__(self, key: object) -> bool:
         return key in self._legs
@@ -228,67 +242,84 @@ class BranchEvidence:
         """Hypotheses being scored."""
         return tuple(self._legs)
 
+    def _leg(self, key: int) -> _Leg:
+        leg = self._legs.get(key)
+        if leg is None:
+            raise BranchError(f"branch evidence: unknown key {key!r} (call start first)")
+        return leg
+
     def add(
         self, key: int, d_left: float, d_right: float, predicted_right: float, *, slip: bool
     ) -> None:
         """One step of hypothesis ``key``: raw wheel distances (m, each on its own rail), the
         right-rail distance its leg gives for ``d_left`` (``right_rate(s) · d_left``), and the
         slip verdict (pass the same one to every key: :class:`BranchSlipCheck`)."""
-        leg = self._legs.get(key)
-        if leg is None:
-            raise BranchError(f"branch evidence: unknown key {key!r} (call start first)")
+        leg = self._leg(key)
         if slip or not all(math.isfinite(v) for v in (d_left, d_right, predicted_right)):
-            leg.in_chain = False
             leg.pending.clear()  # the slip's leading edge, below the detector's threshold
             leg.pending_dist = 0.0
             leg.skip = self.guard
+            self._close(leg)
             return
         if leg.skip > 1e-9:  # its trailing edge
             leg.skip -= abs(d_left)
             return
-        if not leg.in_chain:
-            leg.chains += 1
-            leg.in_chain = True
         q = self.scale.ratio if self.scale is not None else 1.0
-        leg.pending.append((d_right - q * predicted_right, predicted_right, abs(d_left)))
+        rate = predicted_right / d_left if abs(d_left) > 1e-9 else math.nan
+        leg.pending.append((d_right - q * predicted_right, predicted_right, abs(d_left), rate))
         leg.pending_dist += abs(d_left)
-        if abs(d_left) > 1e-6:
-            leg.curvature = max(leg.curvature, abs(predicted_right / d_left - 1.0))
         while leg.pending and leg.pending_dist - leg.pending[0][2] >= self.guard - 1e-9:
-            e, pred, a = leg.pending.popleft()
+            e, pred, a, r = leg.pending.popleft()
             leg.pending_dist -= a
+            if math.isfinite(r):
+                leg.rate_last = r
+                if leg.rate_first is None:
+                    leg.rate_first = r
             leg.residual += e
-            leg.predicted += pred
-            leg.distance += a
+            leg.chain_residual += e
+            leg.chain_predicted += pred
+            leg.chain_distance += a
+            if leg.chain_distance >= self.chain_length:
+                self._close(leg)
+
+    def _close(self, leg: _Leg) -> None:
+        if leg.chain_distance > 0.0:
+            leg.closed += self._chain_ll(leg)
+        leg.chain_residual = leg.chain_predicted = leg.chain_distance = 0.0
+        leg.rate_first = leg.rate_last
 
     def residual(self, key: int) -> float:
-        """E (m) of ``key``."""
-        return self._legs[key].residual
+        """Σ E (m) of ``key`` over all its chains (for diagnostics)."""
+        return self._leg(key).residual
 
     def variance(self, key: int) -> float:
-        """V (m²) of ``key``'s residual."""
-        leg = self._legs[key]
-        sq = self.scale.ratio_sigma if self.scale is not None else 0.0
-        return (
-            self._f2
-            + self._q2 * leg.chains
-            + self._w2 * leg.distance
-            + (sq * leg.predicted) ** 2
-            + (leg.curvature * leg.s_sigma) ** 2
-        )
+        """V (m²) of ``key``'s open chain."""
+        return self._chain_variance(self._leg(key))
 
-    def log_likelihood(self, key: int) -> float:
-        """log p(steps since the toe | leg of ``key``) (nats, up to a constant common to keys)."""
-        e = self._legs[key].residual
-        v = self.variance(key)
-        v_out = v + self._o2
+    def _chain_variance(self, leg: _Leg) -> float:
+        sq = self.scale.ratio_sigma if self.scale is not None else 0.0
+        v = self._f2 + self._q2 + self._w2 * leg.chain_distance + (sq * leg.chain_predicted) ** 2
+        if leg.rate_first is not None and leg.rate_last is not None:
+            v += (leg.s_sigma * (leg.rate_last - leg.rate_first)) ** 2
+        return v
+
+    def _chain_ll(self, leg: _Leg) -> float:
+        e = leg.chain_residual
+        v = self._chain_variance(leg)
         eps = self.outlier_share
         a = math.log1p(-eps) - 0.5 * (e * e / v + math.log(v))
         if eps == 0.0:
             return a - 0.5 * math.log(2.0 * math.pi)
+        v_out = v + self._o2
         b = math.log(eps) - 0.5 * (e * e / v_out + math.log(v_out))
         hi = max(a, b)
         return hi + math.log(math.exp(a - hi) + math.exp(b - hi)) - 0.5 * math.log(2.0 * math.pi)
+
+    def log_likelihood(self, key: int) -> float:
+        """log p(steps since the toe | leg of ``key``) (nats; differences between keys fed the
+        same steps are what counts)."""
+        leg = self._leg(key)
+        return leg.closed + (self._chain_ll(leg) if leg.chain_distance > 0.0 else 0.0)
 
     def drop(self, key: int) -> None:
         """Forget ``key`` (hypothesis pruned, or the turnout left behind)."""
@@ -307,8 +338,18 @@ class BranchSlipCheck:
         self.history = int(history)
         self._comb: dict[int, TwoWheelCombiner] = {}
 
-    def verdict(self, d_left: float, d_right: float, rates: Mapping[int, float], dt: float) -> bool:
-        """One step (raw wheel distances m, Δt s); ``rates``: key → its leg's right_rate."""
+    def verdict(
+        self,
+        d_left: float,
+        d_right: float,
+        rates: Mapping[int, float],
+        dt: float,
+        *,
+        ratio: float = 1.0,
+    ) -> bool:
+        """One step (raw wheel distances m, Δt s); ``rates``: key → its leg's right_rate;
+        ``ratio``: the right/left encoder scale ratio (``WheelScaleEstimator.ratio``: an
+        uncalibrated 0.3 % is above the combiner's threshold at a few m/s)."""
         flags = []
         for key, rate in rates.items():
             comb = self._comb.get(key)
@@ -318,7 +359,7 @@ class BranchSlipCheck:
                     quantisation=self.quantisation,
                     history=self.history,
                 )
-            flags.append(comb.combine(d_left, d_right / rate, dt)[1])
+            flags.append(comb.combine(d_left, d_right / (ratio * rate), dt)[1])
         return bool(flags) and all(flags)
 
     def drop(self, key: int) -> None:

@@ -288,14 +288,16 @@ def run_facing(
         d_true = float(dist[i])
         if not started and est >= 0.0:
             started = True
+            rate0 = stem_model.right_rate(stem_model.length)
             for k in keys:
-                ev.start(k, s_sigma=s_sigma)
+                ev.start(k, s_sigma=s_sigma, rate_before=rate0)
             if scale is not None:
                 scale.close()
         if not started:
             s_stem = min(max(stem_model.length + est, 0.0), stem_model.length)
             rate = stem_model.right_rate(s_stem)
-            slip = stem_check.combine(dl, dr / rate, dt)[1]
+            q = scale.ratio if scale is not None else 1.0
+            slip = stem_check.combine(dl, dr / (q * rate), dt)[1]
             if scale is not None:
                 scale.update(dl, dr, rate, usable=not slip)
         else:
@@ -303,7 +305,7 @@ def run_facing(
             rates = {
                 k: m.right_rate(min(s_leg, m.length)) for k, m in zip(keys, leg_models, strict=True)
             }
-            slip = check.verdict(dl, dr, rates, dt)
+            slip = check.verdict(dl, dr, rates, dt, ratio=scale.ratio if scale else 1.0)
             for k, r in rates.items():
                 ev.add(k, dl, dr, r * dl, slip=slip)
             decision.update(ev, d_true)
