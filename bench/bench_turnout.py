@@ -15,6 +15,7 @@ turnout's own length, every wrong decision's distance to its correction (≤ 50 
 in the same run: every second passage again without the per-wheel calibration (ratio
 fixed at 1, ``turnout_uncalibrated_*``).
 Trailing moves are certain from the topology (one successor): checked on every layout.
+Stress (``turnout_stress_*``, a quarter as many passages, calibrated): 5× the slip rate.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ TOE_SIGMA = 0.3  # m, 1σ of the dead-reckoned position at the toe
 TROLLEYS = 20
 MISMATCH = 0.003  # right/left radius mismatch drawn within ±0.3 %
 CORRECTION_LIMIT = 50.0  # m
+STRESS_SLIP = 5.0  # × the simulator's slip rate in the stress passages
 
 
 def _limit(radius: float) -> float:
@@ -118,7 +120,39 @@ def run(*, quick: bool = False) -> dict[str, float]:
             if mode == "cal":
                 by_type[lay.kind.name].append(o)
     out["turnout_run_s"] = time.perf_counter() - t0
-    for mode, prefix in (("cal", "turnout"), ("raw", "turnout_uncalibrated")):
+    # stress: 5× the slip rate, calibrated (what makes wrong decisions and corrections)
+    rows["stress"] = []
+    for i in range(n_pass // 4):
+        key = keys[i % len(keys)]
+        lay, ms = layouts[key], models[key]
+        truth = "diverging" if (i // len(keys)) % 2 else "straight"
+        base, sc = fleet[int(rng.integers(trolleys))]
+        cfg = PassageConfig(
+            speed=float(rng.uniform(1.0, 4.0)),
+            radius_error=base.radius_error,
+            right_radius_error=base.right_radius_error,
+            slip_per_m=STRESS_SLIP * PassageConfig().slip_per_m,
+        )
+        route = facing_route(ms, truth, before=BEFORE, after=AFTER)
+        p = simulate_passage(ms, route, cfg, seed=100_000 + i)
+        o = run_facing(
+            p,
+            ms,
+            truth,
+            toe_route=BEFORE,
+            turnout_length=lay.kind.length,
+            toe_error=float(rng.normal(0.0, TOE_SIGMA)),
+            s_sigma=TOE_SIGMA,
+            scale=copy.deepcopy(sc),
+            quantisation=2.0 * cfg.resolution,
+        )
+        rows["stress"].append((o, lay.kind.radius))
+    out["turnout_stress_passages"] = float(len(rows["stress"]))
+    for mode, prefix in (
+        ("cal", "turnout"),
+        ("raw", "turnout_uncalibrated"),
+        ("stress", "turnout_stress"),
+    ):
         res = rows[mode]
         ok = [o.correct_within(_limit(r)) for o, r in res]
         small = [o.correct_within(15.0) for o, r in res if r <= 300.0]

@@ -520,6 +520,14 @@ def turnout_table(results: Results) -> list[str]:
         f" (same run): {_share(r, 'turnout_uncalibrated_correct_within_d_share')} correct"
         f" within D, {_num(r.get('turnout_uncalibrated_wrong_decisions'))} wrong decisions.",
     ]
+    if "turnout_stress_passages" in r:
+        lines[-1] += (
+            f" Stress, {_num(r['turnout_stress_passages'])} passages at 5× the slip rate:"
+            f" {_share(r, 'turnout_stress_correct_within_d_share')} correct within D,"
+            f" {_num(r.get('turnout_stress_wrong_decisions'))} wrong decisions (uncorrected"
+            f" {_num(r.get('turnout_stress_uncorrected'))}, largest distance to correction"
+            f" {_num(r.get('turnout_stress_correction_distance_max_m'))} m)."
+        )
     targets = [
         ("R ≤ 300 m ≥ 99.5 % within 15 m", "turnout_r_le_300_15m_met"),
         ("R ≥ 500 m ≥ 99.5 % within 30 m", "turnout_r_ge_500_30m_met"),

@@ -247,3 +247,21 @@ def test_slip_episode_right_at_the_toe() -> None:
                 slip_threshold=1e9,
             )
             assert blind.first is None or blind.first != out.first
+
+
+def test_no_drift_where_both_legs_predict_the_same() -> None:
+    """Past the arc both legs have rate 1: identical data give identical chain scores, the
+    toe-position term (s_sigma·Δrate) only where the rate changed."""
+    r = 1.0 - 1.5 / 190.0
+    ev = BranchEvidence(guard=0.0)
+    ev.start(0, s_sigma=0.5, rate_before=1.0)
+    ev.start(1, s_sigma=0.5, rate_before=1.0)
+    for _ in range(100):  # 10 m: straight vs arc
+        ev.add(0, 0.1, 0.1 * r, 0.1, slip=False)
+        ev.add(1, 0.1, 0.1 * r, 0.1 * r, slip=False)
+    gap = ev.log_likelihood(1) - ev.log_likelihood(0)
+    assert gap > 10.0
+    for _ in range(500):  # 50 m of tail: both rate 1
+        ev.add(0, 0.1, 0.1, 0.1, slip=False)
+        ev.add(1, 0.1, 0.1, 0.1, slip=False)
+    assert ev.log_likelihood(1) - ev.log_likelihood(0) == pytest.approx(gap, abs=1.0)

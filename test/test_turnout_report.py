@@ -21,6 +21,9 @@ def test_turnout_section_renders_rows_and_targets() -> None:
         "turnout_wrong_track_share_outside": 0.0004,
         "turnout_r_le_300_15m_met": 1.0,
         "turnout_r_ge_500_30m_met": 0.0,
+        "turnout_stress_passages": 250.0,
+        "turnout_stress_wrong_decisions": 3.0,
+        "turnout_stress_uncorrected": 1.0,
         "quick": False,
         "failed_parts": [],
     }
@@ -31,4 +34,6 @@ def test_turnout_section_renders_rows_and_targets() -> None:
     assert "R ≥ 500 m ≥ 99.5 % within 30 m **missed**" in text
     assert "R ≤ 300 m ≥ 99.5 % within 15 m met" in text
     assert "Wrong decisions 2 (uncorrected 0, largest distance to correction 12 m)" in text
+    assert "Stress, 250 passages at 5× the slip rate" in text
+    assert "3 wrong decisions (uncorrected 1" in text
     assert report.turnout_table({"shape_seeds": 3}) == []
