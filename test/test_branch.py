@@ -265,3 +265,31 @@ def test_no_drift_where_both_legs_predict_the_same() -> None:
         ev.add(0, 0.1, 0.1, 0.1, slip=False)
         ev.add(1, 0.1, 0.1, 0.1, slip=False)
     assert ev.log_likelihood(1) - ev.log_likelihood(0) == pytest.approx(gap, abs=1.0)
+
+
+def test_crossover_first_toe_facing() -> None:
+    """A crossover's first toe, facing (+x on track a): stay on a or cross over to b."""
+    from rail_localization.network.turnout import crossover_layout
+
+    lay = crossover_layout("300-1:9", "right", approach=40.0, leg=60.0)
+    models = lay.models()
+    for i, truth in enumerate(("a_after", "crossover")):
+        cfg = PassageConfig(speed=2.0, right_radius_error=0.005)
+        route = facing_route(models, truth, before=20, after=40, stem="a_before")
+        p = simulate_passage(models, route, cfg, seed=20 + i)
+        sc = WheelScaleEstimator()
+        cal = simulate_passage(models, [("a_after", 0.0, 90.0), ("a_after", 90.0, 0.0)], cfg)
+        for dl, dr in zip(cal.d_left.tolist(), cal.d_right.tolist(), strict=True):
+            sc.update(dl, dr, 1.0, usable=True)
+        out = run_facing(
+            p,
+            models,
+            truth,
+            toe_route=20.0,
+            legs=("a_after", "crossover"),
+            stem="a_before",
+            turnout_length=lay.kind.length,
+            scale=sc,
+        )
+        assert out.correct_within(15.0), out.decisions
+        assert out.wrong_decisions == []
