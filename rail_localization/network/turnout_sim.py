@@ -28,7 +28,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from rail_localization.network.branch import WheelScaleEstimator
+from rail_localization.network.branch import (
+    BranchDecision,
+    BranchEvidence,
+    BranchSlipCheck,
+    WheelScaleEstimator,
+)
+from rail_localization.odometry import TwoWheelCombiner
 from rail_localization.simulation import SimulationConfig
 from rail_localization.track import TrackModel
 
@@ -261,13 +267,6 @@ def run_facing(
     position's error there, 1σ ``s_sigma``); before it, ``scale`` learns the ratio on the
     stem; slip verdicts from :class:`branch.BranchSlipCheck`; decisions by
     :class:`branch.BranchDecision`. ``evidence``: keyword arguments of BranchEvidence."""
-    from rail_localization.network.branch import (
-        BranchDecision,
-        BranchEvidence,
-        BranchSlipCheck,
-    )
-    from rail_localization.odometry import TwoWheelCombiner
-
     quant = 2.0 * TWO_PI * 0.1 / 16000 if quantisation is None else quantisation
     ev = BranchEvidence(scale, **dict(evidence or {}))
     keys = {i: leg for i, leg in enumerate(legs)}
