@@ -121,3 +121,23 @@ def test_bad_parameters_raise_one_line_errors() -> None:
     with pytest.raises(TurnoutError, match="spacing_m"):
         crossover_layout("760-1:14", spacing_m=3.0)
     assert isinstance(TurnoutError("x"), ValueError)
+
+
+def test_network_yaml_round_trip(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The layout's YAML network document loads back through `load_network` with the same
+    tracks, lengths and (explicit) connections: a facing toe, no leg-to-leg joint."""
+    import yaml
+
+    from rail_localization.network import load_network
+
+    lay = crossover_layout("500-1:12", "left")
+    path = tmp_path / "crossover.yaml"
+    path.write_text(yaml.safe_dump(lay.network_doc()))
+    net = load_network(path)
+    models = lay.models()
+    assert sorted(net.ids) == sorted(lay.legs)
+    for tid, m in models.items():
+        assert net.track(tid).length == pytest.approx(m.length, abs=1e-6)
+    assert len(net.connections) == 4
+    assert sorted(facing_legs(net, "a_before", "last")) == ["a_after", "crossover"]
+    assert facing_legs(net, "a_after", "first") == ["a_before"]
