@@ -6,8 +6,8 @@ them on the diverging leg, with the simulator's default radius error (0.3 %) and
 right/left mismatch drawn per trolley within ±0.3 %, its slip episodes (4 per 440 m), encoder
 quantisation and rail-path noise, speeds U(1, 4) m/s at 50 Hz, and a toe position error of
 N(0, 0.3 m). Each of ``TROLLEYS`` trolleys first calibrates its scale ratio
-(``branch.WheelScaleEstimator``) over 2 × 90 m out and back; every passage starts from that
-calibration and goes on learning on its 20 m approach. Scores as Heirich's track
+(``branch.WheelScaleEstimator``) over twice 90 m out and back (360 m); every passage starts
+from that calibration and goes on learning on its 20 m approach. Scores as Heirich's track
 selectivity: the share of passages whose first decision (``p ≥ 0.999``) is the true leg
 within D m after the toe (15 m for R ≤ 300 m, 30 m for R ≥ 500 m), the distance to the
 decision, the share of distance on a wrong track (the most probable leg wrong) past the
