@@ -1,5 +1,6 @@
 """Track networks: tracks joined by connections, GeoJSON/YAML files, nearest-track
-projection, and the GNSS-only track-path estimator (``match_gnss``)."""
+projection, the GNSS-only track-path estimator (``match_gnss``) and the encoder
+hypothesis bank (``NetworkTracker``)."""
 
 from rail_localization.network.evaluation import PathScore, score_path, wrong_track_fraction
 from rail_localization.network.geojson import load_geojson_network, network_from_geojson
@@ -22,11 +23,19 @@ from rail_localization.network.model import (
     TrackNetwork,
 )
 from rail_localization.network.projection import NetworkProjection, NetworkProjector
+from rail_localization.network.tracker import (
+    Hypothesis,
+    NetworkTracker,
+    TrackerConfig,
+    TrackView,
+    reversed_model,
+)
 from rail_localization.network.yaml_format import is_network_file, load_network, network_from_yaml
 
 __all__ = [
     "Connection",
     "FilterEstimate",
+    "Hypothesis",
     "Lattice",
     "MatchConfig",
     "NetworkError",
@@ -34,10 +43,13 @@ __all__ = [
     "NetworkProjection",
     "NetworkProjector",
     "NetworkTrack",
+    "NetworkTracker",
     "NetworkTrajectory",
     "PathScore",
     "PlaneFrame",
     "TrackNetwork",
+    "TrackView",
+    "TrackerConfig",
     "distance_to_track",
     "is_network_file",
     "load_geojson_network",
@@ -45,6 +57,7 @@ __all__ = [
     "match_gnss",
     "network_from_geojson",
     "network_from_yaml",
+    "reversed_model",
     "score_path",
     "track_path_json",
     "trajectory_ecef",

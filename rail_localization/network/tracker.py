@@ -1,0 +1,554 @@
+"""Encoder dead reckoning and 6-DoF pose on a 3-D track network: a bank of hypotheses.
+
+A hypothesis is (track, facing, along-track Kalman state ``[s, c]``, log-weight, lineage).
+``facing`` +1: the trolley's body x points towards increasing track distance and its left
+wheel runs on the track's left rail; −1: it points the other way, so its left wheel runs on
+the track's RIGHT rail. Every hypothesis lives in the *view* of its track for its facing
+(:class:`TrackView`): the track itself (+1) or its reversed view (−1: rails swapped and
+reversed), so ``s``, the pose and ``right_rate`` are always those of the rail under the
+trolley's left wheel and the filter always integrates ``s += c·d``.
+
+Crossing a track end continues into every successor the connections allow
+(``TrackNetwork.successors``), carrying the remaining distance; several successors split
+the hypothesis (weight shared equally). A dead end clamps. Measurements re-weight the
+hypotheses (GNSS with a Gaussian + uniform mixture, landmarks by nearest surveyed target,
+the right−left encoder difference against each track's ``right_rate``) and update each
+hypothesis' own :class:`~rail_localization.fusion.AlongTrackFilter`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import brentq
+
+from rail_localization.fusion import AlongTrackFilter, FilterParams
+from rail_localization.geodesy import enu_basis
+from rail_localization.network.model import NetworkError, TrackNetwork
+from rail_localization.pose import PoseSolver, body_axes
+from rail_localization.track import TrackModel, track_from_points
+
+Vec = NDArray[np.float64]
+_LOG_FLOOR = -745.0  # below this exp() underflows to 0
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tuning of the hypothesis bank (units in the names)."""
+
+    max_hypotheses: int = 16  # at most this many live hypotheses
+    probability_floor: float = 1e-4  # hypotheses below this probability are dropped ...
+    protect_floor: float = 1e-12  # ... unless the best on its track and above this
+    merge_tolerance_m: float = 0.5  # same track and facing, s this close: one hypothesis
+    gnss_outlier_probability: float = 0.05  # share of fixes that are outliers (uniform)
+    gnss_outlier_range_m: float = 500.0  # outliers uniform in a cube of this half-size
+    gnss_map_sigma_m: float = 0.5  # model accuracy added in quadrature to each fix's σ
+    gnss_update_radius_m: float = 10.0  # fixes further from a hypothesis only re-weight it
+    landmark_miss_log_likelihood: float = -8.0  # a detection with no target near the track
+    encoder_sigma_m: float = 0.002  # 1σ of right − rate·left per encoder interval (m)
+    initial_facing_both: bool = True  # initialise both facings when the facing is unknown
+
+    def __post_init__(self) -> None:
+        if self.max_hypotheses < 1:
+            raise NetworkError("TrackerConfig.max_hypotheses must be >= 1")
+        if not 0.0 <= self.protect_floor <= self.probability_floor < 1.0:
+            raise NetworkError(
+                "TrackerConfig: expected 0 <= protect_floor <= probability_floor < 1"
+            )
+        if not 0.0 < self.gnss_outlier_probability < 1.0:
+            raise NetworkError("TrackerConfig.gnss_outlier_probability must be in (0, 1)")
+        for name in ("gnss_outlier_range_m", "encoder_sigma_m", "merge_tolerance_m"):
+            if not getattr(self, name) > 0.0:
+                raise NetworkError(f"TrackerConfig.{name} must be > 0")
+
+
+def reversed_model(model: TrackModel) -> TrackModel:
+    """The track seen by a trolley facing −1: left rail = the right rail reversed, right
+    rail = the left rail reversed (same not-a-knot spline curves through the same points)."""
+    left = model.right.eval_lam(model.right.knots)[::-1]
+    right = model.left.eval_lam(model.left.knots)[::-1]
+    return track_from_points(
+        left,
+        right,
+        rail_head_distance=model.rail_head_distance,
+        source=f"{model.source} (reversed)",
+    )
+
+
+class TrackView:
+    """Track ``index`` of a network seen with ``facing`` ±1: its model, pose solver, and the
+    mapping between the view's s (left-wheel rail, m) and the track's own s (left rail, m)."""
+
+    def __init__(self, network: TrackNetwork, index: int, facing: int, wheelbase: float) -> None:
+        native = network.tracks[index].model
+        if native is None:
+            raise NetworkError(
+                f"{network.source}: track {network.tracks[index].id!r}: encoder dead reckoning"
+                " on a network needs 3-D tracks (a YAML network), not a 2-D GeoJSON one"
+            )
+        self.index = index
+        self.id = network.tracks[index].id
+        self.facing = facing
+        self.native = native
+        self.model = native if facing > 0 else reversed_model(native)
+        self.length = float(self.model.length)
+        self.wheelbase = float(wheelbase)
+        self._solver: PoseSolver | None = None
+
+    @property
+    def solver(self) -> PoseSolver:
+        """PoseSolver of the view (built on first use)."""
+        if self._solver is None:
+            self._solver = PoseSolver(self.model, wheelbase=self.wheelbase)
+        return self._solver
+
+    def end(self, at_start: bool) -> str:
+        """The track's own end ("first" | "last") at the view's start (s = 0) or its end."""
+        return (
+            ("first" if at_start else "last")
+            if self.facing > 0
+            else ("last" if at_start else "first")
+        )
+
+    def to_track_s(self, s: float) -> float:
+        """Track distance (m, the track's left rail) of the point under the left wheel."""
+        if self.facing > 0:
+            return float(s)
+        s = min(max(float(s), 0.0), self.length)
+        return float(self.native.length - self.model.right_s(s))
+
+    def from_track_s(self, s_track: float) -> float:
+        """The view's s (m) of the track's own left-rail distance ``s_track``."""
+        if self.facing > 0:
+            return float(s_track)
+        s_track = min(max(float(s_track), 0.0), self.native.length)
+        return float(self.model.length - self.native.right_s(s_track))
+
+    def right_rate(self, s: float) -> float:
+        """d s_right / d s_left of the view at s (right wheel's rail vs left wheel's)."""
+        return float(self.model.right_rate(min(max(float(s), 0.0), self.length)))
+
+
+_hypothesis_ids = iter(range(1, 1 << 62))
+
+
+@dataclass
+class Hypothesis:
+    """One hypothesis: ``view`` (track + facing), along-track ``filter`` (s in the view, m),
+    ``log_weight``, ``probability`` (normalised after each step), ``lineage`` = the tracks
+    entered, as (track id, facing, stamp ns of entry), and the distance travelled since
+    the last split (m)."""
+
+    view: TrackView
+    filter: AlongTrackFilter
+    log_weight: float
+    lineage: tuple[tuple[str, int, int], ...]
+    id: int = field(default_factory=lambda: next(_hypothesis_ids))
+    parent: int | None = None
+    probability: float = 0.0
+    distance_since_branch: float = 0.0
+    at_end: bool = False
+
+    @property
+    def track(self) -> str:
+        """Id of the current track."""
+        return self.view.id
+
+    @property
+    def track_index(self) -> int:
+        """Index of the current track in the network."""
+        return self.view.index
+
+    @property
+    def facing(self) -> int:
+        """+1: body x towards increasing track s; −1: the other way."""
+        return self.view.facing
+
+    @property
+    def s(self) -> float:
+        """s (m) of the left wheel along the rail it runs on (the view's left rail)."""
+        return self.filter.s
+
+    @property
+    def track_s(self) -> float:
+        """s (m) along the track's own left rail (the contract's ``s`` on a network)."""
+        return self.view.to_track_s(self.filter.s)
+
+    @property
+    def variance(self) -> float:
+        """Variance of s, m²."""
+        return self.filter.s_variance
+
+    @property
+    def path(self) -> tuple[str, ...]:
+        """Track ids entered, in order (consecutive repeats kept: a reversal re-enters)."""
+        return tuple(t for t, _, _ in self.lineage)
+
+    @property
+    def entered_s(self) -> float:
+        """Alias of :attr:`distance_since_branch` (m)."""
+        return self.distance_since_branch
+
+
+def _logsumexp(a: Sequence[float]) -> float:
+    m = max(a)
+    if not math.isfinite(m):
+        return m
+    return m + math.log(sum(math.exp(v - m) for v in a))
+
+
+class NetworkTracker:
+    """The bank of hypotheses over a 3-D network (see the module docstring).
+
+    ``params``: the along-track filter's parameters (a PipelineConfig); ``wheelbase`` (m)
+    for the poses.
+    """
+
+    def __init__(
+        self,
+        network: TrackNetwork,
+        params: FilterParams,
+        config: TrackerConfig | None = None,
+        *,
+        wheelbase: float = 1.0,
+        landmark_sigma: float = 0.02,
+        landmark_match_radius: float = 2.0,
+    ) -> None:
+        if not network.is_3d or any(t.model is None for t in network.tracks):
+            raise NetworkError(
+                f"{network.source}: encoder dead reckoning on a network needs 3-D tracks"
+                " (a YAML network with rails or centrelines), not a 2-D GeoJSON network"
+            )
+        self.network = network
+        self.params = params
+        self.config = config or TrackerConfig()
+        self.wheelbase = float(wheelbase)
+        self.landmark_sigma = float(landmark_sigma)
+        self.landmark_match_radius = float(landmark_match_radius)
+        self._views: dict[tuple[int, int], TrackView] = {}
+        self._hyps: list[Hypothesis] = []
+        self.stamp_ns: int | None = None
+        self._lm_pos = np.array([lm.position for lm in network.landmarks], dtype=float).reshape(
+            -1, 3
+        )
+        self._lm_s: dict[tuple[int, int], Vec] = {}
+
+    # ----------------------------------------------------------------- views and state
+    def view(self, track: int | str, facing: int) -> TrackView:
+        """The (cached) view of a track (index or id) for facing ±1."""
+        k = self.network.index(track) if isinstance(track, str) else int(track)
+        key = (k, 1 if facing > 0 else -1)
+        v = self._views.get(key)
+        if v is None:
+            v = self._views[key] = TrackView(self.network, k, key[1], self.wheelbase)
+        return v
+
+    @property
+    def hypotheses(self) -> Sequence[Hypothesis]:
+        """Live hypotheses, most probable first."""
+        return tuple(self._hyps)
+
+    @property
+    def initialised(self) -> bool:
+        """Whether the bank holds at least one hypothesis."""
+        return bool(self._hyps)
+
+    @property
+    def best(self) -> Hypothesis:
+        """The most probable hypothesis (NetworkError when not initialised)."""
+        if not self._hyps:
+            raise NetworkError("network tracker: not initialised")
+        return self._hyps[0]
+
+    def initialise(
+        self,
+        track: str,
+        s: float,
+        sigma: float,
+        *,
+        facing: int | None = None,
+        stamp_ns: int = 0,
+    ) -> None:
+        """Start at track distance ``s`` (m, the track's own left rail) on ``track`` with 1σ
+        ``sigma`` (m); ``facing`` ±1, or None for both (equal weights)."""
+        facings = (1, -1) if facing is None else (1 if facing > 0 else -1,)
+        self._hyps = []
+        for f in facings:
+            v = self.view(track, f)
+            flt = AlongTrackFilter(self.params, length=v.length)
+            flt.initialise(v.from_track_s(s), sigma)
+            self._hyps.append(
+                Hypothesis(v, flt, -math.log(len(facings)), ((v.id, f, int(stamp_ns)),))
+            )
+        self.stamp_ns = int(stamp_ns)
+        self._normalise()
+
+    def initialise_hypotheses(
+        self, starts: Sequence[tuple[str, int, float, float, float]], stamp_ns: int = 0
+    ) -> None:
+        """Start from several (track id, facing, track s m, sigma m, prior probability)."""
+        self._hyps = []
+        for tid, f, s, sigma, prior in starts:
+            v = self.view(tid, f)
+            flt = AlongTrackFilter(self.params, length=v.length)
+            flt.initialise(v.from_track_s(s), sigma)
+            lw = math.log(prior) if prior > 0 else _LOG_FLOOR
+            self._hyps.append(Hypothesis(v, flt, lw, ((v.id, v.facing, int(stamp_ns)),)))
+        self.stamp_ns = int(stamp_ns)
+        self._normalise()
+
+    # ----------------------------------------------------------------- prediction
+    def predict(
+        self,
+        stamp_ns: int,
+        d: float,
+        *,
+        slip: bool = False,
+        d_left: float | None = None,
+        d_right: float | None = None,
+    ) -> None:
+        """Move every hypothesis by the measured increment ``d`` (m, signed, before the
+        filter's scale), across track ends; then weight by the right-wheel distance
+        ``d_right`` against ``right_rate``·``d_left`` (m) when given and not ``slip``."""
+        self.stamp_ns = int(stamp_ns)
+        out: list[Hypothesis] = []
+        for h in self._hyps:
+            out.extend(self._advance(h, float(d), int(stamp_ns)))
+        self._hyps = out
+        if d_right is not None and not slip and d_left is not None:
+            sig2 = self.config.encoder_sigma_m**2
+            for h in self._hyps:
+                pred = h.view.right_rate(h.s) * d_left
+                h.log_weight += -0.5 * (d_right - pred) ** 2 / sig2
+        self._normalise()
+
+    def _advance(self, h: Hypothesis, d: float, stamp: int) -> list[Hypothesis]:
+        f = h.filter
+        c = f.c
+        target = f.s + c * d
+        if 0.0 <= target <= h.view.length or c == 0.0 or d == 0.0:
+            f.predict(d)
+            h.at_end = f.at_end
+            h.distance_since_branch += abs(c * d)
+            return [h]
+        forward = target > h.view.length
+        d1 = ((h.view.length if forward else 0.0) - f.s) / c
+        f.predict(d1)
+        rest = d - d1
+        succ = self.network.successors(h.view.index, h.view.end(at_start=not forward))
+        if not succ:  # dead end: clamp there
+            f.predict(rest)
+            h.at_end = True
+            return [h]
+        share = -math.log(len(succ))
+        motion = 1 if d > 0 else -1
+        out: list[Hypothesis] = []
+        for u, entry in succ:
+            facing = (1 if entry == "first" else -1) * motion
+            v = self.view(u, facing)
+            nf = AlongTrackFilter(self.params, length=v.length)
+            start = 0.0 if (v.end(at_start=True) == entry) else v.length
+            nf.set_state(start, f.c, f.P)
+            nf.distance_since_fix = f.distance_since_fix
+            nf.initialised = True
+            child = Hypothesis(
+                v,
+                nf,
+                h.log_weight + share,
+                (*h.lineage, (v.id, v.facing, stamp)),
+                distance_since_branch=0.0 if len(succ) > 1 else h.distance_since_branch,
+            )
+            if len(succ) == 1:
+                child.id, child.parent = h.id, h.parent
+            else:
+                child.parent = h.id
+            out.extend(self._advance(child, rest, stamp))
+        return out
+
+    # ----------------------------------------------------------------- weights
+    def add_log_likelihood(self, per_hypothesis: Mapping[int, float]) -> None:
+        """Add log-likelihoods keyed by hypothesis id (missing ids: 0), then renormalise."""
+        for h in self._hyps:
+            h.log_weight += float(per_hypothesis.get(h.id, 0.0))
+        self._normalise()
+
+    def _normalise(self) -> None:
+        hs = self._hyps
+        if not hs:
+            return
+        hs.sort(key=lambda h: -h.log_weight)
+        self._merge()
+        hs = self._hyps
+        total = _logsumexp([h.log_weight for h in hs])
+        for h in hs:
+            h.log_weight -= total
+            h.probability = math.exp(max(h.log_weight, _LOG_FLOOR))
+        cfg = self.config
+        best_on_track: set[int] = set()
+        keep: list[Hypothesis] = []
+        for h in hs:  # most probable first
+            first_here = h.view.index not in best_on_track
+            best_on_track.add(h.view.index)
+            if h.probability >= cfg.probability_floor or (
+                first_here and h.probability >= cfg.protect_floor
+            ):
+                keep.append(h)
+        keep = keep[: cfg.max_hypotheses] or hs[:1]
+        if len(keep) != len(hs):
+            total = _logsumexp([h.log_weight for h in keep])
+            for h in keep:
+                h.log_weight -= total
+                h.probability = math.exp(max(h.log_weight, _LOG_FLOOR))
+        self._hyps = keep
+
+    def _merge(self) -> None:
+        tol = self.config.merge_tolerance_m
+        out: list[Hypothesis] = []
+        for h in self._hyps:  # sorted by weight: the first of a group survives
+            for g in out:
+                if g.view is h.view and abs(g.s - h.s) <= tol:
+                    g.log_weight = _logsumexp([g.log_weight, h.log_weight])
+                    break
+            else:
+                out.append(h)
+        out.sort(key=lambda h: -h.log_weight)
+        self._hyps = out
+
+    # ----------------------------------------------------------------- measurements
+    def on_gnss(
+        self, position_ecef: ArrayLike, covariance_enu: ArrayLike | None, sigma: float = 0.05
+    ) -> None:
+        """A fix of base_link (ECEF m) with a 3×3 ENU covariance (m², None: ``sigma`` m).
+
+        Log-likelihood per hypothesis: a Gaussian (covariance + ``gnss_map_sigma_m``²) mixed
+        with a uniform outlier density; hypotheses within ``gnss_update_radius_m`` also
+        take the along-track component as a fix of their filter."""
+        if not self._hyps:
+            return
+        p = np.asarray(position_ecef, dtype=float).reshape(3)
+        E = enu_basis(p)  # rows e, n, u in ECEF
+        if covariance_enu is None or np.size(covariance_enu) != 9:
+            C_enu = np.eye(3) * sigma**2
+        else:
+            C_enu = np.asarray(covariance_enu, dtype=float).reshape(3, 3)
+        C = E.T @ C_enu @ E + np.eye(3) * self.config.gnss_map_sigma_m**2
+        Ci = np.linalg.inv(C)
+        log_norm = -0.5 * (3 * math.log(2 * math.pi) + math.log(max(np.linalg.det(C), 1e-300)))
+        eps = self.config.gnss_outlier_probability
+        log_u = math.log(eps) - 3 * math.log(2 * self.config.gnss_outlier_range_m)
+        for h in self._hyps:
+            pose = h.view.solver.solve(h.view.solver.clamp(h.s))
+            r = p - np.array(pose[:3])
+            t = np.array(pose[12:15])
+            # along-track uncertainty of s added as var(s)·t tᵀ (Sherman–Morrison)
+            Cit = Ci @ t
+            vs = max(h.variance, 0.0)
+            den = 1.0 + vs * float(t @ Cit)
+            m2 = float(r @ Ci @ r) - vs * float(Cit @ r) ** 2 / den
+            lg = math.log(1 - eps) + log_norm - 0.5 * (m2 + math.log(den))
+            h.log_weight += max(lg, log_u) + math.log1p(math.exp(-abs(lg - log_u)))
+            if math.sqrt(float(r @ r)) <= self.config.gnss_update_radius_m:
+                var = float(t @ C @ t)
+                h.filter.update(h.s + float(t @ r), var)
+        self._normalise()
+
+    def _landmark_s(self, v: TrackView) -> Vec:
+        key = (v.index, v.facing)
+        out = self._lm_s.get(key)
+        if out is None:
+            out = self._lm_s[key] = (
+                np.asarray(v.model.project(self._lm_pos), dtype=float).reshape(-1)
+                if len(self._lm_pos)
+                else np.zeros(0)
+            )
+        return out
+
+    def on_landmark_body(self, point_body: ArrayLike) -> int:
+        """A detected target at ``point_body`` (m, base_link). Per hypothesis: the nearest
+        network landmark to the detection's earth point, weighted by the distance (σ =
+        ``landmark_sigma``, with the ``landmark_miss_log_likelihood`` floor) and applied as a
+        fix of s. Returns the number of hypotheses that matched a landmark."""
+        if not self._hyps or len(self._lm_pos) == 0:
+            return 0
+        pb = np.asarray(point_body, dtype=float).reshape(3)
+        sig2 = self.landmark_sigma**2
+        miss = self.config.landmark_miss_log_likelihood
+        matched = 0
+        for h in self._hyps:
+            pos, R, _ = self.pose_arrays(h)
+            w = pos + R @ pb
+            dist = np.linalg.norm(self._lm_pos - w, axis=1)
+            j = int(np.argmin(dist))
+            if dist[j] > self.landmark_match_radius:
+                h.log_weight += miss
+                continue
+            matched += 1
+            # residual covariance σ²·I + var(s)·t tᵀ (Sherman–Morrison): the along-track
+            # error of s is not held against the hypothesis, the cross-track one is
+            r = self._lm_pos[j] - w
+            t = h.view.solver.pose(h.view.solver.clamp(h.s))[2]
+            vs = max(h.variance, 0.0)
+            k = vs / (sig2 + vs)
+            m2 = (float(r @ r) - k * float(t @ r) ** 2) / sig2
+            logdet = 3.0 * math.log(sig2) + math.log1p(vs / sig2)
+            ll = -0.5 * (m2 + logdet + 3.0 * math.log(2.0 * math.pi))
+            h.log_weight += max(ll, miss)
+            s_w = float(np.ravel(h.view.model.project(w))[0])
+            s_obs = h.s + float(self._landmark_s(h.view)[j]) - s_w
+            h.filter.update(s_obs, sig2)
+        self._normalise()
+        return matched
+
+    # ----------------------------------------------------------------- pose
+    def pose_tuple(self, h: Hypothesis) -> tuple[float, ...]:
+        """Pose of a hypothesis in :meth:`PoseSolver.solve`'s layout (base_link position 3,
+        rotation row-major 9, left-rail tangent 3). Within a wheelbase after a track's start
+        the rear-left wheel is on the track behind (the one it came from, else the only
+        neighbour there), so the pose stays continuous across the joint."""
+        solver = h.view.solver
+        s = h.s
+        if s >= solver.s_min:
+            return solver.solve(min(s, solver.length))
+        rear = self._rear_point(h)
+        if rear is None:
+            return solver.solve(solver.s_min)
+        m = h.view.model
+        F = np.asarray(m.position(s), dtype=float)
+        T = np.asarray(m.tangent(s), dtype=float)
+        Fr = np.asarray(m.right_closest(s, F).point, dtype=float).reshape(3)
+        R = body_axes(F, Fr, rear)
+        off = solver.offset
+        base = F + R @ off
+        return (*base.tolist(), *R.reshape(9).tolist(), *T.tolist())
+
+    def pose_arrays(self, h: Hypothesis) -> tuple[Vec, Vec, Vec]:
+        """(base_link position (3,), rotation body→earth (3, 3), tangent (3,)) of ``h``."""
+        v = self.pose_tuple(h)
+        return np.array(v[:3]), np.array(v[3:12]).reshape(3, 3), np.array(v[12:])
+
+    def _rear_point(self, h: Hypothesis) -> Vec | None:
+        """Rear-left wheel (ECEF m) on the track behind the view's start, or None."""
+        start_end = h.view.end(at_start=True)
+        succ = self.network.successors(h.view.index, start_end)
+        if not succ:
+            return None
+        came = h.lineage[-2][0] if len(h.lineage) > 1 else None
+        pick = next((x for x in succ if self.network.tracks[x[0]].id == came), succ[0])
+        u, entry = pick
+        # moving backwards through our start into u: the rear view runs towards its end there
+        v = self.view(u, -(1 if entry == "first" else -1))
+        F = np.asarray(h.view.model.position(max(h.s, 0.0)), dtype=float)
+        L = self.wheelbase
+
+        def g(x: float) -> float:
+            return float(np.linalg.norm(np.asarray(v.model.position(x)) - F)) - L
+
+        hi = v.length
+        lo = max(0.0, hi - 2.0 * L - 1.0)
+        if g(hi) > 0.0 or g(lo) < 0.0:
+            return None
+        return np.asarray(v.model.position(brentq(g, lo, hi, xtol=1e-10)), dtype=float)
