@@ -260,7 +260,8 @@ def test_landmark_fix_corrects_s_and_weights_the_branch() -> None:
     view = tr.view("a", 1)
     pos, R, _ = view.solver.pose(true_s)
     point_body = R.T @ (np.asarray(lm["position"]) - pos)
-    assert tr.on_landmark_body(point_body) >= 1
+    fixes = tr.on_landmark_body(point_body)
+    assert any(f.accepted and f.lineage[-1].track == "a" for f in fixes)
     best = tr.best
     assert best.track == "a" and best.probability > 0.99
     assert best.s == pytest.approx(true_s, abs=0.05)

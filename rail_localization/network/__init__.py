@@ -24,7 +24,9 @@ from rail_localization.network.model import (
 )
 from rail_localization.network.projection import NetworkProjection, NetworkProjector
 from rail_localization.network.tracker import (
+    Entry,
     Hypothesis,
+    HypothesisFix,
     NetworkTracker,
     TrackerConfig,
     TrackView,
@@ -34,8 +36,10 @@ from rail_localization.network.yaml_format import is_network_file, load_network,
 
 __all__ = [
     "Connection",
+    "Entry",
     "FilterEstimate",
     "Hypothesis",
+    "HypothesisFix",
     "Lattice",
     "MatchConfig",
     "NetworkError",

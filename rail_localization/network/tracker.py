@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -136,17 +137,39 @@ class TrackView:
 _hypothesis_ids = iter(range(1, 1 << 62))
 
 
+class Entry(NamedTuple):
+    """One stretch of a hypothesis' path: ``track`` id entered with ``facing`` at
+    ``stamp_ns`` (int ns) at view s ``s`` (m: 0 or the view's length; the initial s for the
+    first entry)."""
+
+    track: str
+    facing: int
+    stamp_ns: int
+    s: float
+
+
+@dataclass(frozen=True)
+class HypothesisFix:
+    """A fix as one hypothesis took it: its lineage then, the observed view s (m) and
+    variance (m²), whether its filter's gate accepted it, and the source."""
+
+    lineage: tuple[Entry, ...]
+    s_obs: float
+    variance: float
+    accepted: bool
+    source: str
+
+
 @dataclass
 class Hypothesis:
     """One hypothesis: ``view`` (track + facing), along-track ``filter`` (s in the view, m),
     ``log_weight``, ``probability`` (normalised after each step), ``lineage`` = the tracks
-    entered, as (track id, facing, stamp ns of entry), and the distance travelled since
-    the last split (m)."""
+    entered (:class:`Entry`), and the distance travelled since the last split (m)."""
 
     view: TrackView
     filter: AlongTrackFilter
     log_weight: float
-    lineage: tuple[tuple[str, int, int], ...]
+    lineage: tuple[Entry, ...]
     id: int = field(default_factory=lambda: next(_hypothesis_ids))
     parent: int | None = None
     probability: float = 0.0
@@ -186,7 +209,7 @@ class Hypothesis:
     @property
     def path(self) -> tuple[str, ...]:
         """Track ids entered, in order (consecutive repeats kept: a reversal re-enters)."""
-        return tuple(t for t, _, _ in self.lineage)
+        return tuple(e.track for e in self.lineage)
 
     @property
     def entered_s(self) -> float:
@@ -281,9 +304,8 @@ class NetworkTracker:
             v = self.view(track, f)
             flt = AlongTrackFilter(self.params, length=v.length)
             flt.initialise(v.from_track_s(s), sigma)
-            self._hyps.append(
-                Hypothesis(v, flt, -math.log(len(facings)), ((v.id, f, int(stamp_ns)),))
-            )
+            entry = Entry(v.id, v.facing, int(stamp_ns), flt.s)
+            self._hyps.append(Hypothesis(v, flt, -math.log(len(facings)), (entry,)))
         self.stamp_ns = int(stamp_ns)
         self._normalise()
 
@@ -297,7 +319,8 @@ class NetworkTracker:
             flt = AlongTrackFilter(self.params, length=v.length)
             flt.initialise(v.from_track_s(s), sigma)
             lw = math.log(prior) if prior > 0 else _LOG_FLOOR
-            self._hyps.append(Hypothesis(v, flt, lw, ((v.id, v.facing, int(stamp_ns)),)))
+            entry = Entry(v.id, v.facing, int(stamp_ns), flt.s)
+            self._hyps.append(Hypothesis(v, flt, lw, (entry,)))
         self.stamp_ns = int(stamp_ns)
         self._normalise()
 
@@ -359,7 +382,7 @@ class NetworkTracker:
                 v,
                 nf,
                 h.log_weight + share,
-                (*h.lineage, (v.id, v.facing, stamp)),
+                (*h.lineage, Entry(v.id, v.facing, stamp, start)),
                 distance_since_branch=0.0 if len(succ) > 1 else h.distance_since_branch,
             )
             if len(succ) == 1:
@@ -421,14 +444,16 @@ class NetworkTracker:
     # ----------------------------------------------------------------- measurements
     def on_gnss(
         self, position_ecef: ArrayLike, covariance_enu: ArrayLike | None, sigma: float = 0.05
-    ) -> None:
+    ) -> list[HypothesisFix]:
         """A fix of base_link (ECEF m) with a 3×3 ENU covariance (m², None: ``sigma`` m).
 
         Log-likelihood per hypothesis: a Gaussian (covariance + ``gnss_map_sigma_m``²) mixed
         with a uniform outlier density; hypotheses within ``gnss_update_radius_m`` also
-        take the along-track component as a fix of their filter."""
+        take the along-track component as a fix of their filter (returned, one per
+        hypothesis that took it)."""
+        fixes: list[HypothesisFix] = []
         if not self._hyps:
-            return
+            return fixes
         p = np.asarray(position_ecef, dtype=float).reshape(3)
         E = enu_basis(p)  # rows e, n, u in ECEF
         if covariance_enu is None or np.size(covariance_enu) != 9:
@@ -453,8 +478,10 @@ class NetworkTracker:
             h.log_weight += max(lg, log_u) + math.log1p(math.exp(-abs(lg - log_u)))
             if math.sqrt(float(r @ r)) <= self.config.gnss_update_radius_m:
                 var = float(t @ C @ t)
-                h.filter.update(h.s + float(t @ r), var)
+                out = h.filter.update(h.s + float(t @ r), var)
+                fixes.append(HypothesisFix(h.lineage, out.s_obs, var, out.accepted, "gnss"))
         self._normalise()
+        return fixes
 
     def _landmark_s(self, v: TrackView) -> Vec:
         key = (v.index, v.facing)
@@ -467,17 +494,17 @@ class NetworkTracker:
             )
         return out
 
-    def on_landmark_body(self, point_body: ArrayLike) -> int:
+    def on_landmark_body(self, point_body: ArrayLike) -> list[HypothesisFix]:
         """A detected target at ``point_body`` (m, base_link). Per hypothesis: the nearest
         network landmark to the detection's earth point, weighted by the distance (σ =
         ``landmark_sigma``, with the ``landmark_miss_log_likelihood`` floor) and applied as a
-        fix of s. Returns the number of hypotheses that matched a landmark."""
+        fix of s. Returns the fixes of the hypotheses that matched a landmark."""
+        fixes: list[HypothesisFix] = []
         if not self._hyps or len(self._lm_pos) == 0:
-            return 0
+            return fixes
         pb = np.asarray(point_body, dtype=float).reshape(3)
         sig2 = self.landmark_sigma**2
         miss = self.config.landmark_miss_log_likelihood
-        matched = 0
         for h in self._hyps:
             pos, R, _ = self.pose_arrays(h)
             w = pos + R @ pb
@@ -486,7 +513,6 @@ class NetworkTracker:
             if dist[j] > self.landmark_match_radius:
                 h.log_weight += miss
                 continue
-            matched += 1
             # residual covariance σ²·I + var(s)·t tᵀ (Sherman–Morrison): the along-track
             # error of s is not held against the hypothesis, the cross-track one is
             r = self._lm_pos[j] - w
@@ -499,49 +525,53 @@ class NetworkTracker:
             h.log_weight += max(ll, miss)
             s_w = float(np.ravel(h.view.model.project(w))[0])
             s_obs = h.s + float(self._landmark_s(h.view)[j]) - s_w
-            h.filter.update(s_obs, sig2)
+            out = h.filter.update(s_obs, sig2)
+            fixes.append(HypothesisFix(h.lineage, s_obs, sig2, out.accepted, "landmark"))
         self._normalise()
-        return matched
+        return fixes
 
     # ----------------------------------------------------------------- pose
     def pose_tuple(self, h: Hypothesis) -> tuple[float, ...]:
         """Pose of a hypothesis in :meth:`PoseSolver.solve`'s layout (base_link position 3,
-        rotation row-major 9, left-rail tangent 3). Within a wheelbase after a track's start
-        the rear-left wheel is on the track behind (the one it came from, else the only
-        neighbour there), so the pose stays continuous across the joint."""
-        solver = h.view.solver
-        s = h.s
-        if s >= solver.s_min:
-            return solver.solve(min(s, solver.length))
-        rear = self._rear_point(h)
-        if rear is None:
-            return solver.solve(solver.s_min)
-        m = h.view.model
-        F = np.asarray(m.position(s), dtype=float)
-        T = np.asarray(m.tangent(s), dtype=float)
-        Fr = np.asarray(m.right_closest(s, F).point, dtype=float).reshape(3)
-        R = body_axes(F, Fr, rear)
-        off = solver.offset
-        base = F + R @ off
-        return (*base.tolist(), *R.reshape(9).tolist(), *T.tolist())
+        rotation row-major 9, left-rail tangent 3); see :meth:`pose_on`."""
+        came = h.lineage[-2].track if len(h.lineage) > 1 else None
+        return self.pose_on(h.view, h.s, came)
 
     def pose_arrays(self, h: Hypothesis) -> tuple[Vec, Vec, Vec]:
         """(base_link position (3,), rotation body→earth (3, 3), tangent (3,)) of ``h``."""
         v = self.pose_tuple(h)
         return np.array(v[:3]), np.array(v[3:12]).reshape(3, 3), np.array(v[12:])
 
-    def _rear_point(self, h: Hypothesis) -> Vec | None:
+    def pose_on(self, view: TrackView, s: float, came_from: str | None = None) -> tuple[float, ...]:
+        """Pose at view s (m) of ``view`` (:meth:`PoseSolver.solve`'s layout). Within a
+        wheelbase after the view's start the rear-left wheel is on the track behind
+        (``came_from`` if it joins there, else the first neighbour there), so the pose stays
+        continuous across the joint; with no track behind, s is clamped to ``s_min``."""
+        solver = view.solver
+        if s >= solver.s_min:
+            return solver.solve(min(s, solver.length))
+        rear = self._rear_point(view, s, came_from)
+        if rear is None:
+            return solver.solve(solver.s_min)
+        m = view.model
+        s = max(float(s), 0.0)
+        F = np.asarray(m.position(s), dtype=float)
+        T = np.asarray(m.tangent(s), dtype=float)
+        Fr = np.asarray(m.right_closest(s, F).point, dtype=float).reshape(3)
+        R = body_axes(F, Fr, rear)
+        base = F + R @ solver.offset
+        return (*base.tolist(), *R.reshape(9).tolist(), *T.tolist())
+
+    def _rear_point(self, view: TrackView, s: float, came_from: str | None) -> Vec | None:
         """Rear-left wheel (ECEF m) on the track behind the view's start, or None."""
-        start_end = h.view.end(at_start=True)
-        succ = self.network.successors(h.view.index, start_end)
+        succ = self.network.successors(view.index, view.end(at_start=True))
         if not succ:
             return None
-        came = h.lineage[-2][0] if len(h.lineage) > 1 else None
-        pick = next((x for x in succ if self.network.tracks[x[0]].id == came), succ[0])
+        pick = next((x for x in succ if self.network.tracks[x[0]].id == came_from), succ[0])
         u, entry = pick
         # moving backwards through our start into u: the rear view runs towards its end there
         v = self.view(u, -(1 if entry == "first" else -1))
-        F = np.asarray(h.view.model.position(max(h.s, 0.0)), dtype=float)
+        F = np.asarray(view.model.position(max(s, 0.0)), dtype=float)
         L = self.wheelbase
 
         def g(x: float) -> float:
