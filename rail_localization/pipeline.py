@@ -16,7 +16,7 @@ import math
 import operator
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -25,8 +25,13 @@ from numpy.typing import ArrayLike, NDArray
 from rail_localization.errors import RailLocalizationError
 from rail_localization.fusion import AlongTrackFilter, FixOutcome, Reacquired, Reacquirer
 from rail_localization.geodesy import enu_basis, lla_to_ecef
-from rail_localization.inputs import StampGate, StampVerdict
-from rail_localization.odometry import StepStatus, TwoWheelCombiner, WheelDecoder, WheelPairing
+from rail_localization.odometry_stage import Increment, OdometryStage
+from rail_localization.pipeline_config import (
+    FixRecord,
+    PipelineConfig,
+    PipelineDiagnostics,
+    Recording,
+)
 from rail_localization.pose import (
     CovarianceBuilder,
     PoseBuilder,
@@ -39,9 +44,11 @@ from rail_localization.reasons import Reason, slug, text
 from rail_localization.shape_matching import ImuIncrement, ShapeConfig, ShapeFix, ShapeMatcher
 from rail_localization.stamps import NS_PER_S
 
-__all__ = [  # PoseEstimate and TrackSample live in pose.py, re-exported here
+__all__ = [  # re-exported here: PoseEstimate, TrackSample (pose.py), the records (pipeline_config)
     "FixRecord",
+    "Increment",
     "InitialPoseError",
+    "OdometryStage",
     "Pipeline",
     "PipelineConfig",
     "PipelineDiagnostics",
@@ -53,194 +60,9 @@ __all__ = [  # PoseEstimate and TrackSample live in pose.py, re-exported here
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
 
-_RIGHT_TIMEOUT_NS = 500_000_000  # a right-wheel counter older than this is not used
-_LEFT_HISTORY = 64  # left samples kept to compare the wheels at the right's stamp
 _HISTORY = 512  # encoder updates kept to place delayed fixes
 _CLOCK_MISMATCH_NS = NS_PER_S  # a fix stamped this much before the history is taken as "now"
-_SHAPE_MIN_WINDOW = 100.0  # m, the matcher's shortest window (ShapeConfig.min_window)
 _IMU_GAP_NS = 500_000_000  # gyro readings further apart than this leave a hole (no yaw)
-
-
-@dataclass(frozen=True, kw_only=True)
-class PipelineConfig:
-    """All pipeline parameters (SI units)."""
-
-    wheel_radius: float = 0.1  # m, front-left
-    right_wheel_radius: float | None = None  # m; None = wheel_radius
-    ticks_per_revolution: int = 16000
-    wheelbase: float = 1.0  # m, front-left to rear-left
-    base_link_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, body frame
-    max_speed: float = 15.0  # m/s; faster increments are glitches
-    slip_threshold: float = 0.01  # m/s disagreement of the two wheels
-    scale_sigma: float = 0.01  # 1σ prior of the encoder scale error (relative)
-    scale_random_walk: float = 1e-5  # 1/√m
-    random_walk: float = 1e-3  # m/√m along-track random walk
-    landmark_sigma: float = 0.02  # m, 1σ of a landmark fix along track
-    gnss_sigma: float = 0.05  # m, used when a NavSatFix has no covariance
-    gate_probability: float = 0.999  # χ²(1) gate of fixes
-    landmark_match_radius: float = 2.0  # m, detection ↔ surveyed target
-    cross_track_sigma: float = 0.005  # m, model cross-track 1σ
-    orientation_sigma: float = 0.002  # rad, model orientation 1σ
-    fuse: bool = True  # False = pure dead reckoning after initialisation
-    glitch_margin: float = 0.01  # m, added to max_speed × Δt before a jump is a glitch
-    initial_sigma: float = 0.1  # m, 1σ of an explicit initial s or an initialpose
-    slip_history: int = 10  # encoder updates averaged for the "recent speed" of slip checks
-    stamp_jump: float = 10.0  # s: an encoder stamp further ahead than this is out of order
-    rebaseline_after: int = 5  # consecutive out-of-order stamps on one new time base: rebase
-    initialpose_max_distance: float = 50.0  # m: an initial pose further from the track: refused
-    reacquire_after: int = 3  # consecutive gated fixes that agree: re-acquire s, scale (0: off)
-    # shape matching (issue 17): along-track fixes from the track's curvature signature
-    shape_matching: bool = False  # the noise model is simulator-calibrated: opt in
-    use_imu: bool = False  # also match the z gyro's yaw (Pipeline.on_imu)
-    shape_window: float = 500.0  # m, longest window of travel matched at once
-    shape_differential_sigma: float = 0.003  # m, bounded noise of the right − left distance
-    gyro_arw: float = 4.4e-5  # rad/√s, angle random walk of the z gyro
-    gyro_bias_sigma: float = 2e-4  # rad/s, prior 1σ of the gyro bias
-
-    def __post_init__(self) -> None:
-        positive = (
-            "wheel_radius",
-            "ticks_per_revolution",
-            "max_speed",
-            "landmark_sigma",
-            "gnss_sigma",
-            "landmark_match_radius",
-            "initial_sigma",
-            "slip_history",
-            "stamp_jump",
-            "rebaseline_after",
-            "initialpose_max_distance",
-            "shape_differential_sigma",
-            "gyro_arw",
-            "gyro_bias_sigma",
-        )
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise RailLocalizationError(f"PipelineConfig.{name} must be > 0")
-        nonneg = (
-            "wheelbase",
-            "slip_threshold",
-            "scale_sigma",
-            "scale_random_walk",
-            "random_walk",
-            "cross_track_sigma",
-            "orientation_sigma",
-            "glitch_margin",
-        )
-        for name in (*nonneg, "reacquire_after"):
-            if not getattr(self, name) >= 0:
-                raise RailLocalizationError(f"PipelineConfig.{name} must be >= 0")
-        if self.right_wheel_radius is not None and not self.right_wheel_radius > 0:
-            raise RailLocalizationError("PipelineConfig.right_wheel_radius must be > 0")
-        if not 0.0 < self.gate_probability < 1.0:
-            raise RailLocalizationError("PipelineConfig.gate_probability must be in (0, 1)")
-        if len(self.base_link_offset) != 3:
-            raise RailLocalizationError("PipelineConfig.base_link_offset must have 3 values")
-        if not (math.isfinite(self.shape_window) and self.shape_window >= _SHAPE_MIN_WINDOW):
-            raise RailLocalizationError(
-                f"PipelineConfig.shape_window must be >= {_SHAPE_MIN_WINDOW:g} m"
-            )
-
-
-@dataclass
-class FixRecord:
-    """A fix as offered to the filter (for the offline smoothers).
-
-    ``index``: increments integrated before it; ``s_obs``: observed s referred to that
-    moment (m); ``accepted``: passed the innovation gate (applied online unless fuse=False).
-    """
-
-    stamp_ns: int
-    index: int
-    s_obs: float
-    variance: float  # m²
-    source: str  # "landmark" | "earth" | "gnss" | "initialpose" | "shape"
-    accepted: bool
-    landmark_id: str | None = None
-
-    @property
-    def stamp(self) -> float:
-        """The stamp in float seconds."""
-        return self.stamp_ns / NS_PER_S
-
-
-@dataclass
-class Recording:
-    """What the offline smoothers need: s0, every integrated increment, every fix.
-
-    While recording, ``stamps_ns`` and ``increments`` are lists; :meth:`freeze` returns a
-    copy with arrays (int64 ns, float m). ``increments`` are the combined measured
-    along-track increments (m, signed, before the scale estimate), one per pose output,
-    stamped with the encoder message's stamp (int ns, exact).
-    """
-
-    s0: float
-    init_stamp_ns: int
-    stamps_ns: NDArray[np.int64] | list[int] = field(default_factory=list)
-    increments: NDArray[np.float64] | list[float] = field(default_factory=list)
-    fixes: list[FixRecord] = field(default_factory=list)
-    s0_variance: float = 0.0  # m²
-    s_min: float = 0.0  # m, lowest s of a pose (rear wheel on the model)
-    length: float = math.inf  # m, model length
-
-    @property
-    def init_stamp(self) -> float:
-        """The initialisation stamp in float seconds."""
-        return self.init_stamp_ns / NS_PER_S
-
-    @property
-    def stamps(self) -> NDArray[np.float64]:
-        """The increments' stamps in float seconds (N,)."""
-        return np.asarray(self.stamps_ns, dtype=np.int64).astype(np.float64) / NS_PER_S
-
-    def freeze(self) -> Recording:
-        """Copy with ``stamps_ns`` (int64) / ``increments`` (float) as arrays (N,)."""
-        return replace(
-            self,
-            stamps_ns=np.asarray(self.stamps_ns, dtype=np.int64),
-            increments=np.asarray(self.increments, dtype=float),
-            fixes=list(self.fixes),
-        )
-
-
-@dataclass
-class PipelineDiagnostics:
-    """Counters and state for /diagnostics."""
-
-    messages: int = 0
-    rejected_messages: dict[str, int] = field(default_factory=dict)
-    glitches: int = 0
-    resets: int = 0
-    slip_events: int = 0  # episodes (consecutive slip updates count once)
-    slip_updates: int = 0
-    fixes_accepted: int = 0
-    fixes_rejected: int = 0
-    fix_rejections: dict[str, int] = field(default_factory=dict)
-    end_of_model_events: int = 0
-    initialised: bool = False
-    distance_since_fix: float = 0.0  # m
-    last_innovation: float = math.nan  # m
-    last_nis: float = math.nan
-    last_fix_reason: str = ""
-    stamp_rebaselines: int = 0  # encoder streams moved onto a new time base
-    reacquisitions: int = 0  # s and scale re-acquired from gated fixes that agree
-    estimated_scale: float = 1.0  # the filter's encoder scale (true / measured distance)
-    # shape matching (config.shape_matching; the fixes also count in fixes_accepted/rejected)
-    shape_attempts: int = 0  # windows matched
-    shape_fixes_accepted: int = 0
-    shape_fixes_rejected: int = 0
-    shape_last_reason: str = ""  # the matcher's last verdict ("flat signature", "fix", …)
-    shape_last_sigma: float = math.nan  # m, 1σ of the last shape fix
-    shape_last_cost_per_dof: float = math.nan  # of the last shape fix: ≈ 1 if the noise fits
-    wheel_ratio: float = 0.0  # estimated right/left wheel scale ratio − 1
-    gyro_bias: float = 0.0  # rad/s, estimated z gyro bias (Earth rate included)
-    imu_messages: int = 0  # gyro readings taken by on_imu
-    events: list[str] = field(default_factory=list)  # notable events not yet logged
-
-    def reject_message(self, reason: str) -> None:
-        """Count a rejected input message (``reason``: a `Reason` slug)."""
-        key = str(reason)
-        self.rejected_messages[key] = self.rejected_messages.get(key, 0) + 1
 
 
 class Pipeline:
@@ -271,42 +93,17 @@ class Pipeline:
             base_link_offset=config.base_link_offset,
         )
         self.poses = PoseBuilder(self.solver, self._cov)  # the pose stage, per sample
-        rl = config.wheel_radius
-        rr = config.right_wheel_radius if config.right_wheel_radius is not None else rl
-        tpr = config.ticks_per_revolution
-        margin = config.glitch_margin
-
-        def dec(r: float, ticks: int | None) -> WheelDecoder:
-            return WheelDecoder(
-                radius=r, max_speed=config.max_speed, margin=margin, ticks_per_revolution=ticks
-            )
-
-        self._angle = (dec(rl, None), dec(rr, None))
-        self._ticks = (dec(rl, tpr), dec(rr, tpr))
-        quant = 2.0 * math.pi * (rl + rr) / tpr  # one count on each wheel
-        self.combiner = TwoWheelCombiner(
-            slip_threshold=config.slip_threshold, quantisation=quant, history=config.slip_history
-        )
         self.diagnostics = PipelineDiagnostics()
         self.recording: Recording | None = None
         self._gate_landmarks = np.array([lm.position for lm in track.landmarks], dtype=float)
         self._landmark_s = np.asarray(track.landmark_s, dtype=float).ravel()
         self._landmark_ids = [lm.id for lm in track.landmarks]
-        self.wheels = WheelPairing(right_timeout_ns=_RIGHT_TIMEOUT_NS, history=_LEFT_HISTORY)
-        self._last_stamp = 0  # ns
         self._speed = 0.0
         self._odo = 0.0  # cumulative integrated distance (m), unaffected by fixes
         self._hist_t: deque[int] = deque(maxlen=_HISTORY)  # ns
         self._hist_odo: deque[float] = deque(maxlen=_HISTORY)
         self._hist_meas: deque[float] = deque(maxlen=_HISTORY)  # measured odometer, m
         self._was_at_end = False
-        self._was_slip = False
-        jump = round(config.stamp_jump * NS_PER_S)
-        self._gates = {
-            k: StampGate(max_jump_ns=jump, rebase_after=config.rebaseline_after)
-            for k in ("joint_states", "left", "right")
-        }
-        self._rejection: tuple[str, str] | None = None
         self._meas = 0.0  # m, cumulative measured increments (before the scale)
         self.reacquirer = Reacquirer(config, after=config.reacquire_after)
         # ---- shape matching (issue 17); None when off: the encoder path is unchanged
@@ -323,14 +120,22 @@ class Pipeline:
                 ),
                 wheelbase=config.wheelbase,
             )
-        self._right_raw = 0.0  # m, cumulative right distance on its own rail (shape only)
-        self._right_raw_used = 0.0  # its value at the last left output
-        self._shape_in: tuple[float, float, bool] = (0.0, 0.0, True)  # raw d_l, d_r, unusable
         # gyro z integration between encoder updates (on_imu; use_imu)
         self._imu_last: int | None = None  # ns of the latest reading
         self._imu_cut: int | None = None  # ns up to which the yaw was handed on
         self._imu_buf: deque[tuple[int, int, float]] = deque()  # (t0, t1] ns, rate rad/s
         self._imu_hole = -1  # ns: yaw unknown up to this stamp (a gap in the readings)
+        # ---- the odometry stage: encoder messages -> one along-track increment
+        solver, filt = self.solver, self.filter
+        imu = self.shape is not None and config.use_imu
+        self.odometry = OdometryStage(
+            config,
+            right_rate=lambda: solver.right_rate(filt.s),
+            running=lambda: filt.initialised,
+            diagnostics=self.diagnostics,
+            on_idle=self._take_imu if imu else None,  # the yaw before initialisation is unused
+            on_rebase=self._rebased,
+        )
 
     # ------------------------------------------------------------------ state
     @property
@@ -353,38 +158,19 @@ class Pipeline:
         self, stamp_ns: int, left_angle: float, right_angle: float
     ) -> TrackSample | None:
         """Both front wheel angles (rad, cumulative, + forward) at one stamp (int ns)."""
-        stamp = operator.index(stamp_ns)
-        self.diagnostics.messages += 1
-        left, right = self._angle
-        if not (math.isfinite(left_angle) and math.isfinite(right_angle)):
-            self.diagnostics.reject_message(Reason.NON_FINITE)
-            return None
-        if not self._stamp_ok("joint_states", stamp, self._angle):
-            return None
-        self._right_sample(stamp, *right.update(stamp, right_angle))
-        return self._left_sample(stamp, *left.update(stamp, left_angle))
+        inc = self.odometry.on_joint_state(stamp_ns, left_angle, right_angle)
+        return None if inc is None else self._advance(inc)
 
     def on_ticks(self, stamp_ns: int, wheel: str, ticks: int) -> TrackSample | None:
         """A cumulative 32-bit counter of ``wheel`` ("left" | "right") at ``stamp_ns`` (int
-        ns); a pose on each left."""
-        stamp = operator.index(stamp_ns)
-        self.diagnostics.messages += 1
-        if wheel == "right":
-            if self._stamp_ok("right", stamp, self._ticks[1:]):
-                self._right_sample(stamp, *self._ticks[1].update(stamp, int(ticks)))
-            return None
-        if wheel != "left":
-            self.diagnostics.reject_message(Reason.UNKNOWN_WHEEL)
-            return None
-        if not self._stamp_ok("left", stamp, self._ticks[:1]):
-            return None
-        return self._left_sample(stamp, *self._ticks[0].update(stamp, int(ticks)))
+        ns); a sample on each left."""
+        inc = self.odometry.on_ticks(stamp_ns, wheel, ticks)
+        return None if inc is None else self._advance(inc)
 
     def take_rejection(self) -> tuple[str, str] | None:
-        """(reason code, detail) of the last encoder message this pipeline dropped, once (for
-        the caller's log); None when none since the last call."""
-        r, self._rejection = self._rejection, None
-        return r
+        """(reason code, detail) of the last encoder or gyro message this pipeline dropped,
+        once (for the caller's log); None when none since the last call."""
+        return self.odometry.take_rejection()
 
     def take_events(self) -> list[str]:
         """Notable events since the last call (one log line each), e.g. a re-baselined stamp
@@ -396,102 +182,22 @@ class Pipeline:
         ev.clear()
         return out
 
-    def _stamp_ok(self, stream: str, stamp: int, decoders: Sequence[WheelDecoder]) -> bool:
-        """The stream's `StampGate`: False drops the message (counted, kept for
-        `take_rejection`); on a re-baseline the stream's decoders and the wheel pairing move
-        onto the new time base."""
-        gate = self._gates[stream]
-        verdict, why = gate.check(stamp)
-        if verdict is StampVerdict.ACCEPT:
-            return True
-        if verdict is StampVerdict.REJECT:
-            self.diagnostics.reject_message(why)
-            self._rejection = (why, f"{stream} stamp {stamp} ns, last {gate.last} ns")
-            return False
-        for dec in decoders:  # the motion across the held messages is kept when plausible
-            dec.rebase(stamp, gate.rebase_after)
-        self.wheels.reset()  # the old stamps mean nothing on the new base
-        self._hist_t.clear()  # fixes are placed on the new base from here on
+    @property
+    def _last_stamp(self) -> int:
+        """ns of the latest left encoder sample (or re-baseline)."""
+        return self.odometry.last_stamp
+
+    def _rebased(self, stamp: int) -> None:
+        """An encoder stream moved onto a new time base at ``stamp``: fixes are placed on the
+        new base from here on; the gyro integration restarts."""
+        self._hist_t.clear()
         self._hist_odo.clear()
         self._hist_meas.clear()
-        self._last_stamp = stamp
         if self.shape is not None:
             self._imu_reset()
-        d = self.diagnostics
-        d.stamp_rebaselines += 1
-        d.events.append(
-            f"{stream}: encoder stamps stepped {gate.last_offset_ns / NS_PER_S:+.3f} s onto a "
-            f"new time base; re-baselined after {gate.rebase_after} consistent messages"
-        )
-        return True
 
-    def _count_status(self, status: StepStatus) -> None:
-        if status is StepStatus.GLITCH:
-            self.diagnostics.glitches += 1
-        elif status is StepStatus.RESET:
-            self.diagnostics.resets += 1
-        elif status is StepStatus.STALE:
-            self.diagnostics.reject_message(Reason.STAMP_BACKWARDS)
-        elif status is StepStatus.INVALID:
-            self.diagnostics.reject_message(Reason.NON_FINITE)
-
-    def _right_sample(self, stamp: int, d: float, dt: float, status: StepStatus) -> None:
-        if status is StepStatus.STALE or status is StepStatus.INVALID:
-            self._count_status(status)
-            return
-        if status is StepStatus.OK:
-            if self.shape is not None:
-                self._right_raw += d  # on its own rail, for the shape matcher
-            d = d / self.solver.right_rate(self.filter.s)  # onto the left rail
-        elif status is not StepStatus.FIRST:
-            self._count_status(status)
-        self.wheels.right(stamp, d, status)
-
-    def _left_sample(
-        self, stamp: int, d_left: float, dt: float, status: StepStatus
-    ) -> TrackSample | None:
-        diag = self.diagnostics
-        if status is StepStatus.STALE or status is StepStatus.INVALID:
-            self._count_status(status)
-            return None
-        left_ok = status is StepStatus.OK or status is StepStatus.FIRST
-        if not left_ok:
-            self._count_status(status)
-        d_right, check, fill, gap = self.wheels.left(
-            stamp, d_left, status, fill_gaps=self.filter.initialised
-        )
-        if self.shape is not None:  # the raw right increment over the same output interval
-            raw_right = self._right_raw - self._right_raw_used
-            self._right_raw_used = self._right_raw
-        if not self.filter.initialised:
-            self._last_stamp = stamp
-            if self.shape is not None and self.config.use_imu:
-                self._take_imu(stamp)  # the yaw before initialisation is not used
-            return None
-        if status is StepStatus.FIRST:
-            d_left, dt = 0.0, 0.0
-            d_right = None
-        elif dt <= 0.0:
-            dt = (stamp - self._last_stamp) / NS_PER_S if stamp > self._last_stamp else 0.0
-        if gap and d_right is not None:  # the lost left motion is filled from the right
-            d_l: float | None = fill  # 0 until a right sample covers the gap
-        elif not left_ok:
-            d_l = None
-        else:
-            d_l = d_left + fill
-        d, slip = self.combiner.combine(d_l, d_right, dt, check=check)
-        if self.shape is not None:  # raw per-wheel increments; a wheel unusable: excluded
-            unusable = d_right is None or not left_ok or gap or fill != 0.0
-            self._shape_in = (d_left if left_ok else 0.0, raw_right, unusable)
-        if slip:
-            diag.slip_updates += 1
-            if not self._was_slip:
-                diag.slip_events += 1
-        self._was_slip = slip
-        self._last_stamp = stamp
-        return self._advance(stamp, d, dt, slip)
-
-    def _advance(self, stamp: int, d: float, dt: float, slip: bool) -> TrackSample:
+    def _advance(self, inc: Increment) -> TrackSample:
+        stamp, d, dt, slip = inc.stamp_ns, inc.d, inc.dt, inc.slip
         f = self.filter
         c = f.c
         s = f.predict(d)
@@ -511,22 +217,24 @@ class Pipeline:
             rec.stamps_ns.append(stamp)  # type: ignore[union-attr]
             rec.increments.append(d)  # type: ignore[union-attr]
         if self.shape is not None:  # after the prediction (and the recorded increment)
-            self._shape_step(stamp, d, slip)
+            self._shape_step(inc)
             s, at_end = f.s, f.at_end
         self.diagnostics.distance_since_fix = f.distance_since_fix
         return TrackSample(stamp, s, f.s_variance, self._speed, at_end, slip)
 
     # ------------------------------------------------------- shape matching
-    def _shape_step(self, stamp: int, d: float, slip: bool) -> None:
+    def _shape_step(self, inc: Increment) -> None:
         """One encoder update through the shape matcher; a :class:`ShapeFix` is fused and
         recorded like a landmark fix (source ``"shape"``, at this update's stamp)."""
         m = self.shape
         assert m is not None
         f = self.filter
-        d_left, d_right, unusable = self._shape_in
-        self._shape_in = (0.0, 0.0, True)
-        if unusable:  # no right − left difference over this update: excluded like a slip
+        stamp, d, slip = inc.stamp_ns, inc.d, inc.slip
+        unusable = not inc.usable
+        if unusable or inc.d_right is None:  # no right − left difference: excluded like a slip
             d_left = d_right = d
+        else:
+            d_left, d_right = inc.d_left, inc.d_right
         imu = self._take_imu(stamp) if self.config.use_imu else None
         fix = m.update(
             f.s,
@@ -585,8 +293,7 @@ class Pipeline:
                 self._imu_buf.append((last, stamp, float(yaw_rate)))
             self._imu_last = stamp
             return True
-        diag.reject_message(why)
-        self._rejection = (why, detail)
+        self.odometry.reject(why, detail)
         return None
 
     def _take_imu(self, stamp: int) -> ImuIncrement | None:
