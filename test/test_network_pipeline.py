@@ -1,0 +1,136 @@
+"""NetworkPipeline: wheel angles → OdometryStage → NetworkTracker → best (track, s) and pose,
+on the analytic Y network of test_network_tracker (straight trunk, two ±300 m arcs)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_network_tracker import y_network
+
+from rail_localization.geodesy import ecef_to_lla
+from rail_localization.network.model import TrackNetwork
+from rail_localization.network.pipeline import NetworkPipeline, NetworkSample
+from rail_localization.pipeline import PipelineConfig
+
+R_WHEEL = 0.1
+CFG = PipelineConfig(wheel_radius=R_WHEEL, wheelbase=1.0, random_walk=1e-3, gnss_sigma=0.5)
+
+
+def drive(
+    pipe: NetworkPipeline,
+    net: TrackNetwork,
+    branch: str,
+    *,
+    start: float,
+    distance: float,
+    step: float = 0.05,
+    fix_every: int = 0,
+    t0: int = 0,
+) -> tuple[list[NetworkSample], list[tuple[str, float]]]:
+    """Drive forward from trunk s = ``start`` onto ``branch`` by ``distance`` m; wheel
+    angles from the true rail distances (left rail, right rail); a GNSS fix of the true
+    base_link every ``fix_every`` updates. Returns the samples and the truth (track, s)."""
+    trunk = net.track("trunk").model
+    br = net.track(branch).model
+    assert trunk is not None and br is not None
+    L = trunk.length
+    out, truth = [], []
+    left_ang = right_ang = 0.0
+    s_prev = start
+    n = round(distance / step)
+    first = pipe.on_joint_state(t0, 0.0, 0.0)  # the first sample: no motion yet
+    if first is not None:
+        out.append(first)
+        truth.append(("trunk", start))
+    for i in range(1, n + 1):
+        s = start + i * step  # true distance of the left wheel along trunk + branch
+        on, sl = ("trunk", s) if s <= L else (branch, s - L)
+        m = trunk if on == "trunk" else br
+        rate = float(m.right_rate(min(sl, m.length)))
+        left_ang += (s - s_prev) / R_WHEEL
+        right_ang += rate * (s - s_prev) / R_WHEEL
+        s_prev = s
+        t = t0 + i * 20_000_000  # 50 Hz
+        sample = pipe.on_joint_state(t, left_ang, right_ang)
+        if sample is not None:
+            out.append(sample)
+            truth.append((on, sl))
+        if fix_every and i % fix_every == 0 and on != "trunk":
+            view = pipe.tracker.view(on, 1)
+            p = view.solver.pose(view.solver.clamp(sl))[0]
+            lat, lon, h = ecef_to_lla(p)
+            pipe.on_navsat(t, float(lat), float(lon), float(h), np.eye(3) * 0.25)
+    return out, truth
+
+
+def test_fixes_after_the_switch_choose_the_branch_and_the_pose_follows() -> None:
+    net = y_network()
+    pipe = NetworkPipeline(net, CFG, record=True)
+    pipe.initialise(track="trunk", s=80.0, sigma=0.05, facing=1)
+    samples, truth = drive(pipe, net, "right", start=80.0, distance=100.0, fix_every=50)
+    last = samples[-1]
+    assert last.track == "right" and last.probability > 0.99
+    assert last.track_s == pytest.approx(truth[-1][1], abs=0.05)
+    pose = pipe.pose()
+    assert pose is not None
+    view = pipe.tracker.view("right", 1)
+    true_pos = view.solver.pose(truth[-1][1])[0]
+    assert np.linalg.norm(pose.position - true_pos) < 0.05
+    # the samples before the switch were on the trunk, with one track id each
+    assert {s.track for s, (on, _) in zip(samples, truth, strict=True) if on == "trunk"} == {
+        "trunk"
+    }
+    rec = pipe.recording
+    assert rec is not None and len(rec.increments) == len(samples)
+    assert [e.track for e in rec.final_lineage] == ["trunk", "right"]
+
+
+@pytest.mark.parametrize("branch", ["left", "right"])
+def test_encoder_difference_alone_chooses_the_branch(branch: str) -> None:
+    net = y_network()
+    pipe = NetworkPipeline(net, CFG)
+    pipe.initialise(track="trunk", s=95.0, sigma=0.05, facing=1)
+    samples, truth = drive(pipe, net, branch, start=95.0, distance=40.0)
+    assert samples[-1].track == branch
+    assert samples[-1].probability > 0.99
+    assert samples[-1].track_s == pytest.approx(truth[-1][1], abs=0.02)
+
+
+def test_navsat_before_initialisation_starts_every_near_track_both_facings() -> None:
+    net = y_network()
+    pipe = NetworkPipeline(net, CFG)
+    view = pipe.tracker.view("trunk", 1)
+    p = view.solver.pose(50.0)[0]
+    lat, lon, h = ecef_to_lla(p)
+    out = pipe.on_navsat(0, float(lat), float(lon), float(h), np.eye(3) * 0.25)
+    assert out.accepted and pipe.initialised
+    hs = pipe.tracker.hypotheses
+    assert {(h.track, h.facing) for h in hs} == {("trunk", 1), ("trunk", -1)}
+    assert pipe.s == pytest.approx(50.0, abs=0.05)
+    # a fix nowhere near the network starts nothing
+    far = NetworkPipeline(net, CFG)
+    refused = far.on_navsat(0, float(lat) + 0.01, float(lon), float(h))
+    assert not refused.accepted and not far.initialised
+
+
+def test_facing_resolves_from_motion_and_fixes() -> None:
+    net = y_network()
+    pipe = NetworkPipeline(net, CFG)
+    view = pipe.tracker.view("trunk", 1)
+    lat, lon, h = ecef_to_lla(view.solver.pose(40.0)[0])
+    pipe.on_navsat(0, float(lat), float(lon), float(h), np.eye(3) * 0.25)
+    left = 0.0
+    pipe.on_joint_state(0, 0.0, 0.0)
+    for i in range(1, 401):  # 20 m towards increasing trunk s
+        left += 0.05 / R_WHEEL
+        t = i * 20_000_000
+        pipe.on_joint_state(t, left, left)
+        if i % 100 == 0:
+            lat, lon, h = ecef_to_lla(view.solver.pose(40.0 + i * 0.05)[0])
+            pipe.on_navsat(t, float(lat), float(lon), float(h), np.eye(3) * 0.25)
+    best = pipe.tracker.best
+    assert best.facing == 1 and best.probability > 0.99
+    assert pipe.s == pytest.approx(60.0, abs=0.1)
+    assert math.isfinite(pipe.tracker.best.variance)
