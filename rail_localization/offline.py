@@ -188,8 +188,8 @@ def process_bag(
 # ---------------------------------------------------------------- networks, GNSS only
 
 NETWORK_ENCODER_ERROR = (
-    "encoder localisation on a network is not supported yet; use a GNSS-only bag (/fix) "
-    "with the network, or a single-track track_file with this bag"
+    "encoder localisation on a 2-D (GeoJSON) network is not supported: it needs a YAML "
+    "network with rails or centrelines; use a GNSS-only bag (/fix) with this network"
 )
 
 
@@ -321,6 +321,18 @@ def process_network_bag(
     try:
         topics = bag_io.bag_topics(bag)
         encoders = sorted(t for ts in ENCODER_TOPICS.values() for t in ts if t in topics)
+        if encoders and network.is_3d:  # encoders on a 3-D network: network.offline
+            from rail_localization.network.offline import process_network_encoder_bag
+
+            return process_network_encoder_bag(
+                bag,
+                output,
+                settings,
+                network,
+                overwrite=overwrite,
+                map_datum=map_datum,
+                map_frame_id=map_frame_id,
+            )
         if encoders:
             raise ReplayError(f"{bag}: {', '.join(encoders)}: {NETWORK_ENCODER_ERROR}")
         remove_stale_temporaries(out)

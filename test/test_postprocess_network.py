@@ -134,7 +134,9 @@ def test_shared_log_end_to_end(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_encoder_bag_on_a_network_is_refused(tmp_path: Path) -> None:
+def test_encoder_bag_off_the_network_is_refused(tmp_path: Path) -> None:
+    # encoders on a 3-D network run (test_postprocess_network_encoders); this trolley is
+    # nowhere near the network, so the network pipeline is never initialised
     from rail_localization.geodesy import lla_to_ecef
     from rail_localization.nodes import simulate as sim_cli
     from rail_localization.simulation import SimulationConfig, simulate
@@ -157,5 +159,5 @@ def test_encoder_bag_on_a_network_is_refused(tmp_path: Path) -> None:
     )
     assert r.returncode == 1, r.stdout + r.stderr
     lines = [x for x in r.stderr.splitlines() if x.strip()]
-    assert len(lines) == 1 and "encoder localisation on a network is not supported yet" in lines[0]
+    assert len(lines) == 1 and "network pipeline was never initialised" in lines[0]
     assert "Traceback" not in r.stderr and not (tmp_path / "out" / "enc").exists()
