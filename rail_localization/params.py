@@ -359,6 +359,15 @@ PARAMETERS: tuple[ParamSpec, ...] = (
             "track id to start on in a track network (with initial_track_distance); '' = unset",
             allow_empty=True,
         ),
+        ParamSpec(
+            "network_max_hypotheses",
+            int,
+            16,
+            "",
+            "most (track, s, facing) hypotheses kept on a 3-D track network with encoders",
+            1,
+            1000,
+        ),
     ),
     # ---- shape matching and the optional gyro (issue 17; helper shape2)
     ParamSpec(
@@ -486,6 +495,7 @@ class NodeSettings:
     map_datum: tuple[float, float, float] | None = None
     map_frame_id: str = "map"
     initial_track: str | None = None
+    network_max_hypotheses: int = 16
 
 
 def _fail(spec: ParamSpec, value: Any, why: str | None = None) -> ParameterError:
@@ -663,6 +673,7 @@ def settings_from_values(
         map_datum=datum,
         map_frame_id=v["map_frame_id"],
         initial_track=v["initial_track"] or None,
+        network_max_hypotheses=v["network_max_hypotheses"],
     )
 
 

@@ -173,3 +173,27 @@ def test_postprocess_encoder_bag_on_a_y_network(tmp_path: Path) -> None:
     assert float(sm[-1]["s"]) == pytest.approx(s_true, abs=0.05)
     types = bag_io.bag_topics(d)
     assert {"/smoothed/odom", "/filtered/odom", "/dead_reckoning/odom"} <= set(types)
+
+
+def test_encoder_bag_on_a_2d_network_is_refused(tmp_path: Path) -> None:
+    from rail_localization.bag_reader import ReplayError
+    from rail_localization.network.model import NetworkTrack, PlaneFrame, TrackNetwork
+    from rail_localization.offline import NETWORK_ENCODER_ERROR, process_network_bag
+
+    bag = tmp_path / "enc"
+    with bag_io.BagWriter(bag) as w:
+        w.add_topic("/joint_states", bag_io.JOINT_STATE)
+        for i in range(3):
+            t = 1_000_000_000 + i * 20_000_000
+            msg = bag_io.joint_state_msg(
+                stamp=bag_io.time_from_ns(t),
+                names=["front_left_wheel_joint", "front_right_wheel_joint"],
+                positions=[0.1 * i, 0.1 * i],
+            )
+            w.write("/joint_states", t, msg)
+    t2d = NetworkTrack("g", np.array([[0.0, 0.0], [10.0, 0.0]]), np.array([0.0, 10.0]))
+    net = TrackNetwork([t2d], [], PlaneFrame(50.0, 4.0), source="x.geojson")
+    with pytest.raises(ReplayError, match="2-D") as err:
+        process_network_bag(bag, tmp_path / "out", object(), net)
+    assert NETWORK_ENCODER_ERROR in str(err.value) and "\n" not in str(err.value)
+    assert not (tmp_path / "out" / "enc").exists()

@@ -367,7 +367,9 @@ def process_network_encoder_bag(
     jobs: list[Any] = []
     try:
         remove_stale_temporaries(out)
-        replay = replay_network_bag(bag, network, settings)
+        replay = replay_network_bag(
+            bag, network, settings, max_hypotheses=getattr(settings, "network_max_hypotheses", None)
+        )
         methods, paths = network_encoder_methods(replay, settings.pipeline)
         doc = track_path_document(paths)
         pipe = replay.pipeline
