@@ -134,3 +134,45 @@ def test_facing_resolves_from_motion_and_fixes() -> None:
     assert best.facing == 1 and best.probability > 0.99
     assert pipe.s == pytest.approx(60.0, abs=0.1)
     assert math.isfinite(pipe.tracker.best.variance)
+
+
+def test_offline_path_uses_the_fixes_after_the_switch() -> None:
+    """Left-wheel ticks only (no encoder evidence of the branch): the causal best takes the
+    first branch at the toe and is wrong until a fix on the right branch; the smoothed
+    method (the final best hypothesis' lineage) is right from the switch on."""
+    from rail_localization.network.offline import along_path, filtered, path_bases
+
+    net = y_network()
+    cfg = PipelineConfig(
+        wheel_radius=R_WHEEL, ticks_per_revolution=16000, wheelbase=1.0, gnss_sigma=0.5
+    )
+    pipe = NetworkPipeline(net, cfg, record=True)
+    pipe.initialise(track="trunk", s=90.0, sigma=0.05, facing=1)
+    trunk = net.track("trunk").model
+    assert trunk is not None
+    per_tick = 2.0 * math.pi * R_WHEEL / 16000
+    truth = []
+    view = pipe.tracker.view("right", 1)
+    for i in range(0, 2001):  # 40 m at 2 cm per update
+        s = 90.0 + 0.02 * i
+        t = i * 10_000_000
+        pipe.on_ticks(t, "left", round(0.02 * i / per_tick))
+        truth.append("trunk" if s <= trunk.length else "right")
+        if i in (1500, 1900):  # two fixes on the right branch, well after the toe
+            lat, lon, h = ecef_to_lla(view.solver.pose(s - trunk.length)[0])
+            pipe.on_navsat(t, float(lat), float(lon), float(h), np.eye(3) * 0.25)
+    rec = pipe.recording
+    assert rec is not None
+    f = filtered(rec, pipe.tracker)
+    sm = along_path(pipe.tracker, rec, cfg, fixes=True, method="smoothed")
+    n = len(f.track)
+    assert n == len(truth)
+    wrong_f = sum(a != b for a, b in zip(f.track, truth, strict=True))
+    wrong_s = sum(a != b for a, b in zip(sm.track, truth, strict=True))
+    assert wrong_f > 100  # the causal choice at the toe was the other branch
+    assert wrong_s <= 1  # at most the update on the toe itself
+    assert [e.track for e in rec.final_lineage] == ["trunk", "right"]
+    bases = path_bases(pipe.tracker, rec.final_lineage)
+    assert bases[1] == pytest.approx(trunk.length)  # u continues through the joint
+    assert sm.track_s[-1] == pytest.approx(0.02 * 2000 + 90.0 - trunk.length, abs=0.05)
+    assert sm.sigma is not None and np.all(np.isfinite(sm.sigma))
