@@ -59,7 +59,7 @@ def drive(
             truth.append((on, sl))
         if fix_every and i % fix_every == 0 and on != "trunk":
             view = pipe.tracker.view(on, 1)
-            p = view.solver.pose(view.solver.clamp(sl))[0]
+            p = np.array(pipe.tracker.pose_on(view, sl, "trunk")[:3])  # rear wheel on the trunk
             lat, lon, h = ecef_to_lla(p)
             pipe.on_navsat(t, float(lat), float(lon), float(h), np.eye(3) * 0.25)
     return out, truth
@@ -176,3 +176,24 @@ def test_offline_path_uses_the_fixes_after_the_switch() -> None:
     assert bases[1] == pytest.approx(trunk.length)  # u continues through the joint
     assert sm.track_s[-1] == pytest.approx(0.02 * 2000 + 90.0 - trunk.length, abs=0.05)
     assert sm.sigma is not None and np.all(np.isfinite(sm.sigma))
+
+
+def test_scale_estimated_from_fixes_and_warned() -> None:
+    net = y_network()
+    pipe = NetworkPipeline(net, CFG)
+    pipe.initialise(track="trunk", s=5.0, sigma=0.05, facing=1)
+    view = pipe.tracker.view("trunk", 1)
+    ang = 0.0
+    pipe.on_joint_state(0, 0.0, 0.0)
+    assert pipe.scale_warning() is None
+    for i in range(1, 1801):  # 90 m true; the wheels read 3 % more
+        ang += 1.03 * 0.05 / R_WHEEL
+        t = i * 20_000_000
+        pipe.on_joint_state(t, ang, ang)
+        if i % 100 == 0:
+            lat, lon, h = ecef_to_lla(view.solver.pose(5.0 + 0.05 * i)[0])
+            pipe.on_navsat(t, float(lat), float(lon), float(h), np.eye(3) * 0.01)
+    assert pipe.filter.c == pytest.approx(1.0 / 1.03, abs=0.003)
+    warning = pipe.scale_warning()
+    assert warning is not None and "wheel radius looks 3 % off" in warning
+    assert pipe.s == pytest.approx(95.0, abs=0.05)

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rail_localization.errors import RailLocalizationError
-from rail_localization.fusion import FixOutcome
+from rail_localization.fusion import AlongTrackFilter, FixOutcome
 from rail_localization.geodesy import lla_to_ecef
 from rail_localization.network.model import TrackNetwork
 from rail_localization.network.tracker import (
@@ -34,7 +34,12 @@ from rail_localization.network.tracker import (
 from rail_localization.odometry_stage import Increment, OdometryStage
 from rail_localization.pipeline import InitialPoseError
 from rail_localization.pipeline_config import PipelineConfig, PipelineDiagnostics
-from rail_localization.pose import CovarianceBuilder, PoseEstimate, quaternion_from_rows
+from rail_localization.pose import (
+    CovarianceBuilder,
+    ModelSigmas,
+    PoseEstimate,
+    quaternion_from_rows,
+)
 from rail_localization.reasons import Reason, text
 
 Vec = NDArray[np.float64]
@@ -141,6 +146,8 @@ class NetworkPipeline:
             running=lambda: self.tracker.initialised,
             diagnostics=self.diagnostics,
         )
+        o = float(config.orientation_sigma)
+        self.model_sigmas = ModelSigmas(float(config.cross_track_sigma), (o, o, o))
         self._cov = CovarianceBuilder(
             cross_track_sigma=config.cross_track_sigma,
             orientation_sigma=config.orientation_sigma,
@@ -168,6 +175,25 @@ class NetworkPipeline:
     def s(self) -> float:
         """The best hypothesis' track distance (m, the track's own left rail)."""
         return self.tracker.best.track_s
+
+    @property
+    def filter(self) -> AlongTrackFilter:
+        """The best hypothesis' along-track filter (NetworkError before initialisation)."""
+        return self.tracker.best.filter
+
+    def scale_warning(self) -> str | None:
+        """As `Pipeline.scale_warning`, for the best hypothesis' encoder scale."""
+        if not self.tracker.initialised:
+            return None
+        f = self.filter
+        err = f.c - 1.0
+        if abs(err) <= 0.01 or abs(err) <= 2.0 * math.sqrt(max(f.scale_variance, 0.0)):
+            return None
+        r = self.config.wheel_radius
+        return (
+            f"wheel radius looks {abs(err) * 100:.0f} % off: {r * f.c:.3f} m measured vs "
+            f"{r:.3f} m configured"
+        )
 
     def _right_rate(self) -> float:
         if not self.tracker.initialised:

@@ -47,7 +47,7 @@ class TrackerConfig:
     merge_tolerance_m: float = 0.5  # same track and facing, s this close: one hypothesis
     gnss_outlier_probability: float = 0.05  # share of fixes that are outliers (uniform)
     gnss_outlier_range_m: float = 500.0  # outliers uniform in a cube of this half-size
-    gnss_map_sigma_m: float = 0.5  # model accuracy added in quadrature to each fix's σ
+    gnss_map_sigma_m: float = 0.05  # model accuracy added in quadrature to each fix's σ
     gnss_update_radius_m: float = 10.0  # fixes further from a hypothesis only re-weight it
     landmark_miss_log_likelihood: float = -8.0  # a detection with no target near the track
     encoder_sigma_m: float = 0.002  # 1σ of right − rate·left per encoder interval (m)
