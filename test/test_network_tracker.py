@@ -319,3 +319,26 @@ def test_geojson_network_refused() -> None:
     net = TrackNetwork([t], [], PlaneFrame(50.0, 4.0), source="x.geojson")
     with pytest.raises(NetworkError, match="3-D tracks"):
         NetworkTracker(net, CFG)
+
+
+def test_dead_end_overrun_kills_the_shorter_leg() -> None:
+    # left-wheel distance only (no encoder difference, no fixes): the legs differ in length
+    net = network(
+        {
+            "trunk": straight(0, 0, 100, 0),
+            "short": arc(100, 0, 0.0, 300.0, 50.0),
+            "long": arc(100, 0, 0.0, -300.0, 200.0),
+        },
+        [conn("trunk", "last", "short", "first"), conn("trunk", "last", "long", "first")],
+    )
+    tr = tracker(net)
+    tr.initialise("trunk", 90.0, 0.05, facing=1)
+    for i in range(50):
+        tr.predict(i, 1.0)  # 40 m into both legs: no evidence yet
+    assert sorted(h.track for h in tr.hypotheses) == ["long", "short"]
+    assert all(h.probability == pytest.approx(0.5) for h in tr.hypotheses)
+    for i in range(50, 70):
+        tr.predict(i, 1.0)  # 60 m: 10 m past the short leg's buffer stop
+    best = tr.best
+    assert best.track == "long" and best.probability > 0.999
+    assert best.s == pytest.approx(60.0 + 90.0 - net.track("trunk").length + 10.0, abs=1e-6)

@@ -330,6 +330,37 @@ def network_encoder_methods(
     return {k: method_trajectory(tr, p, cov) for k, p in paths.items()}, paths
 
 
+def position_errors(
+    methods: Mapping[str, MethodTrajectory], truth: Any
+) -> dict[str, dict[str, float | int]]:
+    """Per method, against ``/ground_truth/odom`` (a `bag_reader.GroundTruth`) linearly
+    interpolated at the method's stamps inside the truth's span: 3-D position error RMS,
+    95th percentile and max (m), orientation error RMS (deg), and the sample count."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    t_ns = np.asarray(truth.stamps_ns, dtype=np.int64)
+    tt = (t_ns - t_ns[0]).astype(np.float64) * 1e-9
+    slerp = Slerp(tt, Rotation.from_quat(truth.quaternions))
+    out: dict[str, dict[str, float | int]] = {}
+    for name, m in methods.items():
+        t = (np.asarray(m.stamps_ns, dtype=np.int64) - t_ns[0]).astype(np.float64) * 1e-9
+        ok = (t >= tt[0]) & (t <= tt[-1])
+        if not np.any(ok):
+            continue
+        p_true = np.column_stack([np.interp(t[ok], tt, truth.positions[:, k]) for k in range(3)])
+        err = np.linalg.norm(m.positions[ok] - p_true, axis=1)
+        rot = Rotation.from_quat(m.quaternions[ok]) * slerp(t[ok]).inv()
+        ang = np.degrees(rot.magnitude())
+        out[name] = {
+            "position_rms_m": float(np.sqrt(np.mean(err**2))),
+            "position_p95_m": float(np.percentile(err, 95)),
+            "position_max_m": float(np.max(err)),
+            "orientation_rms_deg": float(np.sqrt(np.mean(ang**2))),
+            "samples": int(np.count_nonzero(ok)),
+        }
+    return out
+
+
 def track_path_document(paths: Mapping[str, PathTrajectory]) -> dict[str, Any]:
     """``{"methods": {method: [{"track", "first_stamp", "last_stamp"}, ...]}}`` (contract)."""
     return {"methods": {k: p.track_path() for k, p in paths.items()}}
@@ -399,6 +430,11 @@ def process_network_encoder_bag(
                     "wrong_track_fraction": None if math.isnan(wrong) else wrong,
                 }
             report["track_evaluation"] = ev
+        from rail_localization.bag_reader import read_ground_truth
+
+        gt = read_ground_truth(bag)
+        if gt is not None and len(gt.stamps_ns) >= 2:
+            report["position_errors"] = position_errors(methods, gt)
         tmp = temporary_output(out)
         work.append(tmp.parent)
         sm = methods["smoothed"]

@@ -51,6 +51,7 @@ class TrackerConfig:
     gnss_update_radius_m: float = 10.0  # fixes further from a hypothesis only re-weight it
     landmark_miss_log_likelihood: float = -8.0  # a detection with no target near the track
     encoder_sigma_m: float = 0.002  # 1σ of right − rate·left per encoder interval (m)
+    dead_end_sigma_m: float = 1.0  # motion past a dead end: Gaussian in the overrun (m)
     initial_facing_both: bool = True  # initialise both facings when the facing is unknown
 
     def __post_init__(self) -> None:
@@ -62,7 +63,12 @@ class TrackerConfig:
             )
         if not 0.0 < self.gnss_outlier_probability < 1.0:
             raise NetworkError("TrackerConfig.gnss_outlier_probability must be in (0, 1)")
-        for name in ("gnss_outlier_range_m", "encoder_sigma_m", "merge_tolerance_m"):
+        for name in (
+            "gnss_outlier_range_m",
+            "encoder_sigma_m",
+            "merge_tolerance_m",
+            "dead_end_sigma_m",
+        ):
             if not getattr(self, name) > 0.0:
                 raise NetworkError(f"TrackerConfig.{name} must be > 0")
 
@@ -175,6 +181,7 @@ class Hypothesis:
     probability: float = 0.0
     distance_since_branch: float = 0.0
     at_end: bool = False
+    overrun: float = 0.0  # m driven into a dead end (clamped there)
 
     @property
     def track(self) -> str:
@@ -356,6 +363,7 @@ class NetworkTracker:
         if 0.0 <= target <= h.view.length or c == 0.0 or d == 0.0:
             f.predict(d)
             h.at_end = f.at_end
+            h.overrun = 0.0
             h.distance_since_branch += abs(c * d)
             return [h]
         forward = target > h.view.length
@@ -363,9 +371,12 @@ class NetworkTracker:
         f.predict(d1)
         rest = d - d1
         succ = self.network.successors(h.view.index, h.view.end(at_start=not forward))
-        if not succ:  # dead end: clamp there
+        if not succ:  # dead end: clamp there; the motion beyond it is evidence against h
             f.predict(rest)
             h.at_end = True
+            o0 = h.overrun
+            h.overrun += abs(c * rest)
+            h.log_weight -= 0.5 * (h.overrun**2 - o0**2) / self.config.dead_end_sigma_m**2
             return [h]
         share = -math.log(len(succ))
         motion = 1 if d > 0 else -1
