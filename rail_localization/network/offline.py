@@ -430,9 +430,12 @@ def process_network_encoder_bag(
                     "wrong_track_fraction": None if math.isnan(wrong) else wrong,
                 }
             report["track_evaluation"] = ev
-        from rail_localization.bag_reader import read_ground_truth
+        from rail_localization.bag_reader import GROUND_TRUTH, read_ground_truth
 
-        gt = read_ground_truth(bag)
+        # (only with the topic: read_ground_truth would decode every message of a bag
+        # without it, rosbags taking an empty connection list as "all")
+        has_gt = GROUND_TRUTH in bag_io.bag_topics(bag)
+        gt = read_ground_truth(bag) if has_gt else None
         if gt is not None and len(gt.stamps_ns) >= 2:
             report["position_errors"] = position_errors(methods, gt)
         tmp = temporary_output(out)
