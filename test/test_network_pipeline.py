@@ -176,6 +176,19 @@ def test_offline_path_uses_the_fixes_after_the_switch() -> None:
     assert bases[1] == pytest.approx(trunk.length)  # u continues through the joint
     assert sm.track_s[-1] == pytest.approx(0.02 * 2000 + 90.0 - trunk.length, abs=0.05)
     assert sm.sigma is not None and np.all(np.isfinite(sm.sigma))
+    # batch poses (rear wheel on the track) and joint-zone poses agree with pose_on
+    from rail_localization.network.offline import method_trajectory
+    from rail_localization.pose import CovarianceBuilder
+
+    cov = CovarianceBuilder(cross_track_sigma=0.005, orientation_sigma=0.002)
+    mt = method_trajectory(pipe.tracker, sm, cov)
+    toe = truth.index("right")
+    for i in (0, toe, toe + 20, toe + 60, n - 1):  # toe + 20: 0.4 m past the joint
+        v = pipe.tracker.view(sm.track[i], sm.facing[i])
+        p = pipe.tracker.pose_on(v, float(sm.s[i]), sm.came_from[i])
+        np.testing.assert_allclose(mt.positions[i], p[:3], atol=1e-9)
+    step = np.linalg.norm(np.diff(mt.positions, axis=0), axis=1)
+    assert np.max(step) < 0.021  # no jump at the joint (2 cm per update)
 
 
 def test_scale_estimated_from_fixes_and_warned() -> None:

@@ -180,17 +180,36 @@ def method_trajectory(
     n = len(path.s)
     pos = np.empty((n, 3))
     quat = np.empty((n, 4))
-    covs = np.empty((n, 6, 6)) if path.sigma is not None else None
-    views: dict[tuple[str, int], TrackView] = {}
-    for i in range(n):
-        key = (path.track[i], path.facing[i])
-        v = views.get(key)
-        if v is None:
-            v = views[key] = tracker.view(*key)
-        p = tracker.pose_on(v, float(path.s[i]), path.came_from[i])
-        pos[i] = p[:3]
-        quat[i] = quaternion_from_rows(*p[3:12])
-        if covs is not None and path.sigma is not None:
+    rot = np.empty((n, 3, 3))
+    tan = np.empty((n, 3))
+    groups: dict[tuple[str, int], list[int]] = {}
+    for i, key in enumerate(zip(path.track, path.facing, strict=True)):
+        groups.setdefault(key, []).append(i)
+    for key, members in groups.items():
+        v: TrackView = tracker.view(*key)
+        idx = np.asarray(members, dtype=np.intp)
+        s = np.asarray(path.s, dtype=float)[idx]
+        fast = s >= v.solver.s_min  # the rear wheel on this track: batch poses
+        if np.any(fast):
+            bp = v.solver.solve_batch(s[fast], clamp=True)
+            j = idx[fast]
+            pos[j], quat[j], rot[j], tan[j] = (
+                bp.positions,
+                bp.quaternions,
+                bp.rotations,
+                bp.tangents,
+            )
+        for i in idx[~fast].tolist():  # within a wheelbase after a joint
+            p = tracker.pose_on(v, float(path.s[i]), path.came_from[i])
+            pos[i] = p[:3]
+            quat[i] = quaternion_from_rows(*p[3:12])
+            rot[i] = np.array(p[3:12]).reshape(3, 3)
+            tan[i] = p[12:15]
+    covs = None
+    if path.sigma is not None:
+        covs = np.empty((n, 6, 6))
+        for i in range(n):
+            p = (*pos[i].tolist(), *rot[i].reshape(9).tolist(), *tan[i].tolist())
             covs[i] = cov.build(p, float(path.sigma[i]) ** 2)
     t = (path.stamps_ns - path.stamps_ns[0]).astype(np.float64) * 1e-9 if n else np.zeros(0)
     travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
