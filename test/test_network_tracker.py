@@ -342,3 +342,20 @@ def test_dead_end_overrun_kills_the_shorter_leg() -> None:
     best = tr.best
     assert best.track == "long" and best.probability > 0.999
     assert best.s == pytest.approx(60.0 + 90.0 - net.track("trunk").length + 10.0, abs=1e-6)
+
+
+def test_initial_facing_prior_and_turning_round_on_fixes() -> None:
+    net = straight_arc()
+    tr = tracker(net)
+    tr.initialise("main", 50.0, 0.05)
+    assert {h.facing: round(h.probability, 9) for h in tr.hypotheses} == {1: 0.9, -1: 0.1}
+    rng = np.random.default_rng(5)
+    main = net.track("main").model
+    assert main is not None
+    for i in range(1, 31):  # the trolley faces -1: forward is towards s = 0 on main
+        tr.predict(i, 1.0)
+        if i % 10 == 0:
+            tr.on_gnss(main.position(50.0 - i) + rng.normal(0.0, 0.3, 3), np.eye(3) * 0.09)
+    best = tr.best
+    assert best.facing == -1 and best.probability > 0.999
+    assert best.track_s == pytest.approx(20.0, abs=0.3)

@@ -52,7 +52,7 @@ class TrackerConfig:
     landmark_miss_log_likelihood: float = -8.0  # a detection with no target near the track
     encoder_sigma_m: float = 0.002  # 1σ of right − rate·left per encoder interval (m)
     dead_end_sigma_m: float = 1.0  # motion past a dead end: Gaussian in the overrun (m)
-    initial_facing_both: bool = True  # initialise both facings when the facing is unknown
+    reversed_facing_prior: float = 0.1  # `initialise` on a track with no facing given
 
     def __post_init__(self) -> None:
         if self.max_hypotheses < 1:
@@ -61,6 +61,8 @@ class TrackerConfig:
             raise NetworkError(
                 "TrackerConfig: expected 0 <= protect_floor <= probability_floor < 1"
             )
+        if not 0.0 <= self.reversed_facing_prior < 0.5:
+            raise NetworkError("TrackerConfig.reversed_facing_prior must be in [0, 0.5)")
         if not 0.0 < self.gnss_outlier_probability < 1.0:
             raise NetworkError("TrackerConfig.gnss_outlier_probability must be in (0, 1)")
         for name in (
@@ -304,17 +306,15 @@ class NetworkTracker:
         stamp_ns: int = 0,
     ) -> None:
         """Start at track distance ``s`` (m, the track's own left rail) on ``track`` with 1σ
-        ``sigma`` (m); ``facing`` ±1, or None for both (equal weights)."""
-        facings = (1, -1) if facing is None else (1 if facing > 0 else -1,)
-        self._hyps = []
-        for f in facings:
-            v = self.view(track, f)
-            flt = AlongTrackFilter(self.params, length=v.length)
-            flt.initialise(v.from_track_s(s), sigma)
-            entry = Entry(v.id, v.facing, int(stamp_ns), flt.s)
-            self._hyps.append(Hypothesis(v, flt, -math.log(len(facings)), (entry,)))
-        self.stamp_ns = int(stamp_ns)
-        self._normalise()
+        ``sigma`` (m); ``facing`` ±1, or None: +1 (body x towards increasing s, as on a
+        single track) with a ``reversed_facing_prior`` share for −1, so motion and fixes can
+        still turn it round."""
+        if facing is None:
+            p = self.config.reversed_facing_prior
+            starts = [(track, 1, s, sigma, 1.0 - p)] + ([(track, -1, s, sigma, p)] if p else [])
+        else:
+            starts = [(track, 1 if facing > 0 else -1, s, sigma, 1.0)]
+        self.initialise_hypotheses(starts, stamp_ns=stamp_ns)
 
     def initialise_hypotheses(
         self, starts: Sequence[tuple[str, int, float, float, float]], stamp_ns: int = 0
