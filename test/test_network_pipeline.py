@@ -210,3 +210,48 @@ def test_scale_estimated_from_fixes_and_warned() -> None:
     warning = pipe.scale_warning()
     assert warning is not None and "wheel radius looks 3 % off" in warning
     assert pipe.s == pytest.approx(95.0, abs=0.05)
+
+
+def test_initial_pose_sets_the_facing_and_far_poses_are_refused() -> None:
+    from rail_localization.pipeline import InitialPoseError
+    from rail_localization.pose import quaternion_from_matrix
+
+    net = y_network()
+    pipe = NetworkPipeline(net, CFG)
+    back = pipe.tracker.view("trunk", -1)  # a trolley facing towards trunk s = 0
+    s_view = back.from_track_s(30.0)
+    pos, R, _ = back.solver.pose(s_view)
+    pipe.on_initial_pose(0, pos, quaternion_from_matrix(R))
+    hs = pipe.tracker.hypotheses
+    assert [(h.track, h.facing) for h in hs] == [("trunk", -1)]
+    assert hs[0].s == pytest.approx(s_view, abs=1e-3)
+    with pytest.raises(InitialPoseError, match="no track within"):
+        pipe.on_initial_pose(0, pos + np.array([0.0, 0.0, 100.0]), quaternion_from_matrix(R))
+    assert [(h.track, h.facing) for h in pipe.tracker.hypotheses] == [("trunk", -1)]
+
+
+def test_path_coordinate_through_a_last_last_joint() -> None:
+    """Dead reckoning along the final path equals the causal track s without fixes, across a
+    joint that flips the facing (u continuous through reversed views)."""
+    from test_network_tracker import conn, network, straight
+
+    from rail_localization.network.offline import along_path, filtered
+
+    net = network(
+        {"a": straight(0, 0, 100, 0), "b": straight(200, 0, 100, 0)},
+        [conn("a", "last", "b", "last")],
+    )
+    cfg = PipelineConfig(wheel_radius=R_WHEEL, wheelbase=1.0, scale_sigma=0.0)
+    pipe = NetworkPipeline(net, cfg, record=True)
+    pipe.initialise(track="a", s=95.0, sigma=0.01, facing=1)
+    per_tick = 2.0 * math.pi * R_WHEEL / 16000
+    for i in range(0, 501):  # 10 m forward: 5 m on a, 5 m on b (facing −1 there)
+        pipe.on_ticks(i * 10_000_000, "left", round(0.02 * i / per_tick))
+    rec = pipe.recording
+    assert rec is not None
+    f = filtered(rec, pipe.tracker)
+    dr = along_path(pipe.tracker, rec, cfg, fixes=False, method="dead_reckoning")
+    assert f.track == dr.track and f.track[-1] == "b" and dr.facing[-1] == -1
+    np.testing.assert_allclose(dr.track_s, f.track_s, atol=1e-6)
+    lb = net.track("b").length
+    assert dr.track_s[-1] == pytest.approx(lb - (95.0 + 10.0 - net.track("a").length), abs=1e-3)
