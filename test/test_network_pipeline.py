@@ -255,3 +255,26 @@ def test_path_coordinate_through_a_last_last_joint() -> None:
     np.testing.assert_allclose(dr.track_s, f.track_s, atol=1e-6)
     lb = net.track("b").length
     assert dr.track_s[-1] == pytest.approx(lb - (95.0 + 10.0 - net.track("a").length), abs=1e-3)
+
+
+@pytest.mark.parametrize("latency_updates", [0, 10])
+def test_late_fix_is_referred_to_its_stamp(latency_updates: int) -> None:
+    """Fixes stamped ``latency_updates`` encoder updates (at 5 cm each) before the last one:
+    the hypotheses are compared at the fix's stamp, so s stays right (a 0.5 m lag
+    otherwise)."""
+    net = y_network()
+    cfg = PipelineConfig(wheel_radius=R_WHEEL, wheelbase=1.0, scale_sigma=1e-4)
+    pipe = NetworkPipeline(net, cfg)
+    pipe.initialise(track="trunk", s=10.0, sigma=0.3, facing=1)
+    view = pipe.tracker.view("trunk", 1)
+    ang = 0.0
+    pipe.on_joint_state(0, 0.0, 0.0)
+    for i in range(1, 801):  # 40 m
+        ang += 0.05 / R_WHEEL
+        pipe.on_joint_state(i * 20_000_000, ang, ang)
+        if i % 100 == 0:
+            k = i - latency_updates
+            lat, lon, h = ecef_to_lla(view.solver.pose(10.0 + 0.05 * k)[0])
+            pipe.on_navsat(k * 20_000_000, float(lat), float(lon), float(h), np.eye(3) * 1e-4)
+    assert pipe.behind(790 * 20_000_000) == pytest.approx(0.5)
+    assert pipe.s == pytest.approx(50.0, abs=0.01)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import operator
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -43,6 +44,7 @@ from rail_localization.pose import (
 from rail_localization.reasons import Reason, text
 
 Vec = NDArray[np.float64]
+_HISTORY = 512  # encoder updates kept to refer a fix to its stamp (5 s at 100 Hz)
 
 
 class NetworkSample(NamedTuple):
@@ -159,6 +161,8 @@ class NetworkPipeline:
         self._last_stamp = 0
         self._speed = 0.0
         self._slip = False
+        self._meas = 0.0  # m, cumulative measured increments (before the scale)
+        self._hist: deque[tuple[int, float]] = deque(maxlen=_HISTORY)  # (stamp ns, _meas)
 
     # ------------------------------------------------------------------ state
     @property
@@ -239,6 +243,8 @@ class NetworkPipeline:
             self._speed = h.filter.c * inc.d / inc.dt
         self._last_stamp = inc.stamp_ns
         self._slip = inc.slip
+        self._meas += inc.d
+        self._hist.append((inc.stamp_ns, self._meas))
         self.diagnostics.distance_since_fix = h.filter.distance_since_fix
         self.diagnostics.estimated_scale = h.filter.c
         rec = self.recording
@@ -386,6 +392,16 @@ class NetworkPipeline:
         )
 
     # ------------------------------------------------------------------ fixes
+    def behind(self, stamp_ns: int) -> float:
+        """Measured travel (m, before the scale) since ``stamp_ns``: 0 for a stamp at or
+        after the last encoder update; at most the history's span (``_HISTORY`` updates)."""
+        h = self._hist
+        if not h or stamp_ns >= h[-1][0]:
+            return 0.0
+        t = np.fromiter((x[0] for x in h), dtype=np.int64, count=len(h))
+        m = np.fromiter((x[1] for x in h), dtype=float, count=len(h))
+        return float(m[-1] - np.interp(float(stamp_ns), t.astype(float), m))
+
     def _outcome(self, fixes: list[HypothesisFix], source: str, stamp: int) -> FixOutcome:
         rec = self.recording
         if rec is not None:
@@ -416,7 +432,8 @@ class NetworkPipeline:
             return FixOutcome.rejected(
                 text(Reason.NO_SURVEYED_LANDMARKS, "none in the track network")
             )
-        return self._outcome(self.tracker.on_landmark_body(point_body), "landmark", stamp)
+        fixes = self.tracker.on_landmark_body(point_body, behind=self.behind(stamp))
+        return self._outcome(fixes, "landmark", stamp)
 
     def on_landmark_earth(
         self, stamp_ns: int, position_ecef: ArrayLike, covariance: ArrayLike | None = None
@@ -433,7 +450,7 @@ class NetworkPipeline:
         if covariance is not None and np.size(covariance) == 9:
             E = enu_basis(p)
             cov = E @ np.asarray(covariance, dtype=float).reshape(3, 3) @ E.T
-        fixes = self.tracker.on_gnss(p, cov, self.config.landmark_sigma)
+        fixes = self.tracker.on_gnss(p, cov, self.config.landmark_sigma, behind=self.behind(stamp))
         return self._outcome(fixes, "earth", stamp)
 
     def on_navsat(
@@ -465,5 +482,5 @@ class NetworkPipeline:
             except InitialPoseError as exc:
                 return FixOutcome.rejected(str(exc))
             return FixOutcome(True, 0.0, 0.0, Reason.INITIALISED.value)
-        fixes = self.tracker.on_gnss(p, cov, self.config.gnss_sigma)
+        fixes = self.tracker.on_gnss(p, cov, self.config.gnss_sigma, behind=self.behind(stamp))
         return self._outcome(fixes, "gnss", stamp)

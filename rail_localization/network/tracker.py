@@ -453,10 +453,22 @@ class NetworkTracker:
         self._hyps = out
 
     # ----------------------------------------------------------------- measurements
+    def _s_then(self, h: Hypothesis, behind: float) -> float:
+        """h's view s (m) ``behind`` m of measured travel ago (clamped to the view: a joint
+        crossed since then is not undone)."""
+        s = h.s - h.filter.c * behind
+        return min(max(s, 0.0), h.view.length)
+
     def on_gnss(
-        self, position_ecef: ArrayLike, covariance_enu: ArrayLike | None, sigma: float = 0.05
+        self,
+        position_ecef: ArrayLike,
+        covariance_enu: ArrayLike | None,
+        sigma: float = 0.05,
+        *,
+        behind: float = 0.0,
     ) -> list[HypothesisFix]:
-        """A fix of base_link (ECEF m) with a 3×3 ENU covariance (m², None: ``sigma`` m).
+        """A fix of base_link (ECEF m) with a 3×3 ENU covariance (m², None: ``sigma`` m),
+        taken ``behind`` m of measured travel ago (its stamp before the last increment).
 
         Log-likelihood per hypothesis: a Gaussian (covariance + ``gnss_map_sigma_m``²) mixed
         with a uniform outlier density; hypotheses within ``gnss_update_radius_m`` also
@@ -477,7 +489,7 @@ class NetworkTracker:
         eps = self.config.gnss_outlier_probability
         log_u = math.log(eps) - 3 * math.log(2 * self.config.gnss_outlier_range_m)
         for h in self._hyps:
-            pose = h.view.solver.solve(h.view.solver.clamp(h.s))
+            pose = h.view.solver.solve(h.view.solver.clamp(self._s_then(h, behind)))
             r = p - np.array(pose[:3])
             t = np.array(pose[12:15])
             # along-track uncertainty of s added as var(s)·t tᵀ (Sherman–Morrison)
@@ -505,8 +517,11 @@ class NetworkTracker:
             )
         return out
 
-    def on_landmark_body(self, point_body: ArrayLike) -> list[HypothesisFix]:
-        """A detected target at ``point_body`` (m, base_link). Per hypothesis: the nearest
+    def on_landmark_body(
+        self, point_body: ArrayLike, *, behind: float = 0.0
+    ) -> list[HypothesisFix]:
+        """A detected target at ``point_body`` (m, base_link), ``behind`` m of measured
+        travel ago (see :meth:`on_gnss`). Per hypothesis: the nearest
         network landmark to the detection's earth point, weighted by the distance (σ =
         ``landmark_sigma``, with the ``landmark_miss_log_likelihood`` floor) and applied as a
         fix of s. Returns the fixes of the hypotheses that matched a landmark."""
@@ -517,7 +532,10 @@ class NetworkTracker:
         sig2 = self.landmark_sigma**2
         miss = self.config.landmark_miss_log_likelihood
         for h in self._hyps:
-            pos, R, _ = self.pose_arrays(h)
+            s_then = self._s_then(h, behind)
+            came = h.lineage[-2].track if len(h.lineage) > 1 else None
+            then = self.pose_on(h.view, s_then, came)
+            pos, R = np.array(then[:3]), np.array(then[3:12]).reshape(3, 3)
             w = pos + R @ pb
             dist = np.linalg.norm(self._lm_pos - w, axis=1)
             j = int(np.argmin(dist))
@@ -527,7 +545,7 @@ class NetworkTracker:
             # residual covariance σ²·I + var(s)·t tᵀ (Sherman–Morrison): the along-track
             # error of s is not held against the hypothesis, the cross-track one is
             r = self._lm_pos[j] - w
-            t = h.view.solver.pose(h.view.solver.clamp(h.s))[2]
+            t = np.array(then[12:15])
             vs = max(h.variance, 0.0)
             k = vs / (sig2 + vs)
             m2 = (float(r @ r) - k * float(t @ r) ** 2) / sig2
