@@ -359,3 +359,36 @@ def test_initial_facing_prior_and_turning_round_on_fixes() -> None:
     best = tr.best
     assert best.facing == -1 and best.probability > 0.999
     assert best.track_s == pytest.approx(20.0, abs=0.3)
+
+
+def test_rejoining_paths_keep_the_better_path_at_the_merge() -> None:
+    """Two parallel legs a, b between t1 and t3 (same geometry: only injected evidence
+    tells them apart). b is strongly supported mid-way; just before the legs rejoin, a gets
+    a weaker boost that, over a's floored weight, makes it the causal best. At the merge on
+    t3 the path kept is b's: the evidence along each whole path decides (Viterbi)."""
+    legs = {"a": straight(100, 0, 200, 0), "b": straight(100, 0, 200, 0)}
+    net = network(
+        {"t1": straight(0, 0, 100, 0), **legs, "t3": straight(200, 0, 300, 0)},
+        [
+            conn("t1", "last", "a", "first"),
+            conn("t1", "last", "b", "first"),
+            conn("a", "last", "t3", "first"),
+            conn("b", "last", "t3", "first"),
+        ],
+    )
+    tr = tracker(net)
+    tr.initialise("t1", 90.0, 0.05, facing=1)
+    for i in range(60):
+        tr.predict(i, 1.0)
+    ids = {h.track: h.id for h in tr.hypotheses}
+    tr.add_log_likelihood({ids["b"]: 30.0})  # a is floored at protect_floor
+    assert {h.track for h in tr.hypotheses} == {"a", "b"}
+    for i in range(60, 105):
+        tr.predict(i, 1.0)
+    tr.add_log_likelihood({ids["a"]: 20.0})
+    assert tr.best.track == "a"  # causal: the floored a plus 20 beats b
+    assert tr.best_path.track == "b"
+    for i in range(105, 120):
+        tr.predict(i, 1.0)  # both enter t3 at the same s: merged
+    assert len(tr.hypotheses) == 1
+    assert tr.best_path.path == ("t1", "b", "t3")

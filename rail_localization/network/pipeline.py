@@ -253,7 +253,7 @@ class NetworkPipeline:
             rec.increments.append(inc.d)
             came = h.lineage[-2].track if len(h.lineage) > 1 else None
             rec.best.append(BestState(h.track, h.facing, h.s, h.variance, came))
-            rec.final_lineage = h.lineage
+            rec.final_lineage = self.tracker.best_path.lineage
         return self._sample(h, inc.stamp_ns, inc.slip)
 
     def _sample(self, h: Hypothesis, stamp: int, slip: bool) -> NetworkSample:
@@ -371,7 +371,7 @@ class NetworkPipeline:
         if self.record and self.recording is None:
             self.recording = NetworkRecording(stamp, sigma**2)
         if self.recording is not None:
-            self.recording.final_lineage = self.tracker.best.lineage
+            self.recording.final_lineage = self.tracker.best_path.lineage
         return self.s
 
     def on_initial_pose(

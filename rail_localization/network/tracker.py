@@ -43,7 +43,8 @@ class TrackerConfig:
 
     max_hypotheses: int = 16  # at most this many live hypotheses
     probability_floor: float = 1e-4  # hypotheses below this probability are dropped ...
-    protect_floor: float = 1e-12  # ... unless the best on its track and above this
+    protect_floor: float = 1e-6  # ... but the best on a track keeps this × the best's weight
+    protect_distance_m: float = 500.0  # ... within this distance after its branch point
     merge_tolerance_m: float = 0.5  # same track and facing, s this close: one hypothesis
     gnss_outlier_probability: float = 0.05  # share of fixes that are outliers (uniform)
     gnss_outlier_range_m: float = 500.0  # outliers uniform in a cube of this half-size
@@ -184,6 +185,12 @@ class Hypothesis:
     distance_since_branch: float = 0.0
     at_end: bool = False
     overrun: float = 0.0  # m driven into a dead end (clamped there)
+    path_log_weight: float = 0.0  # of the lineage alone (no floor, max at merges)
+
+    def add(self, log_likelihood: float) -> None:
+        """Add evidence to both the weight and the path weight."""
+        self.log_weight += log_likelihood
+        self.path_log_weight += log_likelihood
 
     @property
     def track(self) -> str:
@@ -290,6 +297,15 @@ class NetworkTracker:
         return bool(self._hyps)
 
     @property
+    def best_path(self) -> Hypothesis:
+        """The hypothesis whose lineage has the highest path weight (the evidence along
+        that path alone, no floor, the better path kept at merges): the whole-run MAP path
+        offline (NetworkError when not initialised)."""
+        if not self._hyps:
+            raise NetworkError("network tracker: not initialised")
+        return max(self._hyps, key=lambda h: h.path_log_weight)
+
+    @property
     def best(self) -> Hypothesis:
         """The most probable hypothesis (NetworkError when not initialised)."""
         if not self._hyps:
@@ -327,7 +343,7 @@ class NetworkTracker:
             flt.initialise(v.from_track_s(s), sigma)
             lw = math.log(prior) if prior > 0 else _LOG_FLOOR
             entry = Entry(v.id, v.facing, int(stamp_ns), flt.s)
-            self._hyps.append(Hypothesis(v, flt, lw, (entry,)))
+            self._hyps.append(Hypothesis(v, flt, lw, (entry,), path_log_weight=lw))
         self.stamp_ns = int(stamp_ns)
         self._normalise()
 
@@ -353,7 +369,7 @@ class NetworkTracker:
             sig2 = self.config.encoder_sigma_m**2
             for h in self._hyps:
                 pred = h.view.right_rate(h.s) * d_left
-                h.log_weight += -0.5 * (d_right - pred) ** 2 / sig2
+                h.add(-0.5 * (d_right - pred) ** 2 / sig2)
         self._normalise()
 
     def _advance(self, h: Hypothesis, d: float, stamp: int) -> list[Hypothesis]:
@@ -376,7 +392,7 @@ class NetworkTracker:
             h.at_end = True
             o0 = h.overrun
             h.overrun += abs(c * rest)
-            h.log_weight -= 0.5 * (h.overrun**2 - o0**2) / self.config.dead_end_sigma_m**2
+            h.add(-0.5 * (h.overrun**2 - o0**2) / self.config.dead_end_sigma_m**2)
             return [h]
         share = -math.log(len(succ))
         motion = 1 if d > 0 else -1
@@ -395,6 +411,7 @@ class NetworkTracker:
                 h.log_weight + share,
                 (*h.lineage, Entry(v.id, v.facing, stamp, start)),
                 distance_since_branch=0.0 if len(succ) > 1 else h.distance_since_branch,
+                path_log_weight=h.path_log_weight + share,
             )
             if len(succ) == 1:
                 child.id, child.parent = h.id, h.parent
@@ -407,7 +424,7 @@ class NetworkTracker:
     def add_log_likelihood(self, per_hypothesis: Mapping[int, float]) -> None:
         """Add log-likelihoods keyed by hypothesis id (missing ids: 0), then renormalise."""
         for h in self._hyps:
-            h.log_weight += float(per_hypothesis.get(h.id, 0.0))
+            h.add(float(per_hypothesis.get(h.id, 0.0)))
         self._normalise()
 
     def _normalise(self) -> None:
@@ -417,20 +434,31 @@ class NetworkTracker:
         hs.sort(key=lambda h: -h.log_weight)
         self._merge()
         hs = self._hyps
+        cfg = self.config
+        # The best hypothesis of each track, within protect_distance_m of its branch point and
+        # not pushing into a dead end, keeps at least protect_floor × the best's weight: a
+        # model a few dm off near a switch (a sparse survey) or a run of unlucky fixes must
+        # not remove the true branch for good; it recovers once the tracks diverge.
+        floor = hs[0].log_weight + math.log(cfg.protect_floor) if cfg.protect_floor > 0 else None
+        seen: set[int] = set()
+        protected: set[int] = set()
+        for h in hs:
+            if h.view.index in seen:
+                continue
+            seen.add(h.view.index)
+            if floor is not None and (
+                h.overrun == 0.0 and h.distance_since_branch <= cfg.protect_distance_m
+            ):
+                protected.add(id(h))
+                h.log_weight = max(h.log_weight, floor)
         total = _logsumexp([h.log_weight for h in hs])
+        top = max(h.path_log_weight for h in hs)
         for h in hs:
             h.log_weight -= total
+            h.path_log_weight -= top
             h.probability = math.exp(max(h.log_weight, _LOG_FLOOR))
-        cfg = self.config
-        best_on_track: set[int] = set()
-        keep: list[Hypothesis] = []
-        for h in hs:  # most probable first
-            first_here = h.view.index not in best_on_track
-            best_on_track.add(h.view.index)
-            if h.probability >= cfg.probability_floor or (
-                first_here and h.probability >= cfg.protect_floor
-            ):
-                keep.append(h)
+        keep = [h for h in hs if h.probability >= cfg.probability_floor or id(h) in protected]
+        keep.sort(key=lambda h: -h.log_weight)
         keep = keep[: cfg.max_hypotheses] or hs[:1]
         if len(keep) != len(hs):
             total = _logsumexp([h.log_weight for h in keep])
@@ -446,6 +474,8 @@ class NetworkTracker:
             for g in out:
                 if g.view is h.view and abs(g.s - h.s) <= tol:
                     g.log_weight = _logsumexp([g.log_weight, h.log_weight])
+                    if h.path_log_weight > g.path_log_weight:  # Viterbi: the better path
+                        g.lineage, g.path_log_weight = h.lineage, h.path_log_weight
                     break
             else:
                 out.append(h)
@@ -498,7 +528,7 @@ class NetworkTracker:
             den = 1.0 + vs * float(t @ Cit)
             m2 = float(r @ Ci @ r) - vs * float(Cit @ r) ** 2 / den
             lg = math.log(1 - eps) + log_norm - 0.5 * (m2 + math.log(den))
-            h.log_weight += max(lg, log_u) + math.log1p(math.exp(-abs(lg - log_u)))
+            h.add(max(lg, log_u) + math.log1p(math.exp(-abs(lg - log_u))))
             if math.sqrt(float(r @ r)) <= self.config.gnss_update_radius_m:
                 var = float(t @ C @ t)
                 out = h.filter.update(h.s + float(t @ r), var)
@@ -540,7 +570,7 @@ class NetworkTracker:
             dist = np.linalg.norm(self._lm_pos - w, axis=1)
             j = int(np.argmin(dist))
             if dist[j] > self.landmark_match_radius:
-                h.log_weight += miss
+                h.add(miss)
                 continue
             # residual covariance σ²·I + var(s)·t tᵀ (Sherman–Morrison): the along-track
             # error of s is not held against the hypothesis, the cross-track one is
@@ -551,7 +581,7 @@ class NetworkTracker:
             m2 = (float(r @ r) - k * float(t @ r) ** 2) / sig2
             logdet = 3.0 * math.log(sig2) + math.log1p(vs / sig2)
             ll = -0.5 * (m2 + logdet + 3.0 * math.log(2.0 * math.pi))
-            h.log_weight += max(ll, miss)
+            h.add(max(ll, miss))
             s_w = float(np.ravel(h.view.model.project(w))[0])
             s_obs = h.s + float(self._landmark_s(h.view)[j]) - s_w
             out = h.filter.update(s_obs, sig2)
