@@ -10,10 +10,13 @@ trolley's left wheel and the filter always integrates ``s += c·d``.
 
 Crossing a track end continues into every successor the connections allow
 (``TrackNetwork.successors``), carrying the remaining distance; several successors split
-the hypothesis (weight shared equally). A dead end clamps. Measurements re-weight the
-hypotheses (GNSS with a Gaussian + uniform mixture, landmarks by nearest surveyed target,
-the right−left encoder difference against each track's ``right_rate``) and update each
-hypothesis' own :class:`~rail_localization.fusion.AlongTrackFilter`.
+the hypothesis (weight shared equally). A dead end clamps, and motion pushed into it weighs
+against the hypothesis. Measurements re-weight the hypotheses (GNSS with a Gaussian +
+uniform mixture, landmarks by nearest surveyed target, the right−left encoder difference
+against each track's ``right_rate``) and update each hypothesis' own
+:class:`~rail_localization.fusion.AlongTrackFilter`. Pruning keeps the best of each track
+above a floor near its branch point; a separate path weight (no floor, the better path at
+merges) picks the whole-run MAP path (:attr:`NetworkTracker.best_path`).
 """
 
 from __future__ import annotations
