@@ -60,7 +60,7 @@ from rail_localization.nodes.localizer_base import FIX_DEPTH, NODE_NAME
 from rail_localization.nodes.localizer_diagnostics import DiagnosticsMixin, names_text
 from rail_localization.nodes.localizer_inbox import Inbox
 from rail_localization.nodes.localizer_map import MapMode
-from rail_localization.nodes.localizer_network import NetworkMode
+from rail_localization.nodes.localizer_network import NetworkMode, NetworkPoseMode
 from rail_localization.params import declare_parameters, load_track_for
 from rail_localization.pipeline import Pipeline
 
@@ -108,7 +108,7 @@ def body_rate(
     return np.array([x, y, z]) * (angle / (n * dt))
 
 
-class LocalizerNode(DiagnosticsMixin, MapMode, NetworkMode):
+class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
     """ROS 2 node `localizer`; raises ParameterError / TrackFileError on bad configuration."""
 
     def __init__(
@@ -124,11 +124,14 @@ class LocalizerNode(DiagnosticsMixin, MapMode, NetworkMode):
         self.map = None
         self.network = None
         self._scale_warning = None
-        if hasattr(self.track, "tracks"):
+        on_network = hasattr(self.track, "tracks")
+        if on_network and not self.track.is_3d:  # GeoJSON: GNSS only (localizer_network)
             self._start_network()
             self._start_map()
             return
-        self.pipeline = Pipeline(self.track, self.config)
+        self.pipeline = (
+            self._network_pipeline() if on_network else Pipeline(self.track, self.config)
+        )
         self._init_counters()
         self._prev = None  # last published estimate, for the body rates
         self._period_counts = (0, 0, 0)
@@ -194,7 +197,7 @@ class LocalizerNode(DiagnosticsMixin, MapMode, NetworkMode):
         )
         # ---- shape matching: the optional z gyro (issue 17), forwarded to the pipeline
         self._imu_sub = None
-        if self.config.shape_matching and self.config.use_imu:
+        if self.config.shape_matching and self.config.use_imu and not self.network_pose:
             self._imu_sub = self.create_subscription(
                 Imu, "imu", lambda m: box.other(self._on_imu, m), sensor
             )
@@ -203,7 +206,9 @@ class LocalizerNode(DiagnosticsMixin, MapMode, NetworkMode):
         self._start_diagnostics()
         self._log_startup()
         self._start_map()
-        if s.initial_track_distance is not None:
+        if self.network_pose:
+            self._start_network_pose()
+        elif s.initial_track_distance is not None:
             self.pipeline.initialise(s=s.initial_track_distance)
             self.get_logger().info(
                 f"initialised at s = {s.initial_track_distance:.3f} m on {s.track_path.name}"
@@ -218,7 +223,7 @@ class LocalizerNode(DiagnosticsMixin, MapMode, NetworkMode):
 
     def _diag_callback(self) -> Any:
         """The /diagnostics timer callback of this node's mode."""
-        if self.network is not None:
+        if self.network is not None and not self.network_pose:
             return self.publish_network_diagnostics
         return self.publish_diagnostics
 
@@ -236,19 +241,22 @@ class LocalizerNode(DiagnosticsMixin, MapMode, NetworkMode):
     def startup_lines(self) -> list[str]:
         """What the start-up log says: track file, CRS, length, first point, landmarks,
         encoder mode and topics (one item per line)."""
-        if self.network is not None:
-            return self._network_lines()
         s, track = self.settings, self.track
-        lat, lon, h = (float(v) for v in ecef_to_lla(track.position(0.0)))
-        crs = getattr(track, "crs", None) or "not reported by the track model"
-        lines = [
-            f"track file {s.track_path}",
-            f"track CRS {crs}; length {track.length:.3f} m; first left-rail point "
-            f"lat {lat:.7f} deg, lon {lon:.7f} deg, h {h:.2f} m; "
-            f"{len(track.landmarks)} landmarks",
-        ]
-        lines += [f"track warning: {w}" for w in getattr(track, "warnings", ()) or ()]
-        lines += self._station_lines()
+        if self.network is not None:
+            lines = self._network_lines()
+            if not self.network_pose:
+                return lines
+        else:
+            lat, lon, h = (float(v) for v in ecef_to_lla(track.position(0.0)))
+            crs = getattr(track, "crs", None) or "not reported by the track model"
+            lines = [
+                f"track file {s.track_path}",
+                f"track CRS {crs}; length {track.length:.3f} m; first left-rail point "
+                f"lat {lat:.7f} deg, lon {lon:.7f} deg, h {h:.2f} m; "
+                f"{len(track.landmarks)} landmarks",
+            ]
+            lines += [f"track warning: {w}" for w in getattr(track, "warnings", ()) or ()]
+            lines += self._station_lines()
         if s.encoder_input == "joint_state":
             sub = self._encoder_subs["joint_states"]
             lines.append(
@@ -376,6 +384,8 @@ class LocalizerNode(DiagnosticsMixin, MapMode, NetworkMode):
         if sample is None or not self.pipeline.initialised:
             return
         est = self.pipeline.poses.build(sample)  # the pose stage, per sample
+        if self.network_pose:
+            self._network_sample(sample)  # track_id on a change of track
         s = self.settings
         prev, self._prev = self._prev, est
         dt = stamps.to_seconds(est.stamp_ns - prev.stamp_ns) if prev is not None else 0.0

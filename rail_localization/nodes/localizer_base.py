@@ -34,6 +34,7 @@ class LocalizerBase(Node):
     track: Any  # a track.TrackModel, or a network.TrackNetwork in network mode
     config: Any  # pipeline.PipelineConfig
     network: Any  # network.TrackNetwork in network mode, else None
+    network_pose: bool = False  # True when a NetworkPipeline gives the pose (3-D network)
     map: Any  # ros_map.MapPublishers when map_datum is set, else None
     dropped: Counter[str]  # rejected messages per reason
     counts: Counter[str]  # messages, outcomes and events per kind (/diagnostics)

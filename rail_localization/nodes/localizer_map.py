@@ -63,7 +63,11 @@ class MapMode(LocalizerBase):
         log.info(
             f"map frame {s.map_frame_id!r}: ENU at lat {lat:.7f} deg, lon {lon:.7f} deg, "
             f"h {h:.3f} m; publishing {self.map.odom_pub.topic_name}"
-            + (" (not on a network)" if self.network is not None else "")
+            + (
+                " (not on a 2-D network)"
+                if self.network is not None and not self.network_pose
+                else ""
+            )
             + f" and latched {self.map.rails_pub.topic_name} ({len(self.map.polylines)} rails, "
             f"{len(self.map.landmarks)} landmarks)"
         )

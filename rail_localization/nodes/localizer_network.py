@@ -1,12 +1,19 @@
-"""Network mode of the `localizer` node: on a network track file, which track from GNSS.
+"""Network mode of the `localizer` node: on a network track file, which track and where.
 
-``fix`` (NavSatFix) → a `NetworkEstimator` → ``track_id`` (String, on change and at
-TRACK_ID_PERIOD) and /diagnostics. No encoder pose on a network yet.
+Two ways, picked by `LocalizerNode` from the network file:
 
-The seam: the node drives its estimator only through the `NetworkEstimator` protocol, and
-`make_network_estimator` is the one place that picks the implementation (today the GNSS-only
-`network.NetworkFilter`, wrapped by `GnssNetworkEstimator`). An encoder-based estimator
-(`NetworkPipeline`) plugs in by implementing the protocol and being returned there.
+- a 3-D network (YAML tracks with rails, `TrackNetwork.is_3d`): `NetworkPoseMode`. The
+  encoders drive a `network.NetworkPipeline` (a bank of (track, s, facing) hypotheses) on
+  the node's single-track message path (the same `adapter` calls, input policy, watchdog,
+  held fixes): ``odom``, ``pose``, ``track_distance`` (s on the current track), plus
+  ``track_id`` (on change and at TRACK_ID_PERIOD) and /diagnostics ``track``,
+  ``hypotheses``, ``track_probability``, ``facing``.
+- a 2-D network (GeoJSON centrelines): `NetworkMode`, GNSS only. ``fix`` (NavSatFix) → a
+  `NetworkEstimator` → ``track_id`` and /diagnostics; no encoders, no pose.
+
+The GNSS seam: `NetworkMode` drives its estimator only through the `NetworkEstimator`
+protocol, and `make_network_estimator` is the one place that picks the implementation (the
+GNSS-only `network.NetworkFilter`, wrapped by `GnssNetworkEstimator`).
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from std_msgs.msg import String
 from rail_localization import inputs
 from rail_localization import ros_conversions as rc
 from rail_localization.nodes.localizer_base import DIAGNOSTIC_NAME, FIX_DEPTH, LocalizerBase
+from rail_localization.nodes.localizer_diagnostics import DiagnosticsMixin
 
 TRACK_ID_PERIOD = 1.0  # s, track_id is also published on every change
 
@@ -152,9 +160,16 @@ class NetworkMode(LocalizerBase):
             f"track file {self.settings.track_path}",
             f"track network: {len(net.tracks)} tracks, {len(net.connections)} connections, "
             f"{length / 1000.0:.3f} km of track, {kind}; {len(net.landmarks)} landmarks",
-            "network mode: the track from GNSS fixes on fix (sensor_msgs/msg/NavSatFix) -> "
-            "track_id (std_msgs/msg/String); encoders and landmarks are not used and odom, "
-            "pose, track_distance are not published on a network (not built yet)",
+            (
+                "network mode with encoders: (track, s) from a bank of at most "
+                f"{self.settings.network_max_hypotheses} hypotheses (encoders, fixes, "
+                "landmarks) -> odom, pose, track_distance (s on the current track), track_id "
+                "(std_msgs/msg/String)"
+                if self.network_pose
+                else "network mode: the track from GNSS fixes on fix (sensor_msgs/msg/NavSatFix) "
+                "-> track_id (std_msgs/msg/String); encoders and landmarks are not used and "
+                "odom, pose, track_distance are not published on a network (2-D, GeoJSON)"
+            ),
         ]
 
     def _on_network_fix(self, msg: Any) -> None:
@@ -194,6 +209,10 @@ class NetworkMode(LocalizerBase):
             self._reject("fix_rejected", str(exc))
             return
         self.counts["fix_used" if reason is None else "fix_without_position"] += 1
+        self._track_estimate(est)
+
+    def _track_estimate(self, est: NetworkEstimate) -> None:
+        """Keep the latest estimate; on a change of track, log it and publish track_id."""
         self._net_est = est
         if est.track != self._track_sent:
             if self._track_sent is not None:
@@ -248,3 +267,57 @@ class NetworkMode(LocalizerBase):
                 hardware_id=self.get_name(),
             )
         )
+
+
+class NetworkPoseMode(DiagnosticsMixin, NetworkMode):
+    """The node on a 3-D network with encoders: `LocalizerNode`'s single-track message path
+    with a `NetworkPipeline` as its ``pipeline`` (same call surface), plus track_id and the
+    network keys of /diagnostics."""
+
+    def _network_pipeline(self) -> Any:
+        """The `NetworkPipeline` of ``self.track`` (a 3-D `TrackNetwork`); enters this mode."""
+        from rail_localization.network.pipeline import NetworkPipeline
+        from rail_localization.network.tracker import TrackerConfig
+
+        self.network, self.network_pose = self.track, True
+        tcfg = TrackerConfig(max_hypotheses=self.settings.network_max_hypotheses)
+        return NetworkPipeline(self.track, self.config, tracker_config=tcfg)
+
+    def _start_network_pose(self) -> None:
+        """track_id (publisher, 1 Hz timer); the start on ``initial_track`` at
+        ``initial_track_distance`` when both are set, else wait for a fix or initialpose."""
+        s, log = self.settings, self.get_logger()
+        self._net_est = None
+        self._track_sent = None
+        self.pub_track = self.create_publisher(String, "track_id", 10)
+        self._track_timer = self.create_timer(TRACK_ID_PERIOD, self._publish_track_id)
+        if s.initial_track is not None and s.initial_track_distance is not None:
+            self.pipeline.initialise(track=s.initial_track, s=s.initial_track_distance)
+            log.info(
+                f"initialised on track {s.initial_track} at s = {s.initial_track_distance:.3f} m"
+            )
+            return
+        if s.initial_track is not None:
+            log.info(
+                f"initial_track {s.initial_track} without initial_track_distance: the encoder "
+                "bank needs s; waiting for fix or initialpose"
+            )
+            return
+        log.info("waiting for fix or initialpose")
+
+    def _network_sample(self, sample: Any) -> None:
+        """A published `NetworkSample` (the best hypothesis): track_id on a change."""
+        self._track_estimate(sample)
+
+    def diagnostics_values(self) -> dict[str, Any]:
+        """The single-track keys, and on a network ``track``, ``hypotheses``,
+        ``track_probability`` and ``facing`` (+1: base_link x along increasing s, -1
+        against) of the last published sample."""
+        values = super().diagnostics_values()
+        if self.network_pose:
+            est = self._net_est
+            values["track"] = est.track if est is not None else "none"
+            values["hypotheses"] = est.hypotheses if est is not None else 0
+            values["track_probability"] = float(est.probability) if est is not None else 0.0
+            values["facing"] = int(getattr(est, "facing", 0))
+        return values
