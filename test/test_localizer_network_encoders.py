@@ -47,6 +47,7 @@ TIMEOUT = 10.0  # s, any single wait
 SWITCH_TOLERANCE = 0.5  # s, track_id change against the truth's
 JUMP_SLACK = 0.01  # m, odom step beyond the true distance moved
 TOPICS = {"/joint_states": JointState, "/landmarks": PointStamped, "/fix": NavSatFix}
+INITIAL = ("initial_track", "initial_track_distance")
 COUNTER = {
     "/joint_states": "encoder_messages",
     "/landmarks": "landmark_messages",
@@ -313,3 +314,35 @@ def test_junction_run_track_id_odom_and_pipeline_agree(context: Any, run: Juncti
     assert 0.5 < sample.probability <= 1.0
     assert int(diag["facing"]) == sample.facing == 1
     assert diag["initialised"] == "true"
+
+
+def test_without_initial_track_the_first_fix_starts_the_bank(
+    context: Any, run: JunctionRun
+) -> None:
+    """No initial_track: no odom before the first fix; it starts the bank on the tracks near
+    it (both facings); the next fixes settle the facing: odom on the truth, track_id."""
+    params = {k: v for k, v in run.params.items() if k not in INITIAL}
+    t_first_fix = next(t for topic, t, _ in run.messages if topic == "/fix")
+    end = run.messages[0][1] + 4_000_000_000  # the first 4 s: fixes at 0.5, 1.5, ... s
+    messages = [m for m in run.messages if m[1] <= end]
+    replay = Replay(context, params)
+    try:
+        node = replay.node
+        assert node.network_pose and not node.pipeline.initialised
+        replay.play(messages)
+        n_diag = len(replay.diag)
+        replay.spin_until(lambda: len(replay.diag) > n_diag + 1, "diagnostics")
+        diag = diagnostics_values(replay.diag[-1])
+        counts = dict(node.counts)
+    finally:
+        replay.close()
+    t_odom = np.array([stamps.of_time(o.header.stamp) for o in replay.odom])
+    assert len(t_odom) and t_odom.min() > t_first_fix
+    assert counts["fix_accepted"] == sum(1 for m in messages if m[0] == "/fix")
+    assert [tid for _, tid in replay.track_ids] and {tid for _, tid in replay.track_ids} == {
+        "approach"
+    }
+    o = replay.odom[-1].pose.pose.position
+    k = int(np.flatnonzero(run.nrun.run.stamps_ns == t_odom[-1])[0])
+    assert np.linalg.norm([o.x, o.y, o.z] - run.nrun.run.truth.positions[k]) < 0.2
+    assert diag["track"] == "approach" and int(diag["facing"]) == 1
