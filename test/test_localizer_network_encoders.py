@@ -249,7 +249,9 @@ def test_junction_run_track_id_odom_and_pipeline_agree(context: Any, run: Juncti
         node = replay.node
         assert node.network_pose and node.network is not None
         assert hasattr(node, "pipeline") and isinstance(node.pipeline, NetworkPipeline)
+        wall = time.monotonic()
         replay.play(run.messages)
+        wall = time.monotonic() - wall
         n_diag = len(replay.diag)
         replay.spin_until(lambda: len(replay.diag) > n_diag + 1, "diagnostics")
         diag = diagnostics_values(replay.diag[-1])
@@ -306,6 +308,19 @@ def test_junction_run_track_id_odom_and_pipeline_agree(context: Any, run: Juncti
     assert replay.pose and replay.s
     assert abs(replay.s[-1] - sample.track_s) <= 1e-6
     assert abs(sample.track_s - run.nrun.track_s[k[-1]]) < 0.2
+    span = (run.messages[-1][1] - run.messages[0][1]) * 1e-9
+    print(  # the figures of docs/pending/netnode.md (pytest -s)
+        f"junction run {span:.0f} s replayed in {wall:.1f} s ({span / wall:.1f}x real time), "
+        f"{len(replay.odom)} odom; track_id changes - truth: "
+        + ", ".join(
+            f"{tid} {(a - b) * 1e-9:+.3f} s"
+            for (a, tid), (b, _) in zip(changes[1:], truth[1:], strict=True)
+        )
+        + f"; odom - truth position RMS {np.sqrt(np.mean(err**2)):.4f} m, max {err.max():.4f} m; "
+        f"largest step beyond the true travel {excess[worst] * 1000:.2f} mm (after a fix or "
+        f"detection: {np.max((step - moved)[~free]) * 1000:.1f} mm); last odom - "
+        f"NetworkPipeline {np.linalg.norm(p[-1] - pose.position):.1e} m"
+    )
 
     # /diagnostics: the network keys of the last sample
     assert diag["track"] == sample.track == "approach"
