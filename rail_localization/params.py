@@ -1,23 +1,38 @@
-"""The parameter table of the `localizer` and `postprocess` nodes, its validation and declaration.
+"""The parameter table of the `localizer` and `postprocess` nodes and its validation.
 
 One `ParamSpec` per parameter (name, type, default, unit, description, range, read-only).
-The validation (`validate_value`, `settings_from_values`, `resolve_track_file`) takes plain
-values and imports nothing from ROS; only `declare_parameters` touches an rclpy node.
+The validation (`validate_value`, `settings_from_values`) takes plain values and imports
+nothing from ROS. Re-exported from their own modules: the command line
+(`command_line`: `parse_command_line`, `check_command_line`), the track file and its
+loading (`track_loading`: `resolve_track_file`, `load_track_for`, `check_start`, …); the
+declaration on an rclpy node is `ros_parameters` (`declare_parameters` here calls it).
 """
 
 from __future__ import annotations
 
 import math
-import os
-import sys
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+# re-exported: the node's command line, and the track file and its loading (own modules)
+from rail_localization.command_line import CommandLine as CommandLine
+from rail_localization.command_line import _node_key_matches as _node_key_matches
+from rail_localization.command_line import _params_file_names as _params_file_names
+from rail_localization.command_line import check_command_line as check_command_line
+from rail_localization.command_line import parse_command_line as parse_command_line
 from rail_localization.errors import RailLocalizationError
+from rail_localization.track_loading import PACKAGE as PACKAGE
+from rail_localization.track_loading import (
+    check_initial_track_distance as check_initial_track_distance,
+)
+from rail_localization.track_loading import check_start as check_start
+from rail_localization.track_loading import load_track_for as load_track_for
+from rail_localization.track_loading import resolve_track_file as resolve_track_file
+from rail_localization.track_loading import share_config_dirs as share_config_dirs
+from rail_localization.track_loading import track_file_candidates as track_file_candidates
 
-PACKAGE = "rail_localization"
 ENCODER_INPUTS = ("joint_state", "ticks")
 
 
@@ -553,57 +568,6 @@ def validate_value(spec: ParamSpec, value: Any) -> Any:
     return x
 
 
-def share_config_dirs() -> list[Path]:
-    """Installed ``share/rail_localization/config`` directories (ament index, then sys.prefix)."""
-    dirs: list[Path] = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        dirs.append(Path(get_package_share_directory(PACKAGE)) / "config")
-    except (ImportError, LookupError, OSError, ValueError):
-        pass
-    prefix = Path(sys.prefix) / "share" / PACKAGE / "config"
-    if prefix not in dirs:
-        dirs.append(prefix)
-    return dirs
-
-
-def track_file_candidates(value: str, base_dirs: Sequence[Path] = ()) -> list[Path]:
-    """Where a ``track_file`` value is looked for, in order.
-
-    Absolute: that path only. Relative: each of ``base_dirs`` (the directory of the params
-    file that set it), then the working directory, then the installed
-    ``share/rail_localization/config`` directories.
-    """
-    path = Path(os.path.expanduser(value))
-    if path.is_absolute():
-        return [path]
-    dirs = [Path(d) for d in base_dirs] + [Path.cwd()] + share_config_dirs()
-    out: list[Path] = []
-    for d in dirs:
-        candidate = d / path
-        if candidate not in out:
-            out.append(candidate)
-    return out
-
-
-def resolve_track_file(value: str, base_dirs: Sequence[Path] = ()) -> Path:
-    """The track file named by the ``track_file`` parameter, as an absolute path.
-
-    Looked up as `track_file_candidates` lists (params file's directory, working directory,
-    share/rail_localization/config); the first existing file wins.
-    Raises ParameterError listing every place it looked.
-    """
-    spec = SPECS["track_file"]
-    value = validate_value(spec, value)
-    candidates = track_file_candidates(value, base_dirs)
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate.resolve()
-    looked = ", ".join(str(c) for c in candidates)
-    raise ParameterError(f"parameter track_file = {value!r}: no such file (looked in {looked})")
-
-
 # Parameters passed to `load_track` (design alignments) when set; see `load_track_for`.
 TRACK_OPTIONS = ("alignment", "crs", "geoid_undulation", "rail_head_distance", "cant_pivot")
 
@@ -666,359 +630,13 @@ def settings_from_values(
     )
 
 
-def load_track_for(settings: NodeSettings) -> Any:
-    """The track of ``settings``: a `TrackModel`, or a `network.TrackNetwork` when
-    ``track_path`` is a network file (`network.is_network_file`). Design options
-    (`TRACK_OPTIONS`) go to `load_track` when the user set them; ``rail_head_distance``
-    also (its default) when the file is a ``.xml``/``.ifc`` design. A surveyed-rails YAML
-    refuses options (one-line TrackFileError); so does a network here (ParameterError).
-    Raises ParameterError when ``initial_track`` does not fit the track (`check_start`)."""
-    from rail_localization.network import is_network_file, load_network
-
-    path = settings.track_path
-    options = dict(settings.track_options)
-    if is_network_file(path):
-        if options:
-            raise ParameterError(
-                f"parameter {sorted(options)[0]}: applies to a design alignment, but track_file "
-                f"{path} is a track network"
-            )
-        track: Any = load_network(path)
-    else:
-        from rail_localization.design import is_design_file
-        from rail_localization.track import load_track
-
-        if is_design_file(path):
-            options.setdefault("rail_head_distance", settings.rail_head_distance)
-        track = load_track(path, **options)
-    check_start(settings, track)
-    return track
-
-
-def check_start(settings: NodeSettings, track: Any) -> None:
-    """Raise ParameterError when ``initial_track`` / ``initial_track_distance`` do not fit
-    ``track`` (a TrackModel: no ``initial_track``; a network: a known id, and s within it)."""
-    s, tid = settings.initial_track_distance, settings.initial_track
-    if not hasattr(track, "tracks"):  # a single track
-        if tid is not None:
-            raise ParameterError(
-                f"parameter initial_track = {tid!r}: only a track network has track ids "
-                f"({settings.track_path} is a single track)"
-            )
-        check_initial_track_distance(s, track.length)
-        return
-    if tid is None:
-        if s is not None:
-            raise ParameterError(
-                f"parameter initial_track_distance = {s!r}: on a track network it needs "
-                "initial_track (the id of the track s is on)"
-            )
-        return
-    ids = [t.id for t in track.tracks]
-    if tid not in ids:
-        few = ", ".join(ids[:8]) + (f", … ({len(ids)} tracks)" if len(ids) > 8 else "")
-        raise ParameterError(
-            f"parameter initial_track = {tid!r}: no such track in {settings.track_path} "
-            f"(expected one of {few})"
-        )
-    check_initial_track_distance(s, track.tracks[ids.index(tid)].length)
-
-
-def check_initial_track_distance(s: float | None, length: float) -> None:
-    """Raise ParameterError if ``initial_track_distance`` lies outside the model [0, length] m."""
-    if s is not None and not 0.0 <= s <= length:
-        raise ParameterError(
-            f"parameter initial_track_distance = {s!r}: expected a double in "
-            f"[0, {length:g}] (m, the track model's length)"
-        )
-
-
-# ---------------------------------------------------------------- the command line
-
-
-@dataclass(frozen=True)
-class CommandLine:
-    """The parameters a ``--ros-args`` command line names for one node (ROS-free parse).
-
-    ``overrides``: ``-p [node:]name:=value`` for this node, name -> the value text (the last
-    one wins, as in rcl). ``foreign``: ``-p`` rules prefixed with another node's name, as
-    (prefix, name, value text). ``from_files``: name -> the params file that set it last for
-    this node. ``files_without_section``: params files with no section for this node.
-    """
-
-    overrides: dict[str, str]
-    foreign: tuple[tuple[str, str, str], ...]
-    from_files: dict[str, Path]
-    files_without_section: tuple[Path, ...]
-
-    def names(self) -> set[str]:
-        """Every parameter name the command line sets for this node."""
-        return set(self.overrides) | set(self.from_files)
-
-    def base_dirs(self, name: str) -> list[Path]:
-        """Directory to resolve a relative path parameter against: the params file's that
-        set ``name``, unless a ``-p`` rule (which rcl applies after params files) set it."""
-        if name in self.overrides or name not in self.from_files:
-            return []
-        return [self.from_files[name].parent]
-
-
-def _node_key_matches(key: str, fqn: str) -> bool:
-    """Does a params-file top-level key (``/**``, ``localizer``, ``/ns/*``…) name node ``fqn``."""
-    pattern = [k for k in ("/" + key.lstrip("/")).split("/") if k]
-    tokens = [k for k in fqn.split("/") if k]
-
-    def match(i: int, j: int) -> bool:
-        if i == len(pattern):
-            return j == len(tokens)
-        if pattern[i] == "**":
-            return any(match(i + 1, jj) for jj in range(j, len(tokens) + 1))
-        if j == len(tokens):
-            return False
-        return (pattern[i] == "*" or pattern[i] == tokens[j]) and match(i + 1, j + 1)
-
-    return match(0, 0)
-
-
-def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in mapping.items():
-        name = f"{prefix}{k}"
-        if isinstance(v, Mapping):
-            out.update(_flatten(v, name + "."))
-        else:
-            out[name] = v
-    return out
-
-
-def _params_file_names(path: Path, fqn: str) -> tuple[set[str], bool]:
-    """Parameter names a params file sets for node ``fqn``, and whether any section matched.
-    An unreadable file gives (empty, True): rcl has already refused it with its own error."""
-    import yaml
-
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError):
-        return set(), True
-    if not isinstance(data, Mapping):
-        return set(), True
-    names: set[str] = set()
-    matched = False
-    for key, section in data.items():
-        if not _node_key_matches(str(key), fqn):
-            continue
-        matched = True
-        if isinstance(section, Mapping) and isinstance(section.get("ros__parameters"), Mapping):
-            names |= set(_flatten(section["ros__parameters"]))
-    return names, matched
-
-
-def parse_command_line(argv: Sequence[str], *, node_name: str, fqn: str) -> CommandLine:
-    """The parameter rules of every ``--ros-args`` block of ``argv`` for one node.
-
-    ``node_name`` is the node's name, ``fqn`` its fully qualified name (``/ns/name``).
-    """
-    overrides: dict[str, str] = {}
-    foreign: list[tuple[str, str, str]] = []
-    files: list[Path] = []
-    inside = False
-    args = list(argv)
-    i = 0
-    while i < len(args):
-        arg = args[i]
-        if arg == "--ros-args":
-            inside = True
-        elif arg == "--" and inside:
-            inside = False
-        elif inside and arg in ("-p", "--param") and i + 1 < len(args):
-            i += 1
-            rule = args[i]
-            head, sep, value = rule.partition(":=")
-            if sep:
-                prefix, _, name = head.rpartition(":")
-                if prefix and prefix not in (node_name, fqn, fqn.lstrip("/")):
-                    foreign.append((prefix, name, value))
-                else:
-                    overrides[name] = value
-        elif inside and arg == "--params-file" and i + 1 < len(args):
-            i += 1
-            files.append(Path(args[i]))
-        i += 1
-    from_files: dict[str, Path] = {}
-    unmatched: list[Path] = []
-    for path in files:
-        names, matched = _params_file_names(path, fqn)
-        if not matched:
-            unmatched.append(path)
-        for name in names:
-            from_files[name] = path.absolute()
-    return CommandLine(overrides, tuple(foreign), from_files, tuple(unmatched))
-
-
-def _took(text: str, value: Any) -> bool:
-    """Is ``value`` (what the node received) what the ``-p`` value ``text`` says? Lenient
-    where YAML dialects differ (``1e6`` is a double to rcl, a string to PyYAML)."""
-    import yaml
-
-    if value is None:
-        return False
-
-    def parsed() -> Any:
-        try:
-            return yaml.safe_load(text)
-        except yaml.YAMLError:
-            return text
-
-    if isinstance(value, bool):
-        return parsed() is value or text.strip().lower() == str(value).lower()
-    if isinstance(value, (int, float)):
-        try:
-            return float(text) == float(value)
-        except ValueError:
-            return False
-    if isinstance(value, str):
-        return value == text or parsed() == value
-    if isinstance(value, (list, tuple)):
-        items = parsed()
-        return (
-            isinstance(items, list)
-            and len(items) == len(value)
-            and all(
-                _took(str(p).lower() if isinstance(p, bool) else str(p), v)
-                for p, v in zip(items, value, strict=True)
-            )
-        )
-    return True
-
-
-def check_command_line(cli: CommandLine, given: Mapping[str, Any], node_name: str) -> None:
-    """Raise ParameterError when the command line named a parameter of the table whose value
-    did not reach the node (``given[name]``: the raw value the node received, None = none;
-    rcl drops e.g. a ``-p wheel_radius:=0.2m`` whose type differs from the params file's),
-    a ``-p`` rule addressed another node, or a params file holds no section for this node."""
-    for prefix, name, value in cli.foreign:
-        if name in SPECS:
-            raise ParameterError(
-                f"parameter {name}: the rule -p {prefix}:{name}:={value} is for node "
-                f"{prefix!r}, this node is {node_name!r} (drop the prefix)"
-            )
-    for name, value in cli.overrides.items():
-        if name in SPECS and not _took(value, given.get(name)):
-            got = given.get(name)
-            now = "no value" if got is None else f"{got!r} instead"
-            raise ParameterError(
-                f"parameter {name} = {value!r} from -p did not take (rcl dropped it, "
-                f"{now}); expected {SPECS[name].expected()}"
-            )
-    for name, path in cli.from_files.items():
-        if name in SPECS and given.get(name) is None:
-            raise ParameterError(
-                f"parameter {name} in {path} did not take (rcl dropped it); "
-                f"expected {SPECS[name].expected()}"
-            )
-    if cli.files_without_section and not cli.from_files:
-        path = cli.files_without_section[0]
-        raise ParameterError(
-            f"params file {path}: no section for node {node_name!r} (use /**: or "
-            f"{node_name}: above ros__parameters:)"
-        )
-
-
 # ---------------------------------------------------------------- ROS side
 
 
-def _ros_type(spec: ParamSpec) -> Any:
-    from rclpy.parameter import Parameter
-
-    return {
-        bool: Parameter.Type.BOOL,
-        int: Parameter.Type.INTEGER,
-        float: Parameter.Type.DOUBLE,
-        str: Parameter.Type.STRING,
-        tuple: Parameter.Type.DOUBLE_ARRAY,
-    }[spec.type]
-
-
-def descriptor(spec: ParamSpec) -> Any:
-    """The rcl_interfaces ParameterDescriptor of a spec (description, range, read-only)."""
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-
-    desc = ParameterDescriptor(
-        name=spec.name,
-        type=_ros_type(spec).value,
-        description=spec.description + (f" [{spec.unit}]" if spec.unit else ""),
-        additional_constraints=spec.expected(),
-        read_only=spec.read_only,
-    )
-    if spec.low is not None and spec.high is not None:
-        if spec.type is int:
-            desc.integer_range = [
-                IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)
-            ]
-        elif spec.type in (float, tuple):
-            desc.floating_point_range = [
-                FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)
-            ]
-    return desc
-
-
-def _given(node: Any, spec: ParamSpec) -> Any:
-    """The raw value the node was given for ``spec`` at start (params file, ``-p``,
-    ``parameter_overrides``), or None: declared once with dynamic typing to read it, then
-    undeclared so that it can be declared with its type and descriptor."""
-    from rcl_interfaces.msg import ParameterDescriptor
-
-    param = node.declare_parameter(
-        spec.name, None, ParameterDescriptor(name=spec.name, dynamic_typing=True)
-    )
-    value = param.value
-    node.undeclare_parameter(spec.name)
-    return value
-
-
-def _declare_one(node: Any, spec: ParamSpec, raw: Any) -> Any:
-    """Declare one parameter with its type and descriptor from the ``raw`` value given (None
-    = not given); return the validated value. Raises ParameterError naming ``raw``."""
-    value = validate_value(spec, raw)
-    if value is None:
-        node.declare_parameter(spec.name, _ros_type(spec), descriptor(spec), ignore_override=True)
-    else:
-        declared = list(value) if spec.type is tuple else value
-        node.declare_parameter(spec.name, declared, descriptor(spec), ignore_override=True)
-    return value
-
-
 def declare_parameters(node: Any, argv: Sequence[str] | None = None) -> NodeSettings:
-    """Declare every parameter of the table on an rclpy node, read and validate them.
+    """Declare every parameter of the table on an rclpy node, read and validate them (see
+    `ros_parameters.declare_parameters`, the only part that touches rclpy). Raises
+    ParameterError with a one-line message."""
+    from rail_localization import ros_parameters
 
-    With ``argv`` (the process's command line), the ``--ros-args`` rules are checked too:
-    a parameter the command line names that did not reach the node is an error
-    (`check_command_line`), unknown names are logged as a warning, and a relative
-    ``track_file`` from a params file resolves against that file's directory first.
-    Raises ParameterError with a one-line message.
-    """
-    given: dict[str, Any] = {}
-    for spec in PARAMETERS:
-        raw = _given(node, spec)
-        given[spec.name] = (
-            list(raw) if isinstance(raw, (list, tuple)) or (type(raw).__name__ == "array") else raw
-        )
-    base_dirs: list[Path] = []
-    if argv is not None:
-        # first: a value that did not take explains a later "expected ..." best
-        cli = parse_command_line(
-            argv, node_name=node.get_name(), fqn=node.get_fully_qualified_name()
-        )
-        check_command_line(cli, given, node.get_name())
-        known = set(SPECS) | {"use_sim_time", "start_type_description_service"}
-        for name in sorted(cli.names() - known):
-            if not name.startswith("qos_overrides."):
-                node.get_logger().warning(f"ignoring unknown parameter {name}")
-        base_dirs = cli.base_dirs("track_file")
-    values: dict[str, Any] = {}
-    for spec in PARAMETERS:
-        values[spec.name] = _declare_one(node, spec, given[spec.name])
-        if spec.type is tuple and values[spec.name] is not None:
-            values[spec.name] = list(values[spec.name])
-    explicit = {name for name, raw in given.items() if raw is not None}
-    return settings_from_values(values, base_dirs=base_dirs, explicit=explicit)
+    return ros_parameters.declare_parameters(node, argv)
