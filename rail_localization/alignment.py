@@ -25,7 +25,8 @@ from scipy.spatial import cKDTree
 from scipy.special import fresnel
 
 from rail_localization.errors import RailLocalizationError
-from rail_localization.geodesy import enu_basis, lla_to_ecef
+from rail_localization.geodesy import lla_to_ecef
+from rail_localization.mapframe import MapFrame
 
 FloatArray = NDArray[np.float64]
 
@@ -206,8 +207,7 @@ class Alignment:
         self._e_y = np.asarray(e_ends).reshape(-1)
         self._g_x, self._g_y = self.profile.knots()
         # ENU -> ECEF, rigid: ecef = origin + enu @ basis.
-        self._origin_ecef = np.asarray(lla_to_ecef(lat, lon, h), dtype=float)
-        self._basis = enu_basis(self._origin_ecef)
+        self.frame = MapFrame.at_earth(lla_to_ecef(lat, lon, h))  # the local ENU frame
         self._build_arclength(margin)
 
     # ------------------------------------------------------------ construction
@@ -458,20 +458,20 @@ class Alignment:
     @property
     def origin_ecef(self) -> FloatArray:
         """ECEF (m) of the ENU origin (the centreline at ``u = 0``)."""
-        return self._origin_ecef.copy()
+        return self.frame.origin.copy()
 
     @property
     def enu_to_ecef_rotation(self) -> FloatArray:
         """(3, 3) rotation taking ENU vectors to ECEF vectors (columns east, north, up)."""
-        return self._basis.T.copy()
+        return self.frame.rotation.T.copy()
 
     def enu_to_ecef(self, p: ArrayLike) -> FloatArray:
         """Local ENU points (N, 3) or (3,) to ECEF (m)."""
-        return self._origin_ecef + np.asarray(p, dtype=float) @ self._basis
+        return self.frame.to_earth(p)
 
     def ecef_to_enu(self, p: ArrayLike) -> FloatArray:
         """ECEF points (N, 3) or (3,) to local ENU (m)."""
-        return (np.asarray(p, dtype=float) - self._origin_ecef) @ self._basis.T
+        return self.frame.to_map(p)
 
     def left_rail(self, s: ArrayLike) -> FloatArray:
         """Left-rail points (N, 3) in ECEF at true left arc length ``s`` (m)."""

@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from rail_localization.errors import RailLocalizationError
-from rail_localization.geodesy import ecef_to_lla, lla_to_ecef
+from rail_localization.geodesy import ecef_to_lla, enu_basis, lla_to_ecef
 
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
@@ -74,9 +74,26 @@ class MapFrame:
     def __init__(self, datum: Sequence[float] | ArrayLike) -> None:
         """``datum`` = [lat deg, lon deg, ellipsoidal h m] (WGS84); MapDatumError if invalid."""
         lat, lon, h = parse_datum(datum)
-        self.datum: tuple[float, float, float] = (lat, lon, h)
-        self.origin: FloatArray = np.asarray(lla_to_ecef(lat, lon, h), dtype=float)
-        self.rotation: FloatArray = _enu_rows(lat, lon)
+        origin = np.asarray(lla_to_ecef(lat, lon, h), dtype=float)
+        self._setup((lat, lon, h), origin, _enu_rows(lat, lon))
+
+    @classmethod
+    def at_earth(cls, origin_ecef: ArrayLike) -> MapFrame:
+        """The ENU frame whose origin is the ECEF point ``origin_ecef`` (m) itself, with axes
+        east, north, up (geodetic normal) there (`geodesy.enu_basis`): the local frame the
+        simulator's alignment and the design truth build their geometry in."""
+        origin = np.array(origin_ecef, dtype=float).reshape(3)
+        lat, lon, h = (float(v) for v in ecef_to_lla(origin))
+        frame = cls.__new__(cls)
+        frame._setup((lat, lon, h), origin, enu_basis(origin))
+        return frame
+
+    def _setup(
+        self, datum: tuple[float, float, float], origin: FloatArray, rotation: FloatArray
+    ) -> None:
+        self.datum: tuple[float, float, float] = datum
+        self.origin: FloatArray = origin
+        self.rotation: FloatArray = rotation
         self._rot = Rotation.from_matrix(self.rotation)  # earth → map axes
         self._r = tuple(float(v) for v in self.rotation.ravel())
         self._o = tuple(float(v) for v in self.origin)

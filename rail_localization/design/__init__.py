@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Unpack
 
 from rail_localization.design.elements import DesignError
+from rail_localization.design.options import OPTION_KEYS, DesignKeywords, DesignOptions
 from rail_localization.design.rails import DesignAlignment
 from rail_localization.design.stationing import Stationing
 
@@ -20,8 +21,11 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DESIGN_SUFFIXES",
+    "OPTION_KEYS",
     "DesignAlignment",
     "DesignError",
+    "DesignKeywords",
+    "DesignOptions",
     "Stationing",
     "is_design_file",
     "load_design",
@@ -30,7 +34,6 @@ __all__ = [
 ]
 
 DESIGN_SUFFIXES = (".xml", ".landxml", ".ifc")
-OPTION_KEYS = ("alignment", "crs", "geoid_undulation", "rail_head_distance", "cant_pivot")
 
 
 def is_design_file(path: str | Path) -> bool:
@@ -40,55 +43,34 @@ def is_design_file(path: str | Path) -> bool:
 
 def load_design_alignment(
     path: str | Path,
-    *,
-    alignment: str | None = None,
-    crs: str | None = None,
-    geoid_undulation: float | None = None,
-    rail_head_distance: float | None = None,
-    cant_pivot: str | None = None,
+    options: DesignOptions | None = None,
+    **keywords: Unpack[DesignKeywords],
 ) -> DesignAlignment:
-    """The exact design (no model built) of one alignment in a LandXML or IFC file."""
+    """The exact design (no model built) of one alignment in a LandXML or IFC file;
+    ``options`` / ``keywords`` as `DesignOptions`."""
     if Path(path).suffix.lower() == ".ifc":
         from rail_localization.design.ifc import read_ifc
 
-        reader = read_ifc
-    else:
-        from rail_localization.design.landxml import read_landxml
+        return read_ifc(path, options, **keywords)
+    from rail_localization.design.landxml import read_landxml
 
-        reader = read_landxml
-    return reader(
-        path,
-        alignment=alignment,
-        crs=crs,
-        geoid_undulation=geoid_undulation,
-        rail_head_distance=rail_head_distance,
-        cant_pivot=cant_pivot,
-    )
+    return read_landxml(path, options, **keywords)
 
 
 def load_design(
     path: str | Path,
+    options: DesignOptions | None = None,
     *,
-    alignment: str | None = None,
-    crs: str | None = None,
-    geoid_undulation: float | None = None,
-    rail_head_distance: float | None = None,
-    cant_pivot: str | None = None,
     landmarks: Iterable[Landmark | Mapping[str, Any]] = (),
+    **keywords: Unpack[DesignKeywords],
 ) -> TrackModel:
     """A TrackModel of one design alignment (``track.stationing``, ``track.design`` attached).
 
-    Options as in INTERFACE.md "Design alignments"; ``landmarks`` (ECEF) as for
-    ``track_from_points``. DesignError (a TrackFileError) on bad input.
+    Options as in README "Design alignments" (`DesignOptions`, or the same names as
+    keywords); ``landmarks`` (ECEF) as for ``track_from_points``. DesignError (a
+    TrackFileError) on bad input.
     """
-    design = load_design_alignment(
-        path,
-        alignment=alignment,
-        crs=crs,
-        geoid_undulation=geoid_undulation,
-        rail_head_distance=rail_head_distance,
-        cant_pivot=cant_pivot,
-    )
+    design = load_design_alignment(path, options, **keywords)
     return design.build(landmarks=landmarks)
 
 
@@ -119,7 +101,7 @@ def load_design_mapping(
     p = Path(f)
     if not p.is_absolute():
         p = Path(base_dir) / p
-    opts: dict[str, Any] = {}
+    opts: dict[str, Any] = {}  # the wrapper's options, checked here for one-line errors
     for k in OPTION_KEYS:
         v = value.get(k)
         if v is None:
@@ -133,4 +115,4 @@ def load_design_mapping(
         else:
             v = str(v)
         opts[k] = v
-    return load_design(p, landmarks=landmarks, **opts)
+    return load_design(p, DesignOptions(**opts), landmarks=landmarks)

@@ -15,14 +15,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Unpack
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rail_localization.design.crs import grid_to_ecef
 from rail_localization.design.elements import Cant, DesignError, Horizontal, HorizontalElement
-from rail_localization.design.rails import CANT_PIVOTS, DEFAULT_CANT_PIVOT, DesignAlignment
+from rail_localization.design.options import DesignKeywords, DesignOptions
+from rail_localization.design.rails import DesignAlignment
 
 FloatArray = NDArray[np.float64]
 INSTALL_HINT = "pip install -e .[ifc] (or pip install ifcopenshell)"
@@ -79,14 +80,13 @@ class SegmentProfile:
 
 def read_ifc(
     path: str | Path,
-    *,
-    alignment: str | None = None,
-    crs: str | None = None,
-    geoid_undulation: float | None = None,
-    rail_head_distance: float | None = None,
-    cant_pivot: str | None = None,
+    options: DesignOptions | None = None,
+    **keywords: Unpack[DesignKeywords],
 ) -> DesignAlignment:
-    """Read one ``IfcAlignment`` of an IFC 4.3 file as a DesignAlignment."""
+    """Read one ``IfcAlignment`` of an IFC 4.3 file as a DesignAlignment; ``options`` /
+    ``keywords`` as `DesignOptions`."""
+    opts = DesignOptions.of(options, **keywords)
+    alignment = opts.alignment
     src = str(path)
     ios = _ifcopenshell(src)
     A = ios.api.alignment
@@ -234,23 +234,15 @@ def read_ifc(
             ) - float((p.EndCantRight if p.EndCantRight is not None else p.StartCantRight) or 0.0)
             cx += [x0, x0 + length]
             ce += [el * unit, er * unit]
-    use_crs = crs or file_crs
+    use_crs = opts.crs or file_crs
     if not use_crs:
         raise DesignError(
             f"{src}: no IfcMapConversion/IfcProjectedCRS in the file: give the crs option"
             " (e.g. EPSG:2056+5728)"
         )
-    to_ecef = grid_to_ecef(use_crs, geoid_undulation, source=src)
-    d = (
-        d_file
-        if d_file is not None
-        else (1.5 if rail_head_distance is None else float(rail_head_distance))
-    )
-    if not (0.5 <= d <= 3.0):
-        raise DesignError(f"{src}: rail_head_distance {d} m: expected within [0.5, 3.0]")
-    pivot = cant_pivot or DEFAULT_CANT_PIVOT
-    if pivot not in CANT_PIVOTS:
-        raise DesignError(f"{src}: cant_pivot {pivot!r}: expected one of {list(CANT_PIVOTS)}")
+    to_ecef = grid_to_ecef(use_crs, opts.geoid_undulation, source=src)
+    d = opts.rail_head(src, d_file)
+    pivot = opts.pivot(src)
     return DesignAlignment(
         name=name,
         horizontal=horiz,

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import Unpack
 
 import numpy as np
 
@@ -27,7 +28,8 @@ from rail_localization.design.elements import (
     Profile,
     VerticalCurve,
 )
-from rail_localization.design.rails import CANT_PIVOTS, DEFAULT_CANT_PIVOT, DesignAlignment
+from rail_localization.design.options import DesignKeywords, DesignOptions
+from rail_localization.design.rails import DesignAlignment
 
 UNITS = {
     "meter": 1.0,
@@ -290,14 +292,12 @@ def _cant(al: ET.Element, unit: float, horiz: Horizontal, sta0: float, where: st
 
 def read_landxml(
     path: str | Path,
-    *,
-    alignment: str | None = None,
-    crs: str | None = None,
-    geoid_undulation: float | None = None,
-    rail_head_distance: float | None = None,
-    cant_pivot: str | None = None,
+    options: DesignOptions | None = None,
+    **keywords: Unpack[DesignKeywords],
 ) -> DesignAlignment:
-    """Read one alignment of a LandXML 1.2 file as a DesignAlignment (see module docstring)."""
+    """Read one alignment of a LandXML 1.2 file as a DesignAlignment (see module docstring);
+    ``options`` / ``keywords`` as `DesignOptions`."""
+    opts = DesignOptions.of(options, **keywords)
     src = str(path)
     try:
         root = ET.parse(src).getroot()
@@ -308,7 +308,7 @@ def read_landxml(
     if _local(root.tag) != "LandXML":
         raise DesignError(f"{src}: root element is {_local(root.tag)!r}, expected 'LandXML'")
     unit = read_units(root, src)
-    al = _select(root, alignment, src)
+    al = _select(root, opts.alignment, src)
     name = al.get("name") or al.get("oid") or "alignment"
     where = f"{src}: Alignment {name!r}"
     sta0 = _num(al.get("staStart") or "0", f"{where} staStart") * unit
@@ -325,18 +325,14 @@ def read_landxml(
     profile = _profile(al, unit, where)
     cant = _cant(al, unit, horiz, sta0, where)
     file_crs = read_crs(root)
-    use_crs = crs or file_crs
+    use_crs = opts.crs or file_crs
     if not use_crs:
         raise DesignError(
             f"{src}: no CoordinateSystem in the file: give the crs option (e.g. EPSG:2056+5728)"
         )
-    to_ecef = grid_to_ecef(use_crs, geoid_undulation, source=src)
-    d = 1.5 if rail_head_distance is None else float(rail_head_distance)
-    if not (0.5 <= d <= 3.0):
-        raise DesignError(f"{src}: rail_head_distance {d} m: expected within [0.5, 3.0]")
-    pivot = cant_pivot or DEFAULT_CANT_PIVOT
-    if pivot not in CANT_PIVOTS:
-        raise DesignError(f"{src}: cant_pivot {pivot!r}: expected one of {list(CANT_PIVOTS)}")
+    to_ecef = grid_to_ecef(use_crs, opts.geoid_undulation, source=src)
+    d = opts.rail_head(src)
+    pivot = opts.pivot(src)
     return DesignAlignment(
         name=name,
         horizontal=horiz,

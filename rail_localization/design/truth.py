@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from rail_localization.design.elements import DesignError
 from rail_localization.design.rails import DesignAlignment
-from rail_localization.geodesy import enu_basis
+from rail_localization.mapframe import MapFrame
 
 FloatArray = NDArray[np.float64]
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
@@ -35,8 +35,7 @@ class DesignTruth:
         self.design = design
         self.length = design.length
         self.gauge = design.rail_head_distance
-        self._origin_ecef = design.centreline_ecef([0.0])[0]
-        self._basis = enu_basis(self._origin_ecef)
+        self.frame = MapFrame.at_earth(design.centreline_ecef([0.0])[0])  # the local ENU frame
         self._umin, self._umax = 0.0, self.length
         brk = np.unique(np.concatenate([[0.0, self.length], design.joints()]))
         grid: list[float] = []
@@ -76,20 +75,20 @@ class DesignTruth:
     @property
     def origin_ecef(self) -> FloatArray:
         """ECEF (m) of the ENU origin (the centreline start)."""
-        return self._origin_ecef.copy()
+        return self.frame.origin.copy()
 
     @property
     def enu_to_ecef_rotation(self) -> FloatArray:
         """(3, 3) rotation taking ENU vectors to ECEF vectors."""
-        return self._basis.T.copy()
+        return self.frame.rotation.T.copy()
 
     def enu_to_ecef(self, p: ArrayLike) -> FloatArray:
         """Local ENU points to ECEF (m)."""
-        return self._origin_ecef + np.asarray(p, dtype=float) @ self._basis
+        return self.frame.to_earth(p)
 
     def ecef_to_enu(self, p: ArrayLike) -> FloatArray:
         """ECEF points to local ENU (m)."""
-        return (np.asarray(p, dtype=float) - self._origin_ecef) @ self._basis.T
+        return self.frame.to_map(p)
 
     # ---------------------------------------------------------------- geometry
     def _clip(self, u: ArrayLike) -> FloatArray:
