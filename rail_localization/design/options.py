@@ -12,11 +12,14 @@ from dataclasses import dataclass, fields, replace
 from typing import TypedDict, Unpack
 
 from rail_localization.design.elements import DesignError
-from rail_localization.design.rails import CANT_PIVOTS, DEFAULT_CANT_PIVOT
+from rail_localization.design.rails import (
+    CANT_PIVOTS,
+    DEFAULT_CANT_PIVOT,
+    DEFAULT_RAIL_HEAD_DISTANCE,
+)
 
-__all__ = ["DEFAULT_RAIL_HEAD_DISTANCE", "OPTION_KEYS", "DesignKeywords", "DesignOptions"]
+__all__ = ["OPTION_KEYS", "DesignKeywords", "DesignOptions"]
 
-DEFAULT_RAIL_HEAD_DISTANCE = 1.5  # m, when neither the option nor the file gives one
 RAIL_HEAD_RANGE = (0.5, 3.0)  # m, accepted rail_head_distance
 
 
