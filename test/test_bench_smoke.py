@@ -7,6 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # the whole quick benchmark in a subprocess
+
 REPO = Path(__file__).resolve().parents[1]
 REQUIRED = (
     "pose_update_us",

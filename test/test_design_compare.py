@@ -69,6 +69,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+@pytest.mark.slow
 def test_cli_writes_csv_plot_summary(track, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     u = np.linspace(5.0, 800.0, 30)
     left, right, _, n, z = _frame(track, u)
@@ -90,6 +91,7 @@ def test_cli_writes_csv_plot_summary(track, tmp_path: Path) -> None:  # type: ig
     assert len(again.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_cli_help_and_errors(tmp_path: Path) -> None:
     r = _cli("--help")
     assert r.returncode == 0 and "TRACK_DESIGN" in r.stdout

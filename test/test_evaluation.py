@@ -160,6 +160,7 @@ def test_model_floor_is_small_on_an_exact_dense_survey_and_grows_with_noise():
     assert floors[1]["position_rms_m"] > 5 * floors[0]["position_rms_m"]
 
 
+@pytest.mark.slow
 def test_plots_are_written_as_png(tmp_path, short_run):
     from rail_localization.plots import write_plots
     from rail_localization.track import Landmark, track_from_points

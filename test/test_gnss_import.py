@@ -86,6 +86,7 @@ def test_bad_csv_one_line_errors(tmp_path: Path, rows: list[str], header: str, m
     assert str(p) in str(info.value) and "\n" not in str(info.value)
 
 
+@pytest.mark.slow
 def test_cli_writes_and_never_overwrites(tmp_path: Path) -> None:
     p = _csv(tmp_path, ROWS)
     out = tmp_path / "bag"

@@ -22,6 +22,8 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from test_localizer_node import RIGHT_RATE, WHEEL_RADIUS, write_helix_track
 
+pytestmark = pytest.mark.slow  # subprocess runs of the localizer executable (DDS)
+
 EXE = Path(sys.executable).parent / "localizer"
 START_TIMEOUT = 30.0  # s: a cold start imports numpy, scipy, pyproj and rclpy on a busy machine
 

@@ -156,6 +156,7 @@ def make(context: Any) -> Iterator[Callable[..., Driver]]:
 # ---------------------------------------------------------------- design alignments
 
 
+@pytest.mark.slow
 def test_design_wrapper_runs_and_diagnostics_carry_the_station(make) -> None:
     track_file = CONFIG / "design_line_track.yaml"
     s0 = float(load_track(track_file).s_at_station(11990.0))  # 10 m before the equation

@@ -175,6 +175,7 @@ def _check_bag(path: Path, run: SimulatedRun, track: TrackModel, frame: MapFrame
     assert np.max(np.abs(lp.astype(np.float32) - lp)) < 1e-3
 
 
+@pytest.mark.slow
 def test_round_trip_through_a_rosbags_writer(
     tmp_path: Path, run: SimulatedRun, track: TrackModel
 ) -> None:
@@ -192,6 +193,7 @@ def test_round_trip_through_a_rosbags_writer(
     _check_bag(path, run, track, frame)
 
 
+@pytest.mark.slow
 def test_round_trip_through_bag_writer_with_errors(
     tmp_path: Path, run: SimulatedRun, track: TrackModel
 ) -> None:

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # a colcon build and the installed executables
+
 REPO = Path(__file__).resolve().parents[1]
 EXECUTABLES = ("localizer", "postprocess", "simulate")
 

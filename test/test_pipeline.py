@@ -74,6 +74,7 @@ def helix():
 
 
 @pytest.mark.parametrize("name", ["circle", "helix"])
+@pytest.mark.slow
 def test_drive_out_and_back_matches_truth(name):
     curve = CURVES[name]
     track = build(curve)
@@ -284,6 +285,7 @@ def fuse_run(helix, *, fuse: bool, extra_fix=None):
     return pl, s_true, np.array(sig), outcomes, last_fix_s
 
 
+@pytest.mark.slow
 def test_fusion_estimates_scale_and_beats_dead_reckoning(helix):
     pl, s_true, sig, outcomes, _last_fix_s = fuse_run(helix, fuse=True)
     assert len(outcomes) >= 8 and all(o.accepted for o in outcomes), outcomes
@@ -318,6 +320,7 @@ def test_fusion_estimates_scale_and_beats_dead_reckoning(helix):
     assert f0.s_obs == pytest.approx(s_true[f0.index - 1], abs=0.01)
 
 
+@pytest.mark.slow
 def test_fix_10m_off_is_rejected(helix):
     _curve, track, _ = helix
 

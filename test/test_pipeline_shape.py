@@ -43,6 +43,7 @@ def test_off_by_default_and_no_matcher() -> None:
     assert pipe.on_imu(1, 0.1) is False
 
 
+@pytest.mark.slow
 def test_pipeline_matches_the_harness_and_records_shape_fixes(s_curve: TunnelRun) -> None:
     for mode in ("encoders", "imu"):
         got = run_pipeline(s_curve, mode)
@@ -70,6 +71,7 @@ def test_pipeline_matches_the_harness_and_records_shape_fixes(s_curve: TunnelRun
             assert (fx.s_obs, math.sqrt(fx.variance), fx.accepted) == (s, sg, acc)
 
 
+@pytest.mark.slow
 def test_straight_line_shape_matching_changes_nothing() -> None:
     run = _run([Straight(900.0)], seed=0, end_distance=850.0)
     off = run_pipeline(run, "dead_reckoning")

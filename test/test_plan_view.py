@@ -39,6 +39,7 @@ def _has_colour(png: bytes, rgb: tuple[float, float, float], tol: float = 0.06) 
     return bool(np.any(np.all(np.abs(img - np.asarray(rgb)) < tol, axis=-1)))
 
 
+@pytest.mark.slow
 def test_plan_view_of_a_simulated_run(tmp_path: Path, run: SimulatedRun, track: TrackModel) -> None:
     frame = MapFrame(default_datum(track))
     truth = run.truth.positions

@@ -251,6 +251,7 @@ def _covered(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
     return np.all(np.abs(err) <= 3.0 * sd, axis=1)
 
 
+@pytest.mark.slow
 def test_covariance_covers_the_model_error_of_a_simulated_survey():
     from rail_localization.pipeline import Pipeline, PipelineConfig
     from rail_localization.simulation import SimulationConfig, simulate
@@ -304,6 +305,7 @@ def test_covariance_covers_the_model_error_of_a_simulated_survey():
     assert old_pos < 0.95 and old_rot < 0.95, (old_pos, old_rot)
 
 
+@pytest.mark.slow
 def test_without_survey_sigma_the_configured_sigmas_are_used():
     track = make_track(CURVES["clothoid"], spacing=2.0)
     assert track.survey_sigma is None

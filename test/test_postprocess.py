@@ -310,6 +310,7 @@ def _settings(data):
     return params.settings_from_values(values)
 
 
+@pytest.mark.slow
 def test_replay_errors_name_the_problem(data):
     settings = _settings(data)
     track = load_track(data["track"])
@@ -515,6 +516,7 @@ def _odd_joint_states(settings) -> list[bytes]:
     return out
 
 
+@pytest.mark.slow
 def test_fast_decoding_equals_rosbags_and_falls_back(data):
     settings = _settings(data)
     lj, rj = settings.left_wheel_joint, settings.right_wheel_joint
@@ -665,6 +667,7 @@ def test_csv_numbers_are_python_fixed_point():
     assert got == ["0.000000000", "0.000000001", "1700000000.123456789"]
 
 
+@pytest.mark.slow
 def test_method_errors_are_evaluation_trajectory_errors(data):
     from rail_localization import evaluation
 

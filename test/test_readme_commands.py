@@ -69,6 +69,7 @@ def test_the_readme_has_short_commands_for_every_executable() -> None:
 
 
 @pytest.mark.parametrize("command", COMMANDS)
+@pytest.mark.slow
 def test_readme_command_exits_0(command: str) -> None:
     env = dict(os.environ)
     env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")

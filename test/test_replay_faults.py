@@ -76,6 +76,7 @@ def _joint_indices(msgs: list[Message]) -> list[int]:
     return [i for i, m in enumerate(msgs) if m[0] == "/joint_states"]
 
 
+@pytest.mark.slow
 def test_a_block_of_reversed_stamps_is_put_back_in_order(line):
     clean = _replay(line, line["dir"] / "clean")
 
@@ -95,6 +96,7 @@ def test_a_block_of_reversed_stamps_is_put_back_in_order(line):
     np.testing.assert_allclose(res.filtered_s, clean.filtered_s, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_exact_duplicates_are_dropped_without_numpy_warnings(line):
     clean = _replay(line, line["dir"] / "clean")
 

@@ -57,6 +57,7 @@ def test_no_fix_on_a_straight():
     np.testing.assert_array_equal(loc.s, dr.s)  # knows when it knows nothing
 
 
+@pytest.mark.slow
 def test_no_fix_inside_a_long_constant_radius_arc():
     line = [
         Straight(60.0),
@@ -73,6 +74,7 @@ def test_no_fix_inside_a_long_constant_radius_arc():
         assert loc.matcher is not None and loc.matcher.attempts > 50
 
 
+@pytest.mark.slow
 def test_ambiguous_periodic_signature_gives_no_fix():
     period = [Clothoid(30.0, 0.0, 1 / 400), Clothoid(30.0, 1 / 400, 0.0), Straight(40.0)]
     line = [Straight(100.0), *period * 9, Straight(100.0)]

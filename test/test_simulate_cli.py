@@ -14,6 +14,8 @@ from rosbags.highlevel import AnyReader
 from rail_localization import bag_io
 from rail_localization.nodes.simulate import main, regenerate_config
 
+pytestmark = pytest.mark.slow  # subprocess runs of the simulate executable
+
 ROOT = Path(__file__).resolve().parents[1]
 # A short run: 30 m out and back on a 100 m line (about 8 000 samples).
 SHORT = [

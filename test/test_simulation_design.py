@@ -38,6 +38,7 @@ def test_design_truth_matches_design(truth: DesignTruth) -> None:
     np.testing.assert_allclose(truth.s_left(truth.u_of_s_left(s)), s, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_trolley_survey_error_model() -> None:
     c = SimulationConfig(survey_model="trolley", survey_spacing=1.0, line_length=600.0)
     run = simulate(c)
@@ -76,6 +77,7 @@ def test_simulated_run_lies_on_the_design(truth: DesignTruth) -> None:
     assert np.max(np.asarray(fr.distance)) < 1e-4
 
 
+@pytest.mark.slow
 def test_simulate_cli_on_design(tmp_path: Path) -> None:
     bag = tmp_path / "bag"
     r = subprocess.run(

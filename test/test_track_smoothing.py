@@ -84,6 +84,7 @@ def test_smoothed_model_is_closer_to_the_truth(case, spacing, right_spacing, sig
     assert max(cl_ratio) < 0.8 and np.mean(cl_ratio) < 0.6, cl_ratio
 
 
+@pytest.mark.slow
 def test_long_line_takes_the_windowed_path_and_still_smooths():
     c, cant = helix_case(1.0, length=1200.0)  # 1201 stations > the dense limit
     s = np.linspace(0.0, c.length, 1201)
@@ -122,6 +123,7 @@ def test_known_noise_on_a_straight_line_is_smoothed_to_the_line():
     assert rms(fit - truth) < 0.5 * rms(y - truth)
 
 
+@pytest.mark.slow
 def test_model_floor_on_the_simulated_survey_improves():
     """The error a perfect localizer would still have (model_floor) on the default simulated
     survey (30 m stations, 2 cm noise): smaller with survey_sigma, in position and orientation."""
