@@ -219,7 +219,7 @@ class Pipeline:
         return self.fixes.fix(stamp, s_obs, variance, "shape", evidence=False)
 
     def _advance(self, inc: Increment) -> TrackSample:
-        stamp, d, dt, slip = inc.stamp_ns, inc.d, inc.dt, inc.slip
+        stamp, d, dt, slip = inc[:4]  # stamp_ns, d, dt, slip (a NamedTuple: unpacked at once)
         f = self.filter
         c = f.c
         s = f.predict(d)
