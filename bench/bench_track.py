@@ -3,8 +3,8 @@
 ``run(quick=False)`` returns metric -> value; targets: scalar position+tangent >= 20x the
 reference at equal accuracy, batch projection >= 500 000 points/s, a 100 000-point line loads
 in < 2 s; long lines (issue 19): 10⁶ points per rail load in <= 5 s and <= 500 B per point,
-per-update cost (position_tangent, right_s, single-point projection) at 10⁶ points within
-1.5× of 10³ points.
+per-update cost (position_tangent, right_s, right_rate, single-point projection, pose solve)
+at 10⁶ points within 1.5× of 10³ points.
 """
 
 from __future__ import annotations
@@ -19,6 +19,8 @@ import numpy as np
 
 from bench.reference import PaperRail
 from rail_localization.geodesy import enu_basis, lla_to_ecef
+from rail_localization.pipeline import PipelineConfig
+from rail_localization.pose import PoseSolver
 from rail_localization.track import RailSpline, load_track, write_track
 
 
@@ -113,16 +115,20 @@ def run(*, quick: bool = False) -> dict[str, float]:
 
 def _per_update(model, n_calls: int = 2000) -> dict[str, float]:
     """Per-call cost (µs) of the live node's per-update calls, moving forward 0.2 m a call,
-    from the middle of the line: position_tangent, right_s, single-point projection."""
+    from the middle of the line: position_tangent, right_s, the pose solver's right_rate (the
+    filter's), single-point projection (GNSS fixes) and the pose solve (every output)."""
     s0 = 0.5 * model.length
     s = s0 + 0.2 * np.arange(n_calls)
     pts = np.asarray(model.position(s), dtype=float) + np.array([0.3, -0.2, 0.1])
     left = model.left
+    solver = PoseSolver(model, wheelbase=PipelineConfig().wheelbase)
     res = {}
     for name, fn, args in (
         ("position_tangent", left.position_tangent, s.tolist()),
         ("right_s", model.right_s, s.tolist()),
+        ("right_rate", solver.right_rate, s.tolist()),
         ("projection", left.closest, list(pts)),
+        ("pose_solve", solver.solve, s.tolist()),
     ):
         fn(args[0])
         res[name] = _per_call(fn, args, n_calls) * 1e6

@@ -10,6 +10,7 @@ are ECEF (``earth``), quaternions xyzw rotate base_link into ``earth``.
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
@@ -29,6 +30,13 @@ Vec = NDArray[np.float64]
 
 _NEWTON_TOL = 1e-10  # m
 _NEWTON_MAX = 12
+
+
+def _doubles(a: NDArray[np.float64]) -> array[float]:
+    """A float64 array as an ``array.array('d')`` (indexing gives Python floats)."""
+    out = array("d")
+    out.frombytes(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return out
 
 
 def rear_s_min(track: TrackModel, wheelbase: float) -> float:
@@ -274,19 +282,23 @@ class PoseSolver:
         self._right = track.right
         n = max(2, math.ceil(self.length / table_step) + 1)
         grid = np.linspace(0.0, self.length, n)
-        self._grid = grid.tolist()
         self._h = float(grid[1] - grid[0])
-        self._lam_left = np.asarray(track.left.lam_of_s(grid), dtype=float).tolist()
-        proj = track.right.closest(np.asarray(track.left.position(grid), dtype=float))
-        self._lam_right = np.asarray(proj.lam, dtype=float).tolist()
-        self._rate = np.asarray(track.right_rate(grid), dtype=float).tolist()
+        lam_left = np.asarray(track.left.lam_of_s(grid), dtype=float)
+        # start tables only (every answer is Newton-converged): the right rail's λ across the
+        # left rail's point at λ_left, walked along the rail (no tree query per entry)
+        _, lam_right = track.right.project_s_lam_along(track.left.eval_lam(lam_left))
+        # the scalar path's tables as C doubles (8 B an entry, not a Python float's 32 B)
+        self._grid = _doubles(grid)
+        self._lam_left = _doubles(lam_left)
+        self._lam_right = _doubles(lam_right)
+        self._rate = _doubles(np.asarray(track.right_rate(grid), dtype=float))
         self._pt = track.left.position_tangent
         self._last_s: float | None = None
         self._last: tuple[float, ...] = ()
         self._batch: tuple[CubicSpline, Vec, Vec] | None = None
         self._grid_arr = grid
 
-    def _interp(self, table: list[float], s: float) -> float:
+    def _interp(self, table: Sequence[float], s: float) -> float:
         i = int(s / self._h)
         if i < 0:
             i = 0

@@ -28,6 +28,8 @@ from rail_localization.track.projection import RailProjection, RailSpline
 
 FloatArray = NDArray[np.float64]
 
+_BLOCK = 256  # rows per block of _FastCubic's scalar cache
+
 
 @dataclass(frozen=True)
 class Landmark:
@@ -39,35 +41,51 @@ class Landmark:
 
 class _FastCubic:
     """A not-a-knot cubic over a uniform grid (np.linspace): O(1) segment lookup, pure-Python
-    scalar value and slope, vectorised batch; keeps only the grid and the (n, 4) coefficients."""
+    scalar value and slope, vectorised batch; keeps only the grid and the (n, 4) coefficients.
+    Scalar calls read rows as Python floats, converted per block of `_BLOCK` rows on first use
+    (a few blocks kept), so their cost does not depend on the length of the grid."""
 
     def __init__(self, x: FloatArray, y: FloatArray):
         spline = CubicSpline(x, y, bc_type="not-a-knot")
         self._c = np.ascontiguousarray(spline.c.T)  # (n_seg, 4): a b c d
+        del spline
         self._x = x
         self._n = len(x) - 1
         self._x0 = float(x[0])
         self._inv_h = self._n / float(x[-1] - x[0])
+        self._blocks: dict[int, list[tuple[float, ...]]] = {}
 
-    def _seg(self, v: float) -> tuple[int, float]:
-        """bisect_right(x, v) - 1 clamped to a segment, and v - x[i]."""
-        n, x = self._n, self._x
+    def _row(self, i: int) -> tuple[float, ...]:
+        """(a, b, c, d, x[i], x[i + 1]) of segment i as Python floats."""
+        b, k = divmod(i, _BLOCK)
+        rows = self._blocks.get(b)
+        if rows is None:
+            lo, hi = b * _BLOCK, min((b + 1) * _BLOCK, self._n)
+            table = np.column_stack([self._c[lo:hi], self._x[lo:hi], self._x[lo + 1 : hi + 1]])
+            rows = [tuple(r) for r in table.tolist()]
+            if len(self._blocks) >= 4:
+                self._blocks.clear()
+            self._blocks[b] = rows
+        return rows[k]
+
+    def _seg(self, v: float) -> tuple[tuple[float, ...], float]:
+        """The row of bisect_right(x, v) - 1 clamped to a segment, and v - x[i]."""
+        n = self._n
         i = min(max(int((v - self._x0) * self._inv_h), 0), n - 1)
-        if i > 0 and v < x[i]:
-            i -= 1
-        elif i < n - 1 and v >= x[i + 1]:
-            i += 1
-        return i, v - float(x[i])
+        r = self._row(i)
+        if i > 0 and v < r[4]:
+            r = self._row(i - 1)
+        elif i < n - 1 and v >= r[5]:
+            r = self._row(i + 1)
+        return r, v - r[4]
 
     def value(self, v: float) -> float:
-        i, t = self._seg(v)
-        a, b, c, d = self._c[i].tolist()
-        return ((a * t + b) * t + c) * t + d
+        r, t = self._seg(v)
+        return ((r[0] * t + r[1]) * t + r[2]) * t + r[3]
 
     def slope(self, v: float) -> float:
-        i, t = self._seg(v)
-        a, b, c, _ = self._c[i].tolist()
-        return (3.0 * a * t + 2.0 * b) * t + c
+        r, t = self._seg(v)
+        return (3.0 * r[0] * t + 2.0 * r[1]) * t + r[2]
 
     def batch(self, v: FloatArray, nu: int = 0) -> FloatArray:
         """Value (nu=0) or slope (nu=1) at an array of points (same segments as scipy)."""
@@ -113,7 +131,7 @@ class TrackModel:
         n = min(math.ceil(left.length / TABLE_SPACING) + 1, MAX_TABLE)
         n = max(left.n_segments + 1, n)
         grid = np.linspace(0.0, left.length, n)
-        s_right, lam_right = right.project_s_lam(left.position(grid))
+        s_right, lam_right = right.project_s_lam_along(left.position(grid))
         self._right_s = _FastCubic(grid, s_right)
         self._right_lam = _FastCubic(grid, lam_right)
         if self.landmarks:

@@ -30,6 +30,8 @@ from rail_localization.track.spline import ArcLengthSpline
 
 FloatArray = NDArray[np.float64]
 
+_ANCHOR_STEP = 32  # points per k-d tree query in project_s_lam_along
+
 
 @dataclass(frozen=True)
 class RailProjection:
@@ -112,6 +114,42 @@ class RailSpline(ArcLengthSpline):
             out[idx] = self.s_knots[seg] + self._partial_batch(seg, lam - self.knots[seg])
             out_lam[idx] = lam
         return out, out_lam
+
+    def project_s_lam_along(self, points: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """:meth:`project_s_lam` of (N, 3) ECEF points that follow this rail in order (e.g. the
+        other rail's stations): every `_ANCHOR_STEP`-th point through the k-d tree, the others
+        by Newton from λ interpolated between their anchors; an answer outside its anchors' λ
+        (not where the walk along the rail says) is redone through the tree. The same answers
+        to Newton's tolerance (~1e-11 m), without a tree query per point."""
+        p = np.asarray(points, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+            raise RailLocalizationError(f"expected finite (N, 3) ECEF points, got {p.shape}")
+        n = len(p)
+        anchors = np.unique(np.append(np.arange(0, n, _ANCHOR_STEP), n - 1))
+        if n < 4 * _ANCHOR_STEP:
+            return self.project_s_lam(p)
+        s_a, lam_a = self.project_s_lam(p[anchors])
+        if np.any(np.diff(lam_a) < 0.0):  # not a walk along this rail
+            return self.project_s_lam(p)
+        out_s = np.empty(n)
+        out_lam = np.empty(n)
+        knots = self.knots
+        for a in range(0, n, CHUNK):
+            b = min(a + CHUNK, n)
+            i = np.arange(a, b)
+            lam = np.interp(i, anchors, lam_a)
+            seg = self._newton_batch(p[a:b] - self.origin, lam)
+            out_lam[a:b] = lam
+            out_s[a:b] = self.s_knots[seg] + self._partial_batch(seg, lam - knots[seg])
+        # each answer between its anchors' answers (1 µm slack), anchors as the tree gave them
+        j = np.clip(np.searchsorted(anchors, np.arange(n), side="right") - 1, 0, len(anchors) - 2)
+        off = (out_lam < lam_a[j] - 1e-6) | (out_lam > lam_a[j + 1] + 1e-6)
+        out_s[anchors], out_lam[anchors] = s_a, lam_a
+        off[anchors] = False
+        if off.any():
+            redo = np.flatnonzero(off)
+            out_s[redo], out_lam[redo] = self.project_s_lam(p[redo])
+        return out_s, out_lam
 
     def _newton_one(
         self, x: float, y: float, z: float, lam: float
@@ -224,6 +262,23 @@ class RailSpline(ArcLengthSpline):
         g0 = np.einsum("ij,ij->i", x - self._tree.data[k], D) / np.einsum("ij,ij->i", D, D)
         hmax = self._sample_hmax[k]
         lam = np.clip(self._sample_lam[k] + np.clip(g0, -hmax, hmax), 0.0, end)
+        seg = self._newton_batch(x, lam)
+        t = lam - knots[seg]
+        P = self._eval(seg, t, 0)
+        D1 = self._eval(seg, t, 1)
+        dist2 = np.einsum("ij,ij->i", P - x, P - x)
+        bad = np.flatnonzero(dist2 > d_sample**2 + 1e-12)
+        for j in bad:  # Newton left the basin of the nearest sample (rare): exact fallback
+            i, tj, _ = _closest_quintic(self, x[j], int(self._sample_seg[k[j]]))
+            seg[j], lam[j] = i, knots[i] + tj
+            P[j] = self._eval(np.array([i]), np.array([tj]), 0)[0]
+            D1[j] = self._eval(np.array([i]), np.array([tj]), 1)[0]
+        return seg, lam, P, D1, x
+
+    def _newton_batch(self, x: FloatArray, lam: FloatArray) -> NDArray[np.intp]:
+        """Vectorised Newton on d(d²)/dλ = 0 across segments from λ starts ``lam`` (updated in
+        place) for local-frame points ``x`` (N, 3); returns the segments of the answers."""
+        knots, end = self.knots, self.lam_end
         seg = np.clip(np.searchsorted(knots, lam, side="right") - 1, 0, self.n_segments - 1)
         xs, ys, zs = x[:, 0].copy(), x[:, 1].copy(), x[:, 2].copy()
         act = np.arange(len(x))
@@ -261,17 +316,7 @@ class RailSpline(ArcLengthSpline):
             # 1e-6 m leaves < 1e-11 m; Gauss–Newton steps converge linearly, so they must be tiny
             tol = np.where(newton & (step == new - la), 1e-6, NEWTON_TOLERANCE)
             act = act[np.abs(new - la) >= tol]
-        t = lam - knots[seg]
-        P = self._eval(seg, t, 0)
-        D1 = self._eval(seg, t, 1)
-        dist2 = np.einsum("ij,ij->i", P - x, P - x)
-        bad = np.flatnonzero(dist2 > d_sample**2 + 1e-12)
-        for j in bad:  # Newton left the basin of the nearest sample (rare): exact fallback
-            i, tj, _ = _closest_quintic(self, x[j], int(self._sample_seg[k[j]]))
-            seg[j], lam[j] = i, knots[i] + tj
-            P[j] = self._eval(np.array([i]), np.array([tj]), 0)[0]
-            D1[j] = self._eval(np.array([i]), np.array([tj]), 1)[0]
-        return seg, lam, P, D1, x
+        return seg
 
     def _projection_batch(
         self,
