@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 
 from rail_localization.errors import TrackFileError
 from rail_localization.geodesy import ecef_to_lla, geodetic_up
-from rail_localization.track import Landmark, load_track, track_from_points, write_track
-from rail_localization.track.trackfile import _parse_yaml
+from rail_localization.track import Landmark, decimals, load_track, track_from_points, write_track
+from rail_localization.track.trackfile import _parse_yaml, _yaml_float
 
 FRAME = Frame()
 
@@ -240,3 +240,52 @@ def test_survey_sigma_round_trips_through_the_file(tmp_path: Path):
     sd = np.linspace(1, 117, 50)
     assert np.abs(tr.left.closest(FRAME.to_ecef(c.position(sd))).distance).max() < 3 * 0.005
     assert math.isfinite(tr.length)
+
+
+@pytest.mark.skipif(not decimals.available, reason="needs an 80-bit np.longdouble")
+def test_vectorised_reader_is_correctly_rounded():
+    """The vectorised rail reader gives Python's float bit for bit: 17-digit reprs, mantissas
+    above 2**53, float64 midpoints (double rounding), integers, exponents, negative zero."""
+    rng = np.random.default_rng(7)
+    vals = np.concatenate(
+        [
+            rng.uniform(-1e7, 1e7, 3000),
+            rng.uniform(4e6, 5e6, 3000),
+            rng.normal(size=3000) * 10.0 ** rng.integers(-12, 17, 3000),
+        ]
+    )
+    tokens = [_yaml_float(v) for v in vals] + [
+        "9007199254740993",  # 2**53 + 1: a midpoint, ties to even
+        "9007199254740993.0",
+        "4503599627370496.5",  # 2**52 + 0.5: a midpoint
+        "4503599627370497.5",
+        # 18 digits whose quotient rounds (64-bit) onto a float64 midpoint: wrong if rounded twice
+        "63204173.7501299344",
+        "974.402866306661565",
+        "581436318.035920918",
+        "5519.07221896004512",
+        "0.1000000000000000055511151231257827",
+        "1.00000000000000011102230246251565404236316680908203125",
+        "123456789012345678901234.5",
+        "2.",
+        "-0.0",
+        "00.5",
+        "+1.5",
+        "1.e-3",
+        "0",
+        "-17",
+    ]
+    tokens += ["1.0"] * (-len(tokens) % 3)
+    rows = [tokens[i : i + 3] for i in range(0, len(tokens), 3)]
+    text = "".join(f"  - [{a}, {b}, {c}]\n" for a, b, c in rows).encode()
+    data = np.frombuffer(text, dtype=np.uint8)
+    ends = np.flatnonzero(data == 10)
+    begins = np.concatenate(([0], ends[:-1] + 1))
+    got = decimals.read_rows(data, begins, ends, b"  - [")
+    assert got is not None
+    want = np.array([[float(v) for v in row] for row in rows])
+    np.testing.assert_array_equal(got.view(np.int64), want.view(np.int64))
+    for bad in ("1e5", "1.0e3", "1e+5.3", "007", "1..0", ".5", "1.0.0", "+-1", "1.0e+"):
+        line = f"  - [{bad}, 1.0, 2.0]\n".encode()
+        one = np.frombuffer(line, dtype=np.uint8)
+        assert decimals.read_rows(one, np.array([0]), np.array([len(line) - 1]), b"  - [") is None

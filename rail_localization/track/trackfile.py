@@ -37,6 +37,9 @@ from rail_localization.track.constants import (
     MAX_POINTS,
     QUOTE_CHARS,
 )
+from rail_localization.track.decimals import NUM as _NUM
+from rail_localization.track.decimals import available as decimals_available
+from rail_localization.track.decimals import read_rows
 from rail_localization.track.model import Landmark, TrackModel
 from rail_localization.track.projection import RailSpline
 from rail_localization.track.survey_smoothing import smooth_survey
@@ -58,7 +61,6 @@ _KEYS = (
 # forbids tab indentation), ``- [x, y, z]`` rows of YAML 1.1 decimals, the same indentation
 # on every row, no comments or blank lines inside the block. Whenever it is not sure, the
 # text goes to the safe loader as it is.
-_NUM = r"[-+]?(?:[0-9]+\.[0-9]*(?:[eE][-+][0-9]+)?|0|[1-9][0-9]*)"  # YAML 1.1 decimals
 _TAIL = r" *(?: #[^\n]*)?"  # trailing spaces, or a comment after at least one space
 _KEYLINE = {
     key: re.compile(rf"^{key}:{_TAIL}\n", re.MULTILINE) for key in ("left_rail", "right_rail")
@@ -126,8 +128,13 @@ def _yaml_error(exc: yaml.YAMLError, source: str) -> TrackFileError:
     return TrackFileError(f"{source}: YAML does not parse{where}: {what}")
 
 
-def _fast_block(text: str, key: str) -> tuple[FloatArray, int, int] | None:
-    """(N, 3) points of a plain rail block and its span in ``text``, or None (not sure)."""
+def _fast_block(
+    text: str, key: str, data: NDArray[np.uint8] | None, newlines: NDArray[np.intp] | None
+) -> tuple[FloatArray, int, int] | None:
+    """(N, 3) points of a plain rail block and its span in ``text``, or None (not sure).
+
+    ``data``/``newlines``: the text as ASCII bytes and its newline indices for the vectorised
+    reader (`decimals`), or None (the regex reader: non-ASCII text, or no 80-bit extended)."""
     if text.count(f"\n{key}:") + text.startswith(f"{key}:") != 1:
         return None
     line = 0 if text.startswith(f"{key}:") else text.find(f"\n{key}:") + 1
@@ -139,21 +146,54 @@ def _fast_block(text: str, key: str) -> tuple[FloatArray, int, int] | None:
     if first is None:
         return None
     indent = first.group(1)
-    rows = _rows_pattern(indent).match(text, start)
-    if rows is None:
-        return None
-    end = rows.end()
+    if data is not None and newlines is not None:
+        got = _vector_rows(data, newlines, start, f"{indent}- [".encode("ascii"))
+        if got is None:
+            return None
+        points, end = got
+    else:
+        rows = _rows_pattern(indent).match(text, start)
+        if rows is None:
+            return None
+        end = rows.end()
+        body = text[start:end]
+        n_rows = body.count("\n")
+        nums = np.fromstring(body.replace(f"{indent}- [", " ").translate(_PUNCT), sep=" ")
+        if nums.size != 3 * n_rows:
+            return None
+        points = nums.reshape(-1, 3)
     after = end
     while text.startswith("\n", after):
         after += 1
     if text[after : after + 1] in (" ", "\t", "-", "#"):
         return None  # the block goes on in a form the fast path does not read
-    body = text[start:end]
-    n_rows = body.count("\n")
-    nums = np.fromstring(body.replace(f"{indent}- [", " ").translate(_PUNCT), sep=" ")
-    if nums.size != 3 * n_rows:
+    return points, start, end
+
+
+def _vector_rows(
+    data: NDArray[np.uint8], newlines: NDArray[np.intp], start: int, prefix: bytes
+) -> tuple[FloatArray, int] | None:
+    """The rows from ``start`` on: the run of lines that begin with ``prefix``, read by
+    `decimals.read_rows` (one of them not a plain row gives None, as the regex reader's block
+    would end there and the line after it would refuse it); (points, end of the block)."""
+    ends = newlines[np.searchsorted(newlines, start) :]
+    begins = np.concatenate(([start], ends[:-1] + 1))
+    n = 0
+    step = 65536
+    while n < len(begins):  # in steps: the run stops at the first other line
+        b, e = begins[n : n + step], ends[n : n + step]
+        ok = np.ones(len(b), dtype=bool)
+        for j, ch in enumerate(prefix):
+            pos = b + j
+            ok &= (pos < e) & (data[np.minimum(pos, len(data) - 1)] == ch)
+        if not ok.all():
+            n += int(np.argmin(ok))
+            break
+        n += len(b)
+    if n == 0:
         return None
-    return nums.reshape(-1, 3), start, end
+    points = read_rows(data, begins[:n], ends[:n], prefix)
+    return None if points is None else (points, int(ends[n - 1]) + 1)
 
 
 def _parse_yaml(text: str, source: str) -> Any:
@@ -166,11 +206,16 @@ def _parse_yaml(text: str, source: str) -> Any:
     fast: dict[str, FloatArray] = {}
     spans: list[tuple[int, int, str]] = []
     if "\r" not in text and "\t" not in text:  # rare characters: let the safe loader decide
+        data = newlines = None
+        if decimals_available and text.isascii():
+            data = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
+            newlines = np.flatnonzero(data == 10)
         for key in ("left_rail", "right_rail"):
-            got = _fast_block(text, key)
+            got = _fast_block(text, key, data, newlines)
             if got is not None:
                 fast[key] = got[0]
                 spans.append((got[1], got[2], key))
+        del data, newlines
     pieces: list[str] = []
     pos = 0
     for a, b, key in sorted(spans):
