@@ -292,7 +292,7 @@ class PoseSolver:
         self._lam_left = _doubles(lam_left)
         self._lam_right = _doubles(lam_right)
         self._rate = _doubles(np.asarray(track.right_rate(grid), dtype=float))
-        self._pt = track.left.position_tangent
+        self._pt = track.left.position_tangent_floats
         self._last_s: float | None = None
         self._last: tuple[float, ...] = ()
         self._batch: tuple[CubicSpline, Vec, Vec] | None = None
@@ -320,9 +320,8 @@ class PoseSolver:
         rotation body→earth row-major (9), left-rail unit tangent (3)."""
         if s == self._last_s:
             return self._last
-        F, T = self._pt(s)
+        fx, fy, fz, tx, ty, tz = self._pt(s)
         ox, oy, oz = self._origin
-        fx, fy, fz = F.tolist()
         fx, fy, fz = fx - ox, fy - oy, fz - oz
         # front-right: Newton on g(λ) = (P − F)·P' = 0 on the right rail
         rr = self._right
@@ -376,7 +375,6 @@ class PoseSolver:
             bx += xx * a + yx * b + zx * c
             by += xy * a + yy * b + zy * c
             bz += xz * a + yz * b + zz * c
-        tx, ty, tz = T.tolist()
         self._last_s = s
         self._last = (bx, by, bz, xx, yx, zx, xy, yy, zy, xz, yz, zz, tx, ty, tz)
         return self._last

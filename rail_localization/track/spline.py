@@ -105,6 +105,10 @@ class ArcLengthSpline:
         self._knots_coarse: list[float] = knots[:n_seg:_BLOCK].tolist()
         self._s_coarse: list[float] = self.s_knots[:n_seg:_BLOCK].tolist()
         self._cache: tuple[float, int, float] = (math.nan, 0, 0.0)  # last (s, segment, t)
+        # last segment found by λ and by s: (knot, next knot, segment, record); a query inside
+        # it skips the bisection (the live node moves a few cm per update)
+        self._lam_hint: tuple[float, float, int, tuple[float, ...]] = (1.0, 0.0, 0, ())
+        self._s_hint: tuple[float, float, int] = (1.0, 0.0, 0)
 
     # ---------------------------------------------------------------- internals
     def _choose_order(self, h: FloatArray) -> tuple[int, FloatArray]:
@@ -170,8 +174,13 @@ class ArcLengthSpline:
         if not -S_TOLERANCE <= s <= self.length + S_TOLERANCE:
             raise self.range_error(s)
         s = min(max(s, 0.0), self.length)
-        i = self._seg_of(s, self._s_coarse, 2)
-        i = min(max(i, 0), self.n_segments - 1)
+        lo, hi, i = self._s_hint
+        if not lo <= s < hi:
+            i = self._seg_of(s, self._s_coarse, 2)
+            i = min(max(i, 0), self.n_segments - 1)
+            sk = self._block(i // _BLOCK)[2]
+            if sk[i % _BLOCK] <= s < sk[i % _BLOCK + 1]:
+                self._s_hint = (sk[i % _BLOCK], sk[i % _BLOCK + 1], i)
         r = self._rec(i)
         ds = s - r[13]
         h = r[14]
@@ -280,9 +289,29 @@ class ArcLengthSpline:
         return b * _BLOCK + bisect_right(self._block(b)[which], v) - 1
 
     def _locate_lam(self, lam: float) -> tuple[int, float]:
-        i = self._seg_of(lam, self._knots_coarse, 1)
-        i = min(max(i, 0), self.n_segments - 1)
-        return i, lam - self._rec(i)[12]
+        """λ → (segment, t = λ − λ_i): bisect_right(knots, λ) − 1 clamped to a segment."""
+        lo, hi, i, _ = self._lam_hint
+        if lo <= lam < hi:
+            return i, lam - lo
+        i, r = self._find_lam(lam)
+        return i, lam - r[12]
+
+    def _locate_rec(self, lam: float) -> tuple[tuple[float, ...], float]:
+        """The scalar record (see _block) of λ's segment and t = λ − λ_i."""
+        lo, hi, _, r = self._lam_hint
+        if lo <= lam < hi:
+            return r, lam - lo
+        _, r = self._find_lam(lam)
+        return r, lam - r[12]
+
+    def _find_lam(self, lam: float) -> tuple[int, tuple[float, ...]]:
+        i = min(max(self._seg_of(lam, self._knots_coarse, 1), 0), self.n_segments - 1)
+        r = self._rec(i)
+        kn = self._block(i // _BLOCK)[1]
+        lo, hi = kn[i % _BLOCK], kn[i % _BLOCK + 1]
+        if lo <= lam < hi:  # (not when clamped)
+            self._lam_hint = (lo, hi, i, r)
+        return i, r
 
     # ------------------------------------------------------------------ public
     def contains(self, s: ArrayLike) -> bool | NDArray[np.bool_]:
@@ -311,11 +340,17 @@ class ArcLengthSpline:
 
     def position_tangent(self, s: float) -> tuple[FloatArray, FloatArray]:
         """Fast scalar path: ECEF point (3,) and unit tangent (3,) at arc length s (m)."""
+        x, y, z, tx, ty, tz = self.position_tangent_floats(s)
+        return np.array([x, y, z]), np.array([tx, ty, tz])
+
+    def position_tangent_floats(self, s: float) -> tuple[float, float, float, float, float, float]:
+        """:meth:`position_tangent` as six Python floats (x, y, z ECEF m, unit tangent), for
+        pure-Python callers (the pose solver): no arrays built."""
         i, t = self._seg_t(float(s))
         x, y, z, dx, dy, dz = self._point_deriv(i, t)
         n = math.sqrt(dx * dx + dy * dy + dz * dz)
         o = self._o
-        return np.array([x + o[0], y + o[1], z + o[2]]), np.array([dx / n, dy / n, dz / n])
+        return x + o[0], y + o[1], z + o[2], dx / n, dy / n, dz / n
 
     def lam_of_s(self, s: ArrayLike) -> Any:
         """Spline parameter λ (m) of arc length s (m); float → float, array → (N,)."""
@@ -328,10 +363,15 @@ class ArcLengthSpline:
     def eval_local(self, lam: float) -> tuple[float, ...]:
         """Scalar fast path at λ (no range check): P − origin, dP/dλ, d²P/dλ² as 9 floats
         (x, y, z of each), by Horner on the spline's own coefficients (~1 µs)."""
-        i, t = self._locate_lam(lam)
-        a0, a1, a2, b0, b1, b2 = self._rec(i)[:6]
+        r, t = self._locate_rec(lam)
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = r[:12]
         return (
-            *self._point_deriv(i, t),
+            ((a0 * t + b0) * t + c0) * t + d0,
+            ((a1 * t + b1) * t + c1) * t + d1,
+            ((a2 * t + b2) * t + c2) * t + d2,
+            (3.0 * a0 * t + 2.0 * b0) * t + c0,
+            (3.0 * a1 * t + 2.0 * b1) * t + c1,
+            (3.0 * a2 * t + 2.0 * b2) * t + c2,
             6.0 * a0 * t + 2.0 * b0,
             6.0 * a1 * t + 2.0 * b1,
             6.0 * a2 * t + 2.0 * b2,
