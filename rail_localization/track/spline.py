@@ -104,11 +104,12 @@ class ArcLengthSpline:
         # block starts for the scalar paths' two-level bisection (see _block)
         self._knots_coarse: list[float] = knots[:n_seg:_BLOCK].tolist()
         self._s_coarse: list[float] = self.s_knots[:n_seg:_BLOCK].tolist()
-        self._cache: tuple[float, int, float] = (math.nan, 0, 0.0)  # last (s, segment, t)
+        # last (s, segment, t, record)
+        self._cache: tuple[float, int, float, tuple[float, ...]] = (math.nan, 0, 0.0, ())
         # last segment found by λ and by s: (knot, next knot, segment, record); a query inside
         # it skips the bisection (the live node moves a few cm per update)
         self._lam_hint: tuple[float, float, int, tuple[float, ...]] = (1.0, 0.0, 0, ())
-        self._s_hint: tuple[float, float, int] = (1.0, 0.0, 0)
+        self._s_hint: tuple[float, float, int, tuple[float, ...]] = (1.0, 0.0, 0, ())
 
     # ---------------------------------------------------------------- internals
     def _choose_order(self, h: FloatArray) -> tuple[int, FloatArray]:
@@ -168,20 +169,25 @@ class ArcLengthSpline:
 
     def _seg_t(self, s: float) -> tuple[int, float]:
         """Scalar s → (segment, t): safeguarded Newton bracketed by the segment's knots."""
-        cs, ci, ct = self._cache
+        i, t, _ = self._seg_tr(s)
+        return i, t
+
+    def _seg_tr(self, s: float) -> tuple[int, float, tuple[float, ...]]:
+        """:meth:`_seg_t` and the segment's scalar record (see _block)."""
+        cs, ci, ct, cr = self._cache
         if s == cs:
-            return ci, ct
+            return ci, ct, cr
         if not -S_TOLERANCE <= s <= self.length + S_TOLERANCE:
             raise self.range_error(s)
         s = min(max(s, 0.0), self.length)
-        lo, hi, i = self._s_hint
+        lo, hi, i, r = self._s_hint
         if not lo <= s < hi:
             i = self._seg_of(s, self._s_coarse, 2)
             i = min(max(i, 0), self.n_segments - 1)
+            r = self._rec(i)
             sk = self._block(i // _BLOCK)[2]
             if sk[i % _BLOCK] <= s < sk[i % _BLOCK + 1]:
-                self._s_hint = (sk[i % _BLOCK], sk[i % _BLOCK + 1], i)
-        r = self._rec(i)
+                self._s_hint = (sk[i % _BLOCK], sk[i % _BLOCK + 1], i, r)
         ds = s - r[13]
         h = r[14]
         L = r[15]
@@ -208,8 +214,8 @@ class ArcLengthSpline:
                     t = tn
                     break
                 t = tn
-        self._cache = (s, i, t)
-        return i, t
+        self._cache = (s, i, t, r)
+        return i, t, r
 
     def _seg_t_batch(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
         """Vectorised s → (segment, t), same safeguarded Newton as the scalar path."""
@@ -346,11 +352,21 @@ class ArcLengthSpline:
     def position_tangent_floats(self, s: float) -> tuple[float, float, float, float, float, float]:
         """:meth:`position_tangent` as six Python floats (x, y, z ECEF m, unit tangent), for
         pure-Python callers (the pose solver): no arrays built."""
-        i, t = self._seg_t(float(s))
-        x, y, z, dx, dy, dz = self._point_deriv(i, t)
+        _, t, r = self._seg_tr(float(s))
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = r[:12]
+        dx = (3.0 * a0 * t + 2.0 * b0) * t + c0
+        dy = (3.0 * a1 * t + 2.0 * b1) * t + c1
+        dz = (3.0 * a2 * t + 2.0 * b2) * t + c2
         n = math.sqrt(dx * dx + dy * dy + dz * dz)
         o = self._o
-        return x + o[0], y + o[1], z + o[2], dx / n, dy / n, dz / n
+        return (
+            ((a0 * t + b0) * t + c0) * t + d0 + o[0],
+            ((a1 * t + b1) * t + c1) * t + d1 + o[1],
+            ((a2 * t + b2) * t + c2) * t + d2 + o[2],
+            dx / n,
+            dy / n,
+            dz / n,
+        )
 
     def lam_of_s(self, s: ArrayLike) -> Any:
         """Spline parameter λ (m) of arc length s (m); float → float, array → (N,)."""
