@@ -168,8 +168,11 @@ def _check_no_loop(left: RailSpline, gauge: float, source: str) -> None:
     """The left rail does not come back within ~3 gauges of itself (closed loop, overlap)."""
     step = max(gauge, 1.0)
     n = int(min(max(2, left.length / step + 1), 400_000))
-    s = np.linspace(0.0, left.length, n)
-    p = np.asarray(left.position(s), dtype=float)
+    # stations even in λ (chord length, within a hair of arc length): points and s without
+    # inverting s → λ
+    lam = np.linspace(0.0, left.lam_end, n)
+    p = np.asarray(left.eval_lam(lam), dtype=float)
+    s = np.asarray(left.s_of_lam(lam), dtype=float)
     r = 2.0 * step
     pairs = cKDTree(p).query_pairs(r, output_type="ndarray")
     if len(pairs):

@@ -128,7 +128,10 @@ def _numbers(
     one is not in the grammar `NUM`. ``buf`` is overwritten."""
     m = len(starts)
     dots = np.flatnonzero(cls == _DOT)
-    tok_dot = np.searchsorted(starts, dots, side="right") - 1
+    if len(dots) == m and np.all((starts < dots) & (dots < stops)):
+        tok_dot = np.arange(m)  # one '.' in every number (write_track's floats)
+    else:
+        tok_dot = np.searchsorted(starts, dots, side="right") - 1
     exps = np.flatnonzero(cls == _EXP)
     tok_exp = np.searchsorted(starts, exps, side="right") - 1
     if np.any(np.diff(tok_dot) <= 0) or np.any(np.diff(tok_exp) <= 0):
