@@ -133,7 +133,9 @@ class TrackModel:
         grid = np.linspace(0.0, left.length, n)
         s_right, lam_right = right.project_s_lam_along(left.position(grid))
         self._right_s = _FastCubic(grid, s_right)
+        del s_right  # (one table's temporaries at a time on long lines)
         self._right_lam = _FastCubic(grid, lam_right)
+        del lam_right
         if self.landmarks:
             pos = np.array([lm.position for lm in self.landmarks], dtype=float)
             self.landmark_s: FloatArray = np.asarray(left.project(pos), dtype=float)

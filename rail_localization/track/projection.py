@@ -134,6 +134,7 @@ class RailSpline(ArcLengthSpline):
         out_s = np.empty(n)
         out_lam = np.empty(n)
         knots = self.knots
+        redo = []
         for a in range(0, n, CHUNK):
             b = min(a + CHUNK, n)
             i = np.arange(a, b)
@@ -141,14 +142,13 @@ class RailSpline(ArcLengthSpline):
             seg = self._newton_batch(p[a:b] - self.origin, lam)
             out_lam[a:b] = lam
             out_s[a:b] = self.s_knots[seg] + self._partial_batch(seg, lam - knots[seg])
-        # each answer between its anchors' answers (1 µm slack), anchors as the tree gave them
-        j = np.clip(np.searchsorted(anchors, np.arange(n), side="right") - 1, 0, len(anchors) - 2)
-        off = (out_lam < lam_a[j] - 1e-6) | (out_lam > lam_a[j + 1] + 1e-6)
-        out_s[anchors], out_lam[anchors] = s_a, lam_a
-        off[anchors] = False
-        if off.any():
-            redo = np.flatnonzero(off)
-            out_s[redo], out_lam[redo] = self.project_s_lam(p[redo])
+            # each answer between its anchors' answers (1 µm slack)
+            j = np.clip(np.searchsorted(anchors, i, side="right") - 1, 0, len(anchors) - 2)
+            redo.append(i[(lam < lam_a[j] - 1e-6) | (lam > lam_a[j + 1] + 1e-6)])
+        out_s[anchors], out_lam[anchors] = s_a, lam_a  # as the tree gave them
+        off = np.setdiff1d(np.concatenate(redo), anchors)
+        if len(off):
+            out_s[off], out_lam[off] = self.project_s_lam(p[off])
         return out_s, out_lam
 
     def _newton_one(

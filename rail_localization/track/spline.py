@@ -28,6 +28,7 @@ FloatArray = NDArray[np.float64]
 _GL_ORDERS = (4, 6, 8, 12, 16, 24, 32, 48, 64)
 _ORDER_CHUNK = 65536  # segments per block when choosing the quadrature order
 _BLOCK = 256  # segments per block of the scalar paths' cache of Python floats
+_S_CHUNK = 65536  # arc lengths per block of the vectorised s → λ inversion
 
 
 def _gl_rule(order: int) -> tuple[FloatArray, FloatArray]:
@@ -60,34 +61,20 @@ class ArcLengthSpline:
             i = int(np.argmin(chords))
             raise TrackFileError(f"{name}: points {i} and {i + 1} coincide")
         knots = np.concatenate([[0.0], np.cumsum(chords)])
-        spline = CubicSpline(knots, local, axis=0, bc_type="not-a-knot")
+        del chords
         n_seg = len(knots) - 1
-        C = np.ascontiguousarray(spline.c.transpose(1, 0, 2))  # (n_seg, 4, 3): a b c d
-        del spline  # the coefficient table is all we keep (memory on long lines)
+        # one axis at a time into the table (the same coefficients as one 3-column spline, bit
+        # for bit): no (4, N, 3) temporary and copy of it on long lines
+        C = np.empty((n_seg, 4, 3))  # a b c d of each segment
+        for ax in range(3):
+            C[:, :, ax] = CubicSpline(knots, local[:, ax], bc_type="not-a-knot").c.T
+        del local
         C.setflags(write=False)
         self.coefficients: FloatArray = C  # read-only (n_seg, 4, 3): a, b, c, d of each segment
         self._C12 = C.reshape(n_seg, 12)
         # scalar paths read coefficient rows as Python floats, converted per block of
         # _ROW_BLOCK segments on first use: per-call cost and memory independent of length
         self._blocks: dict[int, tuple[list[tuple[float, ...]], list[float], list[float]]] = {}
-        a, b, c = C[:, 0], C[:, 1], C[:, 2]
-
-        def dot(u: FloatArray, v: FloatArray) -> FloatArray:
-            return np.einsum("ij,ij->i", u, v)
-
-        # |P'(t)|² with P'(t) = 3a t² + 2b t + c, as a quartic in t = λ - λ_i
-        self._Q = np.ascontiguousarray(
-            np.stack(
-                [
-                    9 * dot(a, a),
-                    12 * dot(a, b),
-                    4 * dot(b, b) + 6 * dot(a, c),
-                    4 * dot(b, c),
-                    dot(c, c),
-                ],
-                axis=1,
-            )
-        )
         h = np.diff(knots)
         self.gl_order, seg_len = self._choose_order(h)
         self._gx, self._gw = _gl_rule(self.gl_order)
@@ -121,7 +108,8 @@ class ArcLengthSpline:
             L = np.empty_like(h)
             for a in range(0, len(h), _ORDER_CHUNK):  # bounded temporaries on long lines
                 hb = h[a : a + _ORDER_CHUNK]
-                q = qpoly(self._Q[a : a + _ORDER_CHUNK, None, :], hb[:, None] * x[None, :])
+                Q = self._quartic(slice(a, a + _ORDER_CHUNK))
+                q = qpoly(Q[:, None, :], hb[:, None] * x[None, :])
                 L[a : a + _ORDER_CHUNK] = hb * (np.sqrt(np.maximum(q, 0.0)) @ w)
             if prev is not None and np.all(np.abs(L - prev) <= 1e-14 * h + 1e-15):
                 return prev_order, prev
@@ -129,6 +117,26 @@ class ArcLengthSpline:
         assert prev is not None
         warnings.warn(f"{self.name}: arc length quadrature did not converge", stacklevel=3)
         return prev_order, prev
+
+    def _quartic(self, seg: NDArray[np.intp] | slice) -> FloatArray:
+        """|P'(t)|² of segments ``seg`` as quartics in t = λ − λ_i, (n, 5) highest first, from
+        P'(t) = 3a t² + 2b t + c: computed when needed (40 B a segment not kept)."""
+        C = self.coefficients[seg]
+        a, b, c = C[:, 0], C[:, 1], C[:, 2]
+
+        def dot(u: FloatArray, v: FloatArray) -> FloatArray:
+            return np.einsum("ij,ij->i", u, v)
+
+        return np.stack(
+            [
+                9 * dot(a, a),
+                12 * dot(a, b),
+                4 * dot(b, b) + 6 * dot(a, c),
+                4 * dot(b, c),
+                dot(c, c),
+            ],
+            axis=1,
+        )
 
     def _eval(self, seg: NDArray[np.intp], t: FloatArray, nu: int) -> FloatArray:
         """ν-th λ-derivative of the local-frame spline at (segment, t = λ - λ_seg), (N, 3)."""
@@ -152,7 +160,11 @@ class ArcLengthSpline:
         return acc * t
 
     def _partial_batch(self, seg: NDArray[np.intp], t: FloatArray) -> FloatArray:
-        q = qpoly(self._Q[seg][:, None, :], t[:, None] * self._gx[None, :])
+        return self._partial_q(self._quartic(seg), t)
+
+    def _partial_q(self, Q: FloatArray, t: FloatArray) -> FloatArray:
+        """Arc lengths from the segment starts to t, the segments' quartics (n, 5) given."""
+        q = qpoly(Q[:, None, :], t[:, None] * self._gx[None, :])
         return t * (np.sqrt(np.maximum(q, 0.0)) @ self._gw)
 
     def range_error(self, s: Any) -> TrackRangeError:
@@ -218,8 +230,18 @@ class ArcLengthSpline:
         return i, t, r
 
     def _seg_t_batch(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
-        """Vectorised s → (segment, t), same safeguarded Newton as the scalar path."""
+        """Vectorised s → (segment, t), same safeguarded Newton as the scalar path, in blocks
+        of `_S_CHUNK` (the quadrature's (N, order) temporaries stay small on long arrays)."""
         s = self._check_s(s)
+        if len(s) <= _S_CHUNK:
+            return self._seg_t_block(s)
+        seg = np.empty(len(s), dtype=np.intp)
+        t = np.empty(len(s))
+        for a in range(0, len(s), _S_CHUNK):
+            seg[a : a + _S_CHUNK], t[a : a + _S_CHUNK] = self._seg_t_block(s[a : a + _S_CHUNK])
+        return seg, t
+
+    def _seg_t_block(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
         seg = np.clip(np.searchsorted(self.s_knots, s, side="right") - 1, 0, self.n_segments - 1)
         ds = s - self.s_knots[seg]
         h = self._h[seg]
@@ -229,15 +251,16 @@ class ArcLengthSpline:
         lo = np.zeros_like(t)
         hi = h.copy()
         act = np.flatnonzero((ds > 0.0) & (ds < L))
+        Qs = self._quartic(seg)
         for _ in range(60):
             if act.size == 0:
                 break
-            sa, ta = seg[act], t[act]
-            f = self._partial_batch(sa, ta) - ds[act]
+            Qa, ta = Qs[act], t[act]
+            f = self._partial_q(Qa, ta) - ds[act]
             pos = f > 0.0
             hi[act] = np.where(pos, ta, hi[act])
             lo[act] = np.where(pos, lo[act], ta)
-            v = np.sqrt(np.maximum(qpoly(self._Q[sa], ta), 1e-300))
+            v = np.sqrt(np.maximum(qpoly(Qa, ta), 1e-300))
             tn = ta - f / v
             mid = 0.5 * (lo[act] + hi[act])
             tn = np.where((tn < lo[act]) | (tn > hi[act]), mid, tn)
@@ -272,7 +295,7 @@ class ArcLengthSpline:
                     self.s_knots[lo:hi],
                     self._h[lo:hi],
                     self._seg_len[lo:hi],
-                    self._Q[lo:hi],
+                    self._quartic(slice(lo, hi)),
                 ]
             )
             got = (

@@ -380,6 +380,7 @@ def track_from_points(
         for key, p in (("left_rail", lp), ("right_rail", rp)):
             check_points(p, f"{source} (after survey_sigma smoothing)", key, spacing=True)
     lrail, rrail, gauge = _checked_pair(lp, rp, gauge, source)
+    del left, right, value, p, pts, lp, rp  # the points are not needed from here on
     return TrackModel(
         lrail,
         rrail,
@@ -487,9 +488,10 @@ def load_yaml_track(path: str | Path, **options: Any) -> TrackModel:
     for key in ("left_rail", "right_rail"):
         if key not in doc:
             raise TrackFileError(f"{src}: key '{key}': missing (expected a list of [x, y, z])")
-        p = _points_from_yaml(doc[key], src, key)
+        p = _points_from_yaml(doc.pop(key), src, key)  # (the model is built from copies)
         check_points(p, src, key, spacing=False)
         rails[key] = p
+    del p
     raw_lm = doc.get("landmarks") or []
     if not isinstance(raw_lm, list):
         raise TrackFileError(f"{src}: key 'landmarks': expected a list of {{id, position}}")
@@ -520,8 +522,8 @@ def load_yaml_track(path: str | Path, **options: Any) -> TrackModel:
         ) from None
     try:
         return track_from_points(
-            rails["left_rail"],
-            rails["right_rail"],
+            rails.pop("left_rail"),  # held by the callee only: freed once the rails are built
+            rails.pop("right_rail"),
             landmarks=lms,
             survey_sigma=doc.get("survey_sigma"),
             rail_head_distance=doc.get("rail_head_distance"),
