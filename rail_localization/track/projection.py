@@ -110,7 +110,7 @@ class RailSpline(ArcLengthSpline):
         order = self._spatial_order(p) if len(p) > CHUNK else np.arange(len(p))
         for i in range(0, len(p), CHUNK):
             idx = order[i : i + CHUNK]
-            seg, lam, _, _, _ = self._closest_chunk(p[idx])
+            seg, lam, _, _, _ = self._closest_chunk(p[idx], need_d1=False)
             out[idx] = self.s_knots[seg] + self._partial_batch(seg, lam - self.knots[seg])
             out_lam[idx] = lam
         return out, out_lam
@@ -251,9 +251,10 @@ class RailSpline(ArcLengthSpline):
         return np.argsort(p[:, int(np.argmax(span))], kind="stable")
 
     def _closest_chunk(
-        self, p: FloatArray
+        self, p: FloatArray, *, need_d1: bool = True
     ) -> tuple[NDArray[np.intp], FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Vectorised Newton from the nearest sample; returns seg, λ, P, P' (local), x (local)."""
+        """Vectorised Newton from the nearest sample; returns seg, λ, P, P' (local; empty
+        unless ``need_d1``), x (local)."""
         x = p - self.origin
         d_sample, k = self._tree.query(x)
         knots, end = self.knots, self.lam_end
@@ -262,24 +263,35 @@ class RailSpline(ArcLengthSpline):
         g0 = np.einsum("ij,ij->i", x - self._tree.data[k], D) / np.einsum("ij,ij->i", D, D)
         hmax = self._sample_hmax[k]
         lam = np.clip(self._sample_lam[k] + np.clip(g0, -hmax, hmax), 0.0, end)
-        seg = self._newton_batch(x, lam)
+        seg = self._newton_batch(x, lam, self._sample_seg[k])
         t = lam - knots[seg]
         P = self._eval(seg, t, 0)
-        D1 = self._eval(seg, t, 1)
+        D1 = self._eval(seg, t, 1) if need_d1 else np.empty((0, 3))
         dist2 = np.einsum("ij,ij->i", P - x, P - x)
         bad = np.flatnonzero(dist2 > d_sample**2 + 1e-12)
         for j in bad:  # Newton left the basin of the nearest sample (rare): exact fallback
             i, tj, _ = _closest_quintic(self, x[j], int(self._sample_seg[k[j]]))
             seg[j], lam[j] = i, knots[i] + tj
             P[j] = self._eval(np.array([i]), np.array([tj]), 0)[0]
-            D1[j] = self._eval(np.array([i]), np.array([tj]), 1)[0]
+            if need_d1:
+                D1[j] = self._eval(np.array([i]), np.array([tj]), 1)[0]
         return seg, lam, P, D1, x
 
-    def _newton_batch(self, x: FloatArray, lam: FloatArray) -> NDArray[np.intp]:
+    def _newton_batch(
+        self, x: FloatArray, lam: FloatArray, near: NDArray[np.intp] | None = None
+    ) -> NDArray[np.intp]:
         """Vectorised Newton on d(d²)/dλ = 0 across segments from λ starts ``lam`` (updated in
-        place) for local-frame points ``x`` (N, 3); returns the segments of the answers."""
+        place) for local-frame points ``x`` (N, 3); returns the segments of the answers.
+        ``near``: segments to try first for the starts (the search only where they miss)."""
         knots, end = self.knots, self.lam_end
-        seg = np.clip(np.searchsorted(knots, lam, side="right") - 1, 0, self.n_segments - 1)
+        if near is None:
+            seg = np.clip(np.searchsorted(knots, lam, side="right") - 1, 0, self.n_segments - 1)
+        else:
+            seg = near.copy()
+            miss = np.flatnonzero((lam < knots[seg]) | (lam >= knots[seg + 1]))
+            seg[miss] = np.clip(
+                np.searchsorted(knots, lam[miss], side="right") - 1, 0, self.n_segments - 1
+            )
         xs, ys, zs = x[:, 0].copy(), x[:, 1].copy(), x[:, 2].copy()
         act = np.arange(len(x))
         for it in range(60):
