@@ -166,6 +166,7 @@ def _long_lines(quick: bool) -> dict[str, float]:
         del model
     for name in costs[0]:
         out[f"track_{name}_long_over_short"] = costs[1][name] / costs[0][name]
+    out["track_per_update_worst_long_over_short"] = max(costs[1][k] / costs[0][k] for k in costs[0])
     out["track_per_update_independent_of_length_met"] = float(
         all(costs[1][k] <= 1.5 * costs[0][k] for k in costs[0])
     )

@@ -102,6 +102,26 @@ SPEED: tuple[Speed, ...] = (
         faster=False,
     ),
     Speed(
+        "pose solve (every output) on a 10⁶-point line",
+        "track_1e6_pose_solve_us",
+        "µs",
+        "track_1e3_pose_solve_us",
+        "the same on a 10³-point line",
+        "≤ 1.5× (every per-update call)",
+        "track_per_update_independent_of_length_met",
+        faster=False,
+    ),
+    Speed(
+        "slowest per-update call on 10⁶ vs 10³ points (position, `right_s`, rate, projection,"
+        " pose)",
+        "track_per_update_worst_long_over_short",
+        "×",
+        None,
+        "",
+        "≤ 1.5×",
+        "track_per_update_independent_of_length_met",
+    ),
+    Speed(
         "one full update: increment → `s` → pose + covariance",
         "pose_update_us",
         "µs",
