@@ -100,23 +100,35 @@ class ArcLengthSpline:
 
     # ---------------------------------------------------------------- internals
     def _choose_order(self, h: FloatArray) -> tuple[int, FloatArray]:
-        """Smallest Gauss–Legendre order whose segment lengths agree with the next order."""
+        """Smallest Gauss–Legendre order whose segment lengths agree with the next order.
+
+        Orders go in pairs (this one and the next) per pass over the segments, so the
+        quartics of a block are computed once for both."""
         prev: FloatArray | None = None
         prev_order = _GL_ORDERS[0]
-        for order in _GL_ORDERS:
-            x, w = _gl_rule(order)
-            L = np.empty_like(h)
-            for a in range(0, len(h), _ORDER_CHUNK):  # bounded temporaries on long lines
-                hb = h[a : a + _ORDER_CHUNK]
-                Q = self._quartic(slice(a, a + _ORDER_CHUNK))
-                q = qpoly(Q[:, None, :], hb[:, None] * x[None, :])
-                L[a : a + _ORDER_CHUNK] = hb * (np.sqrt(np.maximum(q, 0.0)) @ w)
+        lengths: dict[int, FloatArray] = {}
+        for j, order in enumerate(_GL_ORDERS):
+            if order not in lengths:  # a pass for this order and the next
+                lengths = self._lengths(h, _GL_ORDERS[j : j + 2])
+            L = lengths[order]
             if prev is not None and np.all(np.abs(L - prev) <= 1e-14 * h + 1e-15):
                 return prev_order, prev
             prev, prev_order = L, order
         assert prev is not None
         warnings.warn(f"{self.name}: arc length quadrature did not converge", stacklevel=3)
         return prev_order, prev
+
+    def _lengths(self, h: FloatArray, orders: tuple[int, ...]) -> dict[int, FloatArray]:
+        """Segment lengths by Gauss–Legendre of each order, in blocks (bounded temporaries)."""
+        rules = {order: _gl_rule(order) for order in orders}
+        out = {order: np.empty_like(h) for order in orders}
+        for a in range(0, len(h), _ORDER_CHUNK):
+            hb = h[a : a + _ORDER_CHUNK]
+            Q = self._quartic(slice(a, a + _ORDER_CHUNK))
+            for order, (x, w) in rules.items():
+                q = qpoly(Q[:, None, :], hb[:, None] * x[None, :])
+                out[order][a : a + _ORDER_CHUNK] = hb * (np.sqrt(np.maximum(q, 0.0)) @ w)
+        return out
 
     def _quartic(self, seg: NDArray[np.intp] | slice) -> FloatArray:
         """|P'(t)|² of segments ``seg`` as quartics in t = λ − λ_i, (n, 5) highest first, from
