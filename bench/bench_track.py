@@ -149,9 +149,11 @@ def _long_lines(quick: bool) -> dict[str, float]:
             f = Path(tmp) / "line.yaml"
             write_track(f, left=lft, right=rgt)
             del lft, rgt
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             model = load_track(f)
             out[f"track_{key}_load_s"] = time.perf_counter() - t0
+            # CPU seconds too: on a shared machine the wall time includes waiting for a core
+            out[f"track_{key}_load_cpu_s"] = time.process_time() - c0
             del model
             tracemalloc.start()
             model = load_track(f)

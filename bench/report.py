@@ -78,6 +78,14 @@ SPEED: tuple[Speed, ...] = (
         "load a 10⁶-point line", "track_1e6_load_s", "s", None, "", "≤ 5 s", "track_1e6_load_met"
     ),
     Speed(
+        "load a 10⁶-point line, CPU time of the process",
+        "track_1e6_load_cpu_s",
+        "s",
+        "track_1e6_load_s",
+        "wall time of the same load",
+        faster=False,
+    ),
+    Speed(
         "peak memory loading 10⁶ points",
         "track_1e6_peak_bytes_per_point",
         "B/point",
