@@ -23,7 +23,7 @@ FloatArray = NDArray[np.float64]
 NUM = r"[-+]?(?:[0-9]+\.[0-9]*(?:[eE][-+][0-9]+)?|0|[1-9][0-9]*)"
 
 available = bool(np.finfo(np.longdouble).nmant >= 63)
-_ROWS = 32768  # rows per vectorised block: temporaries stay a few MB
+_ROWS = 16384  # rows per vectorised block: temporaries stay a few MB
 _MAX_DIGITS = 18  # digits that fit an int64 exactly
 _MAX_POW = 27  # 10**27 = 2**27 · 5**27 with 5**27 < 2**63: exact in 64-bit extended
 

@@ -65,9 +65,14 @@ class ArcLengthSpline:
         n_seg = len(knots) - 1
         # one axis at a time into the table (the same coefficients as one 3-column spline, bit
         # for bit): no (4, N, 3) temporary and copy of it on long lines
-        C = np.empty((n_seg, 4, 3))  # a b c d of each segment
-        for ax in range(3):
-            C[:, :, ax] = CubicSpline(knots, local[:, ax], bc_type="not-a-knot").c.T
+        if n_seg < _ORDER_CHUNK:  # short: one 3-column spline (less per-call overhead)
+            C = np.ascontiguousarray(
+                CubicSpline(knots, local, axis=0, bc_type="not-a-knot").c.transpose(1, 0, 2)
+            )
+        else:
+            C = np.empty((n_seg, 4, 3))  # a b c d of each segment
+            for ax in range(3):
+                C[:, :, ax] = CubicSpline(knots, local[:, ax], bc_type="not-a-knot").c.T
         del local
         C.setflags(write=False)
         self.coefficients: FloatArray = C  # read-only (n_seg, 4, 3): a, b, c, d of each segment
