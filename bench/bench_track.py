@@ -113,35 +113,42 @@ def run(*, quick: bool = False) -> dict[str, float]:
     return out
 
 
-def _per_update(model, n_calls: int = 2000) -> dict[str, float]:
-    """Per-call cost (µs) of the live node's per-update calls, moving forward 0.2 m a call,
-    from the middle of the line: position_tangent, right_s, the pose solver's right_rate (the
-    filter's), single-point projection (GNSS fixes) and the pose solve (every output)."""
+def _per_update_calls(model, n_calls: int = 2000) -> list[tuple[str, object, list]]:
+    """The live node's per-update calls, moving forward 0.2 m a call from the middle of the
+    line: position_tangent, right_s, the pose solver's right_rate (the filter's), single-point
+    projection (GNSS fixes) and the pose solve (every output); (name, function, arguments)."""
     s0 = 0.5 * model.length
     s = s0 + 0.2 * np.arange(n_calls)
     pts = np.asarray(model.position(s), dtype=float) + np.array([0.3, -0.2, 0.1])
     left = model.left
     solver = PoseSolver(model, wheelbase=PipelineConfig().wheelbase)
-    res = {}
-    for name, fn, args in (
+    return [
         ("position_tangent", left.position_tangent, s.tolist()),
         ("right_s", model.right_s, s.tolist()),
         ("right_rate", solver.right_rate, s.tolist()),
         ("projection", left.closest, list(pts)),
         ("pose_solve", solver.solve, s.tolist()),
-    ):
+    ]
+
+
+def _per_update(calls: list[tuple[str, object, list]]) -> dict[str, float]:
+    """Per-call cost (µs) of each of ``calls`` (best of a few passes)."""
+    res = {}
+    for name, fn, args in calls:
         fn(args[0])
-        res[name] = _per_call(fn, args, n_calls) * 1e6
+        res[name] = _per_call(fn, args, len(args)) * 1e6
     return res
 
 
 def _long_lines(quick: bool) -> dict[str, float]:
     """Issue 19: load time, bytes per point and per-update cost at 10³ and 10⁶ points per rail
     (2·10⁴ with --quick). Bytes per point: tracemalloc peak of a second load / points per rail
-    (both rails, the file text and every temporary included); retained: what the model keeps."""
+    (both rails, the file text and every temporary included); retained: what the model keeps.
+    Per-update costs: both models' calls timed in alternating rounds, best of each (on a
+    shared machine the two sizes then see the same load)."""
     out: dict[str, float] = {}
     sizes = (1_000, 20_000 if quick else 1_000_000)
-    costs = []
+    calls = []
     for n in sizes:
         key = f"{n:.0e}".replace("e+0", "e")  # 1e3, 2e4, 1e6
         lft, rgt = _line(n, 1.0)
@@ -161,11 +168,16 @@ def _long_lines(quick: bool) -> dict[str, float]:
             tracemalloc.stop()
         out[f"track_{key}_peak_bytes_per_point"] = peak / n
         out[f"track_{key}_retained_bytes_per_point"] = current / n
-        c = _per_update(model)
-        costs.append(c)
+        calls.append((key, _per_update_calls(model)))
+        del model
+    costs: list[dict[str, float]] = [{}, {}]
+    for _ in range(3):
+        for j, (_, c) in enumerate(calls):
+            for name, v in _per_update(c).items():
+                costs[j][name] = min(costs[j].get(name, np.inf), v)
+    for (key, _), c in zip(calls, costs, strict=True):
         for name, v in c.items():
             out[f"track_{key}_{name}_us"] = v
-        del model
     for name in costs[0]:
         out[f"track_{name}_long_over_short"] = costs[1][name] / costs[0][name]
     out["track_per_update_worst_long_over_short"] = max(costs[1][k] / costs[0][k] for k in costs[0])
