@@ -28,6 +28,7 @@ FloatArray = NDArray[np.float64]
 _GL_ORDERS = (4, 6, 8, 12, 16, 24, 32, 48, 64)
 _ORDER_CHUNK = 65536  # segments per block when choosing the quadrature order
 _BLOCK = 256  # segments per block of the scalar paths' cache of Python floats
+_S_CHUNK = 65536  # arc lengths per block of the vectorised s → λ inversion
 
 
 def _gl_rule(order: int) -> tuple[FloatArray, FloatArray]:
@@ -60,34 +61,25 @@ class ArcLengthSpline:
             i = int(np.argmin(chords))
             raise TrackFileError(f"{name}: points {i} and {i + 1} coincide")
         knots = np.concatenate([[0.0], np.cumsum(chords)])
-        spline = CubicSpline(knots, local, axis=0, bc_type="not-a-knot")
+        del chords
         n_seg = len(knots) - 1
-        C = np.ascontiguousarray(spline.c.transpose(1, 0, 2))  # (n_seg, 4, 3): a b c d
-        del spline  # the coefficient table is all we keep (memory on long lines)
+        # one axis at a time into the table (the same coefficients as one 3-column spline, bit
+        # for bit): no (4, N, 3) temporary and copy of it on long lines
+        if n_seg < _ORDER_CHUNK:  # short: one 3-column spline (less per-call overhead)
+            C = np.ascontiguousarray(
+                CubicSpline(knots, local, axis=0, bc_type="not-a-knot").c.transpose(1, 0, 2)
+            )
+        else:
+            C = np.empty((n_seg, 4, 3))  # a b c d of each segment
+            for ax in range(3):
+                C[:, :, ax] = CubicSpline(knots, local[:, ax], bc_type="not-a-knot").c.T
+        del local
         C.setflags(write=False)
         self.coefficients: FloatArray = C  # read-only (n_seg, 4, 3): a, b, c, d of each segment
         self._C12 = C.reshape(n_seg, 12)
         # scalar paths read coefficient rows as Python floats, converted per block of
         # _ROW_BLOCK segments on first use: per-call cost and memory independent of length
         self._blocks: dict[int, tuple[list[tuple[float, ...]], list[float], list[float]]] = {}
-        a, b, c = C[:, 0], C[:, 1], C[:, 2]
-
-        def dot(u: FloatArray, v: FloatArray) -> FloatArray:
-            return np.einsum("ij,ij->i", u, v)
-
-        # |P'(t)|² with P'(t) = 3a t² + 2b t + c, as a quartic in t = λ - λ_i
-        self._Q = np.ascontiguousarray(
-            np.stack(
-                [
-                    9 * dot(a, a),
-                    12 * dot(a, b),
-                    4 * dot(b, b) + 6 * dot(a, c),
-                    4 * dot(b, c),
-                    dot(c, c),
-                ],
-                axis=1,
-            )
-        )
         h = np.diff(knots)
         self.gl_order, seg_len = self._choose_order(h)
         self._gx, self._gw = _gl_rule(self.gl_order)
@@ -104,26 +96,64 @@ class ArcLengthSpline:
         # block starts for the scalar paths' two-level bisection (see _block)
         self._knots_coarse: list[float] = knots[:n_seg:_BLOCK].tolist()
         self._s_coarse: list[float] = self.s_knots[:n_seg:_BLOCK].tolist()
-        self._cache: tuple[float, int, float] = (math.nan, 0, 0.0)  # last (s, segment, t)
+        # last (s, segment, t, record)
+        self._cache: tuple[float, int, float, tuple[float, ...]] = (math.nan, 0, 0.0, ())
+        # last segment found by λ and by s: (knot, next knot, segment, record); a query inside
+        # it skips the bisection (the live node moves a few cm per update)
+        self._lam_hint: tuple[float, float, int, tuple[float, ...]] = (1.0, 0.0, 0, ())
+        self._s_hint: tuple[float, float, int, tuple[float, ...]] = (1.0, 0.0, 0, ())
 
     # ---------------------------------------------------------------- internals
     def _choose_order(self, h: FloatArray) -> tuple[int, FloatArray]:
-        """Smallest Gauss–Legendre order whose segment lengths agree with the next order."""
+        """Smallest Gauss–Legendre order whose segment lengths agree with the next order.
+
+        Orders go in pairs (this one and the next) per pass over the segments, so the
+        quartics of a block are computed once for both."""
         prev: FloatArray | None = None
         prev_order = _GL_ORDERS[0]
-        for order in _GL_ORDERS:
-            x, w = _gl_rule(order)
-            L = np.empty_like(h)
-            for a in range(0, len(h), _ORDER_CHUNK):  # bounded temporaries on long lines
-                hb = h[a : a + _ORDER_CHUNK]
-                q = qpoly(self._Q[a : a + _ORDER_CHUNK, None, :], hb[:, None] * x[None, :])
-                L[a : a + _ORDER_CHUNK] = hb * (np.sqrt(np.maximum(q, 0.0)) @ w)
+        lengths: dict[int, FloatArray] = {}
+        for j, order in enumerate(_GL_ORDERS):
+            if order not in lengths:  # a pass for this order and the next
+                lengths = self._lengths(h, _GL_ORDERS[j : j + 2])
+            L = lengths[order]
             if prev is not None and np.all(np.abs(L - prev) <= 1e-14 * h + 1e-15):
                 return prev_order, prev
             prev, prev_order = L, order
         assert prev is not None
         warnings.warn(f"{self.name}: arc length quadrature did not converge", stacklevel=3)
         return prev_order, prev
+
+    def _lengths(self, h: FloatArray, orders: tuple[int, ...]) -> dict[int, FloatArray]:
+        """Segment lengths by Gauss–Legendre of each order, in blocks (bounded temporaries)."""
+        rules = {order: _gl_rule(order) for order in orders}
+        out = {order: np.empty_like(h) for order in orders}
+        for a in range(0, len(h), _ORDER_CHUNK):
+            hb = h[a : a + _ORDER_CHUNK]
+            Q = self._quartic(slice(a, a + _ORDER_CHUNK))
+            for order, (x, w) in rules.items():
+                q = qpoly(Q[:, None, :], hb[:, None] * x[None, :])
+                out[order][a : a + _ORDER_CHUNK] = hb * (np.sqrt(np.maximum(q, 0.0)) @ w)
+        return out
+
+    def _quartic(self, seg: NDArray[np.intp] | slice) -> FloatArray:
+        """|P'(t)|² of segments ``seg`` as quartics in t = λ − λ_i, (n, 5) highest first, from
+        P'(t) = 3a t² + 2b t + c: computed when needed (40 B a segment not kept)."""
+        C = self.coefficients[seg]
+        a, b, c = C[:, 0], C[:, 1], C[:, 2]
+
+        def dot(u: FloatArray, v: FloatArray) -> FloatArray:
+            return np.einsum("ij,ij->i", u, v)
+
+        return np.stack(
+            [
+                9 * dot(a, a),
+                12 * dot(a, b),
+                4 * dot(b, b) + 6 * dot(a, c),
+                4 * dot(b, c),
+                dot(c, c),
+            ],
+            axis=1,
+        )
 
     def _eval(self, seg: NDArray[np.intp], t: FloatArray, nu: int) -> FloatArray:
         """ν-th λ-derivative of the local-frame spline at (segment, t = λ - λ_seg), (N, 3)."""
@@ -147,7 +177,11 @@ class ArcLengthSpline:
         return acc * t
 
     def _partial_batch(self, seg: NDArray[np.intp], t: FloatArray) -> FloatArray:
-        q = qpoly(self._Q[seg][:, None, :], t[:, None] * self._gx[None, :])
+        return self._partial_q(self._quartic(seg), t)
+
+    def _partial_q(self, Q: FloatArray, t: FloatArray) -> FloatArray:
+        """Arc lengths from the segment starts to t, the segments' quartics (n, 5) given."""
+        q = qpoly(Q[:, None, :], t[:, None] * self._gx[None, :])
         return t * (np.sqrt(np.maximum(q, 0.0)) @ self._gw)
 
     def range_error(self, s: Any) -> TrackRangeError:
@@ -164,15 +198,25 @@ class ArcLengthSpline:
 
     def _seg_t(self, s: float) -> tuple[int, float]:
         """Scalar s → (segment, t): safeguarded Newton bracketed by the segment's knots."""
-        cs, ci, ct = self._cache
+        i, t, _ = self._seg_tr(s)
+        return i, t
+
+    def _seg_tr(self, s: float) -> tuple[int, float, tuple[float, ...]]:
+        """:meth:`_seg_t` and the segment's scalar record (see _block)."""
+        cs, ci, ct, cr = self._cache
         if s == cs:
-            return ci, ct
+            return ci, ct, cr
         if not -S_TOLERANCE <= s <= self.length + S_TOLERANCE:
             raise self.range_error(s)
         s = min(max(s, 0.0), self.length)
-        i = self._seg_of(s, self._s_coarse, 2)
-        i = min(max(i, 0), self.n_segments - 1)
-        r = self._rec(i)
+        lo, hi, i, r = self._s_hint
+        if not lo <= s < hi:
+            i = self._seg_of(s, self._s_coarse, 2)
+            i = min(max(i, 0), self.n_segments - 1)
+            r = self._rec(i)
+            sk = self._block(i // _BLOCK)[2]
+            if sk[i % _BLOCK] <= s < sk[i % _BLOCK + 1]:
+                self._s_hint = (sk[i % _BLOCK], sk[i % _BLOCK + 1], i, r)
         ds = s - r[13]
         h = r[14]
         L = r[15]
@@ -199,12 +243,22 @@ class ArcLengthSpline:
                     t = tn
                     break
                 t = tn
-        self._cache = (s, i, t)
-        return i, t
+        self._cache = (s, i, t, r)
+        return i, t, r
 
     def _seg_t_batch(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
-        """Vectorised s → (segment, t), same safeguarded Newton as the scalar path."""
+        """Vectorised s → (segment, t), same safeguarded Newton as the scalar path, in blocks
+        of `_S_CHUNK` (the quadrature's (N, order) temporaries stay small on long arrays)."""
         s = self._check_s(s)
+        if len(s) <= _S_CHUNK:
+            return self._seg_t_block(s)
+        seg = np.empty(len(s), dtype=np.intp)
+        t = np.empty(len(s))
+        for a in range(0, len(s), _S_CHUNK):
+            seg[a : a + _S_CHUNK], t[a : a + _S_CHUNK] = self._seg_t_block(s[a : a + _S_CHUNK])
+        return seg, t
+
+    def _seg_t_block(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
         seg = np.clip(np.searchsorted(self.s_knots, s, side="right") - 1, 0, self.n_segments - 1)
         ds = s - self.s_knots[seg]
         h = self._h[seg]
@@ -214,15 +268,16 @@ class ArcLengthSpline:
         lo = np.zeros_like(t)
         hi = h.copy()
         act = np.flatnonzero((ds > 0.0) & (ds < L))
+        Qs = self._quartic(seg)
         for _ in range(60):
             if act.size == 0:
                 break
-            sa, ta = seg[act], t[act]
-            f = self._partial_batch(sa, ta) - ds[act]
+            Qa, ta = Qs[act], t[act]
+            f = self._partial_q(Qa, ta) - ds[act]
             pos = f > 0.0
             hi[act] = np.where(pos, ta, hi[act])
             lo[act] = np.where(pos, lo[act], ta)
-            v = np.sqrt(np.maximum(qpoly(self._Q[sa], ta), 1e-300))
+            v = np.sqrt(np.maximum(qpoly(Qa, ta), 1e-300))
             tn = ta - f / v
             mid = 0.5 * (lo[act] + hi[act])
             tn = np.where((tn < lo[act]) | (tn > hi[act]), mid, tn)
@@ -257,7 +312,7 @@ class ArcLengthSpline:
                     self.s_knots[lo:hi],
                     self._h[lo:hi],
                     self._seg_len[lo:hi],
-                    self._Q[lo:hi],
+                    self._quartic(slice(lo, hi)),
                 ]
             )
             got = (
@@ -280,9 +335,29 @@ class ArcLengthSpline:
         return b * _BLOCK + bisect_right(self._block(b)[which], v) - 1
 
     def _locate_lam(self, lam: float) -> tuple[int, float]:
-        i = self._seg_of(lam, self._knots_coarse, 1)
-        i = min(max(i, 0), self.n_segments - 1)
-        return i, lam - self._rec(i)[12]
+        """λ → (segment, t = λ − λ_i): bisect_right(knots, λ) − 1 clamped to a segment."""
+        lo, hi, i, _ = self._lam_hint
+        if lo <= lam < hi:
+            return i, lam - lo
+        i, r = self._find_lam(lam)
+        return i, lam - r[12]
+
+    def _locate_rec(self, lam: float) -> tuple[tuple[float, ...], float]:
+        """The scalar record (see _block) of λ's segment and t = λ − λ_i."""
+        lo, hi, _, r = self._lam_hint
+        if lo <= lam < hi:
+            return r, lam - lo
+        _, r = self._find_lam(lam)
+        return r, lam - r[12]
+
+    def _find_lam(self, lam: float) -> tuple[int, tuple[float, ...]]:
+        i = min(max(self._seg_of(lam, self._knots_coarse, 1), 0), self.n_segments - 1)
+        r = self._rec(i)
+        kn = self._block(i // _BLOCK)[1]
+        lo, hi = kn[i % _BLOCK], kn[i % _BLOCK + 1]
+        if lo <= lam < hi:  # (not when clamped)
+            self._lam_hint = (lo, hi, i, r)
+        return i, r
 
     # ------------------------------------------------------------------ public
     def contains(self, s: ArrayLike) -> bool | NDArray[np.bool_]:
@@ -311,11 +386,27 @@ class ArcLengthSpline:
 
     def position_tangent(self, s: float) -> tuple[FloatArray, FloatArray]:
         """Fast scalar path: ECEF point (3,) and unit tangent (3,) at arc length s (m)."""
-        i, t = self._seg_t(float(s))
-        x, y, z, dx, dy, dz = self._point_deriv(i, t)
+        x, y, z, tx, ty, tz = self.position_tangent_floats(s)
+        return np.array([x, y, z]), np.array([tx, ty, tz])
+
+    def position_tangent_floats(self, s: float) -> tuple[float, float, float, float, float, float]:
+        """:meth:`position_tangent` as six Python floats (x, y, z ECEF m, unit tangent), for
+        pure-Python callers (the pose solver): no arrays built."""
+        _, t, r = self._seg_tr(float(s))
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = r[:12]
+        dx = (3.0 * a0 * t + 2.0 * b0) * t + c0
+        dy = (3.0 * a1 * t + 2.0 * b1) * t + c1
+        dz = (3.0 * a2 * t + 2.0 * b2) * t + c2
         n = math.sqrt(dx * dx + dy * dy + dz * dz)
         o = self._o
-        return np.array([x + o[0], y + o[1], z + o[2]]), np.array([dx / n, dy / n, dz / n])
+        return (
+            ((a0 * t + b0) * t + c0) * t + d0 + o[0],
+            ((a1 * t + b1) * t + c1) * t + d1 + o[1],
+            ((a2 * t + b2) * t + c2) * t + d2 + o[2],
+            dx / n,
+            dy / n,
+            dz / n,
+        )
 
     def lam_of_s(self, s: ArrayLike) -> Any:
         """Spline parameter λ (m) of arc length s (m); float → float, array → (N,)."""
@@ -328,10 +419,15 @@ class ArcLengthSpline:
     def eval_local(self, lam: float) -> tuple[float, ...]:
         """Scalar fast path at λ (no range check): P − origin, dP/dλ, d²P/dλ² as 9 floats
         (x, y, z of each), by Horner on the spline's own coefficients (~1 µs)."""
-        i, t = self._locate_lam(lam)
-        a0, a1, a2, b0, b1, b2 = self._rec(i)[:6]
+        r, t = self._locate_rec(lam)
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2 = r[:12]
         return (
-            *self._point_deriv(i, t),
+            ((a0 * t + b0) * t + c0) * t + d0,
+            ((a1 * t + b1) * t + c1) * t + d1,
+            ((a2 * t + b2) * t + c2) * t + d2,
+            (3.0 * a0 * t + 2.0 * b0) * t + c0,
+            (3.0 * a1 * t + 2.0 * b1) * t + c1,
+            (3.0 * a2 * t + 2.0 * b2) * t + c2,
             6.0 * a0 * t + 2.0 * b0,
             6.0 * a1 * t + 2.0 * b1,
             6.0 * a2 * t + 2.0 * b2,
