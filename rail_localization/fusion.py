@@ -15,7 +15,7 @@ from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from rail_localization.odometry import dead_reckon_step
 from rail_localization.reasons import Reason, slug, text
@@ -96,9 +96,15 @@ def process_noise(d: ArrayLike, params: NoiseParams) -> NDArray[np.float64]:
     return Q
 
 
+def _chi2_ppf(probability: float, dof: int) -> float:
+    """χ²(dof) quantile, as ``scipy.stats.chi2.ppf`` computes it (``2·gammaincinv(dof/2, p)``,
+    the same float) without importing scipy.stats (1.3 s at start-up)."""
+    return float(2.0 * gammaincinv(0.5 * dof, probability))
+
+
 def gate_threshold(probability: float) -> float:
     """NIS threshold of a scalar fix: χ²(1) quantile at ``probability``."""
-    return float(chi2.ppf(probability, 1))
+    return _chi2_ppf(probability, 1)
 
 
 class AlongTrackFilter:
@@ -282,7 +288,7 @@ class Reacquirer:
         dof = len(x) - A.shape[1]
         c_fit = float(beta[1]) if A.shape[1] == 2 else c
         ok = abs(c_fit - 1.0) <= self.max_scale_error and (
-            dof == 0 or chi <= float(chi2.ppf(self.probability, dof))
+            dof == 0 or chi <= _chi2_ppf(self.probability, dof)
         )
         if not ok:
             del fixes[0]  # slide: the oldest may be the one that disagrees
