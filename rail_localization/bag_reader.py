@@ -8,6 +8,7 @@ post-processor uses in the bag's (receive time) order, `read_ground_truth` reads
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +41,8 @@ ENCODER_TOPICS = {
     "ticks": ("/front_left/ticks", "/front_right/ticks"),
 }
 GROUND_TRUTH = "/ground_truth/odom"
+CHUNK_ENV = "RAIL_LOCALIZATION_CHUNK"  # environment: samples handled at a time (tests: small)
+DEFAULT_CHUNK = 8192  # samples per chunk: ~6 MB of output messages per method
 
 
 class ReplayError(RailLocalizationError):
@@ -49,6 +52,21 @@ class ReplayError(RailLocalizationError):
 def _line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return text or type(exc).__name__
+
+
+def chunk_size(chunk: int | None = None) -> int:
+    """Samples (messages, poses, output rows) the post-processor handles at a time: ``chunk``
+    if given, else the ``RAIL_LOCALIZATION_CHUNK`` environment variable, else
+    `DEFAULT_CHUNK`. Only memory depends on it, never a result. ValueError below 1."""
+    if chunk is None:
+        text = os.environ.get(CHUNK_ENV, "").strip()
+        try:
+            chunk = int(text) if text else DEFAULT_CHUNK
+        except ValueError:
+            raise ValueError(f"{CHUNK_ENV}={text!r}: expected a positive integer") from None
+    if chunk < 1:
+        raise ValueError(f"chunk size {chunk}: expected a positive integer")
+    return int(chunk)
 
 
 BAD_NAMES = ("", ".", "..")

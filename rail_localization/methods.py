@@ -10,13 +10,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from rail_localization import smoothing
 from rail_localization.background import Background
+from rail_localization.bag_reader import chunk_size
 from rail_localization.pipeline import PipelineConfig
 from rail_localization.pose import PoseSolver, model_sigmas, pose_covariance
 from rail_localization.track import TrackModel
@@ -40,7 +41,7 @@ class MethodTrajectory:
     s_sigma: FloatArray | None  # m, 1σ (None: the method has no variance)
     positions: FloatArray  # (N, 3) ECEF m
     quaternions: FloatArray  # (N, 4) xyzw, base_link -> earth
-    covariances: FloatArray | None  # (N, 6, 6) or None
+    covariances: FloatArray | PoseCovariances | None  # (N, 6, 6) or None
     speed: FloatArray  # (N,) m/s along body x
 
     @property
@@ -62,8 +63,13 @@ def compute_methods(
     config: PipelineConfig,
     *,
     calibration_scale: float | None = None,
+    chunk: int | None = None,
 ) -> dict[str, MethodTrajectory]:
-    """Every method's trajectory: dead_reckoning, smoothed, rts, filtered (+ calibrated)."""
+    """Every method's trajectory: dead_reckoning, smoothed, rts, filtered (+ calibrated).
+
+    Poses are solved ``chunk`` samples at a time (`bag_reader.chunk_size`); the pose
+    covariances (rts, filtered) are a `PoseCovariances`, computed chunk by chunk when the
+    output is written. No result depends on ``chunk``."""
     rec = result.recording
     s_arrays: dict[str, tuple[FloatArray, FloatArray | None, FloatArray | None]] = {
         "dead_reckoning": (smoothing.dead_reckoning(rec, track), None, None),
@@ -79,9 +85,10 @@ def compute_methods(
     # the second core takes the methods without covariances (nothing big to send back)
     mine = [k for k, v in s_arrays.items() if v[1] is not None]
     theirs = [k for k in s_arrays if k not in mine]
-    child = Background(_method_poses, solver, config, {k: s_arrays[k][:2] for k in theirs})
+    step = chunk_size(chunk)
+    child = Background(_method_poses, solver, config, {k: s_arrays[k][:2] for k in theirs}, step)
     try:
-        poses = _method_poses(solver, config, {k: s_arrays[k][:2] for k in mine})
+        poses = _method_poses(solver, config, {k: s_arrays[k][:2] for k in mine}, step)
         poses.update(child.result())
     finally:
         child.cancel()
@@ -101,33 +108,91 @@ def compute_methods(
     return {m: out[m] for m in METHODS if m in out}
 
 
+class PoseCovariances:
+    """The (N, 6, 6) pose covariances of a trajectory (REP 103 order, earth), computed when
+    asked, `chunk_size` samples at a time, from s (m) and its 1σ (m): nothing per sample is
+    kept but those two floats. Indexing (an int, a slice or an index array) gives an
+    ndarray; ``numpy.asarray`` the whole (N, 6, 6) array (the same numbers, whatever the
+    chunk size: each sample's covariance depends on that sample only)."""
+
+    def __init__(
+        self,
+        solver: PoseSolver,
+        config: PipelineConfig,
+        s: FloatArray,
+        sigma: FloatArray,
+        *,
+        chunk: int | None = None,
+    ) -> None:
+        self.solver = solver
+        self.s = np.asarray(s, dtype=float)
+        self.sigma = np.asarray(sigma, dtype=float)
+        self.chunk = chunk_size(chunk)
+        self._ms = model_sigmas(
+            solver.track,
+            cross_track_sigma=config.cross_track_sigma,
+            orientation_sigma=config.orientation_sigma,
+        )
+
+    def __len__(self) -> int:
+        return len(self.s)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(N, 6, 6)."""
+        return (len(self.s), 6, 6)
+
+    def _compute(self, s: FloatArray, sigma: FloatArray) -> FloatArray:
+        out = np.empty((len(s), 6, 6))
+        off = np.asarray(self.solver.offset, dtype=float)
+        for a in range(0, len(s), self.chunk):
+            b = a + self.chunk
+            poses = self.solver.solve_batch(s[a:b], clamp=True)
+            out[a:b] = pose_covariance(
+                poses.tangents,
+                sigma[a:b] ** 2,
+                cross_track_sigma=self._ms.cross_track,
+                orientation_sigma=self._ms.orientation,
+                rotation=poses.rotations,
+                offset_world=poses.rotations @ off if self.solver.has_offset else None,
+            )
+        return out
+
+    def __getitem__(self, key: int | slice | NDArray[np.integer[Any]]) -> FloatArray:
+        if isinstance(key, (int, np.integer)):
+            k = range(len(self.s))[int(key)]
+            return self._compute(self.s[k : k + 1], self.sigma[k : k + 1])[0]
+        return self._compute(self.s[key], self.sigma[key])
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> FloatArray:
+        out = self._compute(self.s, self.sigma)
+        return out if dtype is None else out.astype(dtype)
+
+    def reshape(self, *shape: int) -> FloatArray:
+        """``numpy.asarray(self).reshape(*shape)``."""
+        return np.asarray(self).reshape(*shape)
+
+
 def _method_poses(
     solver: PoseSolver,
     config: PipelineConfig,
     items: Mapping[str, tuple[FloatArray, FloatArray | None]],
-) -> dict[str, tuple[FloatArray, FloatArray, FloatArray | None]]:
-    """Per method (s, 1σ or None): positions, quaternions and (with σ) pose covariances."""
-    off = np.asarray(solver.offset, dtype=float)
-    # The model's sigmas as the live pipeline uses them (derived from survey_sigma if given).
-    ms = model_sigmas(
-        solver.track,
-        cross_track_sigma=config.cross_track_sigma,
-        orientation_sigma=config.orientation_sigma,
-    )
-    out: dict[str, tuple[FloatArray, FloatArray, FloatArray | None]] = {}
+    chunk: int | None = None,
+) -> dict[str, tuple[FloatArray, FloatArray, PoseCovariances | None]]:
+    """Per method (s, 1σ or None): positions, quaternions and (with σ) the pose covariances
+    (`PoseCovariances`, computed when written); ``chunk`` samples solved at a time."""
+    step = chunk_size(chunk)
+    out: dict[str, tuple[FloatArray, FloatArray, PoseCovariances | None]] = {}
     for name, (s, sigma) in items.items():
-        poses = solver.solve_batch(s, clamp=True)
-        cov = None
-        if sigma is not None:
-            cov = pose_covariance(
-                poses.tangents,
-                sigma**2,
-                cross_track_sigma=ms.cross_track,
-                orientation_sigma=ms.orientation,
-                rotation=poses.rotations,
-                offset_world=poses.rotations @ off if solver.has_offset else None,
-            )
-        out[name] = (poses.positions, poses.quaternions, cov)
+        n = len(s)
+        pos = np.empty((n, 3))
+        quat = np.empty((n, 4))
+        for a in range(0, n, step):
+            poses = solver.solve_batch(s[a : a + step], clamp=True)
+            pos[a : a + step] = poses.positions
+            quat[a : a + step] = poses.quaternions
+        cov = None if sigma is None else PoseCovariances(solver, config, s, sigma, chunk=step)
+        out[name] = (pos, quat, cov)
     return out
 
 

@@ -34,8 +34,6 @@ from rail_localization.outputs import (
     temporary_output,
     write_outputs,
 )
-from rail_localization.plan_view import fix_positions
-from rail_localization.plots import evaluate_and_plot, evaluate_plot_errors, write_plan_view
 from rail_localization.replay import read_raw, replay_checked
 from rail_localization.track import TrackModel
 
@@ -52,6 +50,27 @@ class BagReport:
     fixes_accepted: int
     summary: dict[str, Any] | None
     warnings: tuple[str, ...] = ()
+
+
+def _evaluate(directory: Path, methods: Any, truth: Any, track: Any, *, errors: bool) -> Any:
+    """`plots.evaluate_plot_errors` (``errors``) or `plots.evaluate_and_plot`, importing
+    matplotlib only in the process that draws (the second core)."""
+    from rail_localization import plots
+
+    fn = plots.evaluate_plot_errors if errors else plots.evaluate_and_plot
+    return fn(directory, methods, truth, track)
+
+
+def _plan_view(path: Path, tracks: Any, datum: Any, smoothed: Any, **kw: Any) -> Path:
+    """`plots.write_plan_view`; ``fixes`` (`pipeline.FixRecord`s) placed on the rail here
+    (`plan_view.fix_positions`), in the process that draws."""
+    from rail_localization.plan_view import fix_positions
+    from rail_localization.plots import write_plan_view
+
+    fixes = kw.pop("fixes", None)
+    if fixes is not None:
+        kw["fixes_accepted"], kw["fixes_rejected"] = fix_positions(tracks, fixes)
+    return write_plan_view(path, tracks, datum, smoothed, **kw)
 
 
 def truth_and_floor(
@@ -76,13 +95,15 @@ def process_bag(
     position: int = 0,
     map_datum: Sequence[float] | None = None,
     map_frame_id: str = "map",
+    chunk: int | None = None,
 ) -> BagReport:
     """Replay one bag and write ``output/<bag name>/``; ReplayError on any failure.
 
     ``track``: a `TrackModel` (default: ``settings.track_path``) or a `network.TrackNetwork`
     (GNSS-only bags: `process_network_bag`). ``map_datum`` ([lat deg, lon deg, h m]): also
     write the map-frame topics (`outputs.write_bag`); ``plan_view.png`` is written always
-    (in the frame at ``map_datum``, else at `mapframe.default_datum`)."""
+    (in the frame at ``map_datum``, else at `mapframe.default_datum`). ``chunk``: samples
+    handled at a time (`bag_reader.chunk_size`: memory only, never a result)."""
     if track is None:
         from rail_localization.params import load_track_for
 
@@ -106,10 +127,10 @@ def process_bag(
         truth_job = Background(truth_and_floor, bag, track, settings.pipeline)
         jobs.append(truth_job)
         raw = read_raw(bag, settings.encoder_input, progress=progress, position=position)
-        result, scale = replay_checked(bag, track, settings, raw=raw)
+        result, scale = replay_checked(bag, track, settings, raw=raw, chunk=chunk)
         del raw
         methods = compute_methods(
-            result, track, settings.pipeline, calibration_scale=calibration_scale
+            result, track, settings.pipeline, calibration_scale=calibration_scale, chunk=chunk
         )
         truth, floor = truth_job.result()
         report = result.report()
@@ -125,18 +146,16 @@ def process_bag(
         evaluation_job = None
         has_truth = truth is not None and len(truth.stamps_ns) >= 2
         if truth is not None and has_truth:
-            evaluate = evaluate_plot_errors if map_datum is not None else evaluate_and_plot
+            evaluate = partial(_evaluate, errors=map_datum is not None)
             evaluation_job = Background(
                 evaluate, tmp.parent / "plots", methods, truth.arrays(), track
             )
             jobs.append(evaluation_job)
-        acc, rej = fix_positions(track, result.recording.fixes)
         plan = partial(
-            write_plan_view,
+            _plan_view,
             truth=truth.arrays() if truth is not None and has_truth else None,
             others={"dead reckoning": methods["dead_reckoning"].positions},
-            fixes_accepted=acc,
-            fixes_rejected=rej,
+            fixes=result.recording.fixes,
         )
         plan_job = Background(
             plan,
@@ -162,6 +181,7 @@ def process_bag(
             map_datum=map_datum,
             map_frame_id=map_frame_id,
             plan_view_job=plan_job,
+            chunk=chunk,
         )
     except ReplayError:
         raise
@@ -344,7 +364,7 @@ def process_network_bag(
             datum = (float(fixes.latitude[first]), float(fixes.longitude[first]), 0.0)
         tracks = _rail_tracks(network)
         plan = partial(
-            write_plan_view,
+            _plan_view,
             others={"filtered": methods["filtered"].positions},
             fixes_accepted=fix_ecef[valid],
             fixes_rejected=fix_ecef[~valid],

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from rail_localization import bag_io
 from rail_localization.background import Background
-from rail_localization.bag_reader import ReplayError, bag_name
+from rail_localization.bag_reader import ReplayError, bag_name, chunk_size
 from rail_localization.cdr import OdometryEncoder, path_bytes
 from rail_localization.mcap_bag import McapBagWriter
 from rail_localization.methods import MethodTrajectory, decimate
@@ -133,30 +133,34 @@ def write_csv(
     *,
     track: Any = None,
     track_ids: Mapping[str, Sequence[str]] | None = None,
+    chunk: int | None = None,
 ) -> None:
     """Long-format CSV: one row per method and stamp (``s_sigma`` nan without a variance).
 
     With a ``track`` that has stationing (a design alignment) a ``station`` column follows;
-    with ``track_ids`` (method -> the track id of every row, a network) a ``track`` column."""
+    with ``track_ids`` (method -> the track id of every row, a network) a ``track`` column.
+    Written ``chunk`` rows at a time (`bag_reader.chunk_size`)."""
     with_station = track is not None and bool(getattr(track, "has_stationing", False))
     header = CSV_HEADER + (",station" if with_station else "") + (",track" if track_ids else "")
     with path.open("wb") as fh:
         fh.write((header + "\n").encode())
+        step = chunk_size(chunk)
         for m in methods.values():
             ids = None if not track_ids else list(track_ids[m.method])
-            for a in range(0, len(m.s), 100_000):  # bounded temporaries
-                part = _slice(m, a, a + 100_000)
+            for a in range(0, len(m.s), step):  # bounded temporaries
+                part = _slice(m, a, a + step, covariances=False)
                 fh.write(
                     csv_bytes(
                         part,
                         station=stations(track, part.s) if with_station else None,
-                        track_ids=None if ids is None else ids[a : a + 100_000],
+                        track_ids=None if ids is None else ids[a : a + step],
                     )
                 )
 
 
-def _slice(m: MethodTrajectory, a: int, b: int) -> MethodTrajectory:
-    cut = None if m.covariances is None else m.covariances[a:b]
+def _slice(m: MethodTrajectory, a: int, b: int, *, covariances: bool = True) -> MethodTrajectory:
+    """Samples ``a:b`` of ``m`` (the pose covariances computed now, unless not wanted)."""
+    cut = None if m.covariances is None or not covariances else m.covariances[a:b]
     sig = None if m.s_sigma is None else m.s_sigma[a:b]
     return MethodTrajectory(
         m.method,
@@ -179,6 +183,7 @@ def write_bag(
     map_datum: Sequence[float] | None = None,
     map_frame_id: str = "map",
     errors: Mapping[str, tuple[IntArray, FloatArray]] | None = None,
+    chunk: int | None = None,
 ) -> None:
     """The output rosbag2 (MCAP, zstd) in the new directory ``path``: ``/<method>/odom`` per
     method (earth) and ``/smoothed/path``.
@@ -190,7 +195,9 @@ def write_bag(
     ``/smoothed/path`` is then in ``map_frame_id`` (and not also in earth).
 
     Each write is in stamp order (the earth odometry of all methods of one stamp together);
-    receive time = header stamp = the encoder message's stamp, exact ns.
+    receive time = header stamp = the encoder message's stamp, exact ns. The odometry is
+    built and written ``chunk`` stamps at a time (`bag_reader.chunk_size`; pose covariances
+    computed then), so the messages never all sit in memory.
     """
     frame, child = settings.frame_id, settings.child_frame_id
     enc = OdometryEncoder(frame, child)
@@ -200,8 +207,9 @@ def write_bag(
             w.add_topic(topic, bag_io.ODOMETRY)
         first = next(iter(methods.values()))
         n = len(first.stamps_ns)
-        for a in range(0, n, 20_000):  # bounded memory: ~15 MB of messages per method
-            parts = [_slice(m, a, a + 20_000) for m in methods.values()]
+        step = chunk_size(chunk)
+        for a in range(0, n, step):  # bounded memory: ~15 MB of messages per method
+            parts = [_slice(m, a, a + step) for m in methods.values()]
             blobs = [enc.encode_trajectory(m) for m in parts]
             w.write_columns(topics, parts[0].stamps_ns, blobs)
         if map_datum is not None:
@@ -340,6 +348,7 @@ def write_outputs(
     plan_view_job: Background | None = None,
     track_ids: Mapping[str, Sequence[str]] | None = None,
     extra_files: Mapping[str, bytes] | None = None,
+    chunk: int | None = None,
 ) -> dict[str, Any]:
     """Write ``out`` (the bag, with the CSV, summary.json and plots beside its files) via a
     temporary directory; returns the summary.
@@ -353,7 +362,8 @@ def write_outputs(
     errors go into ``/<method>/position_error``, so the bag is written after it);
     ``plan_view_job``: a `Background` writing ``tmp.parent / "plots" / "plan_view.png"``;
     ``track_ids``: the CSV's ``track`` column (a network); ``extra_files``: name -> bytes
-    written beside the bag (e.g. ``track_path.json``).
+    written beside the bag (e.g. ``track_path.json``); ``chunk``: rows built at a time
+    (`bag_reader.chunk_size`).
     """
     import json
 
@@ -372,11 +382,12 @@ def write_outputs(
             "track": track,
             "map_datum": map_datum,
             "map_frame_id": map_frame_id,
+            "chunk": chunk,
         }
         if not late:
             write_bag(tmp, methods, settings, **bag_args)
         csv = (work if late else tmp) / "trajectory.csv"
-        write_csv(csv, methods, track=track, track_ids=track_ids)
+        write_csv(csv, methods, track=track, track_ids=track_ids, chunk=chunk)
         if evaluation_job is not None:
             stats, errors = _stats_and_errors(evaluation_job.result())
         if late:

@@ -37,6 +37,7 @@ from rail_localization.bag_reader import (  # noqa: F401  (re-exported)
     _line,
     bag_name,
     check_topics,
+    chunk_size,
     open_bag,
     read_ground_truth,
     read_raw,
@@ -54,7 +55,6 @@ from rail_localization.cdr import (  # noqa: F401  (re-exported)
 )
 from rail_localization.errors import RailLocalizationError
 from rail_localization.pipeline import Pipeline, PipelineConfig, Recording
-from rail_localization.pose import TrackSample
 from rail_localization.track import TrackModel
 from rail_localization.wheel_check import (  # noqa: F401  (re-exported)
     RERUN_REJECTED,
@@ -195,6 +195,7 @@ def replay_bag(
     progress: bool = False,
     position: int = 0,
     raw: RawBag | None = None,
+    chunk: int | None = None,
 ) -> ReplayResult:
     """Replay ``path`` through ``Pipeline(track, settings.pipeline, record=True)``.
 
@@ -203,6 +204,7 @@ def replay_bag(
     ReplayError (unreadable, truncated, corrupt message, no encoder topic, wrong types, wheel
     joints not in the JointStates, never initialised). ``raw``: the bag already read by
     `read_raw`. The ground truth is not read here (`bag_reader.read_ground_truth`).
+    ``chunk``: messages handled at a time (`chunk_size`; the result does not depend on it).
     """
     p = Path(path)
     if raw is None:
@@ -221,11 +223,11 @@ def replay_bag(
         others = _other_events(raw, feed)
     except CdrError as exc:
         raise ReplayError(f"{p}: {exc}") from None
-    samples = _run(pipeline, feed, raw, calls, others)
+    samples = _run(pipeline, feed, raw, calls, others, chunk=chunk)
     if encoder_messages == 0:
         names = ", ".join(sorted(ENCODER_TOPICS[settings.encoder_input]))
         raise ReplayError(f"{p}: the encoder topic(s) {names} are empty")
-    if len(calls.args) == 0:
+    if len(calls) == 0:
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(feed.dropped.items()))
         raise ReplayError(f"{p}: no usable encoder message ({reasons})")
     if pipeline.recording is None or not samples:
@@ -248,9 +250,9 @@ def replay_bag(
         bag=p,
         recording=rec,
         stamps_ns=np.asarray(rec.stamps_ns, dtype=np.int64),  # the encoder stamps, exact
-        filtered_s=np.array([x.s for x in samples], dtype=float),
-        filtered_sigma=np.sqrt(np.array([x.variance for x in samples], dtype=float)),
-        filtered_speed=np.array([x.speed for x in samples], dtype=float),
+        filtered_s=samples.s,
+        filtered_sigma=np.sqrt(samples.variance),
+        filtered_speed=samples.speed,
         messages=len(raw.order_code),
         encoder_messages=encoder_messages,
         dropped=feed.dropped,
@@ -263,11 +265,23 @@ def replay_bag(
 
 @dataclass
 class _Calls:
-    """The encoder calls to make, in read order: position in the bag's order and arguments."""
+    """The encoder calls to make, in read order: position in the bag's order and the
+    arguments as columns (turned into Python values chunk by chunk when called)."""
 
     order: IntArray  # (K,) positions in RawBag order
     fn: Callable[..., Any]
-    args: list[tuple[Any, ...]]
+    columns: tuple[NDArray[Any], ...]  # (K,) each: the call's positional arguments
+    labels: tuple[str, ...] | None = None  # column 1 holds indices into these (wheel names)
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def args(self, a: int, b: int) -> list[tuple[Any, ...]]:
+        """The argument tuples of calls ``a:b``."""
+        cols = [c[a:b].tolist() for c in self.columns]
+        if self.labels is not None:
+            cols[1] = [self.labels[i] for i in cols[1]]
+        return list(zip(*cols, strict=True))
 
 
 def _check_joints(raws: list[bytes], settings: Any, js: JointStates) -> None:
@@ -320,12 +334,11 @@ def _encoder_calls(
         _count_repairs(drop, repaired, reordered, late, len(order) - len(idx))
         ns = ns_all[idx]
         slots = np.sort(np.flatnonzero(raw.order_code == k)[idx])  # in arrival slots
-        args = list(zip(ns.tolist(), js.left[idx].tolist(), js.right[idx].tolist(), strict=True))
-        return _Calls(slots, feed.p.on_joint_state, args), n
-    orders, arglists = [], []
+        return _Calls(slots, feed.p.on_joint_state, (ns, js.left[idx], js.right[idx])), n
+    orders, stamp_cols, tick_cols = [], [], []
     total = 0
     spans = {}
-    for wheel, topic in (("left", "/front_left/ticks"), ("right", "/front_right/ticks")):
+    for topic in ("/front_left/ticks", "/front_right/ticks"):  # wheel code 0 left, 1 right
         k = raw.topic(topic)
         assert k is not None
         ticks = decode_int32(raw.raws[k])
@@ -338,14 +351,18 @@ def _encoder_calls(
             spans[topic] = (int(t_ns[idx[0]]), int(t_ns[idx[-1]]))
         stamp = t_ns[idx]  # int ns, as the live node's receive time
         orders.append(np.sort(np.flatnonzero(raw.order_code == k)[idx]))
-        arglists.append(
-            [(t, wheel, d) for t, d in zip(stamp.tolist(), ticks[idx].tolist(), strict=True)]
-        )
+        stamp_cols.append(stamp)
+        tick_cols.append(ticks[idx])
     _ticks_spans(spans, warnings)
     order = np.concatenate(orders)
     merged = np.argsort(order, kind="stable")
-    args_all = arglists[0] + arglists[1]
-    calls = _Calls(order[merged], feed.p.on_ticks, [args_all[i] for i in merged])
+    wheel_code = np.repeat(np.arange(2, dtype=np.int64), [len(c) for c in stamp_cols])
+    columns = (
+        np.concatenate(stamp_cols)[merged],
+        wheel_code[merged],
+        np.concatenate(tick_cols)[merged],
+    )
+    calls = _Calls(order[merged], feed.p.on_ticks, columns, labels=("left", "right"))
     return calls, total
 
 
@@ -398,38 +415,61 @@ def _other_events(
     return events
 
 
+@dataclass
+class _Samples:
+    """The pipeline's along-track samples as arrays (N,): s m, variance m², speed m/s."""
+
+    s: FloatArray
+    variance: FloatArray
+    speed: FloatArray
+
+    def __len__(self) -> int:
+        return len(self.s)
+
+
 def _run(
     pipeline: Pipeline,
     feed: _Feeder,
     raw: RawBag,
     calls: _Calls,
     others: list[tuple[int, Callable[[Any, int], None], Any, int]],
-) -> list[TrackSample]:
+    *,
+    chunk: int | None = None,
+) -> _Samples:
     """Drive the pipeline message by message in the bag's order; returns its along-track
-    samples (one per encoder update once initialised; poses come in batch from them)."""
-    fn, args = calls.fn, calls.args
-    samples: list[TrackSample] = []
-    keep = samples.append
+    samples (one per encoder update once initialised; poses come in batch from them).
+
+    The encoder calls' arguments become Python values ``chunk`` calls at a time
+    (`chunk_size`); only three floats per sample are kept."""
+    step = chunk_size(chunk)
+    fn = calls.fn
+    n = len(calls)
+    s_out = np.empty(n)
+    var_out = np.empty(n)
+    speed_out = np.empty(n)
+    k = 0
     bounds = np.searchsorted(calls.order, [e[0] for e in others] + [len(raw.order_code)])
     start = 0
     rejected = 0
     for b, event in zip(bounds.tolist(), [*others, None], strict=True):
-        for a in args[start:b]:
-            try:
-                out = fn(*a)
-            except RailLocalizationError:  # the pipeline refused the message
-                rejected += 1
-            else:
-                if out is not None:
-                    keep(out)
-        start = b
+        for a in range(start, b, step):
+            for args in calls.args(a, min(a + step, b)):
+                try:
+                    out = fn(*args)
+                except RailLocalizationError:  # the pipeline refused the message
+                    rejected += 1
+                else:
+                    if out is not None:
+                        s_out[k], var_out[k], speed_out[k] = out.s, out.variance, out.speed
+                        k += 1
+        start = max(start, b)
         if event is not None:
             event[1](event[2], event[3])
     if rejected:
         feed.dropped["encoder_rejected"] += rejected
     # encoder messages the pipeline dropped (stamp outliers, ...), as the live node counts them
     feed.dropped.update(pipeline.diagnostics.rejected_messages)
-    return samples
+    return _Samples(s_out[:k].copy(), var_out[:k].copy(), speed_out[:k].copy())
 
 
 def calibration_from_bag(path: str | Path, track: TrackModel, settings: Any) -> float:
@@ -466,6 +506,7 @@ def replay_checked(
     raw: RawBag | None = None,
     progress: bool = False,
     position: int = 0,
+    chunk: int | None = None,
 ) -> tuple[ReplayResult, ScaleEstimate | None]:
     """`replay_bag`; warns when the encoder scale the fixes measure differs from the
     configured wheel radius by more than `SCALE_WARN`, and then, if the gate rejected more
@@ -473,7 +514,7 @@ def replay_checked(
     that agree with each other win over a wrong radius)."""
     if raw is None:
         raw = read_raw(path, settings.encoder_input, progress=progress, position=position)
-    result = replay_bag(path, track, settings, raw=raw)
+    result = replay_bag(path, track, settings, raw=raw, chunk=chunk)
     cfg = settings.pipeline
     try:
         stamps, points = body_detections(raw, settings)
@@ -498,7 +539,7 @@ def replay_checked(
         result.warnings.insert(0, message)
         return result, est
     first = rejected
-    result = replay_bag(path, track, with_encoder_scale(settings, est.scale), raw=raw)
+    result = replay_bag(path, track, with_encoder_scale(settings, est.scale), raw=raw, chunk=chunk)
     result.warnings.insert(
         0,
         f"{message}; {first} of {offered} fixes rejected with the configured radius: "
