@@ -18,7 +18,9 @@ every output) against a plain rosbags read + deserialise of the same bag, also a
 RSS of the process tree (psutil, sampled every 20 ms: the sum over the process and its
 children, so pages a forked child shares are counted twice, and the largest single
 process), for a 10-minute and a 40-minute simulated bag, with the growth per minute of
-run between them. Quick mode: one ~1-minute bag.
+run between them, extrapolated to a 10-hour run (the 40-minute peak plus the growth; no
+10-hour bag is generated). Targets: growth <= 1 MiB per minute, <= 1 GB at 10 hours, the
+10-minute whole-process ratio >= 0.6. Quick mode: one ~1-minute bag.
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ from rail_localization.simulation import SimulationConfig, simulate
 from rail_localization.track import TrackModel, load_track
 
 TARGET_RATIO = 0.6
+TARGET_GROWTH_MB_PER_MIN = 1.048576  # 1 MiB per minute of run (issue 19)
+TARGET_10H_MB = 1000.0  # peak of the process tree for a 10-hour run (extrapolated)
 
 
 def _prepare(d: Path, config: SimulationConfig, name: str) -> tuple[Path, Any, TrackModel]:
@@ -209,7 +213,15 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
         peaks[label] = (duration_min, pp_sum)
     if len(peaks) == 2:
         (m1, r1), (m2, r2) = peaks["10min"], peaks["40min"]
-        out["postprocess_process_peak_rss_growth_mb_per_min"] = (r2 - r1) / (m2 - m1)
+        growth = (r2 - r1) / (m2 - m1)
+        out["postprocess_process_peak_rss_growth_mb_per_min"] = growth
+        out["postprocess_process_peak_rss_growth_met"] = float(growth <= TARGET_GROWTH_MB_PER_MIN)
+        # a 10-hour bag is not generated: the 40-minute peak plus the growth per minute
+        ten_h = r2 + max(growth, 0.0) * (600.0 - m2)
+        out["postprocess_process_peak_rss_10h_extrapolated_mb"] = ten_h
+        out["postprocess_process_peak_rss_10h_met"] = float(ten_h <= TARGET_10H_MB)
+        ratio = out["postprocess_process_10min_ratio_to_read_process"]
+        out["postprocess_process_10min_ratio_met"] = float(ratio >= TARGET_RATIO)
     return out
 
 
@@ -237,7 +249,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
         total = time.perf_counter() - t0
         # the stages one after the other (the end-to-end run overlaps some of them)
         t0 = time.perf_counter()
-        raw = replay.read_raw(bag, settings.encoder_input)
+        raw = replay.read_encoders(bag, settings)
         t1 = time.perf_counter()
         res = replay.replay_bag(bag, track, settings, raw=raw)
         del raw

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from array import array
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field, fields
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -122,26 +124,77 @@ def check_topics(path: str | Path, topics: Mapping[str, str], encoder_input: str
 @dataclass
 class RawBag:
     """A bag's messages as read: per topic the receive times (ns) and raw CDR bytes, and the
-    read (time) order of all messages as (topic code, index within the topic)."""
+    read (time) order of all messages as (topic code, index within the topic).
+
+    ``decoded``: topic code -> the encoder stream decoded while reading (`cdr.JointStates`
+    or the Int32 counters), chunk by chunk; ``raws`` of such a topic then holds only its
+    first `KEPT_RAWS` messages (for error messages)."""
 
     path: Path
     topics: list[str]
-    times: list[list[int]]
+    times: list[IntArray]
     raws: list[list[bytes]]
     order_code: NDArray[np.int8]
     order_index: NDArray[np.int64]
+    decoded: dict[int, Any] = field(default_factory=dict)
+    joints: tuple[str, str] | None = None  # the wheel joints the JointStates were decoded for
 
     def topic(self, name: str) -> int | None:
         """Code of ``name`` (None when the bag has no such topic to replay)."""
         return self.topics.index(name) if name in self.topics else None
 
 
+KEPT_RAWS = 50  # raw messages kept of a topic decoded while reading
+
+
+class _Decoder:
+    """The raw messages of one encoder topic decoded ``chunk`` at a time."""
+
+    def __init__(self, fn: Callable[[list[bytes]], Any], chunk: int) -> None:
+        self.fn, self.chunk = fn, chunk
+        self.pending: list[bytes] = []
+        self.parts: list[Any] = []
+        self.first: list[bytes] = []
+
+    def add(self, raw: bytes) -> None:
+        if len(self.first) < KEPT_RAWS:
+            self.first.append(raw)
+        self.pending.append(raw)
+        if len(self.pending) >= self.chunk:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.pending:
+            self.parts.append(self.fn(self.pending))
+            self.pending = []
+
+    def result(self) -> Any:
+        self.flush()
+        parts = self.parts or [self.fn([])]
+        if isinstance(parts[0], np.ndarray):
+            return np.concatenate(parts)
+        return type(parts[0])(
+            *(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(parts[0]))
+        )
+
+
 def read_raw(
-    path: str | Path, encoder_input: str, *, progress: bool = False, position: int = 0
+    path: str | Path,
+    encoder_input: str,
+    *,
+    progress: bool = False,
+    position: int = 0,
+    decode: bool = False,
+    joints: tuple[str, str] | None = None,
+    chunk: int | None = None,
 ) -> RawBag:
     """Read every message of the topics the replay uses (not the ground truth: see
-    `read_ground_truth`), undecoded, in the bag's order."""
+    `read_ground_truth`), undecoded, in the bag's order. With ``decode`` the encoder topics
+    are decoded while reading, ``chunk`` messages at a time (`chunk_size`), into
+    `RawBag.decoded`: the Int32 counters, or with ``joints`` (left, right wheel joint names)
+    the JointStates."""
     p = Path(path)
+    step = chunk_size(chunk)
     with open_bag(p) as reader:
         have = {c.topic: c.msgtype for c in reader.connections}
         check_topics(p, have, encoder_input)
@@ -150,9 +203,19 @@ def read_raw(
         conns = [c for c in reader.connections if c.topic in topics]
         code_of = {c.id: topics.index(c.topic) for c in conns}
         total = sum(int(c.msgcount) for c in conns)
-        times: list[list[int]] = [[] for _ in topics]
+        times = [array("q") for _ in topics]
         raws: list[list[bytes]] = [[] for _ in topics]
-        codes: list[int] = []
+        decoders: dict[int, _Decoder] = {}
+        for k, topic in enumerate(topics):
+            if not decode:
+                break
+            if encoder_input == "ticks" and topic in ENCODER_TOPICS["ticks"]:
+                decoders[k] = _Decoder(cdr.decode_int32, step)
+            elif joints is not None and topic == "/joint_states":
+                left, right = joints
+                fn = partial(cdr.decode_joint_states, left_joint=left, right_joint=right)
+                decoders[k] = _Decoder(fn, step)
+        codes = array("b")
         bar = _progress(total, bag_name(p), progress, position)
         count = 0
         try:
@@ -160,7 +223,11 @@ def read_raw(
                 k = code_of[conn.id]
                 codes.append(k)
                 times[k].append(t_ns)
-                raws[k].append(raw)
+                dec = decoders.get(k)
+                if dec is None:
+                    raws[k].append(raw)
+                else:
+                    dec.add(raw)
                 count += 1
                 if bar is not None and count % 20000 == 0:
                     bar.update(20000)
@@ -168,16 +235,25 @@ def read_raw(
             raise ReplayError(
                 f"{p}: truncated or corrupt bag after {count} messages ({_line(exc)})"
             ) from None
+        except cdr.CdrError as exc:
+            raise ReplayError(f"{p}: {exc}") from None
         finally:
             if bar is not None:
                 bar.update(count % 20000)
                 bar.close()
-    code = np.asarray(codes, dtype=np.int8)
+    try:
+        decoded = {k: dec.result() for k, dec in decoders.items()}
+    except cdr.CdrError as exc:
+        raise ReplayError(f"{p}: {exc}") from None
+    for k, dec in decoders.items():
+        raws[k] = dec.first
+    code = np.frombuffer(codes, dtype=np.int8).copy()
     index = np.zeros(len(code), dtype=np.int64)
     for k in range(len(topics)):
         sel = code == k
         index[sel] = np.arange(int(np.count_nonzero(sel)))
-    return RawBag(p, topics, times, raws, code, index)
+    stamps = [np.frombuffer(t, dtype=np.int64).copy() for t in times]
+    return RawBag(p, topics, stamps, raws, code, index, decoded, joints)
 
 
 def _progress(total: int, name: str, enabled: bool, position: int) -> Any:
@@ -221,7 +297,10 @@ def decode_ground_truth(raws: list[bytes]) -> GroundTruth | None:
     """Decode Odometry CDR messages into a `GroundTruth` (None when there are none)."""
     if not raws:
         return None
-    ns, pos, quat = cdr.decode_odometry(raws)
+    return _ground_truth(*cdr.decode_odometry(raws))
+
+
+def _ground_truth(ns: IntArray, pos: FloatArray, quat: FloatArray) -> GroundTruth:
     order = np.argsort(ns, kind="stable")
     ns, pos, quat = ns[order], pos[order], quat[order]
     keep = np.concatenate([[True], ns[1:] != ns[:-1]])
@@ -237,11 +316,25 @@ def read_ground_truth(path: str | Path) -> GroundTruth | None:
             raise ReplayError(
                 f"{p}: topic {GROUND_TRUTH} has type {conns[0].msgtype}, expected {bag_io.ODOMETRY}"
             )
+        parts: list[tuple[IntArray, FloatArray, FloatArray]] = []
+        pending: list[bytes] = []
+        step = chunk_size()
         try:
-            raws = [raw for _, _, raw in reader.messages(connections=conns)]
+            for _, _, raw in reader.messages(connections=conns):
+                pending.append(raw)
+                if len(pending) >= step:  # decoded a chunk at a time: no raw message kept
+                    parts.append(cdr.decode_odometry(pending))
+                    pending = []
+            if pending:
+                parts.append(cdr.decode_odometry(pending))
         except (AnyReaderError, OSError) as exc:  # truncated or corrupt storage
             raise ReplayError(f"{p}: truncated or corrupt bag ({_line(exc)})") from None
-    try:
-        return decode_ground_truth(raws)
-    except cdr.CdrError as exc:
-        raise ReplayError(f"{p}: {GROUND_TRUTH}: {exc}") from None
+        except cdr.CdrError as exc:
+            raise ReplayError(f"{p}: {GROUND_TRUTH}: {exc}") from None
+    if not parts:
+        return None
+    return _ground_truth(
+        np.concatenate([a for a, _, _ in parts]),
+        np.concatenate([b for _, b, _ in parts]),
+        np.concatenate([c for _, _, c in parts]),
+    )

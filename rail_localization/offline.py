@@ -34,7 +34,7 @@ from rail_localization.outputs import (
     temporary_output,
     write_outputs,
 )
-from rail_localization.replay import read_raw, replay_checked
+from rail_localization.replay import read_encoders, replay_checked
 from rail_localization.track import TrackModel
 
 
@@ -126,7 +126,7 @@ def process_bag(
         remove_stale_temporaries(out)
         truth_job = Background(truth_and_floor, bag, track, settings.pipeline)
         jobs.append(truth_job)
-        raw = read_raw(bag, settings.encoder_input, progress=progress, position=position)
+        raw = read_encoders(bag, settings, progress=progress, position=position, chunk=chunk)
         result, scale = replay_checked(bag, track, settings, raw=raw, chunk=chunk)
         del raw
         methods = compute_methods(

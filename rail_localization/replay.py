@@ -187,6 +187,27 @@ def _drop_duplicates(order: IntArray, ns: IntArray, *values: FloatArray | IntArr
     return order[np.concatenate([[True], ~dup])]
 
 
+def read_encoders(
+    path: str | Path,
+    settings: Any,
+    *,
+    progress: bool = False,
+    position: int = 0,
+    chunk: int | None = None,
+) -> RawBag:
+    """`bag_reader.read_raw` of ``path`` with the encoder stream decoded while reading,
+    ``chunk`` messages at a time (for the wheel joints of ``settings``)."""
+    return read_raw(
+        path,
+        settings.encoder_input,
+        progress=progress,
+        position=position,
+        decode=True,
+        joints=(settings.left_wheel_joint, settings.right_wheel_joint),
+        chunk=chunk,
+    )
+
+
 def replay_bag(
     path: str | Path,
     track: TrackModel,
@@ -208,7 +229,7 @@ def replay_bag(
     """
     p = Path(path)
     if raw is None:
-        raw = read_raw(p, settings.encoder_input, progress=progress, position=position)
+        raw = read_encoders(p, settings, progress=progress, position=position, chunk=chunk)
     config: PipelineConfig = settings.pipeline
     pipeline = Pipeline(track, config, record=True)
     if settings.initial_track_distance is not None:
@@ -236,6 +257,7 @@ def replay_bag(
             "usable /fix or /initialpose before the encoder data ended)"
         )
     rec = pipeline.recording.freeze()
+    pipeline.recording = rec  # the replay is over: its per-sample Python lists are freed
     if repaired["reordered"]:
         warnings.append(f"{repaired['reordered']} encoder messages put back in stamp order")
     if repaired["duplicate"]:
@@ -320,7 +342,13 @@ def _encoder_calls(
     if settings.encoder_input == "joint_state":
         k = raw.topic("/joint_states")
         assert k is not None
-        js = decode_joint_states(raw.raws[k], settings.left_wheel_joint, settings.right_wheel_joint)
+        joints = (settings.left_wheel_joint, settings.right_wheel_joint)
+        if k in raw.decoded:  # decoded while reading (`read_encoders`)
+            if raw.joints != joints:
+                raise ValueError(f"{raw.path}: read for joints {raw.joints}, not {joints}")
+            js = raw.decoded[k]
+        else:
+            js = decode_joint_states(raw.raws[k], *joints)
         _check_joints(raw.raws[k], settings, js)
         n = len(js.sec)
         t_ns = np.asarray(raw.times[k], dtype=np.int64)
@@ -341,7 +369,7 @@ def _encoder_calls(
     for topic in ("/front_left/ticks", "/front_right/ticks"):  # wheel code 0 left, 1 right
         k = raw.topic(topic)
         assert k is not None
-        ticks = decode_int32(raw.raws[k])
+        ticks = raw.decoded[k] if k in raw.decoded else decode_int32(raw.raws[k])
         total += len(ticks)
         t_ns = np.asarray(raw.times[k], dtype=np.int64)  # Int32 has no stamp: receive time
         order, reordered, late = in_stamp_order(t_ns, window_ns=window_ns)
@@ -513,7 +541,7 @@ def replay_checked(
     than `RERUN_REJECTED` of the fixes, replays again with the measured scale (so that fixes
     that agree with each other win over a wrong radius)."""
     if raw is None:
-        raw = read_raw(path, settings.encoder_input, progress=progress, position=position)
+        raw = read_encoders(path, settings, progress=progress, position=position, chunk=chunk)
     result = replay_bag(path, track, settings, raw=raw, chunk=chunk)
     cfg = settings.pipeline
     try:
