@@ -192,3 +192,13 @@ def test_a_bad_chunk_size_is_one_clear_error(monkeypatch: pytest.MonkeyPatch, te
     monkeypatch.setenv(bag_reader.CHUNK_ENV, text)
     with pytest.raises(ValueError, match="positive integer"):
         bag_reader.chunk_size()
+
+
+def test_default_jobs_one_bag_per_two_cpus() -> None:
+    from rail_localization.nodes.postprocess import default_jobs
+
+    assert default_jobs(4, cpus=2) == 1  # one bag already keeps ~1.5 of 2 cores busy
+    assert default_jobs(4, cpus=1) == 1
+    assert default_jobs(4, cpus=8) == 4
+    assert default_jobs(3, cpus=16) == 3
+    assert default_jobs(10, cpus=7) == 3

@@ -74,10 +74,19 @@ def parser() -> argparse.ArgumentParser:
         type=int,
         default=0,
         metavar="N",
-        help="bags processed in parallel (default: min(bags, CPUs))",
+        help="bags processed in parallel (default: min(bags, CPUs / 2): one bag keeps about "
+        "1.5 cores busy)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
+
+
+def default_jobs(bags: int, cpus: int | None = None) -> int:
+    """Bags processed at once without ``--jobs``: one per two CPUs (a bag's job keeps about
+    1.5 cores busy: the evaluation and plots run beside the replay), at least 1, at most
+    ``bags``."""
+    n = (os.cpu_count() or 1) if cpus is None else cpus
+    return max(1, min(bags, n // 2))
 
 
 def _line(exc: BaseException) -> str:
@@ -212,7 +221,7 @@ def run(argv: Sequence[str]) -> int:
             failed += 1
             continue
         todo.append((k, bag))
-    jobs = args.jobs or min(len(todo), os.cpu_count() or 1)
+    jobs = args.jobs or default_jobs(len(todo))
     results: list[tuple[bool, str, Any]] = []
     if jobs <= 1 or len(todo) <= 1:
         for pos, (_, bag) in enumerate(todo):
