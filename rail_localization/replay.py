@@ -6,7 +6,7 @@ bag's order to a recording ``Pipeline`` with the calls the live node makes.
 Offline it does better than live where that is safe, and says so: encoder messages out of
 stamp order within `REORDER_WINDOW_NS` are put back in order, exact duplicates are dropped,
 and every dropped or repaired message is counted in `ReplayResult.report`.
-`estimate_encoder_scale` checks the wheel radius against the fixes themselves.
+`replay_checked` checks the wheel radius against the fixes themselves (`wheel_check`).
 
 The other names here (decoders, `RawBag`, the methods, the writers, `process_bag`) are
 re-exported from `cdr`, `bag_reader`, `methods`, `outputs` and `offline` for existing callers.
@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rail_localization import adapter, bag_io, inputs, smoothing, stamps
+from rail_localization import adapter, bag_io, inputs, smoothing
 from rail_localization.bag_reader import (  # noqa: F401  (re-exported)
     ENCODER_TOPICS,
     GROUND_TRUTH,
@@ -37,6 +37,7 @@ from rail_localization.bag_reader import (  # noqa: F401  (re-exported)
     _line,
     bag_name,
     check_topics,
+    chunk_size,
     open_bag,
     read_ground_truth,
     read_raw,
@@ -54,17 +55,23 @@ from rail_localization.cdr import (  # noqa: F401  (re-exported)
 )
 from rail_localization.errors import RailLocalizationError
 from rail_localization.pipeline import Pipeline, PipelineConfig, Recording
-from rail_localization.pose import TrackSample
 from rail_localization.track import TrackModel
+from rail_localization.wheel_check import (  # noqa: F401  (re-exported)
+    RERUN_REJECTED,
+    SCALE_MIN_BASE_M,
+    SCALE_SEARCH,
+    SCALE_WARN,
+    ScaleEstimate,
+    associate_detections,
+    body_detections,
+    estimate_encoder_scale,
+)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 REORDER_WINDOW_NS = 10_000_000_000  # encoder messages up to 10 s out of order are reordered
 TICKS_GAP_S = 0.1  # one wheel counter starting later / stopping earlier than the other: warn
-SCALE_WARN = 0.01  # |encoder scale - 1| above which the wheel radius is reported off
-RERUN_REJECTED = 0.1  # rejected fraction of fixes above which a wrong radius is replayed
-SCALE_MIN_BASE_M = 20.0  # fix pairs closer than this in travel give no scale slope
 
 
 class _Feeder:
@@ -180,6 +187,27 @@ def _drop_duplicates(order: IntArray, ns: IntArray, *values: FloatArray | IntArr
     return order[np.concatenate([[True], ~dup])]
 
 
+def read_encoders(
+    path: str | Path,
+    settings: Any,
+    *,
+    progress: bool = False,
+    position: int = 0,
+    chunk: int | None = None,
+) -> RawBag:
+    """`bag_reader.read_raw` of ``path`` with the encoder stream decoded while reading,
+    ``chunk`` messages at a time (for the wheel joints of ``settings``)."""
+    return read_raw(
+        path,
+        settings.encoder_input,
+        progress=progress,
+        position=position,
+        decode=True,
+        joints=(settings.left_wheel_joint, settings.right_wheel_joint),
+        chunk=chunk,
+    )
+
+
 def replay_bag(
     path: str | Path,
     track: TrackModel,
@@ -188,6 +216,7 @@ def replay_bag(
     progress: bool = False,
     position: int = 0,
     raw: RawBag | None = None,
+    chunk: int | None = None,
 ) -> ReplayResult:
     """Replay ``path`` through ``Pipeline(track, settings.pipeline, record=True)``.
 
@@ -196,10 +225,11 @@ def replay_bag(
     ReplayError (unreadable, truncated, corrupt message, no encoder topic, wrong types, wheel
     joints not in the JointStates, never initialised). ``raw``: the bag already read by
     `read_raw`. The ground truth is not read here (`bag_reader.read_ground_truth`).
+    ``chunk``: messages handled at a time (`chunk_size`; the result does not depend on it).
     """
     p = Path(path)
     if raw is None:
-        raw = read_raw(p, settings.encoder_input, progress=progress, position=position)
+        raw = read_encoders(p, settings, progress=progress, position=position, chunk=chunk)
     config: PipelineConfig = settings.pipeline
     pipeline = Pipeline(track, config, record=True)
     if settings.initial_track_distance is not None:
@@ -214,11 +244,11 @@ def replay_bag(
         others = _other_events(raw, feed)
     except CdrError as exc:
         raise ReplayError(f"{p}: {exc}") from None
-    samples = _run(pipeline, feed, raw, calls, others)
+    samples = _run(pipeline, feed, raw, calls, others, chunk=chunk)
     if encoder_messages == 0:
         names = ", ".join(sorted(ENCODER_TOPICS[settings.encoder_input]))
         raise ReplayError(f"{p}: the encoder topic(s) {names} are empty")
-    if len(calls.args) == 0:
+    if len(calls) == 0:
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(feed.dropped.items()))
         raise ReplayError(f"{p}: no usable encoder message ({reasons})")
     if pipeline.recording is None or not samples:
@@ -227,6 +257,7 @@ def replay_bag(
             "usable /fix or /initialpose before the encoder data ended)"
         )
     rec = pipeline.recording.freeze()
+    pipeline.recording = rec  # the replay is over: its per-sample Python lists are freed
     if repaired["reordered"]:
         warnings.append(f"{repaired['reordered']} encoder messages put back in stamp order")
     if repaired["duplicate"]:
@@ -241,9 +272,9 @@ def replay_bag(
         bag=p,
         recording=rec,
         stamps_ns=np.asarray(rec.stamps_ns, dtype=np.int64),  # the encoder stamps, exact
-        filtered_s=np.array([x.s for x in samples], dtype=float),
-        filtered_sigma=np.sqrt(np.array([x.variance for x in samples], dtype=float)),
-        filtered_speed=np.array([x.speed for x in samples], dtype=float),
+        filtered_s=samples.s,
+        filtered_sigma=np.sqrt(samples.variance),
+        filtered_speed=samples.speed,
         messages=len(raw.order_code),
         encoder_messages=encoder_messages,
         dropped=feed.dropped,
@@ -256,11 +287,23 @@ def replay_bag(
 
 @dataclass
 class _Calls:
-    """The encoder calls to make, in read order: position in the bag's order and arguments."""
+    """The encoder calls to make, in read order: position in the bag's order and the
+    arguments as columns (turned into Python values chunk by chunk when called)."""
 
     order: IntArray  # (K,) positions in RawBag order
     fn: Callable[..., Any]
-    args: list[tuple[Any, ...]]
+    columns: tuple[NDArray[Any], ...]  # (K,) each: the call's positional arguments
+    labels: tuple[str, ...] | None = None  # column 1 holds indices into these (wheel names)
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    def args(self, a: int, b: int) -> list[tuple[Any, ...]]:
+        """The argument tuples of calls ``a:b``."""
+        cols = [c[a:b].tolist() for c in self.columns]
+        if self.labels is not None:
+            cols[1] = [self.labels[i] for i in cols[1]]
+        return list(zip(*cols, strict=True))
 
 
 def _check_joints(raws: list[bytes], settings: Any, js: JointStates) -> None:
@@ -299,7 +342,13 @@ def _encoder_calls(
     if settings.encoder_input == "joint_state":
         k = raw.topic("/joint_states")
         assert k is not None
-        js = decode_joint_states(raw.raws[k], settings.left_wheel_joint, settings.right_wheel_joint)
+        joints = (settings.left_wheel_joint, settings.right_wheel_joint)
+        if k in raw.decoded:  # decoded while reading (`read_encoders`)
+            if raw.joints != joints:
+                raise ValueError(f"{raw.path}: read for joints {raw.joints}, not {joints}")
+            js = raw.decoded[k]
+        else:
+            js = decode_joint_states(raw.raws[k], *joints)
         _check_joints(raw.raws[k], settings, js)
         n = len(js.sec)
         t_ns = np.asarray(raw.times[k], dtype=np.int64)
@@ -313,15 +362,14 @@ def _encoder_calls(
         _count_repairs(drop, repaired, reordered, late, len(order) - len(idx))
         ns = ns_all[idx]
         slots = np.sort(np.flatnonzero(raw.order_code == k)[idx])  # in arrival slots
-        args = list(zip(ns.tolist(), js.left[idx].tolist(), js.right[idx].tolist(), strict=True))
-        return _Calls(slots, feed.p.on_joint_state, args), n
-    orders, arglists = [], []
+        return _Calls(slots, feed.p.on_joint_state, (ns, js.left[idx], js.right[idx])), n
+    orders, stamp_cols, tick_cols = [], [], []
     total = 0
     spans = {}
-    for wheel, topic in (("left", "/front_left/ticks"), ("right", "/front_right/ticks")):
+    for topic in ("/front_left/ticks", "/front_right/ticks"):  # wheel code 0 left, 1 right
         k = raw.topic(topic)
         assert k is not None
-        ticks = decode_int32(raw.raws[k])
+        ticks = raw.decoded[k] if k in raw.decoded else decode_int32(raw.raws[k])
         total += len(ticks)
         t_ns = np.asarray(raw.times[k], dtype=np.int64)  # Int32 has no stamp: receive time
         order, reordered, late = in_stamp_order(t_ns, window_ns=window_ns)
@@ -331,14 +379,18 @@ def _encoder_calls(
             spans[topic] = (int(t_ns[idx[0]]), int(t_ns[idx[-1]]))
         stamp = t_ns[idx]  # int ns, as the live node's receive time
         orders.append(np.sort(np.flatnonzero(raw.order_code == k)[idx]))
-        arglists.append(
-            [(t, wheel, d) for t, d in zip(stamp.tolist(), ticks[idx].tolist(), strict=True)]
-        )
+        stamp_cols.append(stamp)
+        tick_cols.append(ticks[idx])
     _ticks_spans(spans, warnings)
     order = np.concatenate(orders)
     merged = np.argsort(order, kind="stable")
-    args_all = arglists[0] + arglists[1]
-    calls = _Calls(order[merged], feed.p.on_ticks, [args_all[i] for i in merged])
+    wheel_code = np.repeat(np.arange(2, dtype=np.int64), [len(c) for c in stamp_cols])
+    columns = (
+        np.concatenate(stamp_cols)[merged],
+        wheel_code[merged],
+        np.concatenate(tick_cols)[merged],
+    )
+    calls = _Calls(order[merged], feed.p.on_ticks, columns, labels=("left", "right"))
     return calls, total
 
 
@@ -391,38 +443,61 @@ def _other_events(
     return events
 
 
+@dataclass
+class _Samples:
+    """The pipeline's along-track samples as arrays (N,): s m, variance m², speed m/s."""
+
+    s: FloatArray
+    variance: FloatArray
+    speed: FloatArray
+
+    def __len__(self) -> int:
+        return len(self.s)
+
+
 def _run(
     pipeline: Pipeline,
     feed: _Feeder,
     raw: RawBag,
     calls: _Calls,
     others: list[tuple[int, Callable[[Any, int], None], Any, int]],
-) -> list[TrackSample]:
+    *,
+    chunk: int | None = None,
+) -> _Samples:
     """Drive the pipeline message by message in the bag's order; returns its along-track
-    samples (one per encoder update once initialised; poses come in batch from them)."""
-    fn, args = calls.fn, calls.args
-    samples: list[TrackSample] = []
-    keep = samples.append
+    samples (one per encoder update once initialised; poses come in batch from them).
+
+    The encoder calls' arguments become Python values ``chunk`` calls at a time
+    (`chunk_size`); only three floats per sample are kept."""
+    step = chunk_size(chunk)
+    fn = calls.fn
+    n = len(calls)
+    s_out = np.empty(n)
+    var_out = np.empty(n)
+    speed_out = np.empty(n)
+    k = 0
     bounds = np.searchsorted(calls.order, [e[0] for e in others] + [len(raw.order_code)])
     start = 0
     rejected = 0
     for b, event in zip(bounds.tolist(), [*others, None], strict=True):
-        for a in args[start:b]:
-            try:
-                out = fn(*a)
-            except RailLocalizationError:  # the pipeline refused the message
-                rejected += 1
-            else:
-                if out is not None:
-                    keep(out)
-        start = b
+        for a in range(start, b, step):
+            for args in calls.args(a, min(a + step, b)):
+                try:
+                    out = fn(*args)
+                except RailLocalizationError:  # the pipeline refused the message
+                    rejected += 1
+                else:
+                    if out is not None:
+                        s_out[k], var_out[k], speed_out[k] = out.s, out.variance, out.speed
+                        k += 1
+        start = max(start, b)
         if event is not None:
             event[1](event[2], event[3])
     if rejected:
         feed.dropped["encoder_rejected"] += rejected
     # encoder messages the pipeline dropped (stamp outliers, ...), as the live node counts them
     feed.dropped.update(pipeline.diagnostics.rejected_messages)
-    return samples
+    return _Samples(s_out[:k].copy(), var_out[:k].copy(), speed_out[:k].copy())
 
 
 def calibration_from_bag(path: str | Path, track: TrackModel, settings: Any) -> float:
@@ -443,130 +518,6 @@ def calibration_from_bag(path: str | Path, track: TrackModel, settings: Any) -> 
         raise ReplayError(f"{path}: {exc}") from None
 
 
-# ---------------------------------------------------------------- wheel radius check
-
-
-@dataclass(frozen=True)
-class ScaleEstimate:
-    """Encoder scale seen by the fixes: true travel / measured travel (1 = radius right)."""
-
-    scale: float
-    pairs: int  # fix pairs the median is over
-    fixes: int  # fixes used (accepted or not)
-
-    def radius_message(self, wheel_radius: float) -> str:
-        """'wheel radius looks 10 % off: 0.110 m measured vs 0.100 m configured'."""
-        pct = abs(self.scale - 1.0) * 100.0
-        return (
-            f"wheel radius looks {pct:.0f} % off: {wheel_radius * self.scale:.3f} m measured "
-            f"vs {wheel_radius:.3f} m configured (encoder scale {self.scale:.4f} from "
-            f"{self.fixes} fixes)"
-        )
-
-
-def estimate_encoder_scale(
-    rec: Recording,
-    detections: tuple[FloatArray, FloatArray, FloatArray] | None = None,
-    *,
-    min_base: float = SCALE_MIN_BASE_M,
-) -> ScaleEstimate | None:
-    """Robust encoder scale: the median over pairs of observations of Δs_obs / Δd (Theil–Sen),
-    where d is the measured travel (cumulative increments, m) at each observation. Pairs
-    closer than ``min_base`` m of travel or than 10 σ of the two are skipped. None with
-    fewer than two observations.
-
-    Observations: the recorded fixes, accepted or rejected (the gate has not judged them
-    here), and ``detections`` = (d (M,) m, s_obs (M,) m, σ (M,) m) of body-frame landmark
-    detections associated without the gate (`associate_detections`).
-    """
-    fixes = [f for f in rec.fixes if f.source != "initialpose" and np.isfinite(f.s_obs)]
-    inc = np.asarray(rec.increments, dtype=float)
-    travel = np.concatenate([[0.0], np.cumsum(inc)])
-    idx = np.clip(np.array([f.index for f in fixes], dtype=np.int64), 0, len(inc))
-    d = travel[idx]
-    s_obs = np.array([f.s_obs for f in fixes], dtype=float)
-    sigma = np.sqrt(np.maximum(np.array([f.variance for f in fixes], dtype=float), 0.0))
-    if detections is not None:
-        d = np.concatenate([d, detections[0]])
-        s_obs = np.concatenate([s_obs, detections[1]])
-        sigma = np.concatenate([sigma, detections[2]])
-    n = len(d)
-    if n < 2:
-        return None
-    if n > 2000:  # bounded pair count: an even subsample
-        keep = np.linspace(0, n - 1, 2000).astype(np.intp)
-        d, s_obs, sigma = d[keep], s_obs[keep], sigma[keep]
-    i, j = np.triu_indices(len(d), 1)
-    dd = d[j] - d[i]
-    base = np.maximum(min_base, 10.0 * np.hypot(sigma[i], sigma[j]))
-    ok = np.abs(dd) >= base
-    if np.count_nonzero(ok) < 1:
-        return None
-    slopes = (s_obs[j] - s_obs[i])[ok] / dd[ok]
-    return ScaleEstimate(float(np.median(slopes)), int(np.count_nonzero(ok)), n)
-
-
-SCALE_SEARCH = (0.7, 1.3, 0.0005)  # scales tried when associating detections without the gate
-
-
-def associate_detections(
-    rec: Recording,
-    stamps: FloatArray,
-    points_body: FloatArray,
-    track: TrackModel,
-    *,
-    match_radius: float,
-    sigma: float,
-) -> tuple[FloatArray, FloatArray, FloatArray] | None:
-    """Body-frame landmark detections (stamps (M,) s, points (M, 3) m in base_link) turned
-    into observations (d, s_obs, σ) without the gate: for every scale in `SCALE_SEARCH`, the
-    predicted s = s0 + scale · d places each target at s + x_body; the scale that puts the
-    most targets within ``match_radius`` of a surveyed landmark (``track.landmark_s``) gives
-    the association, and s_obs = s_landmark − x_body. None without landmarks or detections.
-    """
-    lm = np.sort(np.asarray(track.landmark_s, dtype=float))
-    t_rec = np.asarray(rec.stamps, dtype=float)
-    if len(lm) == 0 or len(stamps) == 0 or len(t_rec) < 2:
-        return None
-    travel = np.cumsum(np.asarray(rec.increments, dtype=float))
-    inside = (stamps >= t_rec[0]) & (stamps <= t_rec[-1])
-    d = np.interp(stamps[inside], t_rec, travel)
-    x = points_body[inside, 0]
-    if len(d) == 0:
-        return None
-    k = np.arange(*SCALE_SEARCH)
-    target = rec.s0 + k[:, None] * d[None, :] + x[None, :]  # (K, M) predicted target s
-    j = np.clip(np.searchsorted(lm, target), 1, len(lm) - 1)
-    nearest = np.where(np.abs(lm[j] - target) < np.abs(lm[j - 1] - target), lm[j], lm[j - 1])
-    hits = np.abs(nearest - target) <= match_radius
-    score = hits.sum(axis=1) - np.abs(k - 1.0) * 1e-3  # ties: the scale closest to 1
-    best = int(np.argmax(score))
-    use = hits[best]
-    if np.count_nonzero(use) == 0:
-        return None
-    s_obs = nearest[best][use] - x[use]
-    return d[use], s_obs, np.full(int(np.count_nonzero(use)), float(sigma))
-
-
-def _body_detections(raw: RawBag, settings: Any) -> tuple[FloatArray, FloatArray]:
-    """Stamps (s) and base_link points (m) of the bag's body-frame landmark detections."""
-    k = raw.topic("/landmarks")
-    if k is None:
-        return np.zeros(0), np.zeros((0, 3))
-    st, pts = [], []
-    for data, t_ns in zip(raw.raws[k], raw.times[k], strict=True):
-        m = deserialize(data, bag_io.POINT_STAMPED)
-        if inputs.landmark_in_earth(m.header.frame_id, settings.frame_id):
-            continue
-        p = (m.point.x, m.point.y, m.point.z)
-        if not all(np.isfinite(p)):
-            continue
-        stamp = m.header.stamp
-        st.append(stamps.to_seconds(int(t_ns) if stamps.is_zero(stamp) else stamps.of_time(stamp)))
-        pts.append(p)
-    return np.asarray(st, dtype=float), np.asarray(pts, dtype=float).reshape(-1, 3)
-
-
 def with_encoder_scale(settings: Any, scale: float) -> Any:
     """``settings`` with both wheel radii multiplied by ``scale``."""
     cfg = settings.pipeline
@@ -583,17 +534,18 @@ def replay_checked(
     raw: RawBag | None = None,
     progress: bool = False,
     position: int = 0,
+    chunk: int | None = None,
 ) -> tuple[ReplayResult, ScaleEstimate | None]:
     """`replay_bag`; warns when the encoder scale the fixes measure differs from the
     configured wheel radius by more than `SCALE_WARN`, and then, if the gate rejected more
     than `RERUN_REJECTED` of the fixes, replays again with the measured scale (so that fixes
     that agree with each other win over a wrong radius)."""
     if raw is None:
-        raw = read_raw(path, settings.encoder_input, progress=progress, position=position)
-    result = replay_bag(path, track, settings, raw=raw)
+        raw = read_encoders(path, settings, progress=progress, position=position, chunk=chunk)
+    result = replay_bag(path, track, settings, raw=raw, chunk=chunk)
     cfg = settings.pipeline
     try:
-        stamps, points = _body_detections(raw, settings)
+        stamps, points = body_detections(raw, settings)
     except CdrError as exc:
         raise ReplayError(f"{path}: {exc}") from None
     found = associate_detections(
@@ -615,7 +567,7 @@ def replay_checked(
         result.warnings.insert(0, message)
         return result, est
     first = rejected
-    result = replay_bag(path, track, with_encoder_scale(settings, est.scale), raw=raw)
+    result = replay_bag(path, track, with_encoder_scale(settings, est.scale), raw=raw, chunk=chunk)
     result.warnings.insert(
         0,
         f"{message}; {first} of {offered} fixes rejected with the configured radius: "
