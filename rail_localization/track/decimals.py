@@ -10,6 +10,9 @@ exact power of ten in 64-bit extended precision (one rounding), then rounded to 
 result on a float64 midpoint (where that double rounding could differ), a number with an
 exponent or more than 18 digits goes through Python's ``float`` (correctly rounded) instead.
 Without an 80-bit ``np.longdouble`` (x86) `available` is False and the caller keeps its own.
+Why not ``np.fromstring(..., dtype=float, sep=" ")``, which is correctly rounded too: on
+3·10⁶ ``%.4f`` numbers it took 2.6 s here against 0.7 s for the int64 parser plus 0.3 s for
+the division, and a 10⁶-point line has 6·10⁶ numbers.
 """
 
 from __future__ import annotations
