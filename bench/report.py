@@ -554,6 +554,62 @@ def network_lines(results: Results) -> list[str]:
     return lines
 
 
+NETWORK_SIM_ROWS = (
+    ("junction_gnss", "(a) junction, GNSS before and after the switch"),
+    ("junction_landmarks", "(b) junction, landmarks only"),
+    ("junction_tunnel", "(c) junction in a tunnel, GNSS on the approach only"),
+    ("junction_tunnel_distance_only", "(c) the same, wheel difference off: distance alone"),
+    ("double_track_gnss", "(d) double track, crossover, GNSS"),
+    ("double_track_landmarks", "(d) double track, crossover, landmarks only"),
+    ("station_gnss", "(e) station, siding, GNSS"),
+    ("station_landmarks", "(e) station, siding, landmarks only"),
+)
+
+
+def network_sim_lines(results: Results) -> list[str]:
+    """`bench_network_sim`: simulated runs through networks, post-processed on the network."""
+    rows = []
+    for key, label in NETWORK_SIM_ROWS:
+        p = f"network_sim_{key}"
+        if f"{p}_sequence_equal" not in results:
+            continue
+        met_key = next(
+            (k for k in (f"{p}_switch_ways_100_met", f"{p}_branch_found_met") if k in results),
+            None,
+        )
+        target = "branch found" if met_key and met_key.endswith("branch_found_met") else "100 %"
+        rows.append(
+            [
+                label,
+                _num(results.get(f"{p}_seeds")),
+                f"{_num(100 * float(results.get(f'{p}_switch_ways_correct', math.nan)))} % "
+                f"of {_num(results.get(f'{p}_switch_passages'))}",
+                f"{_num(100 * float(results[f'{p}_sequence_equal']))} %",
+                f"{_num(100 * float(results.get(f'{p}_filtered_sequence_equal', math.nan)))} %",
+                f"{_num(100 * float(results.get(f'{p}_wrong_track_fraction', math.nan)))} %",
+                f"{_num(100 * float(results.get(f'{p}_smoothed_position_rms_m', math.nan)))} cm",
+                f"{_num(100 * float(results.get(f'{p}_filtered_position_rms_m', math.nan)))} cm",
+                f"{target} {_met(results, met_key)}".strip(),
+            ]
+        )
+    if not rows:
+        return []
+    return _table(
+        [
+            "scenario",
+            "seeds",
+            "switch passages with the correct way (smoothed)",
+            "sequence = truth (smoothed)",
+            "… (filtered)",
+            "time on a wrong track (smoothed)",
+            "position RMS smoothed",
+            "position RMS filtered",
+            "target",
+        ],
+        rows,
+    )
+
+
 def summary_table(summary: Mapping[str, Any]) -> list[str]:
     """A `summary.json` (`make demo`, `postprocess` with ground truth) as a table."""
     methods = summary.get("methods", {})
@@ -666,6 +722,7 @@ def render(
             ("### Tunnels without landmarks (`bench_shape`)", shape_table(results)),
             ("### Design alignment (`bench_design`)", design_lines(results)),
             ("### GNSS logs on a track network (`bench_network`)", network_lines(results)),
+            ("### Simulated networks (`bench_network_sim`)", network_sim_lines(results)),
         ):
             if lines:
                 out += [title, "", *lines, ""]

@@ -25,6 +25,7 @@ PARTS = (
     "postprocess",
     "accuracy",
     "network",
+    "network_sim",
     "design",
     "shape",
 )

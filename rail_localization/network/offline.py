@@ -18,6 +18,7 @@ paths are scored (`network.evaluation.score_path`) into summary.json's ``track_e
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -37,7 +38,7 @@ from rail_localization.methods import MethodTrajectory
 from rail_localization.network.evaluation import score_path
 from rail_localization.network.model import TrackNetwork
 from rail_localization.network.pipeline import NetworkPipeline, NetworkRecording
-from rail_localization.network.tracker import Entry, NetworkTracker, TrackView
+from rail_localization.network.tracker import Entry, NetworkTracker, TrackerConfig, TrackView
 from rail_localization.pipeline import FixRecord, PipelineConfig, Recording
 from rail_localization.pose import CovarianceBuilder, quaternion_from_rows
 from rail_localization.smoothing import SmoothingError, rts_smoother
@@ -242,17 +243,21 @@ class NetworkReplay:
 
 
 def replay_network_bag(
-    bag: str | Path, network: TrackNetwork, settings: Any, *, max_hypotheses: int | None = None
+    bag: str | Path,
+    network: TrackNetwork,
+    settings: Any,
+    *,
+    max_hypotheses: int | None = None,
+    tracker_config: TrackerConfig | None = None,
 ) -> NetworkReplay:
     """Feed every message of ``bag`` (time order) to a recording `NetworkPipeline`, through
     `adapter` as the live node does. Starts from ``initial_track`` + ``initial_track_distance``
-    when set, else from the first usable /fix or /initialpose. ReplayError on failure."""
-    from rail_localization.network.tracker import TrackerConfig
-
+    when set, else from the first usable /fix or /initialpose; ``tracker_config`` tunes the
+    bank (``max_hypotheses``, when given, overrides its own). ReplayError on failure."""
     cfg: PipelineConfig = settings.pipeline
-    tcfg = (
-        TrackerConfig() if max_hypotheses is None else TrackerConfig(max_hypotheses=max_hypotheses)
-    )
+    tcfg = tracker_config or TrackerConfig()
+    if max_hypotheses is not None:
+        tcfg = dataclasses.replace(tcfg, max_hypotheses=max_hypotheses)
     pipe = NetworkPipeline(network, cfg, tracker_config=tcfg, record=True)
     if settings.initial_track_distance is not None and settings.initial_track:
         pipe.initialise(track=settings.initial_track, s=settings.initial_track_distance)

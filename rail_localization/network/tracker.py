@@ -53,6 +53,9 @@ class TrackerConfig:
     encoder_sigma_m: float = 0.002  # 1σ of right − rate·left per encoder interval (m)
     dead_end_sigma_m: float = 1.0  # motion past a dead end: Gaussian in the overrun (m)
     reversed_facing_prior: float = 0.1  # `initialise` on a track with no facing given
+    # weigh hypotheses by the right − left wheel distance (False: the encoders' distance
+    # alone tells the tracks apart, e.g. by a dead end)
+    wheel_difference: bool = True
 
     def __post_init__(self) -> None:
         if self.max_hypotheses < 1:
@@ -343,13 +346,15 @@ class NetworkTracker:
     ) -> None:
         """Move every hypothesis by the measured increment ``d`` (m, signed, before the
         filter's scale), across track ends; then weight by the right-wheel distance
-        ``d_right`` against ``right_rate``·``d_left`` (m) when given and not ``slip``."""
+        ``d_right`` against ``right_rate``·``d_left`` (m) when given, not ``slip`` and
+        ``config.wheel_difference``."""
         self.stamp_ns = int(stamp_ns)
         out: list[Hypothesis] = []
         for h in self._hyps:
             out.extend(self._advance(h, float(d), int(stamp_ns)))
         self._hyps = out
-        if d_right is not None and not slip and d_left is not None:
+        use = self.config.wheel_difference and not slip
+        if use and d_right is not None and d_left is not None:
             sig2 = self.config.encoder_sigma_m**2
             for h in self._hyps:
                 pred = h.view.right_rate(h.s) * d_left
