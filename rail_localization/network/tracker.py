@@ -56,6 +56,11 @@ class TrackerConfig:
     # weigh hypotheses by the right − left wheel distance (False: the encoders' distance
     # alone tells the tracks apart, e.g. by a dead end)
     wheel_difference: bool = True
+    # within this distance after a split the best hypothesis on each track is kept at
+    # >= protect_floor instead of dropped: near a switch the tracks are closer together
+    # than the survey model's interpolation error (a 30 m survey of a turnout's S-curve
+    # is off by decimetres at its toe), so fixes there can wrongly condemn the true leg
+    branch_protect_distance_m: float = 50.0
 
     def __post_init__(self) -> None:
         if self.max_hypotheses < 1:
@@ -64,6 +69,8 @@ class TrackerConfig:
             raise NetworkError(
                 "TrackerConfig: expected 0 <= protect_floor <= probability_floor < 1"
             )
+        if not self.branch_protect_distance_m >= 0.0:
+            raise NetworkError("TrackerConfig.branch_protect_distance_m must be >= 0")
         if not 0.0 <= self.reversed_facing_prior < 0.5:
             raise NetworkError("TrackerConfig.reversed_facing_prior must be in [0, 0.5)")
         if not 0.0 < self.gnss_outlier_probability < 1.0:
@@ -429,15 +436,21 @@ class NetworkTracker:
         cfg = self.config
         best_on_track: set[int] = set()
         keep: list[Hypothesis] = []
+        floor = math.log(cfg.protect_floor) if cfg.protect_floor > 0.0 else _LOG_FLOOR
+        clamped = False
         for h in hs:  # most probable first
             first_here = h.view.index not in best_on_track
             best_on_track.add(h.view.index)
+            young = h.distance_since_branch + h.overrun < cfg.branch_protect_distance_m
+            if first_here and young and len(h.lineage) > 1 and h.log_weight < floor:
+                h.log_weight, h.probability = floor, cfg.protect_floor
+                clamped = True
             if h.probability >= cfg.probability_floor or (
                 first_here and h.probability >= cfg.protect_floor
             ):
                 keep.append(h)
         keep = keep[: cfg.max_hypotheses] or hs[:1]
-        if len(keep) != len(hs):
+        if clamped or len(keep) != len(hs):
             total = _logsumexp([h.log_weight for h in keep])
             for h in keep:
                 h.log_weight -= total
