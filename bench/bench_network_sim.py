@@ -21,8 +21,8 @@ also with the tracker's wheel-difference evidence off (``TrackerConfig(wheel_dif
 False)``: the branch is then found from the encoders' distance alone); (d) double track
 through the crossover and (e) station through the siding, each with GNSS and with
 landmarks. Targets (issue 14): 100 % correct switch ways in (a), (b), (d), (e); the branch
-found in (c). Full: ``SEEDS`` seeds per scenario on the generators' default networks;
-quick: one seed on shorter networks.
+found in (c). Full: ``SEEDS`` seeds per scenario on the generators' default networks at
+2 m/s, encoders at 100 Hz; quick: one seed on shorter networks at 3 m/s, encoders at 50 Hz.
 """
 
 from __future__ import annotations
@@ -59,6 +59,7 @@ PREFIX = "network_sim"
 SEEDS = (2013, 2014, 2015, 2016)
 QUICK_SEED = 2013
 SPEED = 2.0  # m/s cruise
+QUICK_SPEED, QUICK_RATE = 3.0, 50.0  # quick runs: faster, encoders at 50 Hz (fewer messages)
 WINDOW_S = 10.0  # a passage is judged on this much time either side of it ...
 MARGIN_S = 0.5  # ... except this close to it (the joint itself)
 
@@ -198,7 +199,11 @@ def run_one(sc: Scenario, seed: int, *, quick: bool) -> dict[str, Any]:
     """Simulate, write and post-process one scenario run; its scores."""
     opts = dict(sc.quick_options if quick else sc.options)
     net = generate(sc.kind, **opts)
-    config = SimulationConfig(seed=seed, speed=SPEED)
+    config = (
+        SimulationConfig(seed=seed, speed=QUICK_SPEED, rate=QUICK_RATE)
+        if quick
+        else SimulationConfig(seed=seed, speed=SPEED)
+    )
     survey = SurveyOptions(landmark_spacing=sc.landmark_spacing)
     tunnel = sc.quick_tunnel_from if quick else sc.tunnel_from
     tunnels = [(tunnel, 1e6)] if tunnel is not None else []
