@@ -43,6 +43,7 @@ from rail_localization.alignment import (
 from rail_localization.geodesy import ecef_to_lla, geodetic_up
 from rail_localization.network.model import Connection
 from rail_localization.simulation import SURVEY_MODELS, SimulationError
+from rail_localization.track.constants import GAUGE_TOLERANCE
 
 FloatArray = NDArray[np.float64]
 
@@ -386,12 +387,17 @@ def _end_groups(net: GeneratedNetwork) -> dict[tuple[str, str], int]:
     return {x: roots.index(find(x)) for x in parent}
 
 
+REDRAW_GAUGE_FRACTION = 0.8  # of GAUGE_TOLERANCE: surveyed cross-sections beyond are redrawn
+
+
 def survey_network(
     net: GeneratedNetwork, opts: SurveyOptions, rng: np.random.Generator
 ) -> NetworkSurvey:
     """Survey both rails of every track every ~``opts.spacing`` m (end points included),
     with the single-track simulator's noise models; a joint's cross-section is surveyed
-    once and shared by the tracks meeting there. Then the landmarks."""
+    once and shared by the tracks meeting there; a cross-section whose surveyed gauge is off
+    by more than ``REDRAW_GAUGE_FRACTION`` × GAUGE_TOLERANCE is drawn again. Then the
+    landmarks."""
     if opts.model not in SURVEY_MODELS:
         raise SimulationError(f"survey_model must be one of {SURVEY_MODELS}, got {opts.model!r}")
     groups = _end_groups(net)
@@ -404,7 +410,18 @@ def survey_network(
             )
         return rng.normal(0.0, opts.sigma, shape), rng.normal(0.0, opts.sigma, shape)
 
-    joint_noise = [noise((3,)) for _ in range(max(groups.values(), default=-1) + 1)]
+    # A surveyor re-measures a cross-section whose gauge is off by more than REDRAW_GAUGE_M
+    # (the loader refuses one off by more than GAUGE_TOLERANCE): redrawn here, so that the
+    # independent 2 cm model cannot make a network file that does not load.
+    limit = REDRAW_GAUGE_FRACTION * GAUGE_TOLERANCE
+
+    def joint() -> tuple[FloatArray, FloatArray]:
+        a, b = noise((3,))
+        while float(np.linalg.norm(a - b)) > limit:  # whatever the joint's cross direction
+            a, b = noise((3,))
+        return a, b
+
+    joint_noise = [joint() for _ in range(max(groups.values(), default=-1) + 1)]
     rails: dict[str, tuple[FloatArray, FloatArray]] = {}
     for t in net.tracks:
         n = max(4, math.ceil(t.length / opts.spacing) + 1)
@@ -412,6 +429,11 @@ def survey_network(
         v[0], v[-1] = 0.0, t.ulen
         left, right = t.rails_ecef(v)
         nl, nr = noise(left.shape)
+        for _ in range(1000):
+            off = np.abs(np.linalg.norm(left + nl - right - nr, axis=1) - net.gauge) > limit
+            if not off.any():
+                break
+            nl[off], nr[off] = noise((int(off.sum()), 3))
         for row, end in ((0, "first"), (-1, "last")):
             if (t.id, end) in groups:
                 nl[row], nr[row] = joint_noise[groups[(t.id, end)]]
