@@ -257,9 +257,12 @@ def _rms(values: Sequence[float]) -> float:
     return math.sqrt(float(np.mean(np.square(values)))) if values else math.nan
 
 
-def summarise(sc: Scenario, runs: Sequence[Mapping[str, Any]]) -> dict[str, float]:
-    """The scenario's metrics over its runs (``PREFIX_<key>_...``) and its target flag."""
+def summarise(sc: Scenario, runs: Sequence[Mapping[str, Any]], failed: int = 0) -> dict[str, float]:
+    """The scenario's metrics over its runs (``PREFIX_<key>_...``) and its target flag
+    (missed when any of its ``failed`` runs raised)."""
     p = f"{PREFIX}_{sc.key}"
+    if not runs:
+        return {f"{p}_seeds": 0.0, f"{p}_failed_runs": float(failed), _met_key(sc): 0.0}
     passages = [x for r in runs for x in r["passages"]]
     f_passages = [x for r in runs for x in r["filtered_passages"]]
     out = {
@@ -282,11 +285,18 @@ def summarise(sc: Scenario, runs: Sequence[Mapping[str, Any]]) -> dict[str, floa
         f"{p}_run_duration_s": float(np.mean([r["duration_s"] for r in runs])),
         f"{p}_postprocess_s": float(np.mean([r["postprocess_s"] for r in runs])),
     }
+    out[f"{p}_failed_runs"] = float(failed)
     if sc.target == "branch":
-        out[f"{p}_branch_found_met"] = float(all(r["sequence_equal"] for r in runs))
+        met = all(r["sequence_equal"] for r in runs)
     else:
-        out[f"{p}_switch_ways_100_met"] = float(bool(passages) and all(passages))
+        met = bool(passages) and all(passages)
+    out[_met_key(sc)] = float(met and failed == 0)
     return out
+
+
+def _met_key(sc: Scenario) -> str:
+    what = "branch_found" if sc.target == "branch" else "switch_ways_100"
+    return f"{PREFIX}_{sc.key}_{what}_met"
 
 
 def run(*, quick: bool = False) -> dict[str, float]:
@@ -295,8 +305,14 @@ def run(*, quick: bool = False) -> dict[str, float]:
     out: dict[str, float] = {}
     for sc in SCENARIOS:
         runs = []
+        failed = 0
         for seed in seeds:
-            r = run_one(sc, seed, quick=quick)
+            try:
+                r = run_one(sc, seed, quick=quick)
+            except (ValueError, OSError) as exc:  # the project's errors: a missed run
+                failed += 1
+                print(f"[bench network_sim] {sc.key} seed {seed}: FAILED: {exc}", file=sys.stderr)
+                continue
             runs.append(r)
             print(
                 f"[bench network_sim] {sc.key} seed {seed}: truth {' '.join(r['truth'])}; "
@@ -306,7 +322,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
                 f"{r['postprocess_s']:.1f} s",
                 file=sys.stderr,
             )
-        out.update(summarise(sc, runs))
+        out.update(summarise(sc, runs, failed))
     out[f"{PREFIX}_seeds"] = float(len(seeds))
     return out
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from bench import report
-from bench.bench_network_sim import SCENARIOS, switch_passages
+from bench.bench_network_sim import SCENARIOS, summarise, switch_passages
 from rail_localization.network.evaluation import score_path
 
 BIN = Path(sys.executable).parent
@@ -115,3 +115,46 @@ def test_junction_with_gnss_end_to_end_track_path_equals_truth(tmp_path: Path) -
     assert switch_passages(found["smoothed"], truth) == [True, True]
     summary = json.loads((out / "junction" / "summary.json").read_text())
     assert summary["replay"]["track_evaluation"]["smoothed"]["sequence_equal"] is True
+
+
+def _run(passages: list[bool], equal: bool, rms: float) -> dict[str, object]:
+    return {
+        "passages": passages,
+        "filtered_passages": [False] * len(passages),
+        "sequence_equal": equal,
+        "filtered_sequence_equal": False,
+        "wrong_fraction": 0.01,
+        "filtered_wrong_fraction": 0.1,
+        "smoothed_rms": rms,
+        "filtered_rms": 2 * rms,
+        "fixes": 10,
+        "detections": 0,
+        "duration_s": 100.0,
+        "postprocess_s": 1.0,
+    }
+
+
+def test_summarise_pools_passages_and_a_failed_run_misses_the_target() -> None:
+    sc = next(s for s in SCENARIOS if s.key == "station_gnss")
+    runs = [
+        _run([True, True, True, True], True, 0.03),
+        _run([True, False, True, True], False, 0.04),
+    ]
+    out = summarise(sc, runs)
+    p = "network_sim_station_gnss"
+    assert out[f"{p}_switch_passages"] == 8.0
+    assert out[f"{p}_switch_ways_correct"] == pytest.approx(7 / 8)
+    assert out[f"{p}_sequence_equal"] == 0.5
+    assert out[f"{p}_smoothed_position_rms_m"] == pytest.approx((0.5 * (0.03**2 + 0.04**2)) ** 0.5)
+    assert out[f"{p}_switch_ways_100_met"] == 0.0
+    good = summarise(sc, runs[:1])
+    assert good[f"{p}_switch_ways_100_met"] == 1.0
+    assert summarise(sc, runs[:1], failed=1)[f"{p}_switch_ways_100_met"] == 0.0
+    assert summarise(sc, [], failed=4)[f"{p}_switch_ways_100_met"] == 0.0
+    tunnel = next(s for s in SCENARIOS if s.key == "junction_tunnel_distance_only")
+    assert (
+        summarise(tunnel, [_run([True, False], True, 0.3)])[
+            "network_sim_junction_tunnel_distance_only_branch_found_met"
+        ]
+        == 1.0
+    )
