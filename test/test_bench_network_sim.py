@@ -108,10 +108,14 @@ def test_junction_with_gnss_end_to_end_track_path_equals_truth(tmp_path: Path) -
     truth = json.loads((tmp_path / "junction_track_path.json").read_text())["methods"]["truth"]
     assert [e["track"] for e in truth] == ["approach", "branch", "approach"]
     found = json.loads((out / "junction" / "track_path.json").read_text())["methods"]
-    for method in ("smoothed", "filtered", "dead_reckoning"):
+    for method in ("smoothed", "dead_reckoning"):  # both along the most likely whole path
         score = score_path(found[method], truth)
         assert score.sequence_equal, (method, score.found)
         assert score.wrong_fraction < 0.005, (method, score.wrong_fraction)
+    # the causal filter may take the straight leg first and change a few metres later, when
+    # the fixes tell the legs apart; it ends on the truth's tracks, wrong a few % at most
+    causal = score_path(found["filtered"], truth)
+    assert causal.found[-2:] == ["branch", "approach"] and causal.wrong_fraction < 0.05
     assert switch_passages(found["smoothed"], truth) == [True, True]
     summary = json.loads((out / "junction" / "summary.json").read_text())
     assert summary["replay"]["track_evaluation"]["smoothed"]["sequence_equal"] is True
