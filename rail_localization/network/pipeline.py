@@ -7,6 +7,14 @@ OdometryStage` turns wheel messages into increments (the right wheel mapped onto
 rail with the best hypothesis' ``right_rate``), the
 :class:`~rail_localization.network.tracker.NetworkTracker` moves every hypothesis by them.
 Samples and poses are those of the most probable hypothesis.
+
+At a facing split (issue 15) the :class:`BranchStage` scores the new hypotheses (the legs)
+by the right − left wheel difference since the toe (:class:`~rail_localization.network.
+branch.BranchEvidence`, slip verdicts per leg from :class:`~rail_localization.network.
+branch.BranchSlipCheck`), with the right/left encoder scale ratio calibrated online
+(:class:`~rail_localization.network.branch.WheelScaleEstimator`) wherever the geometry is
+known (no turnout open, best hypothesis at p ≥ 0.999). Trailing moves are certain from the
+topology (one successor, no evidence).
 """
 
 from __future__ import annotations
@@ -14,8 +22,9 @@ from __future__ import annotations
 import math
 import operator
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import NamedTuple
 
 import numpy as np
@@ -24,6 +33,11 @@ from numpy.typing import ArrayLike, NDArray
 from rail_localization.errors import RailLocalizationError
 from rail_localization.fusion import AlongTrackFilter, FixOutcome
 from rail_localization.geodesy import lla_to_ecef
+from rail_localization.network.branch import (
+    BranchEvidence,
+    BranchSlipCheck,
+    WheelScaleEstimator,
+)
 from rail_localization.network.model import TrackNetwork
 from rail_localization.network.tracker import (
     Entry,
@@ -45,6 +59,7 @@ from rail_localization.reasons import Reason, text
 
 Vec = NDArray[np.float64]
 _HISTORY = 512  # encoder updates kept to refer a fix to its stamp (5 s at 100 Hz)
+_NO_LEGS: Mapping[str, float] = MappingProxyType({})
 
 
 class NetworkSample(NamedTuple):
@@ -52,7 +67,10 @@ class NetworkSample(NamedTuple):
 
     ``s``: m along the rail under the left wheel (the view's); ``track_s``: m along the
     track's own left rail (the contract's ``s``); ``facing`` ±1; ``variance`` m² of s;
-    ``speed`` m/s along body x; ``probability`` of the best; ``hypotheses`` live."""
+    ``speed`` m/s along body x; ``probability`` of the best; ``hypotheses`` live;
+    ``leg_probabilities``: while a facing turnout is undecided (no leg at ≥
+    ``BranchStage.threshold``), {track id: probability within the turnout's legs}, else
+    empty."""
 
     stamp_ns: int
     track: str
@@ -65,6 +83,7 @@ class NetworkSample(NamedTuple):
     slip: bool
     probability: float
     hypotheses: int
+    leg_probabilities: Mapping[str, float] = _NO_LEGS
 
 
 @dataclass(frozen=True)
@@ -120,6 +139,166 @@ class NetworkPoseBuilder:
         )
 
 
+def _log_mean_exp(values: Sequence[float], weights: Sequence[float]) -> float:
+    """log Σ wᵢ·exp(vᵢ) / Σ wᵢ (weights ≥ 0; equal weights if they sum to 0)."""
+    total = sum(weights)
+    ws = [w / total for w in weights] if total > 0.0 else [1.0 / len(values)] * len(values)
+    hi = max(values)
+    return hi + math.log(sum(w * math.exp(v - hi) for v, w in zip(values, ws, strict=True)))
+
+
+class BranchStage:
+    """The branch at facing turnouts from the two wheel encoders, for a
+    :class:`NetworkTracker` (issue 15).
+
+    After each :meth:`NetworkTracker.predict` call :meth:`step` with the same increment: the
+    children of a split (new ids with a parent) start :class:`BranchEvidence` keys (s_sigma
+    = their along-track 1σ, the stem's last ``right_rate`` before the toe); every step adds
+    (d_left, d_right, the leg's ``right_rate``·d_left) with a :class:`BranchSlipCheck`
+    verdict; the change of the legs' log-likelihoods goes in through
+    :meth:`NetworkTracker.add_log_likelihood`: per leg its log-likelihood ratio to the
+    group's best leg, clipped at ``clip`` (the tracker's ``protect_floor``: below it the
+    tracker floors the weight anyway, and unclipped increments would ratchet the floored leg
+    up on every transient), then normalised within each split's group (the group's total
+    weight is left as it was: the encoders compare the legs with each other, not with
+    hypotheses elsewhere). Keys are dropped when pruned or ``horizon`` m past the
+    toe. The right/left scale ratio is learnt only while no key is open and the best
+    hypothesis is at p ≥ ``calibrate_probability``. Distances m; raw wheel distances each on
+    its own rail at the configured radii.
+    """
+
+    def __init__(
+        self,
+        config: PipelineConfig,
+        *,
+        horizon: float = 100.0,
+        threshold: float = 0.999,
+        calibrate_probability: float = 0.999,
+        clip: float = math.log(1e-6),
+    ) -> None:
+        rl = float(config.wheel_radius)
+        rr = float(config.right_wheel_radius) if config.right_wheel_radius is not None else rl
+        tpr = config.ticks_per_revolution
+        res_l, res_r = 2.0 * math.pi * rl / tpr, 2.0 * math.pi * rr / tpr
+        res = max(res_l, res_r)
+        self.horizon = float(horizon)
+        self.threshold = float(threshold)
+        self.calibrate_probability = float(calibrate_probability)
+        self.scale = WheelScaleEstimator(resolution=res)
+        self.evidence = BranchEvidence(self.scale, resolution=res)
+        self.slipcheck = BranchSlipCheck(
+            slip_threshold=config.slip_threshold, quantisation=res_l + res_r
+        )
+        self.clip = clip
+        self._last_ll: dict[int, float] = {}  # key -> its clipped log-likelihood ratio
+        self._group: dict[int, int] = {}  # key -> the id of the hypothesis that split
+        self._known: set[int] = set()  # hypothesis ids alive after the last step
+        self._rate: dict[int, float] = {}  # hypothesis id -> right_rate after the last step
+        self.slip = False  # the last step's verdict at an open turnout
+
+    def reset(self) -> None:
+        """Forget every open turnout (a re-initialisation); the scale ratio is kept."""
+        for k in self.evidence.keys:
+            self.evidence.drop(k)
+            self.slipcheck.drop(k)
+        self._last_ll.clear()
+        self._group.clear()
+        self._known.clear()
+        self._rate.clear()
+        self.scale.close()
+
+    @property
+    def open(self) -> bool:
+        """Whether a facing turnout's legs are being scored."""
+        return bool(self.evidence.keys)
+
+    def step(self, tracker: NetworkTracker, inc: Increment) -> None:
+        """Score one increment (already applied by ``tracker.predict``)."""
+        hyps = tracker.hypotheses
+        for h in hyps:
+            if h.id in self._known or h.parent is None or h.id in self.evidence:
+                continue
+            self.evidence.start(
+                h.id, s_sigma=math.sqrt(max(h.variance, 0.0)), rate_before=self._rate.get(h.parent)
+            )
+            self._last_ll[h.id] = 0.0
+            self._group[h.id] = h.parent
+        live = [h for h in hyps if h.id in self.evidence]
+        both = inc.d_right is not None and inc.usable
+        self.slip = False
+        if live and both:
+            assert inc.d_right is not None
+            rates = {h.id: h.view.right_rate(h.s) for h in live}
+            slip = self.slipcheck.verdict(
+                inc.d_left, inc.d_right, rates, inc.dt, ratio=self.scale.ratio
+            )
+            self.slip = slip
+            for h in live:
+                self.evidence.add(
+                    h.id, inc.d_left, inc.d_right, rates[h.id] * inc.d_left, slip=slip
+                )
+            groups: dict[int, list[Hypothesis]] = {}
+            for h in live:
+                groups.setdefault(self._group[h.id], []).append(h)
+            delta: dict[int, float] = {}
+            for members in groups.values():
+                ll = {h.id: self.evidence.log_likelihood(h.id) for h in members}
+                top = max(ll.values())
+                for h in members:  # relative to the group's best, clipped at the floor
+                    r = max(ll[h.id] - top, self.clip)
+                    delta[h.id], self._last_ll[h.id] = r - self._last_ll[h.id], r
+                norm = _log_mean_exp(
+                    [delta[h.id] for h in members], [h.probability for h in members]
+                )
+                for h in members:
+                    delta[h.id] -= norm
+            tracker.add_log_likelihood(delta)
+        alive = {h.id: h for h in tracker.hypotheses}
+        for k in self.evidence.keys:
+            a = alive.get(k)
+            if a is None or a.distance_since_branch > self.horizon:
+                self.evidence.drop(k)
+                self.slipcheck.drop(k)
+                self._last_ll.pop(k, None)
+                self._group.pop(k, None)
+        self._known = set(alive)
+        self._rate = {h.id: h.view.right_rate(h.s) for h in tracker.hypotheses}
+        best = tracker.best
+        usable = (
+            both
+            and not inc.slip
+            and not self.evidence.keys
+            and best.probability >= self.calibrate_probability
+        )
+        self.scale.update(
+            inc.d_left,
+            inc.d_right if inc.d_right is not None else math.nan,
+            best.view.right_rate(best.s),
+            usable=usable,
+        )
+
+    def leg_probabilities(self, tracker: NetworkTracker) -> Mapping[str, float]:
+        """{track id: probability} of the legs of the best hypothesis' open turnout,
+        normalised within it, while no leg reaches ``threshold``; else empty."""
+        if not self.evidence.keys:
+            return _NO_LEGS
+        best = tracker.best
+        group = self._group.get(best.id)
+        if group is None:
+            return _NO_LEGS
+        out: dict[str, float] = {}
+        for h in tracker.hypotheses:
+            if self._group.get(h.id) == group:
+                out[h.track] = out.get(h.track, 0.0) + h.probability
+        total = sum(out.values())
+        if total <= 0.0 or len(out) < 2:
+            return _NO_LEGS
+        out = {k: v / total for k, v in out.items()}
+        if max(out.values()) >= self.threshold:
+            return _NO_LEGS
+        return MappingProxyType(out)
+
+
 class NetworkPipeline:
     """Encoders → best (track, s) → pose on a 3-D network, fixes re-weighting the bank."""
 
@@ -130,7 +309,12 @@ class NetworkPipeline:
         *,
         tracker_config: TrackerConfig | None = None,
         record: bool = False,
+        branch_evidence: bool = True,
     ) -> None:
+        """``branch_evidence``: score the legs of facing turnouts with :class:`BranchStage`
+        (the tracker's own per-step wheel-difference term is then left out for the legs it
+        scores, and takes the right wheel divided by the calibrated scale ratio); False: the
+        tracker's term alone (``tracker_config.wheel_difference``)."""
         self.network = network
         self.config = config
         self.tracker = NetworkTracker(
@@ -156,6 +340,7 @@ class NetworkPipeline:
             base_link_offset=config.base_link_offset,
         )
         self.poses = NetworkPoseBuilder(self, self._cov)
+        self.branch: BranchStage | None = BranchStage(config) if branch_evidence else None
         self.record = record
         self.recording: NetworkRecording | None = None
         self._last_stamp = 0
@@ -231,13 +416,18 @@ class NetworkPipeline:
         if inc is None or not self.tracker.initialised:
             return None
         use_diff = inc.d_right is not None and inc.usable and not inc.slip
+        br = self.branch
+        q = br.scale.ratio if br is not None else 1.0
         self.tracker.predict(
             inc.stamp_ns,
             inc.d,
             slip=inc.slip,
             d_left=inc.d_left if use_diff else None,
-            d_right=inc.d_right if use_diff else None,
+            d_right=inc.d_right / q if use_diff and inc.d_right is not None else None,
+            exclude=br.evidence.keys if br is not None else (),
         )
+        if br is not None:
+            br.step(self.tracker, inc)
         h = self.tracker.best
         if inc.dt > 0.0:
             self._speed = h.filter.c * inc.d / inc.dt
@@ -269,7 +459,16 @@ class NetworkPipeline:
             slip,
             h.probability,
             len(self.tracker.hypotheses),
+            self.leg_probabilities,
         )
+
+    @property
+    def leg_probabilities(self) -> Mapping[str, float]:
+        """{track id: probability} of the legs of an undecided facing turnout (empty when
+        none is open or one leg is at ≥ 0.999; see :meth:`BranchStage.leg_probabilities`)."""
+        if self.branch is None or not self.tracker.initialised:
+            return _NO_LEGS
+        return self.branch.leg_probabilities(self.tracker)
 
     def sample(self, stamp_ns: int | None = None) -> NetworkSample | None:
         """The best hypothesis now, stamped ``stamp_ns`` (default the last encoder stamp)."""
@@ -368,6 +567,8 @@ class NetworkPipeline:
 
     def _started(self, stamp: int, sigma: float) -> float:
         self.diagnostics.initialised = True
+        if self.branch is not None:
+            self.branch.reset()
         if self.record and self.recording is None:
             self.recording = NetworkRecording(stamp, sigma**2)
         if self.recording is not None:

@@ -22,7 +22,7 @@ merges) picks the whole-run MAP path (:attr:`NetworkTracker.best_path`).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -362,11 +362,13 @@ class NetworkTracker:
         slip: bool = False,
         d_left: float | None = None,
         d_right: float | None = None,
+        exclude: Collection[int] = (),
     ) -> None:
         """Move every hypothesis by the measured increment ``d`` (m, signed, before the
         filter's scale), across track ends; then weight by the right-wheel distance
         ``d_right`` against ``right_rate``·``d_left`` (m) when given, not ``slip`` and
-        ``config.wheel_difference``."""
+        ``config.wheel_difference``, except the hypothesis ids in ``exclude`` (scored
+        otherwise, e.g. by the pipeline's branch evidence: not counted twice)."""
         self.stamp_ns = int(stamp_ns)
         out: list[Hypothesis] = []
         for h in self._hyps:
@@ -376,6 +378,8 @@ class NetworkTracker:
         if use and d_right is not None and d_left is not None:
             sig2 = self.config.encoder_sigma_m**2
             for h in self._hyps:
+                if h.id in exclude:
+                    continue
                 pred = h.view.right_rate(h.s) * d_left
                 h.add(-0.5 * (d_right - pred) ** 2 / sig2)
         self._normalise()
