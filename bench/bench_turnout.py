@@ -16,6 +16,14 @@ in the same run: every second passage again without the per-wheel calibration (r
 fixed at 1, ``turnout_uncalibrated_*``).
 Trailing moves are certain from the topology (one successor): checked on every layout.
 Stress (``turnout_stress_*``, a quarter as many passages, calibrated): 5× the slip rate.
+
+:func:`pipeline_passages` (``turnout_pipeline_*``, also part of :func:`run`): the same kind
+of passages through the real ``NetworkPipeline`` on encoders only (the branch stage inside
+the tracker, the scale ratio learnt on a 120 m approach, no prior calibration), the
+tracker's own wheel-difference term alone as the baseline in the same run, and the 6-DoF
+pose through the turnout against the single-track floor: a single-track ``Pipeline`` on
+one track model of the approach and the true leg (the same surveyed points), the same
+encoder messages; both against the true pose on the network's models.
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ import time
 import numpy as np
 
 from rail_localization.network.branch import WheelScaleEstimator
+from rail_localization.network.pipeline import NetworkPipeline
 from rail_localization.network.turnout import STANDARD_TURNOUTS, facing_legs, turnout_layout
 from rail_localization.network.turnout_sim import (
     BranchOutcome,
@@ -37,6 +46,9 @@ from rail_localization.network.turnout_sim import (
     simulate_passage,
 )
 from rail_localization.odometry import TwoWheelCombiner
+from rail_localization.pipeline import Pipeline, PipelineConfig
+from rail_localization.pose import quaternion_from_rows
+from rail_localization.track import track_from_points
 
 BEFORE, AFTER = 20.0, 75.0  # m of the passage before / after the toe
 TOE_SIGMA = 0.3  # m, 1σ of the dead-reckoned position at the toe
@@ -44,6 +56,7 @@ TROLLEYS = 20
 MISMATCH = 0.003  # right/left radius mismatch drawn within ±0.3 %
 CORRECTION_LIMIT = 50.0  # m
 STRESS_SLIP = 5.0  # × the simulator's slip rate in the stress passages
+PIPE_BEFORE, PIPE_AFTER = 120.0, 60.0  # m before / after the toe in pipeline_passages
 
 
 def _limit(radius: float) -> float:
@@ -199,6 +212,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
         for leg in ("straight", "diverging")
     ]
     out["turnout_trailing_certain_share"] = float(np.mean(trailing))
+    out.update(pipeline_passages(quick=quick))
     print(
         f"[bench turnout] {n_pass} passages (+ {len(rows['raw'])} uncalibrated)"
         f" in {out['turnout_run_s']:.1f} s",
@@ -207,6 +221,135 @@ def run(*, quick: bool = False) -> dict[str, float]:
     return out
 
 
+def _angle_deg(q1: np.ndarray, q2: np.ndarray) -> float:
+    """Angle (deg) between two unit quaternions (xyzw)."""
+    d = abs(float(np.dot(q1, q2)))
+    return math.degrees(2.0 * math.acos(min(d, 1.0)))
+
+
+def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
+    """Facing passages through ``NetworkPipeline`` (encoders only), every layout, half
+    diverging, 1–4 m/s at 25 Hz, a right/left mismatch within ±0.3 % learnt on the
+    approach; the branch stage vs the tracker's own wheel term; pose vs the single-track
+    floor over the toe − 5 m … toe + 60 m (see the module docstring)."""
+    n = 16 if quick else 64
+    rng = np.random.default_rng(151)
+    cfg = PipelineConfig(wheel_radius=PassageConfig().wheel_radius, wheelbase=1.0)
+    layouts = {
+        (k, h): turnout_layout(k, h, approach=PIPE_BEFORE + 5.0, leg=PIPE_AFTER + 10.0)
+        for k in STANDARD_TURNOUTS
+        for h in ("left", "right")
+    }
+    keys = sorted(layouts)
+    ok = {True: [], False: []}  # type: dict[bool, list[bool]]
+    dist: list[float] = []
+    pos: dict[str, list[float]] = {"net": [], "single": []}
+    cross: dict[str, list[float]] = {"net": [], "single": []}
+    ang: dict[str, list[float]] = {"net": [], "single": []}
+    t0 = time.perf_counter()
+    for i in range(n):
+        key = keys[i % len(keys)]
+        truth = ("straight", "diverging")[(i // len(keys)) % 2]
+        lay = layouts[key]
+        models = lay.models()
+        pc = PassageConfig(
+            speed=float(rng.uniform(1.0, 4.0)),
+            rate=25.0,
+            right_radius_error=PassageConfig().radius_error
+            + float(rng.uniform(-MISMATCH, MISMATCH)),
+        )
+        p = simulate_passage(
+            models, facing_route(models, truth, before=PIPE_BEFORE, after=PIPE_AFTER), pc, seed=i
+        )
+        a_len = models["approach"].length
+        left = np.cumsum(p.d_left) / pc.wheel_radius
+        right = np.cumsum(p.d_right) / pc.wheel_radius
+        dt = round(p.dt * 1e9)
+        past = p.route_distance - PIPE_BEFORE
+        lim = _limit(lay.kind.radius)
+        app, leg = lay.legs["approach"], lay.legs[truth]
+        single = Pipeline(
+            track_from_points(
+                np.vstack([app.left, leg.left[1:]]),
+                np.vstack([app.right, leg.right[1:]]),
+                rail_head_distance=lay.gauge,
+                source="approach+" + truth,
+            ),
+            cfg,
+        )
+        single.initialise(s=a_len - PIPE_BEFORE, sigma=0.05, stamp_ns=0)
+        single.on_joint_state(0, 0.0, 0.0)
+        for branch in (True, False):
+            pipe = NetworkPipeline(lay.network(), cfg, branch_evidence=branch)
+            pipe.initialise(
+                track="approach", s=a_len - PIPE_BEFORE, sigma=0.05, facing=1, stamp_ns=0
+            )
+            pipe.on_joint_state(0, 0.0, 0.0)
+            good, decided = True, None
+            for j in range(len(left)):
+                x = pipe.on_joint_state((j + 1) * dt, float(left[j]), float(right[j]))
+                assert x is not None
+                if past[j] >= lim and x.track != truth:
+                    good = False
+                if decided is None and x.track != "approach" and x.probability >= 0.999:
+                    decided = (x.track, float(past[j]))
+                if not branch:
+                    continue
+                s1 = single.on_joint_state((j + 1) * dt, float(left[j]), float(right[j]))
+                if past[j] < -5.0 or s1 is None:
+                    continue
+                tr = pipe.tracker
+                on = p.track[j]
+                ref = tr.pose_on(
+                    tr.view(on, 1), float(p.s[j]), "approach" if on != "approach" else None
+                )
+                rp, tang = np.array(ref[:3]), np.array(ref[12:15])
+                tang /= np.linalg.norm(tang)
+                rq = np.array(quaternion_from_rows(*ref[3:12]))
+                for tag, est in (("net", pipe.pose()), ("single", single.pose())):
+                    assert est is not None
+                    err = est.position - rp
+                    pos[tag].append(float(np.linalg.norm(err)))
+                    cross[tag].append(float(np.linalg.norm(err - float(err @ tang) * tang)))
+                    ang[tag].append(_angle_deg(est.quaternion, rq))
+            ok[branch].append(good)
+            if branch and decided is not None and decided[0] == truth:
+                dist.append(decided[1])
+    out: dict[str, float] = {
+        "turnout_pipeline_passages": float(n),
+        "turnout_pipeline_correct_share": float(np.mean(ok[True])),
+        "turnout_pipeline_tracker_term_correct_share": float(np.mean(ok[False])),
+        "turnout_pipeline_decision_median_m": float(np.median(dist)) if dist else math.nan,
+        "turnout_pipeline_decision_max_m": float(np.max(dist)) if dist else math.nan,
+        "turnout_pipeline_run_s": time.perf_counter() - t0,
+    }
+    for tag in ("net", "single"):
+        e, g = np.array(pos[tag]), np.array(ang[tag])
+        out[f"turnout_pose_{tag}_position_rms_m"] = float(np.sqrt(np.mean(e**2)))
+        out[f"turnout_pose_{tag}_position_max_m"] = float(np.max(e))
+        c = np.array(cross[tag])
+        out[f"turnout_pose_{tag}_cross_track_rms_m"] = float(np.sqrt(np.mean(c**2)))
+        out[f"turnout_pose_{tag}_cross_track_max_m"] = float(np.max(c))
+        out[f"turnout_pose_{tag}_orientation_rms_deg"] = float(np.sqrt(np.mean(g**2)))
+        out[f"turnout_pose_{tag}_orientation_max_deg"] = float(np.max(g))
+    out["turnout_pose_position_rms_ratio"] = (
+        out["turnout_pose_net_position_rms_m"] / out["turnout_pose_single_position_rms_m"]
+    )
+    out["turnout_pose_orientation_rms_ratio"] = (
+        out["turnout_pose_net_orientation_rms_deg"] / out["turnout_pose_single_orientation_rms_deg"]
+    )
+    out["turnout_pose_cross_track_rms_ratio"] = (
+        out["turnout_pose_net_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
+    )
+    out["turnout_pose_within_2x_met"] = float(
+        out["turnout_pose_position_rms_ratio"] <= 2.0
+        and out["turnout_pose_cross_track_rms_ratio"] <= 2.0
+        and out["turnout_pose_orientation_rms_ratio"] <= 2.0
+    )
+    return out
+
+
 if __name__ == "__main__":
-    for k, v in sorted(run(quick="--quick" in sys.argv).items()):
+    part = pipeline_passages if "--pipeline" in sys.argv else run
+    for k, v in sorted(part(quick="--quick" in sys.argv).items()):
         print(f"{k:52s} {v:.4g}")
