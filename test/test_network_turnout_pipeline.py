@@ -9,8 +9,10 @@ import math
 
 import numpy as np
 import pytest
+from test_network_tracker import y_network
 
 from rail_localization.network.pipeline import NetworkPipeline, NetworkSample
+from rail_localization.network.tracker import NetworkTracker, TrackerConfig
 from rail_localization.network.turnout import STANDARD_TURNOUTS, Layout, turnout_layout
 from rail_localization.network.turnout_sim import (
     Passage,
@@ -149,3 +151,50 @@ def test_calibration_from_a_03_percent_mismatch_on_the_approach() -> None:
         q = 1.003 / 1.006  # measured right/left: counts scale as 1/radius
         assert abs(pipe.branch.scale.ratio - q) <= 5e-4
         check_facing(LAYOUTS[key], truth, p, samples)
+
+
+def test_wheel_term_excluded_for_scored_hypotheses() -> None:
+    """`NetworkTracker.predict(exclude=)`: the tracker's own wheel-difference term is not
+    added to the ids the branch stage scores (not counted twice)."""
+    tr = NetworkTracker(y_network(), CFG, TrackerConfig(encoder_sigma_m=0.001), wheelbase=1.0)
+    tr.initialise("trunk", 95.0, 0.05, facing=1)
+    tr.predict(0, 10.0)  # 5 m into both legs
+    ids = {h.track: h.id for h in tr.hypotheses}
+    rate = float(tr.view("left", 1).right_rate(5.0))
+    tr.predict(1, 0.5, d_left=0.5, d_right=0.5 * rate, exclude={ids["right"], ids["left"]})
+    assert {h.track: h.probability for h in tr.hypotheses} == {
+        "left": pytest.approx(0.5),
+        "right": pytest.approx(0.5),
+    }
+    tr.predict(2, 0.5, d_left=0.5, d_right=0.5 * rate, exclude={ids["left"]})  # right: scored
+    assert tr.best.track == "left" and tr.best.probability > 0.99
+
+
+def test_branch_evidence_keeps_the_mass_of_hypotheses_elsewhere() -> None:
+    """The legs' evidence is normalised within their split: a hypothesis elsewhere (here on
+    the straight leg from the start, with the tracker's wheel term off) keeps its share,
+    while within the split the true leg wins."""
+    lay = LAYOUTS[("190-1:9", "right")]
+    models = lay.models()
+    cfg = PassageConfig(speed=2.0, rate=25.0, slip_per_m=0.0)
+    p = simulate_passage(models, facing_route(models, "diverging", before=20.0, after=30.0), cfg)
+    pipe = NetworkPipeline(lay.network(), CFG, tracker_config=TrackerConfig(wheel_difference=False))
+    a = models["approach"].length
+    pipe.tracker.initialise_hypotheses(
+        [("approach", 1, a - 20.0, 0.05, 0.5), ("straight", 1, 0.0, 0.05, 0.5)], stamp_ns=0
+    )
+    pipe.on_joint_state(0, 0.0, 0.0)
+    left, right = np.cumsum(p.d_left) / R_WHEEL, np.cumsum(p.d_right) / R_WHEEL
+    elsewhere = []
+    legs = []
+    for i in range(len(left)):
+        pipe.on_joint_state((i + 1) * round(p.dt * 1e9), float(left[i]), float(right[i]))
+        hs = pipe.tracker.hypotheses
+        far = [h for h in hs if h.parent is None and h.track == "straight"]
+        assert len(far) == 1
+        elsewhere.append(far[0].probability)
+        legs.append({h.track: h.probability for h in hs if h.parent is not None})
+    assert pipe.branch is not None and pipe.branch.open
+    assert np.allclose(elsewhere, 0.5, atol=1e-5)
+    # no calibration here (the best is at 0.5): the ratio prior (±0.5 %) widens the evidence
+    assert legs[-1]["diverging"] > 0.95 * 0.5
