@@ -198,3 +198,29 @@ def test_branch_evidence_keeps_the_mass_of_hypotheses_elsewhere() -> None:
     assert np.allclose(elsewhere, 0.5, atol=1e-5)
     # no calibration here (the best is at 0.5): the ratio prior (±0.5 %) widens the evidence
     assert legs[-1]["diverging"] > 0.95 * 0.5
+
+
+def test_scale_learnt_on_the_approach_only_while_no_turnout_is_open() -> None:
+    """The right/left ratio learns from the approach (known geometry, p = 1), not from the
+    steps while the legs are being scored."""
+    lay = LAYOUTS[("300-1:9", "left")]
+    models = lay.models()
+    cfg = PassageConfig(speed=2.0, rate=25.0, slip_per_m=0.0)
+    p = simulate_passage(
+        models, facing_route(models, "diverging", before=APPROACH, after=AFTER), cfg
+    )
+    pipe = NetworkPipeline(lay.network(), CFG)
+    pipe.initialise(track="approach", s=models["approach"].length - APPROACH, facing=1, stamp_ns=0)
+    pipe.on_joint_state(0, 0.0, 0.0)
+    br = pipe.branch
+    assert br is not None
+    left, right = np.cumsum(p.d_left) / R_WHEEL, np.cumsum(p.d_right) / R_WHEEL
+    learnt, was_open = [], []
+    for i in range(len(left)):
+        pipe.on_joint_state((i + 1) * round(p.dt * 1e9), float(left[i]), float(right[i]))
+        learnt.append(br.scale.distance)
+        was_open.append(br.open)
+    opened = was_open.index(True)
+    assert APPROACH - 10.0 < learnt[opened] <= APPROACH  # the approach (minus the guards)
+    assert all(was_open[opened:])  # the passage ends < 100 m past the toe
+    assert learnt[-1] == learnt[opened]
