@@ -144,8 +144,9 @@ def test_calibration_from_a_03_percent_mismatch_on_the_approach() -> None:
     (≤ 0.05 %), and the diverging leg of an R 190 turnout is then found in 15 m; the same
     the ratio error is the size of the R 190 signal over 25 m."""
     key = ("190-1:9", "left")
-    for truth in ("straight", "diverging"):
-        cfg = PassageConfig(speed=2.0, rate=25.0, radius_error=0.003, right_radius_error=0.006)
+    for truth, speed in (("straight", 2.0), ("diverging", 2.0), ("diverging", 4.0)):
+        # at 4 m/s the uncalibrated 0.3 % (12 mm/s) is above the 10 mm/s slip threshold
+        cfg = PassageConfig(speed=speed, rate=25.0, radius_error=0.003, right_radius_error=0.006)
         p, pipe, samples = facing(key, truth, cfg, seed=7)
         assert pipe.branch is not None
         q = 1.003 / 1.006  # measured right/left: counts scale as 1/radius

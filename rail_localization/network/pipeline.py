@@ -189,6 +189,8 @@ class BranchStage:
         self.slipcheck = BranchSlipCheck(
             slip_threshold=config.slip_threshold, quantisation=res_l + res_r
         )
+        self._slip_threshold = float(config.slip_threshold)
+        self._quantisation = res_l + res_r
         self.clip = clip
         self._last_ll: dict[int, float] = {}  # key -> its clipped log-likelihood ratio
         self._group: dict[int, int] = {}  # key -> the id of the hypothesis that split
@@ -264,18 +266,26 @@ class BranchStage:
         self._known = set(alive)
         self._rate = {h.id: h.view.right_rate(h.s) for h in tracker.hypotheses}
         best = tracker.best
-        usable = (
-            both
-            and not inc.slip
-            and not self.evidence.keys
-            and best.probability >= self.calibrate_probability
-        )
+        rate = best.view.right_rate(best.s)
+        usable = both and not self.evidence.keys and best.probability >= self.calibrate_probability
+        if usable:
+            assert inc.d_right is not None
+            usable = self._calm(inc.d_left, inc.d_right, rate, inc.dt)
         self.scale.update(
             inc.d_left,
             inc.d_right if inc.d_right is not None else math.nan,
-            best.view.right_rate(best.s),
+            rate,
             usable=usable,
         )
+
+    def _calm(self, d_left: float, d_right: float, rate: float, dt: float) -> bool:
+        """No slip for the scale estimator: the wheels agree within the slip threshold, a
+        count on each, and 3σ of the ratio still unknown (the odometry's own slip flag
+        assumes the ratio known: an uncalibrated 0.3 % at 4 m/s would flag every step and
+        the ratio would never be learnt)."""
+        tol = self._slip_threshold * abs(dt) + self._quantisation
+        tol += 3.0 * self.scale.ratio_sigma * abs(d_left)
+        return abs(d_right - self.scale.ratio * rate * d_left) <= tol
 
     def leg_probabilities(self, tracker: NetworkTracker) -> Mapping[str, float]:
         """{track id: probability} of the legs of the best hypothesis' open turnout,
@@ -385,10 +395,14 @@ class NetworkPipeline:
         )
 
     def _right_rate(self) -> float:
+        """The odometry's right → left mapping: the best hypothesis' ``right_rate`` times the
+        learnt right/left scale ratio (an uncalibrated 0.3 % at 4 m/s is above the slip
+        threshold: every step would be flagged and the ratio never learnt)."""
+        q = self.branch.scale.ratio if self.branch is not None else 1.0
         if not self.tracker.initialised:
-            return 1.0
+            return q
         h = self.tracker.best
-        return h.view.right_rate(h.s)
+        return h.view.right_rate(h.s) * q
 
     # ------------------------------------------------------------ encoders
     def on_joint_state(
