@@ -173,13 +173,14 @@ def test_wheel_term_excluded_for_scored_hypotheses() -> None:
 
 def test_branch_evidence_keeps_the_mass_of_hypotheses_elsewhere() -> None:
     """The legs' evidence is normalised within their split: a hypothesis elsewhere (here on
-    the straight leg from the start, with the tracker's wheel term off) keeps its share,
+    the straight leg from the start, with the tracker's own wheel term made negligible by a
+    1 km sigma) keeps its share,
     while within the split the true leg wins."""
     lay = LAYOUTS[("190-1:9", "right")]
     models = lay.models()
     cfg = PassageConfig(speed=2.0, rate=25.0, slip_per_m=0.0)
     p = simulate_passage(models, facing_route(models, "diverging", before=20.0, after=30.0), cfg)
-    pipe = NetworkPipeline(lay.network(), CFG, tracker_config=TrackerConfig(wheel_difference=False))
+    pipe = NetworkPipeline(lay.network(), CFG, tracker_config=TrackerConfig(encoder_sigma_m=1e3))
     a = models["approach"].length
     pipe.tracker.initialise_hypotheses(
         [("approach", 1, a - 20.0, 0.05, 0.5), ("straight", 1, 0.0, 0.05, 0.5)], stamp_ns=0
@@ -199,6 +200,13 @@ def test_branch_evidence_keeps_the_mass_of_hypotheses_elsewhere() -> None:
     assert np.allclose(elsewhere, 0.5, atol=1e-5)
     # no calibration here (the best is at 0.5): the ratio prior (±0.5 %) widens the evidence
     assert legs[-1]["diverging"] > 0.95 * 0.5
+
+
+def test_wheel_difference_off_turns_the_branch_stage_off() -> None:
+    """`TrackerConfig(wheel_difference=False)`: no wheel evidence at all (the distance alone)."""
+    lay = LAYOUTS[("190-1:9", "right")]
+    pipe = NetworkPipeline(lay.network(), CFG, tracker_config=TrackerConfig(wheel_difference=False))
+    assert pipe.branch is None and NetworkPipeline(lay.network(), CFG).branch is not None
 
 
 def test_scale_learnt_on_the_approach_only_while_no_turnout_is_open() -> None:

@@ -324,7 +324,8 @@ class NetworkPipeline:
         """``branch_evidence``: score the legs of facing turnouts with :class:`BranchStage`
         (the tracker's own per-step wheel-difference term is then left out for the legs it
         scores, and takes the right wheel divided by the calibrated scale ratio); False: the
-        tracker's term alone (``tracker_config.wheel_difference``)."""
+        tracker's term alone. ``tracker_config.wheel_difference`` False: no wheel-difference
+        evidence at all (neither; the distance driven alone tells legs apart)."""
         self.network = network
         self.config = config
         self.tracker = NetworkTracker(
@@ -350,7 +351,8 @@ class NetworkPipeline:
             base_link_offset=config.base_link_offset,
         )
         self.poses = NetworkPoseBuilder(self, self._cov)
-        self.branch: BranchStage | None = BranchStage(config) if branch_evidence else None
+        wheels = branch_evidence and self.tracker.config.wheel_difference
+        self.branch: BranchStage | None = BranchStage(config) if wheels else None
         self.record = record
         self.recording: NetworkRecording | None = None
         self._last_stamp = 0
