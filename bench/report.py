@@ -585,12 +585,40 @@ def turnout_table(results: Results) -> list[str]:
             f" {_num(r.get('turnout_stress_uncorrected'))}, largest distance to correction"
             f" {_num(r.get('turnout_stress_correction_distance_max_m'))} m)."
         )
+    if "turnout_pipeline_passages" in r:
+        pose = [
+            [
+                what,
+                f"{_num(r.get(f'turnout_pose_net_{key}'))} {unit}",
+                f"{_num(r.get(f'turnout_pose_single_{key}'))} {unit}",
+                f"{_num(r.get(f'turnout_pose_{ratio}_rms_ratio'))}×",
+            ]
+            for what, key, unit, ratio in (
+                ("position RMS", "position_rms_m", "m", "position"),
+                ("cross-track RMS", "cross_track_rms_m", "m", "cross_track"),
+                ("orientation RMS", "orientation_rms_deg", "°", "orientation"),
+            )
+        ]
+        lines += [
+            "",
+            f"Through `NetworkPipeline` ({_num(r['turnout_pipeline_passages'])} facing passages,"
+            " every type, half diverging, encoders only, the mismatch learnt on the approach):"
+            f" correct leg {_share(r, 'turnout_pipeline_correct_share')} (the tracker's plain"
+            " wheel-difference term alone:"
+            f" {_share(r, 'turnout_pipeline_tracker_term_correct_share')}), decided after"
+            f" {_num(r.get('turnout_pipeline_decision_median_m'))} m (median),"
+            f" {_num(r.get('turnout_pipeline_decision_max_m'))} m (max). The 6-DoF pose through"
+            " the turnout against a single-track `Pipeline` on the true leg:",
+            "",
+            *_table(["pose error", "network", "single track", "ratio"], pose),
+        ]
     targets = [
         ("R ≤ 300 m ≥ 99.5 % within 15 m", "turnout_r_le_300_15m_met"),
         ("R ≥ 500 m ≥ 99.5 % within 30 m", "turnout_r_ge_500_30m_met"),
         ("wrong decisions corrected within 50 m", "turnout_corrected_50m_met"),
         ("wrong track ≤ 0.1 %", "turnout_wrong_track_met"),
         ("calibration ≤ 0.05 %", "turnout_calibration_met"),
+        ("pose within 2× the single track", "turnout_pose_within_2x_met"),
     ]
     lines += [
         "",

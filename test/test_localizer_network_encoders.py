@@ -45,7 +45,11 @@ from rail_localization.simulation import SimulationConfig
 REPLAY_RATE = 5.0  # × real time at most (the machine's cores are shared)
 TIMEOUT = 10.0  # s, any single wait
 SWITCH_TOLERANCE = 0.5  # s, track_id change against the truth's
-JUMP_SLACK = 0.01  # m, odom step beyond the true distance moved
+DECIDE_WITHIN = 15.0  # m after the toe: the facing turnout's leg decided (issue 15's D)
+SPEED = 2.0  # m/s of the simulated run
+UNDECIDED_SLACK = 0.05  # m, a step's excess over the true travel while the legs are undecided
+JUMP_SLACK = 0.02  # m: a joint jump would be decimetres; the branch stage's re-weighting in
+# the metres after a turnout's decision moves s by about 1 cm (measured 10.6 mm at 5.3 m)
 TOPICS = {"/joint_states": JointState, "/landmarks": PointStamped, "/fix": NavSatFix}
 INITIAL = ("initial_track", "initial_track_distance")
 COUNTER = {
@@ -91,7 +95,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> JunctionRun:
     cfg = SimulationConfig(
         seed=3,
         start_distance=40.0,
-        speed=2.0,
+        speed=SPEED,
         acceleration=1.0,
         initial_wait=1.0,
         stop_duration=1.0,
@@ -271,8 +275,13 @@ def test_junction_run_track_id_odom_and_pipeline_agree(context: Any, run: Juncti
         if item[1] != changes[-1][1]:
             changes.append(item)
     assert [tid for _, tid in changes] == [tid for _, tid in truth]
-    for (t_node, tid), (t_true, _) in zip(changes[1:], truth[1:], strict=True):
-        assert abs(t_node - t_true) * 1e-9 <= SWITCH_TOLERANCE, (tid, t_node, t_true)
+    # the facing move (approach -> branch) switches when the branch is decided, within
+    # DECIDE_WITHIN m of the toe; the trailing move back is certain from the topology
+    facing_move, trailing_move = zip(changes[1:], truth[1:], strict=True)
+    (t_node, tid), (t_true, _) = facing_move
+    assert -SWITCH_TOLERANCE <= (t_node - t_true) * 1e-9 <= DECIDE_WITHIN / SPEED, (tid, t_node)
+    (t_node, tid), (t_true, _) = trailing_move
+    assert abs(t_node - t_true) * 1e-9 <= SWITCH_TOLERANCE, (tid, t_node, t_true)
     assert counts["track_changes"] == 2
 
     # odom continuous across the joints: no step beyond the true travel + JUMP_SLACK, except
@@ -291,9 +300,15 @@ def test_junction_run_track_id_odom_and_pipeline_agree(context: Any, run: Juncti
     step = np.linalg.norm(np.diff(p, axis=0), axis=1)
     moved = np.linalg.norm(np.diff(truth_p[k], axis=0), axis=1)
     excess = np.where(free, step - moved, -np.inf)
+    # while the turnout's legs are undecided (from the toe to the node's track_id switch) the
+    # published pose follows the more probable leg: a change of leg moves it sideways by the
+    # legs' separation there (a few cm within metres of the toe), not more
+    undecided = (t_odom[1:] >= facing_move[1][0]) & (t_odom[1:] <= facing_move[0][0])
+    assert np.all(excess[undecided] <= UNDECIDED_SLACK), float(np.max(excess[undecided]))
+    excess[undecided] = -np.inf
     worst = int(np.argmax(excess))
     assert excess[worst] <= JUMP_SLACK, (worst, step[worst], moved[worst])
-    for t_switch, _ in [*truth[1:], *changes[1:]]:  # the joints' steps are among those checked
+    for t_switch, _ in truth[1:]:  # the joints' steps are among those checked
         j = int(np.searchsorted(t_odom, t_switch))
         assert free[j - 2 : j + 2].all(), t_switch
     err = np.linalg.norm(p - truth_p[k], axis=1)

@@ -224,8 +224,12 @@ class NetworkMode(LocalizerBase):
             self._publish_track_id()
 
     def _publish_track_id(self) -> None:
-        """Publish the current best track on ``track_id`` (on change and at 1 Hz)."""
+        """Publish the current track on ``track_id`` (on change and at 1 Hz): the best one, or
+        while the legs of a facing turnout are undecided the track before its toe."""
         if self._net_est is None:
+            return
+        if getattr(self, "_legs", None) and self._track_sent is not None:
+            self.pub_track.publish(String(data=self._track_sent))
             return
         self.pub_track.publish(String(data=self._net_est.track))
         self._track_sent = self._net_est.track
@@ -289,6 +293,7 @@ class NetworkPoseMode(DiagnosticsMixin, NetworkMode):
         s, log = self.settings, self.get_logger()
         self._net_est = None
         self._track_sent = None
+        self._legs: dict[str, float] = {}  # leg id -> probability while a turnout is undecided
         self.pub_track = self.create_publisher(String, "track_id", 10)
         self._track_timer = self.create_timer(TRACK_ID_PERIOD, self._publish_track_id)
         if s.initial_track is not None and s.initial_track_distance is not None:
@@ -306,7 +311,14 @@ class NetworkPoseMode(DiagnosticsMixin, NetworkMode):
         log.info("waiting for fix or initialpose")
 
     def _network_sample(self, sample: Any) -> None:
-        """A published `NetworkSample` (the best hypothesis): track_id on a change."""
+        """A published `NetworkSample` (the best hypothesis): track_id on a change. While a
+        facing turnout's legs are undecided (``leg_probabilities``), track_id stays on the
+        track before the toe and switches when the branch decision is made (no flip-flop
+        between legs near 50/50)."""
+        self._legs = dict(sample.leg_probabilities)
+        if self._legs and self._track_sent is not None:
+            self._net_est = sample
+            return
         self._track_estimate(sample)
 
     def diagnostics_values(self) -> dict[str, Any]:
@@ -320,4 +332,7 @@ class NetworkPoseMode(DiagnosticsMixin, NetworkMode):
             values["hypotheses"] = est.hypotheses if est is not None else 0
             values["track_probability"] = float(est.probability) if est is not None else 0.0
             values["facing"] = int(getattr(est, "facing", 0))
+            values["branch_undecided"] = bool(self._legs)
+            for leg, p in sorted(self._legs.items()):
+                values[f"branch.{leg}"] = float(p)
         return values
