@@ -374,7 +374,7 @@ def test_joint_states_live_equals_replay(node, line):
     feed = replay._Feeder(rec, line["settings"])
     calls, count = replay._encoder_calls(raw, line["settings"], feed)
     assert count == n
-    replay_calls = [("on_joint_state", *_plain(a)) for a in calls.args]
+    replay_calls = [("on_joint_state", *_plain(a)) for a in calls.args(0, len(calls))]
     assert replay_calls == live_calls
     passed = set(calls.order.tolist())
     assert [i for i, r in enumerate(live_reasons) if r is None] == sorted(passed)
@@ -385,7 +385,7 @@ def test_joint_states_live_equals_replay(node, line):
     assert per_msg == live_reasons
     # the stamp order is the pipeline's (one StampGate for node and replay)
     pl = Pipeline(load_track(line["settings"].track_path), line["settings"].pipeline)
-    for a in calls.args:
+    for a in calls.args(0, len(calls)):
         pl.on_joint_state(*a)
     assert pl.diagnostics.rejected_messages == {inputs.STAMP_BACKWARDS: 2}
     assert live_reasons == [
