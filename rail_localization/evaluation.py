@@ -266,3 +266,182 @@ def model_floor_rms(
         track, ref, wheelbase=config.wheelbase, base_link_offset=config.base_link_offset
     )
     return float(floor.stats()["position_rms_m"])
+
+
+# ------------------------------------------------------- statistics in bounded chunks
+
+EVAL_LEAF = 1 << 15  # largest chunk of samples scored at a time (`method_statistics`)
+_PW_MIN = 128  # numpy's pairwise-summation block: leaves must be at least this long
+
+
+def _pw_split(n: int) -> int:
+    """Where numpy's pairwise summation splits ``n`` values (its ``n/2`` rounded to 8)."""
+    half = n // 2
+    return half - half % 8
+
+
+def pairwise_leaves(n: int, leaf: int = EVAL_LEAF) -> list[tuple[int, int]]:
+    """The [start, stop) ranges at which numpy's pairwise summation of ``n`` values stops
+    splitting below ``leaf`` (>= 128): summing each with numpy and adding them back as
+    `pairwise_combine` does gives the very float ``numpy.sum`` gives on the whole."""
+    out: list[tuple[int, int]] = []
+    todo = [(0, n)]
+    while todo:
+        start, m = todo.pop()
+        if m <= max(leaf, _PW_MIN):
+            out.append((start, start + m))
+        else:
+            h = _pw_split(m)
+            todo += [(start + h, m - h), (start, h)]
+    return out
+
+
+def pairwise_combine(
+    n: int, sums: Mapping[int, FloatArray], leaf: int = EVAL_LEAF, start: int = 0
+) -> FloatArray:
+    """The sums of the `pairwise_leaves` ranges (keyed by start) added in numpy's order."""
+    if n <= max(leaf, _PW_MIN):
+        return sums[start]
+    h = _pw_split(n)
+    return pairwise_combine(h, sums, leaf, start) + pairwise_combine(n - h, sums, leaf, start + h)
+
+
+_SQ = 9  # squared series summed: euclidean, angle, x, y, z, roll, pitch, yaw; and euclidean
+
+
+def _leaf_sums(e: TrajectoryErrors) -> tuple[FloatArray, FloatArray]:
+    """(sums of the squares and of the Euclidean error, maxima) of one chunk of errors."""
+    cols = [e.euclidean, e.angle_deg, *e.position.T, *e.rpy_deg.T]
+    sums = np.array([np.sum(np.square(c)) for c in cols] + [np.sum(e.euclidean)])
+    maxima = np.array(
+        [np.max(e.euclidean), np.max(e.angle_deg)] + [np.max(np.abs(c)) for c in cols[2:]]
+    )
+    return sums, maxima
+
+
+def _stats_from(
+    n: int, sums: FloatArray, maxima: FloatArray, final: float, dropped: int
+) -> dict[str, float]:
+    """`TrajectoryErrors.stats` from the whole run's sums (see `_leaf_sums`)."""
+    mean = sums / n
+    rms = np.sqrt(mean[:8])
+    out: dict[str, float] = {
+        "position_rms_m": float(rms[0]),
+        "position_max_m": float(maxima[0]),
+        "orientation_max_deg": float(maxima[1]),
+        "orientation_rms_deg": float(rms[1]),
+        "position_mean_m": float(mean[8]),
+        "position_final_m": float(final),
+    }
+    for i, axis in enumerate("xyz"):
+        out[f"{axis}_rms_m"] = float(rms[2 + i])
+        out[f"{axis}_max_m"] = float(maxima[2 + i])
+    for i, angle in enumerate(("roll", "pitch", "yaw")):
+        out[f"{angle}_rms_deg"] = float(rms[5 + i])
+        out[f"{angle}_max_deg"] = float(maxima[5 + i])
+    out["samples"] = float(n)
+    out["dropped_samples"] = float(dropped)
+    return out
+
+
+def _checked_pose_rows(m: Any, name: str, rows: NDArray[np.intp]) -> tuple[FloatArray, FloatArray]:
+    """Positions and unit quaternions of ``m`` at ``rows`` (as `Trajectory.from_arrays`)."""
+    key: NDArray[np.intp] | slice = rows
+    if len(rows) and rows[-1] - rows[0] == len(rows) - 1:  # contiguous: one pose solve
+        key = slice(int(rows[0]), int(rows[-1]) + 1)
+    p = np.asarray(m.positions[key], dtype=float)
+    q = np.asarray(m.quaternions[key], dtype=float)
+    return p, q / np.linalg.norm(q, axis=1)[:, None]
+
+
+def _validate(m: Any, name: str, leaf: int) -> FloatArray:
+    """The stamps (s) of method ``m``, its shapes and values checked chunk by chunk as
+    `Trajectory.from_arrays` checks them whole (EvaluationError naming ``name``)."""
+    t = np.asarray(m.stamps, dtype=float).reshape(-1)
+    n = len(t)
+    what = f"trajectory {name!r}"
+    p_shape, q_shape = np.shape(m.positions), np.shape(m.quaternions)
+    if p_shape != (n, 3) or q_shape != (n, 4):
+        raise EvaluationError(
+            f"{what}: expected positions ({n}, 3) and quaternions ({n}, 4), "
+            f"got {p_shape} and {q_shape}"
+        )
+    finite = bool(np.all(np.isfinite(t)))
+    least = np.inf
+    for a in range(0, n, leaf):
+        p = np.asarray(m.positions[a : a + leaf], dtype=float)
+        q = np.asarray(m.quaternions[a : a + leaf], dtype=float)
+        finite = finite and bool(np.all(np.isfinite(p)) and np.all(np.isfinite(q)))
+        if len(q):
+            least = min(least, float(np.min(np.linalg.norm(q, axis=1))))
+    if not finite:
+        raise EvaluationError(f"{what}: non-finite values")
+    if n and least < 1e-9:
+        raise EvaluationError(f"{what}: zero quaternion")
+    return t
+
+
+def method_statistics(
+    methods: Mapping[str, Any],
+    ref: Trajectory,
+    *,
+    visit: Any = None,
+    leaf: int = EVAL_LEAF,
+) -> dict[str, dict[str, float]]:
+    """``{name: method_errors(methods, ref)[name].stats()}`` — the same floats — scored
+    ``leaf`` samples at a time, so only a chunk of errors is ever held: the chunks are the
+    leaves of numpy's pairwise summation (`pairwise_leaves`), their sums added back in its
+    order. ``visit(name, errors, n)``: called with every chunk's `TrajectoryErrors` in order
+    (``n``: the method's samples inside the truth's span), e.g. to keep what a plot needs."""
+    _check_truth(ref)
+    rel = ref.stamps - ref.stamps[0]
+    out: dict[str, dict[str, float]] = {}
+    shared: tuple[FloatArray, NDArray[np.intp]] | None = None
+    for name, m in methods.items():
+        t = _validate(m, name, leaf)
+        if shared is None or not np.array_equal(t, shared[0]):
+            inside = (t >= ref.stamps[0]) & (t <= ref.stamps[-1])
+            if not np.any(inside):
+                raise EvaluationError(
+                    "the estimate and the ground truth share no time span "
+                    f"(estimate {_span(t)}, truth {_span(ref.stamps)})"
+                )
+            shared = (t, np.flatnonzero(inside))
+        idx = shared[1]
+        n = len(idx)
+        sums: dict[int, FloatArray] = {}
+        maxima = np.full(8, -np.inf)
+        final = 0.0
+        for a, b in pairwise_leaves(n, leaf):
+            rows = idx[a:b]
+            e = _chunk_errors(m, name, t[rows], rows, ref, rel)
+            sums[a], mx = _leaf_sums(e)
+            maxima = np.maximum(maxima, mx)
+            final = float(e.euclidean[-1])
+            if visit is not None:
+                visit(name, e, n)
+        dropped = len(t) - n
+        out[name] = _stats_from(n, pairwise_combine(n, sums, leaf), maxima, final, dropped)
+    return out
+
+
+def _chunk_errors(
+    m: Any, name: str, t: FloatArray, rows: NDArray[np.intp], ref: Trajectory, rel: FloatArray
+) -> TrajectoryErrors:
+    """`trajectory_errors` of method ``m`` at ``rows`` (stamps ``t`` s, inside the truth's
+    span; ``rel``: the truth's stamps from its first), the truth's slerp built on the truth
+    samples around them only (each slerp interval depends on its two ends alone)."""
+    p, q = _checked_pose_rows(m, name, rows)
+    t0 = ref.stamps[0]
+    tt = t - t0
+    # the knots from the last one before the earliest stamp (a stamp on a knot takes the
+    # interval ending there, as the whole slerp does) to the first one at or after the latest
+    lo = max(int(np.searchsorted(rel, np.min(tt), side="left")) - 1, 0)
+    hi = min(int(np.searchsorted(rel, np.max(tt), side="left")) + 1, len(rel))
+    lo = min(lo, hi - 2)
+    r = rel[lo:hi]
+    ref_p = np.column_stack([np.interp(tt, rel, ref.positions[:, i]) for i in range(3)])
+    ref_q = Slerp(r, Rotation.from_quat(ref.quaternions[lo:hi]))(tt).as_quat().reshape(-1, 4)
+    dp = p - ref_p
+    rpy, ang = rotation_errors(ref_q, q)
+    return TrajectoryErrors(t, dp, np.linalg.norm(dp, axis=1), rpy, ang, 0)

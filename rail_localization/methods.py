@@ -16,7 +16,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_localization import smoothing
-from rail_localization.background import Background
 from rail_localization.bag_reader import chunk_size
 from rail_localization.pipeline import PipelineConfig
 from rail_localization.pose import PoseSolver, model_sigmas, pose_covariance
@@ -39,8 +38,8 @@ class MethodTrajectory:
     stamps_ns: NDArray[np.int64]
     s: FloatArray
     s_sigma: FloatArray | None  # m, 1σ (None: the method has no variance)
-    positions: FloatArray  # (N, 3) ECEF m
-    quaternions: FloatArray  # (N, 4) xyzw, base_link -> earth
+    positions: FloatArray | LazyPoses  # (N, 3) ECEF m
+    quaternions: FloatArray | LazyPoses  # (N, 4) xyzw, base_link -> earth
     covariances: FloatArray | PoseCovariances | None  # (N, 6, 6) or None
     speed: FloatArray  # (N,) m/s along body x
 
@@ -82,16 +81,8 @@ def compute_methods(
         s_arrays["calibrated"] = (smoothing.calibrated(rec, track, calibration_scale), None, None)
     off = tuple(float(v) for v in config.base_link_offset)
     solver = PoseSolver(track, wheelbase=config.wheelbase, base_link_offset=off)
-    # the second core takes the methods without covariances (nothing big to send back)
-    mine = [k for k, v in s_arrays.items() if v[1] is not None]
-    theirs = [k for k in s_arrays if k not in mine]
-    step = chunk_size(chunk)
-    child = Background(_method_poses, solver, config, {k: s_arrays[k][:2] for k in theirs}, step)
-    try:
-        poses = _method_poses(solver, config, {k: s_arrays[k][:2] for k in mine}, step)
-        poses.update(child.result())
-    finally:
-        child.cancel()
+    # poses are solved when read (`LazyPoses`), chunk by chunk, by whoever reads them
+    poses = _method_poses(solver, config, {k: v[:2] for k, v in s_arrays.items()}, chunk)
     out: dict[str, MethodTrajectory] = {}
     for name, (s, sigma, speed) in s_arrays.items():
         pos, quat, cov = poses[name]
@@ -173,34 +164,106 @@ class PoseCovariances:
         return np.asarray(self).reshape(*shape)
 
 
+class LazyPoses:
+    """The (N, 3) ECEF positions (m) or (N, 4) xyzw quaternions of a trajectory, solved from
+    s (m) when asked, `chunk_size` samples at a time: nothing per sample is kept but s.
+    Indexing (an int, a slice, an index or boolean array, or such a key then columns) gives
+    an ndarray; ``numpy.asarray`` the whole array (the same numbers whatever the chunk:
+    each sample's pose depends on that sample only). The last slice asked is kept, so a
+    writer taking a chunk's positions then its quaternions solves it once."""
+
+    def __init__(
+        self, solver: PoseSolver, s: FloatArray, what: str, cache: list[Any], chunk: int
+    ) -> None:
+        self.solver, self.s, self.what, self.chunk = solver, s, what, chunk
+        self._cache = cache  # shared by the positions and quaternions of one trajectory
+        self.width = 3 if what == "positions" else 4
+
+    def __len__(self) -> int:
+        return len(self.s)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(N, 3) or (N, 4)."""
+        return (len(self.s), self.width)
+
+    @property
+    def T(self) -> FloatArray:  # noqa: N802 (numpy's name)
+        """``numpy.asarray(self).T``."""
+        return np.asarray(self).T
+
+    def _solve(self, s: FloatArray) -> tuple[FloatArray, FloatArray]:
+        n = len(s)
+        pos, quat = np.empty((n, 3)), np.empty((n, 4))
+        for a in range(0, n, self.chunk):
+            poses = self.solver.solve_batch(s[a : a + self.chunk], clamp=True)
+            pos[a : a + self.chunk] = poses.positions
+            quat[a : a + self.chunk] = poses.quaternions
+        return pos, quat
+
+    def _rows(self, key: Any) -> FloatArray:
+        if isinstance(key, slice):
+            k = ("slice", *key.indices(len(self.s)))
+            if self._cache and self._cache[0] == k:
+                got = self._cache[1]
+            else:
+                got = self._solve(self.s[key])
+                if len(got[0]) <= self.chunk:  # (a whole array is not kept)
+                    self._cache[:] = [k, got]
+        else:
+            got = self._solve(np.atleast_1d(self.s[key]))
+        return got[0] if self.what == "positions" else got[1]
+
+    def __getitem__(self, key: Any) -> FloatArray:
+        rest: tuple[Any, ...] = ()
+        if isinstance(key, tuple):
+            key, rest = key[0], key[1:]
+        if isinstance(key, (int, np.integer)):
+            k = range(len(self.s))[int(key)]
+            out = self._rows(slice(k, k + 1))[0]
+        else:
+            out = self._rows(key)
+        if not rest:
+            return out
+        return out[(slice(None), *rest)] if out.ndim == 2 else out[rest]
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> FloatArray:
+        out = self._rows(slice(None))
+        return out if dtype is None else out.astype(dtype)
+
+    def reshape(self, *shape: int) -> FloatArray:
+        """``numpy.asarray(self).reshape(*shape)``."""
+        return np.asarray(self).reshape(*shape)
+
+
 def _method_poses(
     solver: PoseSolver,
     config: PipelineConfig,
     items: Mapping[str, tuple[FloatArray, FloatArray | None]],
     chunk: int | None = None,
-) -> dict[str, tuple[FloatArray, FloatArray, PoseCovariances | None]]:
-    """Per method (s, 1σ or None): positions, quaternions and (with σ) the pose covariances
-    (`PoseCovariances`, computed when written); ``chunk`` samples solved at a time."""
+) -> dict[str, tuple[LazyPoses, LazyPoses, PoseCovariances | None]]:
+    """Per method (s, 1σ or None): positions, quaternions (`LazyPoses`) and (with σ) the
+    pose covariances (`PoseCovariances`), all solved when read, ``chunk`` samples at a time."""
     step = chunk_size(chunk)
-    out: dict[str, tuple[FloatArray, FloatArray, PoseCovariances | None]] = {}
+    out: dict[str, tuple[LazyPoses, LazyPoses, PoseCovariances | None]] = {}
     for name, (s, sigma) in items.items():
-        n = len(s)
-        pos = np.empty((n, 3))
-        quat = np.empty((n, 4))
-        for a in range(0, n, step):
-            poses = solver.solve_batch(s[a : a + step], clamp=True)
-            pos[a : a + step] = poses.positions
-            quat[a : a + step] = poses.quaternions
+        s = np.asarray(s, dtype=float)
+        cache: list[Any] = []
+        pos = LazyPoses(solver, s, "positions", cache, step)
+        quat = LazyPoses(solver, s, "quaternions", cache, step)
         cov = None if sigma is None else PoseCovariances(solver, config, s, sigma, chunk=step)
         out[name] = (pos, quat, cov)
     return out
 
 
-def decimate(s: FloatArray, spacing: float) -> NDArray[np.intp]:
-    """Indices of samples at least ``spacing`` m of travel apart (first and last kept)."""
+def decimate(s: FloatArray, spacing: float, *, max_points: int | None = None) -> NDArray[np.intp]:
+    """Indices of samples at least ``spacing`` m of travel apart (first and last kept);
+    ``max_points``: the spacing widened so that about that many are kept at most."""
     if len(s) == 0:
         return np.zeros(0, dtype=np.intp)
     travel = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(s)))])
+    if max_points is not None:
+        spacing = max(spacing, float(travel[-1]) / max(max_points - 2, 1))
     bins = np.floor(travel / spacing).astype(np.int64)
     keep = np.flatnonzero(np.concatenate([[True], bins[1:] != bins[:-1]]))
     if keep[-1] != len(s) - 1:

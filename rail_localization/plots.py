@@ -176,17 +176,14 @@ def write_plots(
 PLOT_BINS = 3000  # time bins of the error plots (min and max of every series kept per bin)
 
 
-def _plot_subset(e: TrajectoryErrors, bins: int) -> TrajectoryErrors:
-    """The samples of an errors series that a plot at ~``bins`` pixels shows: per time bin,
-    the first, last, smallest and largest of every plotted component."""
-    n = len(e.stamps)
-    if n <= 4 * bins:
-        return e
-    series = np.column_stack([e.position, e.euclidean, e.rpy_deg])
+def _plot_keep(
+    stamps: NDArray[np.float64], series: NDArray[np.float64], bins: int, first: float, last: float
+) -> NDArray[np.intp]:
+    """Indices of the samples a plot at ~``bins`` pixels over [``first``, ``last``] s shows:
+    per time bin, the first, last, smallest and largest of every column of ``series``."""
+    n = len(stamps)
     b = np.minimum(
-        ((e.stamps - e.stamps[0]) / max(e.stamps[-1] - e.stamps[0], 1e-300) * bins).astype(
-            np.int64
-        ),
+        ((stamps - first) / max(last - first, 1e-300) * bins).astype(np.int64),
         bins - 1,
     )
     starts = np.flatnonzero(np.concatenate([[True], b[1:] != b[:-1]]))
@@ -195,7 +192,14 @@ def _plot_subset(e: TrajectoryErrors, bins: int) -> TrajectoryErrors:
     for col in series.T:
         for extreme in (np.minimum, np.maximum):
             keep.append(np.flatnonzero(col == np.repeat(extreme.reduceat(col, starts), counts)))
-    idx = np.unique(np.concatenate(keep))
+    return np.unique(np.concatenate(keep))
+
+
+def _series(e: TrajectoryErrors) -> NDArray[np.float64]:
+    return np.column_stack([e.position, e.euclidean, e.rpy_deg])
+
+
+def _take(e: TrajectoryErrors, idx: NDArray[np.intp] | slice) -> TrajectoryErrors:
     return TrajectoryErrors(
         e.stamps[idx],
         e.position[idx],
@@ -206,6 +210,81 @@ def _plot_subset(e: TrajectoryErrors, bins: int) -> TrajectoryErrors:
     )
 
 
+def _concat(parts: list[TrajectoryErrors]) -> TrajectoryErrors:
+    return TrajectoryErrors(
+        np.concatenate([p.stamps for p in parts]),
+        np.concatenate([p.position for p in parts]),
+        np.concatenate([p.euclidean for p in parts]),
+        np.concatenate([p.rpy_deg for p in parts]),
+        np.concatenate([p.angle_deg for p in parts]),
+    )
+
+
+def _plot_subset(e: TrajectoryErrors, bins: int) -> TrajectoryErrors:
+    """The samples of an errors series that a plot at ~``bins`` pixels shows: per time bin,
+    the first, last, smallest and largest of every plotted component."""
+    if len(e.stamps) <= 4 * bins:
+        return e
+    return _take(e, _plot_keep(e.stamps, _series(e), bins, e.stamps[0], e.stamps[-1]))
+
+
+class _PlotSeries:
+    """`_plot_subset` of every method's errors built chunk by chunk (`method_statistics`'s
+    ``visit``): each chunk's candidates (first, last, extremes of every bin it touches) are
+    kept and reduced again at the end, which keeps exactly the samples `_plot_subset` keeps
+    on the whole series; with ``euclidean``, every Euclidean error is kept too."""
+
+    def __init__(
+        self,
+        spans: Mapping[str, tuple[float, float]],
+        counts: Mapping[str, int],
+        bins: int,
+        euclidean: bool,
+    ) -> None:
+        self.spans, self.counts, self.bins, self.euclidean = spans, counts, bins, euclidean
+        self.parts: dict[str, list[TrajectoryErrors]] = {}
+        self.errors: dict[str, list[tuple[NDArray[np.float64], NDArray[np.float64]]]] = {}
+
+    def __call__(self, name: str, e: TrajectoryErrors, n: int) -> None:
+        """Keep one chunk's candidates (``n``: the method's samples in all)."""
+        if n > 4 * self.bins:
+            first, last = self.spans[name]
+            e_kept = _take(e, _plot_keep(e.stamps, _series(e), self.bins, first, last))
+        else:
+            e_kept = e
+        self.parts.setdefault(name, []).append(e_kept)
+        if self.euclidean:
+            self.errors.setdefault(name, []).append((e.stamps, e.euclidean))
+
+    def shown(self) -> dict[str, TrajectoryErrors]:
+        """Every method's plotted samples (as `_plot_subset` of its whole errors)."""
+        out = {}
+        for name, parts in self.parts.items():
+            e = _concat(parts)
+            if self.counts[name] > 4 * self.bins:
+                first, last = self.spans[name]
+                e = _take(e, _plot_keep(e.stamps, _series(e), self.bins, first, last))
+            out[name] = e
+        return out
+
+
+def _spans(
+    methods: Mapping[str, Any], ref: Trajectory
+) -> tuple[dict[str, tuple[float, float]], dict[str, int]]:
+    """Per method: the first and last stamps (s) inside the truth's span, and their number."""
+    spans, counts = {}, {}
+    for name, m in methods.items():
+        t = np.asarray(m.stamps, dtype=float).reshape(-1)
+        inside = t[(t >= ref.stamps[0]) & (t <= ref.stamps[-1])]
+        if len(inside):
+            spans[name] = (float(inside[0]), float(inside[-1]))
+        counts[name] = len(inside)
+    return spans, counts
+
+
+PLOT_POINTS = 20_000  # most points of a curve in the trajectory plan view (trajectory.png)
+
+
 def evaluate_and_plot(
     directory: Path,
     methods: Mapping[str, Any],
@@ -214,7 +293,7 @@ def evaluate_and_plot(
 ) -> dict[str, dict[str, float]]:
     """Errors of every method (`methods.MethodTrajectory`) against the truth (stamps s,
     positions, quaternions): the statistics per method; the plots written to ``directory``."""
-    return evaluate_plot_errors(directory, methods, truth, track)[0]
+    return _evaluate_plot(directory, methods, truth, track, euclidean=False)[0]
 
 
 def evaluate_plot_errors(
@@ -225,28 +304,46 @@ def evaluate_plot_errors(
 ) -> tuple[dict[str, dict[str, float]], dict[str, tuple[NDArray[np.int64], NDArray[np.float64]]]]:
     """`evaluate_and_plot`, also returning every method's Euclidean position error:
     name -> (stamps ns, error m), for the output bag's ``/<method>/position_error``."""
+    return _evaluate_plot(directory, methods, truth, track, euclidean=True)
+
+
+def _evaluate_plot(
+    directory: Path,
+    methods: Mapping[str, Any],
+    truth: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
+    track: TrackModel,
+    *,
+    euclidean: bool,
+) -> tuple[dict[str, dict[str, float]], dict[str, tuple[NDArray[np.int64], NDArray[np.float64]]]]:
+    """The statistics (`evaluation.method_statistics`, chunk by chunk), the plots from the
+    series decimated while the chunks pass, and (``euclidean``) the Euclidean errors."""
     from rail_localization import evaluation
     from rail_localization.methods import decimate
 
     ref = evaluation.Trajectory.from_arrays(*truth, name="ground truth")
-    errors = evaluation.method_errors(methods, ref)
-    stats = {name: e.stats() for name, e in errors.items()}
-    shown = {name: _plot_subset(e, PLOT_BINS) for name, e in errors.items()}
+    spans, counts = _spans(methods, ref)
+    series = _PlotSeries(spans, counts, PLOT_BINS, euclidean)
+    stats = evaluation.method_statistics(methods, ref, visit=series)
+    shown = series.shown()
     est = {}
     for name, m in methods.items():
-        keep = decimate(m.s, 0.02)  # the plan view: a point every 2 cm of travel
+        # the plan view: a point every 2 cm of travel, at most ~PLOT_POINTS per curve
+        keep = decimate(m.s, 0.02, max_points=PLOT_POINTS)
         est[name] = evaluation.Trajectory.from_arrays(
             m.stamps[keep], m.positions[keep], m.quaternions[keep], name=name
         )
-    tk = decimate(track.project(truth[1][:: max(1, len(truth[0]) // 200_000)]), 0.02)
     step = max(1, len(truth[0]) // 200_000)
+    tk = decimate(track.project(truth[1][::step]), 0.02, max_points=PLOT_POINTS)
     ref_shown = evaluation.Trajectory(
         ref.stamps[::step][tk], ref.positions[::step][tk], ref.quaternions[::step][tk]
     )
     write_plots(directory, shown, truth=ref_shown, estimates=est, track=track)
     euclid = {
-        name: (np.round(e.stamps * 1e9).astype(np.int64), np.asarray(e.euclidean, dtype=float))
-        for name, e in errors.items()
+        name: (
+            np.round(np.concatenate([t for t, _ in parts]) * 1e9).astype(np.int64),
+            np.concatenate([v for _, v in parts]).astype(float),
+        )
+        for name, parts in series.errors.items()
     }
     return stats, euclid
 
@@ -277,9 +374,13 @@ def write_plan_view(
     ref_pos = None
     if truth is not None and len(truth[0]) >= 2:
         ref = evaluation.Trajectory.from_arrays(*truth, name="ground truth")
-        e = evaluation.method_errors({"smoothed": smoothed}, ref)["smoothed"]
-        inside = (smoothed.stamps >= ref.stamps[0]) & (smoothed.stamps <= ref.stamps[-1])
-        pos, err, ref_pos = smoothed.positions[inside], e.euclidean, ref.positions
+        parts: list[NDArray[np.float64]] = []  # the Euclidean errors, chunk by chunk
+        evaluation.method_statistics(
+            {"smoothed": smoothed}, ref, visit=lambda _n, e, _c: parts.append(e.euclidean)
+        )
+        t = smoothed.stamps
+        inside = (t >= ref.stamps[0]) & (t <= ref.stamps[-1])
+        pos, err, ref_pos = smoothed.positions[inside], np.concatenate(parts), ref.positions
     frame = MapFrame(datum)
     plan_view(
         frame,
