@@ -8,6 +8,7 @@ and with a calibration scale the calibrated dead reckoning; poses come from
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -16,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_localization import smoothing
+from rail_localization.background import Background
 from rail_localization.bag_reader import chunk_size
 from rail_localization.pipeline import PipelineConfig
 from rail_localization.pose import PoseSolver, model_sigmas, pose_covariance
@@ -63,12 +65,15 @@ def compute_methods(
     *,
     calibration_scale: float | None = None,
     chunk: int | None = None,
+    lazy: bool | None = None,
 ) -> dict[str, MethodTrajectory]:
     """Every method's trajectory: dead_reckoning, smoothed, rts, filtered (+ calibrated).
 
     Poses are solved ``chunk`` samples at a time (`bag_reader.chunk_size`); the pose
     covariances (rts, filtered) are a `PoseCovariances`, computed chunk by chunk when the
-    output is written. No result depends on ``chunk``."""
+    output is written. No result depends on ``chunk``. ``lazy`` (default: `lazy_poses`):
+    positions and quaternions as `LazyPoses` (solved again by every reader: ~280 B less
+    per encoder sample, ~1.5x the whole job's CPU), else solved now into arrays."""
     rec = result.recording
     s_arrays: dict[str, tuple[FloatArray, FloatArray | None, FloatArray | None]] = {
         "dead_reckoning": (smoothing.dead_reckoning(rec, track), None, None),
@@ -81,8 +86,18 @@ def compute_methods(
         s_arrays["calibrated"] = (smoothing.calibrated(rec, track, calibration_scale), None, None)
     off = tuple(float(v) for v in config.base_link_offset)
     solver = PoseSolver(track, wheelbase=config.wheelbase, base_link_offset=off)
-    # poses are solved when read (`LazyPoses`), chunk by chunk, by whoever reads them
-    poses = _method_poses(solver, config, {k: v[:2] for k, v in s_arrays.items()}, chunk)
+    items = {k: v[:2] for k, v in s_arrays.items()}
+    if lazy_poses(lazy):  # solved when read (`LazyPoses`), chunk by chunk, by every reader
+        poses: dict[str, Any] = _method_poses(solver, config, items, chunk, lazy=True)
+    else:  # the second core takes the methods without covariances (nothing big to send back)
+        mine = {k: v for k, v in items.items() if v[1] is not None}
+        theirs = {k: v for k, v in items.items() if k not in mine}
+        child = Background(_method_poses, solver, config, theirs, chunk)
+        try:
+            poses = _method_poses(solver, config, mine, chunk)
+            poses.update(child.result())
+        finally:
+            child.cancel()
     out: dict[str, MethodTrajectory] = {}
     for name, (s, sigma, speed) in s_arrays.items():
         pos, quat, cov = poses[name]
@@ -192,7 +207,8 @@ class LazyPoses:
         """``numpy.asarray(self).T``."""
         return np.asarray(self).T
 
-    def _solve(self, s: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def solve(self, s: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(positions, quaternions) at ``s`` (m), solved ``chunk`` samples at a time."""
         n = len(s)
         pos, quat = np.empty((n, 3)), np.empty((n, 4))
         for a in range(0, n, self.chunk):
@@ -207,11 +223,11 @@ class LazyPoses:
             if self._cache and self._cache[0] == k:
                 got = self._cache[1]
             else:
-                got = self._solve(self.s[key])
+                got = self.solve(self.s[key])
                 if len(got[0]) <= self.chunk:  # (a whole array is not kept)
                     self._cache[:] = [k, got]
         else:
-            got = self._solve(np.atleast_1d(self.s[key]))
+            got = self.solve(np.atleast_1d(self.s[key]))
         return got[0] if self.what == "positions" else got[1]
 
     def __getitem__(self, key: Any) -> FloatArray:
@@ -236,23 +252,44 @@ class LazyPoses:
         return np.asarray(self).reshape(*shape)
 
 
+LAZY_ENV = "RAIL_LOCALIZATION_LAZY_POSES"
+
+
+def lazy_poses(lazy: bool | None = None) -> bool:
+    """Whether the methods' poses are `LazyPoses`: ``lazy`` if given, else the environment
+    variable ``RAIL_LOCALIZATION_LAZY_POSES`` ("1": lazy; "0", unset or empty: arrays)."""
+    if lazy is not None:
+        return bool(lazy)
+    text = os.environ.get(LAZY_ENV, "").strip()
+    if text not in ("", "0", "1"):
+        raise ValueError(f"environment variable {LAZY_ENV}: expected 0 or 1, got {text!r}")
+    return text == "1"
+
+
 def _method_poses(
     solver: PoseSolver,
     config: PipelineConfig,
     items: Mapping[str, tuple[FloatArray, FloatArray | None]],
     chunk: int | None = None,
-) -> dict[str, tuple[LazyPoses, LazyPoses, PoseCovariances | None]]:
-    """Per method (s, 1σ or None): positions, quaternions (`LazyPoses`) and (with σ) the
-    pose covariances (`PoseCovariances`), all solved when read, ``chunk`` samples at a time."""
+    *,
+    lazy: bool = False,
+) -> dict[str, tuple[Any, Any, PoseCovariances | None]]:
+    """Per method (s, 1σ or None): positions, quaternions (arrays solved now, ``chunk``
+    samples at a time, or with ``lazy`` `LazyPoses`) and (with σ) the pose covariances
+    (`PoseCovariances`, computed when written)."""
     step = chunk_size(chunk)
-    out: dict[str, tuple[LazyPoses, LazyPoses, PoseCovariances | None]] = {}
+    out: dict[str, tuple[Any, Any, PoseCovariances | None]] = {}
     for name, (s, sigma) in items.items():
         s = np.asarray(s, dtype=float)
+        cov = None if sigma is None else PoseCovariances(solver, config, s, sigma, chunk=step)
         cache: list[Any] = []
         pos = LazyPoses(solver, s, "positions", cache, step)
         quat = LazyPoses(solver, s, "quaternions", cache, step)
-        cov = None if sigma is None else PoseCovariances(solver, config, s, sigma, chunk=step)
-        out[name] = (pos, quat, cov)
+        if lazy:
+            out[name] = (pos, quat, cov)
+        else:
+            whole = pos.solve(s)
+            out[name] = (whole[0], whole[1], cov)
     return out
 
 

@@ -4,6 +4,7 @@ whole-run `evaluation.method_errors` / `plots._plot_subset`, for any chunk lengt
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -117,3 +118,54 @@ def test_lazy_poses_equal_the_batch_solve(tmp_path: Any) -> None:
     assert np.array_equal(pos[idx, 2], whole.positions[idx, 2])
     assert np.array_equal(quat[3, 1:], whole.quaternions[3, 1:])
     assert np.array_equal(pos.T, whole.positions.T)
+
+
+@pytest.mark.slow
+def test_lazy_poses_give_the_same_outputs(tmp_path: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`offline.process_bag` with RAIL_LOCALIZATION_LAZY_POSES=1: the same output bag
+    (message for message), trajectory.csv (byte for byte) and summary.json as with arrays."""
+    import json
+
+    from rosbags.highlevel import AnyReader
+
+    from rail_localization import bag_io, offline, params
+    from rail_localization.methods import LAZY_ENV
+    from rail_localization.nodes import simulate as sim_cli
+    from rail_localization.simulation import SimulationConfig, simulate
+    from rail_localization.track import load_track
+
+    config = SimulationConfig(seed=19, line_length=150.0, forward_distance=50.0, slip_episodes=3)
+    run = simulate(config)
+    track_path = sim_cli.write_track_file(run, tmp_path / "track.yaml")
+    sim_cli.write_bag(run, tmp_path / "run", encoder_input="joint_state")
+    settings = params.settings_from_values(
+        {
+            "track_file": str(track_path),
+            "wheel_radius": config.wheel_radius,
+            "ticks_per_revolution": config.ticks_per_revolution,
+            "encoder_input": "joint_state",
+            "left_wheel_joint": sim_cli.LEFT_JOINT,
+            "right_wheel_joint": sim_cli.RIGHT_JOINT,
+            "wheelbase": config.wheelbase,
+            "initial_track_distance": sim_cli.initial_track_distance(run, track_path),
+        }
+    )
+    track = load_track(track_path)
+    outs = []
+    for lazy in ("0", "1"):
+        monkeypatch.setenv(LAZY_ENV, lazy)
+        monkeypatch.setenv("RAIL_LOCALIZATION_CHUNK", "500")
+        rep = offline.process_bag(tmp_path / "run", tmp_path / f"out{lazy}", settings, track=track)
+        outs.append(Path(rep.output))
+
+    def messages(d: Path) -> list[tuple[str, int, bytes]]:
+        with AnyReader([d], default_typestore=bag_io.TYPESTORE) as r:
+            return [(c.topic, t, bytes(raw)) for c, t, raw in r.messages()]
+
+    a, b = outs
+    assert (a / "trajectory.csv").read_bytes() == (b / "trajectory.csv").read_bytes()
+    assert json.loads((a / "summary.json").read_text()) == json.loads(
+        (b / "summary.json").read_text()
+    )
+    ma = messages(a)
+    assert len(ma) > 1000 and ma == messages(b)
