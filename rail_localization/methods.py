@@ -73,7 +73,7 @@ def compute_methods(
     covariances (rts, filtered) are a `PoseCovariances`, computed chunk by chunk when the
     output is written. No result depends on ``chunk``. ``lazy`` (default: `lazy_poses`):
     positions and quaternions as `LazyPoses` (solved again by every reader: ~280 B less
-    per encoder sample, ~1.5x the whole job's CPU), else solved now into arrays."""
+    per encoder sample, ~1.2-1.6x the whole job's user CPU), else solved now into arrays."""
     rec = result.recording
     s_arrays: dict[str, tuple[FloatArray, FloatArray | None, FloatArray | None]] = {
         "dead_reckoning": (smoothing.dead_reckoning(rec, track), None, None),
