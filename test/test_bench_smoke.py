@@ -9,9 +9,15 @@ from pathlib import Path
 
 import pytest
 
+from bench.run import PARTS
+
 pytestmark = pytest.mark.slow  # the whole quick benchmark in a subprocess
 
 REPO = Path(__file__).resolve().parents[1]
+# network_sim and turnout are left to their own tests (test_bench_network_sim.py runs the
+# simulated-network scenario end to end; the turnout core has its own): their quick runs
+# alone took about 2 minutes of the suite's time
+SMOKE_PARTS = [p for p in PARTS if p not in ("network_sim", "turnout")]
 REQUIRED = (
     "pose_update_us",
     "reference_pose_update_us",
@@ -27,7 +33,16 @@ REQUIRED = (
 def test_quick_bench_writes_every_required_metric(tmp_path: Path) -> None:
     out = tmp_path / "bench_results.json"
     result = subprocess.run(
-        [sys.executable, "-m", "bench.run", "--quick", "--output", str(out)],
+        [
+            sys.executable,
+            "-m",
+            "bench.run",
+            "--quick",
+            "--output",
+            str(out),
+            "--only",
+            *SMOKE_PARTS,
+        ],
         cwd=REPO,
         capture_output=True,
         text=True,
