@@ -589,14 +589,14 @@ def turnout_table(results: Results) -> list[str]:
         pose = [
             [
                 what,
-                f"{_num(r.get(f'turnout_pose_net_{key}'))} {unit}",
-                f"{_num(r.get(f'turnout_pose_single_{key}'))} {unit}",
+                f"{_num(scale * float(r.get(f'turnout_pose_net_{key}', math.nan)))} {unit}",
+                f"{_num(scale * float(r.get(f'turnout_pose_single_{key}', math.nan)))} {unit}",
                 f"{_num(r.get(f'turnout_pose_{ratio}_rms_ratio'))}×",
             ]
-            for what, key, unit, ratio in (
-                ("position RMS", "position_rms_m", "m", "position"),
-                ("cross-track RMS", "cross_track_rms_m", "m", "cross_track"),
-                ("orientation RMS", "orientation_rms_deg", "°", "orientation"),
+            for what, key, scale, unit, ratio in (
+                ("position RMS", "position_rms_m", 1.0, "m", "position"),
+                ("cross-track RMS", "cross_track_rms_m", 1e3, "mm", "cross_track"),
+                ("orientation RMS", "orientation_rms_deg", 1.0, "°", "orientation"),
             )
         ]
         lines += [
