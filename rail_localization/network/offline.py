@@ -474,7 +474,7 @@ def process_network_encoder_bag(
         plan = Background(
             partial(
                 write_plan_view,
-                others={"dead reckoning": methods["dead_reckoning"].positions},
+                others={"dead reckoning": np.asarray(methods["dead_reckoning"].positions)},
                 track_path=report["track_path_smoothed"],
             ),
             tmp.parent / "plots" / "plan_view.png",
