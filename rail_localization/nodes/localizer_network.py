@@ -130,6 +130,7 @@ class NetworkMode(LocalizerBase):
         self._period_rejected = 0
         self._net_est: NetworkEstimate | None = None  # estimate after the last fix
         self._track_sent: str | None = None
+        self._legs: dict[str, float] = {}  # leg id -> probability while a turnout is undecided
         self.pub_track = self.create_publisher(String, "track_id", 10)
         self.create_subscription(NavSatFix, "fix", self._on_network_fix, FIX_DEPTH)
         for line in self._network_lines():
@@ -228,7 +229,7 @@ class NetworkMode(LocalizerBase):
         while the legs of a facing turnout are undecided the track before its toe."""
         if self._net_est is None:
             return
-        if getattr(self, "_legs", None) and self._track_sent is not None:
+        if self._legs and self._track_sent is not None:
             self.pub_track.publish(String(data=self._track_sent))
             return
         self.pub_track.publish(String(data=self._net_est.track))
@@ -293,7 +294,7 @@ class NetworkPoseMode(DiagnosticsMixin, NetworkMode):
         s, log = self.settings, self.get_logger()
         self._net_est = None
         self._track_sent = None
-        self._legs: dict[str, float] = {}  # leg id -> probability while a turnout is undecided
+        self._legs = {}
         self.pub_track = self.create_publisher(String, "track_id", 10)
         self._track_timer = self.create_timer(TRACK_ID_PERIOD, self._publish_track_id)
         if s.initial_track is not None and s.initial_track_distance is not None:
