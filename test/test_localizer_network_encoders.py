@@ -217,7 +217,12 @@ class Replay:
             if topic == "/joint_states":
                 self.handled = t
         self.spin_until(lambda: len(self.odom) >= counts["published"], "the last odom")
-        self.spin_for(0.1)
+        # pose and track_distance are separate topics (published to a matched subscriber):
+        # let them drain until neither grows for 0.3 s (bounded), so the last ones are there
+        end, seen = time.monotonic() + 10.0, (-1, -1)
+        while (len(self.pose), len(self.s)) != seen and time.monotonic() < end:
+            seen = (len(self.pose), len(self.s))
+            self.spin_for(0.3)
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
