@@ -26,7 +26,7 @@ from scipy.special import fresnel
 
 from rail_localization.errors import RailLocalizationError
 from rail_localization.geodesy import lla_to_ecef
-from rail_localization.mapframe import MapFrame
+from rail_localization.mapframe import LocalEnuFrame, MapFrame
 
 FloatArray = NDArray[np.float64]
 
@@ -159,7 +159,7 @@ def _segment_offset(theta0: float, k0: float, a: float, d: FloatArray) -> NDArra
     return np.asarray(np.exp(1j * phi) * integral, dtype=np.complex128)
 
 
-class Alignment:
+class Alignment(LocalEnuFrame):
     """An analytic railway line: centreline, left and right rails, their arc lengths, in ECEF.
 
     ``gauge`` (m) is the distance between the two rails' running lines (contact points),
@@ -454,24 +454,6 @@ class Alignment:
         return self._rail_derivative(uu, 1.0 if side == "left" else -1.0)
 
     # ------------------------------------------------------------ ECEF
-
-    @property
-    def origin_ecef(self) -> FloatArray:
-        """ECEF (m) of the ENU origin (the centreline at ``u = 0``)."""
-        return self.frame.origin.copy()
-
-    @property
-    def enu_to_ecef_rotation(self) -> FloatArray:
-        """(3, 3) rotation taking ENU vectors to ECEF vectors (columns east, north, up)."""
-        return self.frame.rotation.T.copy()
-
-    def enu_to_ecef(self, p: ArrayLike) -> FloatArray:
-        """Local ENU points (N, 3) or (3,) to ECEF (m)."""
-        return self.frame.to_earth(p)
-
-    def ecef_to_enu(self, p: ArrayLike) -> FloatArray:
-        """ECEF points (N, 3) or (3,) to local ENU (m)."""
-        return self.frame.to_map(p)
 
     def left_rail(self, s: ArrayLike) -> FloatArray:
         """Left-rail points (N, 3) in ECEF at true left arc length ``s`` (m)."""

@@ -194,6 +194,31 @@ class MapFrame:
         return self.to_map(positions), self.quaternion_to_map(quaternions), cov
 
 
+class LocalEnuFrame:
+    """ECEF ⇄ local ENU conversions for a class whose ``frame`` is a `MapFrame`
+    (the simulator's analytic lines keep their geometry in that ENU frame)."""
+
+    frame: MapFrame
+
+    @property
+    def origin_ecef(self) -> FloatArray:
+        """ECEF (m) of the local ENU origin."""
+        return self.frame.origin.copy()
+
+    @property
+    def enu_to_ecef_rotation(self) -> FloatArray:
+        """(3, 3) rotation taking ENU vectors to ECEF vectors (columns east, north, up)."""
+        return self.frame.rotation.T.copy()
+
+    def enu_to_ecef(self, p: ArrayLike) -> FloatArray:
+        """Local ENU points (N, 3) or (3,) to ECEF (m)."""
+        return self.frame.to_earth(p)
+
+    def ecef_to_enu(self, p: ArrayLike) -> FloatArray:
+        """ECEF points (N, 3) or (3,) to local ENU (m)."""
+        return self.frame.to_map(p)
+
+
 def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
     """Hamilton product a ⊗ b of xyzw quaternions, a (4,), b (N, 4) (plain numpy: scipy's
     Rotation product costs ~3 µs per quaternion)."""

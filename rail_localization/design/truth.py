@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from rail_localization.design.elements import DesignError
 from rail_localization.design.rails import DesignAlignment
-from rail_localization.mapframe import MapFrame
+from rail_localization.mapframe import LocalEnuFrame, MapFrame
 
 FloatArray = NDArray[np.float64]
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
@@ -28,7 +28,7 @@ _H = 1e-3  # m, central-difference step of the rail derivatives
 NODE_SPACING = 0.5  # m
 
 
-class DesignTruth:
+class DesignTruth(LocalEnuFrame):
     """The simulator's view of a design: ``u`` = horizontal centreline distance (m)."""
 
     def __init__(self, design: DesignAlignment) -> None:
@@ -70,25 +70,6 @@ class DesignTruth:
             self._cum[side] = np.concatenate([[0.0], np.cumsum(seg)])
         self.left_length = float(self._cum[1.0][-1])
         self.right_length = float(self._cum[-1.0][-1])
-
-    # ---------------------------------------------------------------- frames
-    @property
-    def origin_ecef(self) -> FloatArray:
-        """ECEF (m) of the ENU origin (the centreline start)."""
-        return self.frame.origin.copy()
-
-    @property
-    def enu_to_ecef_rotation(self) -> FloatArray:
-        """(3, 3) rotation taking ENU vectors to ECEF vectors."""
-        return self.frame.rotation.T.copy()
-
-    def enu_to_ecef(self, p: ArrayLike) -> FloatArray:
-        """Local ENU points to ECEF (m)."""
-        return self.frame.to_earth(p)
-
-    def ecef_to_enu(self, p: ArrayLike) -> FloatArray:
-        """ECEF points to local ENU (m)."""
-        return self.frame.to_map(p)
 
     # ---------------------------------------------------------------- geometry
     def _clip(self, u: ArrayLike) -> FloatArray:
