@@ -57,6 +57,8 @@ MISMATCH = 0.003  # right/left radius mismatch drawn within ±0.3 %
 CORRECTION_LIMIT = 50.0  # m
 STRESS_SLIP = 5.0  # × the simulator's slip rate in the stress passages
 PIPE_BEFORE, PIPE_AFTER = 120.0, 60.0  # m before / after the toe in pipeline_passages
+FIX_AFTER = 100.0  # m after the toe in fix_passages: a fix somewhere in it
+FIX_WINDOW = (10.0, 90.0)  # m after the toe: where the one landmark fix is drawn
 
 
 def _limit(radius: float) -> float:
@@ -213,6 +215,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
     ]
     out["turnout_trailing_certain_share"] = float(np.mean(trailing))
     out.update(pipeline_passages(quick=quick))
+    out.update(fix_passages(quick=quick))
     print(
         f"[bench turnout] {n_pass} passages (+ {len(rows['raw'])} uncalibrated)"
         f" in {out['turnout_run_s']:.1f} s",
@@ -243,9 +246,10 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
     keys = sorted(layouts)
     ok = {True: [], False: []}  # type: dict[bool, list[bool]]
     dist: list[float] = []
-    pos: dict[str, list[float]] = {"net": [], "single": []}
-    cross: dict[str, list[float]] = {"net": [], "single": []}
-    ang: dict[str, list[float]] = {"net": [], "single": []}
+    tags = ("net", "best", "single")
+    pos: dict[str, list[float]] = {t: [] for t in tags}
+    cross: dict[str, list[float]] = {t: [] for t in tags}
+    ang: dict[str, list[float]] = {t: [] for t in tags}
     t0 = time.perf_counter()
     for i in range(n):
         key = keys[i % len(keys)]
@@ -306,12 +310,18 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
                 rp, tang = np.array(ref[:3]), np.array(ref[12:15])
                 tang /= np.linalg.norm(tang)
                 rq = np.array(quaternion_from_rows(*ref[3:12]))
-                for tag, est in (("net", pipe.pose()), ("single", single.pose())):
-                    assert est is not None
-                    err = est.position - rp
+                bp = tr.pose_tuple(tr.best)  # the best hypothesis alone (the old pose)
+                net, one = pipe.pose(), single.pose()
+                assert net is not None and one is not None
+                for tag, e_pos, e_q in (
+                    ("net", net.position, net.quaternion),
+                    ("best", np.array(bp[:3]), np.array(quaternion_from_rows(*bp[3:12]))),
+                    ("single", one.position, one.quaternion),
+                ):
+                    err = e_pos - rp
                     pos[tag].append(float(np.linalg.norm(err)))
                     cross[tag].append(float(np.linalg.norm(err - float(err @ tang) * tang)))
-                    ang[tag].append(_angle_deg(est.quaternion, rq))
+                    ang[tag].append(_angle_deg(e_q, rq))
             ok[branch].append(good)
             if branch and decided is not None and decided[0] == truth:
                 dist.append(decided[1])
@@ -323,7 +333,7 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
         "turnout_pipeline_decision_max_m": float(np.max(dist)) if dist else math.nan,
         "turnout_pipeline_run_s": time.perf_counter() - t0,
     }
-    for tag in ("net", "single"):
+    for tag in tags:
         e, g = np.array(pos[tag]), np.array(ang[tag])
         out[f"turnout_pose_{tag}_position_rms_m"] = float(np.sqrt(np.mean(e**2)))
         out[f"turnout_pose_{tag}_position_max_m"] = float(np.max(e))
@@ -341,6 +351,9 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
     out["turnout_pose_cross_track_rms_ratio"] = (
         out["turnout_pose_net_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
     )
+    out["turnout_pose_best_leg_cross_track_rms_ratio"] = (
+        out["turnout_pose_best_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
+    )
     out["turnout_pose_within_2x_met"] = float(
         out["turnout_pose_position_rms_ratio"] <= 2.0
         and out["turnout_pose_cross_track_rms_ratio"] <= 2.0
@@ -349,7 +362,123 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
     return out
 
 
+def fix_passages(*, quick: bool = False) -> dict[str, float]:
+    """Facing passages through ``NetworkPipeline`` as in :func:`pipeline_passages` (encoders
+    as before, a 120 m approach), with a fix within ``FIX_AFTER`` m after the toe: every
+    second group of layouts one landmark fix (an observed base_link position, σ 0.02 m, at
+    U(10, 90) m after the toe, ``on_landmark_earth``), the others GNSS fixes at 1 Hz from the
+    toe on (σ 0.05 m, ``on_navsat``). Correct: the true leg at p ≥ 0.999 at toe +
+    ``FIX_AFTER`` m and no wrong track from the landmark fix on (GNSS: past D m after the
+    toe, D as in :func:`run`). Twice: with the branch stage
+    (``..._correct_share``, the target) and with no wheel-difference evidence at all
+    (``..._fix_only_...``: the fix alone decides)."""
+    from rail_localization.geodesy import ecef_to_lla
+    from rail_localization.network.tracker import TrackerConfig
+
+    n = 8 if quick else 32
+    rng = np.random.default_rng(152)
+    cfg = PipelineConfig(wheel_radius=PassageConfig().wheel_radius, wheelbase=1.0)
+    layouts = {
+        (k, h): turnout_layout(k, h, approach=PIPE_BEFORE + 5.0, leg=FIX_AFTER + 10.0)
+        for k in STANDARD_TURNOUTS
+        for h in ("left", "right")
+    }
+    keys = sorted(layouts)
+    ok: dict[str, list[bool]] = {"branch": [], "fix_only": []}
+    kinds: dict[str, list[bool]] = {"landmark": [], "gnss": []}
+    t0 = time.perf_counter()
+    for i in range(n):
+        key = keys[i % len(keys)]
+        # every layout × leg × kind once per 4 layouts' rounds
+        truth = ("straight", "diverging")[(i + i // len(keys)) % 2]
+        kind = ("landmark", "gnss")[(i // 2 + i // (2 * len(keys))) % 2]
+        lay = layouts[key]
+        models = lay.models()
+        pc = PassageConfig(
+            speed=float(rng.uniform(1.0, 4.0)),
+            rate=25.0,
+            right_radius_error=PassageConfig().radius_error
+            + float(rng.uniform(-MISMATCH, MISMATCH)),
+        )
+        p = simulate_passage(
+            models,
+            facing_route(models, truth, before=PIPE_BEFORE, after=FIX_AFTER),
+            pc,
+            seed=5000 + i,
+        )
+        left = np.cumsum(p.d_left) / pc.wheel_radius
+        right = np.cumsum(p.d_right) / pc.wheel_radius
+        dt = round(p.dt * 1e9)
+        past = p.route_distance - PIPE_BEFORE
+        if kind == "landmark":
+            at = float(rng.uniform(*FIX_WINDOW))
+            steps = [int(np.searchsorted(past, at))]
+            sigma = cfg.landmark_sigma
+        else:
+            every = max(1, round(1.0 / p.dt))
+            first = int(np.searchsorted(past, 0.0))
+            steps = list(range(first, len(past), every))
+            sigma = cfg.gnss_sigma
+        # wrong track counted from the landmark fix on, or (GNSS) past D m after the toe
+        check_from = float(past[steps[0]]) if kind == "landmark" else _limit(lay.kind.radius)
+        noise = rng.normal(0.0, sigma, size=(len(steps), 3))
+        a_len = models["approach"].length
+        net = lay.network()
+        for variant in ("branch", "fix_only"):
+            tc = TrackerConfig(wheel_difference=variant == "branch")
+            pipe = NetworkPipeline(net, cfg, tracker_config=tc)
+            pipe.initialise(
+                track="approach", s=a_len - PIPE_BEFORE, sigma=0.05, facing=1, stamp_ns=0
+            )
+            pipe.on_joint_state(0, 0.0, 0.0)
+            good, k = True, 0
+            x = None
+            for j in range(len(left)):
+                stamp = (j + 1) * dt
+                x = pipe.on_joint_state(stamp, float(left[j]), float(right[j]))
+                assert x is not None
+                if k < len(steps) and j == steps[k]:
+                    on = p.track[j]
+                    tr = pipe.tracker
+                    ref = tr.pose_on(
+                        tr.view(on, 1), float(p.s[j]), "approach" if on != "approach" else None
+                    )
+                    obs = np.array(ref[:3]) + noise[k]
+                    if kind == "landmark":
+                        pipe.on_landmark_earth(stamp, obs, np.eye(3) * sigma**2)
+                    else:
+                        pipe.on_navsat(stamp, *ecef_to_lla(obs).reshape(3).tolist())
+                    k += 1
+                    x = pipe.sample()
+                    assert x is not None
+                if past[j] >= check_from and x.track != truth:
+                    good = False
+            assert x is not None
+            good = good and x.track == truth and x.probability >= 0.999
+            ok[variant].append(good)
+            if variant == "branch":
+                kinds[kind].append(good)
+    out = {
+        "turnout_pipeline_fix_after_switch_passages": float(n),
+        "turnout_pipeline_fix_after_switch_correct_share": float(np.mean(ok["branch"])),
+        "turnout_pipeline_fix_after_switch_landmark_correct_share": float(
+            np.mean(kinds["landmark"])
+        ),
+        "turnout_pipeline_fix_after_switch_gnss_correct_share": float(np.mean(kinds["gnss"])),
+        "turnout_pipeline_fix_only_correct_share": float(np.mean(ok["fix_only"])),
+        "turnout_pipeline_fix_after_switch_run_s": time.perf_counter() - t0,
+    }
+    out["turnout_pipeline_fix_after_switch_correct_share_100_met"] = float(
+        out["turnout_pipeline_fix_after_switch_correct_share"] == 1.0
+    )
+    return out
+
+
 if __name__ == "__main__":
-    part = pipeline_passages if "--pipeline" in sys.argv else run
+    part = run
+    if "--pipeline" in sys.argv:
+        part = pipeline_passages
+    elif "--fix" in sys.argv:
+        part = fix_passages
     for k, v in sorted(part(quick="--quick" in sys.argv).items()):
         print(f"{k:52s} {v:.4g}")

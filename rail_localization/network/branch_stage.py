@@ -170,23 +170,31 @@ class BranchStage:
         tol += 3.0 * self.scale.ratio_sigma * abs(d_left)
         return abs(d_right - self.scale.ratio * rate * d_left) <= tol
 
+    def leg_hypotheses(self, tracker: NetworkTracker) -> list[Hypothesis]:
+        """The hypotheses on the legs of the best hypothesis' open turnout (the children of
+        its split, probability order) while no leg reaches ``threshold`` within them; else
+        empty (no turnout open, one leg left, or decided)."""
+        if not self.evidence.keys:
+            return []
+        group = self._group.get(tracker.best.id)
+        if group is None:
+            return []
+        members = [h for h in tracker.hypotheses if self._group.get(h.id) == group]
+        per_leg: dict[str, float] = {}
+        for h in members:
+            per_leg[h.track] = per_leg.get(h.track, 0.0) + h.probability
+        total = sum(per_leg.values())
+        if total <= 0.0 or len(per_leg) < 2 or max(per_leg.values()) >= self.threshold * total:
+            return []
+        return members
+
     def leg_probabilities(self, tracker: NetworkTracker) -> Mapping[str, float]:
         """{track id: probability} of the legs of the best hypothesis' open turnout,
         normalised within it, while no leg reaches ``threshold``; else empty."""
-        if not self.evidence.keys:
-            return NO_LEGS
-        best = tracker.best
-        group = self._group.get(best.id)
-        if group is None:
-            return NO_LEGS
         out: dict[str, float] = {}
-        for h in tracker.hypotheses:
-            if self._group.get(h.id) == group:
-                out[h.track] = out.get(h.track, 0.0) + h.probability
+        for h in self.leg_hypotheses(tracker):
+            out[h.track] = out.get(h.track, 0.0) + h.probability
+        if not out:
+            return NO_LEGS
         total = sum(out.values())
-        if total <= 0.0 or len(out) < 2:
-            return NO_LEGS
-        out = {k: v / total for k, v in out.items()}
-        if max(out.values()) >= self.threshold:
-            return NO_LEGS
-        return MappingProxyType(out)
+        return MappingProxyType({k: v / total for k, v in out.items()})

@@ -3,7 +3,11 @@
 The bag is read in time order (`bag_io.read_bag`), its messages go through `adapter` into a
 :class:`~rail_localization.network.pipeline.NetworkPipeline` as the live node would, and:
 
-- ``filtered``: the causal best hypothesis after every encoder update;
+- ``filtered``: the causal output after every encoder update, as the live node published it:
+  the best hypothesis, except while a facing turnout is undecided: then the pose is the
+  legs' probability-weighted pose (:meth:`NetworkPoseBuilder.blended`) and the ``track``
+  column stays on the track before the toe (:attr:`NetworkPipeline.track_id`) until the
+  decision;
 - ``smoothed``: the final best hypothesis' lineage is the most likely whole path (a choice
   that used every fix, also those after a switch). Along it the path coordinate ``u`` (m,
   ``u += c·d`` whatever the track) makes one line; the fixes the hypotheses on that path
@@ -52,7 +56,9 @@ _FAR = 1e12  # m: the path coordinate is not clamped
 class PathTrajectory:
     """One method on a network at the encoder stamps (N,): track id, facing ±1, view s (m,
     the rail under the left wheel), track s (m, the track's left rail), 1σ (m or None), and
-    the previous track of the path (for the pose across a joint)."""
+    the previous track of the path (for the pose across a joint); ``track_id``: the track
+    as published, when it differs from ``track`` (``filtered``: held on the track before
+    the toe while a facing turnout is undecided; None: ``track``)."""
 
     method: str
     stamps_ns: NDArray[np.int64]
@@ -62,10 +68,17 @@ class PathTrajectory:
     track_s: FloatArray
     sigma: FloatArray | None
     came_from: list[str | None]
+    track_id: list[str] | None = None
+
+    @property
+    def published(self) -> list[str]:
+        """The track column of the outputs: ``track_id`` when set, else ``track``."""
+        return self.track if self.track_id is None else self.track_id
 
     def track_path(self) -> list[dict[str, Any]]:
-        """Stretches on one track, in order: ``{"track", "first_stamp", "last_stamp"}`` (s)."""
-        return stretches(self.track, self.stamps_ns)
+        """Stretches on one track (the published one), in order: ``{"track", "first_stamp",
+        "last_stamp"}`` (s)."""
+        return stretches(self.published, self.stamps_ns)
 
 
 def stretches(tracks: Sequence[str], stamps_ns: NDArray[np.int64]) -> list[dict[str, Any]]:
@@ -158,7 +171,8 @@ def along_path(
 
 
 def filtered(rec: NetworkRecording, tracker: NetworkTracker) -> PathTrajectory:
-    """The causal best hypothesis after every encoder update."""
+    """The causal best hypothesis after every encoder update, with the track as published
+    (``track_id``: held while a facing turnout is undecided)."""
     b = rec.best
     views = [tracker.view(x.track, x.facing) for x in b]
     return PathTrajectory(
@@ -170,7 +184,24 @@ def filtered(rec: NetworkRecording, tracker: NetworkTracker) -> PathTrajectory:
         np.array([v.to_track_s(x.s) for v, x in zip(views, b, strict=True)], dtype=float),
         np.sqrt(np.maximum(np.array([x.variance for x in b], dtype=float), 0.0)),
         [x.came_from for x in b],
+        list(rec.track_id) if len(rec.track_id) == len(b) else None,
     )
+
+
+def with_blended(m: MethodTrajectory, rec: NetworkRecording) -> MethodTrajectory:
+    """``m`` (the ``filtered`` poses of the best hypothesis) with the pose the live node
+    published while a facing turnout was undecided (``rec.blended``: the legs' weighted
+    pose and its covariance, :func:`~rail_localization.network.pipeline.weighted_pose`)."""
+    if not rec.blended:
+        return m
+    pos = np.array(m.positions, dtype=float)
+    quat = np.array(m.quaternions, dtype=float)
+    covs = None if m.covariances is None else np.array(m.covariances, dtype=float)
+    for i, (p, q, c) in rec.blended.items():
+        pos[i], quat[i] = p, q
+        if covs is not None:
+            covs[i] = c
+    return dataclasses.replace(m, positions=pos, quaternions=quat, covariances=covs)
 
 
 def method_trajectory(
@@ -351,7 +382,9 @@ def network_encoder_methods(
         orientation_sigma=config.orientation_sigma,
         base_link_offset=config.base_link_offset,
     )
-    return {k: method_trajectory(tr, p, cov) for k, p in paths.items()}, paths
+    methods = {k: method_trajectory(tr, p, cov) for k, p in paths.items()}
+    methods["filtered"] = with_blended(methods["filtered"], rec)
+    return methods, paths
 
 
 def position_errors(
@@ -494,7 +527,7 @@ def process_network_encoder_bag(
             map_datum=map_datum,
             map_frame_id=map_frame_id,
             plan_view_job=plan,
-            track_ids={name: paths[name].track for name in methods},
+            track_ids={name: paths[name].published for name in methods},
             extra_files={"track_path.json": (json.dumps(doc, indent=1) + "\n").encode()},
         )
     except ReplayError:

@@ -64,7 +64,8 @@ class NetworkSample(NamedTuple):
     ``speed`` m/s along body x; ``probability`` of the best; ``hypotheses`` live;
     ``leg_probabilities``: while a facing turnout is undecided (no leg at ≥
     ``BranchStage.threshold``), {track id: probability within the turnout's legs}, else
-    empty."""
+    empty; ``track_id``: the track as published on ``track_id`` (:attr:`NetworkPipeline.
+    track_id`: held on the track before the toe while a facing turnout is undecided)."""
 
     stamp_ns: int
     track: str
@@ -78,6 +79,7 @@ class NetworkSample(NamedTuple):
     probability: float
     hypotheses: int
     leg_probabilities: Mapping[str, float] = NO_LEGS
+    track_id: str = ""
 
 
 @dataclass(frozen=True)
@@ -96,36 +98,101 @@ class NetworkRecording:
     """What the offline methods need: the increments (m, before the scale) with their stamps
     (int ns), the best state after each, every fix as each hypothesis took it (``(index,
     stamp_ns, fix)``: index = increments integrated before it), the initialisation, and at
-    the end the best hypothesis' lineage (its whole path)."""
+    the end the best hypothesis' lineage (its whole path); per increment the published track
+    (``track_id``, :attr:`NetworkPipeline.track_id`) and, for the increments after which a
+    facing turnout was undecided, the pose the live node published then
+    (``blended``: index → (position, quaternion, covariance) of
+    :meth:`NetworkPoseBuilder.blended`)."""
 
     init_stamp_ns: int
     s0_variance: float
     stamps_ns: list[int] = field(default_factory=list)
     increments: list[float] = field(default_factory=list)
     best: list[BestState] = field(default_factory=list)
+    track_id: list[str] = field(default_factory=list)
+    blended: dict[int, tuple[Vec, Vec, Vec]] = field(default_factory=dict)
     fixes: list[tuple[int, int, HypothesisFix]] = field(default_factory=list)
     final_lineage: tuple[Entry, ...] = ()
 
 
+def weighted_pose(
+    weights: ArrayLike, positions: ArrayLike, quaternions: ArrayLike, covariances: ArrayLike
+) -> tuple[Vec, Vec, Vec]:
+    """The moments of a mixture of poses (e.g. the legs of an undecided turnout).
+
+    ``weights`` (n,) ≥ 0 (normalised here), ``positions`` (n, 3) ECEF m, ``quaternions``
+    (n, 4) xyzw base_link → earth, ``covariances`` (n, 6, 6) as `PoseEstimate.covariance`
+    (x, y, z, roll, pitch, yaw in earth axes). Returns the weighted mean position, the
+    weighted rotation mean (scipy ``Rotation.mean(weights=)``) and Σ wᵢ (Cᵢ + dᵢ dᵢᵀ), where
+    dᵢ = (pᵢ − p̄, rotvec(Rᵢ R̄ᵀ)) is each pose's offset from the mean (earth axes): the
+    spread between the components is part of the covariance."""
+    from scipy.spatial.transform import Rotation
+
+    w = np.asarray(weights, dtype=float).reshape(-1)
+    total = float(w.sum())
+    if w.size == 0 or not total > 0.0 or bool(np.any(w < 0.0)):
+        raise RailLocalizationError("weighted_pose: expected weights >= 0 with a positive sum")
+    w = w / total
+    p = np.asarray(positions, dtype=float).reshape(-1, 3)
+    rot = Rotation.from_quat(np.asarray(quaternions, dtype=float).reshape(-1, 4))
+    c = np.asarray(covariances, dtype=float).reshape(-1, 6, 6)
+    mean = w @ p
+    r_mean = rot.mean(weights=w)
+    d = np.hstack([p - mean, (rot * r_mean.inv()).as_rotvec()])
+    cov = np.einsum("i,ijk->jk", w, c) + (d * w[:, None]).T @ d
+    return mean, np.asarray(r_mean.as_quat(), dtype=float), 0.5 * (cov + cov.T)
+
+
 class NetworkPoseBuilder:
-    """The pose stage of a network: a :class:`NetworkSample` → :class:`PoseEstimate` of the
-    best hypothesis (continuous across joints: `NetworkTracker.pose_tuple`)."""
+    """The pose stage of a network: a :class:`NetworkSample` → :class:`PoseEstimate`.
+
+    Outside undecided facing turnouts: the best hypothesis' pose (continuous across joints:
+    `NetworkTracker.pose_tuple`). While the legs of a facing turnout are undecided
+    (:meth:`BranchStage.leg_hypotheses` non-empty) the pose is :func:`weighted_pose` over
+    the legs' hypotheses (their probabilities within the turnout), so it does not jump onto
+    the less likely leg, and its covariance includes the spread between the legs. The live
+    node and the offline ``filtered`` method both take their poses from here."""
 
     def __init__(self, pipeline: NetworkPipeline, covariance: CovarianceBuilder) -> None:
         self.pipeline = pipeline
         self.covariance = covariance
 
+    def blended(self) -> tuple[Vec, Vec, Vec] | None:
+        """(position, quaternion, covariance) weighted over the legs of the undecided facing
+        turnout, or None when no turnout is undecided."""
+        pipe = self.pipeline
+        br = pipe.branch
+        if br is None or not pipe.tracker.initialised:
+            return None
+        legs = br.leg_hypotheses(pipe.tracker)
+        if not legs:
+            return None
+        tr = pipe.tracker
+        tuples = [tr.pose_tuple(h) for h in legs]
+        return weighted_pose(
+            [h.probability for h in legs],
+            [p[:3] for p in tuples],
+            [quaternion_from_rows(*p[3:12]) for p in tuples],
+            [self.covariance.build(p, h.variance) for p, h in zip(tuples, legs, strict=True)],
+        )
+
     def build(self, sample: NetworkSample) -> PoseEstimate:
-        """The pose of the best hypothesis, with the sample's stamp, speed and flags."""
-        h = self.pipeline.tracker.best
-        p = self.pipeline.tracker.pose_tuple(h)
+        """The pose now (see the class), with the sample's stamp, s, speed and flags."""
         var = sample.variance
+        mix = self.blended()
+        if mix is not None:
+            pos, quat, cov = mix
+        else:
+            p = self.pipeline.tracker.pose_tuple(self.pipeline.tracker.best)
+            pos = np.array(p[:3])
+            quat = np.array(quaternion_from_rows(*p[3:12]))
+            cov = self.covariance.build(p, var)
         return PoseEstimate(
             sample.stamp_ns,
             sample.track_s,
-            np.array(p[:3]),
-            np.array(quaternion_from_rows(*p[3:12])),
-            self.covariance.build(p, var),
+            pos,
+            quat,
+            cov,
             sample.speed,
             math.sqrt(max(var, 0.0)),
             sample.at_end,
@@ -184,6 +251,7 @@ class NetworkPipeline:
         self._slip = False
         self._meas = 0.0  # m, cumulative measured increments (before the scale)
         self._hist: deque[tuple[int, float]] = deque(maxlen=_HISTORY)  # (stamp ns, _meas)
+        self._track_id: str | None = None  # the track last published (see track_id)
 
     # ------------------------------------------------------------------ state
     @property
@@ -195,6 +263,19 @@ class NetworkPipeline:
     def track(self) -> str | None:
         """Id of the best hypothesis' track (None before initialisation)."""
         return self.tracker.best.track if self.tracker.initialised else None
+
+    @property
+    def track_id(self) -> str | None:
+        """The track to publish on ``track_id`` (None before initialisation): the best
+        hypothesis' track, except while the legs of a facing turnout are undecided
+        (:attr:`leg_probabilities` non-empty): then the track published before, the one
+        before the toe (no flip-flop between legs near 50/50). The live node and the offline
+        ``filtered`` track column both follow it."""
+        if not self.tracker.initialised:
+            return None
+        if self._track_id is None or not self.leg_probabilities:
+            self._track_id = self.tracker.best.track
+        return self._track_id
 
     @property
     def s(self) -> float:
@@ -277,16 +358,25 @@ class NetworkPipeline:
         self._hist.append((inc.stamp_ns, self._meas))
         self.diagnostics.distance_since_fix = h.filter.distance_since_fix
         self.diagnostics.estimated_scale = h.filter.c
+        out = self._sample(h, inc.stamp_ns, inc.slip)
         rec = self.recording
         if rec is not None:
             rec.stamps_ns.append(inc.stamp_ns)
             rec.increments.append(inc.d)
             came = h.lineage[-2].track if len(h.lineage) > 1 else None
             rec.best.append(BestState(h.track, h.facing, h.s, h.variance, came))
+            rec.track_id.append(out.track_id)
+            if out.leg_probabilities:
+                mix = self.poses.blended()
+                if mix is not None:
+                    rec.blended[len(rec.increments) - 1] = mix
             rec.final_lineage = self.tracker.best_path.lineage
-        return self._sample(h, inc.stamp_ns, inc.slip)
+        return out
 
     def _sample(self, h: Hypothesis, stamp: int, slip: bool) -> NetworkSample:
+        legs = self.leg_probabilities
+        track_id = self.track_id
+        assert track_id is not None
         return NetworkSample(
             stamp,
             h.track,
@@ -299,7 +389,8 @@ class NetworkPipeline:
             slip,
             h.probability,
             len(self.tracker.hypotheses),
-            self.leg_probabilities,
+            legs,
+            track_id,
         )
 
     @property
@@ -407,6 +498,7 @@ class NetworkPipeline:
 
     def _started(self, stamp: int, sigma: float) -> float:
         self.diagnostics.initialised = True
+        self._track_id = None
         if self.branch is not None:
             self.branch.reset()
         if self.record and self.recording is None:

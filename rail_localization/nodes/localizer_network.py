@@ -317,7 +317,7 @@ class NetworkPoseMode(DiagnosticsMixin, NetworkMode):
         track before the toe and switches when the branch decision is made (no flip-flop
         between legs near 50/50)."""
         self._legs = dict(sample.leg_probabilities)
-        if self._legs and self._track_sent is not None:
+        if sample.track_id != sample.track:  # held by the core's rule (NetworkPipeline.track_id)
             self._net_est = sample
             return
         self._track_estimate(sample)
