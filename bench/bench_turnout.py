@@ -57,6 +57,8 @@ MISMATCH = 0.003  # right/left radius mismatch drawn within ±0.3 %
 CORRECTION_LIMIT = 50.0  # m
 STRESS_SLIP = 5.0  # × the simulator's slip rate in the stress passages
 PIPE_BEFORE, PIPE_AFTER = 120.0, 60.0  # m before / after the toe in pipeline_passages
+PIPE_PASSAGES = 64  # facing passages through NetworkPipeline (a multiple of 16)
+FIX_PASSAGES = 32  # ... of them with a fix after the toe (a multiple of 32)
 FIX_AFTER = 100.0  # m after the toe in fix_passages: a fix somewhere in it
 FIX_WINDOW = (10.0, 90.0)  # m after the toe: where the one landmark fix is drawn
 
@@ -230,12 +232,33 @@ def _angle_deg(q1: np.ndarray, q2: np.ndarray) -> float:
     return math.degrees(2.0 * math.acos(min(d, 1.0)))
 
 
-def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
+def _midway(tr, legs):  # type: ignore[no-untyped-def]
+    """The alternative 'hold between the legs': equal weight per leg (within a leg by
+    probability), (position, quaternion); (None, None) when decided."""
+    from rail_localization.network.pipeline import weighted_pose
+
+    if not legs:
+        return None, None
+    per_leg: dict[str, float] = {}
+    for h in legs:
+        per_leg[h.track] = per_leg.get(h.track, 0.0) + h.probability
+    w = [h.probability / per_leg[h.track] for h in legs]
+    tuples = [tr.pose_tuple(h) for h in legs]
+    pos, quat, _ = weighted_pose(
+        w,
+        [t[:3] for t in tuples],
+        [quaternion_from_rows(*t[3:12]) for t in tuples],
+        np.zeros((len(legs), 6, 6)),
+    )
+    return pos, quat
+
+
+def pipeline_passages(*, quick: bool = False, n: int | None = None) -> dict[str, float]:
     """Facing passages through ``NetworkPipeline`` (encoders only), every layout, half
     diverging, 1–4 m/s at 25 Hz, a right/left mismatch within ±0.3 % learnt on the
     approach; the branch stage vs the tracker's own wheel term; pose vs the single-track
     floor over the toe − 5 m … toe + 60 m (see the module docstring)."""
-    n = 16 if quick else 64
+    n = n if n is not None else 16 if quick else PIPE_PASSAGES
     rng = np.random.default_rng(151)
     cfg = PipelineConfig(wheel_radius=PassageConfig().wheel_radius, wheelbase=1.0)
     layouts = {
@@ -244,9 +267,24 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
         for h in ("left", "right")
     }
     keys = sorted(layouts)
+    # built once per layout (the models, networks and single-track models are immutable)
+    model_of = {k: lay.models() for k, lay in layouts.items()}
+    net_of = {k: lay.network() for k, lay in layouts.items()}
+    single_of = {
+        (k, t): track_from_points(
+            np.vstack([lay.legs["approach"].left, lay.legs[t].left[1:]]),
+            np.vstack([lay.legs["approach"].right, lay.legs[t].right[1:]]),
+            rail_head_distance=lay.gauge,
+            source="approach+" + t,
+        )
+        for k, lay in layouts.items()
+        for t in ("straight", "diverging")
+    }
     ok = {True: [], False: []}  # type: dict[bool, list[bool]]
     dist: list[float] = []
-    tags = ("net", "best", "single")
+    tags = ("net", "best", "mid", "single")
+    toe_slip: list[bool] = []  # per passage: a simulated slip episode within D m of the toe
+    cross_by: dict[str, list[tuple[int, float]]] = {t: [] for t in tags}
     pos: dict[str, list[float]] = {t: [] for t in tags}
     cross: dict[str, list[float]] = {t: [] for t in tags}
     ang: dict[str, list[float]] = {t: [] for t in tags}
@@ -255,7 +293,7 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
         key = keys[i % len(keys)]
         truth = ("straight", "diverging")[(i // len(keys)) % 2]
         lay = layouts[key]
-        models = lay.models()
+        models = model_of[key]
         pc = PassageConfig(
             speed=float(rng.uniform(1.0, 4.0)),
             rate=25.0,
@@ -271,20 +309,14 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
         dt = round(p.dt * 1e9)
         past = p.route_distance - PIPE_BEFORE
         lim = _limit(lay.kind.radius)
-        app, leg = lay.legs["approach"], lay.legs[truth]
-        single = Pipeline(
-            track_from_points(
-                np.vstack([app.left, leg.left[1:]]),
-                np.vstack([app.right, leg.right[1:]]),
-                rail_head_distance=lay.gauge,
-                source="approach+" + truth,
-            ),
-            cfg,
-        )
+        single = Pipeline(single_of[(key, truth)], cfg)
+        toe_slip.append(False)
         single.initialise(s=a_len - PIPE_BEFORE, sigma=0.05, stamp_ns=0)
         single.on_joint_state(0, 0.0, 0.0)
-        for branch in (True, False):
-            pipe = NetworkPipeline(lay.network(), cfg, branch_evidence=branch)
+        # the baseline (the tracker's own wheel term) on two rounds of layouts in eight
+        baseline = (i // len(keys)) % 8 < 2
+        for branch in (True, False) if baseline else (True,):
+            pipe = NetworkPipeline(net_of[key], cfg, branch_evidence=branch)
             pipe.initialise(
                 track="approach", s=a_len - PIPE_BEFORE, sigma=0.05, facing=1, stamp_ns=0
             )
@@ -312,22 +344,29 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
                 rq = np.array(quaternion_from_rows(*ref[3:12]))
                 bp = tr.pose_tuple(tr.best)  # the best hypothesis alone (the old pose)
                 net, one = pipe.pose(), single.pose()
-                assert net is not None and one is not None
+                assert net is not None and one is not None and pipe.branch is not None
+                mid_p, mid_q = _midway(tr, pipe.branch.leg_hypotheses(tr))
+                if mid_p is None:
+                    mid_p, mid_q = np.array(bp[:3]), np.array(quaternion_from_rows(*bp[3:12]))
+                toe_slip[-1] = toe_slip[-1] or bool(p.slipping[j] and 0.0 <= past[j] <= lim)
                 for tag, e_pos, e_q in (
                     ("net", net.position, net.quaternion),
                     ("best", np.array(bp[:3]), np.array(quaternion_from_rows(*bp[3:12]))),
+                    ("mid", mid_p, mid_q),
                     ("single", one.position, one.quaternion),
                 ):
                     err = e_pos - rp
                     pos[tag].append(float(np.linalg.norm(err)))
                     cross[tag].append(float(np.linalg.norm(err - float(err @ tang) * tang)))
                     ang[tag].append(_angle_deg(e_q, rq))
+                    cross_by[tag].append((i, cross[tag][-1]))
             ok[branch].append(good)
             if branch and decided is not None and decided[0] == truth:
                 dist.append(decided[1])
     out: dict[str, float] = {
         "turnout_pipeline_passages": float(n),
         "turnout_pipeline_correct_share": float(np.mean(ok[True])),
+        "turnout_pipeline_tracker_term_passages": float(len(ok[False])),
         "turnout_pipeline_tracker_term_correct_share": float(np.mean(ok[False])),
         "turnout_pipeline_decision_median_m": float(np.median(dist)) if dist else math.nan,
         "turnout_pipeline_decision_max_m": float(np.max(dist)) if dist else math.nan,
@@ -354,6 +393,26 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
     out["turnout_pose_best_leg_cross_track_rms_ratio"] = (
         out["turnout_pose_best_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
     )
+    out["turnout_pose_midway_cross_track_rms_ratio"] = (
+        out["turnout_pose_mid_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
+    )
+    # diagnostic split (not the target): passages with a slip episode within D m of the toe
+    slipped = {k for k, x in enumerate(toe_slip) if x}
+    out["turnout_pose_toe_slip_passages"] = float(len(slipped))
+    for part, keep in (("toe_slip", True), ("no_toe_slip", False)):
+        rms = {
+            t: math.sqrt(np.mean([c**2 for k, c in cross_by[t] if (k in slipped) == keep]))
+            if any((k in slipped) == keep for k, _ in cross_by[t])
+            else math.nan
+            for t in ("net", "best", "single")
+        }
+        for t in ("net", "best", "single"):
+            out[f"turnout_pose_{part}_{t}_cross_track_rms_m"] = rms[t]
+    # (a ratio only where the floor is not ~0: a straight true leg has no cross-track error)
+    out["turnout_pose_no_toe_slip_cross_track_rms_ratio"] = (
+        out["turnout_pose_no_toe_slip_net_cross_track_rms_m"]
+        / out["turnout_pose_no_toe_slip_single_cross_track_rms_m"]
+    )
     out["turnout_pose_within_2x_met"] = float(
         out["turnout_pose_position_rms_ratio"] <= 2.0
         and out["turnout_pose_cross_track_rms_ratio"] <= 2.0
@@ -362,7 +421,7 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
     return out
 
 
-def fix_passages(*, quick: bool = False) -> dict[str, float]:
+def fix_passages(*, quick: bool = False, n: int | None = None) -> dict[str, float]:
     """Facing passages through ``NetworkPipeline`` as in :func:`pipeline_passages` (encoders
     as before, a 120 m approach), with a fix within ``FIX_AFTER`` m after the toe: every
     second group of layouts one landmark fix (an observed base_link position, σ 0.02 m, at
@@ -375,7 +434,7 @@ def fix_passages(*, quick: bool = False) -> dict[str, float]:
     from rail_localization.geodesy import ecef_to_lla
     from rail_localization.network.tracker import TrackerConfig
 
-    n = 8 if quick else 32
+    n = n if n is not None else 8 if quick else FIX_PASSAGES
     rng = np.random.default_rng(152)
     cfg = PipelineConfig(wheel_radius=PassageConfig().wheel_radius, wheelbase=1.0)
     layouts = {
@@ -384,6 +443,8 @@ def fix_passages(*, quick: bool = False) -> dict[str, float]:
         for h in ("left", "right")
     }
     keys = sorted(layouts)
+    model_of = {k: lay.models() for k, lay in layouts.items()}
+    net_of = {k: lay.network() for k, lay in layouts.items()}
     ok: dict[str, list[bool]] = {"branch": [], "fix_only": []}
     kinds: dict[str, list[bool]] = {"landmark": [], "gnss": []}
     t0 = time.perf_counter()
@@ -393,7 +454,7 @@ def fix_passages(*, quick: bool = False) -> dict[str, float]:
         truth = ("straight", "diverging")[(i + i // len(keys)) % 2]
         kind = ("landmark", "gnss")[(i // 2 + i // (2 * len(keys))) % 2]
         lay = layouts[key]
-        models = lay.models()
+        models = model_of[key]
         pc = PassageConfig(
             speed=float(rng.uniform(1.0, 4.0)),
             rate=25.0,
@@ -423,7 +484,7 @@ def fix_passages(*, quick: bool = False) -> dict[str, float]:
         check_from = float(past[steps[0]]) if kind == "landmark" else _limit(lay.kind.radius)
         noise = rng.normal(0.0, sigma, size=(len(steps), 3))
         a_len = models["approach"].length
-        net = lay.network()
+        net = net_of[key]
         for variant in ("branch", "fix_only"):
             tc = TrackerConfig(wheel_difference=variant == "branch")
             pipe = NetworkPipeline(net, cfg, tracker_config=tc)
@@ -476,6 +537,9 @@ def fix_passages(*, quick: bool = False) -> dict[str, float]:
 
 if __name__ == "__main__":
     part = run
+    if "--n" in sys.argv:  # a passage count for --pipeline / --fix (timing, not the bench)
+        count = int(sys.argv[sys.argv.index("--n") + 1])
+        PIPE_PASSAGES = FIX_PASSAGES = count
     if "--pipeline" in sys.argv:
         part = pipeline_passages
     elif "--fix" in sys.argv:

@@ -608,9 +608,30 @@ def turnout_table(results: Results) -> list[str]:
             f" {_share(r, 'turnout_pipeline_tracker_term_correct_share')}), decided after"
             f" {_num(r.get('turnout_pipeline_decision_median_m'))} m (median),"
             f" {_num(r.get('turnout_pipeline_decision_max_m'))} m (max). The 6-DoF pose through"
-            " the turnout against a single-track `Pipeline` on the true leg:",
+            " the turnout (while undecided: weighted over the legs) against a single-track"
+            " `Pipeline` on the true leg:",
             "",
             *_table(["pose error", "network", "single track", "ratio"], pose),
+        ]
+        if "turnout_pose_best_leg_cross_track_rms_ratio" in r:
+            lines += [
+                "",
+                "Cross-track RMS ratio of the alternatives in the same run: the best leg alone"
+                f" {_num(r.get('turnout_pose_best_leg_cross_track_rms_ratio'))}×, equal weight"
+                f" per leg {_num(r.get('turnout_pose_midway_cross_track_rms_ratio'))}×; the"
+                f" weighted pose without the {_num(r.get('turnout_pose_toe_slip_passages'))}"
+                " passages with a slip episode within D m of the toe"
+                f" {_num(r.get('turnout_pose_no_toe_slip_cross_track_rms_ratio'))}×.",
+            ]
+    if "turnout_pipeline_fix_after_switch_passages" in r:
+        lines += [
+            "",
+            f"With a fix within 100 m after the toe"
+            f" ({_num(r['turnout_pipeline_fix_after_switch_passages'])} passages, half one"
+            " landmark fix, half GNSS at 1 Hz): correct leg"
+            f" {_share(r, 'turnout_pipeline_fix_after_switch_correct_share')}; with no"
+            " wheel-difference evidence (the fix alone)"
+            f" {_share(r, 'turnout_pipeline_fix_only_correct_share')}.",
         ]
     targets = [
         ("R ≤ 300 m ≥ 99.5 % within 15 m", "turnout_r_le_300_15m_met"),
@@ -619,6 +640,10 @@ def turnout_table(results: Results) -> list[str]:
         ("wrong track ≤ 0.1 %", "turnout_wrong_track_met"),
         ("calibration ≤ 0.05 %", "turnout_calibration_met"),
         ("pose within 2× the single track", "turnout_pose_within_2x_met"),
+        (
+            "with a fix within 100 m after the switch 100 %",
+            "turnout_pipeline_fix_after_switch_correct_share_100_met",
+        ),
     ]
     lines += [
         "",

@@ -191,3 +191,18 @@ def test_published_track_held_until_decided_and_offline_filtered(slip_at_toe) ->
         np.testing.assert_allclose(np.asarray(m.covariances)[i], est.covariance, atol=1e-15)
     rest = np.setdiff1d(np.arange(n), undecided)
     assert np.all(np.asarray(m.positions)[rest] == 0.0)
+
+
+def test_fix_after_the_switch_decides_the_leg() -> None:
+    """`bench_turnout.fix_passages` on four passages (R 190 and R 300, both hands, both legs,
+    two with one landmark fix, two with GNSS at 1 Hz): the true leg at p ≥ 0.999 100 m
+    after the toe and no wrong track after the fix, with the branch stage and with no
+    wheel-difference evidence at all (the fix alone)."""
+    from bench.bench_turnout import fix_passages
+
+    out = fix_passages(n=4)
+    assert out["turnout_pipeline_fix_after_switch_passages"] == 4.0
+    assert out["turnout_pipeline_fix_after_switch_landmark_correct_share"] == 1.0
+    assert out["turnout_pipeline_fix_after_switch_gnss_correct_share"] == 1.0
+    assert out["turnout_pipeline_fix_only_correct_share"] == 1.0
+    assert out["turnout_pipeline_fix_after_switch_correct_share_100_met"] == 1.0

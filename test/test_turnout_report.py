@@ -24,6 +24,10 @@ def test_turnout_section_renders_rows_and_targets() -> None:
         "turnout_stress_passages": 250.0,
         "turnout_stress_wrong_decisions": 3.0,
         "turnout_stress_uncorrected": 1.0,
+        "turnout_pipeline_fix_after_switch_passages": 32.0,
+        "turnout_pipeline_fix_after_switch_correct_share": 1.0,
+        "turnout_pipeline_fix_only_correct_share": 0.97,
+        "turnout_pipeline_fix_after_switch_correct_share_100_met": 1.0,
         "quick": False,
         "failed_parts": [],
     }
@@ -36,4 +40,6 @@ def test_turnout_section_renders_rows_and_targets() -> None:
     assert "Wrong decisions 2 (uncorrected 0, largest distance to correction 12 m)" in text
     assert "Stress, 250 passages at 5× the slip rate" in text
     assert "3 wrong decisions (uncorrected 1" in text
+    assert "With a fix within 100 m after the toe (32 passages" in text
+    assert "with a fix within 100 m after the switch 100 % met" in text
     assert report.turnout_table({"shape_seeds": 3}) == []

@@ -375,8 +375,9 @@ class NetworkPipeline:
 
     def _sample(self, h: Hypothesis, stamp: int, slip: bool) -> NetworkSample:
         legs = self.leg_probabilities
-        track_id = self.track_id
-        assert track_id is not None
+        if self._track_id is None or not legs:  # the rule of `track_id` (h is the best)
+            self._track_id = h.track
+        track_id = self._track_id
         return NetworkSample(
             stamp,
             h.track,
