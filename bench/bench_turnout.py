@@ -360,6 +360,9 @@ def pipeline_passages(*, quick: bool = False, n: int | None = None) -> dict[str,
                     cross[tag].append(float(np.linalg.norm(err - float(err @ tang) * tang)))
                     ang[tag].append(_angle_deg(e_q, rq))
                     cross_by[tag].append((i, cross[tag][-1]))
+            # correct: decided (p ≥ 0.999) on the true leg within D m, never wrong past D m
+            # (a 50/50 tie never decided is not correct, whichever leg sorts first)
+            good = good and decided is not None and decided[0] == truth and decided[1] <= lim
             ok[branch].append(good)
             if branch and decided is not None and decided[0] == truth:
                 dist.append(decided[1])

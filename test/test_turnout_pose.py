@@ -206,3 +206,54 @@ def test_fix_after_the_switch_decides_the_leg() -> None:
     assert out["turnout_pipeline_fix_after_switch_gnss_correct_share"] == 1.0
     assert out["turnout_pipeline_fix_only_correct_share"] == 1.0
     assert out["turnout_pipeline_fix_after_switch_correct_share_100_met"] == 1.0
+
+
+@pytest.mark.parametrize("relearn", [True, False])
+def test_ratio_learnt_from_a_slip_at_the_start_is_relearnt(relearn: bool) -> None:
+    """A 1.3 % left-wheel slip in the first 5 m, inside the prior's 3σ, is taken as the
+    right/left ratio (≈ 1.01); every later step then looks like a slip. The branch stage
+    resets the ratio after 20 m of that and learns it again on the approach, and the R 760
+    turnout is decided on the true leg; without the reset the legs stay 50/50 throughout."""
+    key = ("760-1:14", "left")
+    lay = LAYOUTS[key]
+    models = lay.models()
+    cfg = PassageConfig(
+        speed=2.2,
+        rate=25.0,
+        right_radius_error=0.0039,
+        slip_per_m=0.0,
+        forced_slips=((0.5, 2.4, "left", -0.013),),
+    )
+    p = simulate_passage(
+        models, facing_route(models, "straight", before=APPROACH, after=AFTER), cfg, seed=70
+    )
+    pipe = NetworkPipeline(lay.network(), CFG)
+    assert pipe.branch is not None
+    if not relearn:
+        pipe.branch.relearn_distance = math.inf
+    pipe.initialise(
+        track="approach", s=models["approach"].length - APPROACH, sigma=0.05, facing=1, stamp_ns=0
+    )
+    pipe.on_joint_state(0, 0.0, 0.0)
+    left = np.cumsum(p.d_left) / R_WHEEL
+    right = np.cumsum(p.d_right) / R_WHEEL
+    dt = round(p.dt * 1e9)
+    past = p.route_distance - APPROACH
+    decided = None
+    for j in range(len(left)):
+        x = pipe.on_joint_state((j + 1) * dt, float(left[j]), float(right[j]))
+        assert x is not None
+        if decided is None and x.track != "approach" and x.probability >= 0.999:
+            decided = (x.track, float(past[j]))
+    q = 1.003 / 1.0039
+    if relearn:
+        assert pipe.branch.relearned >= 1
+        assert abs(pipe.branch.scale.ratio - q) <= 5e-4
+        assert decided is not None and decided[0] == "straight" and decided[1] <= 30.0
+    else:
+        assert pipe.branch.relearned == 0
+        assert abs(pipe.branch.scale.ratio - q) > 5e-3  # the slip, learnt as the ratio
+        assert decided is None and dict(x.leg_probabilities) == {
+            "straight": 0.5,
+            "diverging": 0.5,
+        }

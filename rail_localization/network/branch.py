@@ -84,7 +84,7 @@ class WheelScaleEstimator:
         wheel's); ``path_sigma`` m/√m; ``floor_sigma`` m; stretches shorter than
         ``min_stretch`` m are dropped; ``guard`` m around a slip (see the class)."""
         self._x = 1.0
-        self._p = _finite("prior_sigma", prior_sigma, positive=True) ** 2
+        self._p = self._p0 = _finite("prior_sigma", prior_sigma, positive=True) ** 2
         self._q2 = QUANTISATION_SIGMA2 * _finite("resolution", resolution) ** 2
         self._q2 += _finite("floor_sigma", floor_sigma) ** 2
         self._w2 = _finite("path_sigma", path_sigma) ** 2
@@ -140,6 +140,17 @@ class WheelScaleEstimator:
     def _commit_all(self) -> None:
         while self._pending:
             self._commit(self._pending.popleft())
+
+    def reset(self) -> None:
+        """Forget what was learnt: back to the prior 1 ± ``prior_sigma``, no open stretch (a
+        ratio learnt from a slip the detector could not see yet, see
+        :class:`~rail_localization.network.branch_stage.BranchStage`)."""
+        self._x, self._p = 1.0, self._p0
+        self._sl = self._sr = self._dist = 0.0
+        self._pending.clear()
+        self._pending_dist = 0.0
+        self._skip = 0.0
+        self.distance = 0.0
 
     def close(self) -> None:
         """End the current stretch (a break in the cumulative counters: slip, a gap); the

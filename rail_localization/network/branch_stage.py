@@ -46,8 +46,12 @@ class BranchStage:
     weight is left as it was: the encoders compare the legs with each other, not with
     hypotheses elsewhere). Keys are dropped when pruned or ``horizon`` m past the
     toe. The right/left scale ratio is learnt only while no key is open and the best
-    hypothesis is at p ≥ ``calibrate_probability``. Distances m; raw wheel distances each on
-    its own rail at the configured radii.
+    hypothesis is at p ≥ ``calibrate_probability``. A ratio learnt wrong (a slip in the first
+    metres, inside the prior's 3σ, taken as the ratio) would make every later step look like
+    a slip, so the ratio would never be corrected and no turnout scored: after
+    ``relearn_distance`` m of such steps in a row (longer than any slip episode) the
+    estimator is reset to its prior and learns again. Distances m; raw wheel distances each
+    on its own rail at the configured radii.
     """
 
     def __init__(
@@ -58,6 +62,7 @@ class BranchStage:
         threshold: float = 0.999,
         calibrate_probability: float = 0.999,
         clip: float = math.log(1e-6),
+        relearn_distance: float = 20.0,
     ) -> None:
         rl = float(config.wheel_radius)
         rr = float(config.right_wheel_radius) if config.right_wheel_radius is not None else rl
@@ -75,6 +80,9 @@ class BranchStage:
         self._slip_threshold = float(config.slip_threshold)
         self._quantisation = res_l + res_r
         self.clip = clip
+        self.relearn_distance = float(relearn_distance)
+        self._unlike = 0.0  # m in a row where the calibrated wheels disagree
+        self.relearned = 0  # times the scale ratio was reset (see the class)
         self._last_ll: dict[int, float] = {}  # key -> its clipped log-likelihood ratio
         self._group: dict[int, int] = {}  # key -> the id of the hypothesis that split
         self._known: set[int] = set()  # hypothesis ids alive after the last step
@@ -90,6 +98,7 @@ class BranchStage:
         self._group.clear()
         self._known.clear()
         self._rate.clear()
+        self._unlike = 0.0
         self.scale.close()
 
     @property
@@ -154,6 +163,11 @@ class BranchStage:
         if usable:
             assert inc.d_right is not None
             usable = self._calm(inc.d_left, inc.d_right, rate, inc.dt)
+            self._unlike = 0.0 if usable else self._unlike + abs(inc.d_left)
+            if self._unlike > self.relearn_distance:
+                self.scale.reset()
+                self.relearned += 1
+                self._unlike = 0.0
         self.scale.update(
             inc.d_left,
             inc.d_right if inc.d_right is not None else math.nan,
