@@ -19,11 +19,20 @@ Stress (``turnout_stress_*``, a quarter as many passages, calibrated): 5× the s
 
 :func:`pipeline_passages` (``turnout_pipeline_*``, also part of :func:`run`): the same kind
 of passages through the real ``NetworkPipeline`` on encoders only (the branch stage inside
-the tracker, the scale ratio learnt on a 120 m approach, no prior calibration), the
-tracker's own wheel-difference term alone as the baseline in the same run, and the 6-DoF
-pose through the turnout against the single-track floor: a single-track ``Pipeline`` on
-one track model of the approach and the true leg (the same surveyed points), the same
-encoder messages; both against the true pose on the network's models.
+the tracker, the scale ratio learnt on a 120 m approach, no prior calibration; correct =
+decided, p ≥ 0.999, on the true leg within D m and never wrong past D m), the tracker's own
+wheel-difference term alone as the baseline in the same run (on a quarter of the
+passages), and the 6-DoF pose through the turnout against the single-track floor: a
+single-track ``Pipeline`` on one track model of the approach and the true leg (the same
+surveyed points), the same encoder messages; both against the true pose on the network's
+models. The network pose is the published one (while undecided: weighted over the legs,
+``NetworkPoseBuilder``); in the same run the best leg alone (``turnout_pose_best_*``, the
+pose before) and equal weight per leg (``turnout_pose_mid_*``), the share of undecided
+samples whose cross-track error is within 3σ of the pose covariance, and a diagnostic split
+by the passages with a simulated slip episode within D m of the toe.
+
+:func:`fix_passages` (``turnout_pipeline_fix_*``, also part of :func:`run`): pipeline
+passages with one landmark fix or GNSS fixes within 100 m after the toe.
 """
 
 from __future__ import annotations
@@ -57,7 +66,7 @@ MISMATCH = 0.003  # right/left radius mismatch drawn within ±0.3 %
 CORRECTION_LIMIT = 50.0  # m
 STRESS_SLIP = 5.0  # × the simulator's slip rate in the stress passages
 PIPE_BEFORE, PIPE_AFTER = 120.0, 60.0  # m before / after the toe in pipeline_passages
-PIPE_PASSAGES = 64  # facing passages through NetworkPipeline (a multiple of 16)
+PIPE_PASSAGES = 128  # facing passages through NetworkPipeline (a multiple of 16)
 FIX_PASSAGES = 32  # ... of them with a fix after the toe (a multiple of 32)
 FIX_AFTER = 100.0  # m after the toe in fix_passages: a fix somewhere in it
 FIX_WINDOW = (10.0, 90.0)  # m after the toe: where the one landmark fix is drawn
@@ -257,7 +266,8 @@ def pipeline_passages(*, quick: bool = False, n: int | None = None) -> dict[str,
     """Facing passages through ``NetworkPipeline`` (encoders only), every layout, half
     diverging, 1–4 m/s at 25 Hz, a right/left mismatch within ±0.3 % learnt on the
     approach; the branch stage vs the tracker's own wheel term; pose vs the single-track
-    floor over the toe − 5 m … toe + 60 m (see the module docstring)."""
+    floor over the toe − 5 m … toe + 60 m (see the module docstring). ``n``: passages
+    (default 16 quick, else ``PIPE_PASSAGES``)."""
     n = n if n is not None else 16 if quick else PIPE_PASSAGES
     rng = np.random.default_rng(151)
     cfg = PipelineConfig(wheel_radius=PassageConfig().wheel_radius, wheelbase=1.0)
@@ -283,6 +293,8 @@ def pipeline_passages(*, quick: bool = False, n: int | None = None) -> dict[str,
     ok = {True: [], False: []}  # type: dict[bool, list[bool]]
     dist: list[float] = []
     tags = ("net", "best", "mid", "single")
+    # undecided samples with the cross-track error within 3σ of the pose covariance
+    within: dict[str, list[bool]] = {"net": [], "best": []}
     toe_slip: list[bool] = []  # per passage: a simulated slip episode within D m of the toe
     cross_by: dict[str, list[tuple[int, float]]] = {t: [] for t in tags}
     pos: dict[str, list[float]] = {t: [] for t in tags}
@@ -349,6 +361,14 @@ def pipeline_passages(*, quick: bool = False, n: int | None = None) -> dict[str,
                 if mid_p is None:
                     mid_p, mid_q = np.array(bp[:3]), np.array(quaternion_from_rows(*bp[3:12]))
                 toe_slip[-1] = toe_slip[-1] or bool(p.slipping[j] and 0.0 <= past[j] <= lim)
+                b_cov = pipe.poses.covariance.build(bp, tr.best.variance)
+                for tag, e_pos, cov in (("net", net.position, net.covariance), ("best", bp, b_cov)):
+                    ec = np.asarray(e_pos[:3]) - rp
+                    ec = ec - float(ec @ tang) * tang
+                    size = float(np.linalg.norm(ec))
+                    var = float(ec @ cov[:3, :3] @ ec) / size**2 if size > 0.0 else 0.0
+                    if pipe.leg_probabilities:  # only while undecided (the spread matters)
+                        within[tag].append(size <= 3.0 * math.sqrt(max(var, 0.0)))
                 for tag, e_pos, e_q in (
                     ("net", net.position, net.quaternion),
                     ("best", np.array(bp[:3]), np.array(quaternion_from_rows(*bp[3:12]))),
@@ -396,6 +416,8 @@ def pipeline_passages(*, quick: bool = False, n: int | None = None) -> dict[str,
     out["turnout_pose_best_leg_cross_track_rms_ratio"] = (
         out["turnout_pose_best_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
     )
+    for tag in ("net", "best"):
+        out[f"turnout_pose_{tag}_cross_track_within_3sigma_share"] = float(np.mean(within[tag]))
     out["turnout_pose_midway_cross_track_rms_ratio"] = (
         out["turnout_pose_mid_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
     )
