@@ -19,11 +19,20 @@ Stress (``turnout_stress_*``, a quarter as many passages, calibrated): 5× the s
 
 :func:`pipeline_passages` (``turnout_pipeline_*``, also part of :func:`run`): the same kind
 of passages through the real ``NetworkPipeline`` on encoders only (the branch stage inside
-the tracker, the scale ratio learnt on a 120 m approach, no prior calibration), the
-tracker's own wheel-difference term alone as the baseline in the same run, and the 6-DoF
-pose through the turnout against the single-track floor: a single-track ``Pipeline`` on
-one track model of the approach and the true leg (the same surveyed points), the same
-encoder messages; both against the true pose on the network's models.
+the tracker, the scale ratio learnt on a 120 m approach, no prior calibration; correct =
+decided, p ≥ 0.999, on the true leg within D m and never wrong past D m), the tracker's own
+wheel-difference term alone as the baseline in the same run (on a quarter of the
+passages), and the 6-DoF pose through the turnout against the single-track floor: a
+single-track ``Pipeline`` on one track model of the approach and the true leg (the same
+surveyed points), the same encoder messages; both against the true pose on the network's
+models. The network pose is the published one (while undecided: weighted over the legs,
+``NetworkPoseBuilder``); in the same run the best leg alone (``turnout_pose_best_*``, the
+pose before) and equal weight per leg (``turnout_pose_mid_*``), the share of undecided
+samples whose cross-track error is within 3σ of the pose covariance, and a diagnostic split
+by the passages with a simulated slip episode within D m of the toe.
+
+:func:`fix_passages` (``turnout_pipeline_fix_*``, also part of :func:`run`): pipeline
+passages with one landmark fix or GNSS fixes within 100 m after the toe.
 """
 
 from __future__ import annotations
@@ -57,6 +66,10 @@ MISMATCH = 0.003  # right/left radius mismatch drawn within ±0.3 %
 CORRECTION_LIMIT = 50.0  # m
 STRESS_SLIP = 5.0  # × the simulator's slip rate in the stress passages
 PIPE_BEFORE, PIPE_AFTER = 120.0, 60.0  # m before / after the toe in pipeline_passages
+PIPE_PASSAGES = 128  # facing passages through NetworkPipeline (a multiple of 16)
+FIX_PASSAGES = 32  # ... of them with a fix after the toe (a multiple of 32)
+FIX_AFTER = 100.0  # m after the toe in fix_passages: a fix somewhere in it
+FIX_WINDOW = (10.0, 90.0)  # m after the toe: where the one landmark fix is drawn
 
 
 def _limit(radius: float) -> float:
@@ -213,6 +226,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
     ]
     out["turnout_trailing_certain_share"] = float(np.mean(trailing))
     out.update(pipeline_passages(quick=quick))
+    out.update(fix_passages(quick=quick))
     print(
         f"[bench turnout] {n_pass} passages (+ {len(rows['raw'])} uncalibrated)"
         f" in {out['turnout_run_s']:.1f} s",
@@ -227,12 +241,34 @@ def _angle_deg(q1: np.ndarray, q2: np.ndarray) -> float:
     return math.degrees(2.0 * math.acos(min(d, 1.0)))
 
 
-def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
+def _midway(tr, legs):  # type: ignore[no-untyped-def]
+    """The alternative 'hold between the legs': equal weight per leg (within a leg by
+    probability), (position, quaternion); (None, None) when decided."""
+    from rail_localization.network.pipeline import weighted_pose
+
+    if not legs:
+        return None, None
+    per_leg: dict[str, float] = {}
+    for h in legs:
+        per_leg[h.track] = per_leg.get(h.track, 0.0) + h.probability
+    w = [h.probability / per_leg[h.track] for h in legs]
+    tuples = [tr.pose_tuple(h) for h in legs]
+    pos, quat, _ = weighted_pose(
+        w,
+        [t[:3] for t in tuples],
+        [quaternion_from_rows(*t[3:12]) for t in tuples],
+        np.zeros((len(legs), 6, 6)),
+    )
+    return pos, quat
+
+
+def pipeline_passages(*, quick: bool = False, n: int | None = None) -> dict[str, float]:
     """Facing passages through ``NetworkPipeline`` (encoders only), every layout, half
     diverging, 1–4 m/s at 25 Hz, a right/left mismatch within ±0.3 % learnt on the
     approach; the branch stage vs the tracker's own wheel term; pose vs the single-track
-    floor over the toe − 5 m … toe + 60 m (see the module docstring)."""
-    n = 16 if quick else 64
+    floor over the toe − 5 m … toe + 60 m (see the module docstring). ``n``: passages
+    (default 16 quick, else ``PIPE_PASSAGES``)."""
+    n = n if n is not None else 16 if quick else PIPE_PASSAGES
     rng = np.random.default_rng(151)
     cfg = PipelineConfig(wheel_radius=PassageConfig().wheel_radius, wheelbase=1.0)
     layouts = {
@@ -241,17 +277,35 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
         for h in ("left", "right")
     }
     keys = sorted(layouts)
+    # built once per layout (the models, networks and single-track models are immutable)
+    model_of = {k: lay.models() for k, lay in layouts.items()}
+    net_of = {k: lay.network() for k, lay in layouts.items()}
+    single_of = {
+        (k, t): track_from_points(
+            np.vstack([lay.legs["approach"].left, lay.legs[t].left[1:]]),
+            np.vstack([lay.legs["approach"].right, lay.legs[t].right[1:]]),
+            rail_head_distance=lay.gauge,
+            source="approach+" + t,
+        )
+        for k, lay in layouts.items()
+        for t in ("straight", "diverging")
+    }
     ok = {True: [], False: []}  # type: dict[bool, list[bool]]
     dist: list[float] = []
-    pos: dict[str, list[float]] = {"net": [], "single": []}
-    cross: dict[str, list[float]] = {"net": [], "single": []}
-    ang: dict[str, list[float]] = {"net": [], "single": []}
+    tags = ("net", "best", "mid", "single")
+    # undecided samples with the cross-track error within 3σ of the pose covariance
+    within: dict[str, list[bool]] = {"net": [], "best": []}
+    toe_slip: list[bool] = []  # per passage: a simulated slip episode within D m of the toe
+    cross_by: dict[str, list[tuple[int, float]]] = {t: [] for t in tags}
+    pos: dict[str, list[float]] = {t: [] for t in tags}
+    cross: dict[str, list[float]] = {t: [] for t in tags}
+    ang: dict[str, list[float]] = {t: [] for t in tags}
     t0 = time.perf_counter()
     for i in range(n):
         key = keys[i % len(keys)]
         truth = ("straight", "diverging")[(i // len(keys)) % 2]
         lay = layouts[key]
-        models = lay.models()
+        models = model_of[key]
         pc = PassageConfig(
             speed=float(rng.uniform(1.0, 4.0)),
             rate=25.0,
@@ -267,20 +321,14 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
         dt = round(p.dt * 1e9)
         past = p.route_distance - PIPE_BEFORE
         lim = _limit(lay.kind.radius)
-        app, leg = lay.legs["approach"], lay.legs[truth]
-        single = Pipeline(
-            track_from_points(
-                np.vstack([app.left, leg.left[1:]]),
-                np.vstack([app.right, leg.right[1:]]),
-                rail_head_distance=lay.gauge,
-                source="approach+" + truth,
-            ),
-            cfg,
-        )
+        single = Pipeline(single_of[(key, truth)], cfg)
+        toe_slip.append(False)
         single.initialise(s=a_len - PIPE_BEFORE, sigma=0.05, stamp_ns=0)
         single.on_joint_state(0, 0.0, 0.0)
-        for branch in (True, False):
-            pipe = NetworkPipeline(lay.network(), cfg, branch_evidence=branch)
+        # the baseline (the tracker's own wheel term) on two rounds of layouts in eight
+        baseline = (i // len(keys)) % 8 < 2
+        for branch in (True, False) if baseline else (True,):
+            pipe = NetworkPipeline(net_of[key], cfg, branch_evidence=branch)
             pipe.initialise(
                 track="approach", s=a_len - PIPE_BEFORE, sigma=0.05, facing=1, stamp_ns=0
             )
@@ -306,24 +354,48 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
                 rp, tang = np.array(ref[:3]), np.array(ref[12:15])
                 tang /= np.linalg.norm(tang)
                 rq = np.array(quaternion_from_rows(*ref[3:12]))
-                for tag, est in (("net", pipe.pose()), ("single", single.pose())):
-                    assert est is not None
-                    err = est.position - rp
+                bp = tr.pose_tuple(tr.best)  # the best hypothesis alone (the old pose)
+                net, one = pipe.pose(), single.pose()
+                assert net is not None and one is not None and pipe.branch is not None
+                mid_p, mid_q = _midway(tr, pipe.branch.leg_hypotheses(tr))
+                if mid_p is None:
+                    mid_p, mid_q = np.array(bp[:3]), np.array(quaternion_from_rows(*bp[3:12]))
+                toe_slip[-1] = toe_slip[-1] or bool(p.slipping[j] and 0.0 <= past[j] <= lim)
+                b_cov = pipe.poses.covariance.build(bp, tr.best.variance)
+                for tag, e_pos, cov in (("net", net.position, net.covariance), ("best", bp, b_cov)):
+                    ec = np.asarray(e_pos[:3]) - rp
+                    ec = ec - float(ec @ tang) * tang
+                    size = float(np.linalg.norm(ec))
+                    var = float(ec @ cov[:3, :3] @ ec) / size**2 if size > 0.0 else 0.0
+                    if pipe.leg_probabilities:  # only while undecided (the spread matters)
+                        within[tag].append(size <= 3.0 * math.sqrt(max(var, 0.0)))
+                for tag, e_pos, e_q in (
+                    ("net", net.position, net.quaternion),
+                    ("best", np.array(bp[:3]), np.array(quaternion_from_rows(*bp[3:12]))),
+                    ("mid", mid_p, mid_q),
+                    ("single", one.position, one.quaternion),
+                ):
+                    err = e_pos - rp
                     pos[tag].append(float(np.linalg.norm(err)))
                     cross[tag].append(float(np.linalg.norm(err - float(err @ tang) * tang)))
-                    ang[tag].append(_angle_deg(est.quaternion, rq))
+                    ang[tag].append(_angle_deg(e_q, rq))
+                    cross_by[tag].append((i, cross[tag][-1]))
+            # correct: decided (p ≥ 0.999) on the true leg within D m, never wrong past D m
+            # (a 50/50 tie never decided is not correct, whichever leg sorts first)
+            good = good and decided is not None and decided[0] == truth and decided[1] <= lim
             ok[branch].append(good)
             if branch and decided is not None and decided[0] == truth:
                 dist.append(decided[1])
     out: dict[str, float] = {
         "turnout_pipeline_passages": float(n),
         "turnout_pipeline_correct_share": float(np.mean(ok[True])),
+        "turnout_pipeline_tracker_term_passages": float(len(ok[False])),
         "turnout_pipeline_tracker_term_correct_share": float(np.mean(ok[False])),
         "turnout_pipeline_decision_median_m": float(np.median(dist)) if dist else math.nan,
         "turnout_pipeline_decision_max_m": float(np.max(dist)) if dist else math.nan,
         "turnout_pipeline_run_s": time.perf_counter() - t0,
     }
-    for tag in ("net", "single"):
+    for tag in tags:
         e, g = np.array(pos[tag]), np.array(ang[tag])
         out[f"turnout_pose_{tag}_position_rms_m"] = float(np.sqrt(np.mean(e**2)))
         out[f"turnout_pose_{tag}_position_max_m"] = float(np.max(e))
@@ -341,6 +413,31 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
     out["turnout_pose_cross_track_rms_ratio"] = (
         out["turnout_pose_net_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
     )
+    out["turnout_pose_best_leg_cross_track_rms_ratio"] = (
+        out["turnout_pose_best_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
+    )
+    for tag in ("net", "best"):
+        out[f"turnout_pose_{tag}_cross_track_within_3sigma_share"] = float(np.mean(within[tag]))
+    out["turnout_pose_midway_cross_track_rms_ratio"] = (
+        out["turnout_pose_mid_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
+    )
+    # diagnostic split (not the target): passages with a slip episode within D m of the toe
+    slipped = {k for k, x in enumerate(toe_slip) if x}
+    out["turnout_pose_toe_slip_passages"] = float(len(slipped))
+    for part, keep in (("toe_slip", True), ("no_toe_slip", False)):
+        rms = {
+            t: math.sqrt(np.mean([c**2 for k, c in cross_by[t] if (k in slipped) == keep]))
+            if any((k in slipped) == keep for k, _ in cross_by[t])
+            else math.nan
+            for t in ("net", "best", "single")
+        }
+        for t in ("net", "best", "single"):
+            out[f"turnout_pose_{part}_{t}_cross_track_rms_m"] = rms[t]
+    # (a ratio only where the floor is not ~0: a straight true leg has no cross-track error)
+    out["turnout_pose_no_toe_slip_cross_track_rms_ratio"] = (
+        out["turnout_pose_no_toe_slip_net_cross_track_rms_m"]
+        / out["turnout_pose_no_toe_slip_single_cross_track_rms_m"]
+    )
     out["turnout_pose_within_2x_met"] = float(
         out["turnout_pose_position_rms_ratio"] <= 2.0
         and out["turnout_pose_cross_track_rms_ratio"] <= 2.0
@@ -349,7 +446,128 @@ def pipeline_passages(*, quick: bool = False) -> dict[str, float]:
     return out
 
 
+def fix_passages(*, quick: bool = False, n: int | None = None) -> dict[str, float]:
+    """Facing passages through ``NetworkPipeline`` as in :func:`pipeline_passages` (encoders
+    as before, a 120 m approach), with a fix within ``FIX_AFTER`` m after the toe: every
+    second group of layouts one landmark fix (an observed base_link position, σ 0.02 m, at
+    U(10, 90) m after the toe, ``on_landmark_earth``), the others GNSS fixes at 1 Hz from the
+    toe on (σ 0.05 m, ``on_navsat``). Correct: the true leg at p ≥ 0.999 at toe +
+    ``FIX_AFTER`` m and no wrong track from the landmark fix on (GNSS: past D m after the
+    toe, D as in :func:`run`). Twice: with the branch stage
+    (``..._correct_share``, the target) and with no wheel-difference evidence at all
+    (``..._fix_only_...``: the fix alone decides)."""
+    from rail_localization.geodesy import ecef_to_lla
+    from rail_localization.network.tracker import TrackerConfig
+
+    n = n if n is not None else 8 if quick else FIX_PASSAGES
+    rng = np.random.default_rng(152)
+    cfg = PipelineConfig(wheel_radius=PassageConfig().wheel_radius, wheelbase=1.0)
+    layouts = {
+        (k, h): turnout_layout(k, h, approach=PIPE_BEFORE + 5.0, leg=FIX_AFTER + 10.0)
+        for k in STANDARD_TURNOUTS
+        for h in ("left", "right")
+    }
+    keys = sorted(layouts)
+    model_of = {k: lay.models() for k, lay in layouts.items()}
+    net_of = {k: lay.network() for k, lay in layouts.items()}
+    ok: dict[str, list[bool]] = {"branch": [], "fix_only": []}
+    kinds: dict[str, list[bool]] = {"landmark": [], "gnss": []}
+    t0 = time.perf_counter()
+    for i in range(n):
+        key = keys[i % len(keys)]
+        # every layout × leg × kind once per 4 layouts' rounds
+        truth = ("straight", "diverging")[(i + i // len(keys)) % 2]
+        kind = ("landmark", "gnss")[(i // 2 + i // (2 * len(keys))) % 2]
+        lay = layouts[key]
+        models = model_of[key]
+        pc = PassageConfig(
+            speed=float(rng.uniform(1.0, 4.0)),
+            rate=25.0,
+            right_radius_error=PassageConfig().radius_error
+            + float(rng.uniform(-MISMATCH, MISMATCH)),
+        )
+        p = simulate_passage(
+            models,
+            facing_route(models, truth, before=PIPE_BEFORE, after=FIX_AFTER),
+            pc,
+            seed=5000 + i,
+        )
+        left = np.cumsum(p.d_left) / pc.wheel_radius
+        right = np.cumsum(p.d_right) / pc.wheel_radius
+        dt = round(p.dt * 1e9)
+        past = p.route_distance - PIPE_BEFORE
+        if kind == "landmark":
+            at = float(rng.uniform(*FIX_WINDOW))
+            steps = [int(np.searchsorted(past, at))]
+            sigma = cfg.landmark_sigma
+        else:
+            every = max(1, round(1.0 / p.dt))
+            first = int(np.searchsorted(past, 0.0))
+            steps = list(range(first, len(past), every))
+            sigma = cfg.gnss_sigma
+        # wrong track counted from the landmark fix on, or (GNSS) past D m after the toe
+        check_from = float(past[steps[0]]) if kind == "landmark" else _limit(lay.kind.radius)
+        noise = rng.normal(0.0, sigma, size=(len(steps), 3))
+        a_len = models["approach"].length
+        net = net_of[key]
+        for variant in ("branch", "fix_only"):
+            tc = TrackerConfig(wheel_difference=variant == "branch")
+            pipe = NetworkPipeline(net, cfg, tracker_config=tc)
+            pipe.initialise(
+                track="approach", s=a_len - PIPE_BEFORE, sigma=0.05, facing=1, stamp_ns=0
+            )
+            pipe.on_joint_state(0, 0.0, 0.0)
+            good, k = True, 0
+            x = None
+            for j in range(len(left)):
+                stamp = (j + 1) * dt
+                x = pipe.on_joint_state(stamp, float(left[j]), float(right[j]))
+                assert x is not None
+                if k < len(steps) and j == steps[k]:
+                    on = p.track[j]
+                    tr = pipe.tracker
+                    ref = tr.pose_on(
+                        tr.view(on, 1), float(p.s[j]), "approach" if on != "approach" else None
+                    )
+                    obs = np.array(ref[:3]) + noise[k]
+                    if kind == "landmark":
+                        pipe.on_landmark_earth(stamp, obs, np.eye(3) * sigma**2)
+                    else:
+                        pipe.on_navsat(stamp, *ecef_to_lla(obs).reshape(3).tolist())
+                    k += 1
+                    x = pipe.sample()
+                    assert x is not None
+                if past[j] >= check_from and x.track != truth:
+                    good = False
+            assert x is not None
+            good = good and x.track == truth and x.probability >= 0.999
+            ok[variant].append(good)
+            if variant == "branch":
+                kinds[kind].append(good)
+    out = {
+        "turnout_pipeline_fix_after_switch_passages": float(n),
+        "turnout_pipeline_fix_after_switch_correct_share": float(np.mean(ok["branch"])),
+        "turnout_pipeline_fix_after_switch_landmark_correct_share": float(
+            np.mean(kinds["landmark"])
+        ),
+        "turnout_pipeline_fix_after_switch_gnss_correct_share": float(np.mean(kinds["gnss"])),
+        "turnout_pipeline_fix_only_correct_share": float(np.mean(ok["fix_only"])),
+        "turnout_pipeline_fix_after_switch_run_s": time.perf_counter() - t0,
+    }
+    out["turnout_pipeline_fix_after_switch_correct_share_100_met"] = float(
+        out["turnout_pipeline_fix_after_switch_correct_share"] == 1.0
+    )
+    return out
+
+
 if __name__ == "__main__":
-    part = pipeline_passages if "--pipeline" in sys.argv else run
+    part = run
+    if "--n" in sys.argv:  # a passage count for --pipeline / --fix (timing, not the bench)
+        count = int(sys.argv[sys.argv.index("--n") + 1])
+        PIPE_PASSAGES = FIX_PASSAGES = count
+    if "--pipeline" in sys.argv:
+        part = pipeline_passages
+    elif "--fix" in sys.argv:
+        part = fix_passages
     for k, v in sorted(part(quick="--quick" in sys.argv).items()):
         print(f"{k:52s} {v:.4g}")

@@ -46,8 +46,12 @@ class BranchStage:
     weight is left as it was: the encoders compare the legs with each other, not with
     hypotheses elsewhere). Keys are dropped when pruned or ``horizon`` m past the
     toe. The right/left scale ratio is learnt only while no key is open and the best
-    hypothesis is at p ≥ ``calibrate_probability``. Distances m; raw wheel distances each on
-    its own rail at the configured radii.
+    hypothesis is at p ≥ ``calibrate_probability``. A ratio learnt wrong (a slip in the first
+    metres, inside the prior's 3σ, taken as the ratio) would make every later step look like
+    a slip, so the ratio would never be corrected and no turnout scored: after
+    ``relearn_distance`` m of such steps in a row (longer than any slip episode) the
+    estimator is reset to its prior and learns again. Distances m; raw wheel distances each
+    on its own rail at the configured radii.
     """
 
     def __init__(
@@ -58,6 +62,7 @@ class BranchStage:
         threshold: float = 0.999,
         calibrate_probability: float = 0.999,
         clip: float = math.log(1e-6),
+        relearn_distance: float = 20.0,
     ) -> None:
         rl = float(config.wheel_radius)
         rr = float(config.right_wheel_radius) if config.right_wheel_radius is not None else rl
@@ -75,6 +80,9 @@ class BranchStage:
         self._slip_threshold = float(config.slip_threshold)
         self._quantisation = res_l + res_r
         self.clip = clip
+        self.relearn_distance = float(relearn_distance)
+        self._unlike = 0.0  # m in a row where the calibrated wheels disagree
+        self.relearned = 0  # times the scale ratio was reset (see the class)
         self._last_ll: dict[int, float] = {}  # key -> its clipped log-likelihood ratio
         self._group: dict[int, int] = {}  # key -> the id of the hypothesis that split
         self._known: set[int] = set()  # hypothesis ids alive after the last step
@@ -90,6 +98,7 @@ class BranchStage:
         self._group.clear()
         self._known.clear()
         self._rate.clear()
+        self._unlike = 0.0
         self.scale.close()
 
     @property
@@ -154,6 +163,11 @@ class BranchStage:
         if usable:
             assert inc.d_right is not None
             usable = self._calm(inc.d_left, inc.d_right, rate, inc.dt)
+            self._unlike = 0.0 if usable else self._unlike + abs(inc.d_left)
+            if self._unlike > self.relearn_distance:
+                self.scale.reset()
+                self.relearned += 1
+                self._unlike = 0.0
         self.scale.update(
             inc.d_left,
             inc.d_right if inc.d_right is not None else math.nan,
@@ -170,23 +184,31 @@ class BranchStage:
         tol += 3.0 * self.scale.ratio_sigma * abs(d_left)
         return abs(d_right - self.scale.ratio * rate * d_left) <= tol
 
+    def leg_hypotheses(self, tracker: NetworkTracker) -> list[Hypothesis]:
+        """The hypotheses on the legs of the best hypothesis' open turnout (the children of
+        its split, probability order) while no leg reaches ``threshold`` within them; else
+        empty (no turnout open, one leg left, or decided)."""
+        if not self.evidence.keys:
+            return []
+        group = self._group.get(tracker.best.id)
+        if group is None:
+            return []
+        members = [h for h in tracker.hypotheses if self._group.get(h.id) == group]
+        per_leg: dict[str, float] = {}
+        for h in members:
+            per_leg[h.track] = per_leg.get(h.track, 0.0) + h.probability
+        total = sum(per_leg.values())
+        if total <= 0.0 or len(per_leg) < 2 or max(per_leg.values()) >= self.threshold * total:
+            return []
+        return members
+
     def leg_probabilities(self, tracker: NetworkTracker) -> Mapping[str, float]:
         """{track id: probability} of the legs of the best hypothesis' open turnout,
         normalised within it, while no leg reaches ``threshold``; else empty."""
-        if not self.evidence.keys:
-            return NO_LEGS
-        best = tracker.best
-        group = self._group.get(best.id)
-        if group is None:
-            return NO_LEGS
         out: dict[str, float] = {}
-        for h in tracker.hypotheses:
-            if self._group.get(h.id) == group:
-                out[h.track] = out.get(h.track, 0.0) + h.probability
+        for h in self.leg_hypotheses(tracker):
+            out[h.track] = out.get(h.track, 0.0) + h.probability
+        if not out:
+            return NO_LEGS
         total = sum(out.values())
-        if total <= 0.0 or len(out) < 2:
-            return NO_LEGS
-        out = {k: v / total for k, v in out.items()}
-        if max(out.values()) >= self.threshold:
-            return NO_LEGS
-        return MappingProxyType(out)
+        return MappingProxyType({k: v / total for k, v in out.items()})
