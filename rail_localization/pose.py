@@ -518,9 +518,14 @@ class PoseBuilder:
         self.solver = solver
         self.covariance = covariance
 
+    def pose_tuple(self, sample: TrackSample) -> tuple[float, ...]:
+        """The pose at ``sample.s`` as :meth:`PoseSolver.solve` floats (position, rotation
+        rows, left tangent): what :meth:`build` wraps, for the live node's messages."""
+        return self.solver.solve(sample.s)
+
     def build(self, sample: TrackSample) -> PoseEstimate:
         """The pose at ``sample.s`` with the sample's stamp, speed and flags."""
-        p = self.solver.solve(sample.s)
+        p = self.pose_tuple(sample)
         var = sample.variance
         return PoseEstimate(
             sample.stamp_ns,

@@ -183,6 +183,33 @@ class CovarianceBuilder:
         self._template = np.zeros((6, 6))
         self._template[3:, 3:] = self.o2 * np.eye(3)
 
+    def fill(self, pose: tuple[float, ...], s_variance: float, out: Vec) -> None:
+        """:meth:`build`'s covariance written row-major into ``out`` (36 float64, e.g. a
+        reused message's ``pose.covariance``): the same numbers, no 6×6 array built."""
+        if self.has_offset:
+            out[:] = self.build(pose, s_variance).reshape(36)
+            return
+        tx, ty, tz = pose[12], pose[13], pose[14]
+        ct2 = self.ct2
+        k = (s_variance if s_variance > 0.0 else 0.0) - ct2
+        xy, xz, yz = k * tx * ty, k * tx * tz, k * ty * tz
+        out.fill(0.0)
+        out[0], out[1], out[2] = ct2 + k * tx * tx, xy, xz
+        out[6], out[7], out[8] = xy, ct2 + k * ty * ty, yz
+        out[12], out[13], out[14] = xz, yz, ct2 + k * tz * tz
+        if self.isotropic:
+            o2 = self.o2
+            out[21], out[28], out[35] = o2, o2, o2
+            return
+        d0, d1, d2 = self.o2s  # R diag(σ²) Rᵀ as in build
+        a0, a1, a2, b0, b1, b2, c0, c1, c2 = pose[3:12]
+        ab = a0 * d0 * b0 + a1 * d1 * b1 + a2 * d2 * b2
+        ac = a0 * d0 * c0 + a1 * d1 * c1 + a2 * d2 * c2
+        bc = b0 * d0 * c0 + b1 * d1 * c1 + b2 * d2 * c2
+        out[21], out[22], out[23] = a0 * d0 * a0 + a1 * d1 * a1 + a2 * d2 * a2, ab, ac
+        out[27], out[28], out[29] = ab, b0 * d0 * b0 + b1 * d1 * b1 + b2 * d2 * b2, bc
+        out[33], out[34], out[35] = ac, bc, c0 * d0 * c0 + c1 * d1 * c1 + c2 * d2 * c2
+
     def build(self, pose: tuple[float, ...], s_variance: float) -> Vec:
         """6×6 covariance of a :meth:`PoseSolver.solve` result with var(s) in m²."""
         if self.has_offset:

@@ -68,6 +68,59 @@ def stamp_msg_or_now(msg_stamp: Any, clock: Any) -> Time:
     return Time(sec=msg_stamp.sec, nanosec=msg_stamp.nanosec)
 
 
+def twist_variances(
+    speed: float,
+    wx: float,
+    wy: float,
+    wz: float,
+    *,
+    speed_sigma: float,
+    orientation_sigma: float,
+) -> tuple[float, float, float, float, float, float]:
+    """The diagonal of `twist_covariance` (REP 103 order: vx, vy, vz, roll, pitch, yaw
+    rates; m²/s², rad²/s²) from float arguments: plain float arithmetic, for the live node
+    at 1 kHz."""
+    v = abs(speed)
+    rel = min(speed_sigma / v if v > 1e-9 else 1.0, 1.0)
+    lateral = max((v * orientation_sigma) ** 2, _VAR_FLOOR)
+    return (
+        max(speed_sigma**2, _VAR_FLOOR),
+        lateral,
+        lateral,
+        max((abs(wx) * rel) ** 2, _VAR_FLOOR),
+        max((abs(wy) * rel) ** 2, _VAR_FLOOR),
+        max((abs(wz) * rel) ** 2, _VAR_FLOOR),
+    )
+
+
+def set_stamp(stamp: Time, ns: int) -> None:
+    """Set a builtin_interfaces/Time in place to integer nanoseconds ``ns`` (exact)."""
+    stamp.sec, stamp.nanosec = divmod(ns, stamps.NS_PER_S)
+
+
+def fill_pose(pose: Any, position: Sequence[float], quaternion: Sequence[float]) -> None:
+    """Set a geometry_msgs/Pose in place: ``position`` (3 floats, m), ``quaternion`` (xyzw)."""
+    p = pose.position
+    p.x, p.y, p.z = position[0], position[1], position[2]
+    o = pose.orientation
+    o.x, o.y, o.z, o.w = quaternion
+
+
+def fill_twist(
+    twist: Any, speed: float, angular: Sequence[float], variances: Sequence[float]
+) -> None:
+    """Set a geometry_msgs/TwistWithCovariance in place: forward ``speed`` (m/s, body x),
+    body ``angular`` rates (rad/s) and the covariance diagonal ``variances`` (6; the
+    off-diagonal entries are set to 0)."""
+    t = twist.twist
+    t.linear.x = speed
+    a = t.angular
+    a.x, a.y, a.z = angular
+    cov = twist.covariance
+    cov.fill(0.0)
+    cov[0], cov[7], cov[14], cov[21], cov[28], cov[35] = variances
+
+
 def twist_covariance(
     speed: float,
     angular: ArrayLike,
@@ -83,17 +136,13 @@ def twist_covariance(
     follows the geometry, so its relative error is that of the speed.
     """
     w = np.asarray(angular, dtype=float).reshape(3)
-    v = abs(float(speed))
-    rel = min(speed_sigma / v if v > 1e-9 else 1.0, 1.0)
-    lateral = max((v * orientation_sigma) ** 2, _VAR_FLOOR)
-    # scalar arithmetic: this runs once per encoder message (1 kHz) in the live node
-    var = (
-        max(speed_sigma**2, _VAR_FLOOR),
-        lateral,
-        lateral,
-        max((abs(float(w[0])) * rel) ** 2, _VAR_FLOOR),
-        max((abs(float(w[1])) * rel) ** 2, _VAR_FLOOR),
-        max((abs(float(w[2])) * rel) ** 2, _VAR_FLOOR),
+    var = twist_variances(
+        float(speed),
+        float(w[0]),
+        float(w[1]),
+        float(w[2]),
+        speed_sigma=speed_sigma,
+        orientation_sigma=orientation_sigma,
     )
     out = np.zeros((6, 6))
     out.flat[::7] = var

@@ -38,13 +38,14 @@ import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -63,6 +64,7 @@ from rail_localization.nodes.localizer_map import MapMode
 from rail_localization.nodes.localizer_network import NetworkMode, NetworkPoseMode
 from rail_localization.params import declare_parameters, load_track_for
 from rail_localization.pipeline import Pipeline
+from rail_localization.pose import quaternion_from_rows
 
 USAGE = """\
 localizer: live rail localization on a georeferenced track model (ROS 2 node `localizer`).
@@ -92,6 +94,13 @@ def body_rate(
     q0: Sequence[float] | np.ndarray, q1: Sequence[float] | np.ndarray, dt: float
 ) -> np.ndarray:
     """Body angular velocity (rad/s, in the frame of q1's body) rotating xyzw q0 into q1 in dt s."""
+    return np.array(body_rate_floats(q0, q1, dt))
+
+
+def body_rate_floats(
+    q0: Sequence[float] | np.ndarray, q1: Sequence[float] | np.ndarray, dt: float
+) -> tuple[float, float, float]:
+    """`body_rate` as three floats (no array: the live node's path at 1 kHz)."""
     x0, y0, z0, w0 = (-q0[0], -q0[1], -q0[2], q0[3])  # conjugate of q0
     x1, y1, z1, w1 = q1
     # q = conj(q0) ⊗ q1: the rotation from the old body to the new body.
@@ -103,9 +112,19 @@ def body_rate(
         w, x, y, z = -w, -x, -y, -z
     n = math.sqrt(x * x + y * y + z * z)
     if n < 1e-15 or dt <= 0.0:
-        return np.zeros(3)
-    angle = 2.0 * math.atan2(n, w)
-    return np.array([x, y, z]) * (angle / (n * dt))
+        return (0.0, 0.0, 0.0)
+    k = 2.0 * math.atan2(n, w) / (n * dt)
+    return (float(x * k), float(y * k), float(z * k))
+
+
+class Published(NamedTuple):
+    """What the node keeps of the last published estimate (body rates, /diagnostics)."""
+
+    stamp_ns: int  # the encoder message's stamp
+    s: float  # m, track distance published
+    quaternion: tuple[float, float, float, float]  # xyzw, base_link -> earth
+    at_end: bool
+    slip: bool
 
 
 class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
@@ -153,9 +172,20 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
         self.inbox = Inbox(self._wake.reset, self.counts)
 
         self.pub_odom = self.create_publisher(Odometry, "odom", 10)
-        self._odom_msg = Odometry()  # filled in place per update; publish serialises it
-        self.pub_pose = self.create_publisher(PoseStamped, "pose", 10)
-        self.pub_s = self.create_publisher(Float64, "track_distance", 10)
+        # the published messages, filled in place per update (publish serialises them)
+        self._odom_msg = Odometry()
+        self._pose_msg = PoseStamped()
+        self._s_msg = Float64()
+        self._twist_sigma = max(self.pipeline.model_sigmas.orientation[1:])  # pitch, yaw
+        # subscribers of the derived topics, kept by matched events (a count query per
+        # message cost more than the pose it would skip)
+        self._heard = {"pose": 0, "track_distance": 0}
+        self.pub_pose = self.create_publisher(
+            PoseStamped, "pose", 10, event_callbacks=self._matched("pose")
+        )
+        self.pub_s = self.create_publisher(
+            Float64, "track_distance", 10, event_callbacks=self._matched("track_distance")
+        )
 
         sensor = QoSProfile(
             history=qos_profile_sensor_data.history,
@@ -215,6 +245,9 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
             )
         else:
             self.get_logger().info("waiting for fix or initialpose")
+
+    def _matched(self, topic: str) -> PublisherEventCallbacks:
+        return PublisherEventCallbacks(matched=lambda info: self._on_matched(topic, info))
 
     def _on_wake(self) -> None:
         """The inbox's wake-up (once per round, see `localizer_inbox`)."""
@@ -344,8 +377,14 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
         ok = idx is not None and len(positions) == len(names)
         left = float(positions[idx[0]]) if ok and idx is not None else math.nan
         right = float(positions[idx[1]]) if ok and idx is not None else math.nan
-        reason = inputs.first(
-            inputs.joint_state_reasons(len(names), len(positions), idx is not None, left, right)
+        # a usable message skips the (array) checks: they only name what is wrong
+        usable = ok and math.isfinite(left) and math.isfinite(right)
+        reason = (
+            None
+            if usable
+            else inputs.first(
+                inputs.joint_state_reasons(len(names), len(positions), idx is not None, left, right)
+            )
         )
         if reason is not None:
             detail = {
@@ -380,46 +419,63 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
 
     def _publish(self, sample: Any) -> None:
         """Publish odom (and pose, track_distance when heard) of a track-distance sample,
-        stamped exactly with its encoder message's stamp."""
+        stamped exactly with its encoder message's stamp.
+
+        The messages are built once and filled in place from floats (the pose stage's
+        `PoseSolver.solve` tuple): at 1 kHz, building an Odometry and the arrays of a
+        `PoseEstimate` cost more than the pipeline. Same numbers as `rc.odometry_msg` of
+        ``pipeline.poses.build(sample)`` (test_localizer_fast_path)."""
         if sample is None or not self.pipeline.initialised:
             return
-        est = self.pipeline.poses.build(sample)  # the pose stage, per sample
         if self.network_pose:
+            p = self._network_pose_tuple(sample)
+            s_out = sample.track_s
             self._network_sample(sample)  # track_id on a change of track
-        s = self.settings
-        prev, self._prev = self._prev, est
-        dt = stamps.to_seconds(est.stamp_ns - prev.stamp_ns) if prev is not None else 0.0
-        angular = body_rate(prev.quaternion, est.quaternion, dt) if dt > 0 else np.zeros(3)
-        speed_sigma = self.config.scale_sigma * abs(est.speed) + (
+        else:
+            p = self.pipeline.poses.pose_tuple(sample)
+            s_out = sample.s
+        q = quaternion_from_rows(p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11])
+        stamp_ns = sample.stamp_ns
+        speed = sample.speed
+        prev = self._prev
+        est = self._prev = Published(stamp_ns, s_out, q, sample.at_end, sample.slip)
+        dt = (stamp_ns - prev.stamp_ns) / stamps.NS_PER_S if prev is not None else 0.0
+        angular = body_rate_floats(prev.quaternion, q, dt) if dt > 0 else (0.0, 0.0, 0.0)
+        speed_sigma = self.config.scale_sigma * abs(speed) + (
             self._resolution / dt if dt > 0 else 0.0
         )
-        twist_cov = rc.twist_covariance(
-            est.speed,
-            angular,
-            speed_sigma=speed_sigma,
-            orientation_sigma=max(self.pipeline.model_sigmas.orientation[1:]),
-        )  # pitch, yaw
-        self.pub_odom.publish(
-            rc.odometry_msg(
-                est,
-                frame_id=s.frame_id,
-                child_frame_id=s.child_frame_id,
-                angular=angular,
-                twist_cov=twist_cov,
-                out=self._odom_msg,
-            )
+        variances = rc.twist_variances(
+            speed, *angular, speed_sigma=speed_sigma, orientation_sigma=self._twist_sigma
         )
-        self._publish_map_odom(self._odom_msg)
-        # Building a message costs tens of µs at 1 kHz: the derived topics only when heard.
-        if self.pub_pose.get_subscription_count():
-            self.pub_pose.publish(rc.pose_stamped_msg(est, frame_id=s.frame_id))
-        if self.pub_s.get_subscription_count():
-            self.pub_s.publish(rc.float64_msg(est.s))
-        self.counts["published"] += 1
+        s, msg = self.settings, self._odom_msg
+        header = msg.header
+        rc.set_stamp(header.stamp, stamp_ns)
+        header.frame_id = s.frame_id
+        msg.child_frame_id = s.child_frame_id
+        rc.fill_pose(msg.pose.pose, p, q)
+        self.pipeline.poses.covariance.fill(p, sample.variance, msg.pose.covariance)
+        rc.fill_twist(msg.twist, speed, angular, variances)
+        self.pub_odom.publish(msg)
+        self._publish_map_odom(msg)
+        # the derived topics only when heard (`_on_matched`: no count query per message)
+        if self._heard["pose"]:
+            pose = self._pose_msg
+            pose.header.stamp, pose.header.frame_id = header.stamp, s.frame_id
+            pose.pose = msg.pose.pose
+            self.pub_pose.publish(pose)
+        if self._heard["track_distance"]:
+            self._s_msg.data = float(s_out)
+            self.pub_s.publish(self._s_msg)
+        counts = self.counts
+        counts["published"] += 1
         if est.at_end:
-            self.counts["end_of_model"] += 1
+            counts["end_of_model"] += 1
         if est.slip:
-            self.counts["slip_events"] += 1
+            counts["slip_events"] += 1
+
+    def _on_matched(self, topic: str, info: Any) -> None:
+        """A subscription to ``topic`` (pose, track_distance) matched or went away."""
+        self._heard[topic] = info.current_count
 
     # ------------------------------------------------------------ gyro (shape matching)
 

@@ -311,6 +311,12 @@ class NetworkPoseMode(DiagnosticsMixin, NetworkMode):
             return
         log.info("waiting for fix or initialpose")
 
+    def _network_pose_tuple(self, sample: Any) -> tuple[float, ...]:
+        """The pose of the best hypothesis as `PoseSolver.solve` floats: what
+        `NetworkPoseBuilder.build` wraps in a `PoseEstimate`, for the node's messages."""
+        tracker = self.pipeline.tracker
+        return tracker.pose_tuple(tracker.best)
+
     def _network_sample(self, sample: Any) -> None:
         """A published `NetworkSample` (the best hypothesis): track_id on a change. While a
         facing turnout's legs are undecided (``leg_probabilities``), track_id stays on the
