@@ -116,3 +116,66 @@ def test_no_reading_is_lost_and_work_is_bounded_per_round(keep: int) -> None:
     n_fix = int(np.sum(kinds == "fix"))
     assert len(handled) <= 1 + keep * (n_fix + 1)  # one round: one wake-up behind all 400
     assert q.counts[COALESCED] + len(handled) == int(np.sum(kinds == "enc"))
+
+
+class Clock:
+    """A fake monotonic clock (s); each handled message advances it by ``work``."""
+
+    def __init__(self, work: float = 100e-6) -> None:
+        self.t = 0.0
+        self.work = work
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_with_idle_gap_a_node_keeping_up_schedules_nothing() -> None:
+    """Messages 1 ms apart, 0.1 ms of work each, idle_gap 0.25 ms: every message handled at
+    once in its own callback, no wake-up scheduled (no timer per message)."""
+    q = Queue()
+    clock = Clock()
+    q.inbox = Inbox(q.schedule, q.counts, keep=1, idle_gap=250e-6, clock=clock)
+    seen: list[int] = []
+
+    def handle(k: int) -> None:
+        clock.t += clock.work
+        seen.append(k)
+
+    for k in range(20):
+        clock.t = k * 1e-3  # the arrival
+        q.inbox.encoder("js", handle, k)
+        q.run()
+    assert seen == list(range(20))
+    assert q.scheduled == 0
+    assert q.counts[COALESCED] == 0
+
+
+def test_with_idle_gap_a_queue_drained_back_to_back_is_coalesced() -> None:
+    """A burst queued while the node was busy (each message starts as the previous handler
+    returns): the first after the idle stretch is handled at once, the second starts a round
+    (handled at once, wake-up behind the rest), the rest coalesce to the newest ``keep``."""
+    q = Queue(keep=2)
+    clock = Clock()
+    q.inbox = Inbox(q.schedule, q.counts, keep=2, idle_gap=250e-6, clock=clock)
+    seen: list[int] = []
+
+    def handle(k: int) -> None:
+        clock.t += clock.work
+        seen.append(k)
+
+    clock.t = 1.0
+    q.events += [lambda k=k: q.inbox.encoder("js", handle, k) for k in range(10)]
+    q.run()
+    assert seen == [0, 1, 8, 9]
+    assert q.scheduled == 1
+    assert q.counts[COALESCED] == 6
+    # a fix in a round first hands over the kept readings (arrival order), then itself
+    q.events += [lambda k=k: q.inbox.encoder("js", handle, k) for k in range(10, 13)]
+    q.events.append(lambda: q.inbox.other(seen.append, "fix"))
+    q.run()
+    assert seen[4:] == [10, 11, 12, "fix"]  # 10 after a short gap: a round; 11, 12 kept
+
+
+def test_idle_gap_must_not_be_negative() -> None:
+    with pytest.raises(ValueError, match="idle_gap = -1"):
+        Inbox(lambda: None, Counter(), idle_gap=-1.0)

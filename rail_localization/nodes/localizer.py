@@ -88,6 +88,7 @@ MAX_LAYOUTS = 64  # distinct name layouts cached
 FIX_HOLD = 0.5  # s, longest a fix waits for the encoders to reach its stamp
 MAX_HELD = 32  # fixes held at most
 SPIN_TIMEOUT = 0.1  # s, executor wake-up: Ctrl-C / SIGTERM are seen within this
+IDLE_GAP = 250e-6  # s: an encoder message this soon after the last handler may have queued
 
 
 def body_rate(
@@ -169,7 +170,7 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
             0.0, self._on_wake, clock=Clock(clock_type=ClockType.STEADY_TIME)
         )
         self._wake.cancel()
-        self.inbox = Inbox(self._wake.reset, self.counts)
+        self.inbox = Inbox(self._wake.reset, self.counts, idle_gap=IDLE_GAP)
 
         self.pub_odom = self.create_publisher(Odometry, "odom", 10)
         # the published messages, filled in place per update (publish serialises them)

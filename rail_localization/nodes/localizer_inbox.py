@@ -10,7 +10,13 @@ never skipped.
 
 A "round" starts when an encoder message finds the node idle: that message is handled at
 once (no added latency) and a wake-up is scheduled behind the messages already waiting
-(`schedule`: a zero-period timer, whose event the executor queues after them). Encoder
+(`schedule`: a zero-period timer, whose event the executor queues after them). With
+``idle_gap`` set, a round starts only when the message may have waited: when it comes
+less than ``idle_gap`` s after the node's previous handler returned (a queue drains back
+to back; a node keeping up sees the sender's period between messages). A message after a
+longer gap is handled at once and schedules nothing: at 1 kHz the wake-up per message (a
+timer reset, the executor's timer thread, a callback) cost about a tenth of the node's
+time, for no backlog at all. Encoder
 messages arriving before the wake-up are the backlog: the newest ``keep`` per topic are
 kept (older ones are skipped and counted), and handled at the wake-up, or before any other
 message so that arrival order holds for what is handled. A short stall (the process not
@@ -23,6 +29,8 @@ ROS-free: the node passes its handlers and the scheduling function.
 
 from __future__ import annotations
 
+import math
+import time
 from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
@@ -39,10 +47,23 @@ class Inbox:
     messages already waiting; ``counts[COALESCED]`` counts the skipped encoder messages."""
 
     def __init__(
-        self, schedule: Callable[[], None], counts: Counter[str], keep: int = KEEP
+        self,
+        schedule: Callable[[], None],
+        counts: Counter[str],
+        keep: int = KEEP,
+        *,
+        idle_gap: float | None = None,
+        clock: Callable[[], float] = time.perf_counter,
     ) -> None:
+        """``idle_gap`` (s): see the module docstring (None: every round is scheduled);
+        ``clock``: monotonic seconds."""
         if keep < 1:
             raise ValueError(f"Inbox: keep = {keep}: expected >= 1")
+        if idle_gap is not None and not idle_gap >= 0.0:
+            raise ValueError(f"Inbox: idle_gap = {idle_gap}: expected >= 0 s or None")
+        self.idle_gap = idle_gap
+        self._clock = clock
+        self._done = -math.inf  # clock when the last handler returned
         self._schedule = schedule
         self.counts = counts
         self.keep = keep
@@ -53,9 +74,12 @@ class Inbox:
     def encoder(self, key: str, handler: Handler, msg: Any) -> None:
         """An encoder message of topic ``key`` (cumulative reading: newer ones supersede)."""
         if not self._round:
-            self._round = True
-            self._schedule()
+            gap = self.idle_gap
+            if gap is None or self._clock() - self._done < gap:
+                self._round = True
+                self._schedule()
             handler(msg)
+            self._done = self._clock()
             return
         if self._per_key[key] >= self.keep:  # skip the oldest kept of this topic
             for i, item in enumerate(self._pending):
@@ -71,11 +95,13 @@ class Inbox:
         """A message never skipped: the encoder messages kept before it first, then it."""
         self._handle_pending()
         handler(msg)
+        self._done = self._clock()
 
     def wake(self) -> None:
         """The scheduled wake-up: handle the kept encoder messages; the round ends."""
         self._round = False
         self._handle_pending()
+        self._done = self._clock()
 
     @property
     def backlog(self) -> int:
