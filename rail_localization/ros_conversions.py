@@ -8,6 +8,7 @@ REP 103 order (x, y, z, roll, pitch, yaw).
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -17,6 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from numpy.typing import ArrayLike, NDArray
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64
 
 from rail_localization import stamps
@@ -147,6 +149,79 @@ def twist_covariance(
     out = np.zeros((6, 6))
     out.flat[::7] = var
     return out
+
+
+class OdometryBytes:
+    """One nav_msgs/Odometry serialised in place: a byte buffer of rclpy's own serialisation
+    of it, its 85 float64 (pose, pose covariance, twist, twist covariance) a numpy view.
+
+    For fixed frame ids the layout is fixed: stamp at bytes 4..12, the two strings, then the
+    doubles. The layout is read off ``rclpy.serialization.serialize_message`` of a probe
+    (so the bytes are those the middleware would make of the message); ValueError if it is
+    not as expected. Publishing `data` skips the message's field-by-field conversion and
+    serialisation (more than half of the live node's per-update time).
+    """
+
+    _SEC, _NSEC = 123_456_789, 987_654_321
+
+    def __init__(self, frame_id: str, child_frame_id: str) -> None:
+        marks = [1.0 + k / 128.0 for k in range(85)]  # exact, distinct doubles
+        probe = Odometry()
+        probe.header.stamp = Time(sec=self._SEC, nanosec=self._NSEC)
+        probe.header.frame_id, probe.child_frame_id = frame_id, child_frame_id
+        fill_pose(probe.pose.pose, marks[0:3], marks[3:7])
+        probe.pose.covariance = np.array(marks[7:43])
+        t = probe.twist.twist
+        t.linear.x, t.linear.y, t.linear.z = marks[43:46]
+        t.angular.x, t.angular.y, t.angular.z = marks[46:49]
+        probe.twist.covariance = np.array(marks[49:85])
+        raw = serialize_message(probe)
+        off = raw.find(struct.pack("<85d", *marks))
+        if (
+            raw[:4] != b"\x00\x01\x00\x00"
+            or raw[4:12] != struct.pack("<iI", self._SEC, self._NSEC)
+            or off < 0
+            or off + 85 * 8 != len(raw)
+        ):
+            raise ValueError("nav_msgs/Odometry serialisation: layout not as expected")
+        self._buf = bytearray(raw)
+        self.offset = off  # of the doubles, in bytes
+        # the alignment padding after each string: zeros (the probe's is unspecified)
+        end1 = 16 + int.from_bytes(raw[12:16], "little")  # CDR offsets count from byte 4
+        start2 = 4 + ((end1 - 4 + 3) & ~3)
+        end2 = start2 + 4 + int.from_bytes(raw[start2 : start2 + 4], "little")
+        self._buf[end1:start2] = bytes(start2 - end1)
+        self._buf[end2:off] = bytes(off - end2)
+        self.doubles = np.frombuffer(self._buf, dtype="<f8", count=85, offset=off)
+        self.doubles[:] = 0.0
+        self.pose_covariance = self.doubles[7:43]  # views, filled in place
+        self.twist_covariance = self.doubles[49:85]
+
+    def fill(
+        self,
+        stamp_ns: int,
+        position: Sequence[float],
+        quaternion: Sequence[float],
+        speed: float,
+        angular: Sequence[float],
+        twist_variances: Sequence[float],
+    ) -> None:
+        """Set the stamp (int ns), pose (ECEF m, xyzw), forward speed (m/s), body rates
+        (rad/s) and the twist covariance diagonal; the pose covariance is `pose_covariance`
+        (36, row-major), written by the caller."""
+        sec, nsec = divmod(stamp_ns, stamps.NS_PER_S)
+        struct.pack_into("<iI", self._buf, 4, sec, nsec)
+        d = self.doubles
+        d[0], d[1], d[2] = position[0], position[1], position[2]
+        d[3], d[4], d[5], d[6] = quaternion
+        d[43] = speed
+        d[46], d[47], d[48] = angular
+        c = self.twist_covariance
+        c[0], c[7], c[14], c[21], c[28], c[35] = twist_variances
+
+    def data(self) -> bytes:
+        """The serialised message (a copy: publish it)."""
+        return bytes(self._buf)
 
 
 def odometry_msg(

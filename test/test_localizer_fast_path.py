@@ -22,6 +22,7 @@ import rclpy
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message, serialize_message
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
 from test_localizer_node import WHEEL_RADIUS, write_helix_track
@@ -99,6 +100,31 @@ def test_in_place_fills_set_every_field() -> None:
     )
 
 
+def test_odometry_bytes_are_the_middlewares_serialisation() -> None:
+    """Filled in place, the bytes are rclpy's serialisation of the same message (up to
+    the padding), field for field, however often the buffer is refilled."""
+    rng = np.random.default_rng(3)
+    raw = rc.OdometryBytes("earth", "base_link")
+    for _ in range(20):
+        ns = int(rng.integers(0, 2**31 - 1)) * stamps.NS_PER_S + int(rng.integers(0, 10**9))
+        pos, quat = rng.normal(size=3) * 1e6, Rotation.random(random_state=rng).as_quat()
+        speed, w, var = float(rng.normal()), rng.normal(size=3), rng.uniform(size=6)
+        cov = rng.normal(size=36)
+        raw.fill(ns, pos.tolist(), quat.tolist(), speed, w.tolist(), var.tolist())
+        raw.pose_covariance[:] = cov
+        msg = Odometry()
+        rc.set_stamp(msg.header.stamp, ns)
+        msg.header.frame_id, msg.child_frame_id = "earth", "base_link"
+        rc.fill_pose(msg.pose.pose, pos.tolist(), quat.tolist())
+        msg.pose.covariance = cov
+        rc.fill_twist(msg.twist, speed, w.tolist(), var.tolist())
+        data, want = raw.data(), serialize_message(msg)
+        off = raw.offset  # the alignment padding before the doubles is left unspecified
+        assert len(data) == len(want)
+        assert data[:12] == want[:12] and data[off:] == want[off:]
+        assert deserialize_message(raw.data(), Odometry) == msg
+
+
 # ---------------------------------------------------------------- the node's messages
 
 
@@ -122,6 +148,8 @@ class Recorder:
         self.msgs: list[Any] = []
 
     def publish(self, msg: Any) -> None:
+        if isinstance(msg, bytes):  # the node's serialised Odometry
+            msg = deserialize_message(msg, Odometry)
         self.msgs.append(copy.deepcopy(msg))
 
 

@@ -32,6 +32,7 @@ if Path(sys.argv[0]).name == "localizer":
         signal.signal(_sig, _quiet_exit)
 
 import argparse
+import contextlib
 import gc
 import math
 import threading
@@ -175,6 +176,10 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
         self.pub_odom = self.create_publisher(Odometry, "odom", 10)
         # the published messages, filled in place per update (publish serialises them)
         self._odom_msg = Odometry()
+        self._odom_bytes: rc.OdometryBytes | None = None
+        # another middleware's layout (ValueError): publish the message itself
+        with contextlib.suppress(ValueError):
+            self._odom_bytes = rc.OdometryBytes(s.frame_id, s.child_frame_id)
         self._pose_msg = PoseStamped()
         self._s_msg = Float64()
         self._twist_sigma = max(self.pipeline.model_sigmas.orientation[1:])  # pitch, yaw
@@ -448,21 +453,28 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
         variances = rc.twist_variances(
             speed, *angular, speed_sigma=speed_sigma, orientation_sigma=self._twist_sigma
         )
-        s, msg = self.settings, self._odom_msg
-        header = msg.header
-        rc.set_stamp(header.stamp, stamp_ns)
-        header.frame_id = s.frame_id
-        msg.child_frame_id = s.child_frame_id
-        rc.fill_pose(msg.pose.pose, p, q)
-        self.pipeline.poses.covariance.fill(p, sample.variance, msg.pose.covariance)
-        rc.fill_twist(msg.twist, speed, angular, variances)
-        self.pub_odom.publish(msg)
-        self._publish_map_odom(msg)
+        s, raw = self.settings, self._odom_bytes
+        if raw is not None and self.map is None:  # serialised in place
+            raw.fill(stamp_ns, p, q, speed, angular, variances)
+            self.pipeline.poses.covariance.fill(p, sample.variance, raw.pose_covariance)
+            self.pub_odom.publish(raw.data())
+        else:  # the message (map/odom is derived from it)
+            msg = self._odom_msg
+            header = msg.header
+            rc.set_stamp(header.stamp, stamp_ns)
+            header.frame_id = s.frame_id
+            msg.child_frame_id = s.child_frame_id
+            rc.fill_pose(msg.pose.pose, p, q)
+            self.pipeline.poses.covariance.fill(p, sample.variance, msg.pose.covariance)
+            rc.fill_twist(msg.twist, speed, angular, variances)
+            self.pub_odom.publish(msg)
+            self._publish_map_odom(msg)
         # the derived topics only when heard (`_on_matched`: no count query per message)
         if self._heard["pose"]:
             pose = self._pose_msg
-            pose.header.stamp, pose.header.frame_id = header.stamp, s.frame_id
-            pose.pose = msg.pose.pose
+            rc.set_stamp(pose.header.stamp, stamp_ns)
+            pose.header.frame_id = s.frame_id
+            rc.fill_pose(pose.pose, p, q)
             self.pub_pose.publish(pose)
         if self._heard["track_distance"]:
             self._s_msg.data = float(s_out)
