@@ -25,6 +25,12 @@ message to both at once instead.) ``RUNS`` runs at 1 kHz, then one at 200 Hz (ev
 message answered?). Resident memory of the localizer (psutil) is sampled before its first
 measured run and after its last.
 
+CPU per message, next to the latencies: each process's user + system time over a run per
+message sent to it (``node_cpu_us_per_msg``, ``node_baseline_relay_cpu_us_per_msg``: executor,
+DDS and callback), and in this process the node's encoder handler against the relay's
+callback on the same messages (`callback_cost`: ``node_callback_us_per_msg``,
+``node_baseline_relay_callback_us_per_msg``).
+
 Run as a script with ``--relay`` for the relay process; without it, the benchmark
 (``--quick`` for the smoke run).
 """
@@ -115,6 +121,73 @@ def _relay() -> None:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+# ---------------------------------------------------------------- in-process cost
+
+
+def callback_cost(params: Path, *, blocks: int = 20, block: int = 500) -> dict[str, float]:
+    """CPU µs per JointState in this process (`time.thread_time`, median over alternating
+    blocks): the `LocalizerNode`'s encoder handler (pipeline, pose, messages, publish) and
+    the relay's callback (`_relay`'s: an Odometry built and published), each publishing on
+    a topic no one hears. Executor and DDS transport are not in it (`cpu_us_per_msg` has
+    them)."""
+    import rclpy
+    from builtin_interfaces.msg import Time
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+
+    from rail_localization.nodes.localizer import LocalizerNode
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    argv = ["--ros-args", "--params-file", str(params), "--log-level", "warn"]
+    node = LocalizerNode(argv=argv, context=ctx, cli_args=argv, namespace="/in_process")
+    relay_node = rclpy.create_node("bench_relay_in_process", context=ctx)
+    pub = relay_node.create_publisher(Odometry, "/in_process/relay_odom", 10)
+
+    def relay(msg: Any) -> None:  # as `_relay`'s callback
+        out = Odometry()
+        out.header.stamp = msg.header.stamp
+        out.header.frame_id = "earth"
+        pub.publish(out)
+
+    angle, k0 = 0.0, 1_700_000_000_000_000_000
+
+    def messages(n: int, start: int) -> list[Any]:
+        nonlocal angle
+        out = []
+        for k in range(start, start + n):
+            angle += SPEED * 1e-3 / WHEEL_RADIUS
+            ns = k0 + k * 1_000_000
+            msg = JointState(name=JOINTS, position=[angle, angle * 1.00287])
+            msg.header.stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+            out.append(msg)
+        return out
+
+    def cost(handler: Any, msgs: list[Any]) -> float:
+        t = time.thread_time()
+        for msg in msgs:
+            handler(msg)
+        return (time.thread_time() - t) / len(msgs) * 1e6
+
+    try:
+        warm = messages(block, 0)
+        cost(node._on_joint_state, warm)
+        cost(relay, warm)
+        node_us, relay_us = [], []
+        for b in range(blocks):
+            msgs = messages(block, (b + 1) * block)
+            node_us.append(cost(node._on_joint_state, msgs))
+            relay_us.append(cost(relay, msgs))
+    finally:
+        node.destroy_node()
+        relay_node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    return {
+        "node_callback_us_per_msg": float(np.median(node_us)),
+        "node_baseline_relay_callback_us_per_msg": float(np.median(relay_us)),
+    }
 
 
 # ---------------------------------------------------------------- measurement
@@ -332,11 +405,17 @@ def run(*, quick: bool = False) -> dict[str, float]:
             rss_start = node_proc.memory_info().rss / 2**20
             relay_runs: list[dict[str, float]] = []
             node_runs: list[dict[str, float]] = []
+            procs_ps = {"/node": node_proc, "/relay": psutil.Process(procs["/relay"].pid)}
             for k in range(runs):
                 order = both if k % 2 == 0 else both[::-1]
+                cpu0 = {p: sum(ps.cpu_times()[:2]) for p, ps in procs_ps.items()}
                 batches = bench.run_slices(order, rate, round(duration / SLICE), SLICE)
-                node_runs.append(batches["/node"].figures())
-                relay_runs.append(batches["/relay"].figures())
+                figures = {p: batches[p].figures() for p in both}
+                for p, ps in procs_ps.items():  # user + system s of the process, per message
+                    spent = sum(ps.cpu_times()[:2]) - cpu0[p]
+                    figures[p]["cpu_us_per_msg"] = spent / max(len(batches[p].sent), 1) * 1e6
+                node_runs.append(figures["/node"])
+                relay_runs.append(figures["/relay"])
             slow = bench.run_slices(both, slow_rate, round(slow_duration / SLICE), SLICE)
             slow_node, slow_relay = slow["/node"].figures(), slow["/relay"].figures()
             rss_end = node_proc.memory_info().rss / 2**20
@@ -344,6 +423,7 @@ def run(*, quick: bool = False) -> dict[str, float]:
             bench.close()
             for proc in procs.values():
                 _stop(proc)
+        in_process = callback_cost(params, blocks=4 if quick else 20)
 
     def stat(rows: list[dict[str, float]], key: str, how: Any) -> float:
         return float(how([r[key] for r in rows]))
@@ -378,6 +458,10 @@ def run(*, quick: bool = False) -> dict[str, float]:
         "node_baseline_relay_200hz_latency_p99_ms": slow_relay["latency_p99_ms"],
         # the machine's load while measuring: 2 cores shared with other work skew both
         "node_load_average_1min": os.getloadavg()[0],
+        # CPU per message: whole process (executor, DDS, callback) and the callback alone
+        "node_cpu_us_per_msg": stat(node_runs, "cpu_us_per_msg", np.median),
+        "node_baseline_relay_cpu_us_per_msg": stat(relay_runs, "cpu_us_per_msg", np.median),
+        **in_process,
         "node_rss_start_mb": rss_start,
         "node_rss_end_mb": rss_end,
     }
