@@ -1,7 +1,7 @@
 """The `localizer` on its own executor (rclpy's EventsExecutor, as `localizer.spin` runs it)
-with a backlog: a burst of JointStates queued before the node runs. Encoder messages are
-coalesced (`localizer_inbox`), and no travel is lost: the last odom is the core Pipeline's
-estimate after every message of the burst."""
+with a backlog: a burst of JointStates queued before the node runs. The middleware keeps the
+newest ENCODER_DEPTH, the node coalesces those (`localizer_inbox`), and no travel is lost:
+the last odom is the core Pipeline's estimate after every message of the burst."""
 
 from __future__ import annotations
 
@@ -26,9 +26,10 @@ from test_localizer_node import (
 )
 
 from rail_localization import stamps
+from rail_localization.nodes.localizer import ENCODER_DEPTH
 from rail_localization.nodes.localizer_inbox import COALESCED
 
-BURST = 80  # JointStates, fewer than the node's encoder queue depth (100): none lost in DDS
+BURST = 80  # JointStates, more than the node's encoder queue depth: DDS keeps the newest
 
 
 def test_a_burst_is_coalesced_and_loses_no_travel(context: Any, track_file: Path) -> None:  # noqa: F811
@@ -37,6 +38,9 @@ def test_a_burst_is_coalesced_and_loses_no_travel(context: Any, track_file: Path
         {"track_file": str(track_file), **BASE, "initial_track_distance": 20.0},
         executor=EventsExecutor,
     )
+    # a round from the first message on (the node's idle_gap would start one only for a
+    # message right after a handler: timing this test does not control)
+    h.node.inbox.idle_gap = None
     try:
         burst_qos = QoSProfile(
             history=qos_profile_sensor_data.history,
@@ -56,6 +60,8 @@ def test_a_burst_is_coalesced_and_loses_no_travel(context: Any, track_file: Path
             est = ref.on_joint_state(stamps.of_time(_time(float(t[k]))), left, right)
             if est is not None:
                 expected = ref.poses.build(est)
+            if k == 0:  # the stream's first reading (the baseline) is taken before the burst
+                h.spin_until(lambda: len(h.odom) == 1, "the odom of the first message")
         assert expected is not None
         time.sleep(0.5)  # the whole burst reaches the node's queue before it runs
         last_ns = stamps.of_time(_time(float(t[-1])))
@@ -69,7 +75,7 @@ def test_a_burst_is_coalesced_and_loses_no_travel(context: Any, track_file: Path
         assert np.all(np.diff(got) > 0)  # handled in arrival order, none twice
         coalesced = h.node.counts[COALESCED]
         assert coalesced > 0  # there was a backlog, and it was cut short
-        assert len(h.odom) + coalesced <= BURST
+        assert len(h.odom) - 1 + coalesced <= ENCODER_DEPTH  # the rest dropped in DDS
         p = h.odom[-1].pose.pose.position
         np.testing.assert_allclose([p.x, p.y, p.z], expected.position, atol=1e-6)
         assert h.s[-1] == pytest.approx(expected.s, abs=1e-9)

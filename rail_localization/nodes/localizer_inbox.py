@@ -19,10 +19,12 @@ timer reset, the executor's timer thread, a callback) cost about a tenth of the 
 time, for no backlog at all. Encoder
 messages arriving before the wake-up are the backlog: the newest ``keep`` per topic are
 kept (older ones are skipped and counted), and handled at the wake-up, or before any other
-message so that arrival order holds for what is handled. A short stall (the process not
-scheduled for a few ms on a loaded machine) loses nothing; per round at most ``keep`` + 1
+message so that arrival order holds for what is handled. Per round at most ``keep`` + 1
 messages per encoder topic reach the pipeline, and the queue drains at the cost of a
-callback that stores a reference.
+callback that stores a reference. Before this, the middleware bounds what can wait: the
+node's encoder subscriptions keep the newest 5 messages (sensor-data QoS,
+`localizer.ENCODER_DEPTH`), so a stall of the process costs at most a few messages' work,
+never a queue of old readings to get through.
 
 ROS-free: the node passes its handlers and the scheduling function.
 """
@@ -38,7 +40,7 @@ from typing import Any
 Handler = Callable[[Any], None]
 
 COALESCED = "encoder_coalesced"  # counts key: encoder messages superseded, never handled
-KEEP = 8  # encoder messages kept per topic in a backlog (8 ms at 1 kHz, 40 ms at 200 Hz)
+KEEP = 2  # encoder messages kept per topic in a backlog (of at most ENCODER_DEPTH = 5)
 
 
 class Inbox:
