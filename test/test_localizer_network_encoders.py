@@ -120,8 +120,9 @@ def context() -> Iterator[Any]:
     rclpy.try_shutdown(context=ctx)
 
 
-def _reference(run: JunctionRun) -> tuple[Any, Any]:
-    """The last (sample, pose) of a `NetworkPipeline` fed ``run.messages`` via `adapter`."""
+def _reference(run: JunctionRun) -> tuple[Any, Any, dict[int, Any], set[int]]:
+    """The last (sample, pose) of a `NetworkPipeline` fed ``run.messages`` via `adapter`,
+    every pose by stamp (ns), and the stamps whose pose was the legs' weighted pose."""
     st = settings_from_values(run.params)
     pipe = NetworkPipeline(
         load_network(st.track_path),
@@ -131,6 +132,8 @@ def _reference(run: JunctionRun) -> tuple[Any, Any]:
     assert st.initial_track is not None and st.initial_track_distance is not None
     pipe.initialise(track=st.initial_track, s=st.initial_track_distance)
     last: tuple[Any, Any] = (None, None)
+    poses: dict[int, Any] = {}
+    blended: set[int] = set()
     for topic, t, msg in run.messages:
         if topic == "/joint_states":
             idx = inputs.joint_indices(list(msg.name), st.left_wheel_joint, st.right_wheel_joint)
@@ -138,6 +141,9 @@ def _reference(run: JunctionRun) -> tuple[Any, Any]:
             sample = pipe.on_joint_state(t, msg.position[idx[0]], msg.position[idx[1]])
             if sample is not None:
                 last = (sample, pipe.poses.build(sample))
+                poses[sample.stamp_ns] = last[1]
+                if pipe.poses.blended() is not None:
+                    blended.add(sample.stamp_ns)
             continue
         if topic == "/fix":
             call = adapter.navsat(msg, t)
@@ -145,7 +151,7 @@ def _reference(run: JunctionRun) -> tuple[Any, Any]:
             call = adapter.landmark(msg, t, frame_id=st.frame_id)
         assert not isinstance(call, adapter.Rejected), call
         adapter.apply(pipe, call)
-    return last
+    return (*last, poses, blended)
 
 
 class Replay:
@@ -306,8 +312,8 @@ def test_junction_run_track_id_odom_and_pipeline_agree(context: Any, run: Juncti
     moved = np.linalg.norm(np.diff(truth_p[k], axis=0), axis=1)
     excess = np.where(free, step - moved, -np.inf)
     # while the turnout's legs are undecided (from the toe to the node's track_id switch) the
-    # published pose follows the more probable leg: a change of leg moves it sideways by the
-    # legs' separation there (a few cm within metres of the toe), not more
+    # published pose is the legs' probability-weighted pose: it moves sideways by at most
+    # the legs' separation there (a few cm within metres of the toe)
     undecided = (t_odom[1:] >= facing_move[1][0]) & (t_odom[1:] <= facing_move[0][0])
     assert np.all(excess[undecided] <= UNDECIDED_SLACK), float(np.max(excess[undecided]))
     excess[undecided] = -np.inf
@@ -319,8 +325,23 @@ def test_junction_run_track_id_odom_and_pipeline_agree(context: Any, run: Juncti
     err = np.linalg.norm(p - truth_p[k], axis=1)
     assert float(np.max(err)) < 0.2  # and on the right rails all along
 
+    # every odom is the NetworkPipeline's pose at its stamp, fed the same messages: the
+    # legs' weighted pose and its mixture covariance while the turnout is undecided
+    sample, pose, poses, blended = _reference(run)
+    assert blended, "the run should pass an undecided facing turnout"
+    seen_blended = 0
+    for o, pos in zip(replay.odom, p, strict=True):
+        t = stamps.of_time(o.header.stamp)
+        ref = poses[t]
+        assert np.linalg.norm(pos - ref.position) <= 1e-6, t
+        oq = o.pose.pose.orientation
+        assert abs(abs(float(np.dot([oq.x, oq.y, oq.z, oq.w], ref.quaternion))) - 1.0) < 1e-9
+        cov = np.asarray(o.pose.covariance).reshape(6, 6)
+        assert np.allclose(cov, ref.covariance, rtol=1e-9, atol=1e-15), t
+        seen_blended += t in blended
+    assert seen_blended >= 0.9 * len(blended)
+
     # the last odom, pose and track_distance: the NetworkPipeline's own, fed the same
-    sample, pose = _reference(run)
     assert stamps.of_time(replay.odom[-1].header.stamp) == sample.stamp_ns
     assert np.linalg.norm(p[-1] - pose.position) <= 1e-6
     q = replay.odom[-1].pose.pose.orientation

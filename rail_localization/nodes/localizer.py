@@ -436,14 +436,20 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
         ``pipeline.poses.build(sample)`` (test_localizer_fast_path)."""
         if sample is None or not self.pipeline.initialised:
             return
+        blended = None  # a facing turnout's undecided legs: their weighted pose and covariance
         if self.network_pose:
+            blended = self.pipeline.poses.blended()
             p = self._network_pose_tuple(sample)
             s_out = sample.track_s
             self._network_sample(sample)  # track_id on a change of track
         else:
             p = self.pipeline.poses.pose_tuple(sample)
             s_out = sample.s
-        q = quaternion_from_rows(p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11])
+        if blended is None:
+            q = quaternion_from_rows(p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11])
+        else:
+            p = (*(float(v) for v in blended[0]), *p[3:])  # position; orientation is q
+            q = tuple(float(v) for v in blended[1])
         stamp_ns = sample.stamp_ns
         speed = sample.speed
         prev = self._prev
@@ -459,7 +465,7 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
         s, raw = self.settings, self._odom_bytes
         if raw is not None and self.map is None:  # serialised in place
             raw.fill(stamp_ns, p, q, speed, angular, variances)
-            self.pipeline.poses.covariance.fill(p, sample.variance, raw.pose_covariance)
+            self._fill_pose_covariance(p, sample.variance, blended, raw.pose_covariance)
             self.pub_odom.publish(raw.data())
         else:  # the message (map/odom is derived from it)
             msg = self._odom_msg
@@ -468,7 +474,7 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
             header.frame_id = s.frame_id
             msg.child_frame_id = s.child_frame_id
             rc.fill_pose(msg.pose.pose, p, q)
-            self.pipeline.poses.covariance.fill(p, sample.variance, msg.pose.covariance)
+            self._fill_pose_covariance(p, sample.variance, blended, msg.pose.covariance)
             rc.fill_twist(msg.twist, speed, angular, variances)
             self.pub_odom.publish(msg)
             self._publish_map_odom(msg)
@@ -488,6 +494,16 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
             counts["end_of_model"] += 1
         if est.slip:
             counts["slip_events"] += 1
+
+    def _fill_pose_covariance(
+        self, p: tuple[float, ...], s_variance: float, blended: Any, out: Any
+    ) -> None:
+        """The pose covariance (36, row-major) into ``out``: the pose stage's, or while a
+        facing turnout is undecided the legs' mixture covariance (`weighted_pose`)."""
+        if blended is None:
+            self.pipeline.poses.covariance.fill(p, s_variance, out)
+        else:
+            out[:] = blended[2].reshape(36)
 
     def _on_matched(self, topic: str, info: Any) -> None:
         """A subscription to ``topic`` (pose, track_distance) matched or went away."""
