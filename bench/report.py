@@ -203,6 +203,22 @@ SPEED: tuple[Speed, ...] = (
         faster=False,
     ),
     Speed(
+        "`localizer` at 1 kHz, CPU per message, whole process (user + system, median over runs)",
+        "node_cpu_us_per_msg",
+        "µs",
+        "node_baseline_relay_cpu_us_per_msg",
+        "bare rclpy relay",
+        faster=False,
+    ),
+    Speed(
+        "`localizer` encoder handler in-process, CPU per message",
+        "node_callback_us_per_msg",
+        "µs",
+        "node_baseline_relay_callback_us_per_msg",
+        "the relay's callback",
+        faster=False,
+    ),
+    Speed(
         "`localizer` resident memory at the end",
         "node_rss_end_mb",
         "MB",
