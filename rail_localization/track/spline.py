@@ -38,8 +38,28 @@ def _gl_rule(order: int) -> tuple[FloatArray, FloatArray]:
 
 
 def qpoly(Q: FloatArray, u: FloatArray) -> FloatArray:
-    """|dP/dλ|² (quartic, coefficients highest first per row of Q) at local parameters u."""
-    return (((Q[..., 0] * u + Q[..., 1]) * u + Q[..., 2]) * u + Q[..., 3]) * u + Q[..., 4]
+    """|dP/dλ|² (quartic, coefficients highest first per row of Q) at local parameters u.
+
+    Horner, (((Q0 u + Q1) u + Q2) u + Q3) u + Q4, updated in place: the same roundings as
+    the expression, one result array instead of eight temporaries (a quarter of the memory
+    traffic on the long tables of a load)."""
+    q = Q[..., 0] * u
+    if not isinstance(q, np.ndarray) or q.ndim == 0:  # scalars: no buffer to update
+        return (((q + Q[..., 1]) * u + Q[..., 2]) * u + Q[..., 3]) * u + Q[..., 4]
+    q += Q[..., 1]
+    q *= u
+    q += Q[..., 2]
+    q *= u
+    q += Q[..., 3]
+    q *= u
+    q += Q[..., 4]
+    return q
+
+
+def _sqrt_pos(q: FloatArray, floor: float = 0.0) -> FloatArray:
+    """sqrt(max(q, floor)) of a temporary array ``q``, in place (q is overwritten)."""
+    np.maximum(q, floor, out=q)
+    return np.sqrt(q, out=q)
 
 
 class ArcLengthSpline:
@@ -132,7 +152,7 @@ class ArcLengthSpline:
             Q = self._quartic(slice(a, a + _ORDER_CHUNK))
             for order, (x, w) in rules.items():
                 q = qpoly(Q[:, None, :], hb[:, None] * x[None, :])
-                out[order][a : a + _ORDER_CHUNK] = hb * (np.sqrt(np.maximum(q, 0.0)) @ w)
+                out[order][a : a + _ORDER_CHUNK] = hb * (_sqrt_pos(q) @ w)
         return out
 
     def _quartic(self, seg: NDArray[np.intp] | slice) -> FloatArray:
@@ -182,7 +202,7 @@ class ArcLengthSpline:
     def _partial_q(self, Q: FloatArray, t: FloatArray) -> FloatArray:
         """Arc lengths from the segment starts to t, the segments' quartics (n, 5) given."""
         q = qpoly(Q[:, None, :], t[:, None] * self._gx[None, :])
-        return t * (np.sqrt(np.maximum(q, 0.0)) @ self._gw)
+        return t * (_sqrt_pos(q) @ self._gw)
 
     def range_error(self, s: Any) -> TrackRangeError:
         """The error for a track distance ``s`` (m) outside [0, length] of this rail."""
@@ -277,7 +297,7 @@ class ArcLengthSpline:
             pos = f > 0.0
             hi[act] = np.where(pos, ta, hi[act])
             lo[act] = np.where(pos, lo[act], ta)
-            v = np.sqrt(np.maximum(qpoly(Qa, ta), 1e-300))
+            v = _sqrt_pos(qpoly(Qa, ta), 1e-300)
             tn = ta - f / v
             mid = 0.5 * (lo[act] + hi[act])
             tn = np.where((tn < lo[act]) | (tn > hi[act]), mid, tn)
