@@ -289,3 +289,35 @@ def test_vectorised_reader_is_correctly_rounded():
         line = f"  - [{bad}, 1.0, 2.0]\n".encode()
         one = np.frombuffer(line, dtype=np.uint8)
         assert decimals.read_rows(one, np.array([0]), np.array([len(line) - 1]), b"  - [") is None
+
+
+@pytest.mark.skipif(not decimals.available, reason="needs an 80-bit np.longdouble")
+def test_midpoint_test_from_mantissa_bits_matches_the_arithmetic_one(monkeypatch):
+    """The 64-bit quotients exactly halfway between two float64 are found (low mantissa bits)
+    and only they; the reader gives the same floats with the arithmetic test instead."""
+    rng = np.random.default_rng(11)
+    z = np.concatenate([rng.uniform(-1e7, 1e7, 2000), 2.0 ** rng.integers(-20, 40, 200)])
+    zl = np.abs(z).astype(np.longdouble)
+    up = np.nextafter(np.abs(z), np.inf).astype(np.longdouble)
+    down = np.nextafter(np.abs(z), 0.0).astype(np.longdouble)
+    mid = np.concatenate([(zl + up) / 2, (down + zl) / 2])  # exact in 64 bits
+    near = np.concatenate([np.nextafter(mid, np.longdouble(np.inf)), zl])
+    y = np.concatenate([mid, near])
+    got = decimals._on_midpoint(y, y.astype(np.float64))
+    np.testing.assert_array_equal(got, np.arange(len(y)) < len(mid))
+    tokens = [_yaml_float(v) for v in rng.uniform(-1e7, 1e7, 3000)]
+    tokens += ["9007199254740993", "4503599627370496.5", "63204173.7501299344", "0.5"]
+    tokens += ["1.0"] * (-len(tokens) % 3)
+    text = "".join(
+        f"  - [{a}, {b}, {c}]\n" for a, b, c in zip(*[iter(tokens)] * 3, strict=True)
+    ).encode()
+    data = np.frombuffer(text, dtype=np.uint8)
+    ends = np.flatnonzero(data == 10)
+    begins = np.concatenate(([0], ends[:-1] + 1))
+    fast = decimals.read_rows(data, begins, ends, b"  - [")
+    monkeypatch.setattr(decimals, "_MANTISSA_WORDS", False)
+    slow = decimals.read_rows(data, begins, ends, b"  - [")
+    assert fast is not None and slow is not None
+    np.testing.assert_array_equal(fast.view(np.int64), slow.view(np.int64))
+    want = np.array([float(v) for v in tokens]).reshape(-1, 3)
+    np.testing.assert_array_equal(fast.view(np.int64), want.view(np.int64))

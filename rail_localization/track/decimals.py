@@ -7,7 +7,8 @@ bytes (character classes, allowed neighbours, one '.' and one exponent per numbe
 exponent after the '.', no leading zero on an integer, per line number , number , number ]).
 Conversion: the digits without the '.' as an int64 (numpy's integer parser), divided by an
 exact power of ten in 64-bit extended precision (one rounding), then rounded to float64; a
-result on a float64 midpoint (where that double rounding could differ), a number with an
+result exactly on a float64 midpoint (the only place that double rounding can differ; found
+from the 64-bit mantissa's low bits), a number with an
 exponent or more than 18 digits goes through Python's ``float`` (correctly rounded) instead.
 Without an 80-bit ``np.longdouble`` (x86) `available` is False and the caller keeps its own.
 Why not ``np.fromstring(..., dtype=float, sep=" ")``, which is correctly rounded too: on
@@ -99,10 +100,14 @@ def _block(
     if b"\x01" in (cls[:-1] * np.uint8(8) + cls[1:]).tobytes().translate(_PAIRS):
         return None
     tok = cls >= _DIG
-    starts = np.flatnonzero(tok[1:] & ~tok[:-1]) + 1  # buf[0] is a prefix space
-    stops = np.flatnonzero(tok[:-1] & ~tok[1:]) + 1  # buf[-1] is the newline
-    commas = np.flatnonzero(cls == _COMMA)
-    brackets = np.flatnonzero(cls == _RBR)
+    # token edges alternate start, stop (buf[0] is a prefix space, buf[-1] the newline)
+    edges = np.flatnonzero(tok[1:] != tok[:-1]) + 1
+    starts, stops = edges[0::2], edges[1::2]
+    # every mark (neither space nor digit) in one pass over the bytes, then split by class
+    marks = np.flatnonzero((cls != _SP) & (cls != _DIG))
+    mark_cls = cls[marks]
+    commas = marks[mark_cls == _COMMA]
+    brackets = marks[mark_cls == _RBR]
     if len(starts) != 3 * n or len(commas) != 2 * n or len(brackets) != n:
         return None
     # sorted events, each line's own in order: all of them are number , number , number ]
@@ -117,7 +122,8 @@ def _block(
         & np.all(brackets < e)
     ):
         return None
-    values = _numbers(buf, cls, starts, stops)
+    dots, exps = marks[mark_cls == _DOT], marks[mark_cls == _EXP]
+    values = _numbers(buf, cls, starts, stops, dots, exps)
     return None if values is None else values.reshape(n, 3)
 
 
@@ -126,16 +132,17 @@ def _numbers(
     cls: NDArray[np.uint8],
     starts: NDArray[np.intp],
     stops: NDArray[np.intp],
+    dots: NDArray[np.intp],
+    exps: NDArray[np.intp],
 ) -> FloatArray | None:
     """Values of the numbers buf[starts[k]:stops[k]] (neighbours already checked), or None if
-    one is not in the grammar `NUM`. ``buf`` is overwritten."""
+    one is not in the grammar `NUM`; ``dots``, ``exps``: indices of every '.' and 'e'/'E' in
+    ``buf``, ascending. ``buf`` is overwritten."""
     m = len(starts)
-    dots = np.flatnonzero(cls == _DOT)
     if len(dots) == m and np.all((starts < dots) & (dots < stops)):
         tok_dot = np.arange(m)  # one '.' in every number (write_track's floats)
     else:
         tok_dot = np.searchsorted(starts, dots, side="right") - 1
-    exps = np.flatnonzero(cls == _EXP)
     tok_exp = np.searchsorted(starts, exps, side="right") - 1
     if np.any(np.diff(tok_dot) <= 0) or np.any(np.diff(tok_exp) <= 0):
         return None  # two '.' or two exponents in one number
@@ -163,16 +170,39 @@ def _numbers(
     scale = _POW10_LD[np.minimum(n_frac, _MAX_POW)]
     y = np.abs(mant).astype(np.longdouble) / scale
     z = y.astype(np.float64)
-    # on a float64 midpoint (or next to a power of two) the double rounding might differ
-    diff = np.abs(y - z.astype(np.longdouble))
-    half = np.spacing(z).astype(np.longdouble) / 2
-    redo = ((diff != 0) & ((diff == half) | (diff == half / 2))) | (n_frac > _MAX_POW)
+    redo = _on_midpoint(y, z) | (n_frac > _MAX_POW)
     out = np.where(negative, -z, z)
     for k, text in zip(slow_k, texts, strict=True):
         out[k] = _float(text)
     for k in np.flatnonzero(redo & ~slow):
         out[k] = _float(buf[starts[k] : stops[k]].tobytes())
     return out
+
+
+def _ld_mantissa_words() -> bool:
+    """Whether a np.longdouble array views as (mantissa, sign and exponent) uint64 pairs, the
+    x86 80-bit layout in 16 bytes: checked on 1 + 2⁻⁵³, whose mantissa is 0x8000000000000400."""
+    if not available or np.dtype(np.longdouble).itemsize != 16:
+        return False
+    one = np.array([1.0], dtype=np.longdouble) + np.longdouble(2.0) ** -53
+    return bool(one.view(np.uint64)[0] == 0x8000000000000400)
+
+
+_MANTISSA_WORDS = _ld_mantissa_words()
+
+
+def _on_midpoint(y: NDArray[np.longdouble], z: FloatArray) -> NDArray[np.bool_]:
+    """Where the 64-bit quotient ``y`` lies exactly halfway between two float64 (its low 11 of
+    64 mantissa bits 10000000000): only there can rounding it to ``z`` = float64(y) differ
+    from rounding the exact quotient once (elsewhere both give the same float64)."""
+    if _MANTISSA_WORDS:
+        low = y.view(np.uint64)[::2] & np.uint64(0x7FF)
+        return np.asarray(low == np.uint64(0x400))
+    # without the bit layout: |y - z| is half a float64 spacing (a quarter next to a power of
+    # two, where the spacing below z is half the spacing above); a superset of the midpoints
+    diff = np.abs(y - z.astype(np.longdouble))
+    half = np.spacing(z).astype(np.longdouble) / 2
+    return np.asarray((diff != 0) & ((diff == half) | (diff == half / 2)))
 
 
 def _float(text: bytes) -> float:
