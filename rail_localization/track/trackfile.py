@@ -135,9 +135,9 @@ def _fast_block(
 
     ``data``/``newlines``: the text as ASCII bytes and its newline indices for the vectorised
     reader (`decimals`), or None (the regex reader: non-ASCII text, or no 80-bit extended)."""
-    if text.count(f"\n{key}:") + text.startswith(f"{key}:") != 1:
-        return None
     line = 0 if text.startswith(f"{key}:") else text.find(f"\n{key}:") + 1
+    if line == 0 and not text.startswith(f"{key}:"):
+        return None
     m = _KEYLINE[key].match(text, line)  # (str.find: a regex search is ~100x slower here)
     if m is None:
         return None
@@ -167,6 +167,10 @@ def _fast_block(
         after += 1
     if text[after : after + 1] in (" ", "\t", "-", "#"):
         return None  # the block goes on in a form the fast path does not read
+    # the key on one line only: none before its first line (find), none on the key line or
+    # the rows (each begins with the indent and "- ["), so none after the rows either
+    if text.find(f"\n{key}:", end - 1) != -1:
+        return None
     return points, start, end
 
 
@@ -196,32 +200,36 @@ def _vector_rows(
     return None if points is None else (points, int(ends[n - 1]) + 1)
 
 
-def _parse_yaml(text: str, source: str) -> Any:
+def _parse_yaml(text: str, source: str, raw: bytes | None = None) -> Any:
     """yaml.safe_load (duplicate keys refused), with rail blocks in the plain ``- [x, y, z]``
-    form read by a strict decimal grammar that gives what safe_load gives, ~30× faster."""
+    form read by a strict decimal grammar that gives what safe_load gives, ~30× faster.
+    ``raw``: ``text`` as ASCII bytes if the caller has them (saves encoding it again)."""
     if "\r" in text:
         text = text.replace("\r\n", "\n")
+        raw = None
     if not text.endswith("\n"):
         text += "\n"
+        raw = None
     fast: dict[str, FloatArray] = {}
     spans: list[tuple[int, int, str]] = []
     if "\r" not in text and "\t" not in text:  # rare characters: let the safe loader decide
         data = newlines = None
         if decimals_available and text.isascii():
-            data = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
+            data = np.frombuffer(text.encode("ascii") if raw is None else raw, dtype=np.uint8)
             newlines = np.flatnonzero(data == 10)
         for key in ("left_rail", "right_rail"):
             got = _fast_block(text, key, data, newlines)
             if got is not None:
                 fast[key] = got[0]
                 spans.append((got[1], got[2], key))
-        del data, newlines
+        del data, newlines, raw
     pieces: list[str] = []
     pos = 0
     for a, b, key in sorted(spans):
-        # the key line becomes "key: []" (its row block removed), same line count kept
+        # the key line becomes "key: []" (its row block removed), same line count kept: one
+        # line per row read
         ks = text.rfind(f"{key}:", 0, a)
-        pieces += [text[pos:ks], f"{key}: []\n", "\n" * text.count("\n", a, b)]
+        pieces += [text[pos:ks], f"{key}: []\n", "\n" * len(fast[key])]
         pos = b
     rest = "".join([*pieces, text[pos:]]) if spans else text
     try:
@@ -433,7 +441,9 @@ def load_track(path: str | Path, **options: Any) -> TrackModel:
     return loader(path, **options)
 
 
-def _read_text(path: str | Path) -> str:
+def _read_text(path: str | Path) -> tuple[str, bytes | None]:
+    """The file's text as ``Path.read_text(encoding="utf-8")`` gives it (universal newlines),
+    and its bytes when they are that text in ASCII (else None)."""
     src = str(path)
     try:
         size = Path(path).stat().st_size
@@ -442,7 +452,11 @@ def _read_text(path: str | Path) -> str:
                 f"{src}: expected a track file of at most {MAX_FILE_BYTES // 2**20} MiB, got"
                 f" {size / 2**20:.0f} MiB"
             )
-        return Path(path).read_text(encoding="utf-8")
+        raw = Path(path).read_bytes()
+        text = raw.decode("utf-8")
+        if "\r" in text:  # what text mode's universal newlines make of them
+            return text.replace("\r\n", "\n").replace("\r", "\n"), None
+        return text, raw if text.isascii() else None
     except FileNotFoundError:
         raise TrackFileError(f"{src}: file not found (expected a YAML track file)") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -454,7 +468,9 @@ def load_yaml_track(path: str | Path, **options: Any) -> TrackModel:
     """The YAML track file (keys: crs, left_rail, right_rail, landmarks, survey_sigma,
     rail_head_distance, geoid_undulation); see README "Track files"."""
     src = str(path)
-    doc = _parse_yaml(_read_text(path), src)
+    text, raw = _read_text(path)
+    doc = _parse_yaml(text, src, raw)
+    del text, raw
     if not isinstance(doc, dict):
         raise TrackFileError(
             f"{src}: expected a mapping with keys crs, left_rail, right_rail, got"
