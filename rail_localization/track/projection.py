@@ -292,7 +292,7 @@ class RailSpline(ArcLengthSpline):
             seg[miss] = np.clip(
                 np.searchsorted(knots, lam[miss], side="right") - 1, 0, self.n_segments - 1
             )
-        xs, ys, zs = x[:, 0].copy(), x[:, 1].copy(), x[:, 2].copy()
+        xt = np.ascontiguousarray(x.T)  # (3, N): the points' x, y, z as rows
         act = np.arange(len(x))
         for it in range(60):
             if act.size == 0:
@@ -300,17 +300,35 @@ class RailSpline(ArcLengthSpline):
             sa = seg[act] if it else seg
             la = lam[act] if it else lam.copy()
             t = la - knots[sa]
-            C = self._C12[sa]
+            C = np.ascontiguousarray(self._C12[sa].T)  # (12, n): rows a0 a1 a2 b0 … d2
             g = np.zeros_like(t)
             n1 = np.zeros_like(t)
             curv = np.zeros_like(t)
-            for ax, q in enumerate((xs, ys, zs)):
-                a, b, c, d = C[:, ax], C[:, 3 + ax], C[:, 6 + ax], C[:, 9 + ax]
-                r = ((a * t + b) * t + c) * t + d - (q[act] if it else q)
-                d1 = (3.0 * a * t + 2.0 * b) * t + c
-                g += r * d1
-                n1 += d1 * d1
-                curv += r * (6.0 * a * t + 2.0 * b)
+            r, d1, e, b2 = (np.empty_like(t) for _ in range(4))
+            for ax in range(3):
+                a, b, c, d = C[ax], C[3 + ax], C[6 + ax], C[9 + ax]
+                # in place, the roundings of r = ((a t + b) t + c) t + d - q,
+                # d1 = (3a t + 2b) t + c, e = r (6a t + 2b)
+                np.multiply(a, t, out=r)
+                r += b
+                r *= t
+                r += c
+                r *= t
+                r += d
+                r -= xt[ax, act] if it else xt[ax]
+                np.multiply(b, 2.0, out=b2)
+                np.multiply(a, 3.0, out=d1)
+                d1 *= t
+                d1 += b2
+                d1 *= t
+                d1 += c
+                np.multiply(a, 6.0, out=e)
+                e *= t
+                e += b2
+                e *= r
+                g += np.multiply(r, d1, out=r)
+                n1 += np.multiply(d1, d1, out=d1)
+                curv += e
             gp = n1 + curv
             newton = gp >= 0.1 * n1
             gp = np.where(newton, gp, n1)

@@ -158,7 +158,7 @@ class ArcLengthSpline:
     def _quartic(self, seg: NDArray[np.intp] | slice) -> FloatArray:
         """|P'(t)|² of segments ``seg`` as quartics in t = λ − λ_i, (n, 5) highest first, from
         P'(t) = 3a t² + 2b t + c: computed when needed (40 B a segment not kept)."""
-        C = self.coefficients[seg]
+        C = self.coefficients[seg, :3] if isinstance(seg, np.ndarray) else self.coefficients[seg]
         a, b, c = C[:, 0], C[:, 1], C[:, 2]
 
         def dot(u: FloatArray, v: FloatArray) -> FloatArray:
@@ -180,11 +180,26 @@ class ArcLengthSpline:
         C = self.coefficients[seg]
         a, b, c, d = C[:, 0], C[:, 1], C[:, 2], C[:, 3]
         tt = t[:, None]
+        # in place, the roundings of ((a t + b) t + c) t + d, (3a t + 2b) t + c, 6a t + 2b
         if nu == 0:
-            return ((a * tt + b) * tt + c) * tt + d
+            v = a * tt
+            v += b
+            v *= tt
+            v += c
+            v *= tt
+            v += d
+            return v
         if nu == 1:
-            return (3.0 * a * tt + 2.0 * b) * tt + c
-        return 6.0 * a * tt + 2.0 * b
+            v = 3.0 * a
+            v *= tt
+            v += 2.0 * b
+            v *= tt
+            v += c
+            return v
+        v = 6.0 * a
+        v *= tt
+        v += 2.0 * b
+        return v
 
     def _partial(self, q: tuple[float, ...], t: float) -> float:
         """Arc length from the segment start to t (scalar, Gauss–Legendre)."""
@@ -295,12 +310,14 @@ class ArcLengthSpline:
             Qa, ta = Qs[act], t[act]
             f = self._partial_q(Qa, ta) - ds[act]
             pos = f > 0.0
-            hi[act] = np.where(pos, ta, hi[act])
-            lo[act] = np.where(pos, lo[act], ta)
+            hi_a = np.where(pos, ta, hi[act])
+            lo_a = np.where(pos, lo[act], ta)
+            hi[act] = hi_a
+            lo[act] = lo_a
             v = _sqrt_pos(qpoly(Qa, ta), 1e-300)
             tn = ta - f / v
-            mid = 0.5 * (lo[act] + hi[act])
-            tn = np.where((tn < lo[act]) | (tn > hi[act]), mid, tn)
+            mid = 0.5 * (lo_a + hi_a)
+            tn = np.where((tn < lo_a) | (tn > hi_a), mid, tn)
             t[act] = tn
             act = act[np.abs(tn - ta) >= NEWTON_TOLERANCE]
         return seg, t
