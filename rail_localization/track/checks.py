@@ -25,6 +25,7 @@ from rail_localization.track.constants import (
     MAX_POINTS,
     MIN_POINT_SPACING,
 )
+from rail_localization.track.spline import row_norms
 
 if TYPE_CHECKING:
     from rail_localization.track.projection import RailSpline
@@ -43,9 +44,8 @@ def check_points(p: FloatArray, source: str, key: str, *, spacing: bool) -> None
         raise TrackFileError(
             f"{source}: key '{key}': expected at most {MAX_POINTS} points, got {len(p)}"
         )
-    finite = np.isfinite(p).all(axis=1)
-    if not finite.all():
-        i = int(np.argmin(finite))
+    if not np.isfinite(p).all():  # (per row only to name the point)
+        i = int(np.argmin(np.isfinite(p).all(axis=1)))
         raise TrackFileError(
             f"{source}: key '{key}', point {i}: expected finite numbers, got {p[i].tolist()!r}"
         )
@@ -60,7 +60,7 @@ def check_points(p: FloatArray, source: str, key: str, *, spacing: bool) -> None
             f"{source}: key '{key}', point {i}: expected ECEF coordinates within"
             f" {MAX_COORDINATE:.0e} m, got {p[i].tolist()!r}"
         )
-    gaps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    gaps = row_norms(np.diff(p, axis=0))
     if np.any(gaps < MIN_POINT_SPACING):
         i = int(np.argmax(gaps < MIN_POINT_SPACING))
         raise TrackFileError(

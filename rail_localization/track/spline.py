@@ -56,6 +56,38 @@ def qpoly(Q: FloatArray, u: FloatArray) -> FloatArray:
     return q
 
 
+def qpoly_rows(Qt: FloatArray, u: FloatArray) -> FloatArray:
+    """:func:`qpoly` with the coefficients on the leading axis (``Qt[k]`` the k-th, highest
+    first, each broadcast against ``u``): contiguous rows, the same roundings, ~4× faster on
+    the (order, n) quadrature grids than broadcasting strided columns."""
+    q = Qt[0] * u
+    if not isinstance(q, np.ndarray) or q.ndim == 0:
+        return (((q + Qt[1]) * u + Qt[2]) * u + Qt[3]) * u + Qt[4]
+    q += Qt[1]
+    q *= u
+    q += Qt[2]
+    q *= u
+    q += Qt[3]
+    q *= u
+    q += Qt[4]
+    return q
+
+
+def _gl_sum(q: FloatArray, w: FloatArray) -> FloatArray:
+    """Σ_k w_k sqrt(max(q_k, 0)) of an (order, n) grid ``q`` (overwritten), by the same
+    matrix product as on the (n, order) layout (its rows made contiguous first)."""
+    return np.ascontiguousarray(_sqrt_pos(q).T) @ w
+
+
+def row_norms(d: FloatArray) -> FloatArray:
+    """Euclidean norms of the rows of an (N, 3) array: ``np.linalg.norm(d, axis=1)`` bit for
+    bit (the same sum, x² + y² then + z², and square root) in column passes, ~2.5× faster."""
+    q = d[:, 0] * d[:, 0]
+    q += d[:, 1] * d[:, 1]
+    q += d[:, 2] * d[:, 2]
+    return np.sqrt(q, out=q)
+
+
 def _sqrt_pos(q: FloatArray, floor: float = 0.0) -> FloatArray:
     """sqrt(max(q, floor)) of a temporary array ``q``, in place (q is overwritten)."""
     np.maximum(q, floor, out=q)
@@ -76,7 +108,7 @@ class ArcLengthSpline:
         self.origin: FloatArray = (p[0] if origin is None else np.asarray(origin, float)).copy()
         self._o = tuple(float(v) for v in self.origin)
         local = p - self.origin
-        chords = np.linalg.norm(np.diff(local, axis=0), axis=1)
+        chords = row_norms(np.diff(local, axis=0))
         if np.any(chords <= 0.0):
             i = int(np.argmin(chords))
             raise TrackFileError(f"{name}: points {i} and {i + 1} coincide")
@@ -149,15 +181,20 @@ class ArcLengthSpline:
         out = {order: np.empty_like(h) for order in orders}
         for a in range(0, len(h), _ORDER_CHUNK):
             hb = h[a : a + _ORDER_CHUNK]
-            Q = self._quartic(slice(a, a + _ORDER_CHUNK))
+            Qt = self._quartic_rows(slice(a, a + _ORDER_CHUNK))
             for order, (x, w) in rules.items():
-                q = qpoly(Q[:, None, :], hb[:, None] * x[None, :])
-                out[order][a : a + _ORDER_CHUNK] = hb * (_sqrt_pos(q) @ w)
+                q = qpoly_rows(Qt, x[:, None] * hb[None, :])
+                out[order][a : a + _ORDER_CHUNK] = hb * _gl_sum(q, w)
         return out
 
     def _quartic(self, seg: NDArray[np.intp] | slice) -> FloatArray:
-        """|P'(t)|² of segments ``seg`` as quartics in t = λ − λ_i, (n, 5) highest first, from
-        P'(t) = 3a t² + 2b t + c: computed when needed (40 B a segment not kept)."""
+        """|P'(t)|² of segments ``seg`` as quartics in t = λ − λ_i, (n, 5) highest first."""
+        return self._quartic_rows(seg).T
+
+    def _quartic_rows(self, seg: NDArray[np.intp] | slice) -> FloatArray:
+        """|P'(t)|² of segments ``seg`` as quartics in t = λ − λ_i, (5, n): rows q0 … q4
+        (highest first), from P'(t) = 3a t² + 2b t + c: computed when needed (40 B a segment
+        not kept)."""
         C = self.coefficients[seg, :3] if isinstance(seg, np.ndarray) else self.coefficients[seg]
         a, b, c = C[:, 0], C[:, 1], C[:, 2]
 
@@ -171,8 +208,7 @@ class ArcLengthSpline:
                 4 * dot(b, b) + 6 * dot(a, c),
                 4 * dot(b, c),
                 dot(c, c),
-            ],
-            axis=1,
+            ]
         )
 
     def _eval(self, seg: NDArray[np.intp], t: FloatArray, nu: int) -> FloatArray:
@@ -212,12 +248,11 @@ class ArcLengthSpline:
         return acc * t
 
     def _partial_batch(self, seg: NDArray[np.intp], t: FloatArray) -> FloatArray:
-        return self._partial_q(self._quartic(seg), t)
+        return self._partial_q(self._quartic_rows(seg), t)
 
-    def _partial_q(self, Q: FloatArray, t: FloatArray) -> FloatArray:
-        """Arc lengths from the segment starts to t, the segments' quartics (n, 5) given."""
-        q = qpoly(Q[:, None, :], t[:, None] * self._gx[None, :])
-        return t * (_sqrt_pos(q) @ self._gw)
+    def _partial_q(self, Qt: FloatArray, t: FloatArray) -> FloatArray:
+        """Arc lengths from the segment starts to t, the segments' quartics (5, n) given."""
+        return t * _gl_sum(qpoly_rows(Qt, self._gx[:, None] * t[None, :]), self._gw)
 
     def range_error(self, s: Any) -> TrackRangeError:
         """The error for a track distance ``s`` (m) outside [0, length] of this rail."""
@@ -303,18 +338,18 @@ class ArcLengthSpline:
         lo = np.zeros_like(t)
         hi = h.copy()
         act = np.flatnonzero((ds > 0.0) & (ds < L))
-        Qs = self._quartic(seg)
+        Qs = self._quartic_rows(seg)
         for _ in range(60):
             if act.size == 0:
                 break
-            Qa, ta = Qs[act], t[act]
+            Qa, ta = Qs[:, act], t[act]
             f = self._partial_q(Qa, ta) - ds[act]
             pos = f > 0.0
             hi_a = np.where(pos, ta, hi[act])
             lo_a = np.where(pos, lo[act], ta)
             hi[act] = hi_a
             lo[act] = lo_a
-            v = _sqrt_pos(qpoly(Qa, ta), 1e-300)
+            v = _sqrt_pos(qpoly_rows(Qa, ta), 1e-300)
             tn = ta - f / v
             mid = 0.5 * (lo_a + hi_a)
             tn = np.where((tn < lo_a) | (tn > hi_a), mid, tn)
