@@ -200,6 +200,13 @@ def _vector_rows(
     return None if points is None else (points, int(ends[n - 1]) + 1)
 
 
+def _newlines(data: NDArray[np.uint8], step: int = 1 << 22) -> NDArray[np.intp]:
+    """Indices of the '\n' bytes of ``data``, in steps of ``step`` bytes: the comparison's
+    temporary stays in cache (a third faster than one pass, and no file-sized bool array)."""
+    parts = [np.flatnonzero(data[a : a + step] == 10) + a for a in range(0, len(data), step)]
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.intp)
+
+
 def _parse_yaml(text: str, source: str, raw: bytes | None = None) -> Any:
     """yaml.safe_load (duplicate keys refused), with rail blocks in the plain ``- [x, y, z]``
     form read by a strict decimal grammar that gives what safe_load gives, ~30× faster.
@@ -216,7 +223,7 @@ def _parse_yaml(text: str, source: str, raw: bytes | None = None) -> Any:
         data = newlines = None
         if decimals_available and text.isascii():
             data = np.frombuffer(text.encode("ascii") if raw is None else raw, dtype=np.uint8)
-            newlines = np.flatnonzero(data == 10)
+            newlines = _newlines(data)
         for key in ("left_rail", "right_rail"):
             got = _fast_block(text, key, data, newlines)
             if got is not None:
