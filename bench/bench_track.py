@@ -190,7 +190,83 @@ def _long_lines(quick: bool) -> dict[str, float]:
     return out
 
 
+def load_stages(n: int = 1_000_000, repeat: int = 2) -> dict[str, float]:
+    """CPU seconds of each stage of loading an n-point line (best of ``repeat`` loads), the
+    time inside nested stages not counted twice: where a load's time goes (issue 19). The
+    stages are the track package's own steps, timed by wrapping them for the run."""
+    import rail_localization.track.checks as ck
+    import rail_localization.track.model as md
+    import rail_localization.track.projection as pj
+    import rail_localization.track.spline as sp
+    import rail_localization.track.trackfile as tf
+
+    acc: dict[str, float] = {}
+    stack: list[float] = []
+    undo = []
+
+    def wrap(owner: object, name: str, label: str) -> None:
+        f = getattr(owner, name)
+
+        def timed(*a: object, **k: object) -> object:
+            c0 = time.process_time()
+            stack.append(0.0)
+            try:
+                return f(*a, **k)
+            finally:
+                dt = time.process_time() - c0
+                acc[label] = acc.get(label, 0.0) + dt - stack.pop()
+                if stack:
+                    stack[-1] += dt
+
+        undo.append((owner, name, f))
+        setattr(owner, name, timed)
+
+    for owner, name, label in [
+        (tf, "_read_text", "read file"),
+        (tf, "read_rows", "parse: rail rows (decimals)"),
+        (tf, "_parse_yaml", "parse: rest"),
+        (tf, "check_points", "checks: points"),
+        (tf, "check_progress", "checks: progress"),
+        (tf, "crs_to_ecef", "CRS to ECEF"),
+        (sp, "CubicSpline", "rails: CubicSpline"),
+        (sp.ArcLengthSpline, "_choose_order", "rails: arc-length tables"),
+        (sp.ArcLengthSpline, "__init__", "rails: rest"),
+        (pj.RailSpline, "__init__", "rails: samples, k-d tree"),
+        (ck, "_check_no_loop", "checks: loop"),
+        (tf, "check_pair", "checks: pair"),
+        (pj.RailSpline, "project_s_lam_along", "model: right-rail projection"),
+        (md, "_FastCubic", "model: table splines"),
+        (md.TrackModel, "__init__", "model: rest"),
+        (tf, "load_track", "load_track: rest"),
+    ]:
+        wrap(owner, name, label)
+    best: dict[str, float] = {}
+    try:
+        lft, rgt = _line(n, 1.0)
+        with tempfile.TemporaryDirectory() as tmp:
+            f = Path(tmp) / "line.yaml"
+            write_track(f, left=lft, right=rgt)
+            del lft, rgt
+            for _ in range(repeat):
+                acc.clear()
+                c0, t0 = time.process_time(), time.perf_counter()
+                tf.load_track(f)
+                acc["total (CPU)"] = time.process_time() - c0
+                acc["total (wall)"] = time.perf_counter() - t0
+                for k, v in acc.items():
+                    best[k] = min(best.get(k, np.inf), v)
+    finally:
+        for owner, name, f in reversed(undo):
+            setattr(owner, name, f)
+    return best
+
+
 if __name__ == "__main__":
+    if "--stages" in sys.argv:
+        args = [a for a in sys.argv[1:] if not a.startswith("--")]
+        for k, v in sorted(load_stages(int(args[0]) if args else 1_000_000).items()):
+            print(f"{k:32s} {v:8.3f} s")
+        sys.exit(0)
     res = run(quick="--quick" in sys.argv)
     for k, v in res.items():
         print(f"{k:42s} {v:14.6g}")
