@@ -67,9 +67,9 @@ class RailSpline(ArcLengthSpline):
         self._sample_seg = seg
         self._sample_t = t
         self._sample_lam = knots[seg] + t
-        self._sample_d1 = self._eval(seg, t, 1)
+        self._sample_d1 = self._eval_long(seg, t, 1, shift=False)
         self._sample_hmax = np.maximum(h[seg], 2.0 * SAMPLE_SPACING)
-        self._tree = cKDTree(self._eval(seg, t, 0))
+        self._tree = cKDTree(self._eval_long(seg, t, 0, shift=False))
 
     def closest(self, points: ArrayLike, *, lam_guess: float | None = None) -> RailProjection:
         """Closest rail point of (3,) or (N, 3) ECEF points (m) (paper Algorithm 1).

@@ -238,6 +238,22 @@ class ArcLengthSpline:
         v += 2.0 * b
         return v
 
+    def _eval_long(
+        self, seg: NDArray[np.intp], t: FloatArray, nu: int, *, shift: bool
+    ) -> FloatArray:
+        """:meth:`_eval` (+ the origin if ``shift``: ECEF) in blocks of `_S_CHUNK` points on
+        long arrays: the gathered coefficients stay in cache, not a 96 B/point temporary."""
+        if len(t) <= _S_CHUNK:
+            v = self._eval(seg, t, nu)
+            return v + self.origin if shift else v
+        out = np.empty((len(t), 3))
+        for a in range(0, len(t), _S_CHUNK):
+            v = self._eval(seg[a : a + _S_CHUNK], t[a : a + _S_CHUNK], nu)
+            if shift:
+                v += self.origin
+            out[a : a + _S_CHUNK] = v
+        return out
+
     def _partial(self, q: tuple[float, ...], t: float) -> float:
         """Arc length from the segment start to t (scalar, Gauss–Legendre)."""
         q0, q1, q2, q3, q4 = q
@@ -447,14 +463,14 @@ class ArcLengthSpline:
             o = self._o
             return np.array([x + o[0], y + o[1], z + o[2]])
         seg, tb = self._seg_t_batch(np.asarray(s, dtype=float).ravel())
-        return self._eval(seg, tb, 0) + self.origin
+        return self._eval_long(seg, tb, 0, shift=True)
 
     def tangent(self, s: ArrayLike) -> FloatArray:
         """Unit tangent (towards increasing s) at arc length s (m): float → (3,), array → (N, 3)."""
         if np.ndim(s) == 0:
             return self.position_tangent(float(s))[1]  # type: ignore[arg-type]
         seg, t = self._seg_t_batch(np.asarray(s, dtype=float).ravel())
-        d = self._eval(seg, t, 1)
+        d = self._eval_long(seg, t, 1, shift=False)
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
     def position_tangent(self, s: float) -> tuple[FloatArray, FloatArray]:
@@ -529,9 +545,9 @@ class ArcLengthSpline:
         a = a.ravel()
         seg = np.clip(np.searchsorted(self.knots, a, side="right") - 1, 0, self.n_segments - 1)
         t = a - self.knots[seg]
-        v = 6.0 * self.coefficients[seg, 0] if nu == 3 else self._eval(seg, t, nu)
-        v = v.reshape(*shape, 3)
-        return v + self.origin if nu == 0 else v
+        if nu == 3:
+            return (6.0 * self.coefficients[seg, 0]).reshape(*shape, 3)
+        return self._eval_long(seg, t, nu, shift=nu == 0).reshape(*shape, 3)
 
     def s_of_lam(self, lam: ArrayLike) -> Any:
         """Arc length s (m) at spline parameter λ (m); float → float, array → (N,)."""
