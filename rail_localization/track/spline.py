@@ -359,11 +359,14 @@ class ArcLengthSpline:
         for _ in range(60):
             if act.size == 0:
                 break
-            Qa, ta = Qs[:, act], t[act]
-            f = self._partial_q(Qa, ta) - ds[act]
+            if act.size == len(t):  # every point still moving: no gathers
+                Qa, ta, ds_a, lo_a, hi_a = Qs, t.copy(), ds, lo, hi
+            else:
+                Qa, ta, ds_a, lo_a, hi_a = Qs[:, act], t[act], ds[act], lo[act], hi[act]
+            f = self._partial_q(Qa, ta) - ds_a
             pos = f > 0.0
-            hi_a = np.where(pos, ta, hi[act])
-            lo_a = np.where(pos, lo[act], ta)
+            hi_a = np.where(pos, ta, hi_a)
+            lo_a = np.where(pos, lo_a, ta)
             hi[act] = hi_a
             lo[act] = lo_a
             v = _sqrt_pos(qpoly_rows(Qa, ta), 1e-300)
@@ -564,7 +567,13 @@ class ArcLengthSpline:
         a = np.clip(a.ravel(), 0.0, self.lam_end)
         seg = np.clip(np.searchsorted(self.knots, a, side="right") - 1, 0, self.n_segments - 1)
         t = a - self.knots[seg]
-        return self.s_knots[seg] + self._partial_batch(seg, t)
+        if len(t) <= _S_CHUNK:
+            return self.s_knots[seg] + self._partial_batch(seg, t)
+        out = np.empty(len(t))  # in blocks: the quadrature grids stay in cache
+        for i in range(0, len(t), _S_CHUNK):
+            sg = seg[i : i + _S_CHUNK]
+            out[i : i + _S_CHUNK] = self.s_knots[sg] + self._partial_batch(sg, t[i : i + _S_CHUNK])
+        return out
 
     def at_chord(self, s: float, distance: float, direction: int = -1) -> float:
         """Arc length s' behind (direction -1) or ahead (+1) of s (m) whose point is ``distance``
