@@ -7,9 +7,9 @@ bytes (character classes, allowed neighbours, one '.' and one exponent per numbe
 exponent after the '.', no leading zero on an integer, per line number , number , number ]).
 Conversion: the digits without the '.' as an int64 (numpy's integer parser), divided by an
 exact power of ten in 64-bit extended precision (one rounding), then rounded to float64; a
-result exactly on a float64 midpoint (the only place that double rounding can differ; found
-from the 64-bit mantissa's low bits), a number with an
-exponent or more than 18 digits goes through Python's ``float`` (correctly rounded) instead.
+quotient exactly on a float64 midpoint (the only place that double rounding can differ; found
+from the 64-bit mantissa's low bits), a number with an exponent or more than 18 digits goes
+through Python's ``float`` (correctly rounded) instead.
 Without an 80-bit ``np.longdouble`` (x86) `available` is False and the caller keeps its own.
 Why not ``np.fromstring(..., dtype=float, sep=" ")``, which is correctly rounded too: on
 3·10⁶ ``%.4f`` numbers it took 2.6 s here against 0.7 s for the int64 parser plus 0.3 s for
