@@ -321,3 +321,19 @@ def test_midpoint_test_from_mantissa_bits_matches_the_arithmetic_one(monkeypatch
     np.testing.assert_array_equal(fast.view(np.int64), slow.view(np.int64))
     want = np.array([float(v) for v in tokens]).reshape(-1, 3)
     np.testing.assert_array_equal(fast.view(np.int64), want.view(np.int64))
+
+
+def test_load_stage_timer_accounts_for_the_load_and_unwraps():
+    """`bench_track.load_stages`: the stages' exclusive CPU times add up to the load's CPU
+    time (no stage counted twice), and the track package is left as it was."""
+    import rail_localization.track.spline as sp
+    import rail_localization.track.trackfile as tf
+    from bench.bench_track import load_stages
+
+    before = (tf.load_track, tf.read_rows, sp.CubicSpline, sp.ArcLengthSpline.__init__)
+    got = load_stages(3000, repeat=1)
+    assert (tf.load_track, tf.read_rows, sp.CubicSpline, sp.ArcLengthSpline.__init__) == before
+    stages = {k: v for k, v in got.items() if not k.startswith("total")}
+    assert {"parse: rail rows (decimals)", "rails: CubicSpline", "checks: loop"} <= set(stages)
+    assert all(v >= 0.0 for v in stages.values())
+    assert sum(stages.values()) == pytest.approx(got["total (CPU)"], rel=0.05, abs=0.02)
