@@ -97,7 +97,9 @@ def _block(
     cls = np.frombuffer(buf.tobytes().translate(_CLASSES), dtype=np.uint8)
     if not np.all(cls):
         return None
-    if b"\x01" in (cls[:-1] * np.uint8(8) + cls[1:]).tobytes().translate(_PAIRS):
+    pair = cls[:-1] * np.uint8(8)  # 8·a + b of each neighbour pair (in place: one buffer)
+    pair += cls[1:]
+    if b"\x01" in pair.tobytes().translate(_PAIRS):
         return None
     tok = cls >= _DIG
     # token edges alternate start, stop (buf[0] is a prefix space, buf[-1] the newline)
