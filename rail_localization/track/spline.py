@@ -38,8 +38,60 @@ def _gl_rule(order: int) -> tuple[FloatArray, FloatArray]:
 
 
 def qpoly(Q: FloatArray, u: FloatArray) -> FloatArray:
-    """|dP/dλ|² (quartic, coefficients highest first per row of Q) at local parameters u."""
-    return (((Q[..., 0] * u + Q[..., 1]) * u + Q[..., 2]) * u + Q[..., 3]) * u + Q[..., 4]
+    """|dP/dλ|² (quartic, coefficients highest first per row of Q) at local parameters u.
+
+    Horner, (((Q0 u + Q1) u + Q2) u + Q3) u + Q4, updated in place: the same roundings as
+    the expression, one result array instead of eight temporaries (a quarter of the memory
+    traffic on the long tables of a load)."""
+    q = Q[..., 0] * u
+    if not isinstance(q, np.ndarray) or q.ndim == 0:  # scalars: no buffer to update
+        return (((q + Q[..., 1]) * u + Q[..., 2]) * u + Q[..., 3]) * u + Q[..., 4]
+    q += Q[..., 1]
+    q *= u
+    q += Q[..., 2]
+    q *= u
+    q += Q[..., 3]
+    q *= u
+    q += Q[..., 4]
+    return q
+
+
+def qpoly_rows(Qt: FloatArray, u: FloatArray) -> FloatArray:
+    """:func:`qpoly` with the coefficients on the leading axis (``Qt[k]`` the k-th, highest
+    first, each broadcast against ``u``): contiguous rows, the same roundings, ~4× faster on
+    the (order, n) quadrature grids than broadcasting strided columns."""
+    q = Qt[0] * u
+    if not isinstance(q, np.ndarray) or q.ndim == 0:
+        return (((q + Qt[1]) * u + Qt[2]) * u + Qt[3]) * u + Qt[4]
+    q += Qt[1]
+    q *= u
+    q += Qt[2]
+    q *= u
+    q += Qt[3]
+    q *= u
+    q += Qt[4]
+    return q
+
+
+def _gl_sum(q: FloatArray, w: FloatArray) -> FloatArray:
+    """Σ_k w_k sqrt(max(q_k, 0)) of an (order, n) grid ``q`` (overwritten), by the same
+    matrix product as on the (n, order) layout (its rows made contiguous first)."""
+    return np.ascontiguousarray(_sqrt_pos(q).T) @ w
+
+
+def row_norms(d: FloatArray) -> FloatArray:
+    """Euclidean norms of the rows of an (N, 3) array: ``np.linalg.norm(d, axis=1)`` bit for
+    bit (the same sum, x² + y² then + z², and square root) in column passes, ~2.5× faster."""
+    q = d[:, 0] * d[:, 0]
+    q += d[:, 1] * d[:, 1]
+    q += d[:, 2] * d[:, 2]
+    return np.sqrt(q, out=q)
+
+
+def _sqrt_pos(q: FloatArray, floor: float = 0.0) -> FloatArray:
+    """sqrt(max(q, floor)) of a temporary array ``q``, in place (q is overwritten)."""
+    np.maximum(q, floor, out=q)
+    return np.sqrt(q, out=q)
 
 
 class ArcLengthSpline:
@@ -56,7 +108,7 @@ class ArcLengthSpline:
         self.origin: FloatArray = (p[0] if origin is None else np.asarray(origin, float)).copy()
         self._o = tuple(float(v) for v in self.origin)
         local = p - self.origin
-        chords = np.linalg.norm(np.diff(local, axis=0), axis=1)
+        chords = row_norms(np.diff(local, axis=0))
         if np.any(chords <= 0.0):
             i = int(np.argmin(chords))
             raise TrackFileError(f"{name}: points {i} and {i + 1} coincide")
@@ -71,8 +123,9 @@ class ArcLengthSpline:
             )
         else:
             C = np.empty((n_seg, 4, 3))  # a b c d of each segment
+            local = np.ascontiguousarray(local.T)  # (3, N): contiguous axes fit ~15% faster
             for ax in range(3):
-                C[:, :, ax] = CubicSpline(knots, local[:, ax], bc_type="not-a-knot").c.T
+                C[:, :, ax] = CubicSpline(knots, local[ax], bc_type="not-a-knot").c.T
         del local
         C.setflags(write=False)
         self.coefficients: FloatArray = C  # read-only (n_seg, 4, 3): a, b, c, d of each segment
@@ -129,16 +182,21 @@ class ArcLengthSpline:
         out = {order: np.empty_like(h) for order in orders}
         for a in range(0, len(h), _ORDER_CHUNK):
             hb = h[a : a + _ORDER_CHUNK]
-            Q = self._quartic(slice(a, a + _ORDER_CHUNK))
+            Qt = self._quartic_rows(slice(a, a + _ORDER_CHUNK))
             for order, (x, w) in rules.items():
-                q = qpoly(Q[:, None, :], hb[:, None] * x[None, :])
-                out[order][a : a + _ORDER_CHUNK] = hb * (np.sqrt(np.maximum(q, 0.0)) @ w)
+                q = qpoly_rows(Qt, x[:, None] * hb[None, :])
+                out[order][a : a + _ORDER_CHUNK] = hb * _gl_sum(q, w)
         return out
 
     def _quartic(self, seg: NDArray[np.intp] | slice) -> FloatArray:
-        """|P'(t)|² of segments ``seg`` as quartics in t = λ − λ_i, (n, 5) highest first, from
-        P'(t) = 3a t² + 2b t + c: computed when needed (40 B a segment not kept)."""
-        C = self.coefficients[seg]
+        """|P'(t)|² of segments ``seg`` as quartics in t = λ − λ_i, (n, 5) highest first."""
+        return self._quartic_rows(seg).T
+
+    def _quartic_rows(self, seg: NDArray[np.intp] | slice) -> FloatArray:
+        """|P'(t)|² of segments ``seg`` as quartics in t = λ − λ_i, (5, n): rows q0 … q4
+        (highest first), from P'(t) = 3a t² + 2b t + c: computed when needed (40 B a segment
+        not kept)."""
+        C = self.coefficients[seg, :3] if isinstance(seg, np.ndarray) else self.coefficients[seg]
         a, b, c = C[:, 0], C[:, 1], C[:, 2]
 
         def dot(u: FloatArray, v: FloatArray) -> FloatArray:
@@ -151,8 +209,7 @@ class ArcLengthSpline:
                 4 * dot(b, b) + 6 * dot(a, c),
                 4 * dot(b, c),
                 dot(c, c),
-            ],
-            axis=1,
+            ]
         )
 
     def _eval(self, seg: NDArray[np.intp], t: FloatArray, nu: int) -> FloatArray:
@@ -160,11 +217,42 @@ class ArcLengthSpline:
         C = self.coefficients[seg]
         a, b, c, d = C[:, 0], C[:, 1], C[:, 2], C[:, 3]
         tt = t[:, None]
+        # in place, the roundings of ((a t + b) t + c) t + d, (3a t + 2b) t + c, 6a t + 2b
         if nu == 0:
-            return ((a * tt + b) * tt + c) * tt + d
+            v = a * tt
+            v += b
+            v *= tt
+            v += c
+            v *= tt
+            v += d
+            return v
         if nu == 1:
-            return (3.0 * a * tt + 2.0 * b) * tt + c
-        return 6.0 * a * tt + 2.0 * b
+            v = 3.0 * a
+            v *= tt
+            v += 2.0 * b
+            v *= tt
+            v += c
+            return v
+        v = 6.0 * a
+        v *= tt
+        v += 2.0 * b
+        return v
+
+    def _eval_long(
+        self, seg: NDArray[np.intp], t: FloatArray, nu: int, *, shift: bool
+    ) -> FloatArray:
+        """:meth:`_eval` (+ the origin if ``shift``: ECEF) in blocks of `_S_CHUNK` points on
+        long arrays: the gathered coefficients stay in cache, not a 96 B/point temporary."""
+        if len(t) <= _S_CHUNK:
+            v = self._eval(seg, t, nu)
+            return v + self.origin if shift else v
+        out = np.empty((len(t), 3))
+        for a in range(0, len(t), _S_CHUNK):
+            v = self._eval(seg[a : a + _S_CHUNK], t[a : a + _S_CHUNK], nu)
+            if shift:
+                v += self.origin
+            out[a : a + _S_CHUNK] = v
+        return out
 
     def _partial(self, q: tuple[float, ...], t: float) -> float:
         """Arc length from the segment start to t (scalar, Gauss–Legendre)."""
@@ -177,12 +265,11 @@ class ArcLengthSpline:
         return acc * t
 
     def _partial_batch(self, seg: NDArray[np.intp], t: FloatArray) -> FloatArray:
-        return self._partial_q(self._quartic(seg), t)
+        return self._partial_q(self._quartic_rows(seg), t)
 
-    def _partial_q(self, Q: FloatArray, t: FloatArray) -> FloatArray:
-        """Arc lengths from the segment starts to t, the segments' quartics (n, 5) given."""
-        q = qpoly(Q[:, None, :], t[:, None] * self._gx[None, :])
-        return t * (np.sqrt(np.maximum(q, 0.0)) @ self._gw)
+    def _partial_q(self, Qt: FloatArray, t: FloatArray) -> FloatArray:
+        """Arc lengths from the segment starts to t, the segments' quartics (5, n) given."""
+        return t * _gl_sum(qpoly_rows(Qt, self._gx[:, None] * t[None, :]), self._gw)
 
     def range_error(self, s: Any) -> TrackRangeError:
         """The error for a track distance ``s`` (m) outside [0, length] of this rail."""
@@ -268,19 +355,24 @@ class ArcLengthSpline:
         lo = np.zeros_like(t)
         hi = h.copy()
         act = np.flatnonzero((ds > 0.0) & (ds < L))
-        Qs = self._quartic(seg)
+        Qs = self._quartic_rows(seg)
         for _ in range(60):
             if act.size == 0:
                 break
-            Qa, ta = Qs[act], t[act]
-            f = self._partial_q(Qa, ta) - ds[act]
+            if act.size == len(t):  # every point still moving: no gathers
+                Qa, ta, ds_a, lo_a, hi_a = Qs, t.copy(), ds, lo, hi
+            else:
+                Qa, ta, ds_a, lo_a, hi_a = Qs[:, act], t[act], ds[act], lo[act], hi[act]
+            f = self._partial_q(Qa, ta) - ds_a
             pos = f > 0.0
-            hi[act] = np.where(pos, ta, hi[act])
-            lo[act] = np.where(pos, lo[act], ta)
-            v = np.sqrt(np.maximum(qpoly(Qa, ta), 1e-300))
+            hi_a = np.where(pos, ta, hi_a)
+            lo_a = np.where(pos, lo_a, ta)
+            hi[act] = hi_a
+            lo[act] = lo_a
+            v = _sqrt_pos(qpoly_rows(Qa, ta), 1e-300)
             tn = ta - f / v
-            mid = 0.5 * (lo[act] + hi[act])
-            tn = np.where((tn < lo[act]) | (tn > hi[act]), mid, tn)
+            mid = 0.5 * (lo_a + hi_a)
+            tn = np.where((tn < lo_a) | (tn > hi_a), mid, tn)
             t[act] = tn
             act = act[np.abs(tn - ta) >= NEWTON_TOLERANCE]
         return seg, t
@@ -374,14 +466,14 @@ class ArcLengthSpline:
             o = self._o
             return np.array([x + o[0], y + o[1], z + o[2]])
         seg, tb = self._seg_t_batch(np.asarray(s, dtype=float).ravel())
-        return self._eval(seg, tb, 0) + self.origin
+        return self._eval_long(seg, tb, 0, shift=True)
 
     def tangent(self, s: ArrayLike) -> FloatArray:
         """Unit tangent (towards increasing s) at arc length s (m): float → (3,), array → (N, 3)."""
         if np.ndim(s) == 0:
             return self.position_tangent(float(s))[1]  # type: ignore[arg-type]
         seg, t = self._seg_t_batch(np.asarray(s, dtype=float).ravel())
-        d = self._eval(seg, t, 1)
+        d = self._eval_long(seg, t, 1, shift=False)
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
     def position_tangent(self, s: float) -> tuple[FloatArray, FloatArray]:
@@ -456,9 +548,9 @@ class ArcLengthSpline:
         a = a.ravel()
         seg = np.clip(np.searchsorted(self.knots, a, side="right") - 1, 0, self.n_segments - 1)
         t = a - self.knots[seg]
-        v = 6.0 * self.coefficients[seg, 0] if nu == 3 else self._eval(seg, t, nu)
-        v = v.reshape(*shape, 3)
-        return v + self.origin if nu == 0 else v
+        if nu == 3:
+            return (6.0 * self.coefficients[seg, 0]).reshape(*shape, 3)
+        return self._eval_long(seg, t, nu, shift=nu == 0).reshape(*shape, 3)
 
     def s_of_lam(self, lam: ArrayLike) -> Any:
         """Arc length s (m) at spline parameter λ (m); float → float, array → (N,)."""
@@ -475,7 +567,13 @@ class ArcLengthSpline:
         a = np.clip(a.ravel(), 0.0, self.lam_end)
         seg = np.clip(np.searchsorted(self.knots, a, side="right") - 1, 0, self.n_segments - 1)
         t = a - self.knots[seg]
-        return self.s_knots[seg] + self._partial_batch(seg, t)
+        if len(t) <= _S_CHUNK:
+            return self.s_knots[seg] + self._partial_batch(seg, t)
+        out = np.empty(len(t))  # in blocks: the quadrature grids stay in cache
+        for i in range(0, len(t), _S_CHUNK):
+            sg = seg[i : i + _S_CHUNK]
+            out[i : i + _S_CHUNK] = self.s_knots[sg] + self._partial_batch(sg, t[i : i + _S_CHUNK])
+        return out
 
     def at_chord(self, s: float, distance: float, direction: int = -1) -> float:
         """Arc length s' behind (direction -1) or ahead (+1) of s (m) whose point is ``distance``
