@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -21,6 +23,7 @@ from rail_localization.background import Background
 from rail_localization.bag_reader import chunk_size
 from rail_localization.pipeline import PipelineConfig
 from rail_localization.pose import PoseSolver, model_sigmas, pose_covariance
+from rail_localization.spill import SpilledArray, SpillWriter
 from rail_localization.track import TrackModel
 
 if TYPE_CHECKING:
@@ -40,8 +43,8 @@ class MethodTrajectory:
     stamps_ns: NDArray[np.int64]
     s: FloatArray
     s_sigma: FloatArray | None  # m, 1σ (None: the method has no variance)
-    positions: FloatArray | LazyPoses  # (N, 3) ECEF m
-    quaternions: FloatArray | LazyPoses  # (N, 4) xyzw, base_link -> earth
+    positions: FloatArray | LazyPoses | SpilledArray  # (N, 3) ECEF m
+    quaternions: FloatArray | LazyPoses | SpilledArray  # (N, 4) xyzw, base_link -> earth
     covariances: FloatArray | PoseCovariances | None  # (N, 6, 6) or None
     speed: FloatArray  # (N,) m/s along body x
 
@@ -66,6 +69,7 @@ def compute_methods(
     calibration_scale: float | None = None,
     chunk: int | None = None,
     lazy: bool | None = None,
+    spill: Path | None = None,
 ) -> dict[str, MethodTrajectory]:
     """Every method's trajectory: dead_reckoning, smoothed, rts, filtered (+ calibrated).
 
@@ -73,7 +77,9 @@ def compute_methods(
     covariances (rts, filtered) are a `PoseCovariances`, computed chunk by chunk when the
     output is written. No result depends on ``chunk``. ``lazy`` (default: `lazy_poses`):
     positions and quaternions as `LazyPoses` (solved again by every reader: ~280 B less
-    per encoder sample, ~1.2-1.6x the whole job's user CPU), else solved now into arrays."""
+    per encoder sample, ~1.2-1.6x the whole job's user CPU), else solved now into arrays;
+    with a ``spill`` directory (not lazy) written there chunk by chunk as `spill.SpilledArray`
+    files (56 B less in RAM per sample and method, the same numbers)."""
     rec = result.recording
     s_arrays: dict[str, tuple[FloatArray, FloatArray | None, FloatArray | None]] = {
         "dead_reckoning": (smoothing.dead_reckoning(rec, track), None, None),
@@ -92,9 +98,9 @@ def compute_methods(
     else:  # the second core takes the methods without covariances (nothing big to send back)
         mine = {k: v for k, v in items.items() if v[1] is not None}
         theirs = {k: v for k, v in items.items() if k not in mine}
-        child = Background(_method_poses, solver, config, theirs, chunk)
+        child = Background(partial(_method_poses, spill=spill), solver, config, theirs, chunk)
         try:
-            poses = _method_poses(solver, config, mine, chunk)
+            poses = _method_poses(solver, config, mine, chunk, spill=spill)
             poses.update(child.result())
         finally:
             child.cancel()
@@ -273,10 +279,12 @@ def _method_poses(
     chunk: int | None = None,
     *,
     lazy: bool = False,
+    spill: Path | None = None,
 ) -> dict[str, tuple[Any, Any, PoseCovariances | None]]:
     """Per method (s, 1σ or None): positions, quaternions (arrays solved now, ``chunk``
-    samples at a time, or with ``lazy`` `LazyPoses`) and (with σ) the pose covariances
-    (`PoseCovariances`, computed when written)."""
+    samples at a time, or with ``lazy`` `LazyPoses`, or with ``spill`` `spill.SpilledArray`
+    files ``<spill>/<method>_positions.npy`` / ``_quaternions.npy`` written chunk by chunk)
+    and (with σ) the pose covariances (`PoseCovariances`, computed when written)."""
     step = chunk_size(chunk)
     out: dict[str, tuple[Any, Any, PoseCovariances | None]] = {}
     for name, (s, sigma) in items.items():
@@ -287,9 +295,29 @@ def _method_poses(
         quat = LazyPoses(solver, s, "quaternions", cache, step)
         if lazy:
             out[name] = (pos, quat, cov)
+        elif spill is not None:
+            out[name] = (*_spilled(solver, s, step, Path(spill) / name), cov)
         else:
             whole = pos.solve(s)
             out[name] = (whole[0], whole[1], cov)
+    return out
+
+
+def _spilled(
+    solver: PoseSolver, s: FloatArray, step: int, stem: Path
+) -> tuple[SpilledArray, SpilledArray]:
+    """Positions and quaternions at ``s`` solved ``step`` samples at a time into the files
+    ``<stem>_positions.npy`` and ``<stem>_quaternions.npy``."""
+    n = len(s)
+    pos = SpillWriter(f"{stem}_positions.npy", n, 3)
+    quat = SpillWriter(f"{stem}_quaternions.npy", n, 4)
+    try:
+        for a in range(0, n, step):
+            poses = solver.solve_batch(s[a : a + step], clamp=True)
+            pos.write(a, poses.positions)
+            quat.write(a, poses.quaternions)
+    finally:
+        out = pos.close(), quat.close()
     return out
 
 

@@ -3,9 +3,10 @@
 `process_bag` checks the output (`outputs.check_output`), removes stale temporary outputs of
 the same bag, reads the ground truth and its model floor on the second core
 (`background.Background`) while it replays the bag (`replay.replay_checked`: with the
-wheel-radius check), computes the methods (`methods.compute_methods`), evaluates and plots
-them on the second core while it writes the bag and CSV (`outputs.write_outputs`). Every
-failure is a `bag_reader.ReplayError` with a one-line message.
+wheel-radius check), computes the methods (`methods.compute_methods`; their poses spilled
+to ``.npy`` files in the output's temporary directory, `spill`), evaluates and plots them on
+the second core while it writes the bag and CSV (`outputs.write_outputs`). Every failure
+is a `bag_reader.ReplayError` with a one-line message.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from rail_localization.background import Background, BackgroundError
 from rail_localization.bag_reader import GroundTruth, ReplayError, _line, read_ground_truth
 from rail_localization.errors import RailLocalizationError
 from rail_localization.mapframe import default_datum
-from rail_localization.methods import MethodTrajectory, compute_methods
+from rail_localization.methods import MethodTrajectory, compute_methods, lazy_poses
 from rail_localization.network import TrackNetwork
 from rail_localization.outputs import (
     check_output,
@@ -36,6 +37,8 @@ from rail_localization.outputs import (
 )
 from rail_localization.replay import read_encoders, replay_checked
 from rail_localization.track import TrackModel
+
+SPILL_DIR = "spill"  # in the output's temporary directory: the methods' poses (`spill`)
 
 
 @dataclass(frozen=True)
@@ -129,8 +132,15 @@ def process_bag(
         raw = read_encoders(bag, settings, progress=progress, position=position, chunk=chunk)
         result, scale = replay_checked(bag, track, settings, raw=raw, chunk=chunk)
         del raw
+        tmp = temporary_output(out)
+        work.append(tmp.parent)
         methods = compute_methods(
-            result, track, settings.pipeline, calibration_scale=calibration_scale, chunk=chunk
+            result,
+            track,
+            settings.pipeline,
+            calibration_scale=calibration_scale,
+            chunk=chunk,
+            spill=None if lazy_poses() else tmp.parent / SPILL_DIR,
         )
         truth, floor = truth_job.result()
         report = result.report()
@@ -141,8 +151,6 @@ def process_bag(
                 f"{truth.duplicates} ground-truth samples repeat a stamp; the first one is used"
             )
             report["warnings"] = list(result.warnings)
-        tmp = temporary_output(out)
-        work.append(tmp.parent)
         evaluation_job = None
         has_truth = truth is not None and len(truth.stamps_ns) >= 2
         if truth is not None and has_truth:
