@@ -367,9 +367,10 @@ def write_plan_view(
     (label -> ECEF (N, 3)) and the fixes accepted / rejected (ECEF points)."""
     from rail_localization import evaluation
     from rail_localization.mapframe import MapFrame
-    from rail_localization.plan_view import plan_view
+    from rail_localization.plan_view import MAX_PLOT_POINTS, plan_view
 
-    pos = smoothed.positions
+    n = len(smoothed.s)
+    rows = np.arange(n)
     err = None
     ref_pos = None
     if truth is not None and len(truth[0]) >= 2:
@@ -379,8 +380,17 @@ def write_plan_view(
             {"smoothed": smoothed}, ref, visit=lambda _n, e, _c: parts.append(e.euclidean)
         )
         t = smoothed.stamps
-        inside = (t >= ref.stamps[0]) & (t <= ref.stamps[-1])
-        pos, err, ref_pos = smoothed.positions[inside], np.concatenate(parts), ref.positions
+        rows = np.flatnonzero((t >= ref.stamps[0]) & (t <= ref.stamps[-1]))
+        err = np.concatenate(parts)
+        ref_pos = ref.positions[_stride(len(ref.positions), MAX_PLOT_POINTS)]
+    # only the samples drawn are read (the poses may be on disk): the run thinned as the
+    # plan view thins it, and the samples around the largest error at full rate (the zoom)
+    keep, err = _plan_rows(err, len(rows), MAX_PLOT_POINTS - 2 * PLAN_ZOOM_ROWS - 1)
+    pos = np.asarray(smoothed.positions[rows[keep]], dtype=float).reshape(-1, 3)
+    others = {
+        k: np.asarray(v[_stride(len(v), MAX_PLOT_POINTS)], dtype=float).reshape(-1, 3)
+        for k, v in (others or {}).items()
+    }
     frame = MapFrame(datum)
     plan_view(
         frame,
@@ -398,3 +408,37 @@ def write_plan_view(
         title="Plan view (map frame), smoothed",
     )
     return path
+
+
+PLAN_ZOOM_ROWS = 500  # samples either side of the largest error kept at full rate (the zoom)
+
+
+def _stride(n: int, most: int) -> NDArray[np.intp]:
+    """Every k-th of ``n`` samples and the last, at most ~``most`` (`plan_view`'s thinning)."""
+    if n <= most:
+        return np.arange(n)
+    idx = np.arange(0, n, int(np.ceil(n / most)))
+    return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
+
+
+def _plan_rows(
+    err: NDArray[np.float64] | None, n: int, most: int
+) -> tuple[NDArray[np.intp], NDArray[np.float64] | None]:
+    """The rows of the plan view's estimate (of ``n``) and their errors: ``most`` rows at
+    an even stride (each with its window's largest error) and, with errors, the
+    `PLAN_ZOOM_ROWS` either side of the largest error (their own errors)."""
+    if n <= most + 2 * PLAN_ZOOM_ROWS + 1:
+        return np.arange(n), err
+    idx = _stride(n, most)
+    if err is None:
+        mid = n // 2
+        near = np.arange(max(mid - PLAN_ZOOM_ROWS, 0), min(mid + PLAN_ZOOM_ROWS + 1, n))
+        return np.union1d(idx, near), None
+    pooled = np.append(np.maximum.reduceat(err, idx[:-1]), err[-1])
+    i = int(np.argmax(err))
+    near = np.arange(max(i - PLAN_ZOOM_ROWS, 0), min(i + PLAN_ZOOM_ROWS + 1, n))
+    keep = np.union1d(idx, near)
+    e = err[keep].copy()
+    far = ~np.isin(keep, near)
+    e[far] = pooled[np.searchsorted(idx, keep[far])]
+    return keep, e

@@ -125,3 +125,32 @@ def test_spilled_methods_are_identical_and_grow_little(tmp_path: Path) -> None:
     # spilled: only the along-track floats (s, sigma, speed, stamps) stay
     assert grow["ram"] > 4 * 56
     assert grow["disk"] < 4 * 56 / 2, grow
+
+
+def test_plan_view_rows_keep_the_largest_error_and_the_window_maxima() -> None:
+    """`plots._plan_rows`: the plan view reads only the rows it draws (poses may be on
+    disk): an even stride with each window's largest error, and the samples around the
+    largest error at full rate."""
+    from rail_localization.plan_view import MAX_PLOT_POINTS
+    from rail_localization.plots import PLAN_ZOOM_ROWS, _plan_rows, _stride
+
+    rng = np.random.default_rng(3)
+    n = 100_003
+    err = rng.random(n)
+    err[77_777] = 5.0
+    most = MAX_PLOT_POINTS - 2 * PLAN_ZOOM_ROWS - 1
+    keep, e = _plan_rows(err, n, most)
+    assert e is not None and len(keep) == len(e) <= MAX_PLOT_POINTS
+    assert np.all(np.diff(keep) > 0) and keep[0] == 0 and keep[-1] == n - 1
+    near = np.arange(77_777 - PLAN_ZOOM_ROWS, 77_777 + PLAN_ZOOM_ROWS + 1)
+    assert np.isin(near, keep).all()
+    np.testing.assert_array_equal(e[np.isin(keep, near)], err[near])
+    idx = _stride(n, most)
+    for j in (0, 1, len(idx) // 2, len(idx) - 2):
+        k = int(np.flatnonzero(keep == idx[j])[0])
+        if idx[j] not in near:
+            assert e[k] == err[idx[j] : idx[j + 1]].max()
+    assert e.max() == 5.0
+    small, e_small = _plan_rows(err[:1000], 1000, most)
+    np.testing.assert_array_equal(small, np.arange(1000))
+    assert e_small is not None and np.array_equal(e_small, err[:1000])
