@@ -257,15 +257,39 @@ def method_errors(methods: Mapping[str, Any], ref: Trajectory) -> dict[str, Traj
 
 
 def model_floor_rms(
-    truth: tuple[FloatArray, FloatArray, FloatArray], track: TrackModel, config: Any
+    truth: tuple[FloatArray, FloatArray, FloatArray],
+    track: TrackModel,
+    config: Any,
+    *,
+    leaf: int | None = None,
 ) -> float:
     """`model_floor` position RMS (m) of the ground truth (stamps s, positions, quaternions) on
-    ``track`` for a `pipeline.PipelineConfig` (wheelbase, base_link_offset)."""
+    ``track`` for a `pipeline.PipelineConfig` (wheelbase, base_link_offset).
+
+    Scored ``leaf`` truth samples at a time (default `EVAL_LEAF`): the leaves of numpy's
+    pairwise summation (`pairwise_leaves`), so the float is `model_floor`'s, while only a
+    chunk of projections, poses and errors is ever held (the whole-run `model_floor` holds
+    ~1 KB per truth sample)."""
+    from rail_localization.pose import poses_at
+
     ref = Trajectory.from_arrays(*truth, name="ground truth")
-    floor = model_floor(
-        track, ref, wheelbase=config.wheelbase, base_link_offset=config.base_link_offset
-    )
-    return float(floor.stats()["position_rms_m"])
+    _check_truth(ref)
+    step = EVAL_LEAF if leaf is None else int(leaf)
+    off = np.asarray(config.base_link_offset, dtype=float).reshape(3)
+    n = len(ref)
+    rel = ref.stamps - ref.stamps[0]
+    sums: dict[int, FloatArray] = {}
+    for a, b in pairwise_leaves(n, step):
+        front = ref.positions[a:b] - Rotation.from_quat(ref.quaternions[a:b]).apply(off)
+        s = np.atleast_1d(np.asarray(track.project(front), dtype=float))
+        p, _ = poses_at(
+            track, s, wheelbase=config.wheelbase, base_link_offset=tuple(off), clamp=True
+        )
+        # the truth at its own stamps, as `interpolate` gives it (each knot exactly)
+        tt = ref.stamps[a:b] - ref.stamps[0]
+        at = np.column_stack([np.interp(tt, rel, ref.positions[:, i]) for i in range(3)])
+        sums[a] = np.asarray(np.sum(np.square(np.linalg.norm(p - at, axis=1))))
+    return float(np.sqrt(pairwise_combine(n, sums, step) / n))
 
 
 # ------------------------------------------------------- statistics in bounded chunks

@@ -169,3 +169,27 @@ def test_lazy_poses_give_the_same_outputs(tmp_path: Any, monkeypatch: pytest.Mon
     )
     ma = messages(a)
     assert len(ma) > 1000 and ma == messages(b)
+
+
+@pytest.mark.parametrize("leaf", [128, 1000, 1 << 15])
+def test_model_floor_rms_in_chunks_is_the_whole_runs(leaf: int) -> None:
+    """`evaluation.model_floor_rms` scored in chunks gives `model_floor`'s RMS exactly."""
+    from types import SimpleNamespace
+
+    from rail_localization.simulation import SimulationConfig, simulate
+    from rail_localization.track import track_from_points
+
+    run = simulate(SimulationConfig(seed=5, line_length=150.0, forward_distance=40.0))
+    track = track_from_points(run.survey.left, run.survey.right)
+    gt = run.truth
+    ref = ev.Trajectory.from_arrays(gt.stamps, gt.positions, gt.quaternions)
+    for offset in ((0.0, 0.0, 0.0), (0.3, -0.2, 0.5)):
+        cfg = SimpleNamespace(wheelbase=run.config.wheelbase, base_link_offset=offset)
+        whole = ev.model_floor(
+            track, ref, wheelbase=cfg.wheelbase, base_link_offset=offset
+        ).stats()["position_rms_m"]
+        got = ev.model_floor_rms(
+            (ref.stamps, ref.positions, ref.quaternions), track, cfg, leaf=leaf
+        )
+        assert got == whole
+        assert len(ref) > 3 * 128  # several chunks at the smallest leaf
