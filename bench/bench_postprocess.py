@@ -17,7 +17,8 @@ every output) against a plain rosbags read + deserialise of the same bag, also a
 ``python`` process; input-bag messages per second of each and their ratio; and the peak
 RSS of the process tree (psutil, sampled every 20 ms: the sum over the process and its
 children, so pages a forked child shares are counted twice, and the largest single
-process), for a 10-minute and a 40-minute simulated bag, with the growth per minute of
+process; also the summed PSS, which counts the pages a forked child shares with its
+parent once), for a 10-minute and a 40-minute simulated bag, with the growth per minute of
 run between them, extrapolated to a 10-hour run (the 40-minute peak plus the growth; no
 10-hour bag is generated). Targets: growth <= 1 MiB per minute, <= 1 GB at 10 hours, the
 10-minute whole-process ratio >= 0.6. Quick mode: one ~1-minute bag.
@@ -117,30 +118,37 @@ print(n)
 """
 
 
-def _measure(cmd: list[str]) -> tuple[float, float, float, str]:
+def _measure(cmd: list[str]) -> tuple[float, float, float, str, float]:
     """Wall time (s), peak RSS of the process tree (MB, summed) and of its largest single
-    process (MB) of ``cmd`` run to completion; its stdout. RuntimeError if it fails."""
+    process (MB) of ``cmd`` run to completion; its stdout; the peak of the tree's summed
+    PSS (MB: each shared page divided among the processes sharing it, so the pages a forked
+    child shares with its parent count once). RuntimeError if it fails."""
     import psutil
 
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ps = psutil.Process(proc.pid)
-    peak_sum = peak_one = 0.0
+    peak_sum = peak_one = peak_pss = 0.0
     while proc.poll() is None:
         try:
-            rss = [ps.memory_info().rss]
-            for c in ps.children(recursive=True):
-                with contextlib.suppress(psutil.Error):
-                    rss.append(c.memory_info().rss)
+            procs = [ps, *ps.children(recursive=True)]
         except psutil.Error:
             break
-        peak_sum, peak_one = max(peak_sum, sum(rss)), max(peak_one, max(rss))
+        rss, pss = [], []
+        for p in procs:
+            with contextlib.suppress(psutil.Error):
+                info = p.memory_full_info()
+                rss.append(info.rss)
+                pss.append(getattr(info, "pss", info.rss))
+        if rss:
+            peak_sum, peak_one = max(peak_sum, sum(rss)), max(peak_one, max(rss))
+            peak_pss = max(peak_pss, sum(pss))
         time.sleep(0.02)
     stdout, stderr = proc.communicate()
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"{cmd[:3]} failed: {stderr.strip().splitlines()[-1:]}")
-    return wall, peak_sum / 1e6, peak_one / 1e6, stdout
+    return wall, peak_sum / 1e6, peak_one / 1e6, stdout, peak_pss / 1e6
 
 
 def _minutes_config(minutes: float) -> SimulationConfig:
@@ -162,6 +170,7 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
     out: dict[str, float] = {}
     sizes = {"quick": 0.5} if quick else {"10min": 10.0, "40min": 40.0}
     peaks: dict[str, tuple[float, float]] = {}
+    pss_peaks: dict[str, tuple[float, float]] = {}
     for label, minutes in sizes.items():
         config = _minutes_config(minutes)
         if quick:  # a few hundred messages: the start-up and outputs are what is measured
@@ -179,9 +188,11 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
         )
         duration_min = float(run.info["duration_s"]) / 60.0
         del run
-        read_wall, _, read_one, text = _measure([sys.executable, "-c", READ_SCRIPT, str(d / name)])
+        read_wall, _, read_one, text, _ = _measure(
+            [sys.executable, "-c", READ_SCRIPT, str(d / name)]
+        )
         n = int(text.split()[-1])
-        pp_wall, pp_sum, pp_one, _ = _measure(
+        pp_wall, pp_sum, pp_one, _, pp_pss = _measure(
             [
                 sys.executable,
                 "-m",
@@ -207,10 +218,12 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
                 f"{key}_ratio_to_read_process": read_wall / pp_wall,
                 f"{key}_peak_rss_tree_mb": pp_sum,
                 f"{key}_peak_rss_largest_mb": pp_one,
+                f"{key}_peak_pss_tree_mb": pp_pss,
                 f"{key}_read_process_peak_rss_mb": read_one,
             }
         )
         peaks[label] = (duration_min, pp_sum)
+        pss_peaks[label] = (duration_min, pp_pss)
     if len(peaks) == 2:
         (m1, r1), (m2, r2) = peaks["10min"], peaks["40min"]
         growth = (r2 - r1) / (m2 - m1)
@@ -220,6 +233,14 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
         ten_h = r2 + max(growth, 0.0) * (600.0 - m2)
         out["postprocess_process_peak_rss_10h_extrapolated_mb"] = ten_h
         out["postprocess_process_peak_rss_10h_met"] = float(ten_h <= TARGET_10H_MB)
+        # the same from the PSS (a forked child's shared pages counted once, not per process)
+        (m1, r1), (m2, r2) = pss_peaks["10min"], pss_peaks["40min"]
+        growth = (r2 - r1) / (m2 - m1)
+        out["postprocess_process_peak_pss_growth_mb_per_min"] = growth
+        out["postprocess_process_peak_pss_growth_met"] = float(growth <= TARGET_GROWTH_MB_PER_MIN)
+        ten_h = r2 + max(growth, 0.0) * (600.0 - m2)
+        out["postprocess_process_peak_pss_10h_extrapolated_mb"] = ten_h
+        out["postprocess_process_peak_pss_10h_met"] = float(ten_h <= TARGET_10H_MB)
         ratio = out["postprocess_process_10min_ratio_to_read_process"]
         out["postprocess_process_10min_ratio_met"] = float(ratio >= TARGET_RATIO)
     return out

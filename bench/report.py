@@ -274,6 +274,20 @@ SPEED: tuple[Speed, ...] = (
         met="postprocess_process_peak_rss_10h_met",
     ),
     Speed(
+        "`postprocess` peak memory growth with run length (process tree PSS)",
+        "postprocess_process_peak_pss_growth_mb_per_min",
+        "MB/min",
+        target="≤ 1 MiB/min",
+        met="postprocess_process_peak_pss_growth_met",
+    ),
+    Speed(
+        "`postprocess` peak memory (process tree PSS), a 10-hour run, extrapolated",
+        "postprocess_process_peak_pss_10h_extrapolated_mb",
+        "MB",
+        target="≤ 1 GB",
+        met="postprocess_process_peak_pss_10h_met",
+    ),
+    Speed(
         "`simulate`, bag writing per message",
         "simulation_write_us_per_msg",
         "µs",
