@@ -3,6 +3,7 @@ no process or temporary output behind after SIGTERM or kill -9."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -300,16 +301,19 @@ def test_sigterm_with_parallel_workers_cleans_up(long):
         str(long["params"]),
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    end = time.monotonic() + 120  # both bag workers started
-    kids: list[psutil.Process] = []
+    # both bag workers inside their bags: each has forked its first background job, which
+    # `offline.process_bag` does as it starts on a bag (a bounded wait, not a fixed sleep)
+    end = time.monotonic() + 120
     while time.monotonic() < end:
-        kids = [
+        workers = [
             k for k in psutil.Process(proc.pid).children() if "spawn_main" in " ".join(k.cmdline())
         ]
-        if len(kids) >= 2:
-            break
+        with contextlib.suppress(psutil.NoSuchProcess):
+            if len(workers) >= 2 and all(w.children() for w in workers):
+                break
         time.sleep(0.05)
-    time.sleep(5.0)  # inside their bags
+    else:
+        raise AssertionError("the two bag workers did not start on their bags")
     kids = psutil.Process(proc.pid).children(recursive=True)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
