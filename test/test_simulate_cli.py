@@ -110,12 +110,29 @@ def test_help_works_without_ros():
         (["--output", "nowhere/x", "--forward-distance", "900"], "beyond the surveyed line"),
     ],
 )
-def test_bad_options_give_one_line_and_exit_2(args, needle):
-    p = _cli(*args)
+def test_bad_options_give_one_line_and_exit_2(args, needle, capsys, monkeypatch, tmp_path):
+    """In-process `main` (the console script's own entry point); the executable itself gives
+    the same one line in `test_bad_option_from_the_command_line`."""
+    monkeypatch.chdir(tmp_path)
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert needle in lines[0] and "Traceback" not in err
+    assert not (tmp_path / "nowhere").exists()
+
+
+def test_bad_option_from_the_command_line():
+    p = _cli("--output", "nowhere/x", "--forward-distance", "900")
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1, p.stderr
-    assert needle in lines[0] and "Traceback" not in p.stderr
+    assert lines[0].startswith("simulate: error: ") and "beyond the surveyed line" in lines[0]
+    assert "Traceback" not in p.stderr
     assert not (ROOT / "nowhere").exists()
 
 

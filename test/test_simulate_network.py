@@ -25,6 +25,7 @@ from rail_localization.network.sim_run import (
     parse_route,
     simulate_network,
 )
+from rail_localization.nodes.simulate import main as simulate_main
 from rail_localization.simulation import SimulationConfig, SimulationError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -201,10 +202,26 @@ def test_route_checks(small_junction) -> None:  # type: ignore[no-untyped-def]
         (["--network", "junction", "--design", "x.xml"], "give one of them, not both"),
     ],
 )
-def test_cli_one_line_errors(args: list[str], message: str, tmp_path: Path) -> None:
-    r = _cli("--output", str(tmp_path / "bag"), *args)
+def test_cli_one_line_errors(
+    args: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """In-process `main` (the console script's entry point); the executable's own one-line
+    error is `test_cli_one_line_error_from_the_command_line`."""
+    try:
+        code = simulate_main(["--output", str(tmp_path / "bag"), *args])
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert "Traceback" not in err and not (tmp_path / "bag").exists()
+
+
+def test_cli_one_line_error_from_the_command_line(tmp_path: Path) -> None:
+    r = _cli("--output", str(tmp_path / "bag"), "--network", "station", "--route", "main_1,main_3")
     assert r.returncode == 2
-    assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert "is not connected to track" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert r.stderr.startswith("simulate: error: ")
     assert "Traceback" not in r.stderr and not (tmp_path / "bag").exists()
 
 
