@@ -91,23 +91,46 @@ def test_cli_writes_csv_plot_summary(track, tmp_path: Path) -> None:  # type: ig
     assert len(again.stderr.strip().splitlines()) == 1
 
 
+def _cli_all(*commands: list[str]) -> list[subprocess.CompletedProcess[str]]:
+    """Independent runs started at once (the second core works while one imports)."""
+    procs = [
+        subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for cmd in commands
+    ]
+    try:
+        outs = [p.communicate(timeout=120) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    return [
+        subprocess.CompletedProcess(p.args, p.returncode, out, err)
+        for p, (out, err) in zip(procs, outs, strict=True)
+    ]
+
+
 @pytest.mark.slow
 def test_cli_help_and_errors(tmp_path: Path) -> None:
-    r = _cli("--help")
-    assert r.returncode == 0 and "TRACK_DESIGN" in r.stdout
+    exe = [sys.executable, "-m", "rail_localization.nodes.compare_survey"]
     probe = (
         "import sys\nfrom rail_localization.nodes import compare_survey\n"
         "try:\n    compare_survey.main(['--help'])\nexcept SystemExit:\n    pass\n"
         "print('ROS', 'rclpy' in sys.modules)"
     )
-    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
-    assert "ROS False" in r.stdout
-    r = _cli(str(CONFIG / "design_line.xml"), str(tmp_path / "none.yaml"))
+    xml, none = str(CONFIG / "design_line.xml"), str(tmp_path / "none.yaml")
+    helped, probed, no_geoid, missing = _cli_all(
+        [*exe, "--help"],
+        [sys.executable, "-c", probe],
+        [*exe, xml, none],
+        [*exe, xml, none, "--geoid-undulation", "55"],
+    )
+    assert helped.returncode == 0 and "TRACK_DESIGN" in helped.stdout
+    assert "ROS False" in probed.stdout
+    r = no_geoid
     assert r.returncode == 2 and "geoid_undulation" in r.stderr  # heights never guessed
     assert len(r.stderr.strip().splitlines()) == 1
-    r = _cli(
-        str(CONFIG / "design_line.xml"), str(tmp_path / "none.yaml"), "--geoid-undulation", "55"
-    )
+    r = missing
     assert r.returncode == 2 and "not found" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
 

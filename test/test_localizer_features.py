@@ -256,20 +256,46 @@ def test_executable_on_design_xml_with_p_rules() -> None:
 
 @pytest.mark.slow
 def test_executable_design_errors_are_one_line() -> None:
-    # a design option for a surveyed-rails file: refused by the loader
-    bad = _run_exe("-p", f"track_file:={CONFIG / 'demo_line_track.yaml'}", "-p", "alignment:=DL1")
-    assert bad.returncode == 1
-    err = bad.stderr.strip().splitlines()
-    assert len(err) == 1 and "options alignment apply to design alignments" in err[0], bad.stderr
-    # EPSG:3763 has no vertical datum: without geoid_undulation the design cannot load
-    bad = _run_exe("-p", f"track_file:={CONFIG / 'design_line.xml'}")
-    err = bad.stderr.strip().splitlines()
-    assert bad.returncode == 1 and len(err) == 1 and "geoid_undulation" in err[0], bad.stderr
-    bad = _run_exe(
-        "-p", f"track_file:={CONFIG / 'design_line_track.yaml'}", "-p", "cant_pivot:=middle"
-    )
-    err = bad.stderr.strip().splitlines()
-    assert bad.returncode == 1 and len(err) == 1 and "cant_pivot" in err[0], bad.stderr
+    cases = {
+        # a design option for a surveyed-rails file: refused by the loader
+        "options alignment apply to design alignments": [
+            "-p",
+            f"track_file:={CONFIG / 'demo_line_track.yaml'}",
+            "-p",
+            "alignment:=DL1",
+        ],
+        # EPSG:3763 has no vertical datum: without geoid_undulation the design cannot load
+        "geoid_undulation": ["-p", f"track_file:={CONFIG / 'design_line.xml'}"],
+        "cant_pivot": [
+            "-p",
+            f"track_file:={CONFIG / 'design_line_track.yaml'}",
+            "-p",
+            "cant_pivot:=middle",
+        ],
+    }
+    # the three start at once (independent runs: the second core works while one imports)
+    procs = {
+        needle: subprocess.Popen(
+            [str(EXE), "--ros-args", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for needle, args in cases.items()
+    }
+    try:
+        results = {
+            needle: proc.communicate(timeout=START_TIMEOUT) for needle, proc in procs.items()
+        }
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    for needle, (_, stderr) in results.items():
+        err = stderr.strip().splitlines()
+        assert procs[needle].returncode == 1, (needle, stderr)
+        assert len(err) == 1 and needle in err[0], stderr
 
 
 # ---------------------------------------------------------------- map frame
