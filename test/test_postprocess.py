@@ -135,7 +135,18 @@ def processed(data: dict[str, Path]) -> dict[str, object]:
         params=data["params"],
     )
     after = {name: _tree_digest(d / name) for name in inputs}
-    return {"proc": out, "before": before, "after": after, "out": d / "out"}
+    # the output of "run" read once for the tests that check it, before a test rewrites it
+    run_out = d / "out" / "run"
+    run_msgs = _read(run_out) if (run_out / "metadata.yaml").is_file() else {}
+    return {"proc": out, "before": before, "after": after, "out": d / "out", "run_msgs": run_msgs}
+
+
+@pytest.fixture(scope="module")
+def encoder_ns(data: dict[str, Path]) -> set[int]:
+    """The header stamps (ns) of the input bag "run"'s /joint_states, read once."""
+    return {
+        bag_io.time_ns(m) for _, _, _, m in bag_io.read_bag(data["dir"] / "run", ["/joint_states"])
+    }
 
 
 def test_help_starts_no_ros():
@@ -202,16 +213,13 @@ def _read(bag: Path) -> dict[str, list[tuple[int, object]]]:
 
 
 @pytest.mark.slow
-def test_output_bag_types_frames_and_stamps(processed, data):
+def test_output_bag_types_frames_and_stamps(processed, encoder_ns):
     bag = processed["out"] / "run"
     types = bag_io.bag_topics(bag)
     assert {t for t in types if t.endswith("/odom")} == METHOD_TOPICS
     assert all(types[t] == bag_io.ODOMETRY for t in METHOD_TOPICS)
     assert types["/smoothed/path"] == bag_io.PATH
-    msgs = _read(bag)
-    encoder_ns = {
-        bag_io.time_ns(m) for _, _, _, m in bag_io.read_bag(data["dir"] / "run", ["/joint_states"])
-    }
+    msgs = processed["run_msgs"]
     counts = {len(msgs[t]) for t in METHOD_TOPICS}
     assert len(counts) == 1 and counts.pop() > 0.9 * len(encoder_ns)
     for topic in METHOD_TOPICS:
@@ -234,7 +242,7 @@ def test_csv_matches_the_bag(processed):
     with (d / "trajectory.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert list(rows[0]) == replay.CSV_HEADER.split(",")
-    msgs = _read(d)
+    msgs = processed["run_msgs"]  # the bag as written with the CSV read above
     for method in ("smoothed", "rts", "calibrated"):
         mine = [r for r in rows if r["method"] == method]
         odom = msgs[f"/{method}/odom"]
@@ -756,15 +764,11 @@ def test_output_bag_reads_the_same_with_rosbags_and_the_mcap_library(processed):
 
 
 @pytest.mark.slow
-def test_output_stamps_are_the_encoder_stamps_exactly(processed, data):
+def test_output_stamps_are_the_encoder_stamps_exactly(processed, encoder_ns):
     """Issue 18.10: every output header stamp (and receive time) is an input encoder stamp."""
-    inputs_ns = {
-        bag_io.time_ns(m)
-        for topic, _, _, m in bag_io.read_bag(data["dir"] / "run")
-        if topic == "/joint_states"
-    }
-    out = _read(processed["out"] / "run")
-    odom = [t for t in out if t.endswith("/odom")]  # (an earlier test may rewrite the output)
+    inputs_ns = encoder_ns
+    out = processed["run_msgs"]  # (as first written: a later test may rewrite the output)
+    odom = [t for t in out if t.endswith("/odom")]
     assert len(odom) >= 4
     for topic in odom:
         stamps = [bag_io.time_ns(m) for _, m in out[topic]]
