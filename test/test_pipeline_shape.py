@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from test_shape_matching import S_CURVE, _run
+from test_shape_matching import _run, s_curve_run, straight_run
 
 from rail_localization.alignment import Straight
 from rail_localization.pipeline import Pipeline, PipelineConfig
@@ -31,7 +31,7 @@ def _fix_errors(run: TunnelRun, fixes: tuple) -> list[tuple[float, float]]:
 
 @pytest.fixture(scope="module")
 def s_curve() -> TunnelRun:
-    return _run(S_CURVE, seed=1, slip_episodes=0, end_distance=720.0)
+    return s_curve_run()  # (shared with test_shape_matching)
 
 
 def test_off_by_default_and_no_matcher() -> None:
@@ -73,7 +73,7 @@ def test_pipeline_matches_the_harness_and_records_shape_fixes(s_curve: TunnelRun
 
 @pytest.mark.slow
 def test_straight_line_shape_matching_changes_nothing() -> None:
-    run = _run([Straight(900.0)], seed=0, end_distance=850.0)
+    run = straight_run()  # (shared with test_shape_matching)
     off = run_pipeline(run, "dead_reckoning")
     for mode in ("encoders", "imu"):
         on = run_pipeline(run, mode)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 import pytest
@@ -41,13 +42,35 @@ def _fix_errors(run: TunnelRun, fixes: tuple) -> list[tuple[float, float]]:
     return [(s - run.s_model[k], sig) for k, s, sig, _ in fixes]
 
 
+def _frozen(run: TunnelRun) -> TunnelRun:
+    """``run`` with its arrays read-only: a run shared by several tests cannot be changed
+    in place by one of them (they derive changed runs with `dataclasses.replace`)."""
+    for f in dataclasses.fields(run):
+        value = getattr(run, f.name)
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    return run
+
+
+@functools.cache
+def s_curve_run() -> TunnelRun:
+    """The clean S-curve run, simulated once for this module and test_pipeline_shape."""
+    return _frozen(_run(S_CURVE, seed=1, slip_episodes=0, end_distance=720.0))
+
+
+@functools.cache
+def straight_run() -> TunnelRun:
+    """The 900 m straight, simulated once for this module and test_pipeline_shape."""
+    return _frozen(_run([Straight(900.0)], seed=0, end_distance=850.0))
+
+
 @pytest.fixture(scope="module")
 def s_curve_clean() -> TunnelRun:
-    return _run(S_CURVE, seed=1, slip_episodes=0, end_distance=720.0)
+    return s_curve_run()
 
 
 def test_no_fix_on_a_straight():
-    run = _run([Straight(900.0)], seed=0, end_distance=850.0)
+    run = straight_run()
     for mode in ("encoders", "imu"):
         loc = localize_tunnel(run, mode)
         assert loc.fixes == ()
