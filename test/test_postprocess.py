@@ -269,20 +269,36 @@ def test_existing_output_kept_unless_overwrite(processed, data):
     d = data["dir"]
     target = processed["out"] / "run"
     digest = _tree_digest(target)
-    proc = _postprocess("run", "--output", "out", cwd=d, params=data["params"])
-    assert proc.returncode == 1
-    assert "exists already (use --overwrite" in proc.stderr and "Traceback" not in proc.stderr
+    # the two refusals write nothing: they run at once (the second core works meanwhile);
+    # an output that would replace the input itself is refused even with --overwrite
+    refusals = [
+        subprocess.Popen(
+            [str(EXE), "run", *args, "--ros-args", "--params-file", str(data["params"])],
+            cwd=d,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for args in (["--output", "out"], ["--output", ".", "--overwrite"])
+    ]
+    try:
+        (_, kept_err), (_, input_err) = (p.communicate(timeout=300) for p in refusals)
+    finally:
+        for p in refusals:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert refusals[0].returncode == 1
+    assert "exists already (use --overwrite" in kept_err and "Traceback" not in kept_err
     assert _tree_digest(target) == digest
+    assert refusals[1].returncode == 1 and "input bag" in input_err
+    assert (d / "run" / "metadata.yaml").is_file()
     proc = _postprocess(
         "run", "--output", "out", "--overwrite", "--no-progress", cwd=d, params=data["params"]
     )
     assert proc.returncode == 0, proc.stderr
     assert not (target / "calibrated").exists()
     assert "/calibrated/odom" not in bag_io.bag_topics(target)
-    # an output that would replace the input itself is refused even with --overwrite
-    proc = _postprocess("run", "--output", ".", "--overwrite", cwd=d, params=data["params"])
-    assert proc.returncode == 1 and "input bag" in proc.stderr
-    assert (d / "run" / "metadata.yaml").is_file()
 
 
 @pytest.mark.slow
