@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import re
+import time
 import tracemalloc
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -185,6 +186,12 @@ def test_odom_and_pose_carry_the_input_stamp_exactly(make) -> None:
         h.pub_js.publish(msg)
         h.spin_for(0.01)
     h.spin_until(lambda: len(h.odom) >= 20 and len(h.pose) >= 20, "odom")
+    # track_distance is a topic of its own: let it drain until it stops growing for 0.3 s
+    # (bounded), so its last message is there before the value is compared
+    end, seen = time.monotonic() + 10.0, -1
+    while len(h.s) != seen and time.monotonic() < end:
+        seen = len(h.s)
+        h.spin_for(0.3)
     got = [(o.header.stamp.sec, o.header.stamp.nanosec) for o in h.odom]
     assert got == [(s.sec, s.nanosec) for s in stamps]
     assert [(p.header.stamp.sec, p.header.stamp.nanosec) for p in h.pose] == got
