@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from rail_localization.errors import RailLocalizationError
 
@@ -119,7 +119,7 @@ def interpolate(truth: Trajectory, stamps: ArrayLike) -> Trajectory:
         raise EvaluationError("stamps outside the ground truth's time span")
     rel = truth.stamps - t0  # relative times keep slerp fractions exact at UNIX epochs
     p = np.column_stack([np.interp(t - t0, rel, truth.positions[:, i]) for i in range(3)])
-    q = Slerp(rel, Rotation.from_quat(truth.quaternions))(t - t0).as_quat()
+    q = slerp(rel, truth.quaternions, t - t0)
     return Trajectory(t, p, q.reshape(-1, 4))
 
 
@@ -142,9 +142,56 @@ def _span(t: FloatArray) -> str:
     return "empty" if len(t) == 0 else f"[{t[0]:.3f}, {t[-1]:.3f}] s"
 
 
+def compose_quaternions(p: ArrayLike, q: ArrayLike) -> FloatArray:
+    """Hamilton products ``p ⊗ q`` (N, 4) xyzw, unnormalised, of (N, 4) or (1, 4) rows.
+
+    The same arithmetic, in the same order, as scipy's ``Rotation.__mul__`` (so
+    ``Rotation.from_quat(compose_quaternions(p, q))`` equals ``Rp * Rq`` bit for bit), as
+    plain numpy: scipy 1.17's compiled product costs ~1.5 µs per row, this ~0.1 µs.
+    """
+    pa, qa = np.broadcast_arrays(np.atleast_2d(p), np.atleast_2d(q))
+    px, py, pz, pw = pa.T
+    qx, qy, qz, qw = qa.T
+    out = np.empty(pa.shape)
+    out[:, 0] = pw * qx + qw * px + (py * qz - pz * qy)
+    out[:, 1] = pw * qy + qw * py + (pz * qx - px * qz)
+    out[:, 2] = pw * qz + qw * pz + (px * qy - py * qx)
+    out[:, 3] = pw * qw - px * qx - py * qy - pz * qz
+    return out
+
+
+def slerp(times: ArrayLike, quaternions: ArrayLike, at: ArrayLike) -> FloatArray:
+    """Quaternions (N, 4) xyzw at stamps ``at`` (N,) s, slerped between ``quaternions``
+    (K, 4) at strictly increasing knots ``times`` (K,) s.
+
+    The steps of ``scipy.spatial.transform.Slerp`` (same knot search, fractions and
+    rotation vectors) with the products done by `compose_quaternions`, so the result is
+    ``Slerp(times, Rotation.from_quat(quaternions))(at).as_quat()`` bit for bit, faster.
+    """
+    knots = np.asarray(times, dtype=float).reshape(-1)
+    rot = Rotation.from_quat(np.atleast_2d(quaternions))
+    if len(rot) < 2 or len(knots) != len(rot):
+        raise EvaluationError(
+            f"slerp needs >= 2 knots with one quaternion each, got {len(knots)} knots "
+            f"and {len(rot)} quaternions"
+        )
+    q = rot.as_quat()
+    rotvecs = Rotation.from_quat(compose_quaternions(rot[:-1].inv().as_quat(), q[1:])).as_rotvec()
+    t = np.asarray(at, dtype=float).reshape(-1)
+    ind = np.searchsorted(knots, t) - 1
+    ind[t == knots[0]] = 0  # the first knot belongs to the first interval
+    if np.any((ind < 0) | (ind > len(knots) - 2)):
+        raise EvaluationError(f"slerp stamps outside the knots' span {_span(knots)}")
+    alpha = (t - knots[ind]) / np.diff(knots)[ind]
+    step = Rotation.from_rotvec(rotvecs[ind] * alpha[:, None]).as_quat()
+    return Rotation.from_quat(compose_quaternions(q[ind], step)).as_quat()
+
+
 def rotation_errors(q_truth: ArrayLike, q_est: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Roll, pitch, yaw (N, 3) and total angle (N,) in degrees of ``R_truthᵀ R_est``."""
-    d = Rotation.from_quat(np.atleast_2d(q_truth)).inv() * Rotation.from_quat(np.atleast_2d(q_est))
+    inv_truth = Rotation.from_quat(np.atleast_2d(q_truth)).inv().as_quat()
+    est = Rotation.from_quat(np.atleast_2d(q_est)).as_quat()
+    d = Rotation.from_quat(compose_quaternions(inv_truth, est))
     ypr = d.as_euler("ZYX")  # intrinsic z-y'-x'' = REP 103 yaw, pitch, roll
     return np.degrees(ypr[:, ::-1]), np.degrees(d.magnitude())
 
@@ -465,7 +512,7 @@ def _chunk_errors(
     lo = min(lo, hi - 2)
     r = rel[lo:hi]
     ref_p = np.column_stack([np.interp(tt, rel, ref.positions[:, i]) for i in range(3)])
-    ref_q = Slerp(r, Rotation.from_quat(ref.quaternions[lo:hi]))(tt).as_quat().reshape(-1, 4)
+    ref_q = slerp(r, ref.quaternions[lo:hi], tt)
     dp = p - ref_p
     rpy, ang = rotation_errors(ref_q, q)
     return TrajectoryErrors(t, dp, np.linalg.norm(dp, axis=1), rpy, ang, 0)
