@@ -36,6 +36,17 @@ def _save(fig: Figure, path: str | Path) -> Path:
     return p
 
 
+def _fixed_margins(
+    fig: Figure, *, left: float, right: float, top: float, bottom: float, hspace: float = 0.0
+) -> None:
+    """Margins in inches from the figure's edges (fixed, not constrained layout: that
+    layout cost ~0.5 s per run on the plotting worker, the post-process's critical path)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(
+        left=left / w, right=1.0 - right / w, top=1.0 - top / h, bottom=bottom / h, hspace=hspace
+    )
+
+
 def _error_panels(
     errors: Mapping[str, TrajectoryErrors],
     path: str | Path,
@@ -46,7 +57,8 @@ def _error_panels(
     title: str,
 ) -> Path:
     """One panel per label, one line per method: ``series(e)[i]`` over time in panel i."""
-    fig = Figure(figsize=(9, 1.75 * len(labels) + 2), layout="constrained")
+    fig = Figure(figsize=(9, 1.75 * len(labels) + 2))
+    _fixed_margins(fig, left=0.95, right=0.2, top=0.55, bottom=0.55, hspace=0.12)
     axes = fig.subplots(len(labels), 1, sharex=True)
     origin = _time_origin(errors, t0)
     for name, e in errors.items():
@@ -122,7 +134,8 @@ def plot_trajectory(
     def enu(p: np.ndarray) -> np.ndarray:
         return (np.atleast_2d(p) - ref) @ basis.T
 
-    fig = Figure(figsize=(8, 8), layout="constrained")
+    fig = Figure(figsize=(8, 8))
+    _fixed_margins(fig, left=0.85, right=0.2, top=0.45, bottom=0.6)
     ax = fig.subplots()
     if track is not None:
         s = np.linspace(0.0, track.length, 600)
