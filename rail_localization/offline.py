@@ -56,8 +56,8 @@ class BagReport:
 
 
 def _evaluate(directory: Path, methods: Any, truth: Any, track: Any, *, errors: bool) -> Any:
-    """`plots.evaluate_plot_errors` (``errors``) or `plots.evaluate_and_plot`, importing
-    matplotlib only in the process that draws (the second core)."""
+    """`plots.evaluate_plot_errors` (``errors``) or `plots.evaluate_and_plot`, in the
+    process that draws (the second core; `process_bag` imported matplotlib before forking)."""
     from rail_localization import plots
 
     fn = plots.evaluate_plot_errors if errors else plots.evaluate_and_plot
@@ -142,6 +142,12 @@ def process_bag(
             chunk=chunk,
             spill=None if lazy_poses() else tmp.parent / SPILL_DIR,
         )
+        # matplotlib imported once here, where the parent often waits for the truth worker:
+        # both plotting workers fork from it and share it, instead of ~1 s of import each
+        # (10-minute bench bag: 11.4 s against 11.7 s, mean of 5 alternated pairs)
+        import rail_localization.plan_view
+        import rail_localization.plots  # noqa: F401
+
         truth, floor = truth_job.result()
         report = result.report()
         if scale is not None:
