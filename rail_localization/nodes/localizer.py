@@ -14,6 +14,7 @@ messages, the executor loop and the executable.
 # ruff: noqa: E402 - the start-up signal handlers go in before the heavy imports
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from pathlib import Path
@@ -21,8 +22,12 @@ from types import FrameType
 
 
 def _quiet_exit(signum: int, frame: FrameType | None) -> None:
-    """SIGINT/SIGTERM while the executable is still importing: exit 0, no traceback."""
-    raise SystemExit(0)
+    """SIGINT/SIGTERM while the executable is still importing: exit 0, no traceback.
+
+    ``os._exit``, not ``SystemExit``: the signal may land inside a C extension's module
+    initialisation (rclpy's), which turns an exception into ImportError and a traceback;
+    nothing is open yet that would need cleaning up."""
+    os._exit(0)
 
 
 # Run as the console script: Ctrl-C during the imports below (about a second of numpy,
