@@ -13,8 +13,12 @@ lint: setup
 	$(VENV)/bin/ruff format --check rail_localization test bench
 	$(VENV)/bin/mypy
 
+# Two pytest workers (one per core here); each claims a ROS domain of its own, and a test
+# file stays on one worker (--dist loadfile), so its module fixtures run once.
+TEST_JOBS ?= 2
+
 test: lint
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_JOBS) --dist loadfile
 
 demo: setup
 	$(PY) -m rail_localization.demo

@@ -34,6 +34,7 @@ setup(
         "test": [
             "pytest>=7",
             "pytest-timeout>=2",
+            "pytest-xdist>=3.5",
             "hypothesis>=6",
             "ruff>=0.5",
             "mypy>=1.8",
