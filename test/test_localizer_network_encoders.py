@@ -350,7 +350,7 @@ def test_junction_run_track_id_odom_and_pipeline_agree(context: Any, run: Juncti
     assert abs(replay.s[-1] - sample.track_s) <= 1e-6
     assert abs(sample.track_s - run.nrun.track_s[k[-1]]) < 0.2
     span = (run.messages[-1][1] - run.messages[0][1]) * 1e-9
-    print(  # the figures of docs/pending/netnode.md (pytest -s)
+    print(  # the run's figures (pytest -s)
         f"junction run {span:.0f} s replayed in {wall:.1f} s ({span / wall:.1f}x real time), "
         f"{len(replay.odom)} odom; track_id changes - truth: "
         + ", ".join(

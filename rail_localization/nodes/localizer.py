@@ -90,7 +90,7 @@ cant_pivot; map frame: map_datum, map_frame_id (map/odom, rails); networks: init
 
 # sensor-data QoS (best effort, the newest 5, as a bare relay's): readings are cumulative, so
 # only the newest matter; under overload a deeper queue (100) let the p99 reach 40 ms where
-# the relay's stayed at 10-20 ms (docs/pending/nodefast.md)
+# the relay's stayed at 10-20 ms (docs/ARCHITECTURE.md, "Backlog policy")
 ENCODER_DEPTH = qos_profile_sensor_data.depth
 MAX_CACHED_LAYOUT = 64  # JointStates with more names are not cached by name layout
 MAX_LAYOUTS = 64  # distinct name layouts cached
