@@ -454,7 +454,8 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
             q = quaternion_from_rows(p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11])
         else:
             p = (*(float(v) for v in blended[0]), *p[3:])  # position; orientation is q
-            q = tuple(float(v) for v in blended[1])
+            qx, qy, qz, qw = (float(v) for v in blended[1])
+            q = (qx, qy, qz, qw)
         stamp_ns = sample.stamp_ns
         speed = sample.speed
         prev = self._prev
