@@ -11,6 +11,7 @@ is a `bag_reader.ReplayError` with a one-line message.
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -206,6 +207,8 @@ def process_bag(
             job.cancel()
         for w in work:  # (write_outputs removes it; this is for a failure before that)
             shutil.rmtree(w, ignore_errors=True)
+        with contextlib.suppress(OSError):  # one interrupted before it was in ``work``
+            remove_stale_temporaries(out)
     rec = result.recording
     return BagReport(
         bag=str(bag),

@@ -253,11 +253,16 @@ def run(argv: Sequence[str]) -> int:
             deadline = time.monotonic() + 10.0
             for w in workers:
                 w.join(max(0.0, deadline - time.monotonic()))
-            for w in workers:  # stuck: killed (a rerun removes its temporary output)
+            for w in workers:  # stuck: killed
                 if w.is_alive():
                     w.kill()
                     w.join(1.0)
             pool.shutdown(wait=False, cancel_futures=True)
+            # a worker interrupted before it took charge of its temporary output (or killed
+            # above) leaves it behind: remove every one whose writer process is gone
+            for _, bag in todo:
+                with contextlib.suppress(OSError, ValueError):
+                    outputs.remove_stale_temporaries(outputs.output_dir(args.output, bag))
             raise
         pool.shutdown(wait=True)
     failed += sum(1 for ok, _, _ in results if not ok)
