@@ -441,21 +441,23 @@ class LocalizerNode(NetworkPoseMode, DiagnosticsMixin, MapMode, NetworkMode):
         ``pipeline.poses.build(sample)`` (test_localizer_fast_path)."""
         if sample is None or not self.pipeline.initialised:
             return
-        blended = None  # a facing turnout's undecided legs: their weighted pose and covariance
+        # a facing turnout's undecided legs: their weighted pose and mixture covariance
+        blended = self.pipeline.poses.blended() if self.network_pose else None
+        if blended is not None:
+            p = tuple(float(v) for v in blended[0])  # the position only: q, covariance below
+            qx, qy, qz, qw = (float(v) for v in blended[1])
+            q = (qx, qy, qz, qw)
+        else:
+            if self.network_pose:
+                p = self._network_pose_tuple(sample)
+            else:
+                p = self.pipeline.poses.pose_tuple(sample)
+            q = quaternion_from_rows(p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11])
         if self.network_pose:
-            blended = self.pipeline.poses.blended()
-            p = self._network_pose_tuple(sample)
             s_out = sample.track_s
             self._network_sample(sample)  # track_id on a change of track
         else:
-            p = self.pipeline.poses.pose_tuple(sample)
             s_out = sample.s
-        if blended is None:
-            q = quaternion_from_rows(p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11])
-        else:
-            p = (*(float(v) for v in blended[0]), *p[3:])  # position; orientation is q
-            qx, qy, qz, qw = (float(v) for v in blended[1])
-            q = (qx, qy, qz, qw)
         stamp_ns = sample.stamp_ns
         speed = sample.speed
         prev = self._prev
