@@ -138,17 +138,9 @@ def test_lazy_poses_give_the_same_outputs(tmp_path: Any, monkeypatch: pytest.Mon
     run = simulate(config)
     track_path = sim_cli.write_track_file(run, tmp_path / "track.yaml")
     sim_cli.write_bag(run, tmp_path / "run", encoder_input="joint_state")
+    s0 = sim_cli.initial_track_distance(run, track_path)
     settings = params.settings_from_values(
-        {
-            "track_file": str(track_path),
-            "wheel_radius": config.wheel_radius,
-            "ticks_per_revolution": config.ticks_per_revolution,
-            "encoder_input": "joint_state",
-            "left_wheel_joint": sim_cli.LEFT_JOINT,
-            "right_wheel_joint": sim_cli.RIGHT_JOINT,
-            "wheelbase": config.wheelbase,
-            "initial_track_distance": sim_cli.initial_track_distance(run, track_path),
-        }
+        sim_cli.parameter_values(track_file=track_path, initial_track_distance=s0, config=config)
     )
     track = load_track(track_path)
     outs = []

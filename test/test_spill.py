@@ -75,16 +75,7 @@ def _case(d: Path, forward: float) -> tuple[Any, Any, Any]:
     s0 = sim_cli.initial_track_distance(run, track_path)
     sim_cli.write_bag(run, d / "run", encoder_input="joint_state")
     settings = params.settings_from_values(
-        {
-            "track_file": str(track_path),
-            "wheel_radius": config.wheel_radius,
-            "ticks_per_revolution": config.ticks_per_revolution,
-            "encoder_input": "joint_state",
-            "left_wheel_joint": sim_cli.LEFT_JOINT,
-            "right_wheel_joint": sim_cli.RIGHT_JOINT,
-            "wheelbase": config.wheelbase,
-            "initial_track_distance": s0,
-        }
+        sim_cli.parameter_values(track_file=track_path, initial_track_distance=s0, config=config)
     )
     track = load_track(track_path)
     return replay.replay_bag(d / "run", track, settings), track, settings

@@ -69,6 +69,28 @@ def initial_track_distance(run: SimulatedRun, track_path: str | Path) -> float:
     return float(load_track(track_path).project(run.truth.positions[0]))
 
 
+def parameter_values(
+    *,
+    track_file: str | Path,
+    initial_track_distance: float,
+    config: SimulationConfig,
+    encoder_input: str = "joint_state",
+) -> dict[str, Any]:
+    """The node parameters that run a simulated bag on its track file (as
+    `params.settings_from_values` takes them): the encoder set-up of ``config`` and the
+    true start ``initial_track_distance`` (m)."""
+    return {
+        "track_file": str(track_file),
+        "wheel_radius": float(config.wheel_radius),
+        "ticks_per_revolution": int(config.ticks_per_revolution),
+        "encoder_input": "ticks" if encoder_input == "ticks" else "joint_state",
+        "left_wheel_joint": LEFT_JOINT,
+        "right_wheel_joint": RIGHT_JOINT,
+        "wheelbase": float(config.wheelbase),
+        "initial_track_distance": float(initial_track_distance),
+    }
+
+
 def write_params_file(
     path: str | Path,
     *,
@@ -84,14 +106,12 @@ def write_params_file(
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     params = {
-        "track_file": str(track_file),
-        "wheel_radius": float(config.wheel_radius),
-        "ticks_per_revolution": int(config.ticks_per_revolution),
-        "encoder_input": "ticks" if encoder_input == "ticks" else "joint_state",
-        "left_wheel_joint": LEFT_JOINT,
-        "right_wheel_joint": RIGHT_JOINT,
-        "wheelbase": float(config.wheelbase),
-        "initial_track_distance": round(float(initial_track_distance), 6),
+        **parameter_values(
+            track_file=track_file,
+            initial_track_distance=round(float(initial_track_distance), 6),
+            config=config,
+            encoder_input=encoder_input,
+        ),
         "frame_id": "earth",
         "child_frame_id": "base_link",
         **(extra or {}),
