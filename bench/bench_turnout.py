@@ -41,6 +41,7 @@ import copy
 import math
 import sys
 import time
+from typing import Any
 
 import numpy as np
 
@@ -262,6 +263,22 @@ def _midway(tr, legs):  # type: ignore[no-untyped-def]
     return pos, quat
 
 
+_Layouts = tuple[dict[Any, Any], list[Any], dict[Any, Any], dict[Any, Any]]
+
+
+def _pipeline_layouts(leg: float) -> _Layouts:
+    """Every standard turnout and hand with ``leg`` m of legs after the toe: the layouts,
+    their sorted keys, and their models and networks, built once per layout (immutable)."""
+    layouts = {
+        (k, h): turnout_layout(k, h, approach=PIPE_BEFORE + 5.0, leg=leg)
+        for k in STANDARD_TURNOUTS
+        for h in ("left", "right")
+    }
+    model_of = {k: lay.models() for k, lay in layouts.items()}
+    net_of = {k: lay.network() for k, lay in layouts.items()}
+    return layouts, sorted(layouts), model_of, net_of
+
+
 def pipeline_passages(*, quick: bool = False, n: int | None = None) -> dict[str, float]:
     """Facing passages through ``NetworkPipeline`` (encoders only), every layout, half
     diverging, 1–4 m/s at 25 Hz, a right/left mismatch within ±0.3 % learnt on the
@@ -271,15 +288,7 @@ def pipeline_passages(*, quick: bool = False, n: int | None = None) -> dict[str,
     n = n if n is not None else 16 if quick else PIPE_PASSAGES
     rng = np.random.default_rng(151)
     cfg = PipelineConfig(wheel_radius=PassageConfig().wheel_radius, wheelbase=1.0)
-    layouts = {
-        (k, h): turnout_layout(k, h, approach=PIPE_BEFORE + 5.0, leg=PIPE_AFTER + 10.0)
-        for k in STANDARD_TURNOUTS
-        for h in ("left", "right")
-    }
-    keys = sorted(layouts)
-    # built once per layout (the models, networks and single-track models are immutable)
-    model_of = {k: lay.models() for k, lay in layouts.items()}
-    net_of = {k: lay.network() for k, lay in layouts.items()}
+    layouts, keys, model_of, net_of = _pipeline_layouts(PIPE_AFTER + 10.0)
     single_of = {
         (k, t): track_from_points(
             np.vstack([lay.legs["approach"].left, lay.legs[t].left[1:]]),
@@ -462,14 +471,7 @@ def fix_passages(*, quick: bool = False, n: int | None = None) -> dict[str, floa
     n = n if n is not None else 8 if quick else FIX_PASSAGES
     rng = np.random.default_rng(152)
     cfg = PipelineConfig(wheel_radius=PassageConfig().wheel_radius, wheelbase=1.0)
-    layouts = {
-        (k, h): turnout_layout(k, h, approach=PIPE_BEFORE + 5.0, leg=FIX_AFTER + 10.0)
-        for k in STANDARD_TURNOUTS
-        for h in ("left", "right")
-    }
-    keys = sorted(layouts)
-    model_of = {k: lay.models() for k, lay in layouts.items()}
-    net_of = {k: lay.network() for k, lay in layouts.items()}
+    layouts, keys, model_of, net_of = _pipeline_layouts(FIX_AFTER + 10.0)
     ok: dict[str, list[bool]] = {"branch": [], "fix_only": []}
     kinds: dict[str, list[bool]] = {"landmark": [], "gnss": []}
     t0 = time.perf_counter()
