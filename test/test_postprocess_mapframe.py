@@ -47,16 +47,11 @@ def design_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     run = simulate(config, alignment=truth_line)
     sim_cli.write_bag(run, d / "run", encoder_input="joint_state")
     settings = params.settings_from_values(
-        {
-            "track_file": str(DESIGN_TRACK),
-            "wheel_radius": config.wheel_radius,
-            "ticks_per_revolution": config.ticks_per_revolution,
-            "encoder_input": "joint_state",
-            "left_wheel_joint": sim_cli.LEFT_JOINT,
-            "right_wheel_joint": sim_cli.RIGHT_JOINT,
-            "wheelbase": config.wheelbase,
-            "initial_track_distance": sim_cli.initial_track_distance(run, DESIGN_TRACK),
-        }
+        sim_cli.parameter_values(
+            track_file=DESIGN_TRACK,
+            initial_track_distance=sim_cli.initial_track_distance(run, DESIGN_TRACK),
+            config=config,
+        )
     )
     datum = (41.15, -8.61, 90.0)  # not the default datum: the bag must use the one given
     with_map = process_bag(

@@ -33,16 +33,7 @@ def line(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     run = simulate(CONFIG)
     track = sim_cli.write_track_file(run, d / "track.yaml")
     s0 = sim_cli.initial_track_distance(run, track)
-    values = {
-        "track_file": str(track),
-        "wheel_radius": CONFIG.wheel_radius,
-        "ticks_per_revolution": CONFIG.ticks_per_revolution,
-        "encoder_input": "joint_state",
-        "left_wheel_joint": sim_cli.LEFT_JOINT,
-        "right_wheel_joint": sim_cli.RIGHT_JOINT,
-        "wheelbase": CONFIG.wheelbase,
-        "initial_track_distance": s0,
-    }
+    values = sim_cli.parameter_values(track_file=track, initial_track_distance=s0, config=CONFIG)
     sim_cli.write_bag(run, d / "clean", encoder_input="both")
     msgs = list(bag_io.read_bag(d / "clean"))
     return {
