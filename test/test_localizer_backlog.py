@@ -11,19 +11,17 @@ from typing import Any
 
 import numpy as np
 import pytest
-from rclpy.experimental import EventsExecutor
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
-from sensor_msgs.msg import JointState
-from test_localizer_node import (
+from localizer_harness import (
     BASE,
     RIGHT_RATE,
     WHEEL_RADIUS,
     Harness,
-    _reference,
-    _time,
-    context,  # noqa: F401 - the module's rclpy Context fixture
-    track_file,  # noqa: F401
+    reference_pipeline,
+    ros_time,
 )
+from rclpy.experimental import EventsExecutor
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
 
 from rail_localization import stamps
 from rail_localization.nodes.localizer import ENCODER_DEPTH
@@ -32,7 +30,7 @@ from rail_localization.nodes.localizer_inbox import COALESCED
 BURST = 80  # JointStates, more than the node's encoder queue depth: DDS keeps the newest
 
 
-def test_a_burst_is_coalesced_and_loses_no_travel(context: Any, track_file: Path) -> None:  # noqa: F811
+def test_a_burst_is_coalesced_and_loses_no_travel(context: Any, track_file: Path) -> None:
     h = Harness(
         context,
         {"track_file": str(track_file), **BASE, "initial_track_distance": 20.0},
@@ -50,21 +48,21 @@ def test_a_burst_is_coalesced_and_loses_no_travel(context: Any, track_file: Path
         )
         pub = h.test.create_publisher(JointState, "joint_states", burst_qos)
         h.spin_until(lambda: pub.get_subscription_count() > 0, "discovery of the burst")
-        ref = _reference(track_file, h.params)
+        ref = reference_pipeline(h.params)
         t = 1_750_000_000.0 + np.arange(BURST) * 0.005  # 200 Hz stamps
         travel = 2.0 * (t - t[0])  # m, 2 m/s
         expected = None
         for k in range(BURST):
             left, right = travel[k] / WHEEL_RADIUS, travel[k] * RIGHT_RATE / WHEEL_RADIUS
             pub.publish(h.joint_state(float(t[k]), float(left), float(right)))
-            est = ref.on_joint_state(stamps.of_time(_time(float(t[k]))), left, right)
+            est = ref.on_joint_state(stamps.of_time(ros_time(float(t[k]))), left, right)
             if est is not None:
                 expected = ref.poses.build(est)
             if k == 0:  # the stream's first reading (the baseline) is taken before the burst
                 h.spin_until(lambda: len(h.odom) == 1, "the odom of the first message")
         assert expected is not None
         time.sleep(0.5)  # the whole burst reaches the node's queue before it runs
-        last_ns = stamps.of_time(_time(float(t[-1])))
+        last_ns = stamps.of_time(ros_time(float(t[-1])))
         h.spin_until(
             lambda: bool(h.odom) and stamps.of_time(h.odom[-1].header.stamp) == last_ns,
             "the odom of the burst's last message",

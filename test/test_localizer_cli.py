@@ -15,12 +15,12 @@ import pytest
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
+from localizer_harness import RIGHT_RATE, WHEEL_RADIUS, Spinner, write_helix_track
 from nav_msgs.msg import Odometry
 from rcl_interfaces.srv import GetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
-from test_localizer_node import RIGHT_RATE, WHEEL_RADIUS, write_helix_track
 
 pytestmark = pytest.mark.slow  # subprocess runs of the localizer executable (DDS)
 
@@ -117,7 +117,7 @@ def test_bad_parameters_one_line_error(files: dict[str, Path]) -> None:
         assert cases[name][1] in lines[0], f"{name}: {err}"
 
 
-class Driver:
+class Driver(Spinner):
     def __init__(self) -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
@@ -126,12 +126,6 @@ class Driver:
         self.executor.add_node(self.node)
         self.odom: list[Odometry] = []
         self.diag: list[DiagnosticArray] = []
-
-    def spin_until(self, cond: Any, what: str, timeout: float) -> None:
-        end = time.monotonic() + timeout
-        while not cond():
-            assert time.monotonic() < end, f"timed out waiting for {what}"
-            self.executor.spin_once(timeout_sec=0.01)
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)

@@ -12,20 +12,18 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-import rclpy
 from builtin_interfaces.msg import Time
+from localizer_harness import WHEEL_RADIUS
 from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message, serialize_message
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
-from test_localizer_node import WHEEL_RADIUS, write_helix_track
 
 from rail_localization import inputs, stamps
 from rail_localization import ros_conversions as rc
@@ -126,19 +124,6 @@ def test_odometry_bytes_are_the_middlewares_serialisation() -> None:
 
 
 # ---------------------------------------------------------------- the node's messages
-
-
-@pytest.fixture(scope="module")
-def context() -> Iterator[Any]:
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture(scope="module")
-def track_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_helix_track(tmp_path_factory.mktemp("track") / "helix_track.yaml")
 
 
 class Recorder:

@@ -22,6 +22,7 @@ import pytest
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
+from localizer_harness import Spinner
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -58,8 +59,10 @@ def _time(ns: int) -> Time:
     return Time(sec=sec, nanosec=nsec)
 
 
-class Driver:
+class Driver(Spinner):
     """The node under test and a test node (publishers, recorders) on one executor."""
+
+    timeout = TIMEOUT
 
     def __init__(self, context: Any, params: dict[str, Any]) -> None:
         self.node = LocalizerNode(
@@ -92,18 +95,6 @@ class Driver:
         )
         self.spin_for(0.1)
 
-    def spin_until(self, cond: Callable[[], bool], what: str, timeout: float = TIMEOUT) -> None:
-        end = time.monotonic() + timeout
-        while not cond():
-            if time.monotonic() > end:
-                raise AssertionError(f"timed out waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def spin_for(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
-
     def drive(self, n: int, step_m: float, t0_ns: int = 1_750_000_000_000_000_000) -> None:
         """n JointStates at 50 Hz, both wheels rolling ``step_m`` per message."""
         for i in range(n + 1):
@@ -126,14 +117,6 @@ class Driver:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self.test.destroy_node()
-
-
-@pytest.fixture(scope="module")
-def context() -> Iterator[Any]:
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 @pytest.fixture

@@ -4,47 +4,16 @@ sensor_msgs/Imu reaches `Pipeline.on_imu` and its yaw the shape matcher."""
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
-from pathlib import Path
-from typing import Any
 
 import pytest
-import rclpy
+from localizer_harness import ros_time
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu
-from test_localizer_node import BASE, Harness, _time, write_helix_track
-
-
-@pytest.fixture(scope="module")
-def context() -> Iterator[Any]:
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture(scope="module")
-def track_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_helix_track(tmp_path_factory.mktemp("track") / "helix_track.yaml")
-
-
-@pytest.fixture
-def make(context: Any, track_file: Path) -> Iterator[Callable[..., Harness]]:
-    made: list[Harness] = []
-
-    def factory(**params: Any) -> Harness:
-        h = Harness(context, {"track_file": str(track_file), **BASE, **params})
-        made.append(h)
-        return h
-
-    yield factory
-    for h in made:
-        h.close()
 
 
 def _imu(stamp: float, rate: float) -> Imu:
     msg = Imu()
-    msg.header.stamp = _time(stamp)
+    msg.header.stamp = ros_time(stamp)
     msg.header.frame_id = "base_link"
     msg.angular_velocity.z = rate
     return msg

@@ -11,7 +11,6 @@ are fed to a `NetworkPipeline` through `adapter` as the reference.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped
+from localizer_harness import Spinner
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -112,14 +112,6 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> JunctionRun:
     return JunctionRun(nrun, values, _handling_order(bag))
 
 
-@pytest.fixture(scope="module")
-def context() -> Iterator[Any]:
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def _reference(run: JunctionRun) -> tuple[Any, Any, dict[int, Any], set[int]]:
     """The last (sample, pose) of a `NetworkPipeline` fed ``run.messages`` via `adapter`,
     every pose by stamp (ns), and the stamps whose pose was the legs' weighted pose."""
@@ -154,8 +146,10 @@ def _reference(run: JunctionRun) -> tuple[Any, Any, dict[int, Any], set[int]]:
     return (*last, poses, blended)
 
 
-class Replay:
+class Replay(Spinner):
     """The node, a test node publishing the run and recording the answers, one executor."""
+
+    timeout = TIMEOUT
 
     def __init__(self, context: Any, params: dict[str, Any]) -> None:
         self.node = LocalizerNode(
@@ -196,18 +190,6 @@ class Replay:
             "discovery",
         )
         self.spin_for(0.2)  # the reverse direction of the matches
-
-    def spin_until(self, cond: Callable[[], bool], what: str) -> None:
-        end = time.monotonic() + TIMEOUT
-        while not cond():
-            if time.monotonic() > end:
-                raise AssertionError(f"timed out waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def spin_for(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
 
     def play(self, messages: list[tuple[str, int, Any]]) -> None:
         """Publish each message once the previous one was handled, paced by its stamp."""

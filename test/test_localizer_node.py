@@ -1,6 +1,7 @@
 """The `localizer` node in-process: real rclpy, real DDS on loopback, one executor.
 
-The node and a test node share a SingleThreadedExecutor on a Context of this module.
+The node and a test node share a SingleThreadedExecutor on a Context of this module
+(`localizer_harness.Harness`, the ``make`` fixture of conftest.py).
 A drive along a helix (left rail: circle of radius R with a constant grade) is
 published as JointState; every `odom` must equal the core Pipeline's estimate for the
 same input. Bad messages are published and must be survived and counted.
@@ -9,206 +10,25 @@ same input. Bad messages are published and must be survived and counted.
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-import rclpy
-from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped
-from nav_msgs.msg import Odometry
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
+from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
+from localizer_harness import (
+    RADIUS,
+    RIGHT_RATE,
+    WHEEL_RADIUS,
+    reference_pipeline,
+    ros_time,
+)
 from sensor_msgs.msg import JointState, NavSatFix, NavSatStatus
-from std_msgs.msg import Float64, Int32
+from std_msgs.msg import Int32
 
 from rail_localization import stamps
-from rail_localization.geodesy import ecef_to_lla, enu_basis, lla_to_ecef
-from rail_localization.nodes.localizer import LocalizerNode
-from rail_localization.params import settings_from_values
-from rail_localization.pipeline import Pipeline
-from rail_localization.ros_conversions import diagnostics_values
-from rail_localization.track import load_track, write_track
-
-RADIUS = 150.0  # m, left rail
-GAUGE = 1.435  # m, rail centre to rail centre (close enough for a model)
-GRADE = 0.01
-LENGTH = 250.0  # m of left rail surveyed
-WHEEL_RADIUS = 0.1
-ORIGIN_LLA = (48.1, 11.5, 520.0)
-TARGET_OFFSET = 3.0  # m, surveyed targets this far to the right of the left rail
-TIMEOUT = 5.0  # s, any single wait
-
-
-def helix_at(radius: float, theta: np.ndarray) -> np.ndarray:
-    """ECEF points at angles theta (rad) of a counter-clockwise circle of ``radius`` in the
-    local ENU plane at ORIGIN_LLA, rising GRADE × RADIUS per radian (both rails alike)."""
-    theta = np.asarray(theta, dtype=float)
-    enu = np.stack(
-        [radius * np.sin(theta), RADIUS - radius * np.cos(theta), GRADE * RADIUS * theta], axis=-1
-    )
-    origin = lla_to_ecef(*ORIGIN_LLA)
-    return origin + enu @ enu_basis(origin)
-
-
-def arc_per_radian(radius: float) -> float:
-    """Helix arc length per radian (m) at ``radius``."""
-    return math.hypot(radius, GRADE * RADIUS)
-
-
-def write_helix_track(path: Path) -> Path:
-    """Track file: left rail inside (radius RADIUS), right rail GAUGE outside, two targets
-    TARGET_OFFSET right of the left rail at s = 60 m and 140 m."""
-    theta = np.arange(0.0, LENGTH / arc_per_radian(RADIUS), 1.0 / RADIUS)
-    targets = [
-        {
-            "id": f"T{i}",
-            "position": helix_at(RADIUS + TARGET_OFFSET, s / arc_per_radian(RADIUS)).tolist(),
-        }
-        for i, s in enumerate((60.0, 140.0), start=1)
-    ]
-    write_track(
-        path, left=helix_at(RADIUS, theta), right=helix_at(RADIUS + GAUGE, theta), landmarks=targets
-    )
-    return path
-
-
-RIGHT_RATE = arc_per_radian(RADIUS + GAUGE) / arc_per_radian(RADIUS)
-"""Right-rail travel per left-rail travel: the right wheel rolls on the outer rail."""
-
-
-# ---------------------------------------------------------------- fixtures
-
-
-@pytest.fixture(scope="module")
-def context() -> Iterator[Any]:
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture(scope="module")
-def track_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_helix_track(tmp_path_factory.mktemp("track") / "helix_track.yaml")
-
-
-BASE = {"wheel_radius": WHEEL_RADIUS, "wheelbase": 1.2, "diagnostics_period": 0.2}
-
-
-class Harness:
-    """The node under test, a test node with publishers and recorders, one executor."""
-
-    def __init__(
-        self, context: Any, params: dict[str, Any], executor: Any = SingleThreadedExecutor
-    ) -> None:
-        """``executor``: the executor class both nodes run on."""
-        self.params = params
-        self.node = LocalizerNode(
-            context=context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]
-        )
-        self.test = rclpy.create_node("localizer_test_driver", context=context)
-        self.executor = executor(context=context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.test)
-        t = self.test
-        self.pub_js = t.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
-        self.pub_left = t.create_publisher(Int32, "front_left/ticks", qos_profile_sensor_data)
-        self.pub_right = t.create_publisher(Int32, "front_right/ticks", qos_profile_sensor_data)
-        self.pub_landmark = t.create_publisher(PointStamped, "landmarks", 10)
-        self.pub_fix = t.create_publisher(NavSatFix, "fix", 10)
-        self.pub_initial = t.create_publisher(PoseWithCovarianceStamped, "initialpose", 10)
-        self.odom: list[Odometry] = []
-        self.pose: list[PoseStamped] = []
-        self.s: list[float] = []
-        self.diag: list[DiagnosticArray] = []
-        t.create_subscription(Odometry, "odom", self.odom.append, 100)
-        t.create_subscription(PoseStamped, "pose", self.pose.append, 100)
-        t.create_subscription(Float64, "track_distance", lambda m: self.s.append(m.data), 100)
-        t.create_subscription(DiagnosticArray, "/diagnostics", self.diag.append, 10)
-        encoders = (
-            [self.pub_js]
-            if params.get("encoder_input", "joint_state") == "joint_state"
-            else [self.pub_left, self.pub_right]
-        )
-        pubs = [*encoders, self.pub_landmark, self.pub_fix, self.pub_initial]
-        self.spin_until(
-            lambda: (
-                all(p.get_subscription_count() > 0 for p in pubs)
-                and self.test.count_publishers("odom") > 0
-                and self.test.count_publishers("/diagnostics") > 0
-            ),
-            "discovery",
-        )
-        # matched subscriptions on both sides: give the reverse direction a moment too
-        self.spin_for(0.1)
-
-    def spin_until(self, cond: Callable[[], bool], what: str, timeout: float = TIMEOUT) -> None:
-        end = time.monotonic() + timeout
-        while not cond():
-            if time.monotonic() > end:
-                raise AssertionError(f"timed out waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def spin_for(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def joint_state(
-        self,
-        stamp: float,
-        left: float,
-        right: float,
-        names: tuple[str, ...] = ("front_left_wheel_joint", "front_right_wheel_joint"),
-    ) -> JointState:
-        msg = JointState(name=list(names), position=[left, right][: len(names)])
-        msg.header.stamp = _time(stamp)
-        return msg
-
-    def diagnostics_after(self, count_before: int) -> dict[str, str]:
-        """Values of a /diagnostics message published after all that was sent so far."""
-        n = len(self.diag)
-        self.spin_until(lambda: len(self.diag) > n + 1, "diagnostics")
-        return diagnostics_values(self.diag[-1])
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self.test.destroy_node()
-
-
-def _time(t: float) -> Time:
-    sec = math.floor(t)
-    return Time(sec=int(sec), nanosec=round((t - sec) * 1e9))
-
-
-@pytest.fixture
-def make(context: Any, track_file: Path) -> Iterator[Callable[..., Harness]]:
-    made: list[Harness] = []
-
-    def factory(**params: Any) -> Harness:
-        h = Harness(context, {"track_file": str(track_file), **BASE, **params})
-        made.append(h)
-        return h
-
-    yield factory
-    for h in made:
-        h.close()
-
-
-def _reference(track_file: Path, params: dict[str, Any]) -> Pipeline:
-    settings = settings_from_values(params)
-    pipe = Pipeline(load_track(settings.track_path), settings.pipeline)
-    if settings.initial_track_distance is not None:
-        pipe.initialise(s=settings.initial_track_distance)
-    return pipe
-
+from rail_localization.geodesy import ecef_to_lla
+from rail_localization.track import load_track
 
 # ---------------------------------------------------------------- tests
 
@@ -216,7 +36,7 @@ def _reference(track_file: Path, params: dict[str, Any]) -> Pipeline:
 def test_drive_along_helix_matches_core_pipeline(make, track_file: Path) -> None:
     s0 = 10.0
     h = make(initial_track_distance=s0)
-    ref = _reference(track_file, h.params)
+    ref = reference_pipeline(h.params)
     track = load_track(track_file)
     t = 1_750_000_000.005 + np.arange(120) * 0.02  # today's epoch: float s are ~240 ns coarse
     travel = 2.0 * (t - t[0]) + 0.3 * np.sin(t - t[0])  # m along the left rail, speeds ~2 m/s
@@ -226,7 +46,7 @@ def test_drive_along_helix_matches_core_pipeline(make, track_file: Path) -> None
     for k in range(len(t)):
         h.pub_js.publish(h.joint_state(float(t[k]), float(left[k]), float(right[k])))
         est = ref.on_joint_state(
-            stamps.of_time(_time(float(t[k]))), float(left[k]), float(right[k])
+            stamps.of_time(ros_time(float(t[k]))), float(left[k]), float(right[k])
         )
         if est is not None:
             est = ref.poses.build(est)  # the pose stage, as the node runs it
@@ -285,7 +105,7 @@ def test_ticks_input_publishes_on_left_ticks(make, track_file: Path) -> None:
         h.pub_left.publish(Int32(data=left))
         h.spin_for(0.01)
     h.spin_until(lambda: len(h.s) >= 40 and len(h.odom) >= 40, "odom from ticks")
-    ref = _reference(track_file, h.params)
+    ref = reference_pipeline(h.params)
     expected = [e.s for e in (ref.on_ticks(*c) for c in calls) if e is not None]
     np.testing.assert_allclose(h.s, expected, rtol=0, atol=1e-9)
     assert [c[1] for c in calls].count("left") == 40
@@ -312,7 +132,7 @@ def test_nothing_published_before_initialisation_then_fix(make, track_file: Path
     lat, lon, alt = ecef_to_lla(track.position(50.0))
     fix = NavSatFix(latitude=float(lat), longitude=float(lon), altitude=float(alt))
     fix.status.status = NavSatStatus.STATUS_FIX
-    fix.header.stamp = _time(2000.2)
+    fix.header.stamp = ros_time(2000.2)
     h.pub_fix.publish(fix)
     h.spin_until(lambda: h.node.pipeline.initialised, "initialisation from fix")
     h.pub_js.publish(h.joint_state(2000.3, 1.0, RIGHT_RATE))
@@ -326,7 +146,7 @@ def test_initialpose_initialises(make, track_file: Path) -> None:
     track = load_track(track_file)
     msg = PoseWithCovarianceStamped()
     msg.header.frame_id = "earth"
-    msg.header.stamp = _time(3000.0)
+    msg.header.stamp = ros_time(3000.0)
     x, y, z = track.position(80.0)
     msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = x, y, z
     msg.pose.pose.orientation.w = 1.0
@@ -366,7 +186,7 @@ def test_bad_messages_are_survived_and_counted(make, track_file: Path) -> None:
     h.pub_fix.publish(NavSatFix(latitude=48.0, longitude=11.0))  # status UNKNOWN by default
     far = PointStamped()
     far.header.frame_id = "base_link"
-    far.header.stamp = _time(t0 + 0.05)
+    far.header.stamp = ros_time(t0 + 0.05)
     far.point.x, far.point.y = 10.0, 40.0  # nowhere near a surveyed target
     h.pub_landmark.publish(far)
     nan_landmark = PointStamped()

@@ -15,35 +15,21 @@ from typing import Any
 import numpy as np
 import pytest
 import rclpy
-from std_msgs.msg import Float64
-from test_localizer_node import (
+from localizer_harness import (
     BASE,
     ORIGIN_LLA,
     RIGHT_RATE,
     WHEEL_RADIUS,
     Harness,
-    _time,
-    write_helix_track,
+    ros_time,
 )
+from std_msgs.msg import Float64
 
 from rail_localization.nodes import localizer_diagnostics as L  # noqa: N812
 from rail_localization.ros_conversions import diagnostics_values
 from rail_localization.track import load_track
 
 WARN_AFTER, ERROR_AFTER = 0.3, 0.9  # s, shortened watchdog thresholds for these tests
-
-
-@pytest.fixture(scope="module")
-def context() -> Iterator[Any]:
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture(scope="module")
-def track_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_helix_track(tmp_path_factory.mktemp("track") / "helix_track.yaml")
 
 
 @pytest.fixture
@@ -179,7 +165,7 @@ def test_huge_joint_states_cost_bounded_memory_and_log(make, capfd) -> None:
 
 def test_odom_and_pose_carry_the_input_stamp_exactly(make) -> None:
     h = make(initial_track_distance=5.0)
-    stamps = [_time(1750000000.005 + 0.01 * k) for k in range(20)]
+    stamps = [ros_time(1750000000.005 + 0.01 * k) for k in range(20)]
     for k, st in enumerate(stamps):
         msg = h.joint_state(0.0, 0.02 * k, 0.02 * k * RIGHT_RATE)
         msg.header.stamp = st
@@ -206,7 +192,7 @@ def test_fix_ahead_of_the_encoders_waits_for_them(make, track_file: Path, monkey
     """A landmark stamped 0.5 s after the newest encoder sample (the encoder queue lags
     under load) is held until the encoders reach its stamp, then placed right."""
     from geometry_msgs.msg import PointStamped
-    from test_localizer_node import _reference
+    from localizer_harness import reference_pipeline
 
     from rail_localization.nodes import localizer
 
@@ -214,7 +200,7 @@ def test_fix_ahead_of_the_encoders_waits_for_them(make, track_file: Path, monkey
     # encoder samples slowly does not release the fix early (the rule is what is tested)
     monkeypatch.setattr(localizer, "FIX_HOLD", 10.0)
     h = make(initial_track_distance=30.0)
-    ref = _reference(track_file, h.params)
+    ref = reference_pipeline(h.params)
     t0, speed = 500.0, 1.0  # s, m/s
     stamps = t0 + 0.02 * np.arange(51)
     travel = speed * (stamps - t0)
@@ -227,7 +213,7 @@ def test_fix_ahead_of_the_encoders_waits_for_them(make, track_file: Path, monkey
     seen = est_at[round(t0 + 0.5, 3)]  # base_link where the landmark sees the trolley
     msg = PointStamped()
     msg.header.frame_id = "earth"
-    msg.header.stamp = _time(t0 + 0.5)
+    msg.header.stamp = ros_time(t0 + 0.5)
     msg.point.x, msg.point.y, msg.point.z = (float(v) for v in seen.position)
     h.pub_js.publish(h.joint_state(t0, 0.0, 0.0))
     h.spin_until(lambda: h.node.counts["encoder_messages"] >= 1, "first encoder message")

@@ -188,16 +188,6 @@ def test_initial_track_distance_within_model() -> None:
 # ---------------------------------------------------------------- on a real rclpy node
 
 
-@pytest.fixture(scope="module")
-def context():
-    import rclpy
-
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def _node(context, overrides: dict[str, object]):
     import rclpy
     from rclpy.parameter import Parameter

@@ -6,7 +6,6 @@ from __future__ import annotations
 import importlib
 import time
 import types
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -134,14 +133,6 @@ def test_odometry_to_map(track: TrackModel) -> None:
     reused = Odometry()
     assert ros_map.odometry_to_map(frame, msg, out=reused) is reused
     assert reused == out
-
-
-@pytest.fixture(scope="module")
-def context() -> Iterator[Any]:
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def test_rails_are_latched_over_dds(context: Any, track: TrackModel) -> None:
