@@ -393,11 +393,12 @@ def position_errors(
     """Per method, against ``/ground_truth/odom`` (a `bag_reader.GroundTruth`) linearly
     interpolated at the method's stamps inside the truth's span: 3-D position error RMS,
     95th percentile and max (m), orientation error RMS (deg), and the sample count."""
-    from scipy.spatial.transform import Rotation, Slerp
+    from scipy.spatial.transform import Rotation
+
+    from rail_localization.evaluation import compose_quaternions, slerp
 
     t_ns = np.asarray(truth.stamps_ns, dtype=np.int64)
     tt = (t_ns - t_ns[0]).astype(np.float64) * 1e-9
-    slerp = Slerp(tt, Rotation.from_quat(truth.quaternions))
     out: dict[str, dict[str, float | int]] = {}
     for name, m in methods.items():
         t = (np.asarray(m.stamps_ns, dtype=np.int64) - t_ns[0]).astype(np.float64) * 1e-9
@@ -406,8 +407,9 @@ def position_errors(
             continue
         p_true = np.column_stack([np.interp(t[ok], tt, truth.positions[:, k]) for k in range(3)])
         err = np.linalg.norm(m.positions[ok] - p_true, axis=1)
-        rot = Rotation.from_quat(m.quaternions[ok]) * slerp(t[ok]).inv()
-        ang = np.degrees(rot.magnitude())
+        q_est = Rotation.from_quat(m.quaternions[ok]).as_quat()
+        q_ref = Rotation.from_quat(slerp(tt, truth.quaternions, t[ok])).inv().as_quat()
+        ang = np.degrees(Rotation.from_quat(compose_quaternions(q_est, q_ref)).magnitude())
         out[name] = {
             "position_rms_m": float(np.sqrt(np.mean(err**2))),
             "position_p95_m": float(np.percentile(err, 95)),
