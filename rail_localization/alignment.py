@@ -18,6 +18,7 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -159,7 +160,53 @@ def _segment_offset(theta0: float, k0: float, a: float, d: FloatArray) -> NDArra
     return np.asarray(np.exp(1j * phi) * integral, dtype=np.complex128)
 
 
-class Alignment(LocalEnuFrame):
+class ClosestRailPoints:
+    """`closest_enu` for a line whose two rails are curves of a centreline parameter ``u``
+    (mixin of `Alignment` and `design.truth.DesignTruth`): they give ``rails_enu``,
+    ``_rail_derivative``, the ``_grid`` of u and its bounds, and their error class."""
+
+    _grid: FloatArray
+    _umin: float
+    _umax: float
+    _closest_iterations: ClassVar[int] = 50
+    _closest_tolerance: ClassVar[float] = 1e-12  # u step at which Gauss-Newton stops
+    _error: ClassVar[type[Exception]] = ValueError
+
+    def rails_enu(self, u: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Left and right rail points (N, 3) in ENU (m) at centreline ``u``."""
+        raise NotImplementedError
+
+    def _rail_derivative(self, u: FloatArray, side: float) -> FloatArray:
+        raise NotImplementedError
+
+    def closest_enu(
+        self, points: ArrayLike, *, side: str = "right", u_guess: ArrayLike | None = None
+    ) -> tuple[FloatArray, FloatArray]:
+        """Closest points of one rail (``"left"``/``"right"``) to ENU ``points`` (N, 3).
+
+        Returns (centreline u (N,), rail points (N, 3) ENU); ``u_guess`` speeds it up.
+        """
+        if side not in ("left", "right"):
+            raise self._error(f"side must be 'left' or 'right', got {side!r}")
+        k, sign = (0, 1.0) if side == "left" else (1, -1.0)
+        p = np.atleast_2d(np.asarray(points, dtype=float))
+        if u_guess is None:
+            _, j = cKDTree(self.rails_enu(self._grid)[k]).query(p)
+            u = self._grid[j]
+        else:
+            u = np.broadcast_to(np.asarray(u_guess, dtype=float), (len(p),)).copy()
+        # Gauss-Newton on (R(u) - p)·R'(u) = 0; contraction ~ distance × curvature ≪ 1.
+        for _ in range(self._closest_iterations):
+            r = self.rails_enu(u)[k]
+            d = self._rail_derivative(u, sign)
+            step = np.einsum("ij,ij->i", r - p, d) / np.einsum("ij,ij->i", d, d)
+            u = np.clip(u - step, self._umin, self._umax)
+            if np.max(np.abs(step), initial=0.0) < self._closest_tolerance:
+                break
+        return u, self.rails_enu(u)[k]
+
+
+class Alignment(ClosestRailPoints, LocalEnuFrame):
     """An analytic railway line: centreline, left and right rails, their arc lengths, in ECEF.
 
     ``gauge`` (m) is the distance between the two rails' running lines (contact points),
@@ -167,6 +214,8 @@ class Alignment(LocalEnuFrame):
     centreline at ``u = 0``; ``azimuth_deg`` = initial heading, clockwise from north.
     Evaluation outside ``[0, length]`` extends the first and last elements.
     """
+
+    _error = AlignmentError
 
     def __init__(
         self,
@@ -419,32 +468,6 @@ class Alignment(LocalEnuFrame):
         u = self.u_of_s_left(s)
         d = self._rail_derivative(u, 1.0)
         return self.rails_enu(u)[0], d / np.linalg.norm(d, axis=1)[:, None]
-
-    def closest_enu(
-        self, points: ArrayLike, *, side: str = "right", u_guess: ArrayLike | None = None
-    ) -> tuple[FloatArray, FloatArray]:
-        """Closest points of one rail (``"left"``/``"right"``) to ENU ``points`` (N, 3).
-
-        Returns (centreline u (N,), rail points (N, 3) ENU); ``u_guess`` speeds it up.
-        """
-        if side not in ("left", "right"):
-            raise AlignmentError(f"side must be 'left' or 'right', got {side!r}")
-        k, sign = (0, 1.0) if side == "left" else (1, -1.0)
-        p = np.atleast_2d(np.asarray(points, dtype=float))
-        if u_guess is None:
-            _, j = cKDTree(self.rails_enu(self._grid)[k]).query(p)
-            u = self._grid[j]
-        else:
-            u = np.broadcast_to(np.asarray(u_guess, dtype=float), (len(p),)).copy()
-        # Gauss-Newton on (R(u) - p)·R'(u) = 0; contraction ~ distance × curvature ≪ 1.
-        for _ in range(50):
-            r = self.rails_enu(u)[k]
-            d = self._rail_derivative(u, sign)
-            step = np.einsum("ij,ij->i", r - p, d) / np.einsum("ij,ij->i", d, d)
-            u = np.clip(u - step, self._umin, self._umax)
-            if np.max(np.abs(step), initial=0.0) < 1e-12:
-                break
-        return u, self.rails_enu(u)[k]
 
     def rail_derivative_enu(self, u: ArrayLike, *, side: str = "left") -> FloatArray:
         """d(rail point)/du (N, 3) in ENU at centreline ``u`` (norm = ds/du of that rail)."""

@@ -16,8 +16,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import PPoly
-from scipy.spatial import cKDTree
 
+from rail_localization.alignment import ClosestRailPoints
 from rail_localization.design.elements import DesignError
 from rail_localization.design.rails import DesignAlignment
 from rail_localization.mapframe import LocalEnuFrame, MapFrame
@@ -28,8 +28,12 @@ _H = 1e-3  # m, central-difference step of the rail derivatives
 NODE_SPACING = 0.5  # m
 
 
-class DesignTruth(LocalEnuFrame):
+class DesignTruth(ClosestRailPoints, LocalEnuFrame):
     """The simulator's view of a design: ``u`` = horizontal centreline distance (m)."""
+
+    _closest_iterations = 30
+    _closest_tolerance = 1e-10
+    _error = DesignError
 
     def __init__(self, design: DesignAlignment) -> None:
         self.design = design
@@ -151,25 +155,3 @@ class DesignTruth(LocalEnuFrame):
             if np.max(np.abs(err), initial=0.0) < 1e-10:
                 break
         return u
-
-    def closest_enu(
-        self, points: ArrayLike, *, side: str = "right", u_guess: ArrayLike | None = None
-    ) -> tuple[FloatArray, FloatArray]:
-        """Closest points of one rail to ENU ``points``: (u (N,), rail points (N, 3) ENU)."""
-        if side not in ("left", "right"):
-            raise DesignError(f"side must be 'left' or 'right', got {side!r}")
-        k, sign = (0, 1.0) if side == "left" else (1, -1.0)
-        p = np.atleast_2d(np.asarray(points, dtype=float))
-        if u_guess is None:
-            _, j = cKDTree(self.rails_enu(self._grid)[k]).query(p)
-            u = self._grid[j]
-        else:
-            u = np.broadcast_to(np.asarray(u_guess, dtype=float), (len(p),)).copy()
-        for _ in range(30):
-            r = self.rails_enu(u)[k]
-            d = self._rail_derivative(u, sign)
-            step = np.einsum("ij,ij->i", r - p, d) / np.einsum("ij,ij->i", d, d)
-            u = np.clip(u - step, self._umin, self._umax)
-            if np.max(np.abs(step), initial=0.0) < 1e-10:
-                break
-        return u, self.rails_enu(u)[k]
