@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,7 @@ from rail_localization.track.constants import (
     TABLE_SPACING,
 )
 from rail_localization.track.projection import RailProjection, RailSpline
+from rail_localization.track.workers import both, use_threads
 
 FloatArray = NDArray[np.float64]
 
@@ -131,11 +133,14 @@ class TrackModel:
         n = min(math.ceil(left.length / TABLE_SPACING) + 1, MAX_TABLE)
         n = max(left.n_segments + 1, n)
         grid = np.linspace(0.0, left.length, n)
-        s_right, lam_right = right.project_s_lam_along(left.position(grid))
-        self._right_s = _FastCubic(grid, s_right)
-        del s_right  # (one table's temporaries at a time on long lines)
-        self._right_lam = _FastCubic(grid, lam_right)
-        del lam_right
+        par = use_threads(n)  # long lines: the tables' chunks on two threads (same values)
+        s_right, lam_right = right.project_s_lam_along(
+            left.positions(grid, parallel=par), parallel=par
+        )
+        self._right_s, self._right_lam = both(
+            partial(_FastCubic, grid, s_right), partial(_FastCubic, grid, lam_right), parallel=par
+        )
+        del s_right, lam_right
         if self.landmarks:
             pos = np.array([lm.position for lm in self.landmarks], dtype=float)
             self.landmark_s: FloatArray = np.asarray(left.project(pos), dtype=float)

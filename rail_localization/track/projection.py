@@ -27,6 +27,7 @@ from rail_localization.track.constants import (
     SAMPLE_SPACING,
 )
 from rail_localization.track.spline import ArcLengthSpline
+from rail_localization.track.workers import each
 
 FloatArray = NDArray[np.float64]
 
@@ -115,12 +116,15 @@ class RailSpline(ArcLengthSpline):
             out_lam[idx] = lam
         return out, out_lam
 
-    def project_s_lam_along(self, points: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    def project_s_lam_along(
+        self, points: ArrayLike, *, parallel: bool = False
+    ) -> tuple[FloatArray, FloatArray]:
         """:meth:`project_s_lam` of (N, 3) ECEF points that follow this rail in order (e.g. the
         other rail's stations): every `_ANCHOR_STEP`-th point through the k-d tree, the others
         by Newton from λ interpolated between their anchors; an answer outside its anchors' λ
         (not where the walk along the rail says) is redone through the tree. The same answers
-        to Newton's tolerance (~1e-11 m), without a tree query per point."""
+        to Newton's tolerance (~1e-11 m), without a tree query per point. ``parallel``: the
+        chunks on two threads (`workers.each`; the same values bit for bit)."""
         p = np.asarray(points, dtype=float)
         if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
             raise RailLocalizationError(f"expected finite (N, 3) ECEF points, got {p.shape}")
@@ -134,8 +138,9 @@ class RailSpline(ArcLengthSpline):
         out_s = np.empty(n)
         out_lam = np.empty(n)
         knots = self.knots
-        redo = []
-        for a in range(0, n, CHUNK):
+        redo: dict[int, NDArray[np.intp]] = {}
+
+        def chunk(a: int) -> None:
             b = min(a + CHUNK, n)
             i = np.arange(a, b)
             lam = np.interp(i, anchors, lam_a)
@@ -144,9 +149,11 @@ class RailSpline(ArcLengthSpline):
             out_s[a:b] = self.s_knots[seg] + self._partial_batch(seg, lam - knots[seg])
             # each answer between its anchors' answers (1 µm slack)
             j = np.clip(np.searchsorted(anchors, i, side="right") - 1, 0, len(anchors) - 2)
-            redo.append(i[(lam < lam_a[j] - 1e-6) | (lam > lam_a[j + 1] + 1e-6)])
+            redo[a] = i[(lam < lam_a[j] - 1e-6) | (lam > lam_a[j + 1] + 1e-6)]
+
+        each(chunk, range(0, n, CHUNK), parallel=parallel)
         out_s[anchors], out_lam[anchors] = s_a, lam_a  # as the tree gave them
-        off = np.setdiff1d(np.concatenate(redo), anchors)
+        off = np.setdiff1d(np.concatenate([redo[a] for a in sorted(redo)]), anchors)
         if len(off):
             out_s[off], out_lam[off] = self.project_s_lam(p[off])
         return out_s, out_lam

@@ -22,6 +22,7 @@ from scipy.interpolate import CubicSpline
 
 from rail_localization.errors import RailLocalizationError, TrackFileError, TrackRangeError
 from rail_localization.track.constants import NEWTON_TOLERANCE, S_TOLERANCE
+from rail_localization.track.workers import each
 
 FloatArray = NDArray[np.float64]
 
@@ -239,19 +240,23 @@ class ArcLengthSpline:
         return v
 
     def _eval_long(
-        self, seg: NDArray[np.intp], t: FloatArray, nu: int, *, shift: bool
+        self, seg: NDArray[np.intp], t: FloatArray, nu: int, *, shift: bool, parallel: bool = False
     ) -> FloatArray:
         """:meth:`_eval` (+ the origin if ``shift``: ECEF) in blocks of `_S_CHUNK` points on
-        long arrays: the gathered coefficients stay in cache, not a 96 B/point temporary."""
+        long arrays: the gathered coefficients stay in cache, not a 96 B/point temporary;
+        ``parallel``: the blocks on two threads (`workers.each`, the same results)."""
         if len(t) <= _S_CHUNK:
             v = self._eval(seg, t, nu)
             return v + self.origin if shift else v
         out = np.empty((len(t), 3))
-        for a in range(0, len(t), _S_CHUNK):
+
+        def block(a: int) -> None:
             v = self._eval(seg[a : a + _S_CHUNK], t[a : a + _S_CHUNK], nu)
             if shift:
                 v += self.origin
             out[a : a + _S_CHUNK] = v
+
+        each(block, range(0, len(t), _S_CHUNK), parallel=parallel)
         return out
 
     def _partial(self, q: tuple[float, ...], t: float) -> float:
@@ -333,16 +338,22 @@ class ArcLengthSpline:
         self._cache = (s, i, t, r)
         return i, t, r
 
-    def _seg_t_batch(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
+    def _seg_t_batch(
+        self, s: FloatArray, *, parallel: bool = False
+    ) -> tuple[NDArray[np.intp], FloatArray]:
         """Vectorised s → (segment, t), same safeguarded Newton as the scalar path, in blocks
-        of `_S_CHUNK` (the quadrature's (N, order) temporaries stay small on long arrays)."""
+        of `_S_CHUNK` (the quadrature's (N, order) temporaries stay small on long arrays);
+        ``parallel``: the blocks on two threads (`workers.each`, the same results)."""
         s = self._check_s(s)
         if len(s) <= _S_CHUNK:
             return self._seg_t_block(s)
         seg = np.empty(len(s), dtype=np.intp)
         t = np.empty(len(s))
-        for a in range(0, len(s), _S_CHUNK):
+
+        def block(a: int) -> None:
             seg[a : a + _S_CHUNK], t[a : a + _S_CHUNK] = self._seg_t_block(s[a : a + _S_CHUNK])
+
+        each(block, range(0, len(s), _S_CHUNK), parallel=parallel)
         return seg, t
 
     def _seg_t_block(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray]:
@@ -465,8 +476,13 @@ class ArcLengthSpline:
             x, y, z, _, _, _ = self._point_deriv(i, t)
             o = self._o
             return np.array([x + o[0], y + o[1], z + o[2]])
-        seg, tb = self._seg_t_batch(np.asarray(s, dtype=float).ravel())
-        return self._eval_long(seg, tb, 0, shift=True)
+        return self.positions(np.asarray(s, dtype=float).ravel())
+
+    def positions(self, s: FloatArray, *, parallel: bool = False) -> FloatArray:
+        """:meth:`position` of an (N,) array of arc lengths (m) → (N, 3) ECEF; ``parallel``:
+        its blocks on two threads (`workers`; the same values bit for bit)."""
+        seg, tb = self._seg_t_batch(s, parallel=parallel)
+        return self._eval_long(seg, tb, 0, shift=True, parallel=parallel)
 
     def tangent(self, s: ArrayLike) -> FloatArray:
         """Unit tangent (towards increasing s) at arc length s (m): float → (3,), array → (N, 3)."""

@@ -43,6 +43,7 @@ from rail_localization.track.decimals import read_rows
 from rail_localization.track.model import Landmark, TrackModel
 from rail_localization.track.projection import RailSpline
 from rail_localization.track.survey_smoothing import smooth_survey
+from rail_localization.track.workers import both, use_threads
 
 FloatArray = NDArray[np.float64]
 
@@ -224,8 +225,13 @@ def _parse_yaml(text: str, source: str, raw: bytes | None = None) -> Any:
         if decimals_available and text.isascii():
             data = np.frombuffer(text.encode("ascii") if raw is None else raw, dtype=np.uint8)
             newlines = _newlines(data)
-        for key in ("left_rail", "right_rail"):
-            got = _fast_block(text, key, data, newlines)
+        # the two rails' rows on two threads (most of the reader is numpy without the GIL)
+        got_l, got_r = both(
+            lambda: _fast_block(text, "left_rail", data, newlines),
+            lambda: _fast_block(text, "right_rail", data, newlines),
+            parallel=newlines is not None and use_threads(len(newlines)),
+        )
+        for key, got in (("left_rail", got_l), ("right_rail", got_r)):
             if got is not None:
                 fast[key] = got[0]
                 spans.append((got[1], got[2], key))
@@ -413,8 +419,13 @@ def _checked_pair(
 ) -> tuple[RailSpline, RailSpline, float]:
     """Both rail splines (the right one in the left one's local frame), after the checks, and
     the rail separation checked against (m; see `check_pair`)."""
-    lrail = RailSpline(lp, name=f"{source}: left_rail")
-    rrail = RailSpline(rp, name=f"{source}: right_rail", origin=lrail.origin)
+    # both rails on two threads; the right one in the left one's frame (origin: its first
+    # point, as RailSpline takes it); the left rail's error first, as built one after the other
+    lrail, rrail = both(
+        lambda: RailSpline(lp, name=f"{source}: left_rail"),
+        lambda: RailSpline(rp, name=f"{source}: right_rail", origin=lp[0]),
+        parallel=use_threads(len(lp) + len(rp)),
+    )
     if abs(rrail.length - lrail.length) > MAX_LENGTH_MISMATCH * lrail.length:
         raise TrackFileError(
             f"{source}: keys 'left_rail' and 'right_rail': expected rail lengths within"
