@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import partial
 from typing import Any
 
 import numpy as np
@@ -26,7 +25,7 @@ from rail_localization.track.constants import (
     TABLE_SPACING,
 )
 from rail_localization.track.projection import RailProjection, RailSpline
-from rail_localization.track.workers import both, use_threads
+from rail_localization.track.workers import use_threads
 
 FloatArray = NDArray[np.float64]
 
@@ -137,10 +136,10 @@ class TrackModel:
         s_right, lam_right = right.project_s_lam_along(
             left.positions(grid, parallel=par), parallel=par
         )
-        self._right_s, self._right_lam = both(
-            partial(_FastCubic, grid, s_right), partial(_FastCubic, grid, lam_right), parallel=par
-        )
-        del s_right, lam_right
+        self._right_s = _FastCubic(grid, s_right)
+        del s_right  # (one table's temporaries at a time on long lines: not on two threads)
+        self._right_lam = _FastCubic(grid, lam_right)
+        del lam_right
         if self.landmarks:
             pos = np.array([lm.position for lm in self.landmarks], dtype=float)
             self.landmark_s: FloatArray = np.asarray(left.project(pos), dtype=float)

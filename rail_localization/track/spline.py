@@ -11,6 +11,7 @@ All positions are ECEF (EPSG:4978), metres. `projection.RailSpline` adds closest
 from __future__ import annotations
 
 import math
+import threading
 import warnings
 from bisect import bisect_right
 from typing import Any
@@ -30,6 +31,9 @@ _GL_ORDERS = (4, 6, 8, 12, 16, 24, 32, 48, 64)
 _ORDER_CHUNK = 65536  # segments per block when choosing the quadrature order
 _BLOCK = 256  # segments per block of the scalar paths' cache of Python floats
 _S_CHUNK = 65536  # arc lengths per block of the vectorised s → λ inversion
+# a long fit's temporaries are ~130 B/point: two at once (rails built on two threads,
+# `workers`) would lift a load's peak over 500 B/point
+_FIT_LOCK = threading.Lock()
 
 
 def _gl_rule(order: int) -> tuple[FloatArray, FloatArray]:
@@ -126,7 +130,8 @@ class ArcLengthSpline:
             C = np.empty((n_seg, 4, 3))  # a b c d of each segment
             local = np.ascontiguousarray(local.T)  # (3, N): contiguous axes fit ~15% faster
             for ax in range(3):
-                C[:, :, ax] = CubicSpline(knots, local[ax], bc_type="not-a-knot").c.T
+                with _FIT_LOCK:  # one fit at a time when rails build on two threads
+                    C[:, :, ax] = CubicSpline(knots, local[ax], bc_type="not-a-knot").c.T
         del local
         C.setflags(write=False)
         self.coefficients: FloatArray = C  # read-only (n_seg, 4, 3): a, b, c, d of each segment
