@@ -9,6 +9,7 @@ at 10⁶ points within 1.5× of 10³ points.
 
 from __future__ import annotations
 
+import math
 import sys
 import tempfile
 import time
@@ -21,7 +22,7 @@ from bench.reference import PaperRail
 from rail_localization.geodesy import enu_basis, lla_to_ecef
 from rail_localization.pipeline import PipelineConfig
 from rail_localization.pose import PoseSolver
-from rail_localization.track import RailSpline, load_track, write_track
+from rail_localization.track import RailSpline, load_track, workers, write_track
 
 
 def _line(n: int, spacing: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -156,12 +157,26 @@ def _long_lines(quick: bool) -> dict[str, float]:
             f = Path(tmp) / "line.yaml"
             write_track(f, left=lft, right=rgt)
             del lft, rgt
-            t0, c0 = time.perf_counter(), time.process_time()
-            model = load_track(f)
-            out[f"track_{key}_load_s"] = time.perf_counter() - t0
-            # CPU seconds too: on a shared machine the wall time includes waiting for a core
-            out[f"track_{key}_load_cpu_s"] = time.process_time() - c0
-            del model
+            # best of two loads on two threads (the default) and of two on one thread
+            # (`workers.MIN_PARALLEL` out of reach), alternating: on a shared machine both see
+            # the same load. CPU seconds too (both threads'): the wall time includes waiting
+            # for a core
+            for _ in range(2):
+                for tag, min_parallel in (("", workers.MIN_PARALLEL), ("_one_thread", math.inf)):
+                    saved, workers.MIN_PARALLEL = workers.MIN_PARALLEL, min_parallel
+                    try:
+                        t0, c0 = time.perf_counter(), time.process_time()
+                        model = load_track(f)
+                        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                    finally:
+                        workers.MIN_PARALLEL = saved
+                    del model
+                    for name, v in (("s", wall), ("cpu_s", cpu)):
+                        k = f"track_{key}_load{tag}_{name}"
+                        out[k] = min(out.get(k, math.inf), v)
+            out[f"track_{key}_threads_speedup"] = (
+                out[f"track_{key}_load_one_thread_s"] / out[f"track_{key}_load_s"]
+            )
             tracemalloc.start()
             model = load_track(f)
             current, peak = tracemalloc.get_traced_memory()
@@ -193,7 +208,8 @@ def _long_lines(quick: bool) -> dict[str, float]:
 def load_stages(n: int = 1_000_000, repeat: int = 2) -> dict[str, float]:
     """CPU seconds of each stage of loading an n-point line (best of ``repeat`` loads), the
     time inside nested stages not counted twice: where a load's time goes (issue 19). The
-    stages are the track package's own steps, timed by wrapping them for the run."""
+    stages are the track package's own steps, timed by wrapping them for the run, on one
+    thread (`workers.MIN_PARALLEL` out of reach: the stage clock is per process)."""
     import rail_localization.track.checks as ck
     import rail_localization.track.model as md
     import rail_localization.track.projection as pj
@@ -241,6 +257,7 @@ def load_stages(n: int = 1_000_000, repeat: int = 2) -> dict[str, float]:
     ]:
         wrap(owner, name, label)
     best: dict[str, float] = {}
+    saved, workers.MIN_PARALLEL = workers.MIN_PARALLEL, math.inf
     try:
         lft, rgt = _line(n, 1.0)
         with tempfile.TemporaryDirectory() as tmp:
@@ -256,6 +273,7 @@ def load_stages(n: int = 1_000_000, repeat: int = 2) -> dict[str, float]:
                 for k, v in acc.items():
                     best[k] = min(best.get(k, np.inf), v)
     finally:
+        workers.MIN_PARALLEL = saved
         for owner, name, f in reversed(undo):
             setattr(owner, name, f)
     return best

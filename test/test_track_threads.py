@@ -134,3 +134,19 @@ def test_threaded_load_reports_the_serial_error(
         msgs.append(str(err.value))
     assert msgs[0] == msgs[1]
     assert "left_rail" in msgs[0]
+
+
+def test_threaded_load_reports_the_serial_pair_check_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the pair checks run beside the model's tables: a failed gauge check is still the error
+    left, right = _line(400)
+    f = tmp_path / "gauge.yaml"
+    write_track(f, left=left, right=right, rail_head_distance=1.2)
+    msgs = []
+    for min_parallel in (math.inf, 0):
+        with pytest.raises(TrackFileError) as err:
+            _load(f, monkeypatch, min_parallel)
+        msgs.append(str(err.value))
+    assert msgs[0] == msgs[1]
+    assert "gauge check" in msgs[0]

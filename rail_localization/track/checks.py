@@ -26,6 +26,7 @@ from rail_localization.track.constants import (
     MIN_POINT_SPACING,
 )
 from rail_localization.track.spline import row_norms
+from rail_localization.track.workers import BIG_TEMPORARIES
 
 if TYPE_CHECKING:
     from rail_localization.track.projection import RailSpline
@@ -174,7 +175,8 @@ def _check_no_loop(left: RailSpline, gauge: float, source: str) -> None:
     p = np.asarray(left.eval_lam(lam), dtype=float)
     s = np.asarray(left.s_of_lam(lam), dtype=float)
     r = 2.0 * step
-    pairs = cKDTree(p).query_pairs(r, output_type="ndarray")
+    with BIG_TEMPORARIES:  # (the tree and the pairs: see workers)
+        pairs = cKDTree(p).query_pairs(r, output_type="ndarray")
     if len(pairs):
         far = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]]) > 4.0 * r
         if far.any():

@@ -25,7 +25,7 @@ from rail_localization.track.constants import (
     TABLE_SPACING,
 )
 from rail_localization.track.projection import RailProjection, RailSpline
-from rail_localization.track.workers import use_threads
+from rail_localization.track.workers import BIG_TEMPORARIES, use_threads
 
 FloatArray = NDArray[np.float64]
 
@@ -47,9 +47,10 @@ class _FastCubic:
     (a few blocks kept), so their cost does not depend on the length of the grid."""
 
     def __init__(self, x: FloatArray, y: FloatArray):
-        spline = CubicSpline(x, y, bc_type="not-a-knot")
-        self._c = np.ascontiguousarray(spline.c.T)  # (n_seg, 4): a b c d
-        del spline
+        with BIG_TEMPORARIES:  # (~100 B/point: see workers)
+            spline = CubicSpline(x, y, bc_type="not-a-knot")
+            self._c = np.ascontiguousarray(spline.c.T)  # (n_seg, 4): a b c d
+            del spline
         self._x = x
         self._n = len(x) - 1
         self._x0 = float(x[0])

@@ -11,7 +11,6 @@ All positions are ECEF (EPSG:4978), metres. `projection.RailSpline` adds closest
 from __future__ import annotations
 
 import math
-import threading
 import warnings
 from bisect import bisect_right
 from typing import Any
@@ -23,7 +22,7 @@ from scipy.interpolate import CubicSpline
 
 from rail_localization.errors import RailLocalizationError, TrackFileError, TrackRangeError
 from rail_localization.track.constants import NEWTON_TOLERANCE, S_TOLERANCE
-from rail_localization.track.workers import each
+from rail_localization.track.workers import BIG_TEMPORARIES, each
 
 FloatArray = NDArray[np.float64]
 
@@ -31,9 +30,6 @@ _GL_ORDERS = (4, 6, 8, 12, 16, 24, 32, 48, 64)
 _ORDER_CHUNK = 65536  # segments per block when choosing the quadrature order
 _BLOCK = 256  # segments per block of the scalar paths' cache of Python floats
 _S_CHUNK = 65536  # arc lengths per block of the vectorised s → λ inversion
-# a long fit's temporaries are ~130 B/point: two at once (rails built on two threads,
-# `workers`) would lift a load's peak over 500 B/point
-_FIT_LOCK = threading.Lock()
 
 
 def _gl_rule(order: int) -> tuple[FloatArray, FloatArray]:
@@ -130,7 +126,7 @@ class ArcLengthSpline:
             C = np.empty((n_seg, 4, 3))  # a b c d of each segment
             local = np.ascontiguousarray(local.T)  # (3, N): contiguous axes fit ~15% faster
             for ax in range(3):
-                with _FIT_LOCK:  # one fit at a time when rails build on two threads
+                with BIG_TEMPORARIES:  # ~130 B/point: one fit at a time on two threads
                     C[:, :, ax] = CubicSpline(knots, local[ax], bc_type="not-a-knot").c.T
         del local
         C.setflags(write=False)

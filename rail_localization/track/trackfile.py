@@ -400,18 +400,29 @@ def track_from_points(
         lp, rp = smooth_survey(lp, rp, sigma)
         for key, p in (("left_rail", lp), ("right_rail", rp)):
             check_points(p, f"{source} (after survey_sigma smoothing)", key, spacing=True)
-    lrail, rrail, gauge = _checked_pair(lp, rp, gauge, source)
+    lrail, rrail = _rails(lp, rp, source)
     del left, right, value, p, pts, lp, rp  # the points are not needed from here on
-    return TrackModel(
-        lrail,
-        rrail,
-        landmarks=lm,
-        survey_sigma=sigma,
-        source=source,
-        crs=crs,
-        rail_head_distance=gauge,
-        warnings=warnings,
+
+    def model() -> TrackModel:
+        return TrackModel(
+            lrail,
+            rrail,
+            landmarks=lm,
+            survey_sigma=sigma,
+            source=source,
+            crs=crs,
+            warnings=warnings,
+        )
+
+    # the pair checks beside the model's tables (a long line: on two threads); a failed
+    # check is the error, as when the checks ran first
+    checked, track = both(
+        lambda: check_pair(lrail, rrail, gauge, source),
+        model,
+        parallel=use_threads(lrail.n_segments),
     )
+    track.rail_head_distance = checked  # the separation checked against (see check_pair)
+    return track
 
 
 def _checked_pair(
@@ -419,6 +430,12 @@ def _checked_pair(
 ) -> tuple[RailSpline, RailSpline, float]:
     """Both rail splines (the right one in the left one's local frame), after the checks, and
     the rail separation checked against (m; see `check_pair`)."""
+    lrail, rrail = _rails(lp, rp, source)
+    return lrail, rrail, check_pair(lrail, rrail, gauge, source)
+
+
+def _rails(lp: FloatArray, rp: FloatArray, source: str) -> tuple[RailSpline, RailSpline]:
+    """Both rail splines (the right one in the left one's local frame), lengths checked."""
     # both rails on two threads; the right one in the left one's frame (origin: its first
     # point, as RailSpline takes it); the left rail's error first, as built one after the other
     lrail, rrail = both(
@@ -432,7 +449,7 @@ def _checked_pair(
             f" {MAX_LENGTH_MISMATCH:.0%} of each other, got {lrail.length:.3f} m and"
             f" {rrail.length:.3f} m"
         )
-    return lrail, rrail, check_pair(lrail, rrail, gauge, source)
+    return lrail, rrail
 
 
 TrackLoader = Callable[..., TrackModel]

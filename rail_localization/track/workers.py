@@ -18,6 +18,10 @@ A = TypeVar("A")
 B = TypeVar("B")
 
 MIN_PARALLEL = 100_000  # items (points, rows) below which everything runs on one thread
+# held by a step whose temporaries reach ~100 B/point on a long line (a spline fit, the loop
+# check's k-d tree): two of them at once on two threads would lift a load's peak memory over
+# 500 B/point, so they take turns (the rest of each thread's work still overlaps)
+BIG_TEMPORARIES = threading.Lock()
 
 
 def use_threads(n_items: int) -> bool:
