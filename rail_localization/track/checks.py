@@ -176,11 +176,16 @@ def _check_no_loop(left: RailSpline, gauge: float, source: str) -> None:
     s = np.asarray(left.s_of_lam(lam), dtype=float)
     r = 2.0 * step
     with BIG_TEMPORARIES:  # (the tree and the pairs: see workers)
-        pairs = cKDTree(p).query_pairs(r, output_type="ndarray")
+        # an unbalanced tree builds in half the time and finds the same pairs (in another
+        # order: the pair reported is the first by index, whatever the tree)
+        tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
+        pairs = tree.query_pairs(r, output_type="ndarray")
+        del tree
     if len(pairs):
         far = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]]) > 4.0 * r
         if far.any():
-            a, b = sorted(pairs[int(np.argmax(far))].tolist())
+            fp = np.sort(pairs[far], axis=1)
+            a, b = (int(v) for v in fp[np.lexsort((fp[:, 1], fp[:, 0]))[0]])
             raise TrackFileError(
                 f"{source}: key 'left_rail': loop check: the rail at s = {s[a]:.3f} m and"
                 f" s = {s[b]:.3f} m comes within {r:g} m of itself (a closed loop or a survey"
