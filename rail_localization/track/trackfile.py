@@ -43,7 +43,7 @@ from rail_localization.track.decimals import read_rows
 from rail_localization.track.model import Landmark, TrackModel
 from rail_localization.track.projection import RailSpline
 from rail_localization.track.survey_smoothing import smooth_survey
-from rail_localization.track.workers import both, use_threads
+from rail_localization.track.workers import both, each, use_threads
 
 FloatArray = NDArray[np.float64]
 
@@ -203,8 +203,15 @@ def _vector_rows(
 
 def _newlines(data: NDArray[np.uint8], step: int = 1 << 22) -> NDArray[np.intp]:
     """Indices of the '\n' bytes of ``data``, in steps of ``step`` bytes: the comparison's
-    temporary stays in cache (a third faster than one pass, and no file-sized bool array)."""
-    parts = [np.flatnonzero(data[a : a + step] == 10) + a for a in range(0, len(data), step)]
+    temporary stays in cache (a third faster than one pass, and no file-sized bool array);
+    a long file's steps on two threads (`workers`)."""
+    starts = range(0, len(data), step)
+    parts: list[NDArray[np.intp]] = [np.zeros(0, dtype=np.intp)] * len(starts)
+
+    def part(a: int) -> None:
+        parts[a // step] = np.flatnonzero(data[a : a + step] == 10) + a
+
+    each(part, starts, parallel=use_threads(len(data) // 64))  # (~64 bytes a row)
     return np.concatenate(parts) if parts else np.zeros(0, dtype=np.intp)
 
 
