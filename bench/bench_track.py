@@ -4,7 +4,8 @@
 reference at equal accuracy, batch projection >= 500 000 points/s, a 100 000-point line loads
 in < 2 s; long lines (issue 19): 10⁶ points per rail load in <= 5 s and <= 500 B per point,
 per-update cost (position_tangent, right_s, right_rate, single-point projection, pose solve)
-at 10⁶ points within 1.5× of 10³ points.
+at 10⁶ points within 1.5× of 10³ points. Loads are timed on two threads (the default,
+`track.workers`) and on one, alternating in the same run (``track_<n>_threads_speedup``).
 """
 
 from __future__ import annotations
