@@ -14,6 +14,7 @@ import math
 import re
 import reprlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -381,8 +382,8 @@ def track_from_points(
     and ``warnings`` are only recorded on the model (a loader passes the file's). Every check
     (`checks`) raises a one-line TrackFileError naming the check, the key and the index.
     """
-    pts = {}
-    for key, value in (("left_rail", left), ("right_rail", right)):
+
+    def rail_points(key: str, value: ArrayLike) -> FloatArray:
         try:
             p = np.asarray(value, dtype=float)
         except (TypeError, ValueError, OverflowError) as exc:
@@ -392,7 +393,22 @@ def track_from_points(
             ) from None
         check_points(p, source, key, spacing=True)
         check_progress(p, source, key)
-        pts[key] = p
+        return p
+
+    # both rails' point checks on two threads when long (the left rail's error first)
+    pts = dict(
+        zip(
+            ("left_rail", "right_rail"),
+            both(
+                partial(rail_points, "left_rail", left),
+                partial(rail_points, "right_rail", right),
+                parallel=isinstance(left, np.ndarray)
+                and isinstance(right, np.ndarray)
+                and use_threads(len(left) + len(right)),
+            ),
+            strict=True,
+        )
+    )
     sigma = None if survey_sigma is None else _positive(survey_sigma, source, "survey_sigma")
     gauge = (
         None
@@ -408,7 +424,7 @@ def track_from_points(
         for key, p in (("left_rail", lp), ("right_rail", rp)):
             check_points(p, f"{source} (after survey_sigma smoothing)", key, spacing=True)
     lrail, rrail = _rails(lp, rp, source)
-    del left, right, value, p, pts, lp, rp  # the points are not needed from here on
+    del left, right, pts, lp, rp  # the points are not needed from here on
 
     def model() -> TrackModel:
         return TrackModel(
