@@ -25,6 +25,7 @@ from rail_localization.track.constants import (
     TABLE_SPACING,
 )
 from rail_localization.track.projection import RailProjection, RailSpline
+from rail_localization.track.workers import BIG_TEMPORARIES, use_threads
 
 FloatArray = NDArray[np.float64]
 
@@ -46,9 +47,10 @@ class _FastCubic:
     (a few blocks kept), so their cost does not depend on the length of the grid."""
 
     def __init__(self, x: FloatArray, y: FloatArray):
-        spline = CubicSpline(x, y, bc_type="not-a-knot")
-        self._c = np.ascontiguousarray(spline.c.T)  # (n_seg, 4): a b c d
-        del spline
+        with BIG_TEMPORARIES:  # (~100 B/point: see workers)
+            spline = CubicSpline(x, y, bc_type="not-a-knot")
+            self._c = np.ascontiguousarray(spline.c.T)  # (n_seg, 4): a b c d
+            del spline
         self._x = x
         self._n = len(x) - 1
         self._x0 = float(x[0])
@@ -131,9 +133,12 @@ class TrackModel:
         n = min(math.ceil(left.length / TABLE_SPACING) + 1, MAX_TABLE)
         n = max(left.n_segments + 1, n)
         grid = np.linspace(0.0, left.length, n)
-        s_right, lam_right = right.project_s_lam_along(left.position(grid))
+        par = use_threads(n)  # long lines: the tables' chunks on two threads (same values)
+        s_right, lam_right = right.project_s_lam_along(
+            left.positions(grid, parallel=par), parallel=par
+        )
         self._right_s = _FastCubic(grid, s_right)
-        del s_right  # (one table's temporaries at a time on long lines)
+        del s_right  # (one table's temporaries at a time on long lines: not on two threads)
         self._right_lam = _FastCubic(grid, lam_right)
         del lam_right
         if self.landmarks:

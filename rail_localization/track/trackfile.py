@@ -14,6 +14,7 @@ import math
 import re
 import reprlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,7 @@ from rail_localization.track.decimals import read_rows
 from rail_localization.track.model import Landmark, TrackModel
 from rail_localization.track.projection import RailSpline
 from rail_localization.track.survey_smoothing import smooth_survey
+from rail_localization.track.workers import both, each, use_threads
 
 FloatArray = NDArray[np.float64]
 
@@ -202,8 +204,15 @@ def _vector_rows(
 
 def _newlines(data: NDArray[np.uint8], step: int = 1 << 22) -> NDArray[np.intp]:
     """Indices of the '\n' bytes of ``data``, in steps of ``step`` bytes: the comparison's
-    temporary stays in cache (a third faster than one pass, and no file-sized bool array)."""
-    parts = [np.flatnonzero(data[a : a + step] == 10) + a for a in range(0, len(data), step)]
+    temporary stays in cache (a third faster than one pass, and no file-sized bool array);
+    a long file's steps on two threads (`workers`)."""
+    starts = range(0, len(data), step)
+    parts: list[NDArray[np.intp]] = [np.zeros(0, dtype=np.intp)] * len(starts)
+
+    def part(a: int) -> None:
+        parts[a // step] = np.flatnonzero(data[a : a + step] == 10) + a
+
+    each(part, starts, parallel=use_threads(len(data) // 64))  # (~64 bytes a row)
     return np.concatenate(parts) if parts else np.zeros(0, dtype=np.intp)
 
 
@@ -224,8 +233,13 @@ def _parse_yaml(text: str, source: str, raw: bytes | None = None) -> Any:
         if decimals_available and text.isascii():
             data = np.frombuffer(text.encode("ascii") if raw is None else raw, dtype=np.uint8)
             newlines = _newlines(data)
-        for key in ("left_rail", "right_rail"):
-            got = _fast_block(text, key, data, newlines)
+        # the two rails' rows on two threads (most of the reader is numpy without the GIL)
+        got_l, got_r = both(
+            lambda: _fast_block(text, "left_rail", data, newlines),
+            lambda: _fast_block(text, "right_rail", data, newlines),
+            parallel=newlines is not None and use_threads(len(newlines)),
+        )
+        for key, got in (("left_rail", got_l), ("right_rail", got_r)):
             if got is not None:
                 fast[key] = got[0]
                 spans.append((got[1], got[2], key))
@@ -368,8 +382,8 @@ def track_from_points(
     and ``warnings`` are only recorded on the model (a loader passes the file's). Every check
     (`checks`) raises a one-line TrackFileError naming the check, the key and the index.
     """
-    pts = {}
-    for key, value in (("left_rail", left), ("right_rail", right)):
+
+    def rail_points(key: str, value: ArrayLike) -> FloatArray:
         try:
             p = np.asarray(value, dtype=float)
         except (TypeError, ValueError, OverflowError) as exc:
@@ -379,7 +393,22 @@ def track_from_points(
             ) from None
         check_points(p, source, key, spacing=True)
         check_progress(p, source, key)
-        pts[key] = p
+        return p
+
+    # both rails' point checks on two threads when long (the left rail's error first)
+    pts = dict(
+        zip(
+            ("left_rail", "right_rail"),
+            both(
+                partial(rail_points, "left_rail", left),
+                partial(rail_points, "right_rail", right),
+                parallel=isinstance(left, np.ndarray)
+                and isinstance(right, np.ndarray)
+                and use_threads(len(left) + len(right)),
+            ),
+            strict=True,
+        )
+    )
     sigma = None if survey_sigma is None else _positive(survey_sigma, source, "survey_sigma")
     gauge = (
         None
@@ -394,18 +423,29 @@ def track_from_points(
         lp, rp = smooth_survey(lp, rp, sigma)
         for key, p in (("left_rail", lp), ("right_rail", rp)):
             check_points(p, f"{source} (after survey_sigma smoothing)", key, spacing=True)
-    lrail, rrail, gauge = _checked_pair(lp, rp, gauge, source)
-    del left, right, value, p, pts, lp, rp  # the points are not needed from here on
-    return TrackModel(
-        lrail,
-        rrail,
-        landmarks=lm,
-        survey_sigma=sigma,
-        source=source,
-        crs=crs,
-        rail_head_distance=gauge,
-        warnings=warnings,
+    lrail, rrail = _rails(lp, rp, source)
+    del left, right, pts, lp, rp  # the points are not needed from here on
+
+    def model() -> TrackModel:
+        return TrackModel(
+            lrail,
+            rrail,
+            landmarks=lm,
+            survey_sigma=sigma,
+            source=source,
+            crs=crs,
+            warnings=warnings,
+        )
+
+    # the pair checks beside the model's tables (a long line: on two threads); a failed
+    # check is the error, as when the checks ran first
+    checked, track = both(
+        lambda: check_pair(lrail, rrail, gauge, source),
+        model,
+        parallel=use_threads(lrail.n_segments),
     )
+    track.rail_head_distance = checked  # the separation checked against (see check_pair)
+    return track
 
 
 def _checked_pair(
@@ -413,15 +453,26 @@ def _checked_pair(
 ) -> tuple[RailSpline, RailSpline, float]:
     """Both rail splines (the right one in the left one's local frame), after the checks, and
     the rail separation checked against (m; see `check_pair`)."""
-    lrail = RailSpline(lp, name=f"{source}: left_rail")
-    rrail = RailSpline(rp, name=f"{source}: right_rail", origin=lrail.origin)
+    lrail, rrail = _rails(lp, rp, source)
+    return lrail, rrail, check_pair(lrail, rrail, gauge, source)
+
+
+def _rails(lp: FloatArray, rp: FloatArray, source: str) -> tuple[RailSpline, RailSpline]:
+    """Both rail splines (the right one in the left one's local frame), lengths checked."""
+    # both rails on two threads; the right one in the left one's frame (origin: its first
+    # point, as RailSpline takes it); the left rail's error first, as built one after the other
+    lrail, rrail = both(
+        lambda: RailSpline(lp, name=f"{source}: left_rail"),
+        lambda: RailSpline(rp, name=f"{source}: right_rail", origin=lp[0]),
+        parallel=use_threads(len(lp) + len(rp)),
+    )
     if abs(rrail.length - lrail.length) > MAX_LENGTH_MISMATCH * lrail.length:
         raise TrackFileError(
             f"{source}: keys 'left_rail' and 'right_rail': expected rail lengths within"
             f" {MAX_LENGTH_MISMATCH:.0%} of each other, got {lrail.length:.3f} m and"
             f" {rrail.length:.3f} m"
         )
-    return lrail, rrail, check_pair(lrail, rrail, gauge, source)
+    return lrail, rrail
 
 
 TrackLoader = Callable[..., TrackModel]
