@@ -38,9 +38,13 @@ passages with one landmark fix or GNSS fixes within 100 m after the toe.
 from __future__ import annotations
 
 import copy
+import functools
 import math
+import multiprocessing
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -67,7 +71,9 @@ MISMATCH = 0.003  # right/left radius mismatch drawn within ±0.3 %
 CORRECTION_LIMIT = 50.0  # m
 STRESS_SLIP = 5.0  # × the simulator's slip rate in the stress passages
 PIPE_BEFORE, PIPE_AFTER = 120.0, 60.0  # m before / after the toe in pipeline_passages
-PIPE_PASSAGES = 128  # facing passages through NetworkPipeline (a multiple of 16)
+PIPE_PASSAGES = 1024  # facing passages through NetworkPipeline (a multiple of 16)
+PIPE_POSE_PASSAGES = 128  # ... of them (the first) with the pose comparison
+WORKERS = 2  # processes for pipeline_passages (the figures do not depend on it)
 FIX_PASSAGES = 32  # ... of them with a fix after the toe (a multiple of 32)
 FIX_AFTER = 100.0  # m after the toe in fix_passages: a fix somewhere in it
 FIX_WINDOW = (10.0, 90.0)  # m after the toe: where the one landmark fix is drawn
@@ -279,16 +285,85 @@ def _pipeline_layouts(leg: float) -> _Layouts:
     return layouts, sorted(layouts), model_of, net_of
 
 
-def pipeline_passages(*, quick: bool = False, n: int | None = None) -> dict[str, float]:
-    """Facing passages through ``NetworkPipeline`` (encoders only), every layout, half
-    diverging, 1–4 m/s at 25 Hz, a right/left mismatch within ±0.3 % learnt on the
-    approach; the branch stage vs the tracker's own wheel term; pose vs the single-track
-    floor over the toe − 5 m … toe + 60 m (see the module docstring). ``n``: passages
-    (default 16 quick, else ``PIPE_PASSAGES``)."""
-    n = n if n is not None else 16 if quick else PIPE_PASSAGES
+POSE_TAGS = ("net", "best", "mid", "single", "smoothed", "single_smoothed")
+_PIPE_CFG = PipelineConfig(wheel_radius=PassageConfig().wheel_radius, wheelbase=1.0)
+
+
+@dataclass(frozen=True)
+class PipePassage:
+    """One passage of :func:`pipeline_passages`, drawn before any is run (the figures do not
+    depend on the worker count): ``index`` (the simulator's seed), the layout ``key`` (type,
+    hand), the true leg, the speed (m/s), the right wheel's radius error, and whether the
+    tracker-term baseline (``baseline``) and the pose comparison (``pose``) run on it."""
+
+    index: int
+    key: tuple[str, str]
+    truth: str
+    speed: float
+    right_radius_error: float
+    baseline: bool
+    pose: bool
+
+
+def pipeline_plan(n: int, pose_n: int) -> list[PipePassage]:
+    """The ``n`` passages of :func:`pipeline_passages`: every layout in turn, straight and
+    diverging by rounds of layouts, the baseline on two rounds in eight, the pose comparison
+    on the first ``pose_n``; speed and mismatch drawn in order from one seeded generator (the
+    first ``pose_n`` are the passages of the 128-passage bench before)."""
+    keys = sorted((k, h) for k in STANDARD_TURNOUTS for h in ("left", "right"))
     rng = np.random.default_rng(151)
-    cfg = PipelineConfig(wheel_radius=PassageConfig().wheel_radius, wheelbase=1.0)
-    layouts, keys, model_of, net_of = _pipeline_layouts(PIPE_AFTER + 10.0)
+    plan = []
+    for i in range(n):
+        rnd = i // len(keys)
+        speed = float(rng.uniform(1.0, 4.0))
+        mism = PassageConfig().radius_error + float(rng.uniform(-MISMATCH, MISMATCH))
+        truth = ("straight", "diverging")[rnd % 2]
+        plan.append(
+            PipePassage(i, keys[i % len(keys)], truth, speed, mism, rnd % 8 < 2, i < pose_n)
+        )
+    return plan
+
+
+@dataclass
+class PipeResult:
+    """One passage of :func:`pipeline_passages` (distances m past the true toe).
+
+    ``correct``: decided (p ≥ 0.999) on the true leg within D m and never wrong past D m;
+    ``decisions``: (leg, distance) at each change of the decided leg (the first is the
+    decision); ``wrong_outside`` / ``outside``: m travelled with the best hypothesis off the
+    true leg / in all, past the turnout's own length; ``baseline_correct``: the same with the
+    tracker's own wheel term (None: not run); with the pose comparison, per tag of
+    ``POSE_TAGS`` the (m, 3) errors of the compared samples (position m, cross-track m,
+    orientation deg), the undecided samples' 3σ checks, a slip episode within D of the toe,
+    and the tracks of the smoothed method's path."""
+
+    index: int
+    correct: bool
+    decisions: tuple[tuple[str, float], ...]
+    wrong_outside: float
+    outside: float
+    baseline_correct: bool | None = None
+    toe_slip: bool = False
+    errors: dict[str, np.ndarray] = field(default_factory=dict)
+    within: dict[str, list[bool]] = field(default_factory=dict)
+    smoothed_path: tuple[str, ...] = ()
+
+    def wrong_decisions(self, truth: str) -> list[tuple[float, float]]:
+        """Each decision for a wrong leg: (distance, distance to the next decision for
+        ``truth``; inf if none)."""
+        out = []
+        for k, (leg, d) in enumerate(self.decisions):
+            if leg != truth:
+                nxt = next((e[1] for e in self.decisions[k + 1 :] if e[0] == truth), math.inf)
+                out.append((d, nxt - d))
+        return out
+
+
+@functools.lru_cache(maxsize=1)
+def _pipeline_world() -> tuple[dict[Any, Any], dict[Any, Any], dict[Any, Any], dict[Any, Any]]:
+    """Layouts, models, networks and the single-track models (approach + one leg, the same
+    surveyed points) of :func:`pipeline_passages`, built once per process."""
+    layouts, _, model_of, net_of = _pipeline_layouts(PIPE_AFTER + 10.0)
     single_of = {
         (k, t): track_from_points(
             np.vstack([lay.legs["approach"].left, lay.legs[t].left[1:]]),
@@ -299,158 +374,309 @@ def pipeline_passages(*, quick: bool = False, n: int | None = None) -> dict[str,
         for k, lay in layouts.items()
         for t in ("straight", "diverging")
     }
-    ok = {True: [], False: []}  # type: dict[bool, list[bool]]
-    dist: list[float] = []
-    tags = ("net", "best", "mid", "single")
-    # undecided samples with the cross-track error within 3σ of the pose covariance
-    within: dict[str, list[bool]] = {"net": [], "best": []}
-    toe_slip: list[bool] = []  # per passage: a simulated slip episode within D m of the toe
-    cross_by: dict[str, list[tuple[int, float]]] = {t: [] for t in tags}
-    pos: dict[str, list[float]] = {t: [] for t in tags}
-    cross: dict[str, list[float]] = {t: [] for t in tags}
-    ang: dict[str, list[float]] = {t: [] for t in tags}
-    t0 = time.perf_counter()
-    for i in range(n):
-        key = keys[i % len(keys)]
-        truth = ("straight", "diverging")[(i // len(keys)) % 2]
-        lay = layouts[key]
-        models = model_of[key]
-        pc = PassageConfig(
-            speed=float(rng.uniform(1.0, 4.0)),
-            rate=25.0,
-            right_radius_error=PassageConfig().radius_error
-            + float(rng.uniform(-MISMATCH, MISMATCH)),
-        )
-        p = simulate_passage(
-            models, facing_route(models, truth, before=PIPE_BEFORE, after=PIPE_AFTER), pc, seed=i
-        )
-        a_len = models["approach"].length
-        left = np.cumsum(p.d_left) / pc.wheel_radius
-        right = np.cumsum(p.d_right) / pc.wheel_radius
-        dt = round(p.dt * 1e9)
-        past = p.route_distance - PIPE_BEFORE
-        lim = _limit(lay.kind.radius)
-        single = Pipeline(single_of[(key, truth)], cfg)
-        toe_slip.append(False)
+    return layouts, model_of, net_of, single_of
+
+
+def _errors(pos: np.ndarray, quat: np.ndarray, ref: tuple[np.ndarray, ...]) -> list[float]:
+    """[position error m, cross-track error m, orientation error deg] against ``ref`` =
+    (true position, unit tangent, true quaternion)."""
+    rp, tang, rq = ref
+    err = np.asarray(pos, dtype=float) - rp
+    cross = float(np.linalg.norm(err - float(err @ tang) * tang))
+    return [float(np.linalg.norm(err)), cross, _angle_deg(np.asarray(quat), rq)]
+
+
+def pipeline_passage(plan: PipePassage) -> PipeResult:
+    """Run one passage of :func:`pipeline_passages` (a pure function of ``plan``)."""
+    from rail_localization.network.offline import along_path, method_trajectory
+    from rail_localization.smoothing import rts_smoother
+
+    layouts, model_of, net_of, single_of = _pipeline_world()
+    cfg = _PIPE_CFG
+    key, truth = plan.key, plan.truth
+    lay, models = layouts[key], model_of[key]
+    pc = PassageConfig(speed=plan.speed, rate=25.0, right_radius_error=plan.right_radius_error)
+    route = facing_route(models, truth, before=PIPE_BEFORE, after=PIPE_AFTER)
+    p = simulate_passage(models, route, pc, seed=plan.index)
+    a_len = models["approach"].length
+    left = np.cumsum(p.d_left) / pc.wheel_radius
+    right = np.cumsum(p.d_right) / pc.wheel_radius
+    dt = round(p.dt * 1e9)
+    past = p.route_distance - PIPE_BEFORE
+    lim, length = _limit(lay.kind.radius), lay.kind.length
+    single = None
+    if plan.pose:
+        single = Pipeline(single_of[(key, truth)], cfg, record=True)
         single.initialise(s=a_len - PIPE_BEFORE, sigma=0.05, stamp_ns=0)
         single.on_joint_state(0, 0.0, 0.0)
-        # the baseline (the tracker's own wheel term) on two rounds of layouts in eight
-        baseline = (i // len(keys)) % 8 < 2
-        for branch in (True, False) if baseline else (True,):
-            pipe = NetworkPipeline(net_of[key], cfg, branch_evidence=branch)
-            pipe.initialise(
-                track="approach", s=a_len - PIPE_BEFORE, sigma=0.05, facing=1, stamp_ns=0
+    res = PipeResult(plan.index, False, (), 0.0, 0.0)
+    rows: dict[str, list[list[float]]] = {t: [] for t in POSE_TAGS}
+    refs: list[tuple[int, tuple[np.ndarray, ...]]] = []  # (step, truth) of the compared samples
+    for branch in (True, False) if plan.baseline else (True,):
+        pose = branch and single is not None
+        pipe = NetworkPipeline(net_of[key], cfg, branch_evidence=branch, record=pose)
+        pipe.initialise(track="approach", s=a_len - PIPE_BEFORE, sigma=0.05, facing=1, stamp_ns=0)
+        pipe.on_joint_state(0, 0.0, 0.0)
+        tr = pipe.tracker
+        good = True
+        decisions: list[tuple[str, float]] = []
+        wrong = outside = 0.0
+        prev = -PIPE_BEFORE
+        for j in range(len(left)):
+            x = pipe.on_joint_state((j + 1) * dt, float(left[j]), float(right[j]))
+            assert x is not None
+            d = float(past[j])
+            if d >= lim and x.track != truth:
+                good = False
+            decided = x.track != "approach" and x.probability >= 0.999
+            if decided and (not decisions or decisions[-1][0] != x.track):
+                decisions.append((x.track, d))
+            if d > length:  # the best hypothesis off the true leg past the turnout
+                step = d - max(prev, length)
+                outside += step
+                wrong += step if x.track != truth else 0.0
+            prev = d
+            if not pose:
+                continue
+            assert single is not None
+            s1 = single.on_joint_state((j + 1) * dt, float(left[j]), float(right[j]))
+            if d < -5.0 or s1 is None:
+                continue
+            on = p.track[j]
+            ref = tr.pose_on(
+                tr.view(on, 1), float(p.s[j]), "approach" if on != "approach" else None
             )
-            pipe.on_joint_state(0, 0.0, 0.0)
-            good, decided = True, None
-            for j in range(len(left)):
-                x = pipe.on_joint_state((j + 1) * dt, float(left[j]), float(right[j]))
-                assert x is not None
-                if past[j] >= lim and x.track != truth:
-                    good = False
-                if decided is None and x.track != "approach" and x.probability >= 0.999:
-                    decided = (x.track, float(past[j]))
-                if not branch:
-                    continue
-                s1 = single.on_joint_state((j + 1) * dt, float(left[j]), float(right[j]))
-                if past[j] < -5.0 or s1 is None:
-                    continue
-                tr = pipe.tracker
-                on = p.track[j]
-                ref = tr.pose_on(
-                    tr.view(on, 1), float(p.s[j]), "approach" if on != "approach" else None
+            tang = np.array(ref[12:15])
+            truth_pose = (
+                np.array(ref[:3]),
+                tang / np.linalg.norm(tang),
+                np.array(quaternion_from_rows(*ref[3:12])),
+            )
+            refs.append((j, truth_pose))
+            bp = tr.pose_tuple(tr.best)  # the best hypothesis alone (the old pose)
+            net, one = pipe.pose(), single.pose()
+            assert net is not None and one is not None and pipe.branch is not None
+            best_q = np.array(quaternion_from_rows(*bp[3:12]))
+            mid_p, mid_q = _midway(tr, pipe.branch.leg_hypotheses(tr))
+            if mid_p is None:
+                mid_p, mid_q = np.array(bp[:3]), best_q
+            res.toe_slip = res.toe_slip or bool(p.slipping[j] and 0.0 <= d <= lim)
+            b_cov = pipe.poses.covariance.build(bp, tr.best.variance)
+            for tag, e_pos, cov in (("net", net.position, net.covariance), ("best", bp, b_cov)):
+                ec = np.asarray(e_pos[:3]) - truth_pose[0]
+                ec = ec - float(ec @ truth_pose[1]) * truth_pose[1]
+                size = float(np.linalg.norm(ec))
+                var = float(ec @ cov[:3, :3] @ ec) / size**2 if size > 0.0 else 0.0
+                if pipe.leg_probabilities:  # only while undecided (the spread matters)
+                    res.within.setdefault(tag, []).append(size <= 3.0 * math.sqrt(max(var, 0.0)))
+            for tag, e_pos, e_q in (
+                ("net", net.position, net.quaternion),
+                ("best", np.array(bp[:3]), best_q),
+                ("mid", mid_p, mid_q),
+                ("single", one.position, one.quaternion),
+            ):
+                rows[tag].append(_errors(e_pos, e_q, truth_pose))
+        # correct: decided (p ≥ 0.999) on the true leg within D m, never wrong past D m
+        # (a 50/50 tie never decided is not correct, whichever leg sorts first)
+        first = decisions[0] if decisions else None
+        good = good and first is not None and first[0] == truth and first[1] <= lim
+        if not branch:
+            res.baseline_correct = good
+            continue
+        res.correct, res.decisions = good, tuple(decisions)
+        res.wrong_outside, res.outside = wrong, outside
+        if pose:  # the post-processed poses of the same data, at the compared samples
+            assert single is not None
+            rec, srec = pipe.recording, single.recording
+            assert rec is not None and srec is not None
+            path = along_path(tr, rec, cfg, fixes=True, method="smoothed")
+            sm = method_trajectory(tr, path, pipe.poses.covariance)
+            want = np.array([(j + 1) * dt for j, _ in refs], dtype=np.int64)
+            k_net = np.searchsorted(np.asarray(rec.stamps_ns, dtype=np.int64), want)
+            assert np.array_equal(np.asarray(rec.stamps_ns)[k_net], want)
+            s_rts, _ = rts_smoother(srec, single.track, cfg)
+            k_one = np.searchsorted(np.asarray(srec.stamps_ns, dtype=np.int64), want)
+            assert np.array_equal(np.asarray(srec.stamps_ns)[k_one], want)
+            one_sm = single.solver.solve_batch(np.asarray(s_rts)[k_one], clamp=True)
+            pos_sm, quat_sm = np.asarray(sm.positions), np.asarray(sm.quaternions)
+            for n_ref, (_, truth_pose) in enumerate(refs):
+                k = int(k_net[n_ref])
+                rows["smoothed"].append(_errors(pos_sm[k], quat_sm[k], truth_pose))
+                rows["single_smoothed"].append(
+                    _errors(one_sm.positions[n_ref], one_sm.quaternions[n_ref], truth_pose)
                 )
-                rp, tang = np.array(ref[:3]), np.array(ref[12:15])
-                tang /= np.linalg.norm(tang)
-                rq = np.array(quaternion_from_rows(*ref[3:12]))
-                bp = tr.pose_tuple(tr.best)  # the best hypothesis alone (the old pose)
-                net, one = pipe.pose(), single.pose()
-                assert net is not None and one is not None and pipe.branch is not None
-                mid_p, mid_q = _midway(tr, pipe.branch.leg_hypotheses(tr))
-                if mid_p is None:
-                    mid_p, mid_q = np.array(bp[:3]), np.array(quaternion_from_rows(*bp[3:12]))
-                toe_slip[-1] = toe_slip[-1] or bool(p.slipping[j] and 0.0 <= past[j] <= lim)
-                b_cov = pipe.poses.covariance.build(bp, tr.best.variance)
-                for tag, e_pos, cov in (("net", net.position, net.covariance), ("best", bp, b_cov)):
-                    ec = np.asarray(e_pos[:3]) - rp
-                    ec = ec - float(ec @ tang) * tang
-                    size = float(np.linalg.norm(ec))
-                    var = float(ec @ cov[:3, :3] @ ec) / size**2 if size > 0.0 else 0.0
-                    if pipe.leg_probabilities:  # only while undecided (the spread matters)
-                        within[tag].append(size <= 3.0 * math.sqrt(max(var, 0.0)))
-                for tag, e_pos, e_q in (
-                    ("net", net.position, net.quaternion),
-                    ("best", np.array(bp[:3]), np.array(quaternion_from_rows(*bp[3:12]))),
-                    ("mid", mid_p, mid_q),
-                    ("single", one.position, one.quaternion),
-                ):
-                    err = e_pos - rp
-                    pos[tag].append(float(np.linalg.norm(err)))
-                    cross[tag].append(float(np.linalg.norm(err - float(err @ tang) * tang)))
-                    ang[tag].append(_angle_deg(e_q, rq))
-                    cross_by[tag].append((i, cross[tag][-1]))
-            # correct: decided (p ≥ 0.999) on the true leg within D m, never wrong past D m
-            # (a 50/50 tie never decided is not correct, whichever leg sorts first)
-            good = good and decided is not None and decided[0] == truth and decided[1] <= lim
-            ok[branch].append(good)
-            if branch and decided is not None and decided[0] == truth:
-                dist.append(decided[1])
+            res.smoothed_path = tuple(e.track for e in rec.final_lineage)
+    if plan.pose:
+        res.errors = {t: np.array(v, dtype=float).reshape(-1, 3) for t, v in rows.items()}
+    return res
+
+
+def _run_passages(plan: list[PipePassage], workers: int) -> list[PipeResult]:
+    """:func:`pipeline_passage` on every passage of ``plan``, in order, on ``workers``
+    processes (forked after the layouts are built: the children inherit them)."""
+    if workers <= 1 or len(plan) < 2:
+        return [pipeline_passage(x) for x in plan]
+    _pipeline_world()
+    ctx = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        return list(pool.map(pipeline_passage, plan, chunksize=4))
+
+
+def _mean(x: list[bool]) -> float:
+    """The share of True in ``x`` (nan when empty)."""
+    return float(np.mean(x)) if x else math.nan
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.asarray(x, dtype=float) ** 2))) if len(x) else math.nan
+
+
+def pipeline_passages(
+    *,
+    quick: bool = False,
+    n: int | None = None,
+    pose_n: int | None = None,
+    workers: int | None = None,
+) -> dict[str, float]:
+    """Facing passages through ``NetworkPipeline`` (encoders only), every layout, half
+    diverging, 1–4 m/s at 25 Hz, a right/left mismatch within ±0.3 % learnt on the
+    approach: the decision metrics on all ``n`` (default 16 quick, else ``PIPE_PASSAGES``),
+    the branch stage vs the tracker's own wheel term on a quarter, the pose vs the
+    single-track floor over the toe − 5 m … toe + 60 m on the first ``pose_n`` (default 16
+    quick, else ``PIPE_POSE_PASSAGES``), live and post-processed (see the module docstring);
+    on ``workers`` processes (default ``WORKERS``: the figures do not depend on it)."""
+    n = n if n is not None else 16 if quick else PIPE_PASSAGES
+    pose_n = min(n, pose_n if pose_n is not None else 16 if quick else PIPE_POSE_PASSAGES)
+    plan = pipeline_plan(n, pose_n)
+    t0 = time.perf_counter()
+    results = _run_passages(plan, WORKERS if workers is None else workers)
+    run_s = time.perf_counter() - t0
+    layouts = _pipeline_world()[0]
+    radius = {x.index: layouts[x.key].kind.radius for x in plan}
+    truth = {x.index: x.truth for x in plan}
+    first = {r.index: r.decisions[0] if r.decisions else None for r in results}
+    dist = [f[1] for i, f in first.items() if f is not None and f[0] == truth[i]]
+    base = [r.baseline_correct for r in results if r.baseline_correct is not None]
+    wrong = [w for r in results for w in r.wrong_decisions(truth[r.index])]
+    corr = [c for _, c in wrong]
+    finite = [c for c in corr if math.isfinite(c)]
+    outside = sum(r.outside for r in results)
+
+    def within_d(r: PipeResult, d: float) -> bool:
+        f = first[r.index]
+        return r.correct and f is not None and f[1] <= d
+
     out: dict[str, float] = {
         "turnout_pipeline_passages": float(n),
-        "turnout_pipeline_correct_share": float(np.mean(ok[True])),
-        "turnout_pipeline_tracker_term_passages": float(len(ok[False])),
-        "turnout_pipeline_tracker_term_correct_share": float(np.mean(ok[False])),
+        "turnout_pipeline_correct_share": float(np.mean([r.correct for r in results])),
+        "turnout_pipeline_r_le_300_correct_15m_share": _mean(
+            [within_d(r, 15.0) for r in results if radius[r.index] <= 300.0]
+        ),
+        "turnout_pipeline_r_ge_500_correct_30m_share": _mean(
+            [within_d(r, 30.0) for r in results if radius[r.index] >= 500.0]
+        ),
+        "turnout_pipeline_undecided": float(sum(f is None for f in first.values())),
+        "turnout_pipeline_wrong_decisions": float(len(wrong)),
+        "turnout_pipeline_uncorrected": float(sum(not math.isfinite(c) for c in corr)),
+        "turnout_pipeline_correction_distance_max_m": max(finite) if finite else 0.0,
+        "turnout_pipeline_wrong_track_share_outside": (
+            sum(r.wrong_outside for r in results) / outside if outside else 0.0
+        ),
+        "turnout_pipeline_tracker_term_passages": float(len(base)),
+        "turnout_pipeline_tracker_term_correct_share": _mean(base),
         "turnout_pipeline_decision_median_m": float(np.median(dist)) if dist else math.nan,
         "turnout_pipeline_decision_max_m": float(np.max(dist)) if dist else math.nan,
-        "turnout_pipeline_run_s": time.perf_counter() - t0,
+        "turnout_pipeline_run_s": run_s,
+        "turnout_pipeline_workers": float(WORKERS if workers is None else workers),
     }
-    for tag in tags:
-        e, g = np.array(pos[tag]), np.array(ang[tag])
-        out[f"turnout_pose_{tag}_position_rms_m"] = float(np.sqrt(np.mean(e**2)))
-        out[f"turnout_pose_{tag}_position_max_m"] = float(np.max(e))
-        c = np.array(cross[tag])
-        out[f"turnout_pose_{tag}_cross_track_rms_m"] = float(np.sqrt(np.mean(c**2)))
-        out[f"turnout_pose_{tag}_cross_track_max_m"] = float(np.max(c))
-        out[f"turnout_pose_{tag}_orientation_rms_deg"] = float(np.sqrt(np.mean(g**2)))
-        out[f"turnout_pose_{tag}_orientation_max_deg"] = float(np.max(g))
-    out["turnout_pose_position_rms_ratio"] = (
-        out["turnout_pose_net_position_rms_m"] / out["turnout_pose_single_position_rms_m"]
+    out["turnout_pipeline_r_le_300_15m_met"] = float(
+        out["turnout_pipeline_r_le_300_correct_15m_share"] >= 0.995
     )
-    out["turnout_pose_orientation_rms_ratio"] = (
-        out["turnout_pose_net_orientation_rms_deg"] / out["turnout_pose_single_orientation_rms_deg"]
+    out["turnout_pipeline_r_ge_500_30m_met"] = float(
+        out["turnout_pipeline_r_ge_500_correct_30m_share"] >= 0.995
     )
-    out["turnout_pose_cross_track_rms_ratio"] = (
-        out["turnout_pose_net_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
+    out["turnout_pipeline_corrected_50m_met"] = float(
+        out["turnout_pipeline_uncorrected"] == 0
+        and out["turnout_pipeline_correction_distance_max_m"] <= CORRECTION_LIMIT
     )
+    out["turnout_pipeline_wrong_track_met"] = float(
+        out["turnout_pipeline_wrong_track_share_outside"] <= 1e-3
+    )
+    out.update(_pose_figures([r for r in results if r.errors], truth))
+    return out
+
+
+def _pose_figures(results: list[PipeResult], truth: dict[int, str]) -> dict[str, float]:
+    """The pose keys of :func:`pipeline_passages` from its pose passages."""
+    out: dict[str, float] = {"turnout_pipeline_pose_passages": float(len(results))}
+    if not results:
+        return out
+    err = {t: np.vstack([r.errors[t] for r in results]) for t in POSE_TAGS}
+    for tag in POSE_TAGS:
+        e = err[tag]
+        for col, name, unit in (
+            (0, "position", "m"),
+            (1, "cross_track", "m"),
+            (2, "orientation", "deg"),
+        ):
+            out[f"turnout_pose_{tag}_{name}_rms_{unit}"] = _rms(e[:, col])
+            out[f"turnout_pose_{tag}_{name}_max_{unit}"] = float(np.max(e[:, col]))
+    for name, unit in (("position", "m"), ("cross_track", "m"), ("orientation", "deg")):
+        single = out[f"turnout_pose_single_{name}_rms_{unit}"]
+        out[f"turnout_pose_{name}_rms_ratio"] = out[f"turnout_pose_net_{name}_rms_{unit}"] / single
+        # post-processed: against the single track's post-processed pose and its live pose
+        sm = out[f"turnout_pose_smoothed_{name}_rms_{unit}"]
+        out[f"turnout_pose_smoothed_{name}_rms_ratio"] = (
+            sm / out[f"turnout_pose_single_smoothed_{name}_rms_{unit}"]
+        )
+        out[f"turnout_pose_smoothed_vs_live_single_{name}_rms_ratio"] = sm / single
+    single_cross = out["turnout_pose_single_cross_track_rms_m"]
     out["turnout_pose_best_leg_cross_track_rms_ratio"] = (
-        out["turnout_pose_best_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
+        out["turnout_pose_best_cross_track_rms_m"] / single_cross
+    )
+    out["turnout_pose_midway_cross_track_rms_ratio"] = (
+        out["turnout_pose_mid_cross_track_rms_m"] / single_cross
     )
     for tag in ("net", "best"):
-        out[f"turnout_pose_{tag}_cross_track_within_3sigma_share"] = float(np.mean(within[tag]))
-    out["turnout_pose_midway_cross_track_rms_ratio"] = (
-        out["turnout_pose_mid_cross_track_rms_m"] / out["turnout_pose_single_cross_track_rms_m"]
-    )
+        checks = [c for r in results for c in r.within.get(tag, [])]
+        out[f"turnout_pose_{tag}_cross_track_within_3sigma_share"] = (
+            float(np.mean(checks)) if checks else math.nan
+        )
     # diagnostic split (not the target): passages with a slip episode within D m of the toe
-    slipped = {k for k, x in enumerate(toe_slip) if x}
-    out["turnout_pose_toe_slip_passages"] = float(len(slipped))
+    out["turnout_pose_toe_slip_passages"] = float(sum(r.toe_slip for r in results))
     for part, keep in (("toe_slip", True), ("no_toe_slip", False)):
-        rms = {
-            t: math.sqrt(np.mean([c**2 for k, c in cross_by[t] if (k in slipped) == keep]))
-            if any((k in slipped) == keep for k, _ in cross_by[t])
-            else math.nan
-            for t in ("net", "best", "single")
-        }
+        sel = [r for r in results if r.toe_slip == keep]
         for t in ("net", "best", "single"):
-            out[f"turnout_pose_{part}_{t}_cross_track_rms_m"] = rms[t]
+            c = np.concatenate([r.errors[t][:, 1] for r in sel]) if sel else np.zeros(0)
+            out[f"turnout_pose_{part}_{t}_cross_track_rms_m"] = _rms(c)
     # (a ratio only where the floor is not ~0: a straight true leg has no cross-track error)
     out["turnout_pose_no_toe_slip_cross_track_rms_ratio"] = (
         out["turnout_pose_no_toe_slip_net_cross_track_rms_m"]
         / out["turnout_pose_no_toe_slip_single_cross_track_rms_m"]
     )
     out["turnout_pose_within_2x_met"] = float(
-        out["turnout_pose_position_rms_ratio"] <= 2.0
-        and out["turnout_pose_cross_track_rms_ratio"] <= 2.0
-        and out["turnout_pose_orientation_rms_ratio"] <= 2.0
+        all(
+            out[f"turnout_pose_{k}_rms_ratio"] <= 2.0
+            for k in ("position", "cross_track", "orientation")
+        )
+    )
+    # the post-processed path: on the true leg (approach, then the true leg) in every passage?
+    out["turnout_pose_smoothed_true_leg_share"] = float(
+        np.mean([r.smoothed_path == ("approach", truth[r.index]) for r in results])
+    )
+    worst = max(results, key=lambda r: _rms(r.errors["smoothed"][:, 1]))
+    out["turnout_pose_smoothed_worst_passage"] = float(worst.index)
+    out["turnout_pose_smoothed_worst_passage_cross_track_rms_m"] = _rms(
+        worst.errors["smoothed"][:, 1]
+    )
+    out["turnout_pose_smoothed_worst_passage_single_cross_track_rms_m"] = _rms(
+        worst.errors["single_smoothed"][:, 1]
+    )
+    out["turnout_pose_smoothed_within_2x_met"] = float(
+        all(
+            out[f"turnout_pose_smoothed_{k}_rms_ratio"] <= 2.0
+            for k in ("position", "cross_track", "orientation")
+        )
     )
     return out
 
