@@ -616,32 +616,72 @@ def turnout_table(results: Results) -> list[str]:
             f" {_num(r.get('turnout_stress_correction_distance_max_m'))} m)."
         )
     if "turnout_pipeline_passages" in r:
+
+        def cell(tag: str, key: str, scale: float, unit: str) -> str:
+            return f"{_num(scale * float(r.get(f'turnout_pose_{tag}_{key}', math.nan)))} {unit}"
+
+        smoothed = "turnout_pose_smoothed_position_rms_ratio" in r
         pose = [
             [
                 what,
-                f"{_num(scale * float(r.get(f'turnout_pose_net_{key}', math.nan)))} {unit}",
-                f"{_num(scale * float(r.get(f'turnout_pose_single_{key}', math.nan)))} {unit}",
+                cell("net", key, scale, unit),
+                cell("single", key, scale, unit),
                 f"{_num(r.get(f'turnout_pose_{ratio}_rms_ratio'))}×",
             ]
+            + (
+                [
+                    cell("smoothed", key, scale, unit),
+                    cell("single_smoothed", key, scale, unit),
+                    f"{_num(r.get(f'turnout_pose_smoothed_{ratio}_rms_ratio'))}×",
+                ]
+                if smoothed
+                else []
+            )
             for what, key, scale, unit, ratio in (
                 ("position RMS", "position_rms_m", 1.0, "m", "position"),
                 ("cross-track RMS", "cross_track_rms_m", 1e3, "mm", "cross_track"),
                 ("orientation RMS", "orientation_rms_deg", 1.0, "°", "orientation"),
             )
         ]
+        head = ["pose error", "network live", "single track live", "ratio"]
+        if smoothed:
+            head += ["network post-processed", "single track post-processed", "ratio"]
+        pose_n = r.get("turnout_pipeline_pose_passages", r["turnout_pipeline_passages"])
         lines += [
             "",
             f"Through `NetworkPipeline` ({_num(r['turnout_pipeline_passages'])} facing passages,"
             " every type, half diverging, encoders only, the mismatch learnt on the approach):"
             f" correct leg {_share(r, 'turnout_pipeline_correct_share')} (the tracker's plain"
-            " wheel-difference term alone:"
+            " wheel-difference term alone, on"
+            f" {_num(r.get('turnout_pipeline_tracker_term_passages'))}:"
             f" {_share(r, 'turnout_pipeline_tracker_term_correct_share')}), decided after"
             f" {_num(r.get('turnout_pipeline_decision_median_m'))} m (median),"
-            f" {_num(r.get('turnout_pipeline_decision_max_m'))} m (max). The 6-DoF pose through"
-            " the turnout (while undecided: weighted over the legs) against a single-track"
-            " `Pipeline` on the true leg:",
+            f" {_num(r.get('turnout_pipeline_decision_max_m'))} m (max).",
+        ]
+        if "turnout_pipeline_r_le_300_correct_15m_share" in r:
+            lines[-1] += (
+                " R ≤ 300 m within 15 m"
+                f" {_share(r, 'turnout_pipeline_r_le_300_correct_15m_share')}, R ≥ 500 m within"
+                f" 30 m {_share(r, 'turnout_pipeline_r_ge_500_correct_30m_share')}; wrong"
+                f" decisions {_num(r.get('turnout_pipeline_wrong_decisions'))} (uncorrected"
+                f" {_num(r.get('turnout_pipeline_uncorrected'))}); distance on a wrong track"
+                f" past the turnout {_share(r, 'turnout_pipeline_wrong_track_share_outside')}."
+            )
+        lines += [
             "",
-            *_table(["pose error", "network", "single track", "ratio"], pose),
+            f"The 6-DoF pose through the turnout ({_num(pose_n)} of these passages, toe − 5 m"
+            " … toe + 60 m) against a single-track `Pipeline` on the true leg fed the same"
+            " encoder data: live (while undecided: weighted over the legs), and"
+            " post-processed (the network's `smoothed` method along its final path against"
+            " the single track's RTS smoother)"
+            + (
+                f"; the post-processed path on the true leg in"
+                f" {_share(r, 'turnout_pose_smoothed_true_leg_share')} of the passages:"
+                if smoothed
+                else ":"
+            ),
+            "",
+            *_table(head, pose),
         ]
         if "turnout_pose_best_leg_cross_track_rms_ratio" in r:
             lines += [
@@ -670,6 +710,11 @@ def turnout_table(results: Results) -> list[str]:
         ("wrong track ≤ 0.1 %", "turnout_wrong_track_met"),
         ("calibration ≤ 0.05 %", "turnout_calibration_met"),
         ("pose within 2× the single track", "turnout_pose_within_2x_met"),
+        ("post-processed pose within 2× the single track", "turnout_pose_smoothed_within_2x_met"),
+        ("NetworkPipeline R ≤ 300 m within 15 m", "turnout_pipeline_r_le_300_15m_met"),
+        ("NetworkPipeline R ≥ 500 m within 30 m", "turnout_pipeline_r_ge_500_30m_met"),
+        ("NetworkPipeline corrected within 50 m", "turnout_pipeline_corrected_50m_met"),
+        ("NetworkPipeline wrong track ≤ 0.1 %", "turnout_pipeline_wrong_track_met"),
         (
             "with a fix within 100 m after the switch 100 %",
             "turnout_pipeline_fix_after_switch_correct_share_100_met",
