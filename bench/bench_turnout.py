@@ -19,17 +19,28 @@ Stress (``turnout_stress_*``, a quarter as many passages, calibrated): 5× the s
 
 :func:`pipeline_passages` (``turnout_pipeline_*``, also part of :func:`run`): the same kind
 of passages through the real ``NetworkPipeline`` on encoders only (the branch stage inside
-the tracker, the scale ratio learnt on a 120 m approach, no prior calibration; correct =
-decided, p ≥ 0.999, on the true leg within D m and never wrong past D m), the tracker's own
-wheel-difference term alone as the baseline in the same run (on a quarter of the
-passages), and the 6-DoF pose through the turnout against the single-track floor: a
-single-track ``Pipeline`` on one track model of the approach and the true leg (the same
-surveyed points), the same encoder messages; both against the true pose on the network's
-models. The network pose is the published one (while undecided: weighted over the legs,
-``NetworkPoseBuilder``); in the same run the best leg alone (``turnout_pose_best_*``, the
-pose before) and equal weight per leg (``turnout_pose_mid_*``), the share of undecided
-samples whose cross-track error is within 3σ of the pose covariance, and a diagnostic split
-by the passages with a simulated slip episode within D m of the toe.
+the tracker, the scale ratio learnt on a 120 m approach, no prior calibration), ``PIPE_PASSAGES``
+(1024) of them, drawn first as a plan (:func:`pipeline_plan`, seeded) and run on ``WORKERS``
+processes (:func:`pipeline_passage` is a pure function of its plan entry, so the figures do
+not depend on the worker count). Decision metrics on all of them as in :func:`run`: correct =
+decided, p ≥ 0.999, on the true leg within D m and never wrong past D m; every change of the
+decided leg, the wrong ones' distance to correction; the distance with the best hypothesis
+off the true leg past the turnout's own length. The tracker's own wheel-difference term alone
+is the baseline in the same run (on a quarter of the passages). On the first
+``PIPE_POSE_PASSAGES`` (128) the 6-DoF pose through the turnout (toe − 5 m … toe + 60 m)
+against the single-track floor: a single-track ``Pipeline`` on one track model of the
+approach and the true leg (the same surveyed points), the same encoder messages; both against
+the true pose on the network's models. Live: the network pose as published (while undecided:
+weighted over the legs, ``NetworkPoseBuilder``); in the same run the best leg alone
+(``turnout_pose_best_*``, the pose before) and equal weight per leg (``turnout_pose_mid_*``),
+the share of undecided samples whose cross-track error is within 3σ of the pose covariance,
+and a diagnostic split by the passages with a simulated slip episode within D m of the toe.
+Post-processed (``turnout_pose_smoothed_*``): the network's ``smoothed`` method
+(``network.offline.along_path`` + ``method_trajectory`` on the pipeline's recording, as
+``postprocess`` computes it) against the single track's RTS smoother
+(``smoothing.rts_smoother`` on its recording, ``turnout_pose_single_smoothed_*``) and against
+the single track's live pose; the share of passages whose smoothed path is the approach then
+the true leg, and the worst passage.
 
 :func:`fix_passages` (``turnout_pipeline_fix_*``, also part of :func:`run`): pipeline
 passages with one landmark fix or GNSS fixes within 100 m after the toe.
