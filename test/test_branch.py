@@ -148,6 +148,32 @@ def test_guard_drops_the_travel_around_a_slip() -> None:
     assert ev.residual(0) == pytest.approx(20 * 0.001 + 20 * 0.002)
 
 
+def test_provisional_steps_count_now_and_a_slip_takes_them_back() -> None:
+    """The steps within the guard count at once (the log-likelihood equals that of a
+    guard-free evidence fed the same steps, one chain), and a slip flagged within the guard
+    takes them back out (then it equals one fed only the committed steps); without
+    ``provisional`` the evidence lags by the guard."""
+
+    def fed(n: int, **kw: float | bool) -> BranchEvidence:
+        ev = BranchEvidence(**kw)  # type: ignore[arg-type]
+        ev.start(0)
+        for _ in range(n):
+            ev.add(0, 0.1, 0.1001, 0.1, slip=False)  # 0.1 mm per step against leg 0
+        return ev
+
+    now, lagging = fed(30, guard=1.0), fed(30, guard=1.0, provisional=False)
+    assert now.log_likelihood(0) == pytest.approx(fed(30, guard=0.0).log_likelihood(0), rel=1e-12)
+    assert lagging.log_likelihood(0) == pytest.approx(
+        fed(20, guard=0.0).log_likelihood(0), rel=1e-12
+    )
+    assert now.log_likelihood(0) < lagging.log_likelihood(0) - 0.3  # the last metre counts
+    for ev in (now, lagging):
+        ev.add(0, 0.1, 0.2, 0.1, slip=True)  # the pending metre was the slip's leading edge
+    committed = fed(20, guard=0.0).log_likelihood(0)
+    assert now.log_likelihood(0) == pytest.approx(committed, rel=1e-12)
+    assert lagging.log_likelihood(0) == pytest.approx(committed, rel=1e-12)
+
+
 def test_slip_check_flags_only_what_no_leg_explains() -> None:
     r = (190.0 - 0.75) / (190.0 + 0.75)
     check = BranchSlipCheck(slip_threshold=0.01, quantisation=2 * RES)

@@ -222,11 +222,16 @@ class BranchEvidence:
         outlier_sigma: float = 0.1,
         guard: float = 1.0,
         chain_length: float = 5.0,
+        provisional: bool = True,
     ) -> None:
         """``scale``: the shared ratio estimator (None: q = 1 ± 0); sigmas in m (path: m/√m);
         ``guard`` m: a step counts once ``guard`` m of slip-free travel follow it, and the
-        ``guard`` m after a slip are skipped; ``chain_length`` m: the longest chain."""
+        ``guard`` m after a slip are skipped; ``chain_length`` m: the longest chain;
+        ``provisional``: :meth:`log_likelihood` counts the steps still within the guard too
+        (with the open chain), retracted if a slip follows (False: only the committed ones,
+        the evidence lagging by ``guard``)."""
         self.guard = _finite("guard", guard)
+        self.provisional = bool(provisional)
         self.chain_length = _finite("chain_length", chain_length, positive=True)
         self.scale = scale
         self._q2 = QUANTISATION_SIGMA2 * _finite("resolution", resolution) ** 2
@@ -308,15 +313,41 @@ class BranchEvidence:
         return self._chain_variance(self._leg(key))
 
     def _chain_variance(self, leg: _Leg) -> float:
+        return self._variance(
+            leg.chain_distance, leg.chain_predicted, leg.rate_first, leg.rate_last, leg.s_sigma
+        )
+
+    def _variance(
+        self,
+        distance: float,
+        predicted: float,
+        rate_first: float | None,
+        rate_last: float | None,
+        s_sigma: float,
+    ) -> float:
         sq = self.scale.ratio_sigma if self.scale is not None else 0.0
-        v = self._f2 + self._q2 + self._w2 * leg.chain_distance + (sq * leg.chain_predicted) ** 2
-        if leg.rate_first is not None and leg.rate_last is not None:
-            v += (leg.s_sigma * (leg.rate_last - leg.rate_first)) ** 2
+        v = self._f2 + self._q2 + self._w2 * distance + (sq * predicted) ** 2
+        if rate_first is not None and rate_last is not None:
+            v += (s_sigma * (rate_last - rate_first)) ** 2
         return v
 
     def _chain_ll(self, leg: _Leg) -> float:
-        e = leg.chain_residual
-        v = self._chain_variance(leg)
+        return self._score(leg.chain_residual, self._chain_variance(leg))
+
+    def _provisional_ll(self, leg: _Leg) -> float:
+        """The open chain's score with the steps still within the guard added to it (one
+        chain even where committing them would split it at ``chain_length``)."""
+        e, pred, dist = leg.chain_residual, leg.chain_predicted, leg.chain_distance
+        first, last = leg.rate_first, leg.rate_last
+        for de, dp, a, r in leg.pending:
+            e, pred, dist = e + de, pred + dp, dist + a
+            if math.isfinite(r):
+                last = r
+                first = r if first is None else first
+        return self._score(e, self._variance(dist, pred, first, last, leg.s_sigma))
+
+    def _score(self, e: float, v: float) -> float:
+        """log((1 − ε)·N(e; 0, v) + ε·N(e; 0, v + outlier_sigma²))."""
         eps = self.outlier_share
         a = math.log1p(-eps) - 0.5 * (e * e / v + math.log(v))
         if eps == 0.0:
@@ -328,8 +359,11 @@ class BranchEvidence:
 
     def log_likelihood(self, key: int) -> float:
         """log p(steps since the toe | leg of ``key``) (nats; differences between keys fed the
-        same steps are what counts)."""
+        same steps are what counts); with ``provisional`` the steps within the guard count
+        already (a slip flagged within the guard takes them back out)."""
         leg = self._leg(key)
+        if self.provisional and leg.pending:
+            return leg.closed + self._provisional_ll(leg)
         return leg.closed + (self._chain_ll(leg) if leg.chain_distance > 0.0 else 0.0)
 
     def drop(self, key: int) -> None:
