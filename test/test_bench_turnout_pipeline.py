@@ -3,6 +3,7 @@ the decision bookkeeping, and the post-processed (``smoothed``) pose through a t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -82,3 +83,19 @@ def test_smoothed_pose_stays_on_the_true_leg(index: int) -> None:
         live = float(np.sqrt(np.mean(r.errors["net"][:, 1] ** 2)))
         smoothed = float(np.sqrt(np.mean(e[:, 1] ** 2)))
         assert live > 10.0 * smoothed
+
+
+@pytest.mark.parametrize("index", [313, 939])
+def test_a_ratio_learnt_from_an_early_slip_is_relearnt_before_the_toe(index: int) -> None:
+    """Passages 313 (R 190) and 939 (R 300), diverging: a slip in the approach's first metres
+    is learnt as the right/left ratio (0.8 % / 0.4 % off); calm steps then alternate with
+    steps that look like slip, each restarting the estimator's guard, so it takes no travel
+    in and the ratio stays wrong. The branch stage resets it after 20 m of that (not only
+    after 20 m of unlike steps in a row) and the leg is decided right within 15 m, with no
+    distance on a wrong track (before: straight decided at 4.6 m and kept / undecided)."""
+    pl = dataclasses.replace(pipeline_plan(index + 1, 0)[index], baseline=False, pose=False)
+    assert pl.truth == "diverging"
+    r = pipeline_passage(pl)
+    assert r.correct
+    assert r.decisions[0][0] == "diverging" and r.decisions[0][1] <= 15.0
+    assert r.wrong_outside == 0.0

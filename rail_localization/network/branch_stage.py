@@ -49,8 +49,10 @@ class BranchStage:
     hypothesis is at p ≥ ``calibrate_probability``. A ratio learnt wrong (a slip in the first
     metres, inside the prior's 3σ, taken as the ratio) would make every later step look like
     a slip, so the ratio would never be corrected and no turnout scored: after
-    ``relearn_distance`` m of such steps in a row (longer than any slip episode) the
-    estimator is reset to its prior and learns again. Distances m; raw wheel distances each
+    ``relearn_distance`` m of known geometry (longer than any slip episode and its guards)
+    in which the estimator could take no travel in (every stretch cut by a step that looks
+    like slip, also when calm steps are interleaved with them) the estimator is reset to its
+    prior and learns again. Distances m; raw wheel distances each
     on its own rail at the configured radii.
     """
 
@@ -81,7 +83,8 @@ class BranchStage:
         self._quantisation = res_l + res_r
         self.clip = clip
         self.relearn_distance = float(relearn_distance)
-        self._unlike = 0.0  # m in a row where the calibrated wheels disagree
+        self._unlike = 0.0  # m of known geometry in a row with no travel taken into the ratio
+        self._taken = 0.0  # the scale estimator's distance at the last step
         self.relearned = 0  # times the scale ratio was reset (see the class)
         self._last_ll: dict[int, float] = {}  # key -> its clipped log-likelihood ratio
         self._group: dict[int, int] = {}  # key -> the id of the hypothesis that split
@@ -163,11 +166,16 @@ class BranchStage:
         if usable:
             assert inc.d_right is not None
             usable = self._calm(inc.d_left, inc.d_right, rate, inc.dt)
-            self._unlike = 0.0 if usable else self._unlike + abs(inc.d_left)
+            # starved: no travel taken into the ratio (calm steps interleaved with unlike
+            # ones: each unlike step restarts the estimator's guard) for relearn_distance m
+            taken = self.scale.distance > self._taken
+            self._taken = self.scale.distance
+            self._unlike = 0.0 if taken else self._unlike + abs(inc.d_left)
             if self._unlike > self.relearn_distance:
                 self.scale.reset()
                 self.relearned += 1
                 self._unlike = 0.0
+                self._taken = 0.0
         self.scale.update(
             inc.d_left,
             inc.d_right if inc.d_right is not None else math.nan,
