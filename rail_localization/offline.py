@@ -26,6 +26,7 @@ from rail_localization import evaluation
 from rail_localization.background import Background, BackgroundError
 from rail_localization.bag_reader import GroundTruth, ReplayError, _line, read_ground_truth
 from rail_localization.errors import RailLocalizationError
+from rail_localization.heap import bound_heap, release_heap
 from rail_localization.mapframe import default_datum
 from rail_localization.methods import MethodTrajectory, compute_methods, lazy_poses
 from rail_localization.network import TrackNetwork
@@ -126,6 +127,7 @@ def process_bag(
     check_output(bag, out, overwrite=overwrite)
     jobs: list[Background] = []
     work: list[Path] = []
+    bound_heap()  # freed whole-run arrays go back to the system (`heap`)
     try:
         remove_stale_temporaries(out)
         truth_job = Background(truth_and_floor, bag, track, settings.pipeline)
@@ -133,6 +135,7 @@ def process_bag(
         raw = read_encoders(bag, settings, progress=progress, position=position, chunk=chunk)
         result, scale = replay_checked(bag, track, settings, raw=raw, chunk=chunk)
         del raw
+        release_heap()  # the raw messages' pages, before the pose worker forks
         tmp = temporary_output(out)
         work.append(tmp.parent)
         methods = compute_methods(
@@ -150,6 +153,7 @@ def process_bag(
         import rail_localization.plots  # noqa: F401
 
         truth, floor = truth_job.result()
+        release_heap()  # before the evaluation and plan workers fork
         report = result.report()
         if scale is not None:
             report["encoder_scale_measured"] = scale.scale
