@@ -22,6 +22,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 
 from rail_localization import bag_io, cdr
 from rail_localization.errors import RailLocalizationError
+from rail_localization.spill import SpilledArray
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -291,6 +292,45 @@ class GroundTruth:
     def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(stamps s, positions, quaternions), the form `evaluation.Trajectory` takes."""
         return self.stamps, self.positions, self.quaternions
+
+    def __len__(self) -> int:
+        return len(self.stamps_ns)
+
+    def spill(self, directory: str | Path) -> SpilledGroundTruth:
+        """This truth written to ``directory`` as ``.npy`` files (`spill`): the stamps in
+        float seconds (`stamps`), positions and quaternions, the same numbers bit for bit."""
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        out = []
+        for name, a in (
+            ("stamps", self.stamps),
+            ("positions", self.positions),
+            ("quaternions", self.quaternions),
+        ):
+            path = d / f"ground_truth_{name}.npy"
+            np.save(path, np.ascontiguousarray(a, dtype=np.float64))
+            out.append(SpilledArray(path, a.shape))
+        return SpilledGroundTruth(out[0], out[1], out[2], self.duplicates)
+
+
+@dataclass(frozen=True)
+class SpilledGroundTruth:
+    """A `GroundTruth` kept on disk (`GroundTruth.spill`): stamps (M,) s, positions (M, 3)
+    ECEF m and quaternions (M, 4) xyzw as `spill.SpilledArray` files read back chunk by
+    chunk; it pickles as its paths (a worker process reads the same files)."""
+
+    stamps_s: SpilledArray
+    positions: SpilledArray
+    quaternions: SpilledArray
+    duplicates: int
+
+    def __len__(self) -> int:
+        return len(self.stamps_s)
+
+    def arrays(self) -> tuple[SpilledArray, SpilledArray, SpilledArray]:
+        """(stamps s, positions, quaternions) on disk; `evaluation.Trajectory.from_arrays`
+        keeps the positions and quaternions there."""
+        return self.stamps_s, self.positions, self.quaternions
 
 
 def decode_ground_truth(raws: list[bytes]) -> GroundTruth | None:

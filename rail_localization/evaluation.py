@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from rail_localization.errors import RailLocalizationError
+from rail_localization.spill import SpilledArray
 
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
@@ -46,9 +47,11 @@ class Trajectory:
     ) -> Trajectory:
         """Validated trajectory; raises EvaluationError naming ``name`` on bad shapes."""
         t = np.asarray(stamps, dtype=float).reshape(-1)
+        what = f"trajectory {name!r}" if name else "trajectory"
+        if isinstance(positions, SpilledArray) and isinstance(quaternions, SpilledArray):
+            return cls._on_disk(t, positions, quaternions, what)
         p = np.asarray(positions, dtype=float)
         q = np.asarray(quaternions, dtype=float)
-        what = f"trajectory {name!r}" if name else "trajectory"
         if p.shape != (len(t), 3) or q.shape != (len(t), 4):
             raise EvaluationError(
                 f"{what}: expected positions ({len(t)}, 3) and quaternions ({len(t)}, 4), "
@@ -63,6 +66,76 @@ class Trajectory:
 
     def __len__(self) -> int:
         return len(self.stamps)
+
+    @classmethod
+    def _on_disk(
+        cls, t: FloatArray, positions: SpilledArray, quaternions: SpilledArray, what: str
+    ) -> Trajectory:
+        """`from_arrays` of poses on disk, checked chunk by chunk: the positions stay a
+        `SpilledArray`, the quaternions a `UnitRows` of theirs (normalised when read)."""
+        n = len(t)
+        if positions.shape != (n, 3) or quaternions.shape != (n, 4):
+            raise EvaluationError(
+                f"{what}: expected positions ({n}, 3) and quaternions ({n}, 4), "
+                f"got {positions.shape} and {quaternions.shape}"
+            )
+        finite = bool(np.all(np.isfinite(t)))
+        least = np.inf
+        for a in range(0, n, EVAL_LEAF):
+            p, q = positions[a : a + EVAL_LEAF], quaternions[a : a + EVAL_LEAF]
+            finite = finite and bool(np.all(np.isfinite(p)) and np.all(np.isfinite(q)))
+            least = min(least, float(np.min(np.linalg.norm(q, axis=1))))
+        if not finite:
+            raise EvaluationError(f"{what}: non-finite values")
+        if n and least < 1e-9:
+            raise EvaluationError(f"{what}: zero quaternion")
+        return cls(t, positions, UnitRows(quaternions))  # type: ignore[arg-type]
+
+
+class UnitRows:
+    """Quaternions (N, 4) on disk (a `spill.SpilledArray`) normalised to unit length when
+    read: indexing (an int, a slice, an index or boolean array, or such a key then columns)
+    gives ``q[key] / |q[key]|`` row by row, the very floats ``q / |q|`` of the whole array
+    gives (each row's norm depends on that row only); ``numpy.asarray`` the whole array."""
+
+    def __init__(self, q: SpilledArray) -> None:
+        self.q = q
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """(N, 4)."""
+        return self.q.shape
+
+    @property
+    def ndim(self) -> int:
+        """2."""
+        return 2
+
+    def _unit(self, rows: FloatArray) -> FloatArray:
+        rows = np.atleast_2d(rows)
+        return rows / np.linalg.norm(rows, axis=1)[:, None] if len(rows) else rows
+
+    def __getitem__(self, key: Any) -> FloatArray:
+        rest: tuple[Any, ...] = ()
+        if isinstance(key, tuple):
+            key, rest = key[0], key[1:]
+        if isinstance(key, (int, np.integer)):
+            out = self._unit(self.q[int(key)])[0]
+            return out[rest] if rest else out
+        out = self._unit(self.q[key])
+        return out[(slice(None), *rest)] if rest else out
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> FloatArray:
+        out = self[slice(None)]
+        return out if dtype is None else out.astype(dtype)
+
+    @property
+    def T(self) -> FloatArray:  # noqa: N802 (numpy's name)
+        """``numpy.asarray(self).T``."""
+        return np.asarray(self).T
 
 
 @dataclass(frozen=True)
@@ -339,6 +412,23 @@ def model_floor_rms(
     return float(np.sqrt(pairwise_combine(n, sums, step) / n))
 
 
+def project_in_chunks(
+    track: Any, points: Any, *, stride: int = 1, chunk: int | None = None
+) -> FloatArray:
+    """``track.project(points[::stride])`` (s, m, of ECEF points (K, 3); an array or a
+    `spill.SpilledArray`, read a chunk at a time) ``chunk`` points at a time (default
+    `EVAL_LEAF`): the same floats (each point's projection depends on that point only),
+    ~190 B per point held only for a chunk, not for the whole run."""
+    step = EVAL_LEAF if chunk is None else int(chunk)
+    k = max(int(stride), 1)
+    n = len(range(0, len(points), k))
+    out = np.empty(n)
+    for a in range(0, n, step):
+        rows = points[a * k : (a + step) * k : k]
+        out[a : a + step] = np.atleast_1d(np.asarray(track.project(rows), dtype=float))
+    return out
+
+
 # ------------------------------------------------------- statistics in bounded chunks
 
 EVAL_LEAF = 1 << 15  # largest chunk of samples scored at a time (`method_statistics`)
@@ -511,7 +601,10 @@ def _chunk_errors(
     hi = min(int(np.searchsorted(rel, np.max(tt), side="left")) + 1, len(rel))
     lo = min(lo, hi - 2)
     r = rel[lo:hi]
-    ref_p = np.column_stack([np.interp(tt, rel, ref.positions[:, i]) for i in range(3)])
+    # the knots around the stamps only (the same floats: np.interp uses the two knots
+    # around a stamp, and [lo, hi) holds them), so truth on disk is read a chunk at a time
+    knots = np.asarray(ref.positions[lo:hi], dtype=float)
+    ref_p = np.column_stack([np.interp(tt, r, knots[:, i]) for i in range(3)])
     ref_q = slerp(r, ref.quaternions[lo:hi], tt)
     dp = p - ref_p
     rpy, ang = rotation_errors(ref_q, q)

@@ -21,7 +21,7 @@ from typing import Any
 
 M_TRIM_THRESHOLD = -1  # glibc malloc.h
 M_MMAP_THRESHOLD = -3
-MMAP_THRESHOLD = 256 * 1024  # bytes: a chunk's arrays (8192 samples x 3 floats) are mapped
+MMAP_THRESHOLD = 256 * 1024  # bytes (a 40-minute bag: 317 MB peak PSS; 1 MiB: 347 MB)
 TRIM_THRESHOLD = 1024 * 1024  # bytes of free heap top kept before it is given back
 
 

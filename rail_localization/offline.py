@@ -24,7 +24,13 @@ from numpy.typing import NDArray
 
 from rail_localization import evaluation
 from rail_localization.background import Background, BackgroundError
-from rail_localization.bag_reader import GroundTruth, ReplayError, _line, read_ground_truth
+from rail_localization.bag_reader import (
+    GroundTruth,
+    ReplayError,
+    SpilledGroundTruth,
+    _line,
+    read_ground_truth,
+)
 from rail_localization.errors import RailLocalizationError
 from rail_localization.heap import bound_heap, release_heap
 from rail_localization.mapframe import default_datum
@@ -79,13 +85,16 @@ def _plan_view(path: Path, tracks: Any, datum: Any, smoothed: Any, **kw: Any) ->
 
 
 def truth_and_floor(
-    bag: str | Path, track: TrackModel, config: Any
-) -> tuple[GroundTruth | None, float | None]:
-    """The ground truth of a bag and its model floor RMS (m; None below two samples)."""
+    bag: str | Path, track: TrackModel, config: Any, spill: Path | None = None
+) -> tuple[GroundTruth | SpilledGroundTruth | None, float | None]:
+    """The ground truth of a bag and its model floor RMS (m; None below two samples);
+    with ``spill`` (a directory) the truth is returned written there
+    (`bag_reader.GroundTruth.spill`: nothing per sample sent back or kept in RAM)."""
     truth = read_ground_truth(bag)
     if truth is None or len(truth.stamps_ns) < 2:
         return truth, None
-    return truth, evaluation.model_floor_rms(truth.arrays(), track, config)
+    floor = evaluation.model_floor_rms(truth.arrays(), track, config)
+    return (truth if spill is None else truth.spill(spill)), floor
 
 
 def process_bag(
@@ -130,21 +139,22 @@ def process_bag(
     bound_heap()  # freed whole-run arrays go back to the system (`heap`)
     try:
         remove_stale_temporaries(out)
-        truth_job = Background(truth_and_floor, bag, track, settings.pipeline)
+        tmp = temporary_output(out)
+        work.append(tmp.parent)
+        spill = None if lazy_poses() else tmp.parent / SPILL_DIR
+        truth_job = Background(truth_and_floor, bag, track, settings.pipeline, spill)
         jobs.append(truth_job)
         raw = read_encoders(bag, settings, progress=progress, position=position, chunk=chunk)
         result, scale = replay_checked(bag, track, settings, raw=raw, chunk=chunk)
         del raw
         release_heap()  # the raw messages' pages, before the pose worker forks
-        tmp = temporary_output(out)
-        work.append(tmp.parent)
         methods = compute_methods(
             result,
             track,
             settings.pipeline,
             calibration_scale=calibration_scale,
             chunk=chunk,
-            spill=None if lazy_poses() else tmp.parent / SPILL_DIR,
+            spill=spill,
         )
         # matplotlib imported once here, where the parent often waits for the truth worker:
         # both plotting workers fork from it and share it, instead of ~1 s of import each
@@ -163,16 +173,18 @@ def process_bag(
             )
             report["warnings"] = list(result.warnings)
         evaluation_job = None
-        has_truth = truth is not None and len(truth.stamps_ns) >= 2
-        if truth is not None and has_truth:
+        has_truth = truth is not None and len(truth) >= 2
+        # one (stamps s, positions, quaternions) for both workers: one float stamp array
+        truth_arrays = truth.arrays() if truth is not None and has_truth else None
+        if truth_arrays is not None:
             evaluate = partial(_evaluate, errors=map_datum is not None)
             evaluation_job = Background(
-                evaluate, tmp.parent / "plots", methods, truth.arrays(), track
+                evaluate, tmp.parent / "plots", methods, truth_arrays, track
             )
             jobs.append(evaluation_job)
         plan = partial(
             _plan_view,
-            truth=truth.arrays() if truth is not None and has_truth else None,
+            truth=truth_arrays,
             others={"dead reckoning": methods["dead_reckoning"].positions},
             fixes=result.recording.fixes,
         )

@@ -346,7 +346,8 @@ def _evaluate_plot(
             m.stamps[keep], m.positions[keep], m.quaternions[keep], name=name
         )
     step = max(1, len(truth[0]) // 200_000)
-    tk = decimate(track.project(truth[1][::step]), 0.02, max_points=PLOT_POINTS)
+    s_truth = evaluation.project_in_chunks(track, truth[1], stride=step)  # (a chunk at a time)
+    tk = decimate(s_truth, 0.02, max_points=PLOT_POINTS)
     ref_shown = evaluation.Trajectory(
         ref.stamps[::step][tk], ref.positions[::step][tk], ref.quaternions[::step][tk]
     )
