@@ -123,8 +123,15 @@ def plan_view(
     ]
     if size is None:
         size = (13.0, 6.0) if zoom else (8.0, 6.0)
-    fig = Figure(figsize=size, layout="constrained")
+    fig = Figure(figsize=size)
     FigureCanvasAgg(fig)
+    # fixed margins (inches), not constrained layout: that layout took a third of the
+    # drawing time of this figure (the post-processor draws it beside the bag writing)
+    w, h = size
+    right = 0.25 if positions is None or errors is None else 0.1  # the colour bar's label
+    fig.subplots_adjust(
+        left=0.95 / w, right=1.0 - right / w, top=1.0 - 0.65 / h, bottom=0.6 / h, wspace=0.15
+    )
     axes = fig.subplots(1, 2, width_ratios=[1.4, 1.0]) if zoom else [fig.subplots()]
 
     def draw(ax: Any, window: tuple[float, float, float] | None) -> Any:
@@ -256,9 +263,12 @@ def plan_view(
             )
         )
     if mappable is not None:
-        fig.colorbar(mappable, ax=list(axes), label=f"{label}: position error [m]", shrink=0.8)
+        fig.colorbar(
+            mappable, ax=list(axes), label=f"{label}: position error [m]", shrink=0.8, pad=0.02
+        )
     buf = BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    # zlib level 1 (as plots.PNG_COMPRESS_LEVEL): faster, the same pixels
+    fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})
     data = buf.getvalue()
     if path is not None:
         out = Path(path)

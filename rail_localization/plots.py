@@ -28,11 +28,16 @@ def _time_origin(errors: Mapping[str, TrajectoryErrors], t0: float | None) -> fl
     return float(min(starts)) if starts else 0.0
 
 
+# zlib level of the PNG files: 1, not Pillow's 6, takes ~30 % less of the encoding time for
+# ~15 % larger files (the same pixels); the encoding is ~5 % of the evaluation worker's time
+PNG_COMPRESS_LEVEL = 1
+
+
 def _save(fig: Figure, path: str | Path) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
-    fig.savefig(p, dpi=110)
+    fig.savefig(p, dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     return p
 
 
