@@ -21,7 +21,9 @@ process; also the summed PSS, which counts the pages a forked child shares with 
 parent once), for a 10-minute and a 40-minute simulated bag, with the growth per minute of
 run between them, extrapolated to a 10-hour run (the 40-minute peak plus the growth; no
 10-hour bag is generated). Targets: growth <= 1 MiB per minute, <= 1 GB at 10 hours, the
-10-minute whole-process ratio >= 0.6. Quick mode: one ~1-minute bag.
+10-minute whole-process ratio >= 0.6; also the user + system CPU of each process tree
+(``getrusage`` of the finished children: the post-processor's workers included). Quick
+mode: one ~1-minute bag.
 """
 
 from __future__ import annotations
@@ -142,6 +144,14 @@ def _measure(cmd: list[str]) -> tuple[float, float, float, str, float]:
     return wall, peak_sum / 1e6, peak_one / 1e6, stdout, peak_pss / 1e6
 
 
+def _children_cpu_s() -> float:
+    """User + system CPU (s) of this process's finished children (and theirs) so far."""
+    import resource
+
+    use = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return use.ru_utime + use.ru_stime
+
+
 def _minutes_config(minutes: float) -> SimulationConfig:
     """A run of about ``minutes`` at 1 m/s: out and back on a line 60 m longer than the way."""
     forward = 0.5 * (60.0 * minutes - 20.0)
@@ -179,9 +189,11 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
         )
         duration_min = float(run.info["duration_s"]) / 60.0
         del run
+        cpu0 = _children_cpu_s()
         read_wall, _, read_one, text, _ = _measure(
             [sys.executable, "-c", READ_SCRIPT, str(d / name)]
         )
+        cpu1 = _children_cpu_s()
         n = int(text.split()[-1])
         pp_wall, pp_sum, pp_one, _, pp_pss = _measure(
             [
@@ -197,9 +209,13 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
                 str(params_path),
             ]
         )
+        cpu2 = _children_cpu_s()
         key = f"postprocess_process_{label}"
         out.update(
             {
+                # user + system CPU of the whole process tree (its reaped workers included)
+                f"{key}_cpu_s": cpu2 - cpu1,
+                f"{key}_read_process_cpu_s": cpu1 - cpu0,
                 f"{key}_run_minutes": duration_min,
                 f"{key}_bag_messages": float(n),
                 f"{key}_wall_s": pp_wall,
