@@ -32,7 +32,7 @@ from rail_localization.bag_reader import (
     read_ground_truth,
 )
 from rail_localization.errors import RailLocalizationError
-from rail_localization.heap import bound_heap, release_heap
+from rail_localization.heap import release_heap
 from rail_localization.mapframe import default_datum
 from rail_localization.methods import MethodTrajectory, compute_methods, lazy_poses
 from rail_localization.network import TrackNetwork
@@ -136,7 +136,6 @@ def process_bag(
     check_output(bag, out, overwrite=overwrite)
     jobs: list[Background] = []
     work: list[Path] = []
-    bound_heap()  # freed whole-run arrays go back to the system (`heap`)
     try:
         remove_stale_temporaries(out)
         tmp = temporary_output(out)

@@ -124,7 +124,10 @@ def _worker(
     position: int,
 ) -> tuple[bool, str, Any]:
     """One bag in a (spawned) process: (ok, one-line message or '', report)."""
+    from rail_localization.heap import bound_heap
     from rail_localization.offline import process_bag
+
+    bound_heap()  # (a spawned process does not inherit the parent's heap settings)
 
     try:
         report = process_bag(
@@ -289,7 +292,10 @@ def _on_sigterm(signum: int, frame: Any) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script `postprocess`."""
+    from rail_localization.heap import bound_heap
+
     signal.signal(signal.SIGTERM, _on_sigterm)
+    bound_heap()  # freed whole-run arrays go back to the system, not kept in the heap
     try:
         return run(sys.argv[1:] if argv is None else argv)
     except _Terminated:
