@@ -75,7 +75,13 @@ SPEED: tuple[Speed, ...] = (
     ),
     Speed("load a 100 000-point line", "load_s", "s", None, "", "< 2 s", "load_met"),
     Speed(
-        "load a 10⁶-point line", "track_1e6_load_s", "s", None, "", "≤ 5 s", "track_1e6_load_met"
+        "load a 10⁶-point line (two threads, best of two loads)",
+        "track_1e6_load_s",
+        "s",
+        "track_1e6_load_one_thread_s",
+        "one thread, alternating in the same run",
+        "≤ 5 s",
+        "track_1e6_load_met",
     ),
     Speed(
         "load a 10⁶-point line, CPU time of the process",

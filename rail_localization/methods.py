@@ -46,7 +46,7 @@ class MethodTrajectory:
     positions: FloatArray | LazyPoses | SpilledArray  # (N, 3) ECEF m
     quaternions: FloatArray | LazyPoses | SpilledArray  # (N, 4) xyzw, base_link -> earth
     covariances: FloatArray | PoseCovariances | None  # (N, 6, 6) or None
-    speed: FloatArray  # (N,) m/s along body x
+    speed: FloatArray | GradientSpeed  # (N,) m/s along body x
 
     @property
     def stamps(self) -> FloatArray:
@@ -55,10 +55,86 @@ class MethodTrajectory:
 
 
 def _speed(s: FloatArray, t_ns: NDArray[np.int64]) -> FloatArray:
+    """ds/dt (N,) m/s: ``numpy.gradient(s, t)``, t in s from the first stamp."""
     if len(s) < 2:
         return np.zeros(len(s))
     t = (t_ns - t_ns[0]).astype(np.float64) * 1e-9
     return np.asarray(np.gradient(s, t), dtype=np.float64)
+
+
+class GradientSpeed:
+    """The speed ds/dt (N,) m/s of ``s`` (m) at the stamps ``t_ns`` (int ns), computed when
+    read: rows ``a:b`` read ``s`` and the stamps of rows ``a - 1 : b + 1`` only, so nothing
+    per sample is kept. The same floats as `_speed` (``numpy.gradient``) on the whole run:
+    central differences inside, one-sided at both ends, numpy's uniform-spacing formula
+    when every step of the whole run is the same (decided once, here)."""
+
+    def __init__(self, s: FloatArray, t_ns: NDArray[np.int64], *, chunk: int | None = None) -> None:
+        self.s, self.t_ns = s, t_ns
+        self._n = len(s)
+        self._h: float | None = None  # the whole run's one step (s), or None
+        if self._n >= 2:
+            step = chunk_size(chunk)
+            first = self._t(0, 2)[1]
+            uniform = True
+            for a in range(0, self._n - 1, step):  # numpy: (diff(t) == diff(t)[0]).all()
+                if not np.all(np.diff(self._t(a, min(a + step + 1, self._n))) == first):
+                    uniform = False
+                    break
+            self._h = float(first) if uniform else None
+
+    def __len__(self) -> int:
+        return self._n
+
+    @property
+    def shape(self) -> tuple[int]:
+        """(N,)."""
+        return (self._n,)
+
+    def _t(self, a: int, b: int) -> FloatArray:
+        return (self.t_ns[a:b] - self.t_ns[0]).astype(np.float64) * 1e-9
+
+    def _rows(self, a: int, b: int) -> FloatArray:
+        """Rows a:b (0 <= a <= b <= N) of ``numpy.gradient(s, t)``."""
+        if b <= a:
+            return np.zeros(0)
+        if self._n < 2:
+            return np.zeros(b - a)
+        lo, hi = max(a - 1, 0), min(b + 1, self._n)
+        f = np.asarray(self.s[lo:hi], dtype=np.float64)
+        out = np.empty(hi - lo)
+        h = self._h
+        if h is not None:  # numpy's steps, in its order of operations
+            out[1:-1] = (f[2:] - f[:-2]) / (2.0 * h)
+            dx_0 = dx_n = h
+        else:
+            dx = np.diff(self._t(lo, hi))
+            dx1, dx2 = dx[0:-1], dx[1:]
+            ca = -(dx2) / (dx1 * (dx1 + dx2))
+            cb = (dx2 - dx1) / (dx1 * dx2)
+            cc = dx1 / (dx2 * (dx1 + dx2))
+            out[1:-1] = ca * f[:-2] + cb * f[1:-1] + cc * f[2:]
+            dx_0, dx_n = dx[0], dx[-1]
+        if lo == 0:
+            out[0] = (f[1] - f[0]) / dx_0
+        if hi == self._n:
+            out[-1] = (f[-1] - f[-2]) / dx_n
+        return out[a - lo : b - lo]
+
+    def __getitem__(self, key: Any) -> Any:
+        if isinstance(key, slice):
+            a, b, k = key.indices(self._n)
+            if k == 1:
+                return self._rows(a, max(a, b))
+            return np.asarray(self)[key]
+        if np.ndim(key) == 0 and not isinstance(key, (bool, np.bool_)):
+            i = range(self._n)[int(key)]
+            return float(self._rows(i, i + 1)[0])
+        return np.asarray(self)[key]
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> FloatArray:
+        out = self._rows(0, self._n)
+        return out if dtype is None else out.astype(dtype)
 
 
 def compute_methods(
@@ -115,7 +191,7 @@ def compute_methods(
             pos,
             quat,
             cov,
-            _speed(s, result.stamps_ns) if speed is None else speed,
+            GradientSpeed(s, result.stamps_ns, chunk=chunk) if speed is None else speed,
         )
     return {m: out[m] for m in METHODS if m in out}
 
