@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -259,7 +260,7 @@ def run_facing(
     slip_threshold: float = 0.01,
     quantisation: float | None = None,
     threshold: float = 0.999,
-    evidence: Mapping[str, float] | None = None,
+    evidence: Mapping[str, Any] | None = None,
 ) -> BranchOutcome:
     """Feed a facing passage to :class:`branch.BranchEvidence` as a tracker would: each leg
     a hypothesis whose ``s`` is the measured left distance since its estimated toe
