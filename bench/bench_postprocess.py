@@ -20,7 +20,10 @@ children, so pages a forked child shares are counted twice, and the largest sing
 process; also the summed PSS, which counts the pages a forked child shares with its
 parent once), for a 10-minute and a 40-minute simulated bag, with the growth per minute of
 run between them, extrapolated to a 10-hour run (the 40-minute peak plus the growth; no
-10-hour bag is generated). Targets: growth <= 1 MiB per minute, <= 1 GB at 10 hours, the
+10-hour bag is generated). Each size runs `REPEATS` times, the read process and
+``postprocess`` alternating, and every figure is the median of its runs (a peak sums three
+processes' short spikes, ~±20 MB from one run to the next). Targets: growth <= 1 MiB per
+minute, <= 1 GB at 10 hours, the
 10-minute whole-process ratio >= 0.6; also the user + system CPU of each process tree
 (``getrusage`` of the finished children: the post-processor's workers included). Quick
 mode: one ~1-minute bag.
@@ -31,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -47,6 +51,7 @@ from rail_localization.track import TrackModel, load_track
 
 TARGET_RATIO = 0.6
 TARGET_GROWTH_MB_PER_MIN = 1.048576  # 1 MiB per minute of run (issue 19)
+REPEATS = 3  # whole-process runs per bag size, alternating with the read process: medians
 TARGET_10H_MB = 1000.0  # peak of the process tree for a 10-hour run (extrapolated)
 
 
@@ -189,33 +194,47 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
         )
         duration_min = float(run.info["duration_s"]) / 60.0
         del run
-        cpu0 = _children_cpu_s()
-        read_wall, _, read_one, text, _ = _measure(
-            [sys.executable, "-c", READ_SCRIPT, str(d / name)]
+        reads: list[tuple[float, float, float, str, float]] = []
+        runs: list[tuple[float, float, float, str, float]] = []
+        read_cpu = pp_cpu = 0.0
+        reps = 1 if quick else REPEATS
+        for i in range(reps):  # alternating, in the same minutes; medians below
+            cpu0 = _children_cpu_s()
+            reads.append(_measure([sys.executable, "-c", READ_SCRIPT, str(d / name)]))
+            cpu1 = _children_cpu_s()
+            out_dir = d / f"out_{label}_{i}"
+            runs.append(
+                _measure(
+                    [
+                        sys.executable,
+                        "-m",
+                        "rail_localization.nodes.postprocess",
+                        str(d / name),
+                        "--output",
+                        str(out_dir),
+                        "--no-progress",
+                        "--ros-args",
+                        "--params-file",
+                        str(params_path),
+                    ]
+                )
+            )
+            read_cpu += cpu1 - cpu0
+            pp_cpu += _children_cpu_s() - cpu1
+            shutil.rmtree(out_dir, ignore_errors=True)
+        n = int(reads[0][3].split()[-1])
+        read_wall = float(np.median([r[0] for r in reads]))
+        read_one = float(np.median([r[2] for r in reads]))
+        pp_wall, pp_sum, pp_one, pp_pss = (
+            float(np.median([r[k] for r in runs])) for k in (0, 1, 2, 4)
         )
-        cpu1 = _children_cpu_s()
-        n = int(text.split()[-1])
-        pp_wall, pp_sum, pp_one, _, pp_pss = _measure(
-            [
-                sys.executable,
-                "-m",
-                "rail_localization.nodes.postprocess",
-                str(d / name),
-                "--output",
-                str(d / f"out_{label}"),
-                "--no-progress",
-                "--ros-args",
-                "--params-file",
-                str(params_path),
-            ]
-        )
-        cpu2 = _children_cpu_s()
         key = f"postprocess_process_{label}"
         out.update(
             {
                 # user + system CPU of the whole process tree (its reaped workers included)
-                f"{key}_cpu_s": cpu2 - cpu1,
-                f"{key}_read_process_cpu_s": cpu1 - cpu0,
+                f"{key}_cpu_s": pp_cpu / reps,
+                f"{key}_read_process_cpu_s": read_cpu / reps,
+                f"{key}_repeats": float(reps),
                 f"{key}_run_minutes": duration_min,
                 f"{key}_bag_messages": float(n),
                 f"{key}_wall_s": pp_wall,
