@@ -617,7 +617,7 @@ def turnout_table(results: Results) -> list[str]:
         lines[-1] += (
             f" Stress, {_num(r['turnout_stress_passages'])} passages at 5× the slip rate:"
             f" {_share(r, 'turnout_stress_correct_within_d_share')} correct within D,"
-            f" {_num(r.get('turnout_stress_wrong_decisions'))} wrong decisions (uncorrected"
+            f" wrong decisions {_num(r.get('turnout_stress_wrong_decisions'))} (uncorrected"
             f" {_num(r.get('turnout_stress_uncorrected'))}, largest distance to correction"
             f" {_num(r.get('turnout_stress_correction_distance_max_m'))} m)."
         )

@@ -39,7 +39,7 @@ def test_turnout_section_renders_rows_and_targets() -> None:
     assert "R ≤ 300 m ≥ 99.5 % within 15 m met" in text
     assert "Wrong decisions 2 (uncorrected 0, largest distance to correction 12 m)" in text
     assert "Stress, 250 passages at 5× the slip rate" in text
-    assert "3 wrong decisions (uncorrected 1" in text
+    assert "wrong decisions 3 (uncorrected 1" in text
     assert "With a fix within 100 m after the toe (32 passages" in text
     assert "with a fix within 100 m after the switch 100 % met" in text
     assert report.turnout_table({"shape_seeds": 3}) == []
