@@ -73,22 +73,7 @@ class Trajectory:
     ) -> Trajectory:
         """`from_arrays` of poses on disk, checked chunk by chunk: the positions stay a
         `SpilledArray`, the quaternions a `UnitRows` of theirs (normalised when read)."""
-        n = len(t)
-        if positions.shape != (n, 3) or quaternions.shape != (n, 4):
-            raise EvaluationError(
-                f"{what}: expected positions ({n}, 3) and quaternions ({n}, 4), "
-                f"got {positions.shape} and {quaternions.shape}"
-            )
-        finite = bool(np.all(np.isfinite(t)))
-        least = np.inf
-        for a in range(0, n, EVAL_LEAF):
-            p, q = positions[a : a + EVAL_LEAF], quaternions[a : a + EVAL_LEAF]
-            finite = finite and bool(np.all(np.isfinite(p)) and np.all(np.isfinite(q)))
-            least = min(least, float(np.min(np.linalg.norm(q, axis=1))))
-        if not finite:
-            raise EvaluationError(f"{what}: non-finite values")
-        if n and least < 1e-9:
-            raise EvaluationError(f"{what}: zero quaternion")
+        _check_poses(t, positions, quaternions, what, EVAL_LEAF)
         return cls(t, positions, UnitRows(quaternions))  # type: ignore[arg-type]
 
 
@@ -519,9 +504,16 @@ def _validate(m: Any, name: str, leaf: int) -> FloatArray:
     """The stamps (s) of method ``m``, its shapes and values checked chunk by chunk as
     `Trajectory.from_arrays` checks them whole (EvaluationError naming ``name``)."""
     t = np.asarray(m.stamps, dtype=float).reshape(-1)
+    _check_poses(t, m.positions, m.quaternions, f"trajectory {name!r}", leaf)
+    return t
+
+
+def _check_poses(t: FloatArray, positions: Any, quaternions: Any, what: str, leaf: int) -> None:
+    """The checks of `Trajectory.from_arrays` on poses read ``leaf`` rows at a time (arrays,
+    `SpilledArray`s or `methods.LazyPoses`): shapes (N, 3) and (N, 4) for N stamps ``t``,
+    finite values, no zero quaternion; EvaluationError naming ``what``."""
     n = len(t)
-    what = f"trajectory {name!r}"
-    p_shape, q_shape = np.shape(m.positions), np.shape(m.quaternions)
+    p_shape, q_shape = np.shape(positions), np.shape(quaternions)
     if p_shape != (n, 3) or q_shape != (n, 4):
         raise EvaluationError(
             f"{what}: expected positions ({n}, 3) and quaternions ({n}, 4), "
@@ -530,16 +522,14 @@ def _validate(m: Any, name: str, leaf: int) -> FloatArray:
     finite = bool(np.all(np.isfinite(t)))
     least = np.inf
     for a in range(0, n, leaf):
-        p = np.asarray(m.positions[a : a + leaf], dtype=float)
-        q = np.asarray(m.quaternions[a : a + leaf], dtype=float)
+        p = np.asarray(positions[a : a + leaf], dtype=float)
+        q = np.asarray(quaternions[a : a + leaf], dtype=float)
         finite = finite and bool(np.all(np.isfinite(p)) and np.all(np.isfinite(q)))
-        if len(q):
-            least = min(least, float(np.min(np.linalg.norm(q, axis=1))))
+        least = min(least, float(np.min(np.linalg.norm(q, axis=1))))
     if not finite:
         raise EvaluationError(f"{what}: non-finite values")
     if n and least < 1e-9:
         raise EvaluationError(f"{what}: zero quaternion")
-    return t
 
 
 def method_statistics(
