@@ -251,22 +251,17 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
         peaks[label] = (duration_min, pp_sum)
         pss_peaks[label] = (duration_min, pp_pss)
     if len(peaks) == 2:
-        (m1, r1), (m2, r2) = peaks["10min"], peaks["40min"]
-        growth = (r2 - r1) / (m2 - m1)
-        out["postprocess_process_peak_rss_growth_mb_per_min"] = growth
-        out["postprocess_process_peak_rss_growth_met"] = float(growth <= TARGET_GROWTH_MB_PER_MIN)
-        # a 10-hour bag is not generated: the 40-minute peak plus the growth per minute
-        ten_h = r2 + max(growth, 0.0) * (600.0 - m2)
-        out["postprocess_process_peak_rss_10h_extrapolated_mb"] = ten_h
-        out["postprocess_process_peak_rss_10h_met"] = float(ten_h <= TARGET_10H_MB)
-        # the same from the PSS (a forked child's shared pages counted once, not per process)
-        (m1, r1), (m2, r2) = pss_peaks["10min"], pss_peaks["40min"]
-        growth = (r2 - r1) / (m2 - m1)
-        out["postprocess_process_peak_pss_growth_mb_per_min"] = growth
-        out["postprocess_process_peak_pss_growth_met"] = float(growth <= TARGET_GROWTH_MB_PER_MIN)
-        ten_h = r2 + max(growth, 0.0) * (600.0 - m2)
-        out["postprocess_process_peak_pss_10h_extrapolated_mb"] = ten_h
-        out["postprocess_process_peak_pss_10h_met"] = float(ten_h <= TARGET_10H_MB)
+        # the summed RSS, and the PSS (a forked child's shared pages counted once)
+        for kind, by_size in (("rss", peaks), ("pss", pss_peaks)):
+            (m1, r1), (m2, r2) = by_size["10min"], by_size["40min"]
+            growth = (r2 - r1) / (m2 - m1)
+            key = f"postprocess_process_peak_{kind}"
+            out[f"{key}_growth_mb_per_min"] = growth
+            out[f"{key}_growth_met"] = float(growth <= TARGET_GROWTH_MB_PER_MIN)
+            # a 10-hour bag is not generated: the 40-minute peak plus the growth per minute
+            ten_h = r2 + max(growth, 0.0) * (600.0 - m2)
+            out[f"{key}_10h_extrapolated_mb"] = ten_h
+            out[f"{key}_10h_met"] = float(ten_h <= TARGET_10H_MB)
         ratio = out["postprocess_process_10min_ratio_to_read_process"]
         out["postprocess_process_10min_ratio_met"] = float(ratio >= TARGET_RATIO)
     return out

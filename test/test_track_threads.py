@@ -118,6 +118,16 @@ def test_each_runs_every_chunk_once_and_raises_the_first_failing_one(parallel: b
         workers.each(failing, range(0, 100, 7), parallel=parallel)
 
 
+def _errors_serial_and_threaded(f: Path, monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """The TrackFileError messages of loading ``f`` on one thread, then on two."""
+    msgs = []
+    for min_parallel in (math.inf, 0):
+        with pytest.raises(TrackFileError) as err:
+            _load(f, monkeypatch, min_parallel)
+        msgs.append(str(err.value))
+    return msgs
+
+
 def test_threaded_load_reports_the_serial_error(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -127,11 +137,7 @@ def test_threaded_load_reports_the_serial_error(
     right[200] = right[199]
     f = tmp_path / "bad.yaml"
     write_track(f, left=left, right=right)
-    msgs = []
-    for min_parallel in (math.inf, 0):
-        with pytest.raises(TrackFileError) as err:
-            _load(f, monkeypatch, min_parallel)
-        msgs.append(str(err.value))
+    msgs = _errors_serial_and_threaded(f, monkeypatch)
     assert msgs[0] == msgs[1]
     assert "left_rail" in msgs[0]
 
@@ -143,10 +149,6 @@ def test_threaded_load_reports_the_serial_pair_check_error(
     left, right = _line(400)
     f = tmp_path / "gauge.yaml"
     write_track(f, left=left, right=right, rail_head_distance=1.2)
-    msgs = []
-    for min_parallel in (math.inf, 0):
-        with pytest.raises(TrackFileError) as err:
-            _load(f, monkeypatch, min_parallel)
-        msgs.append(str(err.value))
+    msgs = _errors_serial_and_threaded(f, monkeypatch)
     assert msgs[0] == msgs[1]
     assert "gauge check" in msgs[0]
