@@ -27,6 +27,10 @@ from rail_localization.visualization import (
     rail_polylines,
 )
 
+# zlib level of the PNG files (here and `plots`): 1, not Pillow's 6, takes ~30 % less of the
+# encoding time for ~15 % larger files (the same pixels)
+PNG_COMPRESS_LEVEL = 1
+
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
 
@@ -267,8 +271,7 @@ def plan_view(
             mappable, ax=list(axes), label=f"{label}: position error [m]", shrink=0.8, pad=0.02
         )
     buf = BytesIO()
-    # zlib level 1 (as plots.PNG_COMPRESS_LEVEL): faster, the same pixels
-    fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})
+    fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     data = buf.getvalue()
     if path is not None:
         out = Path(path)

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from rail_localization.evaluation import Trajectory, TrajectoryErrors
 from rail_localization.geodesy import enu_basis
+from rail_localization.plan_view import PNG_COMPRESS_LEVEL
 
 if TYPE_CHECKING:
     from rail_localization.track import TrackModel
@@ -26,11 +27,6 @@ def _time_origin(errors: Mapping[str, TrajectoryErrors], t0: float | None) -> fl
         return t0
     starts = [e.stamps[0] for e in errors.values() if len(e.stamps)]
     return float(min(starts)) if starts else 0.0
-
-
-# zlib level of the PNG files: 1, not Pillow's 6, takes ~30 % less of the encoding time for
-# ~15 % larger files (the same pixels); the encoding is ~5 % of the evaluation worker's time
-PNG_COMPRESS_LEVEL = 1
 
 
 def _save(fig: Figure, path: str | Path) -> Path:
