@@ -11,21 +11,11 @@ from typing import Any
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from test_evaluation_stream import _Method
 
 from rail_localization import evaluation as ev
 from rail_localization.bag_reader import GroundTruth
 from rail_localization.spill import SpilledArray
-
-
-class _Method:
-    """The attributes of `methods.MethodTrajectory` the evaluation reads."""
-
-    def __init__(self, ns: Any, p: Any, q: Any) -> None:
-        self.stamps_ns, self.positions, self.quaternions = ns, p, q
-
-    @property
-    def stamps(self) -> Any:
-        return np.asarray(self.stamps_ns, dtype=np.float64) * 1e-9
 
 
 def _truth(seed: int = 5, m: int = 4000) -> GroundTruth:
