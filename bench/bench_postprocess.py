@@ -22,10 +22,13 @@ parent once), for a 10-minute and a 40-minute simulated bag, with the growth per
 run between them, extrapolated to a 10-hour run (the 40-minute peak plus the growth; no
 10-hour bag is generated). Each size runs `REPEATS` times, the read process and
 ``postprocess`` alternating, and every figure is the median of its runs (a peak sums three
-processes' short spikes, ~±20 MB from one run to the next). Targets: growth <= 1 MiB per
-minute, <= 1 GB at 10 hours, the
-10-minute whole-process ratio >= 0.6; also the user + system CPU of each process tree
-(``getrusage`` of the finished children: the post-processor's workers included). Quick
+processes' short spikes, ~±20 MB from one run to the next). The times come from runs
+nobody samples; the peaks from `REPEATS` more runs of each, sampled (the sampler reads
+/proc for every process of the tree every 20 ms: ~1.2 ms for the tree and ~0.6 ms per
+process here, CPU a 2-core machine's post-processor would otherwise share with it).
+Targets: growth <= 1 MiB per minute, <= 1 GB at 10 hours, the 10-minute whole-process
+ratio >= 0.6; also the user + system CPU of each process tree (``getrusage`` of the
+finished children, in the unsampled runs: the post-processor's workers included). Quick
 mode: one ~1-minute bag.
 """
 
@@ -116,18 +119,19 @@ print(n)
 """
 
 
-def _measure(cmd: list[str]) -> tuple[float, float, float, str, float]:
+def _measure(cmd: list[str], *, sample: bool = True) -> tuple[float, float, float, str, float]:
     """Wall time (s), peak RSS of the process tree (MB, summed) and of its largest single
     process (MB) of ``cmd`` run to completion; its stdout; the peak of the tree's summed
     PSS (MB: each shared page divided among the processes sharing it, so the pages a forked
-    child shares with its parent count once). RuntimeError if it fails."""
+    child shares with its parent count once). Without ``sample`` only the time and stdout
+    (the peaks 0: nothing reads /proc while it runs). RuntimeError if it fails."""
     import psutil
 
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ps = psutil.Process(proc.pid)
     peak_sum = peak_one = peak_pss = 0.0
-    while proc.poll() is None:
+    while sample and proc.poll() is None:
         try:
             procs = [ps, *ps.children(recursive=True)]
         except psutil.Error:
@@ -198,36 +202,41 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
         runs: list[tuple[float, float, float, str, float]] = []
         read_cpu = pp_cpu = 0.0
         reps = 1 if quick else REPEATS
-        for i in range(reps):  # alternating, in the same minutes; medians below
+        read_cmd = [sys.executable, "-c", READ_SCRIPT, str(d / name)]
+
+        def pp_cmd(out_dir: Path, params: Path = params_path, bag: Path = d / name) -> list[str]:
+            return [
+                sys.executable,
+                "-m",
+                "rail_localization.nodes.postprocess",
+                str(bag),
+                "--output",
+                str(out_dir),
+                "--no-progress",
+                "--ros-args",
+                "--params-file",
+                str(params),
+            ]
+
+        for i in range(reps):  # alternating, in the same minutes, unsampled: the times
             cpu0 = _children_cpu_s()
-            reads.append(_measure([sys.executable, "-c", READ_SCRIPT, str(d / name)]))
+            reads.append(_measure(read_cmd, sample=False))
             cpu1 = _children_cpu_s()
-            out_dir = d / f"out_{label}_{i}"
-            runs.append(
-                _measure(
-                    [
-                        sys.executable,
-                        "-m",
-                        "rail_localization.nodes.postprocess",
-                        str(d / name),
-                        "--output",
-                        str(out_dir),
-                        "--no-progress",
-                        "--ros-args",
-                        "--params-file",
-                        str(params_path),
-                    ]
-                )
-            )
+            runs.append(_measure(pp_cmd(d / f"out_{label}_{i}"), sample=False))
             read_cpu += cpu1 - cpu0
             pp_cpu += _children_cpu_s() - cpu1
-            shutil.rmtree(out_dir, ignore_errors=True)
+            shutil.rmtree(d / f"out_{label}_{i}", ignore_errors=True)
+        peaks_read: list[tuple[float, float, float, str, float]] = []
+        peaks_pp: list[tuple[float, float, float, str, float]] = []
+        for i in range(reps):  # the same, sampled: the peaks
+            peaks_read.append(_measure(read_cmd))
+            peaks_pp.append(_measure(pp_cmd(d / f"out_{label}_m{i}")))
+            shutil.rmtree(d / f"out_{label}_m{i}", ignore_errors=True)
         n = int(reads[0][3].split()[-1])
         read_wall = float(np.median([r[0] for r in reads]))
-        read_one = float(np.median([r[2] for r in reads]))
-        pp_wall, pp_sum, pp_one, pp_pss = (
-            float(np.median([r[k] for r in runs])) for k in (0, 1, 2, 4)
-        )
+        read_one = float(np.median([r[2] for r in peaks_read]))
+        pp_wall = float(np.median([r[0] for r in runs]))
+        pp_sum, pp_one, pp_pss = (float(np.median([r[k] for r in peaks_pp])) for k in (1, 2, 4))
         key = f"postprocess_process_{label}"
         out.update(
             {

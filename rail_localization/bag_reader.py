@@ -257,6 +257,27 @@ def read_raw(
     return RawBag(p, topics, stamps, raws, code, index, decoded, joints)
 
 
+def read_encoders(
+    path: str | Path,
+    settings: Any,
+    *,
+    progress: bool = False,
+    position: int = 0,
+    chunk: int | None = None,
+) -> RawBag:
+    """`read_raw` of ``path`` with the encoder stream decoded while reading,
+    ``chunk`` messages at a time (for the wheel joints of ``settings``)."""
+    return read_raw(
+        path,
+        settings.encoder_input,
+        progress=progress,
+        position=position,
+        decode=True,
+        joints=(settings.left_wheel_joint, settings.right_wheel_joint),
+        chunk=chunk,
+    )
+
+
 def _progress(total: int, name: str, enabled: bool, position: int) -> Any:
     if not enabled or total < 20_000:  # a bar only on long bags
         return None

@@ -43,6 +43,7 @@ from rail_localization.outputs import (
     temporary_output,
     write_outputs,
 )
+from rail_localization.prefetch import EncoderPrefetch
 from rail_localization.replay import read_encoders, replay_checked
 from rail_localization.track import TrackModel
 
@@ -110,6 +111,7 @@ def process_bag(
     map_datum: Sequence[float] | None = None,
     map_frame_id: str = "map",
     chunk: int | None = None,
+    encoders: EncoderPrefetch | None = None,
 ) -> BagReport:
     """Replay one bag and write ``output/<bag name>/``; ReplayError on any failure.
 
@@ -117,7 +119,44 @@ def process_bag(
     (GNSS-only bags: `process_network_bag`). ``map_datum`` ([lat deg, lon deg, h m]): also
     write the map-frame topics (`outputs.write_bag`); ``plan_view.png`` is written always
     (in the frame at ``map_datum``, else at `mapframe.default_datum`). ``chunk``: samples
-    handled at a time (`bag_reader.chunk_size`: memory only, never a result)."""
+    handled at a time (`bag_reader.chunk_size`: memory only, never a result). ``encoders``:
+    this bag's encoder stream being read already (`prefetch.EncoderPrefetch`; taken or
+    cancelled here), else it is read here."""
+    try:
+        return _process_bag(
+            bag,
+            output,
+            settings,
+            track=track,
+            calibration_scale=calibration_scale,
+            overwrite=overwrite,
+            progress=progress,
+            position=position,
+            map_datum=map_datum,
+            map_frame_id=map_frame_id,
+            chunk=chunk,
+            encoders=encoders,
+        )
+    finally:
+        if encoders is not None:
+            encoders.cancel()
+
+
+def _process_bag(
+    bag: str | Path,
+    output: str | Path,
+    settings: Any,
+    *,
+    track: TrackModel | TrackNetwork | None,
+    calibration_scale: float | None,
+    overwrite: bool,
+    progress: bool,
+    position: int,
+    map_datum: Sequence[float] | None,
+    map_frame_id: str,
+    chunk: int | None,
+    encoders: EncoderPrefetch | None,
+) -> BagReport:
     if track is None:
         from rail_localization.params import load_track_for
 
@@ -143,7 +182,10 @@ def process_bag(
         spill = None if lazy_poses() else tmp.parent / SPILL_DIR
         truth_job = Background(truth_and_floor, bag, track, settings.pipeline, spill)
         jobs.append(truth_job)
-        raw = read_encoders(bag, settings, progress=progress, position=position, chunk=chunk)
+        if encoders is not None and chunk is None and encoders.bag == str(bag):
+            raw = encoders.result()
+        else:
+            raw = read_encoders(bag, settings, progress=progress, position=position, chunk=chunk)
         result, scale = replay_checked(bag, track, settings, raw=raw, chunk=chunk)
         del raw
         release_heap()  # the raw messages' pages, before the pose worker forks

@@ -595,7 +595,7 @@ def settings_from_values(
     the user set (default: those of ``values`` that are not None); only those of
     `TRACK_OPTIONS` go into ``track_options``.
     """
-    from rail_localization.pipeline import PipelineConfig
+    from rail_localization.pipeline_config import PipelineConfig
 
     unknown = sorted(set(values) - set(SPECS))
     if unknown:

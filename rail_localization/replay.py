@@ -39,6 +39,7 @@ from rail_localization.bag_reader import (  # noqa: F401  (re-exported)
     check_topics,
     chunk_size,
     open_bag,
+    read_encoders,
     read_ground_truth,
     read_raw,
 )
@@ -185,27 +186,6 @@ def _drop_duplicates(order: IntArray, ns: IntArray, *values: FloatArray | IntArr
         a, b = v[order[1:]], v[order[:-1]]
         dup &= (a == b) | (np.isnan(a) & np.isnan(b)) if a.dtype.kind == "f" else a == b
     return order[np.concatenate([[True], ~dup])]
-
-
-def read_encoders(
-    path: str | Path,
-    settings: Any,
-    *,
-    progress: bool = False,
-    position: int = 0,
-    chunk: int | None = None,
-) -> RawBag:
-    """`bag_reader.read_raw` of ``path`` with the encoder stream decoded while reading,
-    ``chunk`` messages at a time (for the wheel joints of ``settings``)."""
-    return read_raw(
-        path,
-        settings.encoder_input,
-        progress=progress,
-        position=position,
-        decode=True,
-        joints=(settings.left_wheel_joint, settings.right_wheel_joint),
-        chunk=chunk,
-    )
 
 
 def replay_bag(

@@ -122,8 +122,10 @@ def _worker(
     overwrite: bool,
     progress: bool,
     position: int,
+    encoders: Any = None,
 ) -> tuple[bool, str, Any]:
-    """One bag in a (spawned) process: (ok, one-line message or '', report)."""
+    """One bag in a (spawned) process: (ok, one-line message or '', report); ``encoders``:
+    its `prefetch.EncoderPrefetch`, if one reads it already."""
     from rail_localization.heap import bound_heap
     from rail_localization.offline import process_bag
 
@@ -140,6 +142,7 @@ def _worker(
             position=position,
             map_datum=settings.map_datum,
             map_frame_id=settings.map_frame_id,
+            encoders=encoders,
         )
     except Exception as exc:  # every failure of a bag is one line; the others go on
         text = _line(exc)
@@ -181,13 +184,35 @@ def run(argv: Sequence[str]) -> int:
     if not ros_args:
         parser().error("parameters are required: --ros-args --params-file LINE.yaml")
 
+    try:
+        settings = read_settings(ros_args)
+    except (ValueError, OSError) as exc:
+        print(f"{NODE_NAME}: error: {_line(exc)}", file=sys.stderr)
+        return 2
+    progress = not args.no_progress and sys.stderr.isatty()
+    prefetch = None
+    if (args.jobs or default_jobs(len(args.bags))) <= 1 or len(args.bags) == 1:
+        from rail_localization.prefetch import EncoderPrefetch
+
+        # the first bag's encoders read on the second core while this process imports
+        # the pipeline and loads the track (~1 s of a one-bag run's start-up)
+        prefetch = EncoderPrefetch(args.bags[0], settings, progress=progress)
+    try:
+        return _run(args, settings, progress, prefetch)
+    finally:
+        if prefetch is not None:
+            prefetch.cancel()
+
+
+def _run(args: argparse.Namespace, settings: Any, progress: bool, prefetch: Any) -> int:
+    """`run` once the parameters are read (``prefetch``: the first bag's
+    `prefetch.EncoderPrefetch`, or None)."""
     from rail_localization import outputs, replay
     from rail_localization.network import TrackNetwork
     from rail_localization.params import load_track_for
 
     network = False
     try:
-        settings = read_settings(ros_args)
         track = load_track_for(settings)  # bad track files fail here, once
         network = isinstance(track, TrackNetwork)
         if network and args.calibration_bag:  # GNSS-only bags (offline.process_network_bag)
@@ -198,7 +223,9 @@ def run(argv: Sequence[str]) -> int:
     except (ValueError, OSError) as exc:
         print(f"{NODE_NAME}: error: {_line(exc)}", file=sys.stderr)
         return 2
-    progress = not args.no_progress and sys.stderr.isatty()
+    if network and prefetch is not None:  # GNSS-only bags: no encoders to read
+        prefetch.cancel()
+        prefetch = None
     scale = None
     if args.calibration_bag and not network:
         try:
@@ -228,9 +255,13 @@ def run(argv: Sequence[str]) -> int:
     results: list[tuple[bool, str, Any]] = []
     if jobs <= 1 or len(todo) <= 1:
         for pos, (_, bag) in enumerate(todo):
+            mine = prefetch if prefetch is not None and prefetch.bag == bag else None
             results.append(
-                _worker(bag, args.output, settings, scale, args.overwrite, progress, pos)
+                _worker(bag, args.output, settings, scale, args.overwrite, progress, pos, mine)
             )
+            if prefetch is not None:  # the first bag's only
+                prefetch.cancel()
+                prefetch = None
             _report(results[-1])
     else:
         ctx = multiprocessing.get_context("spawn")
