@@ -23,7 +23,7 @@ from rail_localization.background import Background
 from rail_localization.bag_reader import chunk_size
 from rail_localization.pipeline import PipelineConfig
 from rail_localization.pose import PoseSolver, model_sigmas, pose_covariance
-from rail_localization.spill import SpilledArray, SpillWriter
+from rail_localization.spill import SpilledArray, SpillWriter, spill_array
 from rail_localization.track import TrackModel
 
 if TYPE_CHECKING:
@@ -35,18 +35,21 @@ IntArray = NDArray[np.int64]
 METHODS = ("dead_reckoning", "smoothed", "rts", "filtered", "calibrated")
 
 
+Samples = FloatArray | SpilledArray  # (N,) per-sample floats, in memory or on disk
+
+
 @dataclass(frozen=True)
 class MethodTrajectory:
     """One method's trajectory at the encoder stamps (N,): s (m), poses in earth."""
 
     method: str
     stamps_ns: NDArray[np.int64]
-    s: FloatArray
-    s_sigma: FloatArray | None  # m, 1σ (None: the method has no variance)
+    s: Samples  # m (on disk with `compute_methods`' ``spill``: read a chunk at a time)
+    s_sigma: Samples | None  # m, 1σ (None: the method has no variance)
     positions: FloatArray | LazyPoses | SpilledArray  # (N, 3) ECEF m
     quaternions: FloatArray | LazyPoses | SpilledArray  # (N, 4) xyzw, base_link -> earth
     covariances: FloatArray | PoseCovariances | None  # (N, 6, 6) or None
-    speed: FloatArray | GradientSpeed  # (N,) m/s along body x
+    speed: Samples | GradientSpeed  # (N,) m/s along body x
 
     @property
     def stamps(self) -> FloatArray:
@@ -69,7 +72,7 @@ class GradientSpeed:
     central differences inside, one-sided at both ends, numpy's uniform-spacing formula
     when every step of the whole run is the same (decided once, here)."""
 
-    def __init__(self, s: FloatArray, t_ns: NDArray[np.int64], *, chunk: int | None = None) -> None:
+    def __init__(self, s: Samples, t_ns: NDArray[np.int64], *, chunk: int | None = None) -> None:
         self.s, self.t_ns = s, t_ns
         self._n = len(s)
         self._h: float | None = None  # the whole run's one step (s), or None
@@ -180,18 +183,30 @@ def compute_methods(
             poses.update(child.result())
         finally:
             child.cancel()
+    del items
+    kept: dict[str, tuple[Samples, Samples | None, Samples | None]] = dict(s_arrays)
+    if spill is not None and not lazy_poses(lazy):
+        # s, σ and the live filter's speed on disk too: ~8 B per sample and array less in
+        # RAM while the outputs are written (each reader takes a chunk at a time)
+        for name in list(kept):
+            kept[name] = _spill_samples(Path(spill) / name, *s_arrays.pop(name))
+            pos, quat, cov = poses[name]
+            s_sp, sigma_sp, _ = kept[name]
+            if sigma_sp is not None:
+                cov = PoseCovariances(solver, config, s_sp, sigma_sp, chunk=chunk)
+            poses[name] = (pos, quat, cov)
     out: dict[str, MethodTrajectory] = {}
-    for name, (s, sigma, speed) in s_arrays.items():
+    for name, (s_k, sigma_k, speed_k) in kept.items():
         pos, quat, cov = poses[name]
         out[name] = MethodTrajectory(
             name,
             result.stamps_ns,
-            s,
-            sigma,
+            s_k,
+            sigma_k,
             pos,
             quat,
             cov,
-            GradientSpeed(s, result.stamps_ns, chunk=chunk) if speed is None else speed,
+            GradientSpeed(s_k, result.stamps_ns, chunk=chunk) if speed_k is None else speed_k,
         )
     return {m: out[m] for m in METHODS if m in out}
 
@@ -207,14 +222,15 @@ class PoseCovariances:
         self,
         solver: PoseSolver,
         config: PipelineConfig,
-        s: FloatArray,
-        sigma: FloatArray,
+        s: Samples,
+        sigma: Samples,
         *,
         chunk: int | None = None,
     ) -> None:
         self.solver = solver
-        self.s = np.asarray(s, dtype=float)
-        self.sigma = np.asarray(sigma, dtype=float)
+        # (spilled `s` and σ stay on disk: each chunk is read when computed)
+        self.s = s if isinstance(s, SpilledArray) else np.asarray(s, dtype=float)
+        self.sigma = sigma if isinstance(sigma, SpilledArray) else np.asarray(sigma, dtype=float)
         self.chunk = chunk_size(chunk)
         self._ms = model_sigmas(
             solver.track,
@@ -253,7 +269,7 @@ class PoseCovariances:
         return self._compute(self.s[key], self.sigma[key])
 
     def __array__(self, dtype: Any = None, copy: Any = None) -> FloatArray:
-        out = self._compute(self.s, self.sigma)
+        out = self._compute(np.asarray(self.s), np.asarray(self.sigma))
         return out if dtype is None else out.astype(dtype)
 
     def reshape(self, *shape: int) -> FloatArray:
@@ -377,6 +393,18 @@ def _method_poses(
             whole = pos.solve(s)
             out[name] = (whole[0], whole[1], cov)
     return out
+
+
+def _spill_samples(
+    stem: Path, s: FloatArray, sigma: FloatArray | None, speed: FloatArray | None
+) -> tuple[SpilledArray, SpilledArray | None, SpilledArray | None]:
+    """``s``, σ and the speed (each None-able but ``s``) written to ``<stem>_s.npy``,
+    ``_sigma.npy`` and ``_speed.npy`` (`spill.spill_array`)."""
+    return (
+        spill_array(f"{stem}_s.npy", s),
+        None if sigma is None else spill_array(f"{stem}_sigma.npy", sigma),
+        None if speed is None else spill_array(f"{stem}_speed.npy", speed),
+    )
 
 
 def _spilled(

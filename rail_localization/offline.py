@@ -197,6 +197,13 @@ def _process_bag(
             chunk=chunk,
             spill=spill,
         )
+        # what is kept of the replay: its report and counts, not its whole-run arrays (the
+        # live filter's are the `filtered` method's now, on disk with a spill directory)
+        report = result.report()
+        warnings = result.warnings
+        fixes = result.recording.fixes
+        counts = (result.messages, result.encoder_messages, len(result.recording.increments))
+        del result
         # matplotlib imported once here, where the parent often waits for the truth worker:
         # both plotting workers fork from it and share it, instead of ~1 s of import each
         # (10-minute bench bag: 11.4 s against 11.7 s, mean of 5 alternated pairs)
@@ -205,14 +212,13 @@ def _process_bag(
 
         truth, floor = truth_job.result()
         release_heap()  # before the evaluation and plan workers fork
-        report = result.report()
         if scale is not None:
             report["encoder_scale_measured"] = scale.scale
         if truth is not None and truth.duplicates:
-            result.warnings.append(
+            warnings.append(
                 f"{truth.duplicates} ground-truth samples repeat a stamp; the first one is used"
             )
-            report["warnings"] = list(result.warnings)
+            report["warnings"] = list(warnings)
         evaluation_job = None
         has_truth = truth is not None and len(truth) >= 2
         # one (stamps s, positions, quaternions) for both workers: one float stamp array
@@ -227,7 +233,7 @@ def _process_bag(
             _plan_view,
             truth=truth_arrays,
             others={"dead reckoning": methods["dead_reckoning"].positions},
-            fixes=result.recording.fixes,
+            fixes=fixes,
         )
         plan_job = Background(
             plan,
@@ -238,8 +244,8 @@ def _process_bag(
         )
         jobs.append(plan_job)
         if truth is not None and not has_truth:
-            result.warnings.append("fewer than two ground-truth samples: no evaluation")
-            report["warnings"] = list(result.warnings)
+            warnings.append("fewer than two ground-truth samples: no evaluation")
+            report["warnings"] = list(warnings)
         summary = write_outputs(
             out,
             methods,
@@ -266,16 +272,15 @@ def _process_bag(
             shutil.rmtree(w, ignore_errors=True)
         with contextlib.suppress(OSError):  # one interrupted before it was in ``work``
             remove_stale_temporaries(out)
-    rec = result.recording
     return BagReport(
         bag=str(bag),
         output=str(out),
-        messages=result.messages,
-        encoder_messages=result.encoder_messages,
-        increments=len(np.asarray(rec.increments)),
-        fixes_accepted=sum(1 for f in rec.fixes if f.accepted),
+        messages=counts[0],
+        encoder_messages=counts[1],
+        increments=counts[2],
+        fixes_accepted=sum(1 for f in fixes if f.accepted),
         summary=summary,
-        warnings=tuple(result.warnings),
+        warnings=tuple(warnings),
     )
 
 

@@ -152,7 +152,7 @@ def write_csv(
                 fh.write(
                     csv_bytes(
                         part,
-                        station=stations(track, part.s) if with_station else None,
+                        station=stations(track, np.asarray(part.s)) if with_station else None,
                         track_ids=None if ids is None else ids[a : a + step],
                     )
                 )
@@ -230,7 +230,7 @@ def write_bag(
             return
         w.add_topic("/smoothed/path", bag_io.PATH)
         sm = methods["smoothed"]
-        keep = decimate(sm.s, PATH_SPACING)
+        keep = decimate(np.asarray(sm.s), PATH_SPACING)
         data = path_bytes(
             frame,
             sm.stamps_ns[keep],

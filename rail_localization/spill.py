@@ -102,3 +102,13 @@ class SpillWriter:
             self._fh.close()
             self._fh = None
         return SpilledArray(self.path, self.shape)
+
+
+def spill_array(path: str | Path, a: Any) -> SpilledArray:
+    """The float64 array ``a`` (any shape) written whole to the ``.npy`` file ``path``, as
+    a `SpilledArray` (the caller then drops ``a``: nothing of it stays in memory)."""
+    arr = np.ascontiguousarray(a, dtype="<f8")
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    np.save(p, arr)
+    return SpilledArray(p, arr.shape)

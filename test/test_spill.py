@@ -109,13 +109,25 @@ def test_spilled_methods_are_identical_and_grow_little(tmp_path: Path) -> None:
             ref = methods
         else:
             for name, m in methods.items():
-                assert isinstance(m.positions, SpilledArray)
-                np.testing.assert_array_equal(np.asarray(m.positions), ref[name].positions)
-                np.testing.assert_array_equal(np.asarray(m.quaternions), ref[name].quaternions)
+                r = ref[name]
+                assert isinstance(m.positions, SpilledArray) and isinstance(m.s, SpilledArray)
+                np.testing.assert_array_equal(np.asarray(m.positions), r.positions)
+                np.testing.assert_array_equal(np.asarray(m.quaternions), r.quaternions)
+                np.testing.assert_array_equal(np.asarray(m.s), r.s)
+                np.testing.assert_array_equal(np.asarray(m.speed), np.asarray(r.speed))
+                assert (m.s_sigma is None) == (r.s_sigma is None)
+                assert (m.covariances is None) == (r.covariances is None)
+                if m.s_sigma is not None:
+                    assert isinstance(m.s_sigma, SpilledArray)
+                    np.testing.assert_array_equal(np.asarray(m.s_sigma), r.s_sigma)
+                if m.covariances is not None:
+                    rows = np.arange(0, len(r.s), 97)
+                    np.testing.assert_array_equal(m.covariances[rows], r.covariances[rows])
+                    np.testing.assert_array_equal(m.covariances[5:900], r.covariances[5:900])
     # in RAM: 56 B of poses per sample and method (4 methods), plus s, sigma and speed;
-    # spilled: only the along-track floats (s, sigma, speed, stamps) stay
+    # spilled: nothing per sample stays (s, sigma and the filter's speed on disk too)
     assert grow["ram"] > 4 * 56
-    assert grow["disk"] < 4 * 56 / 2, grow
+    assert grow["disk"] < 8, grow
 
 
 def test_plan_view_rows_keep_the_largest_error_and_the_window_maxima() -> None:
