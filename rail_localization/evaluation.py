@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -492,23 +492,106 @@ def _stats_from(
 
 def _checked_pose_rows(m: Any, name: str, rows: NDArray[np.intp]) -> tuple[FloatArray, FloatArray]:
     """Positions and unit quaternions of ``m`` at ``rows`` (as `Trajectory.from_arrays`)."""
-    key: NDArray[np.intp] | slice = rows
-    if len(rows) and rows[-1] - rows[0] == len(rows) - 1:  # contiguous: one pose solve
-        key = slice(int(rows[0]), int(rows[-1]) + 1)
-    p = np.asarray(m.positions[key], dtype=float)
-    q = np.asarray(m.quaternions[key], dtype=float)
+    p = np.asarray(m.positions[_rows_key(rows)], dtype=float)
+    q = np.asarray(m.quaternions[_rows_key(rows)], dtype=float)
     return p, q / np.linalg.norm(q, axis=1)[:, None]
 
 
-def _validate(m: Any, name: str, leaf: int) -> FloatArray:
-    """The stamps (s) of method ``m``, its shapes and values checked chunk by chunk as
-    `Trajectory.from_arrays` checks them whole (EvaluationError naming ``name``)."""
-    t = np.asarray(m.stamps, dtype=float).reshape(-1)
-    _check_poses(t, m.positions, m.quaternions, f"trajectory {name!r}", leaf)
-    return t
+def _rows_key(rows: NDArray[np.intp]) -> NDArray[np.intp] | slice:
+    """``rows`` as a slice when contiguous (one read, one pose solve), else as they are."""
+    if len(rows) and rows[-1] - rows[0] == len(rows) - 1:
+        return slice(int(rows[0]), int(rows[-1]) + 1)
+    return rows
 
 
-def _check_poses(t: FloatArray, positions: Any, quaternions: Any, what: str, leaf: int) -> None:
+class Stamps:
+    """The stamps (N,) s of a method read a slice at a time. A `methods.MethodTrajectory`'s
+    come from its int ``stamps_ns`` (its ``stamps`` converts them element by element, so a
+    slice here is the very floats of that slice of ``stamps``): no whole float copy is
+    made; any other method's ``stamps`` are taken as an array."""
+
+    def __init__(self, m: Any) -> None:
+        from rail_localization.methods import MethodTrajectory
+
+        self.ns: NDArray[np.int64] | None = None
+        self.t: FloatArray | None = None
+        if isinstance(m, MethodTrajectory):
+            self.ns = np.asarray(m.stamps_ns).reshape(-1)
+        else:
+            self.t = np.asarray(m.stamps, dtype=float).reshape(-1)
+
+    def __len__(self) -> int:
+        return len(self.ns) if self.ns is not None else len(self.t)  # type: ignore[arg-type]
+
+    def __getitem__(self, key: Any) -> FloatArray:
+        if self.t is not None:
+            return self.t[key]
+        assert self.ns is not None
+        return np.asarray(self.ns[key], dtype=np.float64) * 1e-9
+
+    def finite(self) -> bool:
+        """Whether every stamp is finite (int nanoseconds always are)."""
+        return self.t is None or bool(np.all(np.isfinite(self.t)))
+
+    def same(self, other: Stamps) -> bool:
+        """Whether both hold the same stamps (compared as ints where both have them)."""
+        if len(self) != len(other):
+            return False
+        if self.ns is not None and other.ns is not None:
+            return self.ns is other.ns or bool(np.array_equal(self.ns, other.ns))
+        return bool(np.array_equal(self[:], other[:]))
+
+
+@dataclass(frozen=True)
+class InsideRows:
+    """The rows of a method's samples inside the truth's time span, in order: ``count``
+    rows from ``first`` (contiguous, nothing per sample held) or the rows ``idx``."""
+
+    count: int
+    first: int = 0
+    idx: NDArray[np.intp] | None = None
+
+    def rows(self, a: int, b: int) -> NDArray[np.intp]:
+        """The method's rows of inside samples ``a:b``."""
+        if self.idx is not None:
+            return self.idx[a:b]
+        return np.arange(self.first + a, self.first + min(b, self.count), dtype=np.intp)
+
+    def take(self, k: NDArray[np.intp]) -> NDArray[np.intp]:
+        """The method's rows of inside samples ``k`` (indices into the inside samples)."""
+        k = np.asarray(k, dtype=np.intp)
+        return self.idx[k] if self.idx is not None else self.first + k
+
+    def span(self, stamps: Stamps) -> tuple[float, float] | None:
+        """The first and last inside stamps (s), None when there is none."""
+        if self.count == 0:
+            return None
+        last = self.rows(self.count - 1, self.count)
+        return float(stamps[self.rows(0, 1)][0]), float(stamps[last][0])
+
+
+def inside_rows(stamps: Stamps, ref: Trajectory, leaf: int = EVAL_LEAF) -> InsideRows:
+    """The samples of ``stamps`` within the span of the truth ``ref`` (inclusive), found
+    ``leaf`` stamps at a time."""
+    t0, t1 = ref.stamps[0], ref.stamps[-1]
+    parts: list[NDArray[np.intp]] = []
+    count, first, last = 0, -1, -1
+    for a in range(0, len(stamps), leaf):
+        t = stamps[a : a + leaf]
+        hit = np.flatnonzero((t >= t0) & (t <= t1))
+        if len(hit):
+            first = a + int(hit[0]) if first < 0 else first
+            last = a + int(hit[-1])
+            count += len(hit)
+            parts.append(hit + a)
+    if count == 0 or last - first + 1 == count:
+        return InsideRows(count, max(first, 0))
+    return InsideRows(count, idx=np.concatenate(parts).astype(np.intp))
+
+
+def _check_poses(
+    t: FloatArray | Stamps, positions: Any, quaternions: Any, what: str, leaf: int
+) -> None:
     """The checks of `Trajectory.from_arrays` on poses read ``leaf`` rows at a time (arrays,
     `SpilledArray`s or `methods.LazyPoses`): shapes (N, 3) and (N, 4) for N stamps ``t``,
     finite values, no zero quaternion; EvaluationError naming ``what``."""
@@ -519,7 +602,7 @@ def _check_poses(t: FloatArray, positions: Any, quaternions: Any, what: str, lea
             f"{what}: expected positions ({n}, 3) and quaternions ({n}, 4), "
             f"got {p_shape} and {q_shape}"
         )
-    finite = bool(np.all(np.isfinite(t)))
+    finite = t.finite() if isinstance(t, Stamps) else bool(np.all(np.isfinite(t)))
     least = np.inf
     for a in range(0, n, leaf):
         p = np.asarray(positions[a : a + leaf], dtype=float)
@@ -532,6 +615,38 @@ def _check_poses(t: FloatArray, positions: Any, quaternions: Any, what: str, lea
         raise EvaluationError(f"{what}: zero quaternion")
 
 
+def _checked_inside(
+    m: Any, name: str, ref: Trajectory, leaf: int, stamps: Stamps | None = None
+) -> tuple[Stamps, InsideRows]:
+    """The stamps of method ``m`` and its samples inside the truth's span, its poses checked
+    as `Trajectory.from_arrays` checks them (EvaluationError naming ``name``; also when no
+    sample is inside). ``stamps``: the method's, when already read."""
+    st = Stamps(m) if stamps is None else stamps
+    _check_poses(st, m.positions, m.quaternions, f"trajectory {name!r}", leaf)
+    return st, _inside_or_raise(st, ref, leaf)
+
+
+def _inside_or_raise(st: Stamps, ref: Trajectory, leaf: int) -> InsideRows:
+    inside = inside_rows(st, ref, leaf)
+    if inside.count == 0:
+        t = st[:]
+        raise EvaluationError(
+            "the estimate and the ground truth share no time span "
+            f"(estimate {_span(t)}, truth {_span(ref.stamps)})"
+        )
+    return inside
+
+
+def _check_truth_chunked(truth: Trajectory, leaf: int) -> None:
+    """`_check_truth` with the stamps' differences taken ``leaf`` at a time."""
+    n = len(truth)
+    if n < 2:
+        raise EvaluationError(f"ground truth needs >= 2 samples, got {n}")
+    for a in range(0, n - 1, leaf):
+        if np.any(np.diff(truth.stamps[a : a + leaf + 1]) <= 0.0):
+            raise EvaluationError("ground truth stamps must be strictly increasing")
+
+
 def method_statistics(
     methods: Mapping[str, Any],
     ref: Trajectory,
@@ -542,60 +657,104 @@ def method_statistics(
     """``{name: method_errors(methods, ref)[name].stats()}`` — the same floats — scored
     ``leaf`` samples at a time, so only a chunk of errors is ever held: the chunks are the
     leaves of numpy's pairwise summation (`pairwise_leaves`), their sums added back in its
-    order. ``visit(name, errors, n)``: called with every chunk's `TrajectoryErrors` in order
-    (``n``: the method's samples inside the truth's span), e.g. to keep what a plot needs."""
-    _check_truth(ref)
+    order. Methods with the same stamps are scored together, chunk by chunk, on one
+    interpolation of the truth per chunk. ``visit(name, errors, n)``: called with every
+    chunk's `TrajectoryErrors` (``n``: the method's samples inside the truth's span), each
+    method's chunks in order (those of methods sharing their stamps interleaved), e.g. to
+    keep what a plot needs."""
+    _check_truth_chunked(ref, leaf)
     rel = ref.stamps - ref.stamps[0]
-    out: dict[str, dict[str, float]] = {}
-    shared: tuple[FloatArray, NDArray[np.intp]] | None = None
+    # (stamps, inside rows, names): methods of equal stamps share the truth at them
+    groups: list[tuple[Stamps, InsideRows, list[str]]] = []
     for name, m in methods.items():
-        t = _validate(m, name, leaf)
-        if shared is None or not np.array_equal(t, shared[0]):
-            inside = (t >= ref.stamps[0]) & (t <= ref.stamps[-1])
-            if not np.any(inside):
-                raise EvaluationError(
-                    "the estimate and the ground truth share no time span "
-                    f"(estimate {_span(t)}, truth {_span(ref.stamps)})"
-                )
-            shared = (t, np.flatnonzero(inside))
-        idx = shared[1]
-        n = len(idx)
-        sums: dict[int, FloatArray] = {}
-        maxima = np.full(8, -np.inf)
-        final = 0.0
+        st = Stamps(m)
+        _check_poses(st, m.positions, m.quaternions, f"trajectory {name!r}", leaf)
+        for g in groups:
+            if g[0].same(st):
+                g[2].append(name)
+                break
+        else:
+            groups.append((st, _inside_or_raise(st, ref, leaf), [name]))
+    found: dict[str, dict[str, float]] = {}
+    for st, inside, names in groups:
+        n = inside.count
+        sums: dict[str, dict[int, FloatArray]] = {k: {} for k in names}
+        maxima = {k: np.full(8, -np.inf) for k in names}
+        final = dict.fromkeys(names, 0.0)
         for a, b in pairwise_leaves(n, leaf):
-            rows = idx[a:b]
-            e = _chunk_errors(m, name, t[rows], rows, ref, rel)
-            sums[a], mx = _leaf_sums(e)
-            maxima = np.maximum(maxima, mx)
-            final = float(e.euclidean[-1])
-            if visit is not None:
-                visit(name, e, n)
-        dropped = len(t) - n
-        out[name] = _stats_from(n, pairwise_combine(n, sums, leaf), maxima, final, dropped)
-    return out
+            rows = inside.rows(a, b)
+            t = st[_rows_key(rows)]
+            tt = t - ref.stamps[0]
+            knots = _knots(rel, tt)
+            ref_p = _truth_positions(ref, rel, tt, knots)
+            ref_q = slerp(rel[knots], ref.quaternions[knots], tt)
+            for name in names:
+                e = _errors_at(methods[name], name, t, rows, ref_p, ref_q)
+                sums[name][a], mx = _leaf_sums(e)
+                maxima[name] = np.maximum(maxima[name], mx)
+                final[name] = float(e.euclidean[-1])
+                if visit is not None:
+                    visit(name, e, n)
+        for name in names:
+            total = pairwise_combine(n, sums[name], leaf)
+            dropped = len(st) - n
+            found[name] = _stats_from(n, total, maxima[name], final[name], dropped)
+    return {name: found[name] for name in methods}
 
 
-def _chunk_errors(
-    m: Any, name: str, t: FloatArray, rows: NDArray[np.intp], ref: Trajectory, rel: FloatArray
-) -> TrajectoryErrors:
-    """`trajectory_errors` of method ``m`` at ``rows`` (stamps ``t`` s, inside the truth's
-    span; ``rel``: the truth's stamps from its first), the truth's slerp built on the truth
-    samples around them only (each slerp interval depends on its two ends alone)."""
-    p, q = _checked_pose_rows(m, name, rows)
-    t0 = ref.stamps[0]
-    tt = t - t0
-    # the knots from the last one before the earliest stamp (a stamp on a knot takes the
-    # interval ending there, as the whole slerp does) to the first one at or after the latest
+def _knots(rel: FloatArray, tt: FloatArray) -> slice:
+    """The truth samples around stamps ``tt`` (s from the truth's first; ``rel``: the
+    truth's stamps from its first): from the last one before the earliest stamp (a stamp
+    on a knot takes the interval ending there, as the whole slerp does) to the first one at
+    or after the latest. np.interp and the slerp use the two knots around a stamp only, so
+    they give the same floats on these as on the whole truth (read a chunk at a time when
+    the truth is on disk)."""
     lo = max(int(np.searchsorted(rel, np.min(tt), side="left")) - 1, 0)
     hi = min(int(np.searchsorted(rel, np.max(tt), side="left")) + 1, len(rel))
-    lo = min(lo, hi - 2)
-    r = rel[lo:hi]
-    # the knots around the stamps only (the same floats: np.interp uses the two knots
-    # around a stamp, and [lo, hi) holds them), so truth on disk is read a chunk at a time
-    knots = np.asarray(ref.positions[lo:hi], dtype=float)
-    ref_p = np.column_stack([np.interp(tt, r, knots[:, i]) for i in range(3)])
-    ref_q = slerp(r, ref.quaternions[lo:hi], tt)
+    return slice(min(lo, hi - 2), hi)
+
+
+def _truth_positions(ref: Trajectory, rel: FloatArray, tt: FloatArray, knots: slice) -> FloatArray:
+    """The truth's positions (K, 3) ECEF m at ``tt`` (s from its first), as `interpolate`."""
+    p = np.asarray(ref.positions[knots], dtype=float)
+    r = rel[knots]
+    return np.column_stack([np.interp(tt, r, p[:, i]) for i in range(3)])
+
+
+def _errors_at(
+    m: Any,
+    name: str,
+    t: FloatArray,
+    rows: NDArray[np.intp],
+    ref_p: FloatArray,
+    ref_q: FloatArray,
+) -> TrajectoryErrors:
+    """`trajectory_errors` of method ``m`` at ``rows`` (stamps ``t`` s, inside the truth's
+    span) against the truth there (positions ``ref_p``, quaternions ``ref_q``)."""
+    p, q = _checked_pose_rows(m, name, rows)
     dp = p - ref_p
     rpy, ang = rotation_errors(ref_q, q)
     return TrajectoryErrors(t, dp, np.linalg.norm(dp, axis=1), rpy, ang, 0)
+
+
+def position_errors(
+    m: Any, ref: Trajectory, *, name: str = "", leaf: int = EVAL_LEAF
+) -> tuple[InsideRows, Iterator[FloatArray]]:
+    """The Euclidean position errors (m) of method ``m`` against the truth ``ref``, chunk
+    by chunk: (its samples inside the truth's span, an iterator of the errors of those
+    samples in order). The very floats `method_statistics` scores as ``euclidean`` (the
+    same chunks, the same interpolation), with no rotation or slerp computed. The method
+    is checked as there (EvaluationError naming ``name``) before this returns."""
+    _check_truth_chunked(ref, leaf)
+    st, inside = _checked_inside(m, name, ref, leaf)
+    rel = ref.stamps - ref.stamps[0]
+
+    def chunks() -> Iterator[FloatArray]:
+        for a, b in pairwise_leaves(inside.count, leaf):
+            rows = inside.rows(a, b)
+            tt = st[_rows_key(rows)] - ref.stamps[0]
+            ref_p = _truth_positions(ref, rel, tt, _knots(rel, tt))
+            p = np.asarray(m.positions[_rows_key(rows)], dtype=float)
+            yield np.linalg.norm(p - ref_p, axis=1)
+
+    return inside, chunks()
