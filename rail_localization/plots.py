@@ -384,24 +384,26 @@ def write_plan_view(
     from rail_localization.mapframe import MapFrame
     from rail_localization.plan_view import MAX_PLOT_POINTS, plan_view
 
-    n = len(smoothed.s)
-    rows = np.arange(n)
+    most = MAX_PLOT_POINTS - 2 * PLAN_ZOOM_ROWS - 1
     err = None
     ref_pos = None
     if truth is not None and len(truth[0]) >= 2:
         ref = evaluation.Trajectory.from_arrays(*truth, name="ground truth")
-        parts: list[NDArray[np.float64]] = []  # the Euclidean errors, chunk by chunk
-        evaluation.method_statistics(
-            {"smoothed": smoothed}, ref, visit=lambda _n, e, _c: parts.append(e.euclidean)
-        )
-        t = smoothed.stamps
-        rows = np.flatnonzero((t >= ref.stamps[0]) & (t <= ref.stamps[-1]))
-        err = np.concatenate(parts)
+        # the Euclidean errors chunk by chunk (positions only), reduced as they pass to what
+        # the plan view draws: nothing per sample of the run is held
+        inside, chunks = evaluation.position_errors(smoothed, ref, name="smoothed")
+        plan = PlanRows(inside.count, most)
+        for e in chunks:
+            plan.add(e)
+        keep, err = plan.result()
+        rows = inside.take(keep)
         ref_pos = ref.positions[_stride(len(ref.positions), MAX_PLOT_POINTS)]
+        del ref, chunks
+    else:
+        rows, _ = _plan_rows(None, len(smoothed.s), most)
     # only the samples drawn are read (the poses may be on disk): the run thinned as the
     # plan view thins it, and the samples around the largest error at full rate (the zoom)
-    keep, err = _plan_rows(err, len(rows), MAX_PLOT_POINTS - 2 * PLAN_ZOOM_ROWS - 1)
-    pos = np.asarray(smoothed.positions[rows[keep]], dtype=float).reshape(-1, 3)
+    pos = np.asarray(smoothed.positions[rows], dtype=float).reshape(-1, 3)
     others = {
         k: np.asarray(v[_stride(len(v), MAX_PLOT_POINTS)], dtype=float).reshape(-1, 3)
         for k, v in (others or {}).items()
@@ -457,3 +459,73 @@ def _plan_rows(
     far = ~np.isin(keep, near)
     e[far] = pooled[np.searchsorted(idx, keep[far])]
     return keep, e
+
+
+class PlanRows:
+    """`_plan_rows` of errors given chunk by chunk (`add`, in order; ``n`` in all): the
+    same rows and errors (`result`), holding only the maxima of the stride's windows and
+    the errors around the largest one so far, not the ``n`` errors."""
+
+    def __init__(self, n: int, most: int) -> None:
+        self.n, self.most = int(n), int(most)
+        self.whole = self.n <= self.most + 2 * PLAN_ZOOM_ROWS + 1
+        self.parts: list[NDArray[np.float64]] = []  # (whole: every error, at most ~4000)
+        self.idx = np.arange(0) if self.whole else _stride(self.n, self.most)
+        self.pooled = np.full(max(len(self.idx) - 1, 0), -np.inf)
+        self.done = 0  # errors seen so far
+        self.best = -np.inf
+        self.at = -1  # row of the (first) largest error so far
+        self.near: NDArray[np.float64] = np.zeros(0)  # errors from at - PLAN_ZOOM_ROWS on
+        self.tail: NDArray[np.float64] = np.zeros(0)  # the last PLAN_ZOOM_ROWS errors
+        self.last = 0.0
+
+    def add(self, err: NDArray[np.float64]) -> None:
+        """The errors (m) of the next ``len(err)`` rows."""
+        err = np.asarray(err, dtype=float).reshape(-1)
+        a, b = self.done, self.done + len(err)
+        if b > self.n:
+            raise ValueError(f"PlanRows: {b} errors for {self.n} rows")
+        self.done = b
+        if not len(err):
+            return
+        self.last = float(err[-1])
+        if self.whole:
+            self.parts.append(err)
+            return
+        starts = self.idx[:-1]  # window j: rows starts[j] .. starts[j + 1] (the last: to n)
+        j0 = int(np.searchsorted(starts, a, side="right")) - 1
+        j1 = int(np.searchsorted(starts, b - 1, side="right"))
+        cut = np.maximum(starts[j0:j1], a) - a
+        self.pooled[j0:j1] = np.maximum(self.pooled[j0:j1], np.maximum.reduceat(err, cut))
+        i = int(np.argmax(err))
+        seen = np.concatenate([self.tail, err])  # rows a - len(tail) .. b
+        if err[i] > self.best:  # a new largest error (the first of equal ones kept)
+            self.best, self.at = float(err[i]), a + i
+            lo = max(self.at - PLAN_ZOOM_ROWS, 0)
+            self.near = seen[
+                lo - (a - len(self.tail)) : self.at + PLAN_ZOOM_ROWS + 1 - a + len(self.tail)
+            ]
+        else:  # the rows after the largest error, up to PLAN_ZOOM_ROWS of them
+            want = min(self.at + PLAN_ZOOM_ROWS + 1, self.n) - max(self.at - PLAN_ZOOM_ROWS, 0)
+            more = want - len(self.near)
+            if more > 0:
+                self.near = np.concatenate([self.near, err[:more]])
+        self.tail = seen[-PLAN_ZOOM_ROWS:].copy()
+
+    def result(self) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+        """(rows, their errors) as `_plan_rows` gives them on the whole errors."""
+        if self.done != self.n:
+            raise ValueError(f"PlanRows: {self.done} errors for {self.n} rows")
+        if self.whole:
+            err = np.concatenate(self.parts) if self.parts else np.zeros(0)
+            return np.arange(self.n), err
+        pooled = np.append(self.pooled, self.last)
+        near = np.arange(
+            max(self.at - PLAN_ZOOM_ROWS, 0), min(self.at + PLAN_ZOOM_ROWS + 1, self.n)
+        )
+        keep = np.union1d(self.idx, near)
+        e = np.empty(len(keep))
+        close = np.isin(keep, near)
+        e[close] = self.near[keep[close] - near[0]]
+        e[~close] = pooled[np.searchsorted(self.idx, keep[~close])]
+        return keep, e
