@@ -5,7 +5,7 @@ Uses matplotlib's object API with the Agg canvas: no display, no global backend 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -187,6 +187,10 @@ def write_plots(
     return out
 
 
+def _same(a: object, b: object) -> bool:
+    return a is b
+
+
 PLOT_BINS = 3000  # time bins of the error plots (min and max of every series kept per bin)
 
 
@@ -270,6 +274,25 @@ class _PlotSeries:
         if self.euclidean:
             self.errors.setdefault(name, []).append((e.stamps, e.euclidean))
 
+    def euclidean_errors(self) -> dict[str, tuple[NDArray[np.int64], NDArray[np.float64]]]:
+        """Every method's Euclidean position errors kept (``euclidean``): name -> (stamps
+        ns, error m); the chunks released as they are joined, and one stamps array for the
+        methods that share their stamps (the same chunks of stamps)."""
+        out: dict[str, tuple[NDArray[np.int64], NDArray[np.float64]]] = {}
+        stamps_ns: list[tuple[list[NDArray[np.float64]], NDArray[np.int64]]] = []
+        for name in list(self.errors):
+            parts = self.errors.pop(name)
+            ts = [t for t, _ in parts]
+            ns = next(
+                (v for k, v in stamps_ns if len(k) == len(ts) and all(map(_same, k, ts))),
+                None,
+            )
+            if ns is None:
+                ns = np.round(np.concatenate(ts) * 1e9).astype(np.int64)
+                stamps_ns.append((ts, ns))
+            out[name] = (ns, np.asarray(np.concatenate([v for _, v in parts]), dtype=float))
+        return out
+
     def shown(self) -> dict[str, TrajectoryErrors]:
         """Every method's plotted samples (as `_plot_subset` of its whole errors)."""
         out = {}
@@ -285,15 +308,60 @@ class _PlotSeries:
 def _spans(
     methods: Mapping[str, Any], ref: Trajectory
 ) -> tuple[dict[str, tuple[float, float]], dict[str, int]]:
-    """Per method: the first and last stamps (s) inside the truth's span, and their number."""
-    spans, counts = {}, {}
+    """Per method: the first and last stamps (s) inside the truth's span, and their number
+    (the stamps read a chunk at a time, once for methods sharing them)."""
+    from rail_localization.evaluation import Stamps, inside_rows
+
+    spans: dict[str, tuple[float, float]] = {}
+    counts: dict[str, int] = {}
+    seen: list[tuple[Stamps, tuple[float, float] | None, int]] = []
     for name, m in methods.items():
-        t = np.asarray(m.stamps, dtype=float).reshape(-1)
-        inside = t[(t >= ref.stamps[0]) & (t <= ref.stamps[-1])]
-        if len(inside):
-            spans[name] = (float(inside[0]), float(inside[-1]))
-        counts[name] = len(inside)
+        st = Stamps(m)
+        found = next((g for g in seen if g[0].same(st)), None)
+        if found is None:
+            inside = inside_rows(st, ref)
+            found = (st, inside.span(st), inside.count)
+            seen.append(found)
+        if found[1] is not None:
+            spans[name] = found[1]
+        counts[name] = found[2]
     return spans, counts
+
+
+def decimate_in_chunks(
+    s: NDArray[np.float64], spacing: float, *, max_points: int | None = None, chunk: int = 1 << 15
+) -> NDArray[np.intp]:
+    """`methods.decimate` (indices of samples at least ``spacing`` m of travel apart, first
+    and last kept; ``max_points``: the spacing widened to keep about that many at most) of
+    s (m) read ``chunk`` samples at a time: the same indices (the travel is the same
+    running sum, continued from chunk to chunk), with no whole-run temporaries."""
+    n = len(s)
+    if n == 0:
+        return np.zeros(0, dtype=np.intp)
+
+    def travel() -> Iterator[tuple[int, NDArray[np.float64]]]:
+        carry = 0.0
+        for a in range(0, n, chunk):
+            part = np.asarray(s[max(a - 1, 0) : a + chunk], dtype=float)
+            d = np.abs(np.diff(part))
+            out = np.cumsum(np.concatenate([[carry], d]))
+            yield a, out if a == 0 else out[1:]
+            carry = float(out[-1])
+
+    if max_points is not None:
+        total = 0.0
+        for _, tr in travel():
+            total = float(tr[-1])
+        spacing = max(spacing, total / max(max_points - 2, 1))
+    keep: list[NDArray[np.intp]] = []
+    prev: np.int64 | None = None
+    for a, tr in travel():
+        bins = np.floor(tr / spacing).astype(np.int64)
+        head = [True] if prev is None else [bool(bins[0] != prev)]
+        keep.append(a + np.flatnonzero(np.concatenate([head, bins[1:] != bins[:-1]])))
+        prev = bins[-1]
+    out = np.concatenate(keep).astype(np.intp)
+    return out if out[-1] == n - 1 else np.append(out, n - 1).astype(np.intp)
 
 
 PLOT_POINTS = 20_000  # most points of a curve in the trajectory plan view (trajectory.png)
@@ -332,7 +400,6 @@ def _evaluate_plot(
     """The statistics (`evaluation.method_statistics`, chunk by chunk), the plots from the
     series decimated while the chunks pass, and (``euclidean``) the Euclidean errors."""
     from rail_localization import evaluation
-    from rail_localization.methods import decimate
 
     ref = evaluation.Trajectory.from_arrays(*truth, name="ground truth")
     spans, counts = _spans(methods, ref)
@@ -342,25 +409,19 @@ def _evaluate_plot(
     est = {}
     for name, m in methods.items():
         # the plan view: a point every 2 cm of travel, at most ~PLOT_POINTS per curve
-        keep = decimate(m.s, 0.02, max_points=PLOT_POINTS)
+        keep = decimate_in_chunks(m.s, 0.02, max_points=PLOT_POINTS)
         est[name] = evaluation.Trajectory.from_arrays(
-            m.stamps[keep], m.positions[keep], m.quaternions[keep], name=name
+            evaluation.Stamps(m)[keep], m.positions[keep], m.quaternions[keep], name=name
         )
     step = max(1, len(truth[0]) // 200_000)
     s_truth = evaluation.project_in_chunks(track, truth[1], stride=step)  # (a chunk at a time)
-    tk = decimate(s_truth, 0.02, max_points=PLOT_POINTS)
-    ref_shown = evaluation.Trajectory(
-        ref.stamps[::step][tk], ref.positions[::step][tk], ref.quaternions[::step][tk]
-    )
+    rows = step * decimate_in_chunks(s_truth, 0.02, max_points=PLOT_POINTS)
+    del s_truth
+    # only the truth rows drawn are read (the truth may be on disk)
+    ref_shown = evaluation.Trajectory(ref.stamps[rows], ref.positions[rows], ref.quaternions[rows])
+    del ref
     write_plots(directory, shown, truth=ref_shown, estimates=est, track=track)
-    euclid = {
-        name: (
-            np.round(np.concatenate([t for t, _ in parts]) * 1e9).astype(np.int64),
-            np.concatenate([v for _, v in parts]).astype(float),
-        )
-        for name, parts in series.errors.items()
-    }
-    return stats, euclid
+    return stats, series.euclidean_errors()
 
 
 def write_plan_view(
