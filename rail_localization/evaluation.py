@@ -572,21 +572,23 @@ class InsideRows:
 
 def inside_rows(stamps: Stamps, ref: Trajectory, leaf: int = EVAL_LEAF) -> InsideRows:
     """The samples of ``stamps`` within the span of the truth ``ref`` (inclusive), found
-    ``leaf`` stamps at a time."""
+    ``leaf`` stamps at a time (the rows listed, in a second pass, only when not one run)."""
     t0, t1 = ref.stamps[0], ref.stamps[-1]
-    parts: list[NDArray[np.intp]] = []
+
+    def hits() -> Iterator[NDArray[np.intp]]:
+        for a in range(0, len(stamps), leaf):
+            t = stamps[a : a + leaf]
+            yield a + np.flatnonzero((t >= t0) & (t <= t1))
+
     count, first, last = 0, -1, -1
-    for a in range(0, len(stamps), leaf):
-        t = stamps[a : a + leaf]
-        hit = np.flatnonzero((t >= t0) & (t <= t1))
+    for hit in hits():
         if len(hit):
-            first = a + int(hit[0]) if first < 0 else first
-            last = a + int(hit[-1])
+            first = int(hit[0]) if first < 0 else first
+            last = int(hit[-1])
             count += len(hit)
-            parts.append(hit + a)
     if count == 0 or last - first + 1 == count:
         return InsideRows(count, max(first, 0))
-    return InsideRows(count, idx=np.concatenate(parts).astype(np.intp))
+    return InsideRows(count, idx=np.concatenate(list(hits())).astype(np.intp))
 
 
 def _check_poses(
