@@ -665,7 +665,6 @@ def method_statistics(
     method's chunks in order (those of methods sharing their stamps interleaved), e.g. to
     keep what a plot needs."""
     _check_truth_chunked(ref, leaf)
-    rel = ref.stamps - ref.stamps[0]
     # (stamps, inside rows, names): methods of equal stamps share the truth at them
     groups: list[tuple[Stamps, InsideRows, list[str]]] = []
     for name, m in methods.items():
@@ -687,9 +686,10 @@ def method_statistics(
             rows = inside.rows(a, b)
             t = st[_rows_key(rows)]
             tt = t - ref.stamps[0]
-            knots = _knots(rel, tt)
-            ref_p = _truth_positions(ref, rel, tt, knots)
-            ref_q = slerp(rel[knots], ref.quaternions[knots], tt)
+            knots = _knots(ref.stamps, t, tt)
+            r = ref.stamps[knots] - ref.stamps[0]
+            ref_p = _truth_positions(ref, r, tt, knots)
+            ref_q = slerp(r, ref.quaternions[knots], tt)
             for name in names:
                 e = _errors_at(methods[name], name, t, rows, ref_p, ref_q)
                 sums[name][a], mx = _leaf_sums(e)
@@ -704,22 +704,40 @@ def method_statistics(
     return {name: found[name] for name in methods}
 
 
-def _knots(rel: FloatArray, tt: FloatArray) -> slice:
-    """The truth samples around stamps ``tt`` (s from the truth's first; ``rel``: the
-    truth's stamps from its first): from the last one before the earliest stamp (a stamp
-    on a knot takes the interval ending there, as the whole slerp does) to the first one at
-    or after the latest. np.interp and the slerp use the two knots around a stamp only, so
-    they give the same floats on these as on the whole truth (read a chunk at a time when
-    the truth is on disk)."""
-    lo = max(int(np.searchsorted(rel, np.min(tt), side="left")) - 1, 0)
-    hi = min(int(np.searchsorted(rel, np.max(tt), side="left")) + 1, len(rel))
+def _knots(stamps: FloatArray, t: FloatArray, tt: FloatArray) -> slice:
+    """The truth samples around stamps ``t`` (s; ``tt``: the same from the truth's first,
+    ``t - stamps[0]``) of the truth's ``stamps``: from the last one before the earliest
+    stamp (a stamp on a knot takes the interval ending there, as the whole slerp does) to
+    the first one at or after the latest, found on ``rel = stamps - stamps[0]`` as
+    `interpolate` compares them (`_count_below`). np.interp and the slerp use the two knots
+    around a stamp only, so they give the same floats on these as on the whole truth (read
+    a chunk at a time when the truth is on disk)."""
+    n = len(stamps)
+    lo = max(_count_below(stamps, float(np.min(t)), float(np.min(tt))) - 1, 0)
+    hi = min(_count_below(stamps, float(np.max(t)), float(np.max(tt))) + 1, n)
     return slice(min(lo, hi - 2), hi)
 
 
-def _truth_positions(ref: Trajectory, rel: FloatArray, tt: FloatArray, knots: slice) -> FloatArray:
-    """The truth's positions (K, 3) ECEF m at ``tt`` (s from its first), as `interpolate`."""
+def _count_below(stamps: FloatArray, x: float, x_rel: float) -> int:
+    """``searchsorted(stamps - stamps[0], x_rel)`` (the knots ``rel`` below ``x_rel``, with
+    ``x_rel = x - stamps[0]`` in floats) without the whole ``rel``: ``x - stamps[0]`` keeps
+    the order of ``x`` but may round unequal stamps to one value, so the count from the
+    stamps below ``x`` is corrected on the few just below it."""
+    t0 = stamps[0]
+    c = int(np.searchsorted(stamps, x, side="left"))
+    w = 4
+    while True:
+        a = max(c - w, 0)
+        r = stamps[a:c] - t0
+        if a == 0 or (len(r) and r[0] < x_rel):  # every knot before a is below too
+            return a + int(np.count_nonzero(r < x_rel))
+        w *= 4
+
+
+def _truth_positions(ref: Trajectory, r: FloatArray, tt: FloatArray, knots: slice) -> FloatArray:
+    """The truth's positions (K, 3) ECEF m at ``tt`` (s from its first), as `interpolate`
+    (``r``: the ``knots``' stamps from the truth's first)."""
     p = np.asarray(ref.positions[knots], dtype=float)
-    r = rel[knots]
     return np.column_stack([np.interp(tt, r, p[:, i]) for i in range(3)])
 
 
@@ -749,13 +767,14 @@ def position_errors(
     is checked as there (EvaluationError naming ``name``) before this returns."""
     _check_truth_chunked(ref, leaf)
     st, inside = _checked_inside(m, name, ref, leaf)
-    rel = ref.stamps - ref.stamps[0]
 
     def chunks() -> Iterator[FloatArray]:
         for a, b in pairwise_leaves(inside.count, leaf):
             rows = inside.rows(a, b)
-            tt = st[_rows_key(rows)] - ref.stamps[0]
-            ref_p = _truth_positions(ref, rel, tt, _knots(rel, tt))
+            t = st[_rows_key(rows)]
+            tt = t - ref.stamps[0]
+            knots = _knots(ref.stamps, t, tt)
+            ref_p = _truth_positions(ref, ref.stamps[knots] - ref.stamps[0], tt, knots)
             p = np.asarray(m.positions[_rows_key(rows)], dtype=float)
             yield np.linalg.norm(p - ref_p, axis=1)
 

@@ -109,3 +109,32 @@ def test_method_trajectory_stamps_read_in_slices() -> None:
     assert sorted_inside.idx is None and sorted_inside.first == want[0]
     assert np.array_equal(sorted_inside.rows(0, sorted_inside.count), want)
     assert sorted_inside.span(ev.Stamps(methods["d"])) == (float(t[want[0]]), float(t[want[-1]]))
+
+
+def _floats_around(x: float, k: int) -> np.ndarray:
+    """The k floats below ``x``, ``x`` and the k above."""
+    out = [x]
+    for direction in (-np.inf, np.inf):
+        v = x
+        for _ in range(k):
+            v = float(np.nextafter(v, direction))
+            out.append(v)
+    return np.sort(np.array(out))
+
+
+@pytest.mark.parametrize("t0", [1.7e9, 0.0, -1e-3, -0.7])
+def test_count_below_is_the_search_on_stamps_from_the_first(t0: float) -> None:
+    """`evaluation._count_below`: ``searchsorted(stamps - stamps[0], x - stamps[0])``
+    without the whole difference, also where that difference rounds unequal stamps to one
+    value (a negative first stamp, then stamps at every float around powers of two)."""
+    rng = np.random.default_rng(int(abs(t0) * 10) + 1)
+    dense = np.concatenate([_floats_around(2.0**k, 60) for k in (3, 20)])
+    stamps = np.unique(np.concatenate([[t0], t0 + np.sort(rng.uniform(0, 1e3, 500)), dense]))
+    stamps = stamps[stamps >= t0]
+    rel = stamps - stamps[0]
+    xs = np.concatenate([stamps, rng.uniform(stamps[0], stamps[-1], 300), stamps[:1] - 0.0])
+    if t0 < 0:  # the case corrected: unequal stamps one value from the first
+        assert len(np.unique(rel)) < len(rel)
+    for x in xs:
+        want = int(np.searchsorted(rel, x - stamps[0], side="left"))
+        assert ev._count_below(stamps, float(x), float(x - stamps[0])) == want
