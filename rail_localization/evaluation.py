@@ -247,7 +247,16 @@ def slerp(times: ArrayLike, quaternions: ArrayLike, at: ArrayLike) -> FloatArray
 
 def rotation_errors(q_truth: ArrayLike, q_est: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Roll, pitch, yaw (N, 3) and total angle (N,) in degrees of ``R_truthᵀ R_est``."""
-    inv_truth = Rotation.from_quat(np.atleast_2d(q_truth)).inv().as_quat()
+    return _errors_from_inverse(_inverse(q_truth), q_est)
+
+
+def _inverse(q_truth: ArrayLike) -> FloatArray:
+    """The quaternions (N, 4) xyzw of ``R_truthᵀ``, as `rotation_errors` takes them."""
+    return Rotation.from_quat(np.atleast_2d(q_truth)).inv().as_quat()
+
+
+def _errors_from_inverse(inv_truth: FloatArray, q_est: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """`rotation_errors` from ``R_truthᵀ`` (`_inverse`, shared by the methods of a chunk)."""
     est = Rotation.from_quat(np.atleast_2d(q_est)).as_quat()
     d = Rotation.from_quat(compose_quaternions(inv_truth, est))
     ypr = d.as_euler("ZYX")  # intrinsic z-y'-x'' = REP 103 yaw, pitch, roll
@@ -689,9 +698,9 @@ def method_statistics(
             knots = _knots(ref.stamps, t, tt)
             r = ref.stamps[knots] - ref.stamps[0]
             ref_p = _truth_positions(ref, r, tt, knots)
-            ref_q = slerp(r, ref.quaternions[knots], tt)
+            inv_q = _inverse(slerp(r, ref.quaternions[knots], tt))
             for name in names:
-                e = _errors_at(methods[name], name, t, rows, ref_p, ref_q)
+                e = _errors_at(methods[name], name, t, rows, ref_p, inv_q)
                 sums[name][a], mx = _leaf_sums(e)
                 maxima[name] = np.maximum(maxima[name], mx)
                 final[name] = float(e.euclidean[-1])
@@ -747,13 +756,14 @@ def _errors_at(
     t: FloatArray,
     rows: NDArray[np.intp],
     ref_p: FloatArray,
-    ref_q: FloatArray,
+    inv_q: FloatArray,
 ) -> TrajectoryErrors:
     """`trajectory_errors` of method ``m`` at ``rows`` (stamps ``t`` s, inside the truth's
-    span) against the truth there (positions ``ref_p``, quaternions ``ref_q``)."""
+    span) against the truth there (positions ``ref_p``, inverse rotations ``inv_q``:
+    `_inverse` of its quaternions)."""
     p, q = _checked_pose_rows(m, name, rows)
     dp = p - ref_p
-    rpy, ang = rotation_errors(ref_q, q)
+    rpy, ang = _errors_from_inverse(inv_q, q)
     return TrajectoryErrors(t, dp, np.linalg.norm(dp, axis=1), rpy, ang, 0)
 
 

@@ -65,7 +65,8 @@ def test_shared_stamps_give_the_whole_runs_statistics(leaf: int, unsorted: bool)
 def test_truth_interpolated_once_per_chunk_of_equal_stamps(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """Methods a, b, c (equal stamps) share one slerp of the truth per chunk; d has its own."""
+    """Methods a, b, c (equal stamps) share one slerp of the truth (and its inverse) per
+    chunk; d has its own."""
     methods, ref = _case(12)
     calls: list[int] = []
     real = ev.slerp
@@ -74,7 +75,15 @@ def test_truth_interpolated_once_per_chunk_of_equal_stamps(
         calls.append(len(np.atleast_1d(at)))
         return real(times, quaternions, at)
 
+    inverses: list[int] = []
+    real_inverse = ev._inverse
+
+    def counting_inverse(q: Any) -> Any:
+        inverses.append(len(q))
+        return real_inverse(q)
+
     monkeypatch.setattr(ev, "slerp", counting)
+    monkeypatch.setattr(ev, "_inverse", counting_inverse)
     leaf = 256
     seen: dict[str, list[int]] = {}
     stats = ev.method_statistics(
@@ -82,7 +91,7 @@ def test_truth_interpolated_once_per_chunk_of_equal_stamps(
     )
     n_abc, n_d = int(stats["a"]["samples"]), int(stats["d"]["samples"])
     chunks = len(ev.pairwise_leaves(n_abc, leaf)) + len(ev.pairwise_leaves(n_d, leaf))
-    assert len(calls) == chunks
+    assert len(calls) == chunks and inverses == calls  # one R_truthᵀ per chunk too
     assert sum(calls) == n_abc + n_d
     for k in "abc":  # every method still visited with all of its chunks, in order
         assert seen[k] == [b - a for a, b in ev.pairwise_leaves(n_abc, leaf)]
