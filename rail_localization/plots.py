@@ -34,6 +34,9 @@ def _save(fig: Figure, path: str | Path) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
     fig.savefig(p, dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+    # its artists released now (they hold each other in cycles, left to the collector):
+    # not beside the next figure's in the plotting worker
+    fig.clear()
     return p
 
 
