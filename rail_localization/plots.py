@@ -368,6 +368,7 @@ def decimate_in_chunks(
 
 
 PLOT_POINTS = 20_000  # most points of a curve in the trajectory plan view (trajectory.png)
+PLOT_CHUNK = 8192  # truth points projected at a time for trajectory.png (~370 B each)
 
 
 def evaluate_and_plot(
@@ -405,9 +406,17 @@ def _evaluate_plot(
     from rail_localization import evaluation
 
     ref = evaluation.Trajectory.from_arrays(*truth, name="ground truth")
+    # the truth drawn first, while little else is held: its s (one float per truth sample
+    # or per `step`) projected PLOT_CHUNK points at a time, then only the rows drawn read
+    step = max(1, len(truth[0]) // 200_000)
+    s_truth = evaluation.project_in_chunks(track, truth[1], stride=step, chunk=PLOT_CHUNK)
+    rows = step * decimate_in_chunks(s_truth, 0.02, max_points=PLOT_POINTS)
+    del s_truth
+    ref_shown = evaluation.Trajectory(ref.stamps[rows], ref.positions[rows], ref.quaternions[rows])
     spans, counts = _spans(methods, ref)
     series = _PlotSeries(spans, counts, PLOT_BINS, euclidean)
     stats = evaluation.method_statistics(methods, ref, visit=series)
+    del ref
     shown = series.shown()
     est = {}
     for name, m in methods.items():
@@ -416,13 +425,6 @@ def _evaluate_plot(
         est[name] = evaluation.Trajectory.from_arrays(
             evaluation.Stamps(m)[keep], m.positions[keep], m.quaternions[keep], name=name
         )
-    step = max(1, len(truth[0]) // 200_000)
-    s_truth = evaluation.project_in_chunks(track, truth[1], stride=step)  # (a chunk at a time)
-    rows = step * decimate_in_chunks(s_truth, 0.02, max_points=PLOT_POINTS)
-    del s_truth
-    # only the truth rows drawn are read (the truth may be on disk)
-    ref_shown = evaluation.Trajectory(ref.stamps[rows], ref.positions[rows], ref.quaternions[rows])
-    del ref
     write_plots(directory, shown, truth=ref_shown, estimates=est, track=track)
     return stats, series.euclidean_errors()
 
