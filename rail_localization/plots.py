@@ -210,10 +210,13 @@ def _plot_keep(
     starts = np.flatnonzero(np.concatenate([[True], b[1:] != b[:-1]]))
     counts = np.diff(np.append(starts, n))
     keep = [starts, np.append(starts[1:] - 1, n - 1)]
+    shown = np.zeros(n, dtype=bool)  # (the sorted union, as np.unique, without a sort)
+    for k in keep:
+        shown[k] = True
     for col in series.T:
         for extreme in (np.minimum, np.maximum):
-            keep.append(np.flatnonzero(col == np.repeat(extreme.reduceat(col, starts), counts)))
-    return np.unique(np.concatenate(keep))
+            shown |= col == np.repeat(extreme.reduceat(col, starts), counts)
+    return np.flatnonzero(shown)
 
 
 def _series(e: TrajectoryErrors) -> NDArray[np.float64]:

@@ -76,3 +76,30 @@ def test_spans_and_euclidean_errors_of_shared_stamps() -> None:
     assert got["a"][0] is got["b"][0]  # one stamps array for the methods sharing them
     assert got["o"][0] is not got["a"][0]
     assert series.errors == {}  # the chunks released
+
+
+def _plot_keep_by_unique(t: np.ndarray, series: np.ndarray, bins: int) -> np.ndarray:
+    """The candidates' union by np.unique (the former `plots._plot_keep`)."""
+    n = len(t)
+    first, last = t[0], t[-1]
+    b = np.minimum(((t - first) / max(last - first, 1e-300) * bins).astype(np.int64), bins - 1)
+    starts = np.flatnonzero(np.concatenate([[True], b[1:] != b[:-1]]))
+    counts = np.diff(np.append(starts, n))
+    keep = [starts, np.append(starts[1:] - 1, n - 1)]
+    for col in series.T:
+        for extreme in (np.minimum, np.maximum):
+            keep.append(np.flatnonzero(col == np.repeat(extreme.reduceat(col, starts), counts)))
+    return np.unique(np.concatenate(keep))
+
+
+@pytest.mark.parametrize("bins", [1, 7, 300, 3000])
+def test_plot_keep_is_the_union_of_the_bins_candidates(bins: int) -> None:
+    rng = np.random.default_rng(bins)
+    n = 20_000
+    t = np.sort(rng.uniform(0.0, 600.0, n))
+    series = rng.normal(size=(n, 7))
+    series[::5, 2] = 0.25  # ties of the extremes within bins
+    series[1000:1100, 4] = np.nan
+    got = plots._plot_keep(t, series, bins, t[0], t[-1])
+    want = _plot_keep_by_unique(t, series, bins)
+    assert got.dtype == want.dtype and np.array_equal(got, want)
