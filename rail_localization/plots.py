@@ -5,7 +5,7 @@ Uses matplotlib's object API with the Agg canvas: no display, no global backend 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -34,6 +34,9 @@ def _save(fig: Figure, path: str | Path) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
     fig.savefig(p, dpi=110, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+    # its artists released now (they hold each other in cycles, left to the collector):
+    # not beside the next figure's in the plotting worker
+    fig.clear()
     return p
 
 
@@ -187,6 +190,10 @@ def write_plots(
     return out
 
 
+def _same(a: object, b: object) -> bool:
+    return a is b
+
+
 PLOT_BINS = 3000  # time bins of the error plots (min and max of every series kept per bin)
 
 
@@ -203,10 +210,13 @@ def _plot_keep(
     starts = np.flatnonzero(np.concatenate([[True], b[1:] != b[:-1]]))
     counts = np.diff(np.append(starts, n))
     keep = [starts, np.append(starts[1:] - 1, n - 1)]
+    shown = np.zeros(n, dtype=bool)  # (the sorted union, as np.unique, without a sort)
+    for k in keep:
+        shown[k] = True
     for col in series.T:
         for extreme in (np.minimum, np.maximum):
-            keep.append(np.flatnonzero(col == np.repeat(extreme.reduceat(col, starts), counts)))
-    return np.unique(np.concatenate(keep))
+            shown |= col == np.repeat(extreme.reduceat(col, starts), counts)
+    return np.flatnonzero(shown)
 
 
 def _series(e: TrajectoryErrors) -> NDArray[np.float64]:
@@ -270,6 +280,25 @@ class _PlotSeries:
         if self.euclidean:
             self.errors.setdefault(name, []).append((e.stamps, e.euclidean))
 
+    def euclidean_errors(self) -> dict[str, tuple[NDArray[np.int64], NDArray[np.float64]]]:
+        """Every method's Euclidean position errors kept (``euclidean``): name -> (stamps
+        ns, error m); the chunks released as they are joined, and one stamps array for the
+        methods that share their stamps (the same chunks of stamps)."""
+        out: dict[str, tuple[NDArray[np.int64], NDArray[np.float64]]] = {}
+        stamps_ns: list[tuple[list[NDArray[np.float64]], NDArray[np.int64]]] = []
+        for name in list(self.errors):
+            parts = self.errors.pop(name)
+            ts = [t for t, _ in parts]
+            ns = next(
+                (v for k, v in stamps_ns if len(k) == len(ts) and all(map(_same, k, ts))),
+                None,
+            )
+            if ns is None:
+                ns = np.round(np.concatenate(ts) * 1e9).astype(np.int64)
+                stamps_ns.append((ts, ns))
+            out[name] = (ns, np.asarray(np.concatenate([v for _, v in parts]), dtype=float))
+        return out
+
     def shown(self) -> dict[str, TrajectoryErrors]:
         """Every method's plotted samples (as `_plot_subset` of its whole errors)."""
         out = {}
@@ -285,18 +314,64 @@ class _PlotSeries:
 def _spans(
     methods: Mapping[str, Any], ref: Trajectory
 ) -> tuple[dict[str, tuple[float, float]], dict[str, int]]:
-    """Per method: the first and last stamps (s) inside the truth's span, and their number."""
-    spans, counts = {}, {}
+    """Per method: the first and last stamps (s) inside the truth's span, and their number
+    (the stamps read a chunk at a time, once for methods sharing them)."""
+    from rail_localization.evaluation import Stamps, inside_rows
+
+    spans: dict[str, tuple[float, float]] = {}
+    counts: dict[str, int] = {}
+    seen: list[tuple[Stamps, tuple[float, float] | None, int]] = []
     for name, m in methods.items():
-        t = np.asarray(m.stamps, dtype=float).reshape(-1)
-        inside = t[(t >= ref.stamps[0]) & (t <= ref.stamps[-1])]
-        if len(inside):
-            spans[name] = (float(inside[0]), float(inside[-1]))
-        counts[name] = len(inside)
+        st = Stamps(m)
+        found = next((g for g in seen if g[0].same(st)), None)
+        if found is None:
+            inside = inside_rows(st, ref)
+            found = (st, inside.span(st), inside.count)
+            seen.append(found)
+        if found[1] is not None:
+            spans[name] = found[1]
+        counts[name] = found[2]
     return spans, counts
 
 
+def decimate_in_chunks(
+    s: NDArray[np.float64], spacing: float, *, max_points: int | None = None, chunk: int = 1 << 15
+) -> NDArray[np.intp]:
+    """`methods.decimate` (indices of samples at least ``spacing`` m of travel apart, first
+    and last kept; ``max_points``: the spacing widened to keep about that many at most) of
+    s (m) read ``chunk`` samples at a time: the same indices (the travel is the same
+    running sum, continued from chunk to chunk), with no whole-run temporaries."""
+    n = len(s)
+    if n == 0:
+        return np.zeros(0, dtype=np.intp)
+
+    def travel() -> Iterator[tuple[int, NDArray[np.float64]]]:
+        carry = 0.0
+        for a in range(0, n, chunk):
+            part = np.asarray(s[max(a - 1, 0) : a + chunk], dtype=float)
+            d = np.abs(np.diff(part))
+            out = np.cumsum(np.concatenate([[carry], d]))
+            yield a, out if a == 0 else out[1:]
+            carry = float(out[-1])
+
+    if max_points is not None:
+        total = 0.0
+        for _, tr in travel():
+            total = float(tr[-1])
+        spacing = max(spacing, total / max(max_points - 2, 1))
+    keep: list[NDArray[np.intp]] = []
+    prev: np.int64 | None = None
+    for a, tr in travel():
+        bins = np.floor(tr / spacing).astype(np.int64)
+        head = [True] if prev is None else [bool(bins[0] != prev)]
+        keep.append(a + np.flatnonzero(np.concatenate([head, bins[1:] != bins[:-1]])))
+        prev = bins[-1]
+    out = np.concatenate(keep).astype(np.intp)
+    return out if out[-1] == n - 1 else np.append(out, n - 1).astype(np.intp)
+
+
 PLOT_POINTS = 20_000  # most points of a curve in the trajectory plan view (trajectory.png)
+PLOT_CHUNK = 8192  # truth points projected at a time for trajectory.png (~370 B each)
 
 
 def evaluate_and_plot(
@@ -332,35 +407,29 @@ def _evaluate_plot(
     """The statistics (`evaluation.method_statistics`, chunk by chunk), the plots from the
     series decimated while the chunks pass, and (``euclidean``) the Euclidean errors."""
     from rail_localization import evaluation
-    from rail_localization.methods import decimate
 
     ref = evaluation.Trajectory.from_arrays(*truth, name="ground truth")
+    # the truth drawn first, while little else is held: its s (one float per truth sample
+    # or per `step`) projected PLOT_CHUNK points at a time, then only the rows drawn read
+    step = max(1, len(truth[0]) // 200_000)
+    s_truth = evaluation.project_in_chunks(track, truth[1], stride=step, chunk=PLOT_CHUNK)
+    rows = step * decimate_in_chunks(s_truth, 0.02, max_points=PLOT_POINTS)
+    del s_truth
+    ref_shown = evaluation.Trajectory(ref.stamps[rows], ref.positions[rows], ref.quaternions[rows])
     spans, counts = _spans(methods, ref)
     series = _PlotSeries(spans, counts, PLOT_BINS, euclidean)
     stats = evaluation.method_statistics(methods, ref, visit=series)
+    del ref
     shown = series.shown()
     est = {}
     for name, m in methods.items():
         # the plan view: a point every 2 cm of travel, at most ~PLOT_POINTS per curve
-        keep = decimate(m.s, 0.02, max_points=PLOT_POINTS)
+        keep = decimate_in_chunks(m.s, 0.02, max_points=PLOT_POINTS)
         est[name] = evaluation.Trajectory.from_arrays(
-            m.stamps[keep], m.positions[keep], m.quaternions[keep], name=name
+            evaluation.Stamps(m)[keep], m.positions[keep], m.quaternions[keep], name=name
         )
-    step = max(1, len(truth[0]) // 200_000)
-    s_truth = evaluation.project_in_chunks(track, truth[1], stride=step)  # (a chunk at a time)
-    tk = decimate(s_truth, 0.02, max_points=PLOT_POINTS)
-    ref_shown = evaluation.Trajectory(
-        ref.stamps[::step][tk], ref.positions[::step][tk], ref.quaternions[::step][tk]
-    )
     write_plots(directory, shown, truth=ref_shown, estimates=est, track=track)
-    euclid = {
-        name: (
-            np.round(np.concatenate([t for t, _ in parts]) * 1e9).astype(np.int64),
-            np.concatenate([v for _, v in parts]).astype(float),
-        )
-        for name, parts in series.errors.items()
-    }
-    return stats, euclid
+    return stats, series.euclidean_errors()
 
 
 def write_plan_view(
@@ -384,24 +453,26 @@ def write_plan_view(
     from rail_localization.mapframe import MapFrame
     from rail_localization.plan_view import MAX_PLOT_POINTS, plan_view
 
-    n = len(smoothed.s)
-    rows = np.arange(n)
+    most = MAX_PLOT_POINTS - 2 * PLAN_ZOOM_ROWS - 1
     err = None
     ref_pos = None
     if truth is not None and len(truth[0]) >= 2:
         ref = evaluation.Trajectory.from_arrays(*truth, name="ground truth")
-        parts: list[NDArray[np.float64]] = []  # the Euclidean errors, chunk by chunk
-        evaluation.method_statistics(
-            {"smoothed": smoothed}, ref, visit=lambda _n, e, _c: parts.append(e.euclidean)
-        )
-        t = smoothed.stamps
-        rows = np.flatnonzero((t >= ref.stamps[0]) & (t <= ref.stamps[-1]))
-        err = np.concatenate(parts)
+        # the Euclidean errors chunk by chunk (positions only), reduced as they pass to what
+        # the plan view draws: nothing per sample of the run is held
+        inside, chunks = evaluation.position_errors(smoothed, ref, name="smoothed")
+        plan = PlanRows(inside.count, most)
+        for e in chunks:
+            plan.add(e)
+        keep, err = plan.result()
+        rows = inside.take(keep)
         ref_pos = ref.positions[_stride(len(ref.positions), MAX_PLOT_POINTS)]
+        del ref, chunks
+    else:
+        rows, _ = _plan_rows(None, len(smoothed.s), most)
     # only the samples drawn are read (the poses may be on disk): the run thinned as the
     # plan view thins it, and the samples around the largest error at full rate (the zoom)
-    keep, err = _plan_rows(err, len(rows), MAX_PLOT_POINTS - 2 * PLAN_ZOOM_ROWS - 1)
-    pos = np.asarray(smoothed.positions[rows[keep]], dtype=float).reshape(-1, 3)
+    pos = np.asarray(smoothed.positions[rows], dtype=float).reshape(-1, 3)
     others = {
         k: np.asarray(v[_stride(len(v), MAX_PLOT_POINTS)], dtype=float).reshape(-1, 3)
         for k, v in (others or {}).items()
@@ -457,3 +528,73 @@ def _plan_rows(
     far = ~np.isin(keep, near)
     e[far] = pooled[np.searchsorted(idx, keep[far])]
     return keep, e
+
+
+class PlanRows:
+    """`_plan_rows` of errors given chunk by chunk (`add`, in order; ``n`` in all): the
+    same rows and errors (`result`), holding only the maxima of the stride's windows and
+    the errors around the largest one so far, not the ``n`` errors."""
+
+    def __init__(self, n: int, most: int) -> None:
+        self.n, self.most = int(n), int(most)
+        self.whole = self.n <= self.most + 2 * PLAN_ZOOM_ROWS + 1
+        self.parts: list[NDArray[np.float64]] = []  # (whole: every error, at most ~4000)
+        self.idx = np.arange(0) if self.whole else _stride(self.n, self.most)
+        self.pooled = np.full(max(len(self.idx) - 1, 0), -np.inf)
+        self.done = 0  # errors seen so far
+        self.best = -np.inf
+        self.at = -1  # row of the (first) largest error so far
+        self.near: NDArray[np.float64] = np.zeros(0)  # errors from at - PLAN_ZOOM_ROWS on
+        self.tail: NDArray[np.float64] = np.zeros(0)  # the last PLAN_ZOOM_ROWS errors
+        self.last = 0.0
+
+    def add(self, err: NDArray[np.float64]) -> None:
+        """The errors (m) of the next ``len(err)`` rows."""
+        err = np.asarray(err, dtype=float).reshape(-1)
+        a, b = self.done, self.done + len(err)
+        if b > self.n:
+            raise ValueError(f"PlanRows: {b} errors for {self.n} rows")
+        self.done = b
+        if not len(err):
+            return
+        self.last = float(err[-1])
+        if self.whole:
+            self.parts.append(err)
+            return
+        starts = self.idx[:-1]  # window j: rows starts[j] .. starts[j + 1] (the last: to n)
+        j0 = int(np.searchsorted(starts, a, side="right")) - 1
+        j1 = int(np.searchsorted(starts, b - 1, side="right"))
+        cut = np.maximum(starts[j0:j1], a) - a
+        self.pooled[j0:j1] = np.maximum(self.pooled[j0:j1], np.maximum.reduceat(err, cut))
+        i = int(np.argmax(err))
+        seen = np.concatenate([self.tail, err])  # rows a - len(tail) .. b
+        if err[i] > self.best:  # a new largest error (the first of equal ones kept)
+            self.best, self.at = float(err[i]), a + i
+            lo = max(self.at - PLAN_ZOOM_ROWS, 0)
+            self.near = seen[
+                lo - (a - len(self.tail)) : self.at + PLAN_ZOOM_ROWS + 1 - a + len(self.tail)
+            ]
+        else:  # the rows after the largest error, up to PLAN_ZOOM_ROWS of them
+            want = min(self.at + PLAN_ZOOM_ROWS + 1, self.n) - max(self.at - PLAN_ZOOM_ROWS, 0)
+            more = want - len(self.near)
+            if more > 0:
+                self.near = np.concatenate([self.near, err[:more]])
+        self.tail = seen[-PLAN_ZOOM_ROWS:].copy()
+
+    def result(self) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+        """(rows, their errors) as `_plan_rows` gives them on the whole errors."""
+        if self.done != self.n:
+            raise ValueError(f"PlanRows: {self.done} errors for {self.n} rows")
+        if self.whole:
+            err = np.concatenate(self.parts) if self.parts else np.zeros(0)
+            return np.arange(self.n), err
+        pooled = np.append(self.pooled, self.last)
+        near = np.arange(
+            max(self.at - PLAN_ZOOM_ROWS, 0), min(self.at + PLAN_ZOOM_ROWS + 1, self.n)
+        )
+        keep = np.union1d(self.idx, near)
+        e = np.empty(len(keep))
+        close = np.isin(keep, near)
+        e[close] = self.near[keep[close] - near[0]]
+        e[~close] = pooled[np.searchsorted(self.idx, keep[~close])]
+        return keep, e
