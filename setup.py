@@ -54,7 +54,7 @@ setup(
     entry_points={
         "console_scripts": [
             "localizer = rail_localization.nodes.localizer:main",
-            "postprocess = rail_localization.nodes.postprocess:main",
+            "postprocess = rail_localization.nodes.postprocess:cli",
             "simulate = rail_localization.nodes.simulate:main",
             "track-info = rail_localization.nodes.track_info:main",
             "gnss-import = rail_localization.nodes.gnss_import:main",

@@ -341,5 +341,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
 
 
+def cli() -> NoReturn:
+    """Console script `postprocess`: `main`, then the process ends at once (``os._exit``)
+    with stdout and stderr flushed. Every output is closed and renamed and every worker
+    reaped by then; what is skipped is the interpreter's teardown of the modules and of
+    rclpy's and Fast DDS's static state, ~0.4 s per run here (a tenth of a 10-minute
+    bag's job)."""
+    code = main()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # closed, or a broken pipe
+            stream.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    cli()
