@@ -19,12 +19,22 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from typing import Any
+from typing import Any, Protocol
 
 from rail_localization.errors import RailLocalizationError
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _JOBS: dict[int, tuple[Callable[..., Any], tuple[Any, ...]]] = {}
+
+
+class Job(Protocol):
+    """What waits for a computation elsewhere: `Background`, `Prepared` or a part of one."""
+
+    def result(self) -> Any:
+        """The value (once); BackgroundError (one line) if it failed."""
+
+    def cancel(self) -> None:
+        """Stop and reap what computes it (idempotent)."""
 
 
 class BackgroundError(RailLocalizationError):
@@ -76,6 +86,16 @@ class Background:
         finally:
             _JOBS.pop(key, None)
 
+    @property
+    def pid(self) -> int | None:
+        """The worker's process id (0 until it has started; None: no worker, no fork)."""
+        return None if self._pid is None else int(self._pid.value)
+
+    @property
+    def running(self) -> bool:
+        """Whether the worker is still to be reaped (`cancel` or `result` not called yet)."""
+        return self._pool is not None
+
     def result(self) -> Any:
         """The value of ``fn(*args)``; BackgroundError (one line) if it failed."""
         if self._future is None:
@@ -103,3 +123,85 @@ class Background:
                 with contextlib.suppress(OSError):
                     os.kill(self._pid.value, signal.SIGKILL)
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_prepared(key: int, fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
+    _, shared = _JOBS[key]  # (the worker's copy, made at its fork)
+    return fn(*shared, *args)
+
+
+class Prepared(Background):
+    """A forked worker started now, before its call is known: it runs ``prepare()`` at once
+    (e.g. imports, on the second core while this process goes on); `start` later sends it
+    the call ``fn(*shared, *args)``: ``shared`` (given here) is the worker's own copy from the
+    fork, never pickled; ``fn`` and ``args`` are pickled. `result` and `cancel` as for
+    `Background`; a worker never started is killed by `cancel`. Where fork is unavailable,
+    ``prepare`` and the call run in this process when the result is asked for."""
+
+    def __init__(self, prepare: Callable[[], Any], *shared: Any) -> None:
+        self.fn, self.args = prepare, ()
+        self._prepare, self._shared = prepare, shared
+        self._pool = None
+        self._future = None
+        self._pid = None
+        self._key = id(self)
+        if "fork" not in multiprocessing.get_all_start_methods():
+            return
+        _JOBS[self._key] = (prepare, shared)
+        ctx = multiprocessing.get_context("fork")
+        self._pid = ctx.Value("i", 0)
+        try:
+            self._pool = ProcessPoolExecutor(
+                max_workers=1, mp_context=ctx, initializer=die_with_parent, initargs=(self._pid,)
+            )
+            self._ready = self._pool.submit(_run_job_bare, self._key)  # the worker forks here
+        finally:
+            _JOBS.pop(self._key, None)
+
+    def start(self, fn: Callable[..., Any], *args: Any) -> Prepared:
+        """Send the call ``fn(*shared, *args)`` to the worker; returns self. BackgroundError
+        if a call was sent already, or the worker was cancelled or is gone."""
+        if self._future is not None or self.fn is not self._prepare:
+            raise BackgroundError("a prepared worker runs one call only")
+        if self._pid is None:  # no fork: in this process, when the result is asked for
+            self.fn, self.args = _after(self._prepare, fn), (*self._shared, *args)
+            return self
+        self.fn, self.args = fn, args
+        if self._pool is None:
+            raise BackgroundError("background process was cancelled")
+        try:
+            self._future = self._pool.submit(_run_prepared, self._key, fn, args)
+        except BrokenProcessPool:
+            raise BackgroundError("background process died") from None
+        return self
+
+    def result(self) -> Any:
+        """The value of the call `start` sent; BackgroundError (one line) if it failed."""
+        if self._pid is not None and self._future is None:
+            self.cancel()
+            raise BackgroundError("no call was sent to the prepared worker")
+        return super().result()
+
+    def cancel(self) -> None:
+        """Stop and reap the worker, whether or not it was sent a call."""
+        if self._pool is not None and self._future is None:
+            self._future = self._ready  # cancelled before any call: killed if still preparing
+            try:
+                super().cancel()
+            finally:
+                self._future = None
+            return
+        super().cancel()
+
+
+def _run_job_bare(key: int) -> None:
+    prepare, _ = _JOBS[key]
+    prepare()
+
+
+def _after(first: Callable[[], Any], fn: Callable[..., Any]) -> Callable[..., Any]:
+    def call(*args: Any) -> Any:
+        first()
+        return fn(*args)
+
+    return call

@@ -12,6 +12,7 @@ is a `bag_reader.ReplayError` with a one-line message.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -23,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_localization import evaluation
-from rail_localization.background import Background, BackgroundError
+from rail_localization.background import Background, BackgroundError, Job, Prepared
 from rail_localization.bag_reader import (
     GroundTruth,
     ReplayError,
@@ -45,6 +46,7 @@ from rail_localization.outputs import (
 )
 from rail_localization.prefetch import EncoderPrefetch
 from rail_localization.replay import read_encoders, replay_checked
+from rail_localization.spill import SpilledArray
 from rail_localization.track import TrackModel
 
 SPILL_DIR = "spill"  # in the output's temporary directory: the methods' poses (`spill`)
@@ -66,7 +68,8 @@ class BagReport:
 
 def _evaluate(directory: Path, methods: Any, truth: Any, track: Any, *, errors: bool) -> Any:
     """`plots.evaluate_plot_errors` (``errors``) or `plots.evaluate_and_plot`, in the
-    process that draws (the second core; `process_bag` imported matplotlib before forking)."""
+    process that draws (the second core: a `background.Prepared` worker that imported
+    matplotlib while the parent replayed, or a worker forked from the parent)."""
     from rail_localization import plots
 
     fn = plots.evaluate_plot_errors if errors else plots.evaluate_and_plot
@@ -83,6 +86,63 @@ def _plan_view(path: Path, tracks: Any, datum: Any, smoothed: Any, **kw: Any) ->
     if fixes is not None:
         kw["fixes_accepted"], kw["fixes_rejected"] = fix_positions(tracks, fixes)
     return write_plan_view(path, tracks, datum, smoothed, **kw)
+
+
+def _import_plotting() -> None:
+    """What a prepared plotting worker does while the parent replays: import matplotlib
+    and the plotting modules (~0.35 s, on the second core instead of the parent's path)."""
+    import rail_localization.plan_view
+    import rail_localization.plots  # noqa: F401
+
+
+def _plots(
+    track: Any,
+    plots_dir: Path,
+    methods: Any,
+    truth: Any,
+    plan_args: tuple[Any, ...],
+    plan_kw: dict[str, Any],
+    *,
+    errors: bool | None,
+) -> tuple[Any, Path]:
+    """In the prepared plotting worker (``track``: its copy from the fork): the plan view
+    (`_plan_view` of ``plan_args``, ``plan_kw``, the track put in) in a worker forked from
+    this one, which shares its matplotlib, and meanwhile here the evaluation and its plots
+    (`_evaluate`; ``errors`` None: no ground truth, no evaluation). (evaluation, plan path)."""
+    path, datum, smoothed = plan_args
+    plan = Background(partial(_plan_view, **plan_kw), path, track, datum, smoothed)
+    try:
+        ev = None if errors is None else _evaluate(plots_dir, methods, truth, track, errors=errors)
+        return ev, plan.result()
+    finally:
+        plan.cancel()
+
+
+class _Part:
+    """Item ``k`` of a `Prepared` job's pair of results, as `outputs.write_outputs` takes a
+    job (`result` once per part, `cancel`); the job's result is taken once for both."""
+
+    def __init__(self, job: Prepared, store: dict[str, Any], k: int) -> None:
+        self.job, self.store, self.k = job, store, k
+
+    def result(self) -> Any:
+        if "value" not in self.store:
+            self.store["value"] = self.job.result()
+        return self.store["value"][self.k]
+
+    def cancel(self) -> None:
+        self.job.cancel()
+
+
+def _portable(m: MethodTrajectory) -> MethodTrajectory | None:
+    """``m`` as sent (pickled) to a prepared plotting worker: without its covariances (no
+    plot uses them; they hold the pose solver, hence the track); None when its poses are
+    `methods.LazyPoses` (they would pickle the track: such methods go to a worker forked
+    from this process instead)."""
+    kinds = (np.ndarray, SpilledArray)
+    if not (isinstance(m.positions, kinds) and isinstance(m.quaternions, kinds)):
+        return None
+    return dataclasses.replace(m, covariances=None)
 
 
 def truth_and_floor(
@@ -182,6 +242,11 @@ def _process_bag(
         spill = None if lazy_poses() else tmp.parent / SPILL_DIR
         truth_job = Background(truth_and_floor, bag, track, settings.pipeline, spill)
         jobs.append(truth_job)
+        # the plotting worker forks now and imports matplotlib on the second core while this
+        # process replays; it gets its call (pickled: the methods are on disk) once the
+        # methods are known, and forks the plan view's worker from itself
+        plotter = Prepared(_import_plotting, track)
+        jobs.append(plotter)
         if encoders is not None and chunk is None and encoders.bag == str(bag):
             raw = encoders.result()
         else:
@@ -204,12 +269,6 @@ def _process_bag(
         fixes = result.recording.fixes
         counts = (result.messages, result.encoder_messages, len(result.recording.increments))
         del result
-        # matplotlib imported once here, where the parent often waits for the truth worker:
-        # both plotting workers fork from it and share it, instead of ~1 s of import each
-        # (10-minute bench bag: 11.4 s against 11.7 s, mean of 5 alternated pairs)
-        import rail_localization.plan_view
-        import rail_localization.plots  # noqa: F401
-
         truth, floor = truth_job.result()
         release_heap()  # before the evaluation and plan workers fork
         if scale is not None:
@@ -219,30 +278,45 @@ def _process_bag(
                 f"{truth.duplicates} ground-truth samples repeat a stamp; the first one is used"
             )
             report["warnings"] = list(warnings)
-        evaluation_job = None
+        evaluation_job: Job | None = None
         has_truth = truth is not None and len(truth) >= 2
         # one (stamps s, positions, quaternions) for both workers: one float stamp array
         truth_arrays = truth.arrays() if truth is not None and has_truth else None
-        if truth_arrays is not None:
-            evaluate = partial(_evaluate, errors=map_datum is not None)
-            evaluation_job = Background(
-                evaluate, tmp.parent / "plots", methods, truth_arrays, track
+        errors = None if truth_arrays is None else map_datum is not None
+        plots_dir = tmp.parent / "plots"
+        plan_kw: dict[str, Any] = {
+            "truth": truth_arrays,
+            "others": {"dead reckoning": methods["dead_reckoning"].positions},
+            "fixes": fixes,
+        }
+        plan_path = plots_dir / "plan_view.png"
+        datum = map_datum if map_datum is not None else default_datum(track)
+        portable = {name: _portable(m) for name, m in methods.items()}
+        sent = {name: m for name, m in portable.items() if m is not None}
+        plan_job: Job
+        if len(sent) == len(portable):
+            plan_kw["others"] = {"dead reckoning": sent["dead_reckoning"].positions}
+            plotter.start(
+                partial(_plots, errors=errors),
+                plots_dir,
+                sent,
+                truth_arrays,
+                (plan_path, datum, sent["smoothed"]),
+                plan_kw,
             )
-            jobs.append(evaluation_job)
-        plan = partial(
-            _plan_view,
-            truth=truth_arrays,
-            others={"dead reckoning": methods["dead_reckoning"].positions},
-            fixes=fixes,
-        )
-        plan_job = Background(
-            plan,
-            tmp.parent / "plots" / "plan_view.png",
-            track,
-            map_datum if map_datum is not None else default_datum(track),
-            methods["smoothed"],
-        )
-        jobs.append(plan_job)
+            store: dict[str, Any] = {}
+            evaluation_job = None if errors is None else _Part(plotter, store, 0)
+            plan_job = _Part(plotter, store, 1)
+        else:  # (`LazyPoses`) forked from here: they import matplotlib themselves
+            plotter.cancel()
+            if errors is not None:
+                evaluate = partial(_evaluate, errors=errors)
+                evaluation_job = Background(evaluate, plots_dir, methods, truth_arrays, track)
+                jobs.append(evaluation_job)
+            plan_job = Background(
+                partial(_plan_view, **plan_kw), plan_path, track, datum, methods["smoothed"]
+            )
+            jobs.append(plan_job)
         if truth is not None and not has_truth:
             warnings.append("fewer than two ground-truth samples: no evaluation")
             report["warnings"] = list(warnings)

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_localization import bag_io
-from rail_localization.background import Background
+from rail_localization.background import Job
 from rail_localization.bag_reader import ReplayError, bag_name, chunk_size
 from rail_localization.cdr import OdometryEncoder, path_bytes
 from rail_localization.mcap_bag import McapBagWriter
@@ -339,13 +339,13 @@ def write_outputs(
     *,
     replay_report: Mapping[str, Any],
     tmp: Path | None = None,
-    evaluation_job: Background | None = None,
+    evaluation_job: Job | None = None,
     floor: float | None = None,
     overwrite: bool = False,
     track: Any = None,
     map_datum: Sequence[float] | None = None,
     map_frame_id: str = "map",
-    plan_view_job: Background | None = None,
+    plan_view_job: Job | None = None,
     track_ids: Mapping[str, Sequence[str]] | None = None,
     extra_files: Mapping[str, bytes] | None = None,
     chunk: int | None = None,
@@ -353,14 +353,14 @@ def write_outputs(
     """Write ``out`` (the bag, with the CSV, summary.json and plots beside its files) via a
     temporary directory; returns the summary.
 
-    ``tmp``: from `temporary_output` (made here if None); ``evaluation_job``: a `Background`
+    ``tmp``: from `temporary_output` (made here if None); ``evaluation_job``: a `background.Job`
     of `plots.evaluate_and_plot` into ``tmp.parent / "plots"`` giving the statistics per
     method (None without ground truth); ``floor``: the model floor RMS (m);
     ``replay_report``: the replay's diagnostics (summary key "replay"); ``track``: for the
     CSV's ``station`` column (with stationing) and the ``/rails`` of the map topics;
     ``map_datum`` / ``map_frame_id``: see `write_bag` (with ground truth the evaluation's
     errors go into ``/<method>/position_error``, so the bag is written after it);
-    ``plan_view_job``: a `Background` writing ``tmp.parent / "plots" / "plan_view.png"``;
+    ``plan_view_job``: a `background.Job` writing ``tmp.parent / "plots" / "plan_view.png"``;
     ``track_ids``: the CSV's ``track`` column (a network); ``extra_files``: name -> bytes
     written beside the bag (e.g. ``track_path.json``); ``chunk``: rows built at a time
     (`bag_reader.chunk_size`).
