@@ -7,6 +7,7 @@ re-exported by :mod:`rail_localization.pipeline`.
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -127,16 +128,23 @@ class FixRecord:
 class Recording:
     """What the offline smoothers need: s0, every integrated increment, every fix.
 
-    While recording, ``stamps_ns`` and ``increments`` are lists; :meth:`freeze` returns a
-    copy with arrays (int64 ns, float m). ``increments`` are the combined measured
-    along-track increments (m, signed, before the scale estimate), one per pose output,
-    stamped with the encoder message's stamp (int ns, exact).
+    While recording, ``stamps_ns`` and ``increments`` are `array.array`s (lists are
+    accepted); :meth:`freeze` returns a copy with arrays (int64 ns, float m).
+    ``increments`` are the combined measured along-track increments (m, signed, before the
+    scale estimate), one per pose output, stamped with the encoder message's stamp (int ns,
+    exact).
     """
 
     s0: float
     init_stamp_ns: int
-    stamps_ns: NDArray[np.int64] | list[int] = field(default_factory=list)
-    increments: NDArray[np.float64] | list[float] = field(default_factory=list)
+    # recorded into typed arrays (8 B an item): a list's Python ints and floats, freed at
+    # `freeze`, left the small-object heap fragmented (~14 MB more per 30 min of run kept)
+    stamps_ns: NDArray[np.int64] | list[int] | array[int] = field(
+        default_factory=lambda: array("q")
+    )
+    increments: NDArray[np.float64] | list[float] | array[float] = field(
+        default_factory=lambda: array("d")
+    )
     fixes: list[FixRecord] = field(default_factory=list)
     s0_variance: float = 0.0  # m²
     s_min: float = 0.0  # m, lowest s of a pose (rear wheel on the model)
