@@ -26,6 +26,11 @@ processes' short spikes, ~±20 MB from one run to the next). The times come from
 nobody samples; the peaks from `REPEATS` more runs of each, sampled (the sampler reads
 /proc for every process of the tree every 20 ms: ~1.2 ms for the tree and ~0.6 ms per
 process here, CPU a 2-core machine's post-processor would otherwise share with it).
+The PSS peak is also split at the moment the first grandchild appears (the plotting worker
+forks the plan view's worker from itself when the writing starts): the replay phase's peak
+and the writing phase's, each with its own growth and 10-hour figure, and the growth and
+10-hour figure judged are the largest of the whole tree's and the two phases' (a 40-minute
+peak in the writing can hide a replay that grows faster and takes over on a longer run).
 Targets: growth <= 1 MiB per minute, <= 1 GB at 10 hours, the 10-minute whole-process
 ratio >= 0.6; also the user + system CPU of each process tree (``getrusage`` of the
 finished children, in the unsampled runs: the post-processor's workers included). Quick
@@ -119,18 +124,26 @@ print(n)
 """
 
 
-def _measure(cmd: list[str], *, sample: bool = True) -> tuple[float, float, float, str, float]:
+Measured = tuple[float, float, float, str, float, float, float]
+
+
+def _measure(cmd: list[str], *, sample: bool = True) -> Measured:
     """Wall time (s), peak RSS of the process tree (MB, summed) and of its largest single
     process (MB) of ``cmd`` run to completion; its stdout; the peak of the tree's summed
     PSS (MB: each shared page divided among the processes sharing it, so the pages a forked
-    child shares with its parent count once). Without ``sample`` only the time and stdout
-    (the peaks 0: nothing reads /proc while it runs). RuntimeError if it fails."""
+    child shares with its parent count once); that PSS peak before and from the moment a
+    grandchild first appears (MB: the post-processor's replay and methods, and its writing,
+    which starts as the plotting worker forks the plan view's worker from itself). Without
+    ``sample`` only the time and stdout (the peaks 0: nothing reads /proc while it runs).
+    RuntimeError if it fails."""
     import psutil
 
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ps = psutil.Process(proc.pid)
     peak_sum = peak_one = peak_pss = 0.0
+    peak_phase = [0.0, 0.0]  # (before, from) the first grandchild
+    tail = False
     while sample and proc.poll() is None:
         try:
             procs = [ps, *ps.children(recursive=True)]
@@ -139,18 +152,22 @@ def _measure(cmd: list[str], *, sample: bool = True) -> tuple[float, float, floa
         rss, pss = [], []
         for p in procs:
             with contextlib.suppress(psutil.Error):
+                if not tail and p.pid != ps.pid and p.ppid() != ps.pid:
+                    tail = True
                 info = p.memory_full_info()
                 rss.append(info.rss)
                 pss.append(getattr(info, "pss", info.rss))
         if rss:
             peak_sum, peak_one = max(peak_sum, sum(rss)), max(peak_one, max(rss))
             peak_pss = max(peak_pss, sum(pss))
+            peak_phase[tail] = max(peak_phase[tail], sum(pss))
         time.sleep(0.02)
     stdout, stderr = proc.communicate()
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"{cmd[:3]} failed: {stderr.strip().splitlines()[-1:]}")
-    return wall, peak_sum / 1e6, peak_one / 1e6, stdout, peak_pss / 1e6
+    head, tail_peak = (v / 1e6 for v in peak_phase)
+    return wall, peak_sum / 1e6, peak_one / 1e6, stdout, peak_pss / 1e6, head, tail_peak
 
 
 def _children_cpu_s() -> float:
@@ -181,6 +198,7 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
     sizes = {"quick": 0.5} if quick else {"10min": 10.0, "40min": 40.0}
     peaks: dict[str, tuple[float, float]] = {}
     pss_peaks: dict[str, tuple[float, float]] = {}
+    phase_peaks: dict[str, tuple[float, float, float]] = {}
     for label, minutes in sizes.items():
         config = _minutes_config(minutes)
         if quick:  # a few hundred messages: the start-up and outputs are what is measured
@@ -198,8 +216,8 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
         )
         duration_min = float(run.info["duration_s"]) / 60.0
         del run
-        reads: list[tuple[float, float, float, str, float]] = []
-        runs: list[tuple[float, float, float, str, float]] = []
+        reads: list[Measured] = []
+        runs: list[Measured] = []
         read_cpu = pp_cpu = 0.0
         reps = 1 if quick else REPEATS
         read_cmd = [sys.executable, "-c", READ_SCRIPT, str(d / name)]
@@ -226,8 +244,8 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
             read_cpu += cpu1 - cpu0
             pp_cpu += _children_cpu_s() - cpu1
             shutil.rmtree(d / f"out_{label}_{i}", ignore_errors=True)
-        peaks_read: list[tuple[float, float, float, str, float]] = []
-        peaks_pp: list[tuple[float, float, float, str, float]] = []
+        peaks_read: list[Measured] = []
+        peaks_pp: list[Measured] = []
         for i in range(reps):  # the same, sampled: the peaks
             peaks_read.append(_measure(read_cmd))
             peaks_pp.append(_measure(pp_cmd(d / f"out_{label}_m{i}")))
@@ -236,7 +254,9 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
         read_wall = float(np.median([r[0] for r in reads]))
         read_one = float(np.median([r[2] for r in peaks_read]))
         pp_wall = float(np.median([r[0] for r in runs]))
-        pp_sum, pp_one, pp_pss = (float(np.median([r[k] for r in peaks_pp])) for k in (1, 2, 4))
+        pp_sum, pp_one, pp_pss, pp_head, pp_tail = (
+            float(np.median([r[k] for r in peaks_pp])) for k in (1, 2, 4, 5, 6)
+        )
         key = f"postprocess_process_{label}"
         out.update(
             {
@@ -254,21 +274,41 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
                 f"{key}_peak_rss_tree_mb": pp_sum,
                 f"{key}_peak_rss_largest_mb": pp_one,
                 f"{key}_peak_pss_tree_mb": pp_pss,
+                f"{key}_peak_pss_replay_mb": pp_head,
+                f"{key}_peak_pss_writing_mb": pp_tail,
                 f"{key}_read_process_peak_rss_mb": read_one,
             }
         )
         peaks[label] = (duration_min, pp_sum)
         pss_peaks[label] = (duration_min, pp_pss)
+        phase_peaks[label] = (duration_min, pp_head, pp_tail)
     if len(peaks) == 2:
         # the summed RSS, and the PSS (a forked child's shared pages counted once)
         for kind, by_size in (("rss", peaks), ("pss", pss_peaks)):
             (m1, r1), (m2, r2) = by_size["10min"], by_size["40min"]
             growth = (r2 - r1) / (m2 - m1)
+            ten_h = r2 + max(growth, 0.0) * (600.0 - m2)
             key = f"postprocess_process_peak_{kind}"
+            if kind == "pss":
+                # the tree's peak is the larger of the two phases' peaks, and the phase that
+                # grows faster takes over on a longer run: each phase's growth and 10-hour
+                # figure, the larger ones judged (a 40-minute peak in the writing can hide
+                # a replay that grows faster)
+                (m1, h1, t1), (m2, h2, t2) = phase_peaks["10min"], phase_peaks["40min"]
+                for phase, (p1, p2) in (("replay", (h1, h2)), ("writing", (t1, t2))):
+                    g = (p2 - p1) / (m2 - m1)
+                    out[f"{key}_{phase}_growth_mb_per_min"] = g
+                    out[f"{key}_{phase}_10h_extrapolated_mb"] = p2 + max(g, 0.0) * (600.0 - m2)
+                out[f"{key}_tree_growth_mb_per_min"] = growth
+                growth = max(
+                    growth, *(out[f"{key}_{p}_growth_mb_per_min"] for p in ("replay", "writing"))
+                )
+                ten_h = max(
+                    ten_h, *(out[f"{key}_{p}_10h_extrapolated_mb"] for p in ("replay", "writing"))
+                )
             out[f"{key}_growth_mb_per_min"] = growth
             out[f"{key}_growth_met"] = float(growth <= TARGET_GROWTH_MB_PER_MIN)
             # a 10-hour bag is not generated: the 40-minute peak plus the growth per minute
-            ten_h = r2 + max(growth, 0.0) * (600.0 - m2)
             out[f"{key}_10h_extrapolated_mb"] = ten_h
             out[f"{key}_10h_met"] = float(ten_h <= TARGET_10H_MB)
         ratio = out["postprocess_process_10min_ratio_to_read_process"]

@@ -296,7 +296,18 @@ SPEED: tuple[Speed, ...] = (
         met="postprocess_process_peak_rss_10h_met",
     ),
     Speed(
-        "`postprocess` peak memory growth with run length (process tree PSS)",
+        "`postprocess` peak memory growth, replay phase (process tree PSS)",
+        "postprocess_process_peak_pss_replay_growth_mb_per_min",
+        "MB/min",
+    ),
+    Speed(
+        "`postprocess` peak memory growth, writing phase (process tree PSS)",
+        "postprocess_process_peak_pss_writing_growth_mb_per_min",
+        "MB/min",
+    ),
+    Speed(
+        "`postprocess` peak memory growth with run length (process tree PSS; the largest of "
+        "the whole run's and the two phases')",
         "postprocess_process_peak_pss_growth_mb_per_min",
         "MB/min",
         target="≤ 1 MiB/min",

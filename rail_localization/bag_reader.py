@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import os
 from array import array
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Generator, Iterator, Mapping
 from dataclasses import dataclass, field, fields
 from functools import partial
 from pathlib import Path
@@ -22,7 +22,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 
 from rail_localization import bag_io, cdr
 from rail_localization.errors import RailLocalizationError
-from rail_localization.spill import SpilledArray
+from rail_localization.spill import SpilledArray, SpillWriter
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -370,28 +370,7 @@ def _ground_truth(ns: IntArray, pos: FloatArray, quat: FloatArray) -> GroundTrut
 
 def read_ground_truth(path: str | Path) -> GroundTruth | None:
     """The bag's ``/ground_truth/odom`` (None without one); ReplayError on a corrupt bag."""
-    p = Path(path)
-    with open_bag(p) as reader:
-        conns = [c for c in reader.connections if c.topic == GROUND_TRUTH]
-        if conns and conns[0].msgtype != bag_io.ODOMETRY:
-            raise ReplayError(
-                f"{p}: topic {GROUND_TRUTH} has type {conns[0].msgtype}, expected {bag_io.ODOMETRY}"
-            )
-        parts: list[tuple[IntArray, FloatArray, FloatArray]] = []
-        pending: list[bytes] = []
-        step = chunk_size()
-        try:
-            for _, _, raw in reader.messages(connections=conns):
-                pending.append(raw)
-                if len(pending) >= step:  # decoded a chunk at a time: no raw message kept
-                    parts.append(cdr.decode_odometry(pending))
-                    pending = []
-            if pending:
-                parts.append(cdr.decode_odometry(pending))
-        except (AnyReaderError, OSError) as exc:  # truncated or corrupt storage
-            raise ReplayError(f"{p}: truncated or corrupt bag ({_line(exc)})") from None
-        except cdr.CdrError as exc:
-            raise ReplayError(f"{p}: {GROUND_TRUTH}: {exc}") from None
+    parts = list(_ground_truth_chunks(Path(path)))
     if not parts:
         return None
     return _ground_truth(
@@ -399,3 +378,67 @@ def read_ground_truth(path: str | Path) -> GroundTruth | None:
         np.concatenate([b for _, b, _ in parts]),
         np.concatenate([c for _, _, c in parts]),
     )
+
+
+def read_ground_truth_spilled(
+    path: str | Path, directory: str | Path
+) -> GroundTruth | SpilledGroundTruth | None:
+    """`read_ground_truth` written to ``directory`` as it is decoded, a chunk at a time (as
+    `GroundTruth.spill`; nothing per sample is held): the same floats. A ground truth out
+    of stamp order or with a repeated stamp (to be sorted and thinned as a whole), or with
+    fewer than two samples, is read whole instead and returned in memory."""
+    p, d = Path(path), Path(directory)
+    with open_bag(p) as reader:
+        n = sum(int(c.msgcount) for c in reader.connections if c.topic == GROUND_TRUTH)
+    if n < 2:
+        return read_ground_truth(p)
+    d.mkdir(parents=True, exist_ok=True)
+    writers = [
+        SpillWriter(d / f"ground_truth_{name}.npy", n, width)
+        for name, width in (("stamps", None), ("positions", 3), ("quaternions", 4))
+    ]
+    row, last, ordered = 0, None, True
+    chunks = _ground_truth_chunks(p)
+    try:
+        for ns, pos, quat in chunks:
+            ordered = row + len(ns) <= n and bool(np.all(np.diff(ns) > 0))
+            ordered = ordered and (last is None or int(ns[0]) > last)
+            if not ordered:
+                break
+            last = int(ns[-1])
+            sec, nsec = np.divmod(ns, 1_000_000_000)  # (as `GroundTruth.stamps`)
+            stamps = np.asarray(sec.astype(float) + nsec.astype(float) * 1e-9, np.float64)
+            for w, a in zip(writers, (stamps, pos, quat), strict=True):
+                w.write(row, a)
+            row += len(ns)
+    finally:
+        chunks.close()
+        spilled = [w.close() for w in writers]
+    if not ordered or row != n:
+        return read_ground_truth(p)
+    return SpilledGroundTruth(spilled[0], spilled[1], spilled[2], duplicates=0)
+
+
+def _ground_truth_chunks(p: Path) -> Generator[tuple[IntArray, FloatArray, FloatArray]]:
+    """The bag's ``/ground_truth/odom`` decoded `chunk_size` messages at a time (stamps
+    ns, positions, quaternions), in the bag's order; ReplayError on a corrupt bag."""
+    with open_bag(p) as reader:
+        conns = [c for c in reader.connections if c.topic == GROUND_TRUTH]
+        if conns and conns[0].msgtype != bag_io.ODOMETRY:
+            raise ReplayError(
+                f"{p}: topic {GROUND_TRUTH} has type {conns[0].msgtype}, expected {bag_io.ODOMETRY}"
+            )
+        pending: list[bytes] = []
+        step = chunk_size()
+        try:
+            for _, _, raw in reader.messages(connections=conns):
+                pending.append(raw)
+                if len(pending) >= step:  # decoded a chunk at a time: no raw message kept
+                    yield cdr.decode_odometry(pending)
+                    pending = []
+            if pending:
+                yield cdr.decode_odometry(pending)
+        except (AnyReaderError, OSError) as exc:  # truncated or corrupt storage
+            raise ReplayError(f"{p}: truncated or corrupt bag ({_line(exc)})") from None
+        except cdr.CdrError as exc:
+            raise ReplayError(f"{p}: {GROUND_TRUTH}: {exc}") from None

@@ -371,14 +371,15 @@ def method_errors(methods: Mapping[str, Any], ref: Trajectory) -> dict[str, Traj
 
 
 def model_floor_rms(
-    truth: tuple[FloatArray, FloatArray, FloatArray],
+    truth: tuple[Any, Any, Any],
     track: TrackModel,
     config: Any,
     *,
     leaf: int | None = None,
 ) -> float:
-    """`model_floor` position RMS (m) of the ground truth (stamps s, positions, quaternions) on
-    ``track`` for a `pipeline.PipelineConfig` (wheelbase, base_link_offset).
+    """`model_floor` position RMS (m) of the ground truth (stamps s, positions, quaternions:
+    arrays or `spill.SpilledArray`s) on ``track`` for a `pipeline.PipelineConfig`
+    (wheelbase, base_link_offset).
 
     Scored ``leaf`` truth samples at a time (default `EVAL_LEAF`): the leaves of numpy's
     pairwise summation (`pairwise_leaves`), so the float is `model_floor`'s, while only a

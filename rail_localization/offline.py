@@ -31,6 +31,7 @@ from rail_localization.bag_reader import (
     SpilledGroundTruth,
     _line,
     read_ground_truth,
+    read_ground_truth_spilled,
 )
 from rail_localization.errors import RailLocalizationError
 from rail_localization.heap import release_heap
@@ -151,11 +152,16 @@ def truth_and_floor(
     """The ground truth of a bag and its model floor RMS (m; None below two samples);
     with ``spill`` (a directory) the truth is returned written there
     (`bag_reader.GroundTruth.spill`: nothing per sample sent back or kept in RAM)."""
-    truth = read_ground_truth(bag)
-    if truth is None or len(truth.stamps_ns) < 2:
+    if spill is None:
+        truth: GroundTruth | SpilledGroundTruth | None = read_ground_truth(bag)
+    else:  # written there as it is decoded (`bag_reader.read_ground_truth_spilled`)
+        truth = read_ground_truth_spilled(bag, spill)
+    if truth is None or len(truth) < 2:
         return truth, None
     floor = evaluation.model_floor_rms(truth.arrays(), track, config)
-    return (truth if spill is None else truth.spill(spill)), floor
+    if spill is not None and isinstance(truth, GroundTruth):  # (one read whole)
+        truth = truth.spill(spill)
+    return truth, floor
 
 
 def process_bag(

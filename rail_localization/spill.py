@@ -69,13 +69,14 @@ class SpilledArray:
 
 
 class SpillWriter:
-    """A new ``.npy`` file of float64 (N, width) at ``path`` filled chunk by chunk
+    """A new ``.npy`` file of float64 (N, width), or (N,) for a None width, at ``path``
+    filled chunk by chunk
     (`write`: plain file writes, no map kept), then `close` gives its `SpilledArray`. Rows
     not written are zero."""
 
-    def __init__(self, path: str | Path, n: int, width: int) -> None:
+    def __init__(self, path: str | Path, n: int, width: int | None) -> None:
         self.path = Path(path)
-        self.shape = (int(n), int(width))
+        self.shape: tuple[int, ...] = (int(n),) if width is None else (int(n), int(width))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if n == 0:
             np.save(self.path, np.zeros(self.shape))
@@ -93,7 +94,7 @@ class SpillWriter:
             return
         if rows.shape[1:] != self.shape[1:] or a < 0 or a + len(rows) > self.shape[0]:
             raise ValueError(f"{self.path}: rows {a}:{a + len(rows)} {rows.shape} do not fit")
-        self._fh.seek(self.offset + a * self.shape[1] * 8)
+        self._fh.seek(self.offset + a * (self.shape[1] if len(self.shape) > 1 else 1) * 8)
         self._fh.write(rows.tobytes())
 
     def close(self) -> SpilledArray:

@@ -111,3 +111,16 @@ def test_process_bag_with_a_prefetch_writes_the_same_outputs(line, tmp_path):
     assert _outputs(Path(fetched.output)) == _outputs(Path(inline.output))
     with pytest.raises(RuntimeError):  # process_bag took it
         job.result()
+
+
+def test_no_hand_over_file_is_left(line, tmp_path, monkeypatch):
+    """The hand-over file goes after a result, a failure and a cancel alike."""
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    EncoderPrefetch(line["dir"] / "run", line["settings"]).result()
+    with pytest.raises(bag_reader.ReplayError):
+        EncoderPrefetch(line["dir"] / "no_such_bag", line["settings"]).result()
+    EncoderPrefetch(line["dir"] / "run", line["settings"]).cancel()
+    assert list((tmp_path / "tmp").iterdir()) == []

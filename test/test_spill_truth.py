@@ -113,3 +113,53 @@ def test_projection_in_chunks_is_the_whole_projection(tmp_path: Path) -> None:
         got = ev.project_in_chunks(track, spilled, stride=stride, chunk=chunk)
         np.testing.assert_array_equal(got, want, strict=True)
         np.testing.assert_array_equal(ev.project_in_chunks(track, p, stride=stride), want)
+
+
+def _truth_bag(path: Path, ns: Any, rng: np.random.Generator) -> Path:
+    """A bag with only ``/ground_truth/odom`` at the header stamps ``ns`` (random poses)."""
+    from rail_localization import bag_io
+
+    with bag_io.BagWriter(path) as w:
+        w.add_topic("/ground_truth/odom", bag_io.ODOMETRY)
+        for k, t in enumerate(ns):
+            p = rng.normal(size=3) * 1000.0
+            q = Rotation.random(random_state=k).as_quat()
+            msg = bag_io.odometry_msg(
+                stamp=bag_io.time_from_ns(int(t)),
+                frame_id="earth",
+                child_frame_id="gt",
+                position=p,
+                quaternion=q,
+            )
+            w.write("/ground_truth/odom", 1_800_000_000 * 10**9 + k * 1000, msg)  # list order
+    return path
+
+
+@pytest.mark.parametrize("order", ["sorted", "swapped", "repeated"])
+def test_ground_truth_spilled_while_read_is_the_truth_read_whole(
+    tmp_path: Path, order: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`bag_reader.read_ground_truth_spilled`: written chunk by chunk (chunks of 7 here),
+    the very arrays of `read_ground_truth`; a truth to be sorted or thinned (a pair out of
+    order, a repeated stamp) is read whole, as before."""
+    from rail_localization.bag_reader import (
+        SpilledGroundTruth,
+        read_ground_truth,
+        read_ground_truth_spilled,
+    )
+
+    monkeypatch.setenv("RAIL_LOCALIZATION_CHUNK", "7")
+    rng = np.random.default_rng(11)
+    ns = (np.arange(60) * 10_000_000 + 1_700_000_000 * 10**9).astype(np.int64)
+    if order == "swapped":
+        ns[[20, 21]] = ns[[21, 20]]
+    elif order == "repeated":
+        ns[30] = ns[29]
+    bag = _truth_bag(tmp_path / "bag", ns, rng)
+    whole = read_ground_truth(bag)
+    got = read_ground_truth_spilled(bag, tmp_path / "spill")
+    assert whole is not None and got is not None
+    assert isinstance(got, SpilledGroundTruth) == (order == "sorted")
+    assert len(got) == len(whole) and got.duplicates == whole.duplicates
+    for a, b in zip(got.arrays(), whole.arrays(), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), b, strict=True)
