@@ -31,10 +31,11 @@ forks the plan view's worker from itself when the writing starts): the replay ph
 and the writing phase's, each with its own growth and 10-hour figure, and the growth and
 10-hour figure judged are the largest of the whole tree's and the two phases' (a 40-minute
 peak in the writing can hide a replay that grows faster and takes over on a longer run).
-Targets: growth <= 1 MiB per minute, <= 1 GB at 10 hours, the 10-minute whole-process
-ratio >= 0.6; also the user + system CPU of each process tree (``getrusage`` of the
-finished children, in the unsampled runs: the post-processor's workers included). Quick
-mode: one ~1-minute bag.
+A one-hour bag (the length the issue measured, 0.51× then) is timed too, without the
+sampled runs. Targets: growth <= 1 MiB per minute, <= 1 GB at 10 hours, the one-hour
+whole-process ratio >= 0.6 (the 10- and 40-minute ratios reported beside); also the user +
+system CPU of each process tree (``getrusage`` of the finished children, in the unsampled
+runs: the post-processor's workers included). Quick mode: one ~1-minute bag.
 """
 
 from __future__ import annotations
@@ -195,7 +196,8 @@ def _minutes_config(minutes: float) -> SimulationConfig:
 def _whole_process(d: Path, quick: bool) -> dict[str, float]:
     """Issue 19: the executables as whole processes (see the module docstring)."""
     out: dict[str, float] = {}
-    sizes = {"quick": 0.5} if quick else {"10min": 10.0, "40min": 40.0}
+    # the one-hour bag (the issue's own measurement) is timed only: the ratio target
+    sizes = {"quick": 0.5} if quick else {"10min": 10.0, "40min": 40.0, "60min": 60.0}
     peaks: dict[str, tuple[float, float]] = {}
     pss_peaks: dict[str, tuple[float, float]] = {}
     phase_peaks: dict[str, tuple[float, float, float]] = {}
@@ -246,31 +248,36 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
             shutil.rmtree(d / f"out_{label}_{i}", ignore_errors=True)
         peaks_read: list[Measured] = []
         peaks_pp: list[Measured] = []
-        for i in range(reps):  # the same, sampled: the peaks
+        for i in range(0 if label == "60min" else reps):  # the same, sampled: the peaks
             peaks_read.append(_measure(read_cmd))
             peaks_pp.append(_measure(pp_cmd(d / f"out_{label}_m{i}")))
             shutil.rmtree(d / f"out_{label}_m{i}", ignore_errors=True)
         n = int(reads[0][3].split()[-1])
         read_wall = float(np.median([r[0] for r in reads]))
-        read_one = float(np.median([r[2] for r in peaks_read]))
         pp_wall = float(np.median([r[0] for r in runs]))
+        key = f"postprocess_process_{label}"
+        common = {
+            # user + system CPU of the whole process tree (its reaped workers included)
+            f"{key}_cpu_s": pp_cpu / reps,
+            f"{key}_read_process_cpu_s": read_cpu / reps,
+            f"{key}_repeats": float(reps),
+            f"{key}_run_minutes": duration_min,
+            f"{key}_bag_messages": float(n),
+            f"{key}_wall_s": pp_wall,
+            f"{key}_msgs_per_s": n / pp_wall,
+            f"{key}_read_process_wall_s": read_wall,
+            f"{key}_read_process_msgs_per_s": n / read_wall,
+            f"{key}_ratio_to_read_process": read_wall / pp_wall,
+        }
+        out.update(common)
+        if not peaks_pp:
+            continue
+        read_one = float(np.median([r[2] for r in peaks_read]))
         pp_sum, pp_one, pp_pss, pp_head, pp_tail = (
             float(np.median([r[k] for r in peaks_pp])) for k in (1, 2, 4, 5, 6)
         )
-        key = f"postprocess_process_{label}"
         out.update(
             {
-                # user + system CPU of the whole process tree (its reaped workers included)
-                f"{key}_cpu_s": pp_cpu / reps,
-                f"{key}_read_process_cpu_s": read_cpu / reps,
-                f"{key}_repeats": float(reps),
-                f"{key}_run_minutes": duration_min,
-                f"{key}_bag_messages": float(n),
-                f"{key}_wall_s": pp_wall,
-                f"{key}_msgs_per_s": n / pp_wall,
-                f"{key}_read_process_wall_s": read_wall,
-                f"{key}_read_process_msgs_per_s": n / read_wall,
-                f"{key}_ratio_to_read_process": read_wall / pp_wall,
                 f"{key}_peak_rss_tree_mb": pp_sum,
                 f"{key}_peak_rss_largest_mb": pp_one,
                 f"{key}_peak_pss_tree_mb": pp_pss,
@@ -311,8 +318,10 @@ def _whole_process(d: Path, quick: bool) -> dict[str, float]:
             # a 10-hour bag is not generated: the 40-minute peak plus the growth per minute
             out[f"{key}_10h_extrapolated_mb"] = ten_h
             out[f"{key}_10h_met"] = float(ten_h <= TARGET_10H_MB)
-        ratio = out["postprocess_process_10min_ratio_to_read_process"]
-        out["postprocess_process_10min_ratio_met"] = float(ratio >= TARGET_RATIO)
+        # the target on the issue's one-hour bag; on a 10-minute bag the start-up (imports,
+        # rclpy's parameters, ~1 s) weighs more (its ratio is reported beside)
+        ratio = out["postprocess_process_60min_ratio_to_read_process"]
+        out["postprocess_process_60min_ratio_met"] = float(ratio >= TARGET_RATIO)
     return out
 
 
