@@ -307,8 +307,7 @@ class GroundTruth:
     @property
     def stamps(self) -> FloatArray:
         """Stamps in float seconds (as `bag_io.from_time`)."""
-        sec, nsec = np.divmod(self.stamps_ns, 1_000_000_000)
-        return np.asarray(sec.astype(float) + nsec.astype(float) * 1e-9, dtype=np.float64)
+        return _seconds(self.stamps_ns)
 
     def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(stamps s, positions, quaternions), the form `evaluation.Trajectory` takes."""
@@ -368,9 +367,18 @@ def _ground_truth(ns: IntArray, pos: FloatArray, quat: FloatArray) -> GroundTrut
     return GroundTruth(ns[keep], pos[keep], quat[keep], int(np.count_nonzero(~keep)))
 
 
+def _seconds(ns: IntArray) -> FloatArray:
+    """Integer ns stamps in float seconds (as `bag_io.from_time`: whole seconds plus the
+    nanoseconds, so each element's float does not depend on the others)."""
+    sec, nsec = np.divmod(ns, 1_000_000_000)
+    return np.asarray(sec.astype(float) + nsec.astype(float) * 1e-9, dtype=np.float64)
+
+
 def read_ground_truth(path: str | Path) -> GroundTruth | None:
     """The bag's ``/ground_truth/odom`` (None without one); ReplayError on a corrupt bag."""
-    parts = list(_ground_truth_chunks(Path(path)))
+    p = Path(path)
+    with open_bag(p) as reader:
+        parts = list(_ground_truth_chunks(reader, p))
     if not parts:
         return None
     return _ground_truth(
@@ -390,55 +398,55 @@ def read_ground_truth_spilled(
     p, d = Path(path), Path(directory)
     with open_bag(p) as reader:
         n = sum(int(c.msgcount) for c in reader.connections if c.topic == GROUND_TRUTH)
-    if n < 2:
-        return read_ground_truth(p)
-    d.mkdir(parents=True, exist_ok=True)
-    writers = [
-        SpillWriter(d / f"ground_truth_{name}.npy", n, width)
-        for name, width in (("stamps", None), ("positions", 3), ("quaternions", 4))
-    ]
-    row, last, ordered = 0, None, True
-    chunks = _ground_truth_chunks(p)
-    try:
-        for ns, pos, quat in chunks:
-            ordered = row + len(ns) <= n and bool(np.all(np.diff(ns) > 0))
-            ordered = ordered and (last is None or int(ns[0]) > last)
-            if not ordered:
-                break
-            last = int(ns[-1])
-            sec, nsec = np.divmod(ns, 1_000_000_000)  # (as `GroundTruth.stamps`)
-            stamps = np.asarray(sec.astype(float) + nsec.astype(float) * 1e-9, np.float64)
-            for w, a in zip(writers, (stamps, pos, quat), strict=True):
-                w.write(row, a)
-            row += len(ns)
-    finally:
-        chunks.close()
-        spilled = [w.close() for w in writers]
+        if n < 2:
+            return read_ground_truth(p)
+        d.mkdir(parents=True, exist_ok=True)
+        writers = [
+            SpillWriter(d / f"ground_truth_{name}.npy", n, width)
+            for name, width in (("stamps", None), ("positions", 3), ("quaternions", 4))
+        ]
+        row, last, ordered = 0, None, True
+        chunks = _ground_truth_chunks(reader, p)
+        try:
+            for ns, pos, quat in chunks:
+                ordered = row + len(ns) <= n and bool(np.all(np.diff(ns) > 0))
+                ordered = ordered and (last is None or int(ns[0]) > last)
+                if not ordered:
+                    break
+                last = int(ns[-1])
+                for w, a in zip(writers, (_seconds(ns), pos, quat), strict=True):
+                    w.write(row, a)
+                row += len(ns)
+        finally:
+            chunks.close()
+            spilled = [w.close() for w in writers]
     if not ordered or row != n:
         return read_ground_truth(p)
     return SpilledGroundTruth(spilled[0], spilled[1], spilled[2], duplicates=0)
 
 
-def _ground_truth_chunks(p: Path) -> Generator[tuple[IntArray, FloatArray, FloatArray]]:
-    """The bag's ``/ground_truth/odom`` decoded `chunk_size` messages at a time (stamps
-    ns, positions, quaternions), in the bag's order; ReplayError on a corrupt bag."""
-    with open_bag(p) as reader:
-        conns = [c for c in reader.connections if c.topic == GROUND_TRUTH]
-        if conns and conns[0].msgtype != bag_io.ODOMETRY:
-            raise ReplayError(
-                f"{p}: topic {GROUND_TRUTH} has type {conns[0].msgtype}, expected {bag_io.ODOMETRY}"
-            )
-        pending: list[bytes] = []
-        step = chunk_size()
-        try:
-            for _, _, raw in reader.messages(connections=conns):
-                pending.append(raw)
-                if len(pending) >= step:  # decoded a chunk at a time: no raw message kept
-                    yield cdr.decode_odometry(pending)
-                    pending = []
-            if pending:
+def _ground_truth_chunks(
+    reader: Any, p: Path
+) -> Generator[tuple[IntArray, FloatArray, FloatArray]]:
+    """The ``/ground_truth/odom`` of the open bag ``reader`` (at ``p``) decoded
+    `chunk_size` messages at a time (stamps ns, positions, quaternions), in the bag's
+    order; ReplayError on a corrupt bag."""
+    conns = [c for c in reader.connections if c.topic == GROUND_TRUTH]
+    if conns and conns[0].msgtype != bag_io.ODOMETRY:
+        raise ReplayError(
+            f"{p}: topic {GROUND_TRUTH} has type {conns[0].msgtype}, expected {bag_io.ODOMETRY}"
+        )
+    pending: list[bytes] = []
+    step = chunk_size()
+    try:
+        for _, _, raw in reader.messages(connections=conns):
+            pending.append(raw)
+            if len(pending) >= step:  # decoded a chunk at a time: no raw message kept
                 yield cdr.decode_odometry(pending)
-        except (AnyReaderError, OSError) as exc:  # truncated or corrupt storage
-            raise ReplayError(f"{p}: truncated or corrupt bag ({_line(exc)})") from None
-        except cdr.CdrError as exc:
-            raise ReplayError(f"{p}: {GROUND_TRUTH}: {exc}") from None
+                pending = []
+        if pending:
+            yield cdr.decode_odometry(pending)
+    except (AnyReaderError, OSError) as exc:  # truncated or corrupt storage
+        raise ReplayError(f"{p}: truncated or corrupt bag ({_line(exc)})") from None
+    except cdr.CdrError as exc:
+        raise ReplayError(f"{p}: {GROUND_TRUTH}: {exc}") from None

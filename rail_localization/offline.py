@@ -301,7 +301,6 @@ def _process_bag(
         sent = {name: m for name, m in portable.items() if m is not None}
         plan_job: Job
         if len(sent) == len(portable):
-            plan_kw["others"] = {"dead reckoning": sent["dead_reckoning"].positions}
             plotter.start(
                 partial(_plots, errors=errors),
                 plots_dir,

@@ -7,10 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from test_evaluation_shared import _trajectory
 
 from rail_localization import evaluation as ev
 from rail_localization import plots
-from rail_localization.methods import MethodTrajectory, decimate
+from rail_localization.methods import decimate
 
 _SIZES = [(n, c) for n in (0, 1, 2, 3, 129, 5000) for c in (1, 2, 7, 1000, 1 << 15)]
 
@@ -28,20 +29,6 @@ def test_decimate_in_chunks_is_decimate(n: int, chunk: int) -> None:
         assert got.dtype == want.dtype and np.array_equal(got, want), (spacing, most)
 
 
-def _method(name: str, ns: np.ndarray, rng: np.random.Generator) -> MethodTrajectory:
-    n = len(ns)
-    return MethodTrajectory(
-        method=name,
-        stamps_ns=ns,
-        s=np.zeros(n),
-        s_sigma=None,
-        positions=rng.normal(size=(n, 3)) * 50.0,
-        quaternions=rng.normal(size=(n, 4)),
-        covariances=None,
-        speed=np.zeros(n),
-    )
-
-
 def test_spans_and_euclidean_errors_of_shared_stamps() -> None:
     rng = np.random.default_rng(8)
     nt = 1500
@@ -52,10 +39,10 @@ def test_spans_and_euclidean_errors_of_shared_stamps() -> None:
     ns = np.sort(rng.integers(int((ts[0] - 1) * 1e9), int((ts[-1] + 1) * 1e9), 4000))
     other = np.sort(rng.integers(int((ts[0] + 1) * 1e9), int((ts[-1] + 3) * 1e9), 2500))
     methods = {
-        "a": _method("a", ns, rng),
-        "late": _method("late", ns + 10**13, rng),  # no sample in the truth's span
-        "b": _method("b", ns, rng),
-        "o": _method("o", other, rng),
+        "a": _trajectory("a", ns, rng),
+        "late": _trajectory("late", ns + 10**13, rng),  # no sample in the truth's span
+        "b": _trajectory("b", ns, rng),
+        "o": _trajectory("o", other, rng),
     }
     spans, counts = plots._spans(methods, ref)
     for name, m in methods.items():

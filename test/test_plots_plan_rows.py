@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from test_evaluation_stream import _Method
 
 from rail_localization import evaluation as ev
 from rail_localization.plan_view import MAX_PLOT_POINTS
@@ -88,17 +89,6 @@ def test_plan_rows_count_checked() -> None:
         plan.result()
     with pytest.raises(ValueError, match="12 errors for 10 rows"):
         plan.add(np.zeros(6))
-
-
-class _Method:
-    """The attributes of `methods.MethodTrajectory` the evaluation reads."""
-
-    def __init__(self, ns: Any, p: Any, q: Any) -> None:
-        self.stamps_ns, self.positions, self.quaternions = ns, p, q
-
-    @property
-    def stamps(self) -> Any:
-        return np.asarray(self.stamps_ns, dtype=np.float64) * 1e-9
 
 
 @pytest.mark.parametrize("leaf", [128, 999, 1 << 15])
